@@ -1,0 +1,1 @@
+"""atvsnet: A-TVSNet on mvsgeom."""

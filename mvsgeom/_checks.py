@@ -1,0 +1,115 @@
+"""Input validation shared by every public function.
+
+One small pattern language, in the spirit of einops: a shape is written as a string of
+space-separated dimension names or integers (``"B D H W"``, ``"B 3 3"``). Names are bound on
+first use and must agree everywhere after; integers must match exactly. Errors name the
+argument, the pattern, the shape seen and the bindings so far.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+
+__all__ = ["ShapeError", "check_shapes", "check_floating", "check_choice"]
+
+
+class ShapeError(ValueError):
+    """Raised when a tensor argument has the wrong shape, dtype or device."""
+
+
+def _fmt(shape: tuple[int, ...]) -> str:
+    return "(" + ", ".join(str(s) for s in shape) + ")"
+
+
+def check_shapes(
+    specs: Mapping[str, tuple[torch.Tensor, str]], *, dims: dict[str, int] | None = None
+) -> dict[str, int]:
+    """Check tensors against shape patterns; return the bound dimension sizes.
+
+    Args:
+        specs: ``{argument name: (tensor, pattern)}``. A pattern holds names, integers, or
+            ``|``-separated alternatives, e.g. ``"B D"`` or ``"B D|B D H W"``.
+        dims: sizes already bound (updated in place and returned).
+
+    Returns:
+        The dictionary of bound sizes.
+
+    Raises:
+        ShapeError: naming the first argument that does not fit.
+
+    Example:
+        >>> d = check_shapes({"K": (torch.eye(3)[None], "B 3 3")})
+        >>> d["B"]
+        1
+    """
+    dims = {} if dims is None else dims
+    device = None
+    first = None
+    for name, (x, pattern) in specs.items():
+        if not isinstance(x, torch.Tensor):
+            raise ShapeError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
+        options = [p.split() for p in pattern.split("|")]
+        errors = []
+        for tokens in options:
+            trial = dict(dims)
+            err = _match(x.shape, tokens, trial)
+            if err is None:
+                dims.update(trial)
+                break
+            errors.append(err)
+        else:
+            want = " or ".join("(" + ", ".join(t) + ")" for t in options)
+            bound = ", ".join(f"{k}={v}" for k, v in dims.items())
+            raise ShapeError(
+                f"{name}: expected shape {want}, got {_fmt(tuple(x.shape))}"
+                + (f" (already bound: {bound})" if bound else "")
+                + f"; {errors[0]}"
+            )
+        if device is None:
+            device, first = x.device, name
+        elif x.device != device:
+            raise ShapeError(f"{name}: on device {x.device}, but {first} is on {device}")
+    return dims
+
+
+def _match(shape: torch.Size, tokens: list[str], dims: dict[str, int]) -> str | None:
+    if len(shape) != len(tokens):
+        return f"expected {len(tokens)} dimensions, got {len(shape)}"
+    for size, tok in zip(shape, tokens):
+        if tok.isdigit():
+            if size != int(tok):
+                return f"dimension '{tok}' is {size}"
+        elif tok in dims:
+            if dims[tok] != size:
+                return f"dimension {tok} is {size}, but {tok}={dims[tok]} elsewhere"
+        else:
+            dims[tok] = size
+    return None
+
+
+def check_floating(**tensors: torch.Tensor) -> torch.dtype:
+    """Check that every tensor is floating point with one common dtype; return it.
+
+    Example:
+        >>> check_floating(a=torch.zeros(1), b=torch.zeros(2))
+        torch.float32
+    """
+    dtype = None
+    first = None
+    for name, x in tensors.items():
+        if not x.is_floating_point():
+            raise ShapeError(f"{name}: expected a floating-point tensor, got dtype {x.dtype}")
+        if dtype is None:
+            dtype, first = x.dtype, name
+        elif x.dtype != dtype:
+            raise ShapeError(f"{name}: dtype {x.dtype} differs from {first}'s dtype {dtype}")
+    assert dtype is not None
+    return dtype
+
+
+def check_choice(name: str, value: object, choices: tuple) -> None:
+    """Raise ``ValueError`` unless ``value`` is one of ``choices``."""
+    if value not in choices:
+        raise ValueError(f"{name}: expected one of {choices}, got {value!r}")

@@ -1,0 +1,86 @@
+"""Fronto-parallel plane hypotheses, uniform in disparity (inverse depth).
+
+Convention:
+    A plane hypothesis is a disparity ``d = 1 / z`` in the reference camera, ``z`` along its
+    optical axis. ``d = 0`` is the plane at infinity and is valid. Planes are ``(B, D)``: one
+    set per batch item.
+"""
+
+from __future__ import annotations
+
+import torch
+
+__all__ = ["disparity_planes", "disparity_planes_from_depth"]
+
+
+def _as_batch(x: float | torch.Tensor, name: str, like: torch.Tensor | None) -> torch.Tensor:
+    if isinstance(x, torch.Tensor):
+        t = x if x.is_floating_point() else x.to(torch.get_default_dtype())
+    else:
+        dtype = like.dtype if like is not None and like.is_floating_point() else None
+        t = torch.tensor(float(x), dtype=dtype, device=None if like is None else like.device)
+    if t.ndim > 1:
+        raise ValueError(f"{name}: expected a float or a (B,) tensor, got shape {tuple(t.shape)}")
+    return t.reshape(-1)
+
+
+def _tensor_ref(*xs) -> torch.Tensor | None:
+    return next((x for x in xs if isinstance(x, torch.Tensor)), None)
+
+
+def disparity_planes(
+    d_min: float | torch.Tensor, interval: float | torch.Tensor, num: int
+) -> torch.Tensor:
+    """Planes ``d_i = d_min + i * interval``, ``i = 0 .. num - 1`` (paper Eq. 1).
+
+    Args:
+        d_min: smallest disparity, a float or a ``(B,)`` tensor.
+        interval: spacing between planes, a float or a ``(B,)`` tensor.
+        num: number of planes ``D``.
+
+    Returns:
+        ``(B, D)`` disparities (``B = 1`` for float inputs), differentiable in both.
+
+    Example:
+        >>> disparity_planes(0.1, 0.05, 4)
+        tensor([[0.1000, 0.1500, 0.2000, 0.2500]])
+    """
+    if not isinstance(num, int) or num < 1:
+        raise ValueError(f"num: expected a positive int, got {num!r}")
+    like = _tensor_ref(d_min, interval)
+    lo = _as_batch(d_min, "d_min", like)
+    step = _as_batch(interval, "interval", like)
+    if lo.numel() != step.numel() and 1 not in (lo.numel(), step.numel()):
+        raise ValueError(f"d_min, interval: batch sizes differ ({lo.numel()} vs {step.numel()})")
+    i = torch.arange(num, dtype=lo.dtype, device=lo.device)
+    return lo[:, None] + step[:, None] * i
+
+
+def disparity_planes_from_depth(
+    depth_min: float | torch.Tensor, depth_max: float | torch.Tensor, num: int
+) -> torch.Tensor:
+    """``num`` planes uniform in disparity from ``1 / depth_max`` up to ``1 / depth_min``.
+
+    Args:
+        depth_min: nearest depth (> 0), a float or a ``(B,)`` tensor.
+        depth_max: farthest depth (> depth_min; ``inf`` gives the plane at infinity).
+        num: number of planes ``D >= 2``.
+
+    Returns:
+        ``(B, D)`` ascending disparities; the first is ``1 / depth_max``, the last ``1 / depth_min``.
+
+    Example:
+        >>> disparity_planes_from_depth(1.0, 4.0, 4)
+        tensor([[0.2500, 0.5000, 0.7500, 1.0000]])
+    """
+    if not isinstance(num, int) or num < 2:
+        raise ValueError(f"num: expected an int >= 2, got {num!r}")
+    like = _tensor_ref(depth_min, depth_max)
+    near = _as_batch(depth_min, "depth_min", like)
+    far = _as_batch(depth_max, "depth_max", like)
+    if not (near > 0).all():
+        raise ValueError(f"depth_min: must be > 0, got {near.tolist()}")
+    if not (far > near).all():
+        raise ValueError(f"depth_max: must exceed depth_min, got {far.tolist()} vs {near.tolist()}")
+    lo, hi = 1.0 / far, 1.0 / near
+    return disparity_planes(lo, (hi - lo) / (num - 1), num)

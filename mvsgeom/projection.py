@@ -1,0 +1,136 @@
+"""The one projection: reference pixel + reference disparity -> source pixel.
+
+Convention:
+    For a reference pixel ``u = (x, y, 1)`` and disparity ``d`` (``1/z``), with
+    ``src_T_ref = [R | t]``::
+
+        h = A u + d b,    A = K_src R K_ref^-1,    b = K_src t
+
+    The source pixel is ``(h_x / h_z, h_y / h_z)``; the point is in front of the source
+    camera iff ``h_z > 0``; its disparity in the source camera is ``d / h_z``. ``d = 0`` is
+    the plane at infinity (``h = A u``, the rotation-only homography) and needs no special
+    case. Plane sweeps (one ``d`` per plane) and per-pixel warps (``d`` from a map) are the
+    same formula.
+"""
+
+from __future__ import annotations
+
+import torch
+from kornia.geometry import create_meshgrid
+
+from ._checks import ShapeError, check_floating, check_shapes
+
+__all__ = ["project_disparity"]
+
+
+def pixel_grid(height: int, width: int, like: torch.Tensor) -> torch.Tensor:
+    """Homogeneous pixel centres ``(3, H * W)``: rows x, y, 1 (x fastest)."""
+    xy = create_meshgrid(height, width, normalized_coordinates=False, device=like.device, dtype=like.dtype)
+    xy = xy.reshape(-1, 2).T  # (2, H*W)
+    return torch.cat([xy, torch.ones_like(xy[:1])], 0)
+
+
+def ray_terms(
+    K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, height: int, width: int
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``A u`` for every reference pixel ``(B, 3, H*W)`` and ``b = K_src t`` ``(B, 3)``."""
+    R, t = src_T_ref[:, :3, :3], src_T_ref[:, :3, 3]
+    A = K_src @ R @ torch.linalg.inv(K_ref)  # (B, 3, 3)
+    Au = A @ pixel_grid(height, width, K_ref)  # (B, 3, H*W)
+    b = (K_src @ t[..., None])[..., 0]  # (B, 3)
+    return Au, b
+
+
+def _front_eps(dtype: torch.dtype) -> float:
+    # smallest h_z treated as "in front": keeps h_xy / h_z finite in the dtype
+    return float(torch.finfo(dtype).tiny) ** 0.5
+
+
+def project(
+    Au: torch.Tensor, b: torch.Tensor, disparity: torch.Tensor, usable: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Core of the projection on flattened pixels.
+
+    Args:
+        Au: ``(B, 3, P)``; b: ``(B, 3)``.
+        disparity: ``(B, D, P)`` or ``(B, D, 1)`` hypotheses.
+        usable: bool, same shape as ``disparity``: hypotheses to project at all.
+
+    Returns:
+        ``xy (B, D, P, 2)``, ``disparity_src (B, D, P)``, ``in_front (B, D, P)``; entries
+        that are not ``usable & in front`` hold 0 and pass no gradient.
+    """
+    d = torch.where(usable, disparity, torch.zeros_like(disparity))
+    h = Au[:, None] + d[:, :, None] * b[:, None, :, None]  # (B, D, 3, P)
+    z = h[:, :, 2]
+    in_front = usable & (z > _front_eps(z.dtype))
+    z_safe = torch.where(in_front, z, torch.ones_like(z))
+    xy = h[:, :, :2] / z_safe[:, :, None]  # (B, D, 2, P)
+    xy = torch.where(in_front[:, :, None], xy, torch.zeros_like(xy)).transpose(-1, -2)
+    d_src = torch.where(in_front, d / z_safe, torch.zeros_like(z))
+    return xy, d_src, in_front
+
+
+def check_two_view(
+    K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, dims: dict[str, int] | None = None
+) -> dict[str, int]:
+    """Validate the ``(K_ref, K_src, src_T_ref)`` triple shared by every two-view op."""
+    dims = check_shapes({"K_ref": (K_ref, "B 3 3"), "K_src": (K_src, "B 3 3"), "src_T_ref": (src_T_ref, "B 4 4")}, dims=dims)
+    check_floating(K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
+    return dims
+
+
+def project_disparity(
+    disparity: torch.Tensor,
+    K_ref: torch.Tensor,
+    K_src: torch.Tensor,
+    src_T_ref: torch.Tensor,
+    *,
+    size: tuple[int, int] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Project reference-grid disparity hypotheses into the source camera (``pi_src``).
+
+    Args:
+        disparity: ``(B, D)`` fronto-parallel planes (then ``size`` gives the reference grid)
+            or ``(B, D, H, W)`` per-pixel hypotheses. ``0`` is the plane at infinity;
+            negative or non-finite hypotheses are invalid.
+        K_ref: ``(B, 3, 3)`` reference intrinsics.
+        K_src: ``(B, 3, 3)`` source intrinsics.
+        src_T_ref: ``(B, 4, 4)`` reference-to-source rigid transform.
+        size: ``(H, W)`` of the reference grid, required for ``(B, D)`` planes.
+
+    Returns:
+        ``xy`` ``(B, D, H, W, 2)`` source pixel coordinates, ``disparity_src``
+        ``(B, D, H, W)`` the hypotheses' disparities in the source camera, and ``in_front``
+        ``(B, D, H, W)`` bool. Entries not in front hold 0. Bounds are not checked here.
+
+    Example:
+        >>> K = torch.tensor([[[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]]])
+        >>> T = torch.eye(4)[None]
+        >>> xy, d_src, ok = project_disparity(torch.tensor([[0.5]]), K, K, T, size=(24, 32))
+        >>> xy.shape, bool(ok.all()), float(xy[0, 0, 3, 7, 0])
+        (torch.Size([1, 1, 24, 32, 2]), True, 7.0)
+    """
+    if disparity.ndim == 2:
+        dims = check_shapes({"disparity": (disparity, "B D")})
+        if size is None:
+            raise ValueError("size: required (H, W) of the reference grid when disparity is (B, D) planes")
+        H, W = size
+        d = disparity[..., None]  # (B, D, 1)
+    elif disparity.ndim == 4:
+        dims = check_shapes({"disparity": (disparity, "B D H W")})
+        H, W = disparity.shape[-2:]
+        if size is not None and tuple(size) != (H, W):
+            raise ValueError(f"size: {tuple(size)} disagrees with disparity's grid {(H, W)}")
+        d = disparity.flatten(2)  # (B, D, H*W)
+    else:
+        raise ShapeError(f"disparity: expected shape (B, D) or (B, D, H, W), got {tuple(disparity.shape)}")
+    check_two_view(K_ref, K_src, src_T_ref, dims)
+    check_floating(disparity=disparity, K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
+    Au, b = ray_terms(K_ref, K_src, src_T_ref, H, W)
+    usable = torch.isfinite(d) & (d >= 0)
+    xy, d_src, front = project(Au, b, d, usable)
+    B, D = disparity.shape[:2]
+    if disparity.ndim == 2:  # planes: broadcast the validity of each hypothesis over pixels
+        front = front.expand(B, D, H * W)
+    return xy.reshape(B, D, H, W, 2), d_src.reshape(B, D, H, W), front.reshape(B, D, H, W)

@@ -1,0 +1,100 @@
+"""Plane-sweep warping of source features onto the reference's fronto-parallel planes."""
+
+from __future__ import annotations
+
+import torch
+from einops import rearrange
+
+from ._checks import ShapeError, check_choice, check_floating, check_shapes
+from ._sampling import sample
+from .projection import check_two_view, project, ray_terms
+
+__all__ = ["plane_sweep"]
+
+
+def plane_sweep(
+    src: torch.Tensor,
+    planes: torch.Tensor,
+    K_ref: torch.Tensor,
+    K_src: torch.Tensor,
+    src_T_ref: torch.Tensor,
+    *,
+    ref_size: tuple[int, int] | None = None,
+    chunk: int | None = None,
+    mode: str = "bilinear",
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Warp source features onto the reference camera's planes of constant disparity.
+
+    For every reference pixel ``u`` and plane ``d_i`` the output holds
+    ``src(pi_src(u, d_i))`` (see :mod:`mvsgeom.projection`), sampled bilinearly with
+    integer pixel centres. One ``grid_sample`` call per chunk writes straight into the
+    ``(B, C, D, H, W)`` layout, so nothing is permuted or copied afterwards.
+
+    Convention:
+        ``K_ref`` describes the reference grid of size ``ref_size`` and ``K_src`` the grid of
+        ``src``; the two may differ (e.g. features at another stride). Invalid samples
+        (behind the source camera, out of its image, negative or non-finite planes) are 0
+        and pass no gradient. ``d = 0`` is the plane at infinity and is valid.
+
+    Args:
+        src: ``(B, C, Hs, Ws)`` source features (float16/bfloat16 allowed; the geometry is
+            then computed in the dtype of ``K_ref``).
+        planes: ``(B, D)`` disparities in the reference camera.
+        K_ref: ``(B, 3, 3)`` intrinsics of the reference grid.
+        K_src: ``(B, 3, 3)`` intrinsics of ``src``.
+        src_T_ref: ``(B, 4, 4)`` reference-to-source rigid transform.
+        ref_size: ``(H, W)`` of the reference grid; defaults to ``(Hs, Ws)``.
+        chunk: planes warped per ``grid_sample`` call; bounds the working memory to the
+            output plus ``chunk / D`` of it. ``None`` warps all planes at once.
+        mode: ``"bilinear"`` or ``"nearest"``.
+
+    Returns:
+        ``warped`` ``(B, C, D, H, W)`` and ``mask`` ``(B, D, H, W)`` bool.
+
+    Example:
+        >>> K = torch.tensor([[[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]]])
+        >>> src = torch.rand(1, 8, 24, 32)
+        >>> planes = torch.linspace(0.0, 1.0, 16)[None]
+        >>> warped, mask = plane_sweep(src, planes, K, K, torch.eye(4)[None])
+        >>> warped.shape, torch.allclose(warped[:, :, 5], src, atol=1e-5)
+        (torch.Size([1, 8, 16, 24, 32]), True)
+    """
+    dims = check_shapes({"src": (src, "B C Hs Ws"), "planes": (planes, "B D")})
+    check_two_view(K_ref, K_src, src_T_ref, dims)
+    check_floating(planes=planes, K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
+    if not src.is_floating_point():
+        raise ShapeError(f"src: expected a floating-point tensor, got dtype {src.dtype}")
+    check_choice("mode", mode, ("bilinear", "nearest"))
+    H, W = _size(ref_size, src)
+    B, C = src.shape[:2]
+    D = planes.shape[1]
+    if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
+        raise ValueError(f"chunk: expected a positive int or None, got {chunk!r}")
+    Au, b = ray_terms(K_ref, K_src, src_T_ref, H, W)
+    usable = torch.isfinite(planes) & (planes >= 0)
+    if chunk is None or chunk >= D:
+        return _sweep(src, planes, usable, Au, b, H, W, mode)
+    warped = src.new_empty(B, C, D, H, W)
+    mask = torch.empty(B, D, H, W, dtype=torch.bool, device=src.device)
+    for s in range(0, D, chunk):
+        e = min(s + chunk, D)
+        warped[:, :, s:e], mask[:, s:e] = _sweep(src, planes[:, s:e], usable[:, s:e], Au, b, H, W, mode)
+    return warped, mask
+
+
+def _size(ref_size: tuple[int, int] | None, src: torch.Tensor) -> tuple[int, int]:
+    if ref_size is None:
+        return tuple(src.shape[-2:])
+    if len(ref_size) != 2 or any(not isinstance(s, int) or s < 1 for s in ref_size):
+        raise ValueError(f"ref_size: expected (H, W) positive ints, got {ref_size!r}")
+    return tuple(ref_size)
+
+
+def _sweep(src, planes, usable, Au, b, H, W, mode):
+    """Warp one chunk of planes: ``(B, C, d, H, W)`` and ``(B, d, H, W)``."""
+    d = planes.shape[1]
+    xy, _, front = project(Au, b, planes[..., None], usable[..., None])  # (B, d, H*W, 2)
+    grid = rearrange(xy, "b d (h w) two -> b (d h) w two", h=H, w=W)
+    front = rearrange(front, "b d (h w) -> b (d h) w", h=H, w=W)
+    out, mask = sample(src, grid, front, mode=mode)  # (B, C, d*H, W)
+    return out.view(*out.shape[:2], d, H, W), mask.view(-1, d, H, W)
