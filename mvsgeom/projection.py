@@ -61,14 +61,11 @@ def project(
         that are not ``usable & in front`` hold 0 and pass no gradient.
     """
     d = torch.where(usable, disparity, torch.zeros_like(disparity))
-    h = Au[:, None] + d[:, :, None] * b[:, None, :, None]  # (B, D, 3, P)
-    z = h[:, :, 2]
-    in_front = usable & (z > _front_eps(z.dtype))
-    z_safe = torch.where(in_front, z, torch.ones_like(z))
-    xy = h[:, :, :2] / z_safe[:, :, None]  # (B, D, 2, P)
-    xy = torch.where(in_front[:, :, None], xy, torch.zeros_like(xy)).transpose(-1, -2)
-    d_src = torch.where(in_front, d / z_safe, torch.zeros_like(z))
-    return xy, d_src, in_front
+    hx, hy, hz = (Au[:, i : i + 1] + d * b[:, i, None, None] for i in range(3))  # (B, D, P) each
+    in_front = usable & (hz > _front_eps(hz.dtype))
+    inv_z = torch.where(in_front, 1 / torch.where(in_front, hz, torch.ones_like(hz)), torch.zeros_like(hz))
+    xy = torch.stack([hx * inv_z, hy * inv_z], -1)  # (B, D, P, 2), 0 where not in front
+    return xy, d * inv_z, in_front
 
 
 def check_two_view(

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import torch
+import torch.nn.functional as F
 from einops import rearrange
 
 from ._checks import ShapeError, check_choice, check_floating, check_shapes
-from ._sampling import sample
+from ._sampling import _OUTSIDE
 from .projection import check_two_view, project, ray_terms
 
 __all__ = ["plane_sweep"]
@@ -70,7 +71,9 @@ def plane_sweep(
     D = planes.shape[1]
     if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
         raise ValueError(f"chunk: expected a positive int or None, got {chunk!r}")
-    Au, b = ray_terms(K_ref, K_src, src_T_ref, H, W)
+    Hs, Ws = src.shape[-2:]
+    # fold the pixel -> grid_sample normalisation into K_src, so h / h_z is the grid itself
+    Au, b = ray_terms(K_ref, _normalizing(Hs, Ws, K_src) @ K_src, src_T_ref, H, W)
     usable = torch.isfinite(planes) & (planes >= 0)
     if chunk is None or chunk >= D:
         return _sweep(src, planes, usable, Au, b, H, W, mode)
@@ -82,6 +85,15 @@ def plane_sweep(
     return warped, mask
 
 
+def _normalizing(height: int, width: int, like: torch.Tensor) -> torch.Tensor:
+    """``(3, 3)`` map from pixels to ``grid_sample``'s ``[-1, 1]`` (``align_corners=True``)."""
+    sx = 2.0 / (width - 1) if width > 1 else 1.0
+    sy = 2.0 / (height - 1) if height > 1 else 1.0
+    ox = -1.0 if width > 1 else 0.0
+    oy = -1.0 if height > 1 else 0.0
+    return torch.tensor([[sx, 0.0, ox], [0.0, sy, oy], [0.0, 0.0, 1.0]], dtype=like.dtype, device=like.device)
+
+
 def _size(ref_size: tuple[int, int] | None, src: torch.Tensor) -> tuple[int, int]:
     if ref_size is None:
         return tuple(src.shape[-2:])
@@ -91,10 +103,40 @@ def _size(ref_size: tuple[int, int] | None, src: torch.Tensor) -> tuple[int, int
 
 
 def _sweep(src, planes, usable, Au, b, H, W, mode):
-    """Warp one chunk of planes: ``(B, C, d, H, W)`` and ``(B, d, H, W)``."""
+    """Warp one chunk of planes: ``(B, C, d, H, W)`` and ``(B, d, H, W)``.
+
+    ``Au`` and ``b`` carry the normalisation, so the projection yields grid coordinates;
+    the bounds test is done on them (``|g| <= 1`` for bilinear, half a pixel more for nearest).
+    """
+    B, C, Hs, Ws = src.shape
     d = planes.shape[1]
-    xy, _, front = project(Au, b, planes[..., None], usable[..., None])  # (B, d, H*W, 2)
-    grid = rearrange(xy, "b d (h w) two -> b (d h) w two", h=H, w=W)
-    front = rearrange(front, "b d (h w) -> b (d h) w", h=H, w=W)
-    out, mask = sample(src, grid, front, mode=mode)  # (B, C, d*H, W)
-    return out.view(*out.shape[:2], d, H, W), mask.view(-1, d, H, W)
+    grid, _, front = project(Au, b, planes[..., None], usable[..., None])  # (B, d, H*W, 2)
+    lim_x = 1.0 + (1.0 / (Ws - 1) if Ws > 1 else 0.0) * (mode == "nearest")
+    lim_y = 1.0 + (1.0 / (Hs - 1) if Hs > 1 else 0.0) * (mode == "nearest")
+    gx, gy = grid.unbind(-1)
+    if mode == "nearest":
+        inside = (gx >= -lim_x) & (gx < lim_x) & (gy >= -lim_y) & (gy < lim_y)
+    else:
+        inside = (gx.abs() <= lim_x) & (gy.abs() <= lim_y)
+    mask = front & inside
+    grid = torch.where(mask[..., None], grid, torch.full_like(grid, _OUTSIDE)).to(src.dtype)
+    grid = rearrange(grid, "b d (h w) two -> b (d h) w two", h=H, w=W)
+    out = _grid_sample(src, grid, mode)  # (B, C, d*H, W)
+    return out.view(B, C, d, H, W), mask.view(B, d, H, W)
+
+
+def _grid_sample(src: torch.Tensor, grid: torch.Tensor, mode: str) -> torch.Tensor:
+    """``grid_sample`` of ``(B, C, Hs, Ws)`` at ``(B, N, M, 2)``, zero padding, corner aligned.
+
+    CPU ``grid_sample`` parallelises over the batch axis only. When the grid needs no
+    gradient, the channels are folded into the batch axis and the grid broadcast (a view,
+    not a copy): every core works and the output is already ``(B, C, N, M)``. With a grid
+    gradient this would materialise ``C`` grid gradients, so the plain call is used.
+    """
+    kw = dict(mode=mode, padding_mode="zeros", align_corners=True)
+    if grid.requires_grad:
+        return F.grid_sample(src, grid, **kw)
+    B, C, Hs, Ws = src.shape
+    N, M = grid.shape[1:3]
+    outs = [F.grid_sample(src[i].reshape(C, 1, Hs, Ws), grid[i : i + 1].expand(C, N, M, 2), **kw) for i in range(B)]
+    return outs[0].view(1, C, N, M) if B == 1 else torch.stack(outs).view(B, C, N, M)
