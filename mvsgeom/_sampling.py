@@ -7,7 +7,9 @@ Convention:
     ``0 <= x <= W - 1`` and ``0 <= y <= H - 1``; a nearest sample when
     ``-0.5 <= x < W - 0.5`` (it rounds to a pixel). Out-of-bounds and invalid samples are
     exactly zero and carry no gradient: their grid entries are replaced by a point far
-    outside the image before sampling, so no NaN or infinity ever reaches ``grid_sample``.
+    outside the image before sampling, so no NaN or infinity ever reaches ``grid_sample``
+    (an image 1 pixel wide or high, where every grid value lands on pixel 0, is masked by
+    multiplication instead).
 """
 
 from __future__ import annotations
@@ -19,12 +21,22 @@ from kornia.geometry.conversions import normalize_pixel_coordinates
 _OUTSIDE = -8.0  # a normalized coordinate whose whole bilinear footprint is outside
 
 
+def bounds_tolerance(dtype: torch.dtype) -> float:
+    """Pixels by which a bilinear sample may leave ``[0, W - 1]`` through rounding alone.
+
+    An identity warp computes ``K K^-1 u``, which lands a hair outside the first and last
+    pixel; such samples are kept and clamped onto the border.
+    """
+    return float(torch.finfo(dtype).eps) ** 0.5
+
+
 def in_bounds(xy: torch.Tensor, height: int, width: int, mode: str) -> torch.Tensor:
     """``(..., 2)`` pixel coordinates -> ``(...)`` bool, inside the image for ``mode``."""
     x, y = xy.unbind(-1)
     if mode == "nearest":
         return (x >= -0.5) & (x < width - 0.5) & (y >= -0.5) & (y < height - 0.5)
-    return (x >= 0) & (x <= width - 1) & (y >= 0) & (y <= height - 1)
+    tol = bounds_tolerance(xy.dtype)
+    return (x >= -tol) & (x <= width - 1 + tol) & (y >= -tol) & (y <= height - 1 + tol)
 
 
 def sample(
@@ -44,9 +56,13 @@ def sample(
     """
     height, width = src.shape[-2:]
     mask = valid & in_bounds(xy, height, width, mode)
+    if mode == "bilinear":  # samples within the rounding tolerance of the border land on it
+        xy = torch.stack([xy[..., 0].clamp(0, width - 1), xy[..., 1].clamp(0, height - 1)], -1)
     grid = normalize_pixel_coordinates(xy, height, width)
     grid = torch.where(mask[..., None], grid, torch.full_like(grid, _OUTSIDE))
     out = F.grid_sample(src, grid.to(src.dtype), mode=mode, padding_mode="zeros", align_corners=True)
+    if min(height, width) == 1:  # a 1-pixel axis maps every grid value to pixel 0: mask explicitly
+        out = out * mask[:, None].to(out.dtype)
     return out, mask
 
 

@@ -7,7 +7,7 @@ import torch.nn.functional as F
 from einops import rearrange
 
 from ._checks import ShapeError, check_choice, check_floating, check_shapes
-from ._sampling import _OUTSIDE
+from ._sampling import _OUTSIDE, bounds_tolerance
 from .projection import check_two_view, project, ray_terms
 
 __all__ = ["plane_sweep"]
@@ -85,13 +85,25 @@ def plane_sweep(
     return warped, mask
 
 
+def _affine(size: int) -> tuple[float, float]:
+    """Scale and offset from pixels to ``grid_sample``'s ``[-1, 1]`` (``align_corners=True``)."""
+    return (2.0 / (size - 1), -1.0) if size > 1 else (1.0, 0.0)
+
+
 def _normalizing(height: int, width: int, like: torch.Tensor) -> torch.Tensor:
-    """``(3, 3)`` map from pixels to ``grid_sample``'s ``[-1, 1]`` (``align_corners=True``)."""
-    sx = 2.0 / (width - 1) if width > 1 else 1.0
-    sy = 2.0 / (height - 1) if height > 1 else 1.0
-    ox = -1.0 if width > 1 else 0.0
-    oy = -1.0 if height > 1 else 0.0
+    """``(3, 3)`` map from pixel coordinates to normalised grid coordinates."""
+    (sx, ox), (sy, oy) = _affine(width), _affine(height)
     return torch.tensor([[sx, 0.0, ox], [0.0, sy, oy], [0.0, 0.0, 1.0]], dtype=like.dtype, device=like.device)
+
+
+def _inside(g: torch.Tensor, size: int, mode: str) -> torch.Tensor:
+    """Bounds test in grid units: pixels ``[0, size - 1]`` (bilinear, with a rounding tolerance
+    of :func:`mvsgeom._sampling.bounds_tolerance` pixels), ``[-0.5, size - 0.5)`` (nearest)."""
+    s, o = _affine(size)
+    if mode == "nearest":
+        return (g >= o - 0.5 * s) & (g < s * (size - 0.5) + o)
+    tol = bounds_tolerance(g.dtype) * s
+    return (g >= o - tol) & (g <= s * (size - 1) + o + tol)
 
 
 def _size(ref_size: tuple[int, int] | None, src: torch.Tensor) -> tuple[int, int]:
@@ -100,6 +112,11 @@ def _size(ref_size: tuple[int, int] | None, src: torch.Tensor) -> tuple[int, int
     if len(ref_size) != 2 or any(not isinstance(s, int) or s < 1 for s in ref_size):
         raise ValueError(f"ref_size: expected (H, W) positive ints, got {ref_size!r}")
     return tuple(ref_size)
+
+
+def _clamp(g: torch.Tensor, size: int) -> torch.Tensor:
+    s, o = _affine(size)
+    return g.clamp(o, s * (size - 1) + o)
 
 
 def _sweep(src, planes, usable, Au, b, H, W, mode):
@@ -111,17 +128,16 @@ def _sweep(src, planes, usable, Au, b, H, W, mode):
     B, C, Hs, Ws = src.shape
     d = planes.shape[1]
     grid, _, front = project(Au, b, planes[..., None], usable[..., None])  # (B, d, H*W, 2)
-    lim_x = 1.0 + (1.0 / (Ws - 1) if Ws > 1 else 0.0) * (mode == "nearest")
-    lim_y = 1.0 + (1.0 / (Hs - 1) if Hs > 1 else 0.0) * (mode == "nearest")
     gx, gy = grid.unbind(-1)
-    if mode == "nearest":
-        inside = (gx >= -lim_x) & (gx < lim_x) & (gy >= -lim_y) & (gy < lim_y)
-    else:
-        inside = (gx.abs() <= lim_x) & (gy.abs() <= lim_y)
+    inside = _inside(gx, Ws, mode) & _inside(gy, Hs, mode)
     mask = front & inside
+    if mode == "bilinear":  # samples within the rounding tolerance of the border land on it
+        grid = torch.stack([_clamp(gx, Ws), _clamp(gy, Hs)], -1)
     grid = torch.where(mask[..., None], grid, torch.full_like(grid, _OUTSIDE)).to(src.dtype)
     grid = rearrange(grid, "b d (h w) two -> b (d h) w two", h=H, w=W)
     out = _grid_sample(src, grid, mode)  # (B, C, d*H, W)
+    if min(Hs, Ws) == 1:  # a 1-pixel axis maps every grid value to pixel 0: mask explicitly
+        out = out * mask.view(B, 1, d * H, W).to(out.dtype)
     return out.view(B, C, d, H, W), mask.view(B, d, H, W)
 
 
