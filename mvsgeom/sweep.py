@@ -38,8 +38,10 @@ def plane_sweep(
         and pass no gradient. ``d = 0`` is the plane at infinity and is valid.
 
     Args:
-        src: ``(B, C, Hs, Ws)`` source features (float16/bfloat16 allowed; the geometry is
-            then computed in the dtype of ``K_ref``).
+        src: ``(B, C, Hs, Ws)`` source features. float16/bfloat16 features are sampled in
+            float32 (a half-precision grid misplaces samples) and returned in their dtype;
+            use ``chunk`` to bound the float32 working copy. The geometry is computed in the
+            dtype of ``K_ref``.
         planes: ``(B, D)`` disparities in the reference camera.
         K_ref: ``(B, 3, 3)`` intrinsics of the reference grid.
         K_src: ``(B, 3, 3)`` intrinsics of ``src``.
@@ -133,9 +135,12 @@ def _sweep(src, planes, usable, Au, b, H, W, mode):
     mask = front & inside
     if mode == "bilinear":  # samples within the rounding tolerance of the border land on it
         grid = torch.stack([_clamp(gx, Ws), _clamp(gy, Hs)], -1)
-    grid = torch.where(mask[..., None], grid, torch.full_like(grid, _OUTSIDE)).to(src.dtype)
+    # half-precision features are sampled in float32: a float16 grid would misplace samples by
+    # up to ~0.1 pixel on a 1000-pixel-wide image
+    work = src if src.dtype in (torch.float32, torch.float64) else src.float()
+    grid = torch.where(mask[..., None], grid, torch.full_like(grid, _OUTSIDE)).to(work.dtype)
     grid = rearrange(grid, "b d (h w) two -> b (d h) w two", h=H, w=W)
-    out = _grid_sample(src, grid, mode)  # (B, C, d*H, W)
+    out = _grid_sample(work, grid, mode).to(src.dtype)  # (B, C, d*H, W)
     if min(Hs, Ws) == 1:  # a 1-pixel axis maps every grid value to pixel 0: mask explicitly
         out = out * mask.view(B, 1, d * H, W).to(out.dtype)
     return out.view(B, C, d, H, W), mask.view(B, d, H, W)
