@@ -1,0 +1,57 @@
+"""Cameras of a scene without its images: what the datasets index before they load views."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+__all__ = ["SceneCameras", "rescale_file_intrinsics"]
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SceneCameras:
+    """The calibration of all views of a stored scene, in file order.
+
+    Args:
+        names: view names (the stems the reader's ``views=`` accepts).
+        K: ``(V, 3, 3)`` intrinsics in pixels of the stored images.
+        cam_T_world: ``(V, 4, 4)`` world to camera.
+        disparity_range: optional ``(V, 2)`` ``(d_min, d_max)`` from the camera file.
+        pair_scores: optional ``(V, V)`` neighbour scores (0 = not listed).
+    """
+
+    names: tuple[str, ...]
+    K: torch.Tensor
+    cam_T_world: torch.Tensor
+    disparity_range: torch.Tensor | None = None
+    pair_scores: torch.Tensor | None = None
+
+    @property
+    def num_views(self) -> int:
+        return len(self.names)
+
+
+def rescale_file_intrinsics(K: torch.Tensor, scale: float, rule: str) -> torch.Tensor:
+    """Intrinsics stored for an image ``1/scale`` the size, brought to the stored image size.
+
+    Args:
+        K: ``(..., 3, 3)``.
+        scale: image size / size the file's K was written for (4 for "K at 1/4").
+        rule: ``"naive"`` multiplies fx, fy, cx, cy by ``scale`` (how MVSNet and the A-TVSNet
+            release derive their quarter-resolution K); ``"area"`` uses
+            ``mvsgeom.scale_intrinsics`` (``x' = s (x + 0.5) - 0.5``), right for a K that was
+            itself made with the area rule.
+    """
+    if scale == 1:
+        return K
+    if rule == "naive":
+        K = K.clone()
+        K[..., :2, :] *= scale
+        return K
+    if rule == "area":
+        import mvsgeom
+
+        flat = K.reshape(-1, 3, 3)
+        return mvsgeom.scale_intrinsics(flat, float(scale)).reshape(K.shape)
+    raise ValueError(f"intrinsics rule must be 'naive' or 'area', got {rule!r}")

@@ -1,0 +1,339 @@
+"""Procedural multi-view scenes with exact ground truth: ``synthetic_scene(seed)``.
+
+A scene is a textured room (an inside-out box: floor, ceiling, walls, so every ray hits
+something) holding spheres, boxes (some resting on the floor) and thin tilted panels, which
+occlude each other and the walls. It is ray cast (``render.cast_rays``) for every pixel of every
+view: the depth is exact z, and the colour is a view-independent, band-limited texture
+(``textures``) under Lambertian shading, so all views agree photometrically (no specularities,
+no shadows) up to the texture's own sub-pixel detail.
+
+Randomness comes from ``numpy.random.SeedSequence(seed)`` split into independent streams
+(layout, rig, photometric variation, noise): the layout does not depend on ``views``, the
+resolution or the photometric options, and the scene only depends on the aspect ratio, not on
+the resolution (a 256x320 render is the 128x160 one at twice the resolution, with finer
+texture detail).
+
+Rig: view 0 (the reference) sits in the room looking at a target; sources are displaced by
+baselines of ``baseline`` x the target distance in random directions and look at the target,
+so views overlap. The rig is then moved by a random rigid transform, so ``cam_T_world`` of
+the reference is not the identity. Intrinsics: horizontal field of view in ``fov`` degrees,
+``fy = fx (1 +- 2 %)``, principal point within 3 % of the image centre.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+
+from .render import Box, Sphere, cast_rays, footprint_covariance
+from .scene import Scene
+from .textures import ImageTexture, TextureBank, WaveTexture, random_wave_texture
+
+__all__ = ["synthetic_scene"]
+
+FOOTPRINT_QUANTILE = 0.9  # band limits cover this share of a surface's pixels (all views)
+FOOTPRINT_SAMPLES = 512  # pixels per surface used to estimate them
+
+
+def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
+    axis = axis / np.linalg.norm(axis)
+    x, y, z = axis
+    c, s, C = math.cos(angle), math.sin(angle), 1 - math.cos(angle)
+    return np.array([[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
+                     [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
+                     [z * x * C - y * s, z * y * C + x * s, c + z * z * C]])
+
+
+def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+
+
+def _look_at(center: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
+    """World-to-camera 4x4 (OpenCV axes, y down) of a camera at ``center`` looking at ``target``."""
+    z = target - center
+    z = z / np.linalg.norm(z)
+    x = np.cross(np.array([0.0, 1.0, 0.0]), z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z])
+    R = _rot(np.array([0.0, 0.0, 1.0]), roll) @ R
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = -R @ center
+    return T
+
+
+def _layout(rng: np.random.Generator, tan_half: float, aspect: float, num_objects: tuple[int, int],
+            max_baseline: float, natural: float, bank: TextureBank | None):
+    """Primitives, their materials (per face) and the look-at target, in the rig frame."""
+    scale = float(np.exp(rng.uniform(np.log(0.5), np.log(10.0))))
+    floor = rng.uniform(0.8, 2.0)
+    ceil = -rng.uniform(1.5, 4.0)
+    back = rng.uniform(6.0, 14.0)
+    front = -rng.uniform(2.0, 4.0)
+    half_x = rng.uniform(3.0, 7.0)
+    centre = np.array([rng.uniform(-0.5, 0.5), (floor + ceil) / 2, (back + front) / 2])
+    half = np.array([half_x, (floor - ceil) / 2, (back - front) / 2])
+    room_R = _rot(np.array([0.0, 1.0, 0.0]), rng.uniform(-0.4, 0.4)) @ _rot(rng.normal(size=3), rng.uniform(0, 0.06))
+    target_z = rng.uniform(0.35, 0.65) * back
+    target = np.array([0.0, 0.0, target_z])
+    cam_radius = max_baseline * target_z * 1.05 + 0.05  # every camera lies within this of the origin
+
+    def inside_room(p: np.ndarray, r: float) -> bool:
+        loc = np.abs(room_R.T @ (p - centre))
+        return bool(np.all(loc + r < half))
+
+    materials: list[list[object]] = []
+    prims: list[tuple[str, dict]] = []
+
+    def texture(size: float) -> object:
+        if bank is not None and rng.uniform() < natural:
+            idx = int(rng.integers(len(bank)))
+            tint = tuple(float(v) for v in np.clip(rng.normal(1.0, 0.12, 3), 0.6, 1.3))
+            return ImageTexture(bank.image(idx), size=size * float(rng.uniform(0.6, 2.0)),
+                                offset=(float(rng.uniform(0, 50)), float(rng.uniform(0, 50))),
+                                angle=float(rng.uniform(-0.3, 0.3)), tint=tint, pyramid_levels=bank.pyramid(idx))
+        return random_wave_texture(rng, dim=3)
+
+    room_faces = [texture(float(2 * half[(k // 2 + 1) % 3])) for k in range(6)]
+    prims.append(("room", dict(center=centre, rotation=room_R, half=half)))
+    materials.append(room_faces)
+
+    n = int(rng.integers(num_objects[0], num_objects[1] + 1))
+    for _ in range(n):
+        for _attempt in range(30):
+            kind = str(rng.choice(["sphere", "box", "panel"], p=[0.35, 0.4, 0.25]))
+            z = rng.uniform(0.2, 0.9) * back
+            x = rng.uniform(-0.85, 0.85) * tan_half * z
+            y = rng.uniform(-0.85, 0.85) * tan_half / aspect * z
+            r = z * tan_half * rng.uniform(0.08, 0.3)
+            p = np.array([x, y, z])
+            on_floor = False
+            if kind == "sphere":
+                params = dict(center=p, radius=r, rotation=_random_rotation(rng))
+                extent = r
+            elif kind == "box":
+                h = r * rng.uniform(0.4, 1.0, 3)
+                on_floor = bool(rng.uniform() < 0.35)
+                if on_floor:  # resting on the floor, yawed
+                    Rb = room_R @ _rot(np.array([0.0, 1.0, 0.0]), rng.uniform(0, np.pi))
+                    loc = room_R.T @ (p - centre)
+                    loc[1] = half[1] - h[1]
+                    p = centre + room_R @ loc
+                else:
+                    Rb = _random_rotation(rng)
+                params = dict(center=p, rotation=Rb, half=h)
+                extent = float(np.linalg.norm(h))
+            else:
+                h = np.array([r * rng.uniform(0.8, 1.8), r * rng.uniform(0.8, 1.8), r * 0.03])
+                Rb = _rot(rng.normal(size=3), rng.uniform(0, 1.0))
+                params = dict(center=p, rotation=Rb, half=h)
+                extent = float(np.linalg.norm(h))
+            clear_of_cameras = np.linalg.norm(p) > cam_radius + 1.5 * extent + 0.05 * target_z
+            if clear_of_cameras and inside_room(p, 0.0 if on_floor else extent):
+                break
+        else:
+            continue
+        prims.append((kind, params))
+        tex = texture(2 * extent)
+        if kind == "box" and rng.uniform() < 0.3:  # a different texture per face
+            materials.append([texture(2 * extent) for _ in range(6)])
+        else:
+            materials.append([tex] * (1 if kind == "sphere" else 6))
+    return scale, prims, materials, target
+
+
+def _rig(rng: np.random.Generator, hfov: float, views: int, target: np.ndarray, baseline: tuple[float, float],
+         height: int, width: int):
+    """Shared K (V, 3, 3) and rig-frame poses (V, 4, 4) of the reference and its sources."""
+    fx = (width / 2) / math.tan(hfov / 2)
+    fy = fx * rng.uniform(0.98, 1.02)
+    cx = (width - 1) / 2 + rng.uniform(-0.03, 0.03) * width
+    cy = (height - 1) / 2 + rng.uniform(-0.03, 0.03) * height
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    dist = float(np.linalg.norm(target))
+    poses = [np.eye(4)]
+    for _ in range(views - 1):
+        d = rng.normal(size=3) * np.array([1.0, 0.5, 0.5])
+        d /= np.linalg.norm(d)
+        c = d * rng.uniform(*baseline) * dist
+        aim = target + rng.normal(size=3) * 0.05 * dist
+        poses.append(_look_at(c, aim, rng.uniform(-0.08, 0.08)))
+    return np.repeat(K[None], views, 0), np.stack(poses)
+
+
+def _materials_table(materials: list[list[object]]) -> tuple[list[object], list[list[int]], list[int]]:
+    """Distinct textures, per-object face -> texture index rows, and each texture's object."""
+    flat: list[object] = []
+    table = []
+    owner: list[int] = []
+    for obj, faces in enumerate(materials):
+        row = []
+        for tex in faces:
+            for j, t in enumerate(flat):
+                if t is tex:
+                    row.append(j)
+                    break
+            else:
+                flat.append(tex)
+                owner.append(obj)
+                row.append(len(flat) - 1)
+        table.append(row)
+    return flat, table, owner
+
+
+def synthetic_scene(
+    seed: int,
+    *,
+    views: int = 3,
+    height: int = 128,
+    width: int = 160,
+    num_objects: tuple[int, int] = (3, 8),
+    natural_textures: float = 0.5,
+    baseline: tuple[float, float] = (0.04, 0.2),
+    fov: tuple[float, float] = (50.0, 80.0),
+    photometric: float = 0.0,
+    noise: float = 0.0,
+    band_limit: float = 1.0,
+    textures: TextureBank | None = None,
+    dtype: torch.dtype = torch.float32,
+    device: torch.device | str | None = None,
+) -> Scene:
+    """Render one procedural scene with exact depth for every view.
+
+    Args:
+        seed: non-negative integer; the scene is a pure function of it and the options.
+        views: number of views V (view 0 the reference).
+        height, width: image size.
+        num_objects: inclusive range of the number of objects in the room.
+        natural_textures: probability that a surface gets a natural image texture (the rest get
+            procedural band-limited waves); 0 needs no image files.
+        baseline: source camera distance from the reference, as a fraction of the distance
+            to the look-at target.
+        fov: range of the horizontal field of view, degrees.
+        photometric: strength of per-view exposure / white balance / gamma changes (0 = none,
+            1 = about 20 % gain, 5 % white balance, 10 % gamma spread).
+        noise: standard deviation of additive Gaussian pixel noise.
+        band_limit: texture low-pass, in pixels of the worst view (Gaussian sigma).
+        textures: a :class:`TextureBank` to reuse (datasets pass one); default a fresh one.
+        dtype, device: of the returned tensors (rendering runs in float64 on ``device``).
+
+    Returns:
+        Scene with images, K, cam_T_world, depth (exact z, every pixel valid),
+        ``disparity_range`` = (1 / max depth, 1 / min depth) per view, and extras (all
+        ``(V, 1, H, W)`` unless noted): ``object_id`` (0 = the room), ``surface_id`` (one id per
+        object face: colour may jump across a change of id even where depth is continuous),
+        ``planar`` (bool, the pixel sees a plane, not a sphere) and, when ``photometric`` or
+        ``noise`` is set, ``images_clean (V, 3, H, W)`` (the noise-free, unvaried render).
+
+    Example:
+        >>> s = synthetic_scene(0, views=2, height=24, width=32, natural_textures=0)
+        >>> tuple(s.images.shape), bool((s.depth > 0).all())
+        ((2, 3, 24, 32), True)
+        >>> torch.equal(s.images, synthetic_scene(0, views=2, height=24, width=32, natural_textures=0).images)
+        True
+    """
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed}")
+    if views < 1:
+        raise ValueError(f"views must be >= 1, got {views}")
+    streams = np.random.SeedSequence(int(seed)).spawn(4)
+    rng_layout, rng_rig, rng_photo, rng_noise = (np.random.default_rng(s) for s in streams)
+    bank = None
+    if natural_textures > 0:
+        bank = textures if textures is not None else TextureBank()
+        if not bank.available:
+            raise ImportError("synthetic_scene(natural_textures > 0) needs scikit-image's sample images: "
+                              "pip install mvsgeom-atvsnet[data], or pass natural_textures=0")
+    hfov = math.radians(rng_rig.uniform(*fov))  # the layout fills the reference's frustum
+    scale, prims, materials, target = _layout(rng_layout, math.tan(hfov / 2), width / height, num_objects,
+                                              baseline[1], natural_textures, bank)
+    Kn, poses = _rig(rng_rig, hfov, views, target, baseline, height, width)
+
+    f64 = torch.float64
+    dev = torch.device(device) if device is not None else torch.device("cpu")
+    prim_objs: list[Sphere | Box] = []
+    for kind, p in prims:
+        c = torch.tensor(p["center"] * scale, dtype=f64, device=dev)
+        R = torch.tensor(p["rotation"], dtype=f64, device=dev)
+        if kind == "sphere":
+            prim_objs.append(Sphere(c, float(p["radius"] * scale), R))
+        else:
+            prim_objs.append(Box(c, R, torch.tensor(p["half"] * scale, dtype=f64, device=dev), inside=(kind == "room")))
+    poses = poses.copy()
+    poses[:, :3, 3] *= scale
+    K = torch.tensor(Kn, dtype=f64, device=dev)
+    cam_T_rig = torch.tensor(poses, dtype=f64, device=dev)
+    hits = cast_rays(prim_objs, K, cam_T_rig, height, width)
+    if not bool(torch.isfinite(hits.depth).all()):  # pragma: no cover - the room closes every ray
+        raise RuntimeError(f"synthetic_scene({seed}): a ray escaped the room")
+
+    # materials, band limits (per material, worst footprint over all views), shading
+    flat, table, mat_obj = _materials_table(materials)
+    max_faces = max(len(r) for r in table)
+    lut = torch.tensor([r + [r[-1]] * (max_faces - len(r)) for r in table], dtype=torch.long, device=dev)
+    face = hits.face.clamp(max=max_faces - 1)
+    mat = lut[hits.obj, face]  # spheres report face 0
+    albedo = torch.zeros(*hits.depth.shape, 3, dtype=f64, device=dev)
+    keep_dims = torch.tensor([[1, 2], [0, 2], [0, 1]], device=dev)
+    flat_mat = mat.reshape(-1)
+    for m, tex in enumerate(flat):
+        sel = mat == m
+        where = torch.nonzero(flat_mat == m)[:, 0]
+        n_sel = where.numel()
+        if n_sel == 0:
+            continue
+        take = torch.arange(0, n_sel, max(1, n_sel // FOOTPRINT_SAMPLES), device=dev)
+        cov, w2 = footprint_covariance(hits, K, where[take])  # pixel footprints on this surface, world frame
+        R = prim_objs[mat_obj[m]].rotation
+        c_loc = R.T @ cov @ R * (band_limit / scale) ** 2  # texture frame, rig units
+        sigma0 = band_limit * float(torch.quantile(w2, FOOTPRINT_QUANTILE).sqrt()) / scale
+        loc = hits.local[sel] / scale
+        if isinstance(tex, WaveTexture):
+            albedo[sel] = tex.evaluate(loc, sigma0, c_loc, FOOTPRINT_QUANTILE)
+        else:
+            keep = keep_dims[hits.face[sel] // 2]  # the two in-face axes (spheres: y, z)
+            ks = keep[take]
+            ar = torch.arange(ks.shape[0], device=dev)[:, None, None]
+            c_uv = c_loc[ar, ks[:, :, None], ks[:, None, :]]
+            albedo[sel] = tex.evaluate(loc.gather(1, keep), sigma0, c_uv, FOOTPRINT_QUANTILE)
+    light = 0.6 * rng_layout.normal(size=3) + np.array([0.0, 1.5, 0.6])  # direction of travel: down, forward
+    light /= np.linalg.norm(light)
+    ambient = rng_layout.uniform(0.35, 0.6)
+    lt = torch.tensor(light, dtype=f64, device=dev)
+    diffuse = (-(hits.normal @ lt)).clamp(min=0)
+    shade = ambient + (1 - ambient) * diffuse * 1.15
+    clean = (albedo.clamp(0, 1) * shade[..., None]).clamp(0, 1).permute(0, 3, 1, 2)  # (V, 3, H, W)
+
+    images = clean
+    if photometric > 0:
+        gain = np.exp(rng_photo.normal(0, 0.2 * photometric, (views, 1, 1, 1)))
+        wb = np.exp(rng_photo.normal(0, 0.05 * photometric, (views, 3, 1, 1)))
+        gamma = np.exp(rng_photo.normal(0, 0.1 * photometric, (views, 1, 1, 1)))
+        images = (images * torch.tensor(gain * wb, dtype=f64, device=dev)).clamp(0, 1) ** torch.tensor(gamma, dtype=f64, device=dev)
+    if noise > 0:
+        n = rng_noise.standard_normal(size=tuple(images.shape))
+        images = (images + noise * torch.tensor(n, dtype=f64, device=dev)).clamp(0, 1)
+
+    depth = hits.depth[:, None]
+    rig_T_world = np.linalg.inv(np.vstack([np.hstack([_random_rotation(rng_layout),
+                                                      rng_layout.normal(0, 3.0 * scale, (3, 1))]),
+                                           [[0, 0, 0, 1]]]))
+    cam_T_world = cam_T_rig @ torch.tensor(rig_T_world, dtype=f64, device=dev)
+    flat_depth = depth.flatten(1)
+    rng_d = torch.stack([1.0 / flat_depth.max(1).values, 1.0 / flat_depth.min(1).values], -1)
+    planar = torch.tensor([kind != "sphere" for kind, _ in prims], device=dev)[hits.obj]
+    extras = {"object_id": hits.obj[:, None].clone(), "surface_id": (hits.obj * 6 + hits.face)[:, None],
+              "planar": planar[:, None]}
+    if photometric > 0 or noise > 0:
+        extras["images_clean"] = clean.to(dtype)
+    return Scene(images=images.to(dtype), K=K.to(dtype), cam_T_world=cam_T_world.to(dtype), depth=depth.to(dtype),
+                 disparity_range=rng_d.to(dtype), names=tuple(str(i) for i in range(views)), extras=extras,
+                 source=f"synthetic:{seed}")
