@@ -90,7 +90,7 @@ def _match(shape: torch.Size, tokens: list[str], dims: dict[str, int]) -> str | 
 
 
 def check_floating(**tensors: torch.Tensor) -> torch.dtype:
-    """Check that every tensor is floating point with one common dtype; return it.
+    """Check that every tensor is floating point with one common dtype and device; return the dtype.
 
     Example:
         >>> check_floating(a=torch.zeros(1), b=torch.zeros(2))
@@ -102,9 +102,11 @@ def check_floating(**tensors: torch.Tensor) -> torch.dtype:
         if not x.is_floating_point():
             raise ShapeError(f"{name}: expected a floating-point tensor, got dtype {x.dtype}")
         if dtype is None:
-            dtype, first = x.dtype, name
+            dtype, first, device = x.dtype, name, x.device
         elif x.dtype != dtype:
             raise ShapeError(f"{name}: dtype {x.dtype} differs from {first}'s dtype {dtype}")
+        elif x.device != device:
+            raise ShapeError(f"{name}: on device {x.device}, but {first} is on {device}")
     assert dtype is not None
     return dtype
 

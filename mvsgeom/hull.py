@@ -75,18 +75,19 @@ def visual_hull(
         raise ValueError(f"temperature: expected None or a positive float, got {temperature!r}")
     B, V, _, H, W = disparities.shape
     D = dims["D"]
-    d_i = planes[:, :, None, None]  # (B, D, 1, 1)
+    usable = (torch.isfinite(planes) & (planes >= 0))[..., None]  # (B, D, 1)
+    # negative / non-finite planes are no hypotheses: 0 in every view, and no NaN through step()
+    d_i = torch.where(usable, planes[..., None], torch.zeros_like(planes[..., None]))[..., None]  # (B, D, 1, 1)
 
     def step(x: torch.Tensor) -> torch.Tensor:
         return (x >= 0).to(x.dtype) if temperature is None else torch.sigmoid(x / temperature)
 
     # the reference view: pi_0(u, d_i) = u and d*_0 = d_ref
     d_ref = disparities[:, 0]
-    ok = valid_disparity(d_ref).expand(B, D, H, W)
+    ok = valid_disparity(d_ref) & usable[..., None]  # (B, D, H, W)
     d_clean = torch.where(ok, d_ref, torch.zeros_like(d_ref))
     total = torch.where(ok, step(d_clean - d_i), torch.zeros_like(d_clean))  # (B, D, H, W)
     count = ok.to(planes.dtype)
-    usable = (torch.isfinite(planes) & (planes >= 0))[..., None]
     for n in range(1, V):  # streams over views: one (B, D, H, W) sample alive at a time
         n_T_ref = relative_pose(cam_T_world[:, 0], cam_T_world[:, n])
         Au, b = ray_terms(K[:, 0], K[:, n], n_T_ref, H, W)

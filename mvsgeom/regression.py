@@ -74,7 +74,8 @@ def confidence(probability: torch.Tensor, planes: torch.Tensor, disparity: torch
     """
     probability = _volume(probability, "probability")
     B, D, H, W = probability.shape
-    check_shapes({"disparity": (disparity, "B 1 H W")}, dims={"B": B, "H": H, "W": W})
+    check_shapes({"probability": (probability, "B D H W"), "disparity": (disparity, "B 1 H W")}, dims={"B": B, "H": H, "W": W})
+    check_floating(probability=probability, planes=planes)
     pl = _planes(planes, probability).expand(B, D, H, W)
     if D > 1 and bool((pl[:, 0] > pl[:, -1]).any()):  # descending planes: flip the axis
         pl, probability = pl.flip(1), probability.flip(1)

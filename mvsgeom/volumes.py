@@ -7,7 +7,7 @@ from collections.abc import Iterable
 import torch
 from einops import rearrange
 
-from ._checks import ShapeError, check_shapes
+from ._checks import ShapeError, check_floating, check_shapes
 
 __all__ = ["concat_volume", "variance_volume", "groupwise_correlation"]
 
@@ -27,6 +27,7 @@ def concat_volume(ref: torch.Tensor, warped: torch.Tensor) -> torch.Tensor:
         torch.Size([1, 8, 5, 6, 8])
     """
     check_shapes({"ref": (ref, "B C H W"), "warped": (warped, "B C D H W")})
+    check_floating(ref=ref, warped=warped)
     return torch.cat([ref[:, :, None].expand_as(warped), warped], 1)
 
 
@@ -60,6 +61,7 @@ def variance_volume(ref: torch.Tensor, warped_views: torch.Tensor | Iterable[tor
             {f"warped_views[{i}]": (w, "B C D H W")},
             dims={"B": ref.shape[0], "C": ref.shape[1], "H": ref.shape[2], "W": ref.shape[3]},
         )
+        check_floating(ref=ref, **{f"warped_views[{i}]": w})
         if total is None:  # start both running sums from the reference, broadcast along D
             r = ref[:, :, None].expand_as(w)
             total, total_sq = r.clone(), (r * r).contiguous()
@@ -87,6 +89,7 @@ def groupwise_correlation(ref: torch.Tensor, warped: torch.Tensor, groups: int) 
         torch.Size([1, 4, 3, 2, 2])
     """
     check_shapes({"ref": (ref, "B C H W"), "warped": (warped, "B C D H W")})
+    check_floating(ref=ref, warped=warped)
     C = ref.shape[1]
     if not isinstance(groups, int) or groups < 1 or C % groups:
         raise ValueError(f"groups: expected a positive divisor of C={C}, got {groups!r}")
