@@ -45,6 +45,7 @@ def check_shapes(
         1
     """
     dims = {} if dims is None else dims
+    origin: dict[str, str] = {}  # which argument bound each dimension in this call
     device = None
     first = None
     for name, (x, pattern) in specs.items():
@@ -54,8 +55,9 @@ def check_shapes(
         errors = []
         for tokens in options:
             trial = dict(dims)
-            err = _match(x.shape, tokens, trial)
+            err = _match(x.shape, tokens, trial, origin)
             if err is None:
+                origin.update({k: name for k in trial if k not in dims})
                 dims.update(trial)
                 break
             errors.append(err)
@@ -74,7 +76,7 @@ def check_shapes(
     return dims
 
 
-def _match(shape: torch.Size, tokens: list[str], dims: dict[str, int]) -> str | None:
+def _match(shape: torch.Size, tokens: list[str], dims: dict[str, int], origin: dict[str, str]) -> str | None:
     if len(shape) != len(tokens):
         return f"expected {len(tokens)} dimensions, got {len(shape)}"
     for size, tok in zip(shape, tokens):
@@ -83,7 +85,7 @@ def _match(shape: torch.Size, tokens: list[str], dims: dict[str, int]) -> str | 
                 return f"dimension '{tok}' is {size}"
         elif tok in dims:
             if dims[tok] != size:
-                return f"dimension {tok} is {size}, but {tok}={dims[tok]} elsewhere"
+                return f"dimension {tok} is {size}, but {origin.get(tok, 'an earlier argument')} has {tok}={dims[tok]}"
         else:
             dims[tok] = size
     return None

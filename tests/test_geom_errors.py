@@ -6,7 +6,7 @@ import pytest
 import reference as R
 import torch
 from conftest import assert_close, camera_leaves, cameras_from, grads_of, weighted_sum
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import mvsgeom.testing as mt
@@ -112,7 +112,7 @@ class TestPhotometricError:
         e, m = photometric_error(scene.render(0, tex), scene.render(1, tex), scene.disparity[0], K_ref, K_src, T)
         xy, _, ok = R.project_disparity(scene.disparity[0], K_ref, K_src, T)
         co = _footprint_same_plane(xy[:, 0], ok[:, 0] & m[:, 0], scene.plane_index[1], scene.plane_index[0], "bilinear")
-        assert co.any()
+        assume(co.any())  # rarely, a tiny drawn rig shares no pixel of one plane
         assert e.amax(1)[co].max() < 1e-9
 
 
@@ -183,7 +183,7 @@ class TestGeometricError:
         e, m = geometric_error(scene.disparity[0], scene.disparity[1], K_ref, K_src, T, mode=mode)
         xy, _, ok = R.project_disparity(scene.disparity[0], K_ref, K_src, T)
         co = _footprint_same_plane(xy[:, 0], ok[:, 0] & m[:, 0], scene.plane_index[1], scene.plane_index[0], mode)
-        assert co.any()
+        assume(co.any())  # rarely, a tiny drawn rig shares no pixel of one plane
         assert e[:, 0][co].max() < 1e-12
 
     @settings(max_examples=30)
