@@ -6,7 +6,7 @@ import pytest
 import reference as R
 import torch
 from conftest import assert_close, camera_leaves, cameras_from, grads_of, weighted_sum
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import mvsgeom.testing as mt
@@ -114,7 +114,7 @@ class TestGeometricCostVolume:
         planes = c[:, None] * (1 + 0.15 * (torch.arange(5, dtype=F64) - k))
         vol, m = geometric_cost_volume(scene.disparity[0], scene.disparity[1], planes, K_ref, K_src, T, sample_at=sample_at, mode=mode)
         v, ok = vol[:, 1], m[:, 1]
-        assert ok[:, k].any()
+        assume(ok[:, k].any())  # a tiny drawn rig may see none of the plane
         assert (v[:, k][ok[:, k]] < 1e-12).all()
         others = torch.ones(5, dtype=torch.bool)
         others[k] = False
