@@ -1,0 +1,191 @@
+"""Convolution blocks shared by the A-TVSNet modules.
+
+Every convolution here is bias-free: each one is either followed by a normalisation (which
+removes a bias anyway) or ends a residual branch or an output head, where the release and the
+paper have none either. ``docs/model.md`` counts parameters with the same rule.
+
+Normalisation is one of three kinds, chosen by ``ATVSNetConfig.norm``:
+
+- ``"batch"``: batch statistics in training *and* evaluation (``track_running_stats=False``).
+  This is what the authors' release does: it runs every BatchNorm in training mode at test time,
+  so with batch 1 it normalises each image by its own statistics. ``model.eval()`` changes
+  nothing, and results at test time depend on the other items of the batch, as in the release.
+- ``"instance"``: per-item statistics, always; equal to ``"batch"`` at batch size 1.
+- ``"group"``: ``GroupNorm`` with ``gcd(groups, channels)`` groups.
+
+2-D normalisations (feature extraction) have affine parameters; 3-D ones (cost regularization,
+refinement) have none, as in the release.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+NORMS = ("batch", "instance", "group")
+
+
+def make_norm(kind: str, channels: int, *, dims: int, affine: bool, groups: int = 8) -> nn.Module:
+    """A normalisation layer over ``channels`` channels of a ``dims``-D (2 or 3) feature map.
+
+    Example:
+        >>> make_norm("group", 12, dims=3, affine=False, groups=8).num_groups
+        4
+    """
+    if kind == "batch":
+        cls = nn.BatchNorm2d if dims == 2 else nn.BatchNorm3d
+        return cls(channels, affine=affine, track_running_stats=False)
+    if kind == "instance":
+        cls = nn.InstanceNorm2d if dims == 2 else nn.InstanceNorm3d
+        return cls(channels, affine=affine, track_running_stats=False)
+    if kind == "group":
+        return nn.GroupNorm(math.gcd(groups, channels), channels, affine=affine)
+    raise ValueError(f"norm must be one of {NORMS}, got {kind!r}")
+
+
+class ConvNormReLU2d(nn.Sequential):
+    """3x3 (or ``kernel``) conv -> norm (affine) -> ReLU on ``(B, C, H, W)``.
+
+    Example:
+        >>> block = ConvNormReLU2d(3, 8, stride=2, norm="batch")
+        >>> block(torch.rand(2, 3, 16, 16)).shape
+        torch.Size([2, 8, 8, 8])
+    """
+
+    def __init__(
+        self, c_in: int, c_out: int, *, kernel: int = 3, stride: int = 1, norm: str, groups: int = 8
+    ):
+        super().__init__(
+            nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=kernel // 2, bias=False),
+            make_norm(norm, c_out, dims=2, affine=True, groups=groups),
+            nn.ReLU(inplace=True),
+        )
+
+
+class PreActBottleneck(nn.Module):
+    """Pre-activation bottleneck unit without channel reduction (the release's FEM unit).
+
+    ``y = shortcut(x) + conv1x1(relu(norm(conv3x3(relu(norm(conv1x1(p)))))))`` with
+    ``p = relu(norm(x))``; the shortcut is ``x`` when shape is kept, else a strided 1x1 conv of
+    ``p``. The stride and dilation sit on the 3x3 conv.
+
+    Args:
+        c_in: input channels.
+        c_out: output (and inner) channels.
+        stride: stride of the 3x3 conv and of the shortcut.
+        dilation: dilation of the 3x3 conv.
+        norm: normalisation kind (see the module docstring).
+
+    Shapes:
+        ``(B, c_in, H, W) -> (B, c_out, ceil(H / stride), ceil(W / stride))``.
+
+    Example:
+        >>> unit = PreActBottleneck(4, 8, stride=2, norm="batch")
+        >>> unit(torch.rand(2, 4, 16, 12)).shape
+        torch.Size([2, 8, 8, 6])
+    """
+
+    def __init__(
+        self,
+        c_in: int,
+        c_out: int,
+        *,
+        stride: int = 1,
+        dilation: int = 1,
+        norm: str,
+        groups: int = 8,
+    ):
+        super().__init__()
+        self.pre = nn.Sequential(make_norm(norm, c_in, dims=2, affine=True, groups=groups), nn.ReLU())
+        self.branch = nn.Sequential(
+            nn.Conv2d(c_in, c_out, 1, bias=False),
+            make_norm(norm, c_out, dims=2, affine=True, groups=groups),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(
+                c_out, c_out, 3, stride=stride, padding=dilation, dilation=dilation, bias=False
+            ),
+            make_norm(norm, c_out, dims=2, affine=True, groups=groups),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(c_out, c_out, 1, bias=False),
+        )
+        keeps_shape = c_in == c_out and stride == 1
+        self.project = None if keeps_shape else nn.Conv2d(c_in, c_out, 1, stride=stride, bias=False)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        p = self.pre(x)
+        shortcut = x if self.project is None else self.project(p)
+        return shortcut + self.branch(p)
+
+
+def residual_stage(
+    c_in: int, c_out: int, units: int, *, stride: int = 1, dilation: int = 1, norm: str, groups: int = 8
+) -> nn.Sequential:
+    """``units`` pre-activation units; the first one changes width and applies ``stride``.
+
+    Example:
+        >>> residual_stage(4, 8, 2, stride=2, norm="batch")(torch.rand(1, 4, 8, 8)).shape
+        torch.Size([1, 8, 4, 4])
+    """
+    return nn.Sequential(
+        *(
+            PreActBottleneck(
+                c_in if i == 0 else c_out,
+                c_out,
+                stride=stride if i == 0 else 1,
+                dilation=dilation,
+                norm=norm,
+                groups=groups,
+            )
+            for i in range(units)
+        )
+    )
+
+
+class ConvBlock3d(nn.Sequential):
+    """``cb(x, c, s)`` of REFERENCE.md: Conv3d 3x3x3 (stride ``s``) -> norm (no affine) -> ReLU.
+
+    Shapes:
+        ``(B, c_in, D, H, W) -> (B, c_out, ceil(D / s), ceil(H / s), ceil(W / s))``.
+
+    Example:
+        >>> ConvBlock3d(4, 8, stride=2, norm="batch")(torch.rand(1, 4, 8, 8, 8)).shape
+        torch.Size([1, 8, 4, 4, 4])
+    """
+
+    def __init__(self, c_in: int, c_out: int, *, stride: int = 1, norm: str, groups: int = 8):
+        super().__init__(
+            nn.Conv3d(c_in, c_out, 3, stride=stride, padding=1, bias=False),
+            make_norm(norm, c_out, dims=3, affine=False, groups=groups),
+            nn.ReLU(inplace=True),
+        )
+
+
+class DeconvBlock3d(nn.Sequential):
+    """``db(x, c)`` of REFERENCE.md: ConvTranspose3d 3x3x3 stride 2 -> norm (no affine) -> ReLU.
+
+    Shapes:
+        ``(B, c_in, D, H, W) -> (B, c_out, 2D, 2H, 2W)``.
+
+    Example:
+        >>> DeconvBlock3d(8, 4, norm="batch")(torch.rand(1, 8, 2, 3, 4)).shape
+        torch.Size([1, 4, 4, 6, 8])
+    """
+
+    def __init__(self, c_in: int, c_out: int, *, norm: str, groups: int = 8):
+        super().__init__(
+            nn.ConvTranspose3d(c_in, c_out, 3, stride=2, padding=1, output_padding=1, bias=False),
+            make_norm(norm, c_out, dims=3, affine=False, groups=groups),
+            nn.ReLU(inplace=True),
+        )
+
+
+def head3d(c_in: int) -> nn.Conv3d:
+    """Output head: Conv3d 3x3x3 ``c_in -> 1``, no bias, no norm: volume -> logits.
+
+    Example:
+        >>> head3d(8)(torch.rand(1, 8, 4, 4, 4)).shape
+        torch.Size([1, 1, 4, 4, 4])
+    """
+    return nn.Conv3d(c_in, 1, 3, padding=1, bias=False)

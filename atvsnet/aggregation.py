@@ -1,0 +1,87 @@
+"""Attentional aggregation of per-pair volumes: AAM (paper Eq. 9-10), AttSets and mean pooling.
+
+All three are permutation invariant over the views and reduce to the identity for one view
+(a softmax over one view is 1), which makes ``ATVSNet`` with two images the two-view network.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from atvsnet.config import AGGREGATIONS
+
+
+class AttentionalAggregation(nn.Module):
+    """Aggregate N volumes ``{C_n}`` into one: ``sum_n softmax_n(A_n) * C_n``.
+
+    The activation ``A_n`` per kind, with ``f(C, W) = relu(conv3d_3x3x3(C, W))`` (no bias):
+
+    - ``"aam"``: ``f(C_n, W_self) + sum_{m != n} f(C_m, W_others)`` (paper Eq. 9), computed
+      as ``f(C_n, W_self) - f(C_n, W_others) + sum_m f(C_m, W_others)`` in one pass.
+    - ``"attsets"``: ``f(C_n, W_self)`` (Yang et al. 2018).
+    - ``"mean"``: no parameters, ``mean_n C_n``.
+
+    The softmax runs over the view axis, per voxel and per channel. One view is returned as is
+    (its parameters then get no gradient, by design).
+
+    Args:
+        channels: C, the channels of every volume.
+        kind: one of "aam", "attsets", "mean".
+
+    Shapes:
+        ``volumes``: a sequence of N tensors ``(B, C, D, H, W)`` or one ``(B, N, C, D, H, W)``
+        tensor -> ``(B, C, D, H, W)``.
+
+    Example:
+        >>> aam = AttentionalAggregation(4, kind="aam")
+        >>> volumes = [torch.rand(1, 4, 8, 6, 6) for _ in range(3)]
+        >>> aam(volumes).shape
+        torch.Size([1, 4, 8, 6, 6])
+        >>> torch.equal(aam(volumes[:1]), volumes[0])
+        True
+    """
+
+    def __init__(self, channels: int, *, kind: str = "aam"):
+        super().__init__()
+        if kind not in AGGREGATIONS:
+            raise ValueError(f"kind must be one of {AGGREGATIONS}, got {kind!r}")
+        self.kind = kind
+        self.w_self = _attention_conv(channels) if kind in ("aam", "attsets") else None
+        self.w_others = _attention_conv(channels) if kind == "aam" else None
+
+    def forward(self, volumes: Sequence[torch.Tensor] | torch.Tensor) -> torch.Tensor:
+        volumes = list(volumes.unbind(1)) if isinstance(volumes, torch.Tensor) else list(volumes)
+        if not volumes:
+            raise ValueError("AttentionalAggregation needs at least one volume, got none")
+        shape = volumes[0].shape
+        if len(shape) != 5 or any(v.shape != shape for v in volumes):
+            raise ValueError(
+                "volumes must all be (B, C, D, H, W) of one shape, got "
+                f"{[tuple(v.shape) for v in volumes]}"
+            )
+        if len(volumes) == 1:
+            return volumes[0]
+        if self.kind == "mean":
+            return torch.stack(volumes).mean(0)
+        stacked = torch.stack(volumes)  # (N, B, C, D, H, W)
+        flat = stacked.flatten(0, 1)  # (N B, C, D, H, W)
+        scores = F.relu(self.w_self(flat))
+        if self.kind == "aam":
+            others = F.relu(self.w_others(flat)).unflatten(0, stacked.shape[:2])  # (N, B, C, D, H, W)
+            scores = scores.unflatten(0, stacked.shape[:2]) - others + others.sum(0, keepdim=True)
+        else:
+            scores = scores.unflatten(0, stacked.shape[:2])  # (N, B, C, D, H, W)
+        weights = torch.softmax(scores, dim=0)  # over the views
+        return (weights * stacked).sum(0)  # (B, C, D, H, W)
+
+    def extra_repr(self) -> str:
+        return f"kind={self.kind!r}"
+
+
+def _attention_conv(channels: int) -> nn.Conv3d:
+    """The weights W of ``f(C, W) = relu(conv3d_3x3x3(C, W))``: C -> C, no bias."""
+    return nn.Conv3d(channels, channels, 3, padding=1, bias=False)

@@ -1,0 +1,145 @@
+"""Feature extraction: the FEM with spatial pyramid pooling and the shallow low-level net.
+
+Both run on one image at a time and give 1/4-resolution maps (stride 4). The matching
+intrinsics are ``mvsgeom.scale_intrinsics(K, 0.25)``; like every resize in atvsnet, they use the
+area pixel-centre rule (``x' = s (x + 0.5) - 0.5``, i.e. ``F.interpolate(align_corners=False)``).
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from atvsnet._blocks import ConvNormReLU2d, residual_stage
+from atvsnet.config import ATVSNetConfig
+
+
+class SpatialPyramidPooling(nn.Module):
+    """Average pools of several sizes, each -> 3x3 conv-norm-ReLU -> bilinear upsampling back.
+
+    A pool is ``stride = kernel``; a pool larger than half the map is clamped to half of it
+    per axis (every branch keeps at least 2 cells, so batch statistics stay defined at batch 1).
+
+    Shapes:
+        ``(B, C, h, w) -> (B, len(pools) * c_out, h, w)``.
+
+    Example:
+        >>> spp = SpatialPyramidPooling(16, 4, pools=(8, 4), norm="batch")
+        >>> spp(torch.rand(1, 16, 16, 24)).shape
+        torch.Size([1, 8, 16, 24])
+    """
+
+    def __init__(self, c_in: int, c_out: int, *, pools: tuple[int, ...], norm: str, groups: int = 8):
+        super().__init__()
+        self.pools = tuple(pools)
+        self.branches = nn.ModuleList(
+            ConvNormReLU2d(c_in, c_out, norm=norm, groups=groups) for _ in self.pools
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h, w = x.shape[-2:]
+        outs = []
+        for pool, branch in zip(self.pools, self.branches):
+            kernel = (min(pool, max(h // 2, 1)), min(pool, max(w // 2, 1)))
+            y = F.avg_pool2d(x, kernel, ceil_mode=True)  # (B, C, ceil(h / kh), ceil(w / kw))
+            y = branch(y)
+            outs.append(F.interpolate(y, size=(h, w), mode="bilinear", align_corners=False))
+        return torch.cat(outs, dim=1)  # (B, len(pools) * c_out, h, w)
+
+
+class FEM(nn.Module):
+    """The release's feature extraction module: 1/4-resolution features for the cost volume.
+
+    Stem (3x3 conv stride 2, two 3x3 convs), four pre-activation residual stages of widths
+    w, 2w (stride 2), 4w (dilation 2), 4w (dilation 4), SPP on the last stage, then
+    concat [stage 2, stage 4, SPP] -> 3x3 conv-norm-ReLU 4w -> 1x1 conv to F channels.
+
+    Shapes:
+        ``(B, 3, H, W) -> (B, F, H / 4, W / 4)`` for H, W divisible by 4.
+
+    Example:
+        >>> fem = FEM(ATVSNetConfig.tiny())
+        >>> fem(torch.rand(1, 3, 64, 96)).shape
+        torch.Size([1, 8, 16, 24])
+    """
+
+    def __init__(self, config: ATVSNetConfig):
+        super().__init__()
+        w, units = config.fem_width, config.fem_units
+        kw = dict(norm=config.norm, groups=config.norm_groups)
+        self.stem = nn.Sequential(
+            ConvNormReLU2d(3, w, stride=2, **kw),
+            ConvNormReLU2d(w, w, **kw),
+            ConvNormReLU2d(w, w, **kw),
+        )
+        self.stage1 = residual_stage(w, w, units[0], **kw)
+        self.stage2 = residual_stage(w, 2 * w, units[1], stride=2, **kw)
+        self.stage3 = residual_stage(2 * w, 4 * w, units[2], dilation=2, **kw)
+        self.stage4 = residual_stage(4 * w, 4 * w, units[3], dilation=4, **kw)
+        self.spp = SpatialPyramidPooling(4 * w, w, pools=config.spp_pools, **kw)
+        fused = 2 * w + 4 * w + len(config.spp_pools) * w
+        self.fuse = nn.Sequential(
+            ConvNormReLU2d(fused, 4 * w, **kw),
+            nn.Conv2d(4 * w, config.feature_channels, 1, bias=False),
+        )
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        x = self.stem(image)  # (B, w, H/2, W/2)
+        x = self.stage1(x)
+        quarter = self.stage2(x)  # (B, 2w, H/4, W/4)
+        x = self.stage4(self.stage3(quarter))  # (B, 4w, H/4, W/4)
+        x = torch.cat([quarter, x, self.spp(x)], dim=1)  # (B, 6w + len(pools) w, H/4, W/4)
+        return self.fuse(x)  # (B, F, H/4, W/4)
+
+
+class LowLevelFeatures(nn.Module):
+    """The shallow net for the refinement's F^l: residual units (first at stride 4) + 1x1 conv.
+
+    Shapes:
+        ``(B, 3, H, W) -> (B, F_l, H / 4, W / 4)`` for H, W divisible by 4.
+
+    Example:
+        >>> net = LowLevelFeatures(ATVSNetConfig.tiny())
+        >>> net(torch.rand(1, 3, 64, 96)).shape
+        torch.Size([1, 4, 16, 24])
+    """
+
+    def __init__(self, config: ATVSNetConfig):
+        super().__init__()
+        c = config.low_level_channels
+        self.units = residual_stage(
+            3, c, config.low_level_units, stride=4, norm=config.norm, groups=config.norm_groups
+        )
+        self.out = nn.Conv2d(c, c, 1, bias=False)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return self.out(self.units(image))  # (B, F_l, H/4, W/4)
+
+
+class FeatureExtractor(nn.Module):
+    """Per-view features: the FEM's F^h and, when the refinement uses it, the low-level F^l.
+
+    Weights are shared by all views; call it once per view.
+
+    Args:
+        config: the network config; F^l is built only if the photometric stem is used.
+
+    Shapes:
+        ``(B, 3, H, W) -> (F^h (B, F, H/4, W/4), F^l (B, F_l, H/4, W/4) or None)``.
+
+    Example:
+        >>> fx = FeatureExtractor(ATVSNetConfig.tiny())
+        >>> high, low = fx(torch.rand(1, 3, 64, 96))
+        >>> high.shape, low.shape
+        (torch.Size([1, 8, 16, 24]), torch.Size([1, 4, 16, 24]))
+    """
+
+    def __init__(self, config: ATVSNetConfig):
+        super().__init__()
+        self.fem = FEM(config)
+        self.low_level = LowLevelFeatures(config) if config.uses_photometric else None
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        low = None if self.low_level is None else self.low_level(image)
+        return self.fem(image), low

@@ -1,0 +1,46 @@
+"""Stage-2 training helpers: freeze the two-view network, train only the aggregation modules.
+
+Paper Sec. 6.2: stage 1 trains the two-view network (V = 2, where both aggregations are the
+identity); stage 2 trains AAM1 and AAM2 with N = 3 views, the rest frozen, intermediate losses
+off (``atvsnet_loss(..., intermediate=False)``). No norm layer keeps running statistics
+(``atvsnet._blocks``), so freezing is ``requires_grad = False`` and nothing else; autograd then
+skips the frozen parts that no trainable parameter depends on.
+"""
+
+from __future__ import annotations
+
+from torch import nn
+
+from atvsnet.model import ATVSNet
+
+
+def aggregation_modules(model: ATVSNet) -> list[nn.Module]:
+    """AAM1 (if built) and AAM2 of ``model``."""
+    return [m for m in (model.aam1, model.aam2) if m is not None]
+
+
+def aggregation_parameters(model: ATVSNet) -> list[nn.Parameter]:
+    """The stage-2 parameters: those of the aggregation modules (none for mean pooling)."""
+    return [p for m in aggregation_modules(model) for p in m.parameters()]
+
+
+def freeze_two_view(model: ATVSNet) -> list[nn.Parameter]:
+    """Freeze everything but the aggregation modules; return the parameters left trainable.
+
+    Example:
+        >>> from atvsnet.config import ATVSNetConfig
+        >>> model = ATVSNet(ATVSNetConfig.tiny())
+        >>> trainable = freeze_two_view(model)
+        >>> len(trainable), sum(p.requires_grad for p in model.parameters())
+        (4, 4)
+    """
+    trainable = {id(p) for p in aggregation_parameters(model)}
+    for p in model.parameters():
+        p.requires_grad_(id(p) in trainable)
+    return [p for p in model.parameters() if p.requires_grad]
+
+
+def unfreeze(model: ATVSNet) -> None:
+    """Make every parameter trainable again (stage 1)."""
+    for p in model.parameters():
+        p.requires_grad_(True)

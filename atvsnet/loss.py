@@ -1,0 +1,96 @@
+"""The training loss (paper Eq. 8): masked L1 on disparity, with intermediate supervision.
+
+``L = lambda * l(d^R) + sum_k w_k * l(d^k)``, ``l`` the mean absolute disparity error over the
+pixels with valid ground truth, ``d^R`` the final (refined) disparity and ``d^k`` the k-th CRM
+stack's. Paper weights: ``lambda = 0.8``, ``w = (0.2, 0.3, 0.5)``. Stage 2 (aggregation modules
+only) turns the intermediate terms off: ``L = lambda * l(d^R)``.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from atvsnet.model import ATVSNetOutput
+
+REFINED_WEIGHT = 0.8
+STACK_WEIGHTS = (0.2, 0.3, 0.5)
+
+
+def masked_l1(
+    prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Mean ``|prediction - target|`` over the valid ground-truth pixels of the whole batch.
+
+    Ground truth is valid where it is finite and positive (a disparity <= 0 is "no estimate")
+    and ``mask`` is true. Invalid pixels pass no value and no gradient, NaN included; with no
+    valid pixel the loss is 0 with zero gradients.
+
+    Args:
+        prediction: ``(B, 1, H, W)``, or ``(B, N, 1, H, W)`` (one map per pair, all compared
+            with the same target).
+        target: ``(B, 1, H, W)`` ground-truth disparity.
+        mask: optional ``(B, 1, H, W)`` bool, extra pixels to ignore where False.
+
+    Returns:
+        A scalar tensor.
+
+    Example:
+        >>> target = torch.tensor([[[[1.0, 0.0], [float("nan"), 2.0]]]])
+        >>> masked_l1(torch.full((1, 1, 2, 2), 1.5), target)
+        tensor(0.5000)
+    """
+    if target.dim() != 4 or target.shape[1] != 1:
+        raise ValueError(f"target: expected (B, 1, H, W), got {tuple(target.shape)}")
+    if prediction.dim() == 5:
+        target = target.unsqueeze(1)  # (B, 1, 1, H, W) against (B, N, 1, H, W)
+        mask = None if mask is None else mask.unsqueeze(1)
+    valid = torch.isfinite(target) & (target > 0)
+    if mask is not None:
+        valid = valid & mask
+    valid = valid.expand_as(prediction)
+    diff = torch.where(valid, prediction - torch.where(valid, target, 0.0), 0.0)  # before abs: no NaN grads
+    return diff.abs().sum() / valid.sum().clamp_min(1)
+
+
+def atvsnet_loss(
+    output: ATVSNetOutput,
+    target: torch.Tensor,
+    *,
+    mask: torch.Tensor | None = None,
+    refined_weight: float = REFINED_WEIGHT,
+    stack_weights: tuple[float, ...] = STACK_WEIGHTS,
+    intermediate: bool = True,
+) -> torch.Tensor:
+    """``lambda * l(d^R) + sum_k w_k * l(d^k)`` (paper Eq. 8); stage 2: ``intermediate=False``.
+
+    Args:
+        output: the model's output; with ``intermediate`` it must hold the stack disparities
+            (run the model in training mode or with ``intermediates=True``).
+        target: ``(B, 1, H, W)`` ground-truth disparity at the input resolution.
+        mask: optional ``(B, 1, H, W)`` bool of pixels to use.
+        refined_weight: lambda.
+        stack_weights: ``w_k``, one per CRM stack.
+        intermediate: include the stack terms (stage 1) or not (stage 2).
+
+    Returns:
+        A scalar tensor.
+
+    Example:
+        >>> d = torch.ones(1, 1, 2, 2)
+        >>> out = ATVSNetOutput(d, d, d, d, (d[:, None],) * 3, torch.zeros(1, 8, 1, 1))
+        >>> atvsnet_loss(out, torch.full((1, 1, 2, 2), 2.0))
+        tensor(1.8000)
+    """
+    loss = refined_weight * masked_l1(output.disparity, target, mask)
+    if not intermediate:
+        return loss
+    stacks = output.stack_disparities
+    if len(stacks) != len(stack_weights):
+        raise ValueError(
+            f"stack_weights has {len(stack_weights)} weights but the output has {len(stacks)} stack "
+            "disparities; run the model with intermediates=True (the default in training mode) "
+            "or pass intermediate=False"
+        )
+    for weight, disparity in zip(stack_weights, stacks):
+        loss = loss + weight * masked_l1(disparity, target, mask)
+    return loss

@@ -1,0 +1,278 @@
+"""ATVSNet: the aggregated two-view stereo network, for any number of views V >= 2.
+
+Data flow (``../shared/DESIGN.md``), view 0 the reference, N = V - 1 pairs, maps at 1/4:
+
+1. Features per view: F^h (FEM with SPP) and F^l (low-level), weights shared.
+2. Per pair n: concatenation volume over the D planes -> CRM -> filtered ``C~_n`` and one
+   logits map per stack. The same weights run source -> reference give ``d~_src_n``.
+3. AAM1 aggregates ``{C~_n}`` into one volume; its logits give the initial ``d~_ref``.
+4. Per pair n: refinement from the (aggregated) volume, its logits, ``V_p, e_p, V_g, e_g, H``
+   (mvsgeom): ``C^R_n = volume + residual_n``.
+5. AAM2 aggregates ``{C^R_n}`` -> output head -> logits upsampled x4 -> softmax over D ->
+   expected disparity, depth = 1 / disparity, confidence.
+
+Pairs are processed one after another: only one pair's 64-channel cost volume (and its
+refinement inputs) exists at a time; what is kept across pairs are the 8-channel volumes the
+aggregations need and the source disparities. Nothing but the aggregations (permutation
+invariant) and the visual hull (a mean over views) mixes pairs, so the output does not depend
+on the order of the source views. With V = 2 the aggregations are the identity.
+
+Resizing uses the area pixel-centre rule everywhere (``F.interpolate(align_corners=False)``,
+``x' = s (x + 0.5) - 0.5``), the rule of ``mvsgeom.scale_intrinsics`` that gives the
+1/4-resolution intrinsics. (The release upsamples with corners aligned.)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+import mvsgeom
+from atvsnet.aggregation import AttentionalAggregation
+from atvsnet.config import ATVSNetConfig
+from atvsnet.features import FeatureExtractor
+from atvsnet.refinement import Refinement, geometric_inputs, photometric_inputs
+from atvsnet.regularization import CostRegularization
+
+STRIDE = 4  # feature maps are at 1/4 resolution
+MULTIPLE = 32  # H and W: 1/4 resolution, then three stride-2 levels in the 3-D U-Nets
+
+
+@dataclass
+class ATVSNetOutput:
+    """What ``ATVSNet.forward`` returns; maps at full resolution ``(H, W)``.
+
+    Attributes:
+        disparity: ``(B, 1, H, W)`` the final estimate (the refined ``d^R`` when
+            ``config.refine``).
+        depth: ``(B, 1, H, W)`` ``1 / disparity``, 0 where the disparity is not positive.
+        confidence: ``(B, 1, H, W)`` probability mass of the 4 planes around the estimate.
+        initial_disparity: ``(B, 1, H, W)`` the initial reference estimate ``d~_ref`` (the
+            AAM1 volume's; without AAM1 the mean of the pairs' own estimates).
+        stack_disparities: the three CRM stacks' estimates ``d^1, d^2, d^3``, each
+            ``(B, N, 1, H, W)`` (one per pair), or ``()`` when run without intermediates.
+        logits: ``(B, D, H/4, W/4)`` the final output head's logits.
+    """
+
+    disparity: torch.Tensor
+    depth: torch.Tensor
+    confidence: torch.Tensor
+    initial_disparity: torch.Tensor
+    stack_disparities: tuple[torch.Tensor, ...]
+    logits: torch.Tensor
+
+
+class _Pair:
+    """Cameras of pair (reference, view n) on the 1/4-resolution grid."""
+
+    def __init__(self, n: int, K4: torch.Tensor, cam_T_world: torch.Tensor):
+        self.n = n
+        self.K_ref, self.K_src = K4[:, 0], K4[:, n]  # (B, 3, 3)
+        self.src_T_ref = mvsgeom.relative_pose(cam_T_world[:, 0], cam_T_world[:, n])  # (B, 4, 4)
+        self.ref_T_src = mvsgeom.relative_pose(cam_T_world[:, n], cam_T_world[:, 0])
+
+
+class ATVSNet(nn.Module):
+    """A-TVSNet (paper Sec. 3-5): one network for two and for many views.
+
+    Args:
+        config: sizes and switches; ``ATVSNetConfig.paper()`` by default.
+
+    Shapes:
+        ``forward(images (B, V, 3, H, W), K (B, V, 3, 3), cam_T_world (B, V, 4, 4),
+        planes (B, D), *, intermediates=None)`` -> :class:`ATVSNetOutput`. V >= 2, H and W
+        divisible by 32, D divisible by 8. ``K`` are full-resolution pixel intrinsics,
+        ``cam_T_world`` world-to-camera, ``planes`` reference-camera disparities (used for
+        every pair's sweep, both directions). ``intermediates`` (default: ``self.training``)
+        also computes the per-stack disparities for the loss.
+
+    Example:
+        >>> import mvsgeom
+        >>> model = ATVSNet(ATVSNetConfig.tiny())
+        >>> B, V, H, W = 1, 3, 64, 96
+        >>> K = torch.tensor([[60.0, 0, 47.5], [0, 60.0, 31.5], [0, 0, 1]]).expand(B, V, 3, 3)
+        >>> cam_T_world = torch.eye(4).repeat(B, V, 1, 1)
+        >>> cam_T_world[:, 1:, 0, 3] = torch.tensor([-0.1, 0.1])
+        >>> planes = mvsgeom.disparity_planes(0.1, 0.02, 32).expand(B, -1)
+        >>> out = model(torch.rand(B, V, 3, H, W), K, cam_T_world, planes)
+        >>> out.disparity.shape, len(out.stack_disparities), out.stack_disparities[0].shape
+        (torch.Size([1, 1, 64, 96]), 3, torch.Size([1, 2, 1, 64, 96]))
+    """
+
+    def __init__(self, config: ATVSNetConfig | None = None):
+        super().__init__()
+        self.config = config = ATVSNetConfig.paper() if config is None else config
+        c = config.crm_channels
+        self.features = FeatureExtractor(config)
+        self.regularization = CostRegularization(config)
+        points = config.aggregation_points
+        self.aam1 = AttentionalAggregation(c, kind=config.aggregation) if "aam1" in points else None
+        self.refinement = Refinement(config) if config.refine else None
+        # the last aggregation always exists: N volumes must become one (mean if not learned)
+        self.aam2 = AttentionalAggregation(c, kind=config.aggregation if "aam2" in points else "mean")
+
+    def forward(
+        self,
+        images: torch.Tensor,
+        K: torch.Tensor,
+        cam_T_world: torch.Tensor,
+        planes: torch.Tensor,
+        *,
+        intermediates: bool | None = None,
+    ) -> ATVSNetOutput:
+        cfg = self.config
+        B, V, H, W = _check_inputs(images, K, cam_T_world, planes)
+        intermediates = self.training if intermediates is None else intermediates
+        size = (H, W)
+
+        # 1. per-view features at 1/4 resolution, and the cameras of that grid
+        high, low = zip(*(self.features(images[:, v]) for v in range(V)))  # V x (B, F, h, w)
+        K4 = mvsgeom.scale_intrinsics(K.flatten(0, 1), 1 / STRIDE).unflatten(0, (B, V))  # (B, V, 3, 3)
+        pairs = [_Pair(n, K4, cam_T_world) for n in range(1, V)]
+
+        # 2. per pair: CRM reference -> source, and source -> reference for d~_src
+        filtered, stack_logits, disparity_src = [], [], []
+        for p in pairs:
+            volume, logits = self._regularize(
+                high[0], high[p.n], planes, p.K_ref, p.K_src, p.src_T_ref, all_logits=intermediates
+            )  # (B, b, D, h, w), 3 x (B, D, h, w) or ()
+            filtered.append(volume)
+            stack_logits.append(logits)
+            if cfg.needs_source_disparity:
+                volume, _ = self._regularize(high[p.n], high[0], planes, p.K_src, p.K_ref, p.ref_T_src)
+                disparity_src.append(
+                    mvsgeom.expected_disparity(self.regularization.logits(volume), planes)
+                )  # (B, 1, h, w)
+            del volume
+
+        # 3. AAM1: one volume shared by all pairs; without it each pair keeps its own
+        shared = self.aam1 is not None
+        volumes = [self.aam1(filtered)] if shared else filtered  # (B, b, D, h, w) each
+        del filtered
+        base_logits = [self.regularization.logits(v) for v in volumes]  # (B, D, h, w) each
+        initial = torch.stack([self._regress(x, planes, size)[0] for x in base_logits]).mean(0)
+
+        # 4.-5. refinement per pair, AAM2, output head
+        if self.refinement is None:
+            final_logits = self.regularization.logits(self.aam2(volumes))  # (B, D, h, w)
+        else:
+            disparity_ref = [mvsgeom.expected_disparity(x, planes) for x in base_logits]  # (B, 1, h, w)
+            hulls = [self._hull(d, disparity_src, planes, K4, cam_T_world) for d in disparity_ref]
+            refined = []
+            for i, p in enumerate(pairs):
+                j = 0 if shared else i
+                refined.append(self._refine(
+                    p, volumes[j], base_logits[j], disparity_ref[j],
+                    disparity_src[i] if disparity_src else None, hulls[j], low, planes,
+                ))  # (B, b, D, h, w)
+            del volumes
+            final_logits = self.refinement.logits(self.aam2(refined))  # (B, D, h, w)
+
+        disparity, probability = self._regress(final_logits, planes, size)  # (B, 1, H, W), (B, D, H, W)
+        confidence = mvsgeom.confidence(probability, planes, disparity)
+        del probability
+        stacks = ()
+        if intermediates:
+            stacks = tuple(
+                torch.stack([self._regress(logits[k], planes, size)[0] for logits in stack_logits], dim=1)
+                for k in range(len(stack_logits[0]))
+            )  # 3 x (B, N, 1, H, W)
+        return ATVSNetOutput(
+            disparity=disparity,
+            depth=_safe_inverse(disparity),
+            confidence=confidence,
+            initial_disparity=initial,
+            stack_disparities=stacks,
+            logits=final_logits,
+        )
+
+    # -- steps ----------------------------------------------------------------------------
+
+    def _regularize(
+        self, ref: torch.Tensor, src: torch.Tensor, planes: torch.Tensor, K_ref: torch.Tensor,
+        K_src: torch.Tensor, src_T_ref: torch.Tensor, *, all_logits: bool = False,
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+        """Concatenation volume of one ordered pair -> CRM; the 2F-channel volume dies here."""
+        warped, _ = mvsgeom.plane_sweep(
+            src, planes, K_ref, K_src, src_T_ref,
+            ref_size=tuple(ref.shape[-2:]), chunk=self.config.sweep_chunk,
+        )  # (B, F, D, h, w); invalid samples are 0
+        cost = mvsgeom.concat_volume(ref, warped)  # (B, 2F, D, h, w)
+        del warped
+        return self.regularization(cost, all_logits=all_logits)
+
+    def _hull(
+        self, disparity_ref: torch.Tensor, disparity_src: list[torch.Tensor], planes: torch.Tensor,
+        K4: torch.Tensor, cam_T_world: torch.Tensor,
+    ) -> torch.Tensor | None:
+        """The visual hull over all V views (paper Eq. 7), ``(B, 1, D, h, w)``, if used."""
+        if not self.config.uses_hull:
+            return None
+        views = torch.stack([disparity_ref, *disparity_src], dim=1)  # (B, V, 1, h, w)
+        return mvsgeom.visual_hull(
+            planes, views, K4, cam_T_world,
+            invalid=self.config.hull_invalid, temperature=self.config.hull_temperature,
+        )
+
+    def _refine(
+        self, pair: _Pair, volume: torch.Tensor, logits: torch.Tensor, disparity_ref: torch.Tensor,
+        disparity_src: torch.Tensor | None, hull: torch.Tensor | None,
+        low: tuple[torch.Tensor | None, ...], planes: torch.Tensor,
+    ) -> torch.Tensor:
+        """Refinement of one pair: build its inputs (mvsgeom), return ``C^R (B, b, D, h, w)``."""
+        cfg, inputs = self.config, self.config.refine_inputs
+        photometric = geometric = None
+        if cfg.uses_photometric:
+            photometric = photometric_inputs(
+                low[0], low[pair.n], planes, disparity_ref, pair.K_ref, pair.K_src, pair.src_T_ref,
+                volume="V_p" in inputs, error="e_p" in inputs, chunk=cfg.sweep_chunk,
+            )  # (B, Cp, D, h, w)
+        if cfg.uses_geometric:
+            geometric = geometric_inputs(
+                disparity_ref, disparity_src, planes, pair.K_ref, pair.K_src, pair.src_T_ref,
+                volume="V_g" in inputs, error="e_g" in inputs, sample_at=cfg.sample_at,
+            )  # (B, Cg, D, h, w)
+        return self.refinement(volume, logits, photometric=photometric, geometric=geometric, hull=hull)
+
+    @staticmethod
+    def _regress(logits: torch.Tensor, planes: torch.Tensor, size: tuple[int, int]):
+        """Logits ``(B, D, h, w)`` -> upsampled to ``size`` -> softmax over D -> expectation.
+
+        Returns the disparity ``(B, 1, H, W)`` and the probability ``(B, D, H, W)``.
+        """
+        logits = F.interpolate(logits, size=size, mode="bilinear", align_corners=False)  # (B, D, H, W)
+        return mvsgeom.expected_disparity(logits, planes, return_probability=True)
+
+
+def _safe_inverse(disparity: torch.Tensor) -> torch.Tensor:
+    """``1 / d`` where ``d > 0``, else 0 (no estimate); finite values and gradients.
+
+    ``d`` is floored at ``sqrt(tiny)`` so that ``1 / d`` and its gradient ``-1 / d^2`` stay finite.
+    """
+    positive = disparity > 0
+    floor = torch.finfo(disparity.dtype).tiny ** 0.5
+    return torch.where(positive, 1 / torch.where(positive, disparity, 1.0).clamp_min(floor), 0.0)
+
+
+def _check_inputs(images, K, cam_T_world, planes) -> tuple[int, int, int, int]:
+    if images.dim() != 5 or images.shape[2] != 3:
+        raise mvsgeom.ShapeError(f"images: expected (B, V, 3, H, W), got {tuple(images.shape)}")
+    B, V, _, H, W = images.shape
+    if V < 2:
+        raise mvsgeom.ShapeError(f"images: need V >= 2 views (a reference and a source), got V = {V}")
+    if H % MULTIPLE or W % MULTIPLE:
+        raise mvsgeom.ShapeError(f"images: H and W must be divisible by {MULTIPLE}, got {H}x{W}")
+    for name, x, tail in (("K", K, (3, 3)), ("cam_T_world", cam_T_world, (4, 4))):
+        if tuple(x.shape) != (B, V, *tail):
+            raise mvsgeom.ShapeError(
+                f"{name}: expected (B, V, {tail[0]}, {tail[1]}) = {(B, V, *tail)} to match images "
+                f"{tuple(images.shape)}, got {tuple(x.shape)}"
+            )
+    if planes.dim() != 2 or planes.shape[0] != B or planes.shape[1] % 8:
+        raise mvsgeom.ShapeError(
+            f"planes: expected (B, D) with B = {B} and D divisible by 8, got {tuple(planes.shape)}"
+        )
+    return B, V, H, W
