@@ -20,7 +20,13 @@ def aggregation_modules(model: ATVSNet) -> list[nn.Module]:
 
 
 def aggregation_parameters(model: ATVSNet) -> list[nn.Parameter]:
-    """The stage-2 parameters: those of the aggregation modules (none for mean pooling)."""
+    """The stage-2 parameters: those of the aggregation modules (none for mean pooling).
+
+    Example:
+        >>> from atvsnet.config import ATVSNetConfig
+        >>> [tuple(p.shape) for p in aggregation_parameters(ATVSNet(ATVSNetConfig.tiny()))]  # W_self, W_others x 2
+        [(4, 4, 3, 3, 3), (4, 4, 3, 3, 3), (4, 4, 3, 3, 3), (4, 4, 3, 3, 3)]
+    """
     return [p for m in aggregation_modules(model) for p in m.parameters()]
 
 
@@ -41,6 +47,14 @@ def freeze_two_view(model: ATVSNet) -> list[nn.Parameter]:
 
 
 def unfreeze(model: ATVSNet) -> None:
-    """Make every parameter trainable again (stage 1)."""
+    """Make every parameter trainable again (stage 1).
+
+    Example:
+        >>> from atvsnet.config import ATVSNetConfig
+        >>> model = ATVSNet(ATVSNetConfig.tiny())
+        >>> _ = freeze_two_view(model); unfreeze(model)
+        >>> all(p.requires_grad for p in model.parameters())
+        True
+    """
     for p in model.parameters():
         p.requires_grad_(True)
