@@ -8,10 +8,14 @@ pixels with integer pixel centres, extrinsics ``cam_T_world`` (world to camera, 
 
 from ._checks import ShapeError
 from .camera import relative_pose, scale_intrinsics
+from .classical import NAIVE_ZNCC, classical_mvs
 from .consistency import geometric_cost_volume, geometric_error, photometric_error
+from .fusion import FUSION_PRESETS, FusedCloud, fuse_depth_maps
 from .hull import visual_hull
 from .metrics import METRIC_NAMES, depth_metrics
 from .planes import disparity_planes, disparity_planes_from_depth
+from .ply import PLYError, read_ply, write_ply
+from .pointcloud import nearest_distances, pointcloud_metrics
 from .projection import project_disparity
 from .regression import confidence, expected_disparity
 from .sweep import plane_sweep
@@ -41,4 +45,14 @@ __all__ = [
     "confidence",
     "depth_metrics",
     "METRIC_NAMES",
+    "fuse_depth_maps",
+    "FusedCloud",
+    "FUSION_PRESETS",
+    "pointcloud_metrics",
+    "nearest_distances",
+    "write_ply",
+    "read_ply",
+    "PLYError",
+    "classical_mvs",
+    "NAIVE_ZNCC",
 ]

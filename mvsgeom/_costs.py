@@ -1,0 +1,200 @@
+"""Plane-sweep matching costs and semi-global cost aggregation for :mod:`mvsgeom.classical` (private).
+
+Layouts: a cost volume here is ``(D, H, W)`` (one reference image, no batch), costs lower
+is better. Window sums use integral images (two cumulative sums), which costs the same for
+any window size and is exact up to float rounding.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+
+from .projection import _front_eps, ray_terms
+from .sweep import _normalizing
+
+
+def _window_diff(c: torch.Tensor, radius: int, dim: int) -> torch.Tensor:
+    """From inclusive prefix sums ``c`` along ``dim``, the sums over ``[i - r, i + r]`` clipped to the axis."""
+    n = c.shape[dim]
+    k = 2 * radius + 1
+    if n < k:  # windows wider than the axis: gather plainly
+        idx = torch.arange(n, device=c.device)
+        hi = c.index_select(dim, (idx + radius).clamp_max(n - 1))
+        lo_idx = idx - radius - 1
+        lo = c.index_select(dim, lo_idx.clamp_min(0))
+        mask = (lo_idx >= 0).to(c.dtype).reshape([-1 if d == dim % c.ndim else 1 for d in range(c.ndim)])
+        return hi - lo * mask
+    out = torch.empty_like(c)
+    nar = lambda t, start, length: t.narrow(dim, start, length)  # noqa: E731
+    nar(out, 0, radius + 1).copy_(nar(c, radius, radius + 1))  # windows clipped on the left
+    torch.sub(nar(c, k, n - k), nar(c, 0, n - k), out=nar(out, radius + 1, n - k))  # interior
+    tail = nar(c, n - 1, 1)  # windows clipped on the right
+    torch.sub(tail, nar(c, n - k, radius), out=nar(out, n - radius, radius))
+    return out
+
+
+def box_sum(x: torch.Tensor, radius: int) -> torch.Tensor:
+    """Sum over the ``(2r+1) x (2r+1)`` window of each pixel of ``(..., H, W)``, zeros outside."""
+    if radius == 0:
+        return x
+    c = _window_diff(x.cumsum(-1), radius, -1)
+    return _window_diff(c.cumsum_(-2), radius, -2)
+
+
+class GreySweep:
+    """:func:`mvsgeom.plane_sweep` specialised to a no-gradient sweep of a few channels.
+
+    The geometry is the core's: ``A u`` and ``b`` come from
+    :func:`mvsgeom.projection.ray_terms` with the grid normalisation folded into ``K_src``
+    (as :func:`mvsgeom.plane_sweep` does), and each plane's grid is ``(A u + d b)_xy /
+    (A u + d b)_z``, written straight into the ``grid_sample`` buffer. The bounds test rides
+    along as an extra all-ones channel: a bilinear sample is in bounds exactly when its
+    weights sum to one (up to ``1e3 eps``, so samples within ~1e-3 px of the border may be
+    judged differently). About 2.5x faster than :func:`mvsgeom.plane_sweep` for one channel
+    (whose time is dominated by the projection there); the tests pin it to
+    :func:`mvsgeom.plane_sweep`.
+    """
+
+    def __init__(self, src: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, size: tuple[int, int]):
+        # src (C, Hs, Ws); K_ref, K_src (1, 3, 3); src_T_ref (1, 4, 4)
+        C, Hs, Ws = src.shape
+        self.size = size
+        Au, b = ray_terms(K_ref, _normalizing(Hs, Ws, K_src) @ K_src, src_T_ref, *size)
+        self.Au, self.b = Au[0].to(src.dtype), b[0].to(src.dtype)  # (3, P), (3,)
+        self.src = torch.cat([src, torch.ones_like(src[:1])])[:, None]  # (C + 1, 1, Hs, Ws)
+        self.eps = _front_eps(src.dtype)
+
+    def __call__(self, planes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``planes (d,)`` -> ``warped (C, d, H, W)`` and ``valid (d, H, W)``, as plane_sweep: 0 where invalid."""
+        H, W = self.size
+        d = planes.to(self.Au.dtype)[:, None]  # (d, 1)
+        Au, b = self.Au, self.b
+        hz = Au[2] + d * b[2]  # (d, P)
+        front = hz > self.eps
+        inv = hz.reciprocal_()
+        grid = torch.empty(d.shape[0], Au.shape[1], 2, dtype=hz.dtype, device=hz.device)
+        torch.mul(Au[0] + d * b[0], inv, out=grid[..., 0])
+        torch.mul(Au[1] + d * b[1], inv, out=grid[..., 1])
+        grid.masked_fill_(~front[..., None], -8.0)  # far outside: zeros, no NaN
+        grid = grid.view(1, d.shape[0] * H, W, 2).expand(self.src.shape[0], -1, -1, -1)
+        out = F.grid_sample(self.src, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
+        out = out.view(self.src.shape[0], d.shape[0], H, W)  # (C + 1, d, H, W)
+        tol = 1e3 * torch.finfo(out.dtype).eps
+        valid = out[-1] > 1 - tol
+        return out[:-1].masked_fill_(~valid, 0), valid
+
+
+class ZNCC:
+    """``1 - ZNCC`` over square windows between a reference image and warped source planes.
+
+    ``ZNCC = cov / sqrt((var_r + s^2)(var_w + s^2))`` with a small floor ``s`` (in units of
+    the image's standard deviation) that sends textureless windows to cost 1 instead of
+    amplifying noise. Windows are clipped at the image border. Costs lie in ``[0, 2]``.
+    """
+
+    def __init__(self, ref: torch.Tensor, radius: int, floor: float = 0.02):
+        # ref: (H, W), already standardised
+        self.radius = radius
+        n = box_sum(torch.ones_like(ref), radius)  # (H, W) in-image pixels per window
+        self.ref = ref
+        self.inv_n = 1 / n
+        self.mu_r = box_sum(ref, radius) / n
+        var_r = (box_sum(ref * ref, radius) / n - self.mu_r**2).clamp_min(0)
+        self.n_s2 = n * floor**2
+        self.r_scale = torch.rsqrt(n * (var_r + floor**2))  # 1 / sqrt(n (var_r + s^2))
+
+    def __call__(self, warped: torch.Tensor) -> torch.Tensor:
+        """``warped (d, H, W)`` -> cost ``(d, H, W)``."""
+        d = warped.shape[0]
+        buf = warped.new_empty(3 * d, *warped.shape[1:])
+        buf[:d] = warped
+        torch.mul(warped, warped, out=buf[d : 2 * d])
+        torch.mul(warped, self.ref, out=buf[2 * d :])
+        sums = box_sum(buf, self.radius)
+        s_w, s_ww, s_wr = sums[:d], sums[d : 2 * d], sums[2 * d :]
+        cov = s_wr.addcmul_(s_w, self.mu_r, value=-1)  # n cov
+        var = s_ww.sub_(s_w.square_().mul_(self.inv_n)).clamp_min_(0).add_(self.n_s2)  # n (var_w + s^2)
+        zncc = cov.mul_(var.rsqrt_()).mul_(self.r_scale)
+        return zncc.neg_().add_(1).clamp_(0, 2)
+
+
+def insert_best_k(best: torch.Tensor, cost: torch.Tensor) -> None:
+    """Insert ``cost (D, H, W)`` into the ascending buffers ``best (k, D, H, W)`` in place."""
+    c = cost
+    for j in range(best.shape[0]):
+        lo = torch.minimum(best[j], c)
+        if j + 1 < best.shape[0]:
+            c = torch.maximum(best[j], c)
+        best[j] = lo
+
+
+def _scan(cost: torch.Tensor, guide: torch.Tensor | None, diagonal: bool, p1: float, p2: float, gamma: float | None) -> torch.Tensor:
+    """SGM along the last axis, both ways: straight paths, plus the diagonals if asked.
+
+    ``cost (D, A, L)``: the scan runs over ``L``. On a diagonal path the predecessor of row
+    ``a`` is row ``a -+ 1`` of the previous step; a path that enters from outside the image
+    starts afresh (its predecessor costs are 0). With a ``guide (A, L)`` image and
+    ``gamma``, the jump penalty between two pixels is ``max(p1, p2 / (1 + |g_p - g_q| /
+    gamma))`` (edge-aware). Returns the sum of the ``2`` or ``6`` path costs ``(D, A, L)``.
+
+    Implementation: the previous step's costs live in a buffer padded by one zero row on
+    each side; one ``as_strided`` view reads, for path ``j`` with row shift ``1 - j``, the
+    shifted rows without copying, so each step is ~9 passes over ``(2, n, D, A)``.
+    """
+    D, A, L = cost.shape
+    n = 3 if diagonal else 1
+    C = torch.stack([cost, cost.flip(-1)]).permute(3, 0, 1, 2).contiguous()  # (L, 2, D, A)
+    out = torch.empty_like(C)
+    buf = cost.new_zeros(2, n, D, A + 2)  # previous step, rows padded by zeros
+    S0, S1, S2, _ = buf.stride()
+    if diagonal:  # path j reads rows a - 1 + j: j = 0 is dy = +1, j = 1 straight, j = 2 dy = -1
+        prev = buf.as_strided((2, n, D, A), (S0, S1 + 1, S2, 1), buf.storage_offset())
+    else:
+        prev = buf[..., 1 : A + 1]
+    interior = buf[..., 1 : A + 1]
+    interior.copy_(C[0][:, None].expand(2, n, D, A))
+    torch.sum(interior, 1, out=out[0])
+    if gamma is not None:
+        G = torch.stack([guide, guide.flip(-1)]).permute(2, 0, 1).contiguous()  # (L, 2, A)
+        gbuf = guide.new_zeros(2, n, A + 2)
+        gprev = gbuf.as_strided((2, n, A), (gbuf.stride(0), gbuf.stride(1) + 1, 1)) if diagonal else gbuf[..., 1 : A + 1]
+        gvalid = torch.zeros_like(gbuf, dtype=torch.bool)
+        gvalid[..., 1 : A + 1] = True
+        gok = gvalid.as_strided(gprev.shape, gprev.stride()) if diagonal else gvalid[..., 1 : A + 1]
+        gbuf[..., 1 : A + 1] = G[0][:, None]
+    for i in range(1, L):
+        m = prev.amin(2, keepdim=True)  # (2, n, 1, A)
+        if gamma is not None:
+            jump = torch.where(gok, (G[i][:, None] - gprev).abs(), torch.zeros_like(gprev))
+            pen = (p2 / (1 + jump / gamma)).clamp_min(p1)[:, :, None]  # (2, n, 1, A)
+            gbuf[..., 1 : A + 1] = G[i][:, None]
+            best = torch.minimum(prev, m + pen)
+        else:
+            best = torch.minimum(prev, m + p2)
+        torch.minimum(best[:, :, 1:], prev[:, :, :-1] + p1, out=best[:, :, 1:])
+        torch.minimum(best[:, :, :-1], prev[:, :, 1:] + p1, out=best[:, :, :-1])
+        best -= m
+        torch.add(best, C[i][:, None], out=interior)
+        torch.sum(interior, 1, out=out[i])
+    out = out.permute(1, 2, 3, 0)  # (2, D, A, L)
+    return out[0] + out[1].flip(-1)
+
+
+def sgm(cost: torch.Tensor, p1: float, p2: float, *, paths: int = 8, guide: torch.Tensor | None = None, gamma: float | None = None) -> torch.Tensor:
+    """Semi-global aggregation (Hirschmueller 2008) of a ``(D, H, W)`` volume over 4 or 8 paths.
+
+    Labels are the plane indices: a step of one plane between neighbouring pixels costs
+    ``p1``, a larger jump ``p2`` (reduced across edges of ``guide (H, W)`` when ``gamma``
+    is given). Returns the summed path costs ``(D, H, W)``.
+    """
+    g_t = None if guide is None else guide.T
+    horizontal = _scan(cost, guide, paths == 8, p1, p2, gamma)  # paths along W (and the diagonals)
+    vertical = _scan(cost.transpose(1, 2), g_t, False, p1, p2, gamma).transpose(1, 2)  # paths along H
+    return horizontal + vertical
+
+
+def box_mean(cost: torch.Tensor, radius: int) -> torch.Tensor:
+    """Mean over ``(2r+1)^2`` windows of every plane of ``(D, H, W)`` (in-image pixels only)."""
+    count = box_sum(torch.ones_like(cost[:1]), radius)
+    return box_sum(cost, radius) / count
