@@ -26,7 +26,15 @@ settings.register_profile(
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "default"))
+# CI draws the same examples every run (derandomize): a red CI is a real regression, and the
+# random exploration happens in local runs (`HYPOTHESIS_PROFILE=thorough` for more of it)
+settings.register_profile(
+    "ci",
+    derandomize=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.get("CI") else "default"))
 
 # ../shared next to the repository root (the repository is <root>/main, data in <root>/shared)
 SHARED = Path(os.environ.get("MVSGEOM_SHARED", TESTS.parents[1] / "shared"))

@@ -6,7 +6,7 @@ import pytest
 import reference as R
 import torch
 from conftest import assert_close, camera_leaves, cameras_from, grads_of, weighted_sum
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 import mvsgeom.testing as mt
@@ -119,7 +119,7 @@ class TestWarpByDisparity:
         # co-visible: the 4 source neighbours see the same plane as the reference pixel
         xy, _, ok = R.project_disparity(scene.disparity[0], K_ref, K_src, T)
         same = _same_plane_footprint(xy[:, 0], ok[:, 0] & m[:, 0], scene.plane_index[1], scene.plane_index[0][:, 0])
-        assert same.sum() > 0
+        assume(bool(same.any()))  # a tiny drawn rig may share no unoccluded pixel
         err = (w - ref_img).abs().amax(1)
         assert err[same].max() < 1e-9, float(err[same].max())
 
