@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml
 venv: $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/python examples/plane_sweep_demo.py --out $(OUT)
+	$(BIN)/python -m atvsnet demo --out $(OUT)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow" -n $(JOBS)

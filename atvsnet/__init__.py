@@ -15,6 +15,7 @@ from atvsnet.loss import atvsnet_loss, masked_l1
 from atvsnet.model import ATVSNet, ATVSNetOutput
 from atvsnet.refinement import Refinement
 from atvsnet.regularization import CostRegularization
+from atvsnet.weights import load_pretrained
 
 __version__ = "0.1.0"
 
@@ -37,4 +38,5 @@ __all__ = [
     "read_scene",
     "synthetic_scene",
     "data",
+    "load_pretrained",
 ]

@@ -117,3 +117,22 @@ def check_choice(name: str, value: object, choices: tuple) -> None:
     """Raise ``ValueError`` unless ``value`` is one of ``choices``."""
     if value not in choices:
         raise ValueError(f"{name}: expected one of {choices}, got {value!r}")
+
+
+def full_precision(fn):
+    """Run ``fn`` with autocast off: camera and projection maths stay in the inputs' dtype.
+
+    Under ``torch.autocast`` a ``3 x 3`` product would silently come back in float16 or
+    bfloat16 (pixel coordinates then lose about a pixel on a 1000-pixel image). Geometry is
+    cheap, so mvsgeom keeps it exact and leaves autocast to the network around it.
+    """
+    import functools
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        if not (torch.is_autocast_enabled("cpu") or torch.is_autocast_enabled("cuda")):
+            return fn(*args, **kwargs)
+        with torch.autocast("cpu", enabled=False), torch.autocast("cuda", enabled=False):
+            return fn(*args, **kwargs)
+
+    return wrapper

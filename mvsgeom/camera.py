@@ -12,11 +12,12 @@ from __future__ import annotations
 import torch
 from kornia.geometry.linalg import inverse_transformation
 
-from ._checks import check_floating, check_shapes
+from ._checks import check_floating, check_shapes, full_precision
 
 __all__ = ["relative_pose", "scale_intrinsics"]
 
 
+@full_precision
 def relative_pose(ref_T_world: torch.Tensor, src_T_world: torch.Tensor) -> torch.Tensor:
     """Pose of the source camera relative to the reference camera.
 
@@ -51,6 +52,7 @@ def _pose_error(a: torch.Tensor, b: torch.Tensor) -> ValueError:
     )
 
 
+@full_precision
 def scale_intrinsics(
     K: torch.Tensor, scale_x: float | torch.Tensor, scale_y: float | torch.Tensor | None = None
 ) -> torch.Tensor:

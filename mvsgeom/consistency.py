@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from ._checks import ShapeError, check_choice, check_floating, check_shapes
+from ._checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
 from ._sampling import valid_disparity
 from .projection import check_two_view, project, ray_terms
 from .warp import project_map, sample_rescaled, warp_by_disparity
@@ -19,6 +19,7 @@ def _check_maps(disparity_ref, disparity_src, K_ref, K_src, src_T_ref, mode):
     check_choice("mode", mode, ("nearest", "bilinear"))
 
 
+@full_precision
 def geometric_cost_volume(
     disparity_ref: torch.Tensor,
     disparity_src: torch.Tensor,
@@ -91,6 +92,7 @@ def geometric_cost_volume(
     return torch.where(mask, volume, torch.zeros_like(volume)), mask
 
 
+@full_precision
 def photometric_error(
     ref: torch.Tensor,
     src: torch.Tensor,
@@ -128,6 +130,7 @@ def photometric_error(
     return torch.where(mask, err, torch.zeros_like(err)), mask
 
 
+@full_precision
 def geometric_error(
     disparity_ref: torch.Tensor,
     disparity_src: torch.Tensor,

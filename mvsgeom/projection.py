@@ -18,7 +18,7 @@ from __future__ import annotations
 import torch
 from kornia.geometry import create_meshgrid
 
-from ._checks import ShapeError, check_floating, check_shapes
+from ._checks import ShapeError, check_floating, check_shapes, full_precision
 
 __all__ = ["project_disparity"]
 
@@ -30,6 +30,7 @@ def pixel_grid(height: int, width: int, like: torch.Tensor) -> torch.Tensor:
     return torch.cat([xy, torch.ones_like(xy[:1])], 0)
 
 
+@full_precision
 def ray_terms(
     K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, height: int, width: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -77,6 +78,7 @@ def check_two_view(
     return dims
 
 
+@full_precision
 def project_disparity(
     disparity: torch.Tensor,
     K_ref: torch.Tensor,

@@ -32,7 +32,8 @@ def expected_disparity(
 
     Args:
         logits: ``(B, D, H, W)`` or ``(B, 1, D, H, W)`` scores (higher = more likely; negate a
-            cost first, as the release does with ``softmax(-cost)``).
+            cost first, as the release does with ``softmax(-cost)``). float16/bfloat16 logits
+            (autocast) are normalised in the planes' dtype, which the outputs then have.
         planes: ``(B, D)`` plane disparities or ``(B, D, H, W)`` per-pixel hypotheses.
         return_probability: also return the ``(B, D, H, W)`` distribution.
 
@@ -45,8 +46,9 @@ def expected_disparity(
         0.2000000...
     """
     logits = _volume(logits, "logits")
-    check_floating(logits=logits, planes=planes)
-    prob = logits.softmax(1)
+    check_floating(logits=logits, planes=planes.to(logits.dtype) if planes.is_floating_point() else planes)
+    # half-precision logits (autocast) are normalised in the planes' precision
+    prob = logits.to(torch.promote_types(logits.dtype, planes.dtype)).softmax(1)
     disparity = (prob * _planes(planes, logits)).sum(1, keepdim=True)
     return (disparity, prob) if return_probability else disparity
 
@@ -75,7 +77,7 @@ def confidence(probability: torch.Tensor, planes: torch.Tensor, disparity: torch
     probability = _volume(probability, "probability")
     B, D, H, W = probability.shape
     check_shapes({"probability": (probability, "B D H W"), "disparity": (disparity, "B 1 H W")}, dims={"B": B, "H": H, "W": W})
-    check_floating(probability=probability, planes=planes)
+    check_floating(probability=probability, planes=planes.to(probability.dtype) if planes.is_floating_point() else planes)
     pl = _planes(planes, probability).expand(B, D, H, W)
     if D > 1 and bool((pl[:, 0] > pl[:, -1]).any()):  # descending planes: flip the axis
         pl, probability = pl.flip(1), probability.flip(1)

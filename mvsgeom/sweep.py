@@ -6,13 +6,14 @@ import torch
 import torch.nn.functional as F
 from einops import rearrange
 
-from ._checks import ShapeError, check_choice, check_floating, check_shapes
+from ._checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
 from ._sampling import _OUTSIDE, bounds_tolerance
 from .projection import check_two_view, project, ray_terms
 
 __all__ = ["plane_sweep"]
 
 
+@full_precision
 def plane_sweep(
     src: torch.Tensor,
     planes: torch.Tensor,

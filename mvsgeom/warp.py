@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from kornia.geometry.linalg import inverse_transformation
 
-from ._checks import ShapeError, check_choice, check_floating, check_shapes
+from ._checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
 from ._sampling import sample, sample_map, valid_disparity
 from .projection import check_two_view, project, ray_terms
 
@@ -28,6 +28,7 @@ def project_map(
     return xy.reshape(B, H, W, 2), d_src.reshape(B, 1, H, W), ok.reshape(B, H, W)
 
 
+@full_precision
 def warp_by_disparity(
     src: torch.Tensor,
     disparity_ref: torch.Tensor,
@@ -70,6 +71,7 @@ def warp_by_disparity(
     return warped, mask[:, None]
 
 
+@full_precision
 def rescale_disparity(
     disparity_src: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:

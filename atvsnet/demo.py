@@ -1,0 +1,134 @@
+"""``atvsnet demo --out DIR``: the shipped model on fresh synthetic scenes, as a picture and numbers.
+
+Renders a few scenes of the synthetic *test* split (never seen in training) at the shipped
+model's training size, predicts their depth with the shipped weights (``tiny-synthetic``), and
+writes:
+
+* ``DIR/panel.png``: one row per scene: reference image, ground-truth inverse depth, predicted
+  inverse depth (same colour scale, Kornia ``turbo``), relative depth error ``|pred - gt| / gt``
+  (``hot``, 0 .. 30 %);
+* ``DIR/metrics.json``: ``mvsgeom.depth_metrics`` per scene and averaged, for the model and for
+  the oracle-constant baseline (every pixel at the GT median depth), with the protocol.
+
+Runs in seconds on a CPU.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import mvsgeom
+from atvsnet.evaluate import TABLE, median_depth
+from atvsnet.predict import colorize, predict_scene
+
+__all__ = ["run_demo", "make_panel"]
+
+
+def _to_uint8(rgb: torch.Tensor, zoom: int) -> np.ndarray:
+    a = (rgb.clamp(0, 1) * 255).round().to(torch.uint8).permute(1, 2, 0).numpy()
+    return a.repeat(zoom, 0).repeat(zoom, 1)
+
+
+def _error_map(pred: torch.Tensor, gt: torch.Tensor, max_rel: float = 0.3) -> torch.Tensor:
+    from kornia.color import ColorMap, apply_colormap
+
+    ok = (gt > 0) & (pred > 0)
+    rel = torch.where(ok, (pred - gt).abs() / torch.where(ok, gt, 1.0), 0.0)
+    x = (rel / max_rel).clamp(0, 1)
+    rgb = apply_colormap(x[None, None], ColorMap("hot", num_colors=256))[0]
+    return torch.where(ok[None], rgb, 0.5)
+
+
+def make_panel(rows: list[dict[str, torch.Tensor]], path: str | Path, *, zoom: int = 3) -> np.ndarray:
+    """Write a ``len(rows) x 4`` picture panel (reference, GT, prediction, error) to ``path``.
+
+    Args:
+        rows: per scene ``image (3, H, W)`` in [0, 1], ``gt (H, W)`` and ``pred (H, W)`` depths.
+        path: the PNG file.
+        zoom: nearest-neighbour magnification of every tile.
+
+    Returns:
+        The panel, uint8 ``(H', W', 3)``.
+    """
+    from PIL import Image, ImageDraw
+
+    titles = ["reference", "GT inverse depth", "prediction", "|pred - gt| / gt (0..30%)"]
+    tiles = []
+    for r in rows:
+        gt_disp = torch.where(r["gt"] > 0, 1 / r["gt"].clamp_min(1e-12), 0.0)
+        pred_disp = torch.where(r["pred"] > 0, 1 / r["pred"].clamp_min(1e-12), 0.0)
+        v = gt_disp[gt_disp > 0]
+        lo, hi = float(torch.quantile(v, 0.01)), float(torch.quantile(v, 0.99))
+        tiles.append([_to_uint8(r["image"], zoom), _to_uint8(colorize(gt_disp, lo, hi), zoom),
+                      _to_uint8(colorize(pred_disp, lo, hi), zoom), _to_uint8(_error_map(r["pred"], r["gt"]), zoom)])
+    h, w = tiles[0][0].shape[:2]
+    gap, head = 4, 18
+    panel = np.full((head + len(rows) * (h + gap), 4 * (w + gap) - gap, 3), 255, np.uint8)
+    for i, row in enumerate(tiles):
+        for j, t in enumerate(row):
+            y, x = head + i * (h + gap), j * (w + gap)
+            panel[y : y + h, x : x + w] = t
+    img = Image.fromarray(panel)
+    draw = ImageDraw.Draw(img)
+    for j, t in enumerate(titles):
+        draw.text((j * (w + gap) + 2, 3), t, fill=(0, 0, 0))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    img.save(path)
+    return np.asarray(img)
+
+
+def run_demo(out: str | Path, *, checkpoint: str = "tiny-synthetic", scenes: int = 4, start: int = 0,
+             views: int = 2, device: str = "cpu", progress: bool = True) -> dict[str, Any]:
+    """Write ``panel.png`` and ``metrics.json`` under ``out`` (see the module docstring)."""
+    from tqdm.auto import tqdm
+
+    from atvsnet.checkpoint import load_model
+    from atvsnet.sources import open_source
+
+    t0 = time.perf_counter()
+    model, config, ckpt = load_model(checkpoint)
+    model.to(device)
+    info = dict(ckpt.get("train") or {})
+    size = (int(info.get("height", 64)), int(info.get("width", 96)))
+    num_planes = int(info.get("num_planes") or config.num_planes)
+    synth = {"natural_textures": 0.0, **dict(info.get("synthetic") or {})}
+    source = open_source("synthetic:test", views=views, size=size, start=start, synthetic_options=synth)
+    rows, per_scene = [], []
+    for i in tqdm(range(scenes), desc="demo", unit="scene", disable=not progress):
+        scene = source.scene(i)
+        gt = scene.depth[:1].float()
+        pred = predict_scene(model, scene, num_planes=num_planes, device=device)
+        mask = gt > 0
+        m_model = mvsgeom.depth_metrics(pred.depth, gt, mask)
+        m_const = mvsgeom.depth_metrics(median_depth(gt), gt, mask)
+        per_scene.append({"source": scene.source, "model": {k: float(m_model[k][0]) for k in TABLE},
+                          "median_baseline": {k: float(m_const[k][0]) for k in TABLE}})
+        rows.append({"image": scene.images[0].float(), "gt": gt[0, 0], "pred": pred.depth[0, 0]})
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    make_panel(rows, out / "panel.png")
+
+    def mean(key: str) -> dict[str, float]:
+        return {k: sum(s[key][k] for s in per_scene) / len(per_scene) for k in TABLE}
+
+    result = {
+        "model": mean("model"),
+        "median_baseline": mean("median_baseline"),
+        "protocol": {
+            "checkpoint": str(checkpoint), "data": f"synthetic test split, scene indices {start}..{start + scenes - 1}",
+            "synthetic_options": synth, "views": views, "size": list(size), "num_planes": num_planes,
+            "plane_range": "exact GT inverse-depth min..max of the reference (the scene's disparity_range)",
+            "mask": "valid GT and prediction", "compared_at": "the rendered size",
+            "median_baseline": "constant depth = median of the valid GT (knows the scale)",
+        },
+        "per_scene": per_scene,
+        "seconds": time.perf_counter() - t0,
+    }
+    (out / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+    return result

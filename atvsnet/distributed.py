@@ -1,0 +1,92 @@
+"""Data-parallel training on PyTorch's own engine: ``torchrun`` + DDP.
+
+``torchrun --nproc_per_node N -m atvsnet train ...`` sets ``RANK``, ``WORLD_SIZE`` and
+``LOCAL_RANK``; :func:`setup` reads them, starts the process group (``nccl`` on CUDA, ``gloo``
+on the CPU) and picks this process's device. Without those variables it is a single process and
+nothing is initialised. Each rank draws different samples (``rank`` offsets the sample index),
+gradients are averaged by DDP, and only rank 0 writes logs and checkpoints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from datetime import timedelta
+
+import torch
+import torch.distributed as dist
+
+__all__ = ["DistContext", "setup", "teardown", "select_device"]
+
+
+@dataclasses.dataclass(frozen=True)
+class DistContext:
+    """Where this process sits: ``rank`` of ``world_size`` on ``device``."""
+
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+    device: torch.device = torch.device("cpu")
+    backend: str | None = None
+
+    @property
+    def distributed(self) -> bool:
+        """More than one process (a process group is initialised)."""
+        return self.world_size > 1
+
+    @property
+    def is_main(self) -> bool:
+        """Rank 0: the one that logs and writes checkpoints."""
+        return self.rank == 0
+
+    def barrier(self) -> None:
+        """Wait for every rank (no-op in a single process)."""
+        if self.distributed:
+            dist.barrier()
+
+    def mean(self, value: float) -> float:
+        """The mean of a scalar over all ranks (itself in a single process)."""
+        if not self.distributed:
+            return float(value)
+        t = torch.tensor([float(value)], dtype=torch.float64, device=self.device if self.backend == "nccl" else "cpu")
+        dist.all_reduce(t)
+        return float(t.item()) / self.world_size
+
+
+def select_device(name: str = "auto", local_rank: int = 0) -> torch.device:
+    """``"auto"``: CUDA device ``local_rank`` if available, else the CPU; or an explicit name.
+
+    Raises:
+        ValueError: a CUDA device was asked for and none is available.
+    """
+    if name == "auto":
+        return torch.device("cuda", local_rank) if torch.cuda.is_available() else torch.device("cpu")
+    device = torch.device(name)
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"--device {name}: CUDA is not available on this machine")
+        if device.index is None:
+            device = torch.device("cuda", local_rank)
+    return device
+
+
+def setup(device: str = "auto", *, timeout_s: float = 600.0) -> DistContext:
+    """Read the ``torchrun`` environment and initialise the process group if there is one."""
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    rank = int(os.environ.get("RANK", "0"))
+    local = int(os.environ.get("LOCAL_RANK", "0"))
+    dev = select_device(device, local)
+    if world <= 1:
+        return DistContext(0, 1, 0, dev, None)
+    backend = "nccl" if dev.type == "cuda" else "gloo"
+    if dev.type == "cuda":
+        torch.cuda.set_device(dev)
+    if not dist.is_initialized():
+        dist.init_process_group(backend=backend, timeout=timedelta(seconds=timeout_s))
+    return DistContext(rank, world, local, dev, backend)
+
+
+def teardown(ctx: DistContext) -> None:
+    """Destroy the process group started by :func:`setup` (if any)."""
+    if ctx.distributed and dist.is_initialized():
+        dist.destroy_process_group()

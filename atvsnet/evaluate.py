@@ -1,0 +1,165 @@
+"""Evaluation: ``mvsgeom.depth_metrics`` per reference view and averaged, with the protocol.
+
+``atvsnet evaluate --checkpoint CKPT --data SPEC --views V [--out FILE.json]`` runs the network on
+every sample of SPEC (``atvsnet.sources``; ``synthetic`` here means the *test* split's seeds,
+``atvsnet.data.synthetic_seed("test", i)``, which training never draws) and reports the paper's
+Table 1 metrics. The protocol, printed and stored with the numbers:
+
+* **resolution**: the network runs at each side's nearest multiple of 32 (or ``--size``); its
+  disparity is resized back to the input size (bilinear) and compared there, against the
+  ground truth at the input size (synthetic scenes are rendered at the size asked for);
+* **planes**: ``D`` planes uniform in disparity over the plane protocol's range
+  (``atvsnet.data.planes``: ``camera`` = the scene's own range, for synthetic scenes the exact
+  GT min..max; ``demon_gt`` = GT 10th percentile / 1.3 .. 90th x 1.3; ...);
+* **mask**: pixels with valid ground truth (finite, ``0 < gt < 1e10``) and a valid prediction
+  (``0 < pred < 1e10``), as the release; images without a valid pixel are left out of the means.
+
+Baselines (``--baseline``): ``median``, a constant depth equal to the median of the image's
+valid GT (an oracle that knows the scale), and ``untrained``, the checkpoint's network with fresh
+weights (seeded).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import torch
+
+import mvsgeom
+from atvsnet.model import ATVSNet
+from atvsnet.predict import predict_scene
+
+TABLE = mvsgeom.METRIC_NAMES  # L1, L1_inv, L1_rel, sc_inv, inlier_1, inlier_3, inlier_5, inlier_10
+BASELINES = ("model", "median", "untrained")
+
+__all__ = ["TABLE", "BASELINES", "EvalResult", "evaluate", "median_depth", "format_table"]
+
+
+@dataclasses.dataclass
+class EvalResult:
+    """Per-image and mean metrics, and the protocol they were computed under."""
+
+    mean: dict[str, float]
+    per_image: list[dict[str, Any]]
+    protocol: dict[str, Any]
+
+    def to_json(self) -> dict[str, Any]:
+        """The JSON document: the Table 1 keys at the top level, then the rest."""
+        return {**{k: self.mean[k] for k in TABLE}, "mean": self.mean, "count": len(self.per_image),
+                "evaluated": sum(1 for r in self.per_image if r["valid_pixels"] > 0),
+                "protocol": self.protocol, "per_image": self.per_image}
+
+
+def median_depth(gt_depth: torch.Tensor) -> torch.Tensor:
+    """The oracle-constant baseline: every pixel at the median valid GT depth (0 if none)."""
+    ok = torch.isfinite(gt_depth) & (gt_depth > 0) & (gt_depth < 1e10)
+    if not bool(ok.any()):
+        return torch.zeros_like(gt_depth)
+    return torch.full_like(gt_depth, float(gt_depth[ok].median()))
+
+
+def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baseline: str = "model",
+             num_planes: int | None = None, size: tuple[int, int] | None = None, protocol: str = "camera",
+             device: torch.device | str = "cpu", progress: bool = True,
+             describe: dict[str, Any] | None = None) -> EvalResult:
+    """Evaluate ``model`` (or a baseline) on the first ``count`` samples of ``source``.
+
+    Args:
+        model: the network in eval mode on ``device`` (unused for ``baseline="median"``).
+        source: an ``atvsnet.sources`` source (``scene(i)`` with the reference first).
+        count: samples to evaluate (default: all of a finite source; required for synthetic).
+        baseline: ``"model"`` (or ``"untrained"``, which is a model too) or ``"median"``.
+        num_planes, size, protocol, device: as :func:`atvsnet.predict.predict_scene`.
+        describe: more protocol entries to record (checkpoint, data spec, ...).
+
+    Returns:
+        :class:`EvalResult`.
+    """
+    if baseline not in BASELINES:
+        raise ValueError(f"--baseline must be one of {BASELINES}, got {baseline!r}")
+    if count is None:
+        try:
+            count = len(source)
+        except TypeError:
+            raise ValueError("evaluate: an endless (synthetic) source needs a --count") from None
+    from tqdm.auto import tqdm
+
+    rows: list[dict[str, Any]] = []
+    net_sizes = set()
+    for i in tqdm(range(count), desc=f"evaluate ({baseline})", unit="view", disable=not progress):
+        scene = source.scene(i)
+        if scene.depth is None:
+            raise ValueError(f"evaluate: sample {i} ({scene.source}) has no ground-truth depth")
+        gt = scene.depth[:1].float()  # (1, 1, H, W)
+        if baseline == "median":
+            pred = median_depth(gt)
+            from atvsnet.data.planes import with_plane_range
+
+            rng = with_plane_range(scene, protocol).disparity_range[0].tolist()
+        else:
+            p = predict_scene(model, scene, num_planes=num_planes, size=size, protocol=protocol, device=device)
+            pred, rng = p.depth, list(p.disparity_range)
+            net_sizes.add(p.network_size)
+        mask = torch.isfinite(gt) & (gt > 0)
+        m = mvsgeom.depth_metrics(pred, gt, mask)
+        row = {"index": i, "source": str(scene.source), "reference": scene.names[0],
+               "input_size": list(scene.size), "disparity_range": [float(rng[0]), float(rng[1])]}
+        row.update({k: float(v[0]) for k, v in m.items()})
+        rows.append(row)
+    valid = [r for r in rows if r["valid_pixels"] > 0]
+    names = [k for k in rows[0] if k in _metric_keys()] if rows else list(TABLE)
+    mean = {k: (sum(r[k] for r in valid) / len(valid) if valid else math.nan) for k in names}
+    sizes = sorted({tuple(r["input_size"]) for r in rows})
+    proto = {
+        "baseline": baseline,
+        "input_sizes": [list(s) for s in sizes],
+        "network_sizes": [list(s) for s in sorted(net_sizes)],
+        "compared_at": "input size (network disparity resized back bilinearly)",
+        "num_planes": None if baseline == "median" else int(num_planes or model.config.num_planes),
+        "plane_protocol": protocol,
+        "mask": "finite 0 < gt < 1e10 and 0 < pred < 1e10; images without valid pixels left out of the means",
+        "images": len(rows),
+        "images_with_valid_pixels": len(valid),
+        **(describe or {}),
+    }
+    return EvalResult(mean, rows, proto)
+
+
+def _metric_keys() -> set[str]:
+    return set(TABLE) | {"rmse", "rmse_inv", "log_mae", "log_rmse", "sq_rel", "valid_pixels"}
+
+
+def format_table(result: EvalResult, *, per_image: bool = True, title: str | None = None) -> str:
+    """The metrics as a text table (one row per image, then the mean) with the protocol above."""
+    p = result.protocol
+    lines = []
+    if title:
+        lines.append(title)
+    lines.append(f"protocol: {p.get('baseline')} | data {p.get('data', '?')} | views {p.get('views', '?')} | "
+                 f"input {p['input_sizes'][:3]}{'...' if len(p['input_sizes']) > 3 else ''} -> network "
+                 f"{p['network_sizes'][:3] or '-'} | compared at the input size | D = {p['num_planes']} | "
+                 f"planes '{p['plane_protocol']}' | mask: valid GT and prediction | "
+                 f"{p['images_with_valid_pixels']}/{p['images']} images")
+    header = f"{'image':<28}" + "".join(f"{k:>10}" for k in TABLE)
+    lines += [header, "-" * len(header)]
+    if per_image:
+        for r in result.per_image:
+            name = f"{Path(str(r['source'])).name}:{r['reference']}"[:27]
+            if r["valid_pixels"] == 0:
+                lines.append(f"{name:<28}  (no valid pixel)")
+                continue
+            lines.append(f"{name:<28}" + "".join(f"{r[k]:>10.4f}" for k in TABLE))
+        lines.append("-" * len(header))
+    lines.append(f"{'mean':<28}" + "".join(f"{result.mean[k]:>10.4f}" for k in TABLE))
+    return "\n".join(lines)
+
+
+def write_json(result: EvalResult, path: str | Path) -> None:
+    """Write :meth:`EvalResult.to_json` to ``path`` (folders created)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(result.to_json(), indent=2) + "\n")

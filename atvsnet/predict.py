@@ -1,0 +1,147 @@
+"""Prediction: depth and confidence maps of a trained network, per reference view of a scene.
+
+``atvsnet predict --checkpoint CKPT --scene DIR --views V --out OUT`` writes, for every reference
+view ``XXXXXXXX`` of the scene (an MVSNet folder, or any format ``read_scene`` detects):
+
+* ``OUT/depth/XXXXXXXX.pfm``: float32 depth (z) at the input image size, 0 = no estimate;
+* ``OUT/confidence/XXXXXXXX.pfm``: float32 probability mass of the 4 planes around the estimate;
+* ``OUT/vis/XXXXXXXX.png``: the inverse depth through a Kornia colour map (``turbo``);
+* ``OUT/predictions.json``: per view its sources, the network size and the plane range.
+
+Protocol (:func:`predict_scene`): sources are the ``V - 1`` best views by ``pair.txt`` scores
+(nearest by index without scores); the views are resized to what the network accepts (each
+side the nearest multiple of 32, or ``--size``), the intrinsics with ``mvsgeom.scale_intrinsics``;
+the planes span the plane protocol's range (default the camera file's depth range); the
+network's disparity and confidence are resized back to the input size (bilinear,
+``align_corners=False``) and the depth is ``1 / disparity``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+
+from atvsnet.data.planes import with_plane_range
+from atvsnet.data.scene import Scene
+from atvsnet.inputs import collate, network_size, resize_scene
+from atvsnet.model import ATVSNet
+
+__all__ = ["Prediction", "predict_scene", "colorize", "predict_folder"]
+
+
+@dataclasses.dataclass
+class Prediction:
+    """One reference view's result at the input size ``(H, W)``.
+
+    Attributes:
+        depth: ``(1, 1, H, W)``, 0 where there is no estimate.
+        disparity: ``(1, 1, H, W)``.
+        confidence: ``(1, 1, H, W)`` in [0, 1].
+        network_size: ``(h, w)`` the network ran at.
+        disparity_range: ``(d_min, d_max)`` of the planes.
+    """
+
+    depth: torch.Tensor
+    disparity: torch.Tensor
+    confidence: torch.Tensor
+    network_size: tuple[int, int]
+    disparity_range: tuple[float, float]
+
+
+def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None,
+                  size: tuple[int, int] | None = None, protocol: str = "camera",
+                  device: torch.device | str = "cpu") -> Prediction:
+    """Run the network on one sample (view 0 the reference, the others its sources).
+
+    Args:
+        model: the network (used as is: put it in eval mode and on ``device`` first).
+        scene: V >= 2 views at any size.
+        num_planes: D (default ``model.config.num_planes``).
+        size: network input size ``(h, w)``, multiples of 32 (default: the nearest multiples).
+        protocol: plane protocol (``atvsnet.data.planes.PLANE_PROTOCOLS``).
+        device: where to run.
+
+    Returns:
+        :class:`Prediction` at the scene's size.
+    """
+    if scene.num_views < 2:
+        raise ValueError(f"predict: scene {scene.source!r} has {scene.num_views} view(s); need a reference and a source")
+    D = int(num_planes or model.config.num_planes)
+    H, W = scene.size
+    net_hw = network_size((H, W), size)
+    scene = with_plane_range(scene, protocol)
+    batch = collate([resize_scene(scene, net_hw)], D).to(device)
+    with torch.no_grad():
+        out = model(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=False)
+    disparity, conf = out.disparity.float(), out.confidence.float()  # (1, 1, h, w)
+    if net_hw != (H, W):
+        disparity = F.interpolate(disparity, size=(H, W), mode="bilinear", align_corners=False)
+        conf = F.interpolate(conf, size=(H, W), mode="bilinear", align_corners=False)
+    ok = torch.isfinite(disparity) & (disparity > 0)
+    depth = torch.where(ok, 1 / torch.where(ok, disparity, 1.0), 0.0)
+    r = scene.disparity_range[0].tolist()
+    return Prediction(depth.cpu(), torch.where(ok, disparity, 0.0).cpu(), conf.clamp(0, 1).cpu(), net_hw,
+                      (float(r[0]), float(r[1])))
+
+
+def colorize(disparity: torch.Tensor, lo: float | None = None, hi: float | None = None,
+             colormap: str = "turbo") -> torch.Tensor:
+    """``(H, W)`` (or ``(1, H, W)``) inverse depth -> ``(3, H, W)`` RGB in [0, 1] with a Kornia
+    colour map; values are scaled from ``lo`` to ``hi`` (default the 1st / 99th percentile of
+    the valid ones); invalid (<= 0) pixels are black.
+
+    Example:
+        >>> colorize(torch.rand(4, 5) + 0.1).shape
+        torch.Size([3, 4, 5])
+    """
+    from kornia.color import ColorMap, apply_colormap
+
+    d = disparity.detach().float().cpu().reshape(disparity.shape[-2:])
+    valid = torch.isfinite(d) & (d > 0)
+    if not bool(valid.any()):
+        return torch.zeros(3, *d.shape)
+    v = d[valid]
+    lo = float(torch.quantile(v, 0.01)) if lo is None else lo
+    hi = float(torch.quantile(v, 0.99)) if hi is None else hi
+    x = ((d - lo) / max(hi - lo, 1e-12)).clamp(0, 1)
+    rgb = apply_colormap(x[None, None], ColorMap(colormap, num_colors=256))[0]  # (3, H, W)
+    return torch.where(valid[None], rgb, 0.0)
+
+
+def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, views: int, num_planes: int | None = None,
+                   size: tuple[int, int] | None = None, protocol: str = "camera", format: str = "auto",
+                   device: torch.device | str = "cpu", progress: bool = True,
+                   read_options: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Predict every reference view of a stored scene and write PFMs and PNGs under ``out``.
+
+    Returns:
+        The ``predictions.json`` content: per view name its sources, sizes and plane range.
+    """
+    from atvsnet.data.formats import write_pfm
+    from atvsnet.data.formats._common import write_png
+    from atvsnet.sources import FolderSource
+
+    source = FolderSource([Path(scene_path)], views, format, shuffle=False, read_options=dict(read_options or {}))
+    out = Path(out)
+    for sub in ("depth", "confidence", "vis"):
+        (out / sub).mkdir(parents=True, exist_ok=True)
+    records: dict[str, Any] = {}
+    from tqdm.auto import tqdm
+
+    for i in tqdm(range(len(source)), desc="predict", unit="view", disable=not progress):
+        scene = source.scene(i)
+        name = scene.names[0]
+        pred = predict_scene(model, scene, num_planes=num_planes, size=size, protocol=protocol, device=device)
+        write_pfm(out / "depth" / f"{name}.pfm", pred.depth[0, 0].numpy())
+        write_pfm(out / "confidence" / f"{name}.pfm", pred.confidence[0, 0].numpy())
+        write_png(out / "vis" / f"{name}.png", colorize(pred.disparity[0, 0]))
+        records[name] = {"sources": list(scene.names[1:]), "input_size": list(scene.size),
+                         "network_size": list(pred.network_size), "disparity_range": list(pred.disparity_range)}
+    summary = {"scene": str(scene_path), "views": views, "protocol": protocol, "predictions": records}
+    (out / "predictions.json").write_text(json.dumps(summary, indent=2) + "\n")
+    return summary

@@ -1,0 +1,73 @@
+"""The atvsnet command line: --help everywhere, python -m, clear errors, fuse."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from atvsnet.cli import build_parser, main
+
+COMMANDS = ["train", "evaluate", "predict", "fuse", "demo"]
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_of_every_subcommand(command, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([command, "--help"])
+    assert e.value.code == 0
+    assert f"atvsnet {command}" in capsys.readouterr().out
+
+
+def test_python_dash_m_and_console_script():
+    proc = subprocess.run([sys.executable, "-m", "atvsnet", "--help"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and all(c in proc.stdout for c in COMMANDS)
+    script = Path(sys.executable).parent / "atvsnet"
+    if script.exists():  # installed with pip install -e .
+        proc = subprocess.run([str(script), "demo", "--help"], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 0 and "--out" in proc.stdout
+
+
+def test_parser_knows_every_command():
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert sorted(sub.choices) == sorted(COMMANDS)
+
+
+def test_missing_checkpoint_is_named(tmp_path, capsys):
+    missing = tmp_path / "nope.pt"
+    assert main(["evaluate", "--checkpoint", str(missing), "--count", "1"]) == 2
+    err = capsys.readouterr().err
+    assert str(missing) in err and "tiny-synthetic" in err
+
+
+def test_unknown_data_format_is_named(tmp_path, capsys):
+    assert main(["train", "--data", f"nosuchformat:{tmp_path}", "--steps", "1", "--out", str(tmp_path / "r")]) == 2
+    assert "nosuchformat" in capsys.readouterr().err
+
+
+def test_train_cli_two_steps(tmp_path):
+    out = tmp_path / "run"
+    assert main(["train", "--config", "tiny", "--data", "synthetic", "--stage", "1", "--steps", "2", "--size", "32x64",
+                 "--num-planes", "8", "--batch-size", "1", "--synthetic", "num_objects=1,2", "--no-progress",
+                 "--out", str(out)]) == 0
+    assert (out / "checkpoint-last.pt").is_file() and len((out / "metrics.jsonl").read_text().splitlines()) == 1
+
+
+def test_fuse_ground_truth_depths(tmp_path, capsys):
+    """Fusing exact depth maps of 3 views through the CLI keeps most pixels."""
+    from mvsgeom.ply import read_ply
+
+    from atvsnet.data import synthetic_scene, write_mvsnet
+
+    scene_dir, pred = tmp_path / "scene", tmp_path / "pred"
+    write_mvsnet(scene_dir, synthetic_scene(4, views=3, height=32, width=48, natural_textures=0, num_objects=(1, 2)))
+    shutil.copytree(scene_dir / "depths", pred / "depth")  # "predictions" = the ground truth
+    ply = tmp_path / "cloud.ply"
+    assert main(["fuse", "--pred", str(pred), "--scene", str(scene_dir), "--out", str(ply), "--min-consistent", "1"]) == 0
+    points, colors = read_ply(ply)
+    assert points.shape[0] > 0.4 * 3 * 32 * 48 and colors is not None
+    assert "fused 3 depth maps" in capsys.readouterr().out
