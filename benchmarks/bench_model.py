@@ -1,7 +1,7 @@
 """ATVSNet inference time and peak memory versus V, D and resolution, on the CPU.
 
 Run:  .venv/bin/python benchmarks/bench_model.py [--rounds 3] [--threads 1] [--full]
-          [--out docs/_fragments/bench_model.md]
+          [--out FILE.md]
 
 Every sweep times its settings interleaved, round by round (``_util.interleaved``), and reports
 medians and ratios to the sweep's first setting measured in the same run; "per source view" is

@@ -1,6 +1,6 @@
 """Training throughput of ``atvsnet.train`` (the real loop: data, forward, backward, RMSProp).
 
-Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_train.py [--steps 12] [--out docs/_fragments/bench_train.md]
+Run:  OMP_NUM_THREADS=1 .venv/bin/python benchmarks/bench_train.py [--steps 12] [--out FILE.md]
 
 Each setting trains ``--steps`` steps in a temporary folder, with synthetic scenes rendered on
 the fly (``natural_textures=0``), and reports the median ``seconds_per_step`` of the logged

@@ -231,6 +231,8 @@ def test_another_device_or_dtype_is_a_value_error_naming_an_argument(two_view, f
                 continue  # documented: features may be half/float32 while the geometry is float64
             if what == "dtype" and fname == "confidence" and arg == "disparity":
                 continue  # only the estimate's plane index is used (detached)
+            if what == "dtype" and fname in ("expected_disparity", "confidence"):
+                continue  # documented: half-precision scores (autocast) are promoted to the planes' dtype
             bad = dict(args)
             bad[arg] = change(args[arg])
             with pytest.raises(ValueError) as info:
