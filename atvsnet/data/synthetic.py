@@ -26,6 +26,7 @@ import math
 
 import numpy as np
 import torch
+from kornia.geometry.linalg import inverse_transformation
 
 from .render import Box, Sphere, cast_rays, footprint_covariance
 from .scene import Scene
@@ -323,10 +324,10 @@ def synthetic_scene(
         images = (images + noise * torch.tensor(n, dtype=f64, device=dev)).clamp(0, 1)
 
     depth = hits.depth[:, None]
-    rig_T_world = np.linalg.inv(np.vstack([np.hstack([_random_rotation(rng_layout),
-                                                      rng_layout.normal(0, 3.0 * scale, (3, 1))]),
-                                           [[0, 0, 0, 1]]]))
-    cam_T_world = cam_T_rig @ torch.tensor(rig_T_world, dtype=f64, device=dev)
+    world_T_rig = np.vstack([np.hstack([_random_rotation(rng_layout), rng_layout.normal(0, 3.0 * scale, (3, 1))]),
+                             [[0, 0, 0, 1]]])
+    rig_T_world = inverse_transformation(torch.tensor(world_T_rig, dtype=f64, device=dev)[None])[0]  # rigid inverse
+    cam_T_world = cam_T_rig @ rig_T_world
     flat_depth = depth.flatten(1)
     rng_d = torch.stack([1.0 / flat_depth.max(1).values, 1.0 / flat_depth.min(1).values], -1)
     planar = torch.tensor([kind != "sphere" for kind, _ in prims], device=dev)[hits.obj]

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
+from kornia.geometry.transform import remap
 
 __all__ = ["WaveTexture", "ImageTexture", "TextureBank", "random_wave_texture", "image_pyramid", "NATURAL_IMAGES"]
 
@@ -241,8 +242,8 @@ class ImageTexture:
         u = (c * uv[:, 0] - s * uv[:, 1] + self.offset[0]) / texel
         v = (s * uv[:, 0] + c * uv[:, 1] + self.offset[1]) / texel
         u, v = _mirror(u, w), _mirror(v, h)
-        grid = torch.stack([u / (w - 1) * 2 - 1, v / (h - 1) * 2 - 1], -1).to(img.dtype)
-        out = F.grid_sample(img[None], grid[None, None], mode="bilinear", align_corners=True)[0, :, 0].T
+        # texel lookup at pixel coordinates (Kornia's remap: integer texel centres, corners aligned)
+        out = remap(img[None], u.to(img.dtype)[None, None], v.to(img.dtype)[None, None], align_corners=True)[0, :, 0].T
         return out.to(uv.dtype) * torch.tensor(self.tint, dtype=uv.dtype, device=uv.device)
 
 
