@@ -7,6 +7,7 @@ pixels with integer pixel centres, extrinsics ``cam_T_world`` (world to camera, 
 """
 
 from ._checks import ShapeError
+from .atomic import atomic_write
 from .camera import relative_pose, scale_intrinsics
 from .classical import NAIVE_ZNCC, classical_mvs
 from .consistency import geometric_cost_volume, geometric_error, photometric_error
@@ -55,4 +56,5 @@ __all__ = [
     "PLYError",
     "classical_mvs",
     "NAIVE_ZNCC",
+    "atomic_write",
 ]

@@ -27,12 +27,12 @@ scalar properties).
 from __future__ import annotations
 
 import os
-import tempfile
 
 import numpy as np
 import torch
 
 from ._checks import ShapeError
+from .atomic import atomic_write
 
 __all__ = ["write_ply", "read_ply", "PLYError"]
 
@@ -104,26 +104,14 @@ def write_ply(path: str | os.PathLike, points, colors=None, *, binary: bool = Tr
     if rgb is not None:
         record["red"], record["green"], record["blue"] = rgb[:, 0], rgb[:, 1], rgb[:, 2]
 
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix=".ply", dir=folder)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(head)
-            if binary:
-                f.write(record.tobytes())
-            else:
-                table = pts.astype(np.float64) if rgb is None else np.concatenate([pts.astype(np.float64), rgb], 1)
-                fmt = ["%.9g"] * 3 + (["%d"] * 3 if rgb is not None else [])  # 9 digits: float32 exact
-                np.savetxt(f, table, fmt=fmt, delimiter=" ")
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_write(path) as f:
+        f.write(head)
+        if binary:
+            f.write(record.tobytes())
+        else:
+            table = pts.astype(np.float64) if rgb is None else np.concatenate([pts.astype(np.float64), rgb], 1)
+            fmt = ["%.9g"] * 3 + (["%d"] * 3 if rgb is not None else [])  # 9 digits: float32 exact
+            np.savetxt(f, table, fmt=fmt, delimiter=" ")
 
 
 def _parse_header(f) -> tuple[str, list[tuple[str, int, list]]]:

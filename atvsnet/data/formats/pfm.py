@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mvsgeom import atomic_write
+
 from ._common import PathLike, SceneFormatError, require_file
 
 __all__ = ["read_pfm", "write_pfm"]
@@ -98,4 +100,5 @@ def write_pfm(path: PathLike, array: np.ndarray) -> None:
     h, w = a.shape[:2]
     header = magic + b"\n" + f"{w} {h}\n".encode() + b"-1\n"
     body = np.ascontiguousarray(np.flipud(a)).astype("<f4").tobytes()
-    Path(path).write_bytes(header + body)
+    with atomic_write(path) as f:  # never leaves half a map behind
+        f.write(header + body)
