@@ -150,13 +150,14 @@ def _sweep(src, planes, usable, Au, b, H, W, mode):
 def _grid_sample(src: torch.Tensor, grid: torch.Tensor, mode: str) -> torch.Tensor:
     """``grid_sample`` of ``(B, C, Hs, Ws)`` at ``(B, N, M, 2)``, zero padding, corner aligned.
 
-    CPU ``grid_sample`` parallelises over the batch axis only. When the grid needs no
-    gradient, the channels are folded into the batch axis and the grid broadcast (a view,
-    not a copy): every core works and the output is already ``(B, C, N, M)``. With a grid
-    gradient this would materialise ``C`` grid gradients, so the plain call is used.
+    CPU ``grid_sample`` parallelises over the batch axis only. On the CPU, when the grid
+    needs no gradient, the channels are folded into the batch axis and the grid broadcast (a
+    view, not a copy): every core works and the output is already ``(B, C, N, M)``. With a
+    grid gradient this would materialise ``C`` grid gradients, and GPUs parallelise over every
+    output anyway, so there the plain call is used.
     """
     kw = dict(mode=mode, padding_mode="zeros", align_corners=True)
-    if grid.requires_grad:
+    if grid.requires_grad or src.device.type != "cpu":
         return F.grid_sample(src, grid, **kw)
     B, C, Hs, Ws = src.shape
     N, M = grid.shape[1:3]
