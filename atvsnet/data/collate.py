@@ -8,7 +8,7 @@ from typing import Any
 
 import torch
 
-from .scene import Scene
+from .scene import Scene, depth_to_disparity
 
 __all__ = ["SceneBatch", "collate_scenes"]
 
@@ -50,9 +50,7 @@ class SceneBatch:
         """``(B, V, 1, H, W)`` GT inverse depth, 0 where unknown."""
         if self.depth is None:
             return None
-        d = self.depth
-        valid = torch.isfinite(d) & (d > 0)
-        return torch.where(valid, 1.0 / torch.where(valid, d, torch.ones_like(d)), torch.zeros_like(d))
+        return depth_to_disparity(self.depth)
 
     def planes(self, num: int, *, endpoint: bool = True, view: int = 0) -> torch.Tensor:
         """``(B, D)`` disparity planes over ``disparity_range[:, view]`` (``planes_from_range``)."""

@@ -19,7 +19,18 @@ from typing import Any
 
 import torch
 
-__all__ = ["Scene"]
+__all__ = ["Scene", "depth_to_disparity"]
+
+
+def depth_to_disparity(depth: torch.Tensor) -> torch.Tensor:
+    """``1 / depth`` where the depth is finite and positive, else 0 (unknown); any shape.
+
+    Example:
+        >>> depth_to_disparity(torch.tensor([2.0, 0.0, float("nan")]))
+        tensor([0.5000, 0.0000, 0.0000])
+    """
+    valid = torch.isfinite(depth) & (depth > 0)
+    return torch.where(valid, 1.0 / torch.where(valid, depth, torch.ones_like(depth)), torch.zeros_like(depth))
 
 
 def _check(cond: bool, message: str) -> None:
@@ -177,9 +188,7 @@ class Scene:
         """``(V, 1, H, W)`` ground-truth inverse depth (0 where the depth is unknown)."""
         if self.depth is None:
             return None
-        d = self.depth
-        valid = torch.isfinite(d) & (d > 0)
-        return torch.where(valid, 1.0 / torch.where(valid, d, torch.ones_like(d)), torch.zeros_like(d))
+        return depth_to_disparity(self.depth)
 
     def __repr__(self) -> str:
         V, _, H, W = self.images.shape
