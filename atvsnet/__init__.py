@@ -15,7 +15,7 @@ from atvsnet.loss import atvsnet_loss, masked_l1
 from atvsnet.model import ATVSNet, ATVSNetOutput
 from atvsnet.refinement import Refinement
 from atvsnet.regularization import CostRegularization
-from atvsnet.weights import load_pretrained
+from atvsnet.checkpoint import load_pretrained
 
 __version__ = "0.1.0"
 

@@ -1,25 +1,37 @@
-"""Checkpoints: atomic writes, the model config round trip, and loading a model by path or name.
+"""Checkpoints as data: atomic writes, safe loading, checked weights, loading a model by name.
 
-A checkpoint is one ``torch.save`` dictionary::
+A checkpoint is one ``torch.save`` file holding *only plain data*: dicts, lists, tuples,
+strings, numbers, booleans, None and tensors::
 
-    {"format": "atvsnet-checkpoint/1",
+    {"format": "atvsnet-checkpoint/2",
      "config": {...},              # ATVSNetConfig as a plain dict (tuples as lists)
-     "model": state_dict,
+     "model": {name: tensor},      # the state_dict
      "step": int,                  # optimizer steps taken
-     "train": {...},               # the TrainOptions that produced it (plain dict), optional
-     "optimizer", "scheduler", "scaler", "rng", "sampler": ...}   # training state, optional
+     "train": {...},               # the TrainOptions that produced it, JSON-normalised, optional
+     "optimizer", "scheduler", "scaler": state_dicts (tensors and numbers),
+     "rng": [per rank {"torch": uint8 tensor, "numpy": {...}, "python": [...], "cuda": ...}],
+     "sampler": {"position": int, "seed": int}}
 
-Weights shipped inside the package (``atvsnet.weights``) hold only ``config``, ``model``, ``step``
-and ``train``; ``load_model("tiny-synthetic")`` finds them by name.
+Loading never runs code from the file: it uses ``torch.load(weights_only=True)``, PyTorch's
+restricted unpickler, which rebuilds only those types and refuses anything else (a pickled
+``__reduce__`` payload is refused before it can run). Then the structure is checked (format,
+config keys, ``model`` a dict of tensors) and the weights against the config (every stored
+tensor the network has must have its shape, every floating tensor must be finite). Each
+failure is a :class:`CheckpointError` naming the file (and the tensor). Format
+``atvsnet-checkpoint/1`` files (the same layout, numpy RNG state) load too when they hold plain
+data only (shipped weights do; old training checkpoints with numpy RNG arrays are refused).
 
-Writes are atomic: the file is written to a temporary file in the same folder, flushed and
-fsync'ed, then moved over the target with ``os.replace`` (atomic on POSIX), and the folder is
-fsync'ed too. A crash mid-write leaves the previous checkpoint intact, never a broken one.
+Weights shipped inside the package (``atvsnet.weights``, a data-only package) hold ``config``,
+``model``, ``step``, ``train`` and ``note``; :func:`load_pretrained` finds them by name.
+
+Writes are atomic (``mvsgeom.atomic_write``): a temporary file in the same folder, flushed and
+fsync'ed, then ``os.replace``'d over the target; a crash mid-write leaves the previous file.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 from pathlib import Path
 from typing import Any
@@ -27,27 +39,41 @@ from typing import Any
 import torch
 from mvsgeom import atomic_write
 
+from atvsnet import weights
 from atvsnet.config import ATVSNetConfig
 from atvsnet.model import ATVSNet
 
-FORMAT = "atvsnet-checkpoint/1"
+FORMAT = "atvsnet-checkpoint/2"
+READABLE_FORMATS = ("atvsnet-checkpoint/1", FORMAT)
 LAST = "checkpoint-last.pt"
 
 __all__ = [
     "FORMAT", "LAST", "CheckpointError", "save_atomic", "load_checkpoint", "config_to_dict",
-    "config_from_dict", "model_from_checkpoint", "load_model", "resolve_checkpoint",
+    "config_from_dict", "check_weights", "model_from_checkpoint", "load_model", "resolve_checkpoint",
+    "load_pretrained", "export_weights", "plain",
 ]
 
 
 class CheckpointError(ValueError):
-    """A checkpoint file is missing, unreadable or not an atvsnet checkpoint (names the file)."""
+    """A checkpoint file is missing, unreadable, not plain data, or not an atvsnet checkpoint
+    whose weights fit its config (the message names the file)."""
+
+
+def plain(obj: Any) -> Any:
+    """``obj`` as JSON-able plain data (tuples -> lists, other objects -> ``str``).
+
+    Example:
+        >>> plain({"size": (64, 96), "dtype": torch.float64})
+        {'size': [64, 96], 'dtype': 'torch.float64'}
+    """
+    return json.loads(json.dumps(obj, default=str))
 
 
 def save_atomic(obj: Any, path: str | os.PathLike) -> Path:
     """``torch.save(obj)`` to ``path`` atomically (temporary file + fsync + ``os.replace``).
 
     Args:
-        obj: anything ``torch.save`` accepts.
+        obj: plain data (see the module docstring); anything else could not be loaded back.
         path: destination file; its folder is created if needed.
 
     Returns:
@@ -56,7 +82,7 @@ def save_atomic(obj: Any, path: str | os.PathLike) -> Path:
     Example:
         >>> import tempfile, os
         >>> p = save_atomic({"a": 1}, os.path.join(tempfile.mkdtemp(), "x.pt"))
-        >>> torch.load(p)["a"], sorted(os.listdir(p.parent))
+        >>> torch.load(p, weights_only=True)["a"], sorted(os.listdir(p.parent))
         (1, ['x.pt'])
     """
     path = Path(path)
@@ -91,8 +117,6 @@ def resolve_checkpoint(name_or_path: str | os.PathLike) -> Path:
     Raises:
         CheckpointError: nothing of that name exists.
     """
-    from atvsnet import weights  # late: weights imports this module
-
     p = Path(name_or_path)
     if p.is_dir():
         p = p / LAST
@@ -106,22 +130,69 @@ def resolve_checkpoint(name_or_path: str | os.PathLike) -> Path:
     )
 
 
-def load_checkpoint(name_or_path: str | os.PathLike, *, map_location: Any = "cpu") -> dict[str, Any]:
-    """Load a checkpoint dictionary (see :func:`resolve_checkpoint` for what may be named).
+def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | os.PathLike = "?") -> None:
+    """Refuse weights that do not fit ``config``: a stored tensor of the network with another
+    shape, or a floating tensor with NaN / inf entries.
+
+    Keys the network lacks are ignored (overrides that remove modules leave them unused);
+    missing keys are :func:`model_from_checkpoint`'s business.
 
     Raises:
-        CheckpointError: missing or unreadable file, or not an atvsnet checkpoint.
+        CheckpointError: naming ``path`` and the tensor.
+
+    Example:
+        >>> m = ATVSNet(ATVSNetConfig.tiny())
+        >>> check_weights(m.state_dict(), m.config)  # fits: no error
+        >>> bad = {**m.state_dict(), "refinement.0.weight": torch.zeros(1)}
+        >>> try:
+        ...     check_weights(bad, m.config, path="w.pt")
+        ... except CheckpointError as e:
+        ...     print(str(e)[:46])
+        checkpoint w.pt: tensor 'refinement.0.weight' 
+    """
+    with torch.device("meta"):  # shapes only, nothing allocated
+        expected = {k: tuple(v.shape) for k, v in ATVSNet(config).state_dict().items()}
+    for key, value in state.items():
+        if not isinstance(value, torch.Tensor):
+            raise CheckpointError(f"checkpoint {path}: model entry {key!r} is a {type(value).__name__}, not a tensor")
+        if key in expected and tuple(value.shape) != expected[key]:
+            raise CheckpointError(f"checkpoint {path}: tensor {key!r} has shape {tuple(value.shape)}, but the "
+                                  f"config needs {expected[key]}")
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise CheckpointError(f"checkpoint {path}: tensor {key!r} has non-finite entries (NaN or inf)")
+
+
+def _read(path: Path, map_location: Any) -> Any:
+    try:
+        return torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # noqa: BLE001 - re-raised with the file name
+        if type(e).__name__ == "UnpicklingError":
+            raise CheckpointError(
+                f"checkpoint {path}: refused, it is not plain data (tensors, numbers, strings, lists, dicts); "
+                f"nothing of it was run ({str(e).splitlines()[0][:200]})") from None
+        raise CheckpointError(f"checkpoint {path}: cannot be read ({type(e).__name__}: {e})") from None
+
+
+def load_checkpoint(name_or_path: str | os.PathLike, *, map_location: Any = "cpu") -> dict[str, Any]:
+    """Load and check a checkpoint dictionary (see :func:`resolve_checkpoint` for what may be
+    named, and the module docstring for what is checked).
+
+    Raises:
+        CheckpointError: missing or unreadable file, not plain data, not an atvsnet checkpoint,
+            or weights that do not fit the stored config.
     """
     path = resolve_checkpoint(name_or_path)
-    try:
-        ckpt = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as e:  # noqa: BLE001 - re-raised with the file name
-        raise CheckpointError(f"checkpoint {path}: cannot be read ({type(e).__name__}: {e})") from e
-    if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
+    ckpt = _read(path, map_location)
+    if not isinstance(ckpt, dict) or ckpt.get("format") not in READABLE_FORMATS:
         raise CheckpointError(f"checkpoint {path}: not an atvsnet checkpoint (expected format {FORMAT!r})")
-    for key in ("config", "model"):
-        if key not in ckpt:
-            raise CheckpointError(f"checkpoint {path}: missing {key!r}")
+    for key, kind in (("config", dict), ("model", dict)):
+        if not isinstance(ckpt.get(key), kind):
+            raise CheckpointError(f"checkpoint {path}: missing or malformed {key!r}")
+    try:
+        config = config_from_dict(ckpt["config"])
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"checkpoint {path}: bad model config: {e}") from None
+    check_weights(ckpt["model"], config, path=path)
     ckpt["path"] = str(path)
     return ckpt
 
@@ -132,20 +203,22 @@ def model_from_checkpoint(
     """Build the network of a checkpoint and load its weights, with optional config overrides.
 
     Overrides that remove modules (``refine=False``, ``aggregation="mean"``) leave some stored
-    weights unused, which is fine; an override that needs weights the checkpoint lacks is an
-    error naming them.
+    weights unused, which is fine; an override that needs weights the checkpoint lacks, or
+    changes their shapes, is an error naming them.
 
     Returns:
         ``(model, config)``; the model is on the CPU in eval mode.
     """
+    path = ckpt.get("path", "?")
     config = config_from_dict(ckpt["config"])
     if overrides:
         config = dataclasses.replace(config, **overrides)
+        check_weights(ckpt["model"], config, path=path)
     model = ATVSNet(config)
     missing, _unexpected = model.load_state_dict(ckpt["model"], strict=False)
     if missing:
         raise CheckpointError(
-            f"checkpoint {ckpt.get('path', '?')}: the config {overrides or {}} needs weights it lacks: "
+            f"checkpoint {path}: the config {overrides or {}} needs weights it lacks: "
             f"{missing[:6]}{' ...' if len(missing) > 6 else ''}"
         )
     model.eval()
@@ -161,9 +234,24 @@ def load_model(
     return model, config, ckpt
 
 
+def load_pretrained(name: str = "tiny-synthetic", *, map_location: Any = "cpu") -> ATVSNet:
+    """The shipped model ``name`` (``atvsnet.weights.available()``), in eval mode, on the CPU
+    (or ``map_location``).
+
+    Returns:
+        ``atvsnet.ATVSNet`` with the stored config (``model.config``).
+
+    Example:
+        >>> model = load_pretrained("tiny-synthetic")
+        >>> model.config.crm_channels, model.training
+        (4, False)
+    """
+    return load_model(weights.path(name), map_location=map_location)[0]
+
+
 def export_weights(src: str | os.PathLike, dst: str | os.PathLike, *, note: str | None = None) -> Path:
     """Write the inference part of a training checkpoint (config, model, step, train options)
-    to ``dst`` atomically: what ``atvsnet/weights/*.pt`` ship. Weights are kept in float32.
+    to ``dst`` atomically: what ``atvsnet/weights/*.pt`` ship. Weights are kept as stored.
 
     Example:
         >>> import tempfile, os
@@ -172,8 +260,8 @@ def export_weights(src: str | os.PathLike, dst: str | os.PathLike, *, note: str 
         >>> _ = save_atomic({"format": FORMAT, "config": config_to_dict(m.config), "model": m.state_dict(),
         ...                  "step": 0, "optimizer": {}}, os.path.join(d, "last.pt"))
         >>> p = export_weights(os.path.join(d, "last.pt"), os.path.join(d, "w.pt"))
-        >>> sorted(torch.load(p, weights_only=False))
-        ['config', 'format', 'model', 'note', 'step', 'train']
+        >>> sorted(load_checkpoint(p))
+        ['config', 'format', 'model', 'note', 'path', 'step', 'train']
     """
     ckpt = load_checkpoint(src)
     slim = {
@@ -181,7 +269,7 @@ def export_weights(src: str | os.PathLike, dst: str | os.PathLike, *, note: str 
         "config": ckpt["config"],
         "model": {k: v.detach().clone() for k, v in ckpt["model"].items()},
         "step": int(ckpt.get("step", 0)),
-        "train": ckpt.get("train"),
+        "train": plain(ckpt.get("train")),
         "note": note,
     }
     return save_atomic(slim, dst)

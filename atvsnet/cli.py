@@ -15,6 +15,7 @@ Examples::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from collections.abc import Sequence
@@ -29,91 +30,89 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--device", default="auto", help="auto (CUDA if present), cpu, cuda, cuda:1 ... (default auto)")
 
 
-def _add_train(sub) -> None:
-    from atvsnet.train import TrainOptions
+def _add_option_fields(p: argparse.ArgumentParser, cls) -> None:
+    """One flag per field of the option dataclass ``cls``, from the field's metadata (``help``,
+    ``flag``, ``choices``, ``metavar``, ``required``); ``flag=None`` skips a field."""
+    defaults = {f.name: f.default for f in dataclasses.fields(cls) if f.default is not dataclasses.MISSING}
+    for f in dataclasses.fields(cls):
+        meta = dict(f.metadata)
+        flag = meta.get("flag", "--" + f.name.replace("_", "-"))
+        if flag is None:
+            continue
+        default = defaults.get(f.name)
+        text = meta.get("help", "")
+        if f.name == "height":  # --size HxW sets height and width
+            size = f"{defaults['height']}x{defaults['width']}"
+            p.add_argument(flag, dest="size", default=size, metavar="HxW", help=f"{text} (default {size})")
+        elif f.type == "bool | None":
+            group = p.add_mutually_exclusive_group()
+            group.add_argument(flag, dest=f.name, action="store_true", default=None, help=text)
+            group.add_argument(f"--no-{f.name}", dest=f.name, action="store_false", help=f"no {f.name}")
+        elif f.type == "bool":
+            name = flag if not default else f"--no-{f.name}"
+            p.add_argument(name, dest=f.name, action="store_false" if default else "store_true", help=text)
+        elif f.type.startswith("dict"):
+            p.add_argument(flag, dest=f.name, action="append", default=[], metavar=meta.get("metavar"), help=text)
+        else:
+            kind = {"int": int, "int | None": int, "float": float}.get(f.type, str)
+            extra = {"choices": meta["choices"]} if "choices" in meta else {}
+            p.add_argument(flag, dest=f.name, type=kind, default=default, metavar=meta.get("metavar"),
+                           required=bool(meta.get("required")),
+                           help=text if meta.get("required") or default is None else f"{text} (default {default})",
+                           **extra)
 
-    d = TrainOptions()
+
+def _add_train(sub) -> None:
+    from atvsnet.options import TrainOptions
+
     p = sub.add_parser("train", help="train stage 1 (two views) or stage 2 (aggregation)",
                        description="Train A-TVSNet. Stage 1: the two-view network from scratch (V = 2, "
                                    "loss 0.8 l(d^R) + sum_k w_k l(d^k)). Stage 2: only AAM1/AAM2, the rest "
                                    "frozen, V = 3, loss 0.8 l(d^R). RMSProp, lr 1e-3 x 0.9 every 10K steps. "
                                    "Checkpoints go to OUT/checkpoint-last.pt (atomic), metrics to "
-                                   "OUT/metrics.jsonl. Under torchrun it trains with DDP.")
-    p.add_argument("--config", choices=["tiny", "paper"], default=d.config, help="base model config (default tiny)")
-    p.add_argument("--data", default=d.data,
-                   help="synthetic | FORMAT:PATH (mvsnet, colmap, deepmvs, demon_pairs, release, demon_h5) | "
-                        "PATH (format detected); PATH a scene or a folder of scenes (default synthetic)")
-    p.add_argument("--stage", type=int, choices=[1, 2], default=d.stage, help="training stage (default 1)")
-    p.add_argument("--steps", type=int, default=d.steps, help=f"total optimizer steps (default {d.steps})")
-    p.add_argument("--out", required=True, help="run folder (checkpoint-last.pt, metrics.jsonl, options.json)")
-    p.add_argument("--resume", action="store_true", help="continue from OUT/checkpoint-last.pt if present")
-    p.add_argument("--init", default=None, help="stage 2: stage-1 checkpoint (file, run folder or shipped name)")
-    p.add_argument("--views", type=int, default=None, help="views per sample (default 2 in stage 1, 3 in stage 2)")
-    p.add_argument("--batch-size", type=int, default=d.batch_size, help=f"per process (default {d.batch_size})")
-    p.add_argument("--size", default=f"{d.height}x{d.width}", help="training size HxW, multiples of 32 "
-                                                                   f"(default {d.height}x{d.width})")
-    p.add_argument("--num-planes", type=int, default=None, help="D (default: the config's num_planes)")
-    p.add_argument("--planes", default=d.planes, metavar="PROTOCOL",
-                   help="plane protocol: camera (the scene's range; synthetic: exact GT min..max), demon_gt, "
-                        "eth3d_sparse, gt_minmax (default camera)")
-    p.add_argument("--lr", type=float, default=d.lr, help=f"learning rate (default {d.lr})")
-    p.add_argument("--lr-decay", type=float, default=d.lr_decay, help=f"decay factor (default {d.lr_decay})")
-    p.add_argument("--lr-decay-every", type=int, default=d.lr_decay_every, help=f"steps (default {d.lr_decay_every})")
-    p.add_argument("--optimizer", choices=["rmsprop", "adam"], default=d.optimizer, help="default rmsprop (paper)")
-    p.add_argument("--seed", type=int, default=d.seed, help="model init, sample order, augmentation (default 0)")
-    p.add_argument("--no-augment", dest="augment", action="store_false", help="no photometric augmentation")
-    p.add_argument("--synthetic", action="append", default=[], metavar="KEY=VALUE",
-                   help="synthetic_scene option for --data synthetic, e.g. --synthetic num_objects=2,5")
-    _add_read_arg(p)
-    p.add_argument("--log-every", type=int, default=d.log_every, help=f"steps per metrics line (default {d.log_every})")
-    p.add_argument("--checkpoint-every", type=int, default=d.checkpoint_every,
-                   help=f"steps per checkpoint (default {d.checkpoint_every}; always at the end)")
-    p.add_argument("--workers", type=int, default=d.workers, help="DataLoader workers (default 0)")
-    amp = p.add_mutually_exclusive_group()
-    amp.add_argument("--amp", dest="amp", action="store_true", default=None, help="mixed precision (default: on CUDA)")
-    amp.add_argument("--no-amp", dest="amp", action="store_false", help="full precision on CUDA too")
-    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
-    _add_model_args(p)
+                                   "OUT/metrics.jsonl; OUT is locked while the run lives. Under torchrun it "
+                                   "trains with DDP.")
+    _add_option_fields(p, TrainOptions)
     p.set_defaults(func=_cmd_train)
 
 
-def _cmd_train(args) -> int:
+def _train_options(args):
+    """``TrainOptions`` from parsed ``train`` arguments (checked by the dataclass)."""
     from atvsnet.inputs import parse_size
-    from atvsnet.train import TrainOptions, parse_overrides, train
+    from atvsnet.options import TrainOptions, parse_key_values, parse_overrides
 
-    h, w = parse_size(args.size)
-    synth = _kv_options(args.synthetic, "--synthetic")
-    opts = TrainOptions(
-        config=args.config, overrides=parse_overrides(args.overrides), data=args.data, stage=args.stage,
-        steps=args.steps, out=args.out, resume=args.resume, init=args.init, views=args.views,
-        batch_size=args.batch_size, height=h, width=w, num_planes=args.num_planes, planes=args.planes, lr=args.lr,
-        lr_decay=args.lr_decay, lr_decay_every=args.lr_decay_every, optimizer=args.optimizer, seed=args.seed,
-        augment=args.augment, synthetic=synth, read=_kv_options(args.read, "--read"), log_every=args.log_every, checkpoint_every=args.checkpoint_every,
-        workers=args.workers, device=args.device, amp=args.amp, progress=args.progress,
-    )
+    values = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainOptions) if hasattr(args, f.name)}
+    values["height"], values["width"] = parse_size(args.size)
+    values["overrides"] = parse_overrides(args.overrides)
+    values["synthetic"] = parse_key_values(args.synthetic, "--synthetic")
+    values["read"] = parse_key_values(args.read, "--read")
+    return TrainOptions(**values)
+
+
+def _cmd_train(args) -> int:
+    from atvsnet.distributed import select_device
+    from atvsnet.train import train
+
+    opts = _train_options(args)
+    select_device(opts.device)
     summary = train(opts)
     if summary.get("world_size", 1) == 1 or _rank() == 0:
         print(json.dumps(summary))
     return 0
 
 
-def _kv_options(items: list[str], flag: str) -> dict:
-    """``["a=1", "b=x,y"]`` -> ``{"a": 1, "b": ("x", "y")}`` for ``--synthetic`` / ``--read``."""
-    from atvsnet.train import _parse_value
+_MINIMUM = {"views": 2, "count": 1, "num_planes": 8, "scenes": 1, "start": 0}
 
-    out = {}
-    for item in items:
-        k, sep, v = item.partition("=")
-        if not sep or not k.strip():
-            raise ValueError(f"{flag} {item!r}: expected key=value")
-        out[k.strip()] = _parse_value(v)
-    if isinstance(out.get("dtype"), str):  # --read dtype=float64
-        import torch
 
-        if not isinstance(getattr(torch, out["dtype"], None), torch.dtype):
-            raise ValueError(f"{flag} dtype={out['dtype']}: not a torch dtype")
-        out["dtype"] = getattr(torch, out["dtype"])
-    return out
+def _check_counts(args, *names: str) -> None:
+    """Refuse counts below their minimum (``--views 1``, ``--count 0``, ``--scenes -1``...) up front."""
+    for name in names:
+        value = getattr(args, name, None)
+        if value is not None and value < _MINIMUM[name]:
+            raise ValueError(f"--{name.replace('_', '-')} must be >= {_MINIMUM[name]}, got {value}")
+    planes = getattr(args, "num_planes", None)
+    if "num_planes" in names and planes is not None and planes % 8:
+        raise ValueError(f"--num-planes must be a multiple of 8, got {planes}")
 
 
 def _add_read_arg(p: argparse.ArgumentParser) -> None:
@@ -358,11 +357,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     import os
 
+    from atvsnet.rundir import RunLockedError
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError, FileExistsError, ImportError) as e:
+    except (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, PermissionError, ImportError,
+            RunLockedError) as e:
         if os.environ.get("ATVSNET_DEBUG"):
             raise
         print(f"atvsnet {args.command}: error: {e}", file=sys.stderr)

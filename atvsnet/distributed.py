@@ -57,16 +57,30 @@ def select_device(name: str = "auto", local_rank: int = 0) -> torch.device:
     """``"auto"``: CUDA device ``local_rank`` if available, else the CPU; or an explicit name.
 
     Raises:
-        ValueError: a CUDA device was asked for and none is available.
+        ValueError: not a device name, or a CUDA device that this machine does not have.
+
+    Example:
+        >>> select_device("cpu")
+        device(type='cpu')
+        >>> try:
+        ...     select_device("bogus")
+        ... except ValueError as e:
+        ...     print(str(e)[:23])
+        --device bogus: not a d
     """
     if name == "auto":
         return torch.device("cuda", local_rank) if torch.cuda.is_available() else torch.device("cpu")
-    device = torch.device(name)
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError):
+        raise ValueError(f"--device {name}: not a device name (auto, cpu, cuda, cuda:N, ...)") from None
     if device.type == "cuda":
         if not torch.cuda.is_available():
             raise ValueError(f"--device {name}: CUDA is not available on this machine")
         if device.index is None:
             device = torch.device("cuda", local_rank)
+        if device.index >= torch.cuda.device_count():
+            raise ValueError(f"--device {name}: this machine has {torch.cuda.device_count()} CUDA device(s)")
     return device
 
 

@@ -13,7 +13,13 @@ numpy / python (and CUDA) RNG states, and ``--resume`` restores all of them: N s
 resume for M, gives the losses of N + M steps in one go. Checkpoints are written atomically
 (``atvsnet.checkpoint.save_atomic``) every ``checkpoint_every`` steps and at the end;
 ``DIR/metrics.jsonl`` gets one JSON line per logged step (lines past the resumed step, left by a
-crash, are dropped on resume).
+crash, are dropped on resume, atomically). The run folder is locked for the run's life, and a
+resume refuses settings that differ from the run's (``atvsnet.rundir``,
+``atvsnet.options.resume_changes``).
+
+The loop is a :class:`Trainer`: ``build`` (config, model, optimizer), ``restore`` (a resumed
+run's state), ``step`` (one optimizer step), ``log`` (a metrics line), ``save`` (the checkpoint),
+and ``run``, which strings them together.
 
 Distributed: run under ``torchrun``; ``atvsnet.distributed`` starts DDP (gloo on CPU, NCCL on
 GPU); rank 0 logs and checkpoints. AMP (bfloat16, or float16 with a gradient scaler) is on by
@@ -41,155 +47,22 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 import mvsgeom
 from atvsnet import checkpoint as ckpt_io
-from atvsnet.config import ATVSNetConfig
 from atvsnet.data.augment import photometric_augment
-from atvsnet.data.planes import PLANE_PROTOCOLS, with_plane_range
+from atvsnet.data.planes import with_plane_range
 from atvsnet.distributed import DistContext, setup, teardown
 from atvsnet.freeze import freeze_two_view
-from atvsnet.inputs import Batch, collate, network_size, resize_scene
+from atvsnet.inputs import Batch, collate, resize_scene
 from atvsnet.loss import atvsnet_loss, masked_l1
 from atvsnet.model import ATVSNet
+from atvsnet.options import CONFIGS, TrainOptions, build_config, parse_overrides, resume_changes
+from atvsnet.rundir import keep_metrics, lock_run, read_metrics, remove_stale_temporaries, write_json
 from atvsnet.schedule import make_optimizer, make_scheduler
 from atvsnet.sources import open_source
 
-CONFIGS = {"tiny": ATVSNetConfig.tiny, "paper": ATVSNetConfig.paper}
 METRICS = "metrics.jsonl"
+OPTIONS = "options.json"
 
-__all__ = ["TrainOptions", "train", "build_config", "parse_overrides", "CONFIGS"]
-
-
-@dataclasses.dataclass
-class TrainOptions:
-    """Everything ``atvsnet train`` takes (the CLI flags of the same names).
-
-    Attributes:
-        config: ``"tiny"`` or ``"paper"``, the base ``ATVSNetConfig``.
-        overrides: config fields to replace (``--set key=value``).
-        data: the ``--data`` spec (``atvsnet.sources``).
-        stage: 1 (two-view from scratch) or 2 (aggregation modules only, rest frozen).
-        steps: total optimizer steps (a resumed run continues up to this count).
-        out: run folder (checkpoint-last.pt, metrics.jsonl, options.json).
-        resume: continue from ``out/checkpoint-last.pt`` (start fresh if there is none).
-        init: stage 2: the stage-1 checkpoint (file, folder or shipped name) to start from.
-        views: V per sample (default 2 for stage 1, 3 for stage 2).
-        batch_size: samples per step and process.
-        height, width: training image size (multiples of 32).
-        num_planes: D (default the config's).
-        planes: plane protocol (``atvsnet.data.planes``): ``camera`` (the scene's range; synthetic:
-            exact GT min..max), ``demon_gt``, ``eth3d_sparse``, ``gt_minmax``.
-        lr, lr_decay, lr_decay_every, optimizer: the schedule (paper defaults).
-        seed: seeds the model initialisation, the sample order and the augmentation.
-        augment: the release's photometric augmentation (gamma, brightness, colour).
-        synthetic: extra ``synthetic_scene`` options for ``--data synthetic``.
-        read: ``read_scene`` options for stored data (``intrinsics_scale``, ...).
-        log_every, checkpoint_every: in steps.
-        workers: DataLoader worker processes (0: load in the training process).
-        device: ``"auto"`` (CUDA if present), ``"cpu"``, ``"cuda"``...
-        amp: mixed precision; None = on for CUDA, off on the CPU.
-        progress: show a tqdm bar (rank 0).
-    """
-
-    config: str = "tiny"
-    overrides: dict[str, Any] = dataclasses.field(default_factory=dict)
-    data: str = "synthetic"
-    stage: int = 1
-    steps: int = 1000
-    out: str = "runs/atvsnet"
-    resume: bool = False
-    init: str | None = None
-    views: int | None = None
-    batch_size: int = 4
-    height: int = 64
-    width: int = 96
-    num_planes: int | None = None
-    planes: str = "camera"
-    lr: float = 1e-3
-    lr_decay: float = 0.9
-    lr_decay_every: int = 10_000
-    optimizer: str = "rmsprop"
-    seed: int = 0
-    augment: bool = True
-    synthetic: dict[str, Any] = dataclasses.field(default_factory=dict)
-    read: dict[str, Any] = dataclasses.field(default_factory=dict)
-    log_every: int = 10
-    checkpoint_every: int = 200
-    workers: int = 0
-    device: str = "auto"
-    amp: bool | None = None
-    progress: bool = True
-
-    def __post_init__(self) -> None:
-        if self.config not in CONFIGS:
-            raise ValueError(f"--config must be one of {sorted(CONFIGS)}, got {self.config!r}")
-        if self.stage not in (1, 2):
-            raise ValueError(f"--stage must be 1 or 2, got {self.stage!r}")
-        for name in ("steps", "batch_size", "log_every", "checkpoint_every", "lr_decay_every"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
-        if self.views is None:
-            self.views = 2 if self.stage == 1 else 3
-        if self.planes not in PLANE_PROTOCOLS:
-            raise ValueError(f"--planes must be one of {PLANE_PROTOCOLS}, got {self.planes!r}")
-        if self.views < 2:
-            raise ValueError(f"--views must be >= 2, got {self.views}")
-        network_size((self.height, self.width), (self.height, self.width))  # checks multiples of 32
-
-
-# -- config overrides ----------------------------------------------------------------------------
-
-def _parse_value(text: str) -> Any:
-    low = text.strip().lower()
-    if low in ("true", "yes", "on"):
-        return True
-    if low in ("false", "no", "off"):
-        return False
-    if low in ("none", "null"):
-        return None
-    if "," in text:
-        return tuple(_parse_value(t) for t in text.split(",") if t.strip())
-    for cast in (int, float):
-        try:
-            return cast(text)
-        except ValueError:
-            pass
-    return text.strip()
-
-
-def parse_overrides(items: list[str] | None, base: ATVSNetConfig | None = None) -> dict[str, Any]:
-    """``["aggregation=mean", "refine=false"]`` -> ``{"aggregation": "mean", "refine": False}``.
-
-    Values: ``true/false``, ``none``, ints, floats, comma-separated tuples, else strings. A field
-    whose value in ``base`` is a tuple always gets a tuple (``refine_inputs=V_p`` -> ``("V_p",)``).
-
-    Raises:
-        ValueError: not ``key=value``, or a key that is no ``ATVSNetConfig`` field.
-
-    Example:
-        >>> parse_overrides(["aggregation=mean", "refine=false", "aggregation_points=aam2"])
-        {'aggregation': 'mean', 'refine': False, 'aggregation_points': ('aam2',)}
-    """
-    base = base or ATVSNetConfig.tiny()
-    fields = {f.name for f in dataclasses.fields(ATVSNetConfig)}
-    out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep:
-            raise ValueError(f"--set {item!r}: expected key=value")
-        if key not in fields:
-            raise ValueError(f"--set {item!r}: {key!r} is not an ATVSNetConfig field; known: {sorted(fields)}")
-        v = _parse_value(value)
-        if isinstance(getattr(base, key), tuple) and not isinstance(v, tuple):
-            v = () if v is None or v == "" else (v,)
-        out[key] = v
-    return out
-
-
-def build_config(name: str, overrides: dict[str, Any] | None = None) -> ATVSNetConfig:
-    """``ATVSNetConfig.<name>()`` with ``overrides`` replaced (validated by the config)."""
-    if name not in CONFIGS:
-        raise ValueError(f"--config must be one of {sorted(CONFIGS)}, got {name!r}")
-    return dataclasses.replace(CONFIGS[name](), **(overrides or {}))
+__all__ = ["TrainOptions", "Trainer", "train", "build_config", "parse_overrides", "CONFIGS", "plot_metrics"]
 
 
 # -- samples ---------------------------------------------------------------------------------------
@@ -248,7 +121,13 @@ def _loader(opts: TrainOptions, num_planes: int, start: int, ctx: DistContext) -
 # -- state ---------------------------------------------------------------------------------------
 
 def _rng_state(device: torch.device) -> dict[str, Any]:
-    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    """Every RNG's state as plain data (tensors, ints, lists; see ``atvsnet.checkpoint``)."""
+    name, keys, pos, has_gauss, gauss = np.random.get_state()
+    version, internal, py_gauss = random.getstate()
+    state = {"torch": torch.get_rng_state(),
+             "numpy": {"name": name, "keys": keys.tolist(), "pos": int(pos), "has_gauss": int(has_gauss),
+                       "cached_gaussian": float(gauss)},
+             "python": [version, list(internal), py_gauss]}
     if device.type == "cuda":
         state["cuda"] = torch.cuda.get_rng_state(device)
     return state
@@ -256,8 +135,11 @@ def _rng_state(device: torch.device) -> dict[str, Any]:
 
 def _set_rng_state(state: dict[str, Any], device: torch.device) -> None:
     torch.set_rng_state(state["torch"])
-    np.random.set_state(state["numpy"])
-    random.setstate(state["python"])
+    n = state["numpy"]
+    np.random.set_state((n["name"], np.array(n["keys"], dtype=np.uint32), n["pos"], n["has_gauss"],
+                         n["cached_gaussian"]))
+    version, internal, py_gauss = state["python"]
+    random.setstate((version, tuple(internal), py_gauss))
     if device.type == "cuda" and "cuda" in state:
         torch.cuda.set_rng_state(state["cuda"], device)
 
@@ -285,206 +167,225 @@ def _amp(device: torch.device, enabled: bool | None):
     return (lambda: torch.autocast(device.type, dtype=dtype)), scaler
 
 
-def _truncate_metrics(path: Path, step: int) -> None:
-    """Drop lines of steps after ``step`` (written after the last checkpoint of a crashed run)."""
-    if not path.exists():
-        return
-    keep = [ln for ln in path.read_text().splitlines() if ln.strip() and json.loads(ln)["step"] <= step]
-    path.write_text("".join(ln + "\n" for ln in keep))
-
-
-def _options_dict(opts: TrainOptions) -> dict[str, Any]:
-    return dataclasses.asdict(opts)
-
-
 # -- the loop ------------------------------------------------------------------------------------
 
 def train(opts: TrainOptions) -> dict[str, Any]:
     """Train as ``opts`` says; return a summary (steps, last loss, seconds, checkpoint path).
 
     Raises:
+        atvsnet.rundir.RunLockedError: another process trains in ``out``.
         FileExistsError: ``out`` already holds a checkpoint and ``resume`` is off.
-        ValueError: stage 2 without ``init`` (and nothing to resume), bad options.
+        ValueError: stage 2 without ``init`` (and nothing to resume), a resume with changed
+            settings, bad options.
     """
     ctx = setup(opts.device)
+    lock = lock_run(opts.out) if ctx.is_main else None
     try:
-        return _train(opts, ctx)
+        return Trainer(opts, ctx).run()
     finally:
+        if lock is not None:
+            lock.release()
         teardown(ctx)
 
 
-def _train(opts: TrainOptions, ctx: DistContext) -> dict[str, Any]:
-    out = Path(opts.out)
-    last = out / ckpt_io.LAST
-    device = ctx.device
-    resume_state = None
-    if last.exists():
-        if not opts.resume:
-            raise FileExistsError(f"--out {out}: holds {ckpt_io.LAST} already; pass --resume or another --out")
-        resume_state = ckpt_io.load_checkpoint(last, map_location="cpu")
+class Trainer:
+    """One training run: :meth:`build`, :meth:`restore`, then :meth:`step` / :meth:`log` /
+    :meth:`save` in :meth:`run`. The caller holds the run folder's lock."""
 
-    _seed_everything(opts.seed)
-    if resume_state is not None:
-        config = ckpt_io.config_from_dict(resume_state["config"])
-    elif opts.stage == 2:
-        if opts.init is None:
-            raise ValueError("--stage 2 needs --init CKPT (the stage-1 weights) or a run to --resume")
-        init = ckpt_io.load_checkpoint(opts.init, map_location="cpu")
-        config = ckpt_io.config_from_dict(init["config"])
-        if opts.overrides:
-            config = dataclasses.replace(config, **opts.overrides)
-    else:
-        config = build_config(opts.config, opts.overrides)
-    num_planes = int(opts.num_planes or config.num_planes)
-    if num_planes % 8:
-        raise ValueError(f"--num-planes must be a multiple of 8, got {num_planes}")
+    def __init__(self, opts: TrainOptions, ctx: DistContext):
+        self.opts, self.ctx, self.device = opts, ctx, ctx.device
+        self.out = Path(opts.out)
+        self.last = self.out / ckpt_io.LAST
+        self.step_count = 0
+        self.log_file = None
 
-    model = ATVSNet(config)
-    if resume_state is None and opts.stage == 2:
-        missing, _ = model.load_state_dict(init["model"], strict=False)
-        stage1_missing = [k for k in missing if not k.startswith(("aam1.", "aam2."))]
-        if stage1_missing:
-            raise ValueError(f"--init {opts.init}: lacks weights {stage1_missing[:5]}")
-    if opts.stage == 2:
-        freeze_two_view(model)
-    model.to(device)
-    params = [p for p in model.parameters() if p.requires_grad]
-    optimizer = make_optimizer(params, lr=opts.lr, name=opts.optimizer)
-    scheduler = make_scheduler(optimizer, decay=opts.lr_decay, every=opts.lr_decay_every)
-    autocast, scaler = _amp(device, opts.amp)
-    amp_used = autocast is not None
+    def _resume_state(self) -> dict[str, Any] | None:
+        if not self.last.exists():
+            return None
+        if not self.opts.resume:
+            raise FileExistsError(f"--out {self.out}: holds {ckpt_io.LAST} already; pass --resume or another --out")
+        return ckpt_io.load_checkpoint(self.last, map_location="cpu")
 
-    step = 0
-    if resume_state is not None:
-        model.load_state_dict(resume_state["model"])
-        optimizer.load_state_dict(resume_state["optimizer"])
-        scheduler.load_state_dict(resume_state["scheduler"])
-        if resume_state.get("scaler"):
-            scaler.load_state_dict(resume_state["scaler"])
-        step = int(resume_state["step"])
-        before = resume_state.get("train") or {}
-        changed = {k: (before.get(k), v) for k, v in (("batch_size", opts.batch_size), ("world_size", ctx.world_size),
-                                                      ("data", opts.data), ("seed", opts.seed)) if before.get(k) != v}
-        if changed and ctx.is_main:
-            warnings.warn(f"--resume with changed settings {changed}: the run continues, but the samples of the "
-                          "remaining steps differ from an uninterrupted run")
-        rng = resume_state["rng"]
-        _set_rng_state(rng[ctx.rank] if isinstance(rng, list) and ctx.rank < len(rng) else
-                       (rng[0] if isinstance(rng, list) else rng), device)
-    net = model
-    if ctx.distributed:
-        # with V = 2 the aggregation modules are the identity and get no gradient: let DDP know
-        net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None, find_unused_parameters=True
-        )
-    net.train()
+    def build(self, state: dict[str, Any] | None) -> None:
+        """Config, model (stage 2: the ``init`` weights, frozen), optimizer, schedule, AMP. Refuses a
+        resume whose settings differ from the run's before anything is written."""
+        opts, init = self.opts, None
+        _seed_everything(opts.seed)
+        if state is not None:
+            config = ckpt_io.config_from_dict(state["config"])
+        elif opts.stage == 2:
+            if opts.init is None:
+                raise ValueError("--stage 2 needs --init CKPT (the stage-1 weights) or a run to --resume")
+            init = ckpt_io.load_checkpoint(opts.init, map_location="cpu")
+            config = dataclasses.replace(ckpt_io.config_from_dict(init["config"]), **opts.overrides)
+        else:
+            config = build_config(opts.config, opts.overrides)
+        self.config, self.num_planes = config, int(opts.num_planes or config.num_planes)
+        if state is not None:
+            changes = resume_changes(state.get("train") or {}, opts, num_planes=self.num_planes,
+                                     world_size=self.ctx.world_size)
+            if changes:
+                raise ValueError(f"--resume {self.out}: the run was trained with other settings: {'; '.join(changes)}; "
+                                 "resume with the run's settings, or train into another --out")
+        self.model = ATVSNet(config)
+        if init is not None:
+            ckpt_io.check_weights(init["model"], config, path=init["path"])
+            missing, _ = self.model.load_state_dict(init["model"], strict=False)
+            stage1_missing = [k for k in missing if not k.startswith(("aam1.", "aam2."))]
+            if stage1_missing:
+                raise ValueError(f"--init {opts.init}: lacks weights {stage1_missing[:5]}")
+        if opts.stage == 2:
+            freeze_two_view(self.model)
+        self.model.to(self.device)
+        params = [p for p in self.model.parameters() if p.requires_grad]
+        self.optimizer = make_optimizer(params, lr=opts.lr, name=opts.optimizer)
+        self.scheduler = make_scheduler(self.optimizer, decay=opts.lr_decay, every=opts.lr_decay_every)
+        self.autocast, self.scaler = _amp(self.device, opts.amp)
 
-    if ctx.is_main:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "options.json").write_text(json.dumps(_options_dict(opts), indent=2, default=str) + "\n")
-        _truncate_metrics(out / METRICS, step)
-    ctx.barrier()
+    def restore(self, state: dict[str, Any]) -> None:
+        """Model, optimizer, scheduler, scaler, step and this rank's RNG states of a checkpoint."""
+        path = state.get("path", self.last)
+        try:
+            self.model.load_state_dict(state["model"])
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.scheduler.load_state_dict(state["scheduler"])
+            if state.get("scaler"):
+                self.scaler.load_state_dict(state["scaler"])
+            self.step_count = int(state["step"])
+            rng = state["rng"]
+            rng = rng[self.ctx.rank] if isinstance(rng, list) and self.ctx.rank < len(rng) else (
+                rng[0] if isinstance(rng, list) else rng)
+            _set_rng_state(rng, self.device)
+        except (KeyError, TypeError, ValueError, RuntimeError) as e:
+            raise ckpt_io.CheckpointError(f"checkpoint {path}: cannot resume from it ({type(e).__name__}: "
+                                          f"{str(e).splitlines()[0][:200]})") from None
 
-    def save() -> None:
-        # every rank's RNG state (gathered as a list); rank 0 writes
-        states = [_rng_state(device)]
+    def _forward(self, batch: Batch, net):
+        intermediates = self.opts.stage == 1
+        if self.autocast is not None:
+            try:
+                with self.autocast():
+                    return net(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=intermediates)
+            except mvsgeom.ShapeError as e:  # geometry fed mixed dtypes under autocast
+                if self.step_count != self.start_step:
+                    raise
+                warnings.warn(f"AMP disabled: the model is not autocast-safe ({e}); training in float32")
+                self.autocast = None
+                self.scaler = torch.amp.GradScaler(self.device.type, enabled=False)
+        return net(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=intermediates)
+
+    def step(self, batch: Batch, net) -> tuple[float, float]:
+        """One optimizer step on ``batch``; returns ``(loss, l1 of the final disparity)``."""
+        batch = batch.to(self.device)
+        target = batch.disparity  # (B, 1, H, W)
+        output = self._forward(batch, net)
+        output.disparity = output.disparity.float()
+        output.stack_disparities = tuple(d.float() for d in output.stack_disparities)
+        loss = atvsnet_loss(output, target, intermediate=self.opts.stage == 1)
+        self.optimizer.zero_grad(set_to_none=True)
+        self.scaler.scale(loss).backward()
+        self.scaler.step(self.optimizer)
+        self.scaler.update()
+        self.scheduler.step()
+        self.step_count += 1
+        value = float(loss.detach())
+        if not math.isfinite(value):
+            raise FloatingPointError(f"step {self.step_count}: the loss is {value}; lower --lr or check the data")
+        return value, float(masked_l1(output.disparity.detach(), target))
+
+    def log(self, record: dict[str, Any]) -> None:
+        """Append one metrics line (rank 0), flushed; the values are averaged over the ranks."""
+        ctx = self.ctx
+        record = {"step": record["step"], **{k: ctx.mean(v) if k in ("loss", "loss_avg", "l1_disparity") else v
+                                             for k, v in record.items() if k != "step"}}
+        if self.log_file is not None:
+            self.log_file.write(json.dumps(record) + "\n")
+            self.log_file.flush()
+
+    def save(self) -> None:
+        """Write ``checkpoint-last.pt`` atomically (rank 0) with every rank's RNG state."""
+        ctx, opts = self.ctx, self.opts
+        states = [_rng_state(self.device)]
         if ctx.distributed:
             states = [None] * ctx.world_size
-            torch.distributed.all_gather_object(states, _rng_state(device))
+            torch.distributed.all_gather_object(states, _rng_state(self.device))
         if ctx.is_main:
             ckpt_io.save_atomic({
                 "format": ckpt_io.FORMAT,
-                "config": ckpt_io.config_to_dict(config),
-                "model": model.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(),
-                "scaler": scaler.state_dict() if scaler.is_enabled() else None,
-                "step": step,
-                "sampler": {"position": step * opts.batch_size * ctx.world_size, "seed": opts.seed},
+                "config": ckpt_io.config_to_dict(self.config),
+                "model": self.model.state_dict(),
+                "optimizer": self.optimizer.state_dict(),
+                "scheduler": self.scheduler.state_dict(),
+                "scaler": self.scaler.state_dict() if self.scaler.is_enabled() else None,
+                "step": self.step_count,
+                "sampler": {"position": self.step_count * opts.batch_size * ctx.world_size, "seed": opts.seed},
                 "rng": states,
-                "train": {**_options_dict(opts), "num_planes": num_planes, "world_size": ctx.world_size},
-            }, last)
+                "train": self.train_info(),
+            }, self.last)
         ctx.barrier()
 
-    bar = None
-    if ctx.is_main and opts.progress:
-        from tqdm.auto import tqdm
+    def train_info(self) -> dict[str, Any]:
+        """The options as plain data, with the resolved D and the world size."""
+        return ckpt_io.plain({**dataclasses.asdict(self.opts), "num_planes": self.num_planes,
+                              "world_size": self.ctx.world_size})
 
-        bar = tqdm(total=opts.steps, initial=step, desc=f"train stage {opts.stage}", unit="step",
-                   dynamic_ncols=True, mininterval=1.0 if sys.stderr.isatty() else 30.0)
-    log = open(out / METRICS, "a") if ctx.is_main else None
-    t_start = time.perf_counter()
-    t_log, steps_since_log, loss_sum = t_start, 0, 0.0
-    start_step = step
-    loss_value = math.nan
-    try:
-        for batch in _loader(opts, num_planes, step, ctx):
-            batch: Batch = batch.to(device)
-            target = batch.disparity  # (B, 1, H, W)
-            output = None
-            if autocast is not None:
-                try:
-                    with autocast():
-                        output = net(batch.images, batch.K, batch.cam_T_world, batch.planes,
-                                     intermediates=opts.stage == 1)
-                except mvsgeom.ShapeError as e:  # geometry fed mixed dtypes under autocast
-                    if step != start_step:
-                        raise
-                    warnings.warn(f"AMP disabled: the model is not autocast-safe ({e}); training in float32")
-                    autocast, amp_used = None, False
-                    scaler = torch.amp.GradScaler(device.type, enabled=False)
-            if output is None:
-                output = net(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=opts.stage == 1)
-            output.disparity = output.disparity.float()
-            output.stack_disparities = tuple(d.float() for d in output.stack_disparities)
-            loss = atvsnet_loss(output, target, intermediate=opts.stage == 1)
-            optimizer.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.step(optimizer)
-            scaler.update()
-            scheduler.step()
-            step += 1
-            steps_since_log += 1
-            loss_value = float(loss.detach())
-            loss_sum += loss_value
-            if not math.isfinite(loss_value):
-                raise FloatingPointError(f"step {step}: the loss is {loss_value}; lower --lr or check the data")
-            if step % opts.log_every == 0 or step == opts.steps:
-                now = time.perf_counter()
-                record = {
-                    "step": step,
-                    "loss": ctx.mean(loss_value),
-                    "loss_avg": ctx.mean(loss_sum / steps_since_log),  # over the steps since the last line
-                    "l1_disparity": ctx.mean(float(masked_l1(output.disparity.detach(), target))),
-                    "lr": optimizer.param_groups[0]["lr"],
-                    "seconds_per_step": (now - t_log) / steps_since_log,
-                    "elapsed_s": now - t_start,
-                }
-                t_log, steps_since_log, loss_sum = now, 0, 0.0
-                if log is not None:
-                    log.write(json.dumps(record) + "\n")
-                    log.flush()
+    def _prepare_folder(self) -> None:
+        """Rank 0, after every check passed: clear stale temporaries, record the options, and
+        keep the metrics lines up to the restored step."""
+        if self.ctx.is_main:
+            remove_stale_temporaries(self.out, (ckpt_io.LAST, METRICS, OPTIONS))
+            write_json(dataclasses.asdict(self.opts), self.out / OPTIONS)
+            keep_metrics(self.out / METRICS, self.step_count)
+            self.log_file = open(self.out / METRICS, "a")
+        self.ctx.barrier()
+
+    def run(self) -> dict[str, Any]:
+        """Build, restore, train to ``opts.steps``, checkpointing; returns the summary."""
+        opts, ctx = self.opts, self.ctx
+        state = self._resume_state()
+        self.build(state)
+        if state is not None:
+            self.restore(state)
+        net = self.model
+        if ctx.distributed:  # with V = 2 the aggregation modules get no gradient: let DDP know
+            net = torch.nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None,
+                find_unused_parameters=True)
+        net.train()
+        self._prepare_folder()
+        self.start_step = self.step_count
+        bar = None
+        if ctx.is_main and opts.progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=opts.steps, initial=self.step_count, desc=f"train stage {opts.stage}", unit="step",
+                       dynamic_ncols=True, mininterval=1.0 if sys.stderr.isatty() else 30.0)
+        t_start = time.perf_counter()
+        t_log, since, loss_sum, loss = t_start, 0, 0.0, math.nan
+        try:
+            for batch in _loader(opts, self.num_planes, self.step_count, ctx):
+                loss, l1 = self.step(batch, net)
+                since, loss_sum = since + 1, loss_sum + loss
+                if self.step_count % opts.log_every == 0 or self.step_count == opts.steps:
+                    now = time.perf_counter()
+                    self.log({"step": self.step_count, "loss": loss, "loss_avg": loss_sum / since,
+                              "l1_disparity": l1, "lr": self.optimizer.param_groups[0]["lr"],
+                              "seconds_per_step": (now - t_log) / since, "elapsed_s": now - t_start})
+                    t_log, since, loss_sum = now, 0, 0.0
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(loss=f"{loss:.4g}")
+                if self.step_count % opts.checkpoint_every == 0 and self.step_count < opts.steps:
+                    self.save()
+            self.save()
+        finally:
             if bar is not None:
-                bar.update(1)
-                bar.set_postfix(loss=f"{loss_value:.4g}")
-            if step % opts.checkpoint_every == 0 and step < opts.steps:
-                save()
-        save()
-    finally:
-        if bar is not None:
-            bar.close()
-        if log is not None:
-            log.close()
-    return {
-        "steps": step,
-        "steps_this_run": step - start_step,
-        "loss": loss_value,
-        "seconds": time.perf_counter() - t_start,
-        "checkpoint": str(last),
-        "world_size": ctx.world_size,
-        "amp": amp_used,
-        "device": str(device),
-    }
+                bar.close()
+            if self.log_file is not None:
+                self.log_file.close()
+        return {"steps": self.step_count, "steps_this_run": self.step_count - self.start_step, "loss": loss,
+                "seconds": time.perf_counter() - t_start, "checkpoint": str(self.last),
+                "world_size": ctx.world_size, "amp": self.autocast is not None, "device": str(self.device)}
 
 
 def plot_metrics(metrics: str | os.PathLike, png: str | os.PathLike, *, title: str | None = None,
@@ -502,7 +403,7 @@ def plot_metrics(metrics: str | os.PathLike, png: str | os.PathLike, *, title: s
         import matplotlib.pyplot as plt
     except ImportError as e:  # pragma: no cover - depends on the install
         raise ImportError("plot_metrics needs matplotlib: pip install mvsgeom-atvsnet[plot]") from e
-    rows = [json.loads(ln) for ln in Path(metrics).read_text().splitlines() if ln.strip()]
+    rows = read_metrics(metrics)
     if not rows:
         raise ValueError(f"{metrics}: no metrics lines")
     steps = np.array([r["step"] for r in rows])

@@ -1,8 +1,11 @@
 """Weights shipped inside the package, loadable by name (``--checkpoint tiny-synthetic``).
 
+A data-only package: it lists and finds the files; ``atvsnet.checkpoint.load_pretrained``
+loads them (as plain data, see ``atvsnet.checkpoint``).
+
 | name             | what                                                                  |
 |------------------|-----------------------------------------------------------------------|
-| ``tiny-synthetic`` | ``ATVSNetConfig.tiny()`` trained, stage 1 (two views), on synthetic scenes on a CPU; see ``docs/training.md`` |
+| ``tiny-synthetic`` | ``ATVSNetConfig.tiny()`` trained, stage 1 (two views) then stage 2, on synthetic scenes on a CPU; see ``docs/training.md`` |
 
 Example:
     >>> "tiny-synthetic" in available()
@@ -12,15 +15,19 @@ Example:
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
-__all__ = ["available", "path", "load_pretrained"]
+__all__ = ["available", "path"]
 
 _HERE = Path(__file__).resolve().parent
 
 
 def available() -> list[str]:
-    """Names of the shipped weights (``<name>.pt`` files next to this module)."""
+    """Names of the shipped weights (``<name>.pt`` files next to this module).
+
+    Example:
+        >>> all(path(n).is_file() for n in available())
+        True
+    """
     return sorted(p.stem for p in _HERE.glob("*.pt"))
 
 
@@ -29,24 +36,12 @@ def path(name: str) -> Path:
 
     Raises:
         ValueError: no shipped weights of that name (the message lists the available ones).
+
+    Example:
+        >>> path("tiny-synthetic").name
+        'tiny-synthetic.pt'
     """
     p = _HERE / f"{name}.pt"
     if not p.is_file():
         raise ValueError(f"no shipped weights named {name!r}; available: {available()}")
     return p
-
-
-def load_pretrained(name: str = "tiny-synthetic", *, map_location: Any = "cpu"):
-    """The shipped model ``name``, in eval mode, on the CPU (or ``map_location``).
-
-    Returns:
-        ``atvsnet.ATVSNet`` with the stored config (``model.config``).
-
-    Example:
-        >>> model = load_pretrained("tiny-synthetic")
-        >>> model.config.crm_channels
-        4
-    """
-    from atvsnet.checkpoint import load_model
-
-    return load_model(path(name), map_location=map_location)[0]
