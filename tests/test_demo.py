@@ -8,6 +8,7 @@ import json
 import pytest
 
 from atvsnet import weights
+from atvsnet.checkpoint import load_pretrained
 from atvsnet.cli import main
 
 
@@ -26,7 +27,7 @@ def test_demo_writes_panel_and_metrics(tmp_path, capsys):
 
 
 def test_shipped_weights_load_by_name():
-    model = weights.load_pretrained("tiny-synthetic")
+    model = load_pretrained("tiny-synthetic")
     assert not model.training and model.config.crm_channels == 4
     with pytest.raises(ValueError, match="available"):
         weights.path("no-such-weights")
