@@ -146,7 +146,7 @@ def _load_for_inference(args, *, need_model: bool = True):
     from atvsnet.checkpoint import load_checkpoint, model_from_checkpoint
     from atvsnet.distributed import select_device
     from atvsnet.model import ATVSNet
-    from atvsnet.train import parse_overrides
+    from atvsnet.options import parse_overrides
 
     device = select_device(args.device)
     if args.checkpoint is None:
@@ -198,16 +198,23 @@ def _cmd_evaluate(args) -> int:
     from atvsnet.inputs import parse_size
     from atvsnet.sources import open_source
 
+    from atvsnet.options import check_out_path, check_source_options, parse_key_values
+
+    _check_counts(args, "views", "count", "num_planes", "start")
+    if args.out:
+        check_out_path(args.out, kind="file")
+    synth_opts, read_opts = parse_key_values(args.synthetic, "--synthetic"), parse_key_values(args.read, "--read")
+    check_source_options(args.data, synth_opts, read_opts)
+    size = parse_size(args.size)
     model, config, ckpt, device = _load_for_inference(args, need_model=args.baseline != "median")
     info = _train_info(ckpt)
-    size = parse_size(args.size)
     num_planes = args.num_planes or info.get("num_planes") or (config.num_planes if config else None)
     spec = "synthetic:test" if args.data == "synthetic" else args.data
-    synth = {"natural_textures": 0.0, **dict(info.get("synthetic") or {}), **_kv_options(args.synthetic, "--synthetic")}
+    synth = {"natural_textures": 0.0, **dict(info.get("synthetic") or {}), **synth_opts}
     if spec.startswith("synthetic") and size is None:
         size = (int(info.get("height", 64)), int(info.get("width", 96)))
     source = open_source(spec, views=args.views, size=size, start=args.start, shuffle=False, synthetic_options=synth,
-                         read_options=_kv_options(args.read, "--read"))
+                         read_options=read_opts)
     count = args.count if args.count is not None else (20 if spec.startswith("synthetic") else None)
     describe = {"data": args.data, "views": args.views, "checkpoint": None if ckpt is None else ckpt["path"],
                 "overrides": args.overrides, "source": source.describe()}
@@ -242,11 +249,18 @@ def _cmd_predict(args) -> int:
     from atvsnet.inputs import parse_size
     from atvsnet.predict import predict_folder
 
+    from atvsnet.options import check_out_path, check_source_options, parse_key_values
+
+    _check_counts(args, "views", "num_planes")
+    check_out_path(args.out, kind="dir")
+    read_opts = parse_key_values(args.read, "--read")
+    check_source_options(f"{args.format}:{args.scene}", {}, read_opts)
+    size = parse_size(args.size)
     model, config, ckpt, device = _load_for_inference(args)
     num_planes = args.num_planes or _train_info(ckpt).get("num_planes") or config.num_planes
     summary = predict_folder(model, args.scene, args.out, views=args.views, num_planes=num_planes,
-                             size=parse_size(args.size), protocol=args.planes, format=args.format,
-                             device=device, progress=args.progress, read_options=_kv_options(args.read, "--read"))
+                             size=size, protocol=args.planes, format=args.format,
+                             device=device, progress=args.progress, read_options=read_opts)
     print(f"wrote {len(summary['predictions'])} depth maps to {args.out}")
     return 0
 
@@ -279,6 +293,9 @@ def _cmd_fuse(args) -> int:
     from mvsgeom.fusion import FUSION_PRESETS, fuse_depth_maps
     from mvsgeom.ply import write_ply
 
+    from atvsnet.options import check_out_path
+
+    check_out_path(args.out, kind="file")
     if args.preset not in FUSION_PRESETS:
         raise ValueError(f"--preset must be one of {sorted(FUSION_PRESETS)}, got {args.preset!r}")
     pred = Path(args.pred)
@@ -323,7 +340,10 @@ def _add_demo(sub) -> None:
 def _cmd_demo(args) -> int:
     from atvsnet.demo import run_demo
     from atvsnet.distributed import select_device
+    from atvsnet.options import check_out_path
 
+    _check_counts(args, "scenes", "start")
+    check_out_path(args.out, kind="dir")
     result = run_demo(args.out, checkpoint=args.checkpoint, scenes=args.scenes, start=args.start,
                       device=str(select_device(args.device)), progress=args.progress)
     keys = ("L1", "L1_rel", "sc_inv", "inlier_3")
