@@ -179,12 +179,15 @@ def train(opts: TrainOptions) -> dict[str, Any]:
             settings, bad options.
     """
     ctx = setup(opts.device)
+    fresh = not Path(opts.out).exists()
     lock = lock_run(opts.out) if ctx.is_main else None
     try:
         return Trainer(opts, ctx).run()
     finally:
         if lock is not None:
             lock.release()
+            if fresh and not any(Path(opts.out).iterdir()):  # refused before writing: leave no trace
+                Path(opts.out).rmdir()
         teardown(ctx)
 
 

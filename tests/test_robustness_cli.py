@@ -321,3 +321,25 @@ def test_kill_during_a_resume_never_empties_metrics(tmp_path):
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert [r["step"] for r in read_metrics(path)] == [1, 2, 3]
     assert not list(out.glob(".*.tmp")) and not (out / LOCK).exists()
+
+
+def test_resume_is_bit_identical(tmp_path):
+    """2 steps, then --resume to 4 (through the plain-data checkpoint): the same losses, weights
+    and optimizer state as 4 steps in one go, to the last bit."""
+    straight, split = tmp_path / "straight", tmp_path / "split"
+    train(TrainOptions(**FAST, steps=4, out=str(straight)))
+    train(TrainOptions(**FAST, steps=2, out=str(split)))
+    train(TrainOptions(**FAST, steps=4, out=str(split), resume=True))
+    assert read_metrics(straight / "metrics.jsonl") != []
+    assert [r["loss"] for r in read_metrics(straight / "metrics.jsonl")] == \
+        [r["loss"] for r in read_metrics(split / "metrics.jsonl")]
+    a, b = ckpt_io.load_checkpoint(straight), ckpt_io.load_checkpoint(split)
+    assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
+    sa, sb = a["optimizer"]["state"], b["optimizer"]["state"]
+    assert sa.keys() == sb.keys() and all(torch.equal(sa[i][k], sb[i][k]) for i in sa for k in sa[i])
+
+
+def test_a_refused_fresh_run_leaves_no_folder(tmp_path, capsys):
+    out = tmp_path / "run"
+    _one_line_error(capsys, ["train", "--stage", "2", "--out", str(out), "--steps", "1", *TINY], "--init")
+    assert not out.exists()
