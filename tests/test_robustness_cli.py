@@ -313,10 +313,15 @@ def test_kill_during_a_resume_never_empties_metrics(tmp_path):
     _write_metrics(path, range(3, 150_003))
     cmd = [sys.executable, "-m", "atvsnet", "train", "--out", str(out), "--resume", "--steps", "3", "--log-every", "1",
            *TINY]
-    _kill_when_rewriting(cmd, out)
-    text = path.read_bytes()
-    assert text.startswith(kept) and len(text) >= len(kept)
-    read_metrics(path)  # parses: no corrupt line
+    caught = False
+    for _ in range(2):  # the rewrite of ~18 MB takes a fraction of a second: watch for it twice at most
+        caught = _kill_when_rewriting(cmd, out)
+        text = path.read_bytes()
+        assert text.startswith(kept) and len(text) >= len(kept)
+        read_metrics(path)  # parses: no corrupt line
+        if caught:
+            break
+    assert caught, "the kill never landed during the rewrite"
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=180, env=ENV)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert [r["step"] for r in read_metrics(path)] == [1, 2, 3]
