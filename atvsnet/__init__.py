@@ -1,14 +1,13 @@
 """atvsnet: A-TVSNet (attentional aggregation of two-view stereo networks) on mvsgeom.
 
 One model for two and for many views (``ATVSNet``, configured by ``ATVSNetConfig``), its
-modules, the paper's loss, stage-2 freezing helpers, and ``atvsnet.data`` (scenes, readers,
-synthetic data, datasets).
+modules, the paper's loss, stage-2 freezing helpers, and ``atvsnet.data`` (the datasets over
+``mvsgeom.Scene``, batching, network inputs).
 """
 
-from atvsnet import data
 from atvsnet.aggregation import AttentionalAggregation
 from atvsnet.config import ATVSNetConfig
-from atvsnet.data import Scene, SceneBatch, collate_scenes, read_scene, synthetic_scene
+from atvsnet.data import SceneBatch, collate_scenes
 from atvsnet.features import FeatureExtractor
 from atvsnet.freeze import aggregation_parameters, freeze_two_view, unfreeze
 from atvsnet.loss import atvsnet_loss, masked_l1
@@ -32,11 +31,7 @@ __all__ = [
     "freeze_two_view",
     "unfreeze",
     "aggregation_parameters",
-    "Scene",
     "SceneBatch",
     "collate_scenes",
-    "read_scene",
-    "synthetic_scene",
-    "data",
     "load_pretrained",
 ]

@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from mvsgeom import atomic_write
+from mvsgeom.io import atomic_write
 
 from atvsnet.config import ATVSNetConfig
 from atvsnet.model import ATVSNet

@@ -78,7 +78,7 @@ def _add_train(sub) -> None:
 
 
 def _cmd_train(args) -> int:
-    from atvsnet.inputs import parse_size
+    from atvsnet.data import parse_size
     from atvsnet.train import TrainOptions, parse_overrides, train
 
     h, w = parse_size(args.size)
@@ -196,8 +196,7 @@ def _add_evaluate(sub) -> None:
 
 def _cmd_evaluate(args) -> int:
     from atvsnet.evaluate import evaluate, format_table, write_json
-    from atvsnet.inputs import parse_size
-    from atvsnet.sources import open_source
+    from atvsnet.data import open_source, parse_size
 
     model, config, ckpt, device = _load_for_inference(args, need_model=args.baseline != "median")
     info = _train_info(ckpt)
@@ -240,7 +239,7 @@ def _add_predict(sub) -> None:
 
 
 def _cmd_predict(args) -> int:
-    from atvsnet.inputs import parse_size
+    from atvsnet.data import parse_size
     from atvsnet.predict import predict_folder
 
     model, config, ckpt, device = _load_for_inference(args)
@@ -276,9 +275,8 @@ def _cmd_fuse(args) -> int:
 
     import torch
 
-    from atvsnet.data.formats import read_pfm, read_scene
+    from mvsgeom.io import read_pfm, read_scene, write_ply
     from mvsgeom.fusion import FUSION_PRESETS, fuse_depth_maps
-    from mvsgeom.ply import write_ply
 
     if args.preset not in FUSION_PRESETS:
         raise ValueError(f"--preset must be one of {sorted(FUSION_PRESETS)}, got {args.preset!r}")

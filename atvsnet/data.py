@@ -1,41 +1,59 @@
-"""Datasets of V-view samples (torch ``Dataset`` / ``IterableDataset``), all yielding Scenes.
+"""The one data pipeline: ``mvsgeom.Scene`` samples -> ``(B, V, ...)`` batches -> network inputs.
 
-* :class:`SceneDataset`: stored scenes (any format ``read_scene`` reads). One sample per
-  (scene, reference view); sources by ``pair.txt`` scores (``sources="pair"``), by baseline
-  (``"baseline"``) or in file order (``"order"``); planes by a named protocol
-  (``atvsnet.data.planes``); then an optional transform (resize / crop / augmentation).
-* :class:`SyntheticDataset`: a fixed number of synthetic scenes, scene i of split s rendered
-  from seed ``3 i + {train: 0, val: 1, test: 2}[s]``: the splits never share a seed.
-* :class:`SyntheticStream`: the same seeds without end (an ``IterableDataset``), split across
-  ``DataLoader`` workers.
+1. **Datasets** of V-view samples, each a :class:`mvsgeom.Scene` with the reference first:
+   :class:`SceneDataset` (stored scenes, any format ``mvsgeom.io.read_scene`` reads; one sample
+   per (scene, reference view)), :class:`SyntheticDataset` (``mvsgeom.synthetic.synthetic_scene``
+   of one split's seeds; endless with ``size=None``) and :class:`SyntheticStream` (an
+   ``IterableDataset`` split across ``DataLoader`` workers). ``open_source`` builds one from a
+   ``--data`` spec.
+2. **Batching**: :func:`collate_scenes` stacks scenes into a :class:`SceneBatch`.
+3. **Network inputs**: :meth:`SceneBatch.network_inputs` (and :func:`collate`, both steps)
+   give a :class:`Batch`: images standardised per image (``mvsgeom.synthetic.standardize_images``,
+   as the authors' release does), ``D`` planes uniform in disparity over the reference view's
+   ``disparity_range`` (``mvsgeom.planes_from_range``) and the reference depth. The network
+   takes H and W divisible by ``MULTIPLE``; :func:`network_size` picks the size and
+   ``mvsgeom.resize_scene`` resizes (images bilinear, ``align_corners=False``, antialiased when
+   shrinking; intrinsics by ``mvsgeom.scale_intrinsics``; depth ``nearest-exact``).
 
-Use ``collate_scenes`` as the ``DataLoader``'s ``collate_fn``. Randomness of transforms: with
-``seed=None`` each sample draws a seed from torch's global generator (which ``DataLoader``
-seeds per worker and epoch); with an integer ``seed`` sample i always gets the same
-augmentation.
+| ``--data`` spec | samples |
+|---|---|
+| ``synthetic`` / ``synthetic:train`` | synthetic scenes of the train split's seeds (:func:`synthetic_seed`), endless |
+| ``synthetic:val``, ``synthetic:test`` | the same from the val / test split's seeds, never trained on |
+| ``FORMAT:PATH`` | scenes read with ``read_scene(format=FORMAT)`` (a name of ``mvsgeom.io.FORMATS``) or ``auto`` |
+| ``PATH`` | the same with the format detected |
+
+A PATH is one scene folder, or a folder whose sub-folders are scenes. ``scene(index)`` of any
+dataset accepts every index: finite datasets cycle over epochs, each in its own seeded order, so
+the sample of any training step is known without replaying the ones before it. Randomness of
+transforms: with ``seed=None`` each sample draws a seed from torch's global generator (which
+``DataLoader`` seeds per worker and epoch); with an integer ``seed`` sample i always gets the
+same augmentation (:func:`sample_generator`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
-from .formats import FORMATS, detect_format, read_cameras, read_scene
-from .planes import PLANE_PROTOCOLS, with_plane_range
-from .scene import Scene
-from .synthetic import synthetic_scene
-from .textures import TextureBank
-from .views import select_by_baseline, select_by_scores
+from mvsgeom import PLANE_PROTOCOLS, Scene, depth_to_disparity, planes_from_range, with_plane_range
+from mvsgeom import select_by_baseline, select_by_scores
+from mvsgeom.io import FORMATS, detect_format, read_cameras, read_scene
+from mvsgeom.synthetic import TextureBank, standardize_images, synthetic_scene
 
-__all__ = ["SceneDataset", "SyntheticDataset", "SyntheticStream", "SPLITS", "synthetic_seed"]
+__all__ = ["SPLITS", "MULTIPLE", "synthetic_seed", "sample_generator", "choose_sources", "SceneDataset",
+           "SyntheticDataset", "SyntheticStream", "open_source", "SceneBatch", "Batch", "collate_scenes",
+           "collate", "network_size", "parse_size"]
 
 SPLITS = ("train", "val", "test")
+MULTIPLE = 32
 Transform = Callable[..., Scene]
 
 
@@ -53,16 +71,56 @@ def synthetic_seed(split: str, index: int) -> int:
     return len(SPLITS) * int(index) + SPLITS.index(split)
 
 
-def _generator(seed: int | None, index: int) -> torch.Generator:
+def sample_generator(seed: int | None, index: int) -> torch.Generator:
+    """The transform generator of sample ``index``: a pure function of ``(seed, index)``, or a
+    draw from torch's global generator when ``seed`` is None.
+
+    Example:
+        >>> a, b = (torch.rand(2, generator=sample_generator(7, 3)) for _ in range(2))
+        >>> torch.equal(a, b)
+        True
+    """
     g = torch.Generator()
     if seed is None:
-        g.manual_seed(int(torch.randint(0, 2**62, (1,))))
-    else:
-        g.manual_seed((int(seed) * 1_000_003 + int(index)) % (2**63))
-    return g
+        return g.manual_seed(int(torch.randint(0, 2**62, (1,))))
+    return g.manual_seed((int(seed) * 1_000_003 + int(index)) % (2**63))
 
 
-class SceneDataset(Dataset):
+def choose_sources(num_views: int, ref: int, count: int, scores: torch.Tensor | None) -> list[int]:
+    """Indices of ``count`` source views for reference ``ref``: best ``pair.txt`` scores first,
+    then (if the scores list too few) the nearest views by index.
+
+    Raises:
+        ValueError: the scene has fewer than ``count + 1`` views.
+
+    Example:
+        >>> choose_sources(5, 2, 2, None)
+        [1, 3]
+        >>> choose_sources(3, 0, 1, torch.tensor([[0, 0.2, 0.9], [0, 0, 0], [0, 0, 0]]))
+        [2]
+    """
+    if num_views < count + 1:
+        raise ValueError(f"--views {count + 1}: the scene has only {num_views} views")
+    chosen = [] if scores is None else select_by_scores(scores, ref, count)
+    rest = sorted((j for j in range(num_views) if j != ref and j not in chosen), key=lambda j: (abs(j - ref), j))
+    return chosen + rest[: count - len(chosen)]
+
+
+class _Cycling:
+    """``scene(index)`` for any index: epoch ``index // len`` in a seeded order (or in order)."""
+
+    seed: int | None = None
+    shuffle: bool = False
+
+    def scene(self, index: int) -> Scene:
+        n = len(self)
+        epoch, pos = divmod(int(index), n)
+        if self.shuffle:
+            pos = int(np.random.default_rng([self.seed or 0, epoch]).permutation(n)[pos])
+        return self[pos]
+
+
+class SceneDataset(_Cycling, Dataset):
     """V-view samples from stored scenes.
 
     Args:
@@ -70,20 +128,22 @@ class SceneDataset(Dataset):
             ``("test.h5", {"sequence": "seq_1"})``).
         num_views: V (reference + V - 1 sources).
         format: reader format name or ``"auto"``.
-        sources: ``"pair"`` (``pair.txt`` / neighbour scores, best first), ``"baseline"``
-            (nearest cameras with a baseline in ``baseline`` and an axis angle below
-            ``max_angle``) or ``"order"`` (the next views in file order).
+        sources: ``"pair"`` (``pair.txt`` / neighbour scores, best first), ``"nearest"`` (the
+            scores first, then the nearest views by index: :func:`choose_sources`),
+            ``"baseline"`` (nearest cameras with a baseline in ``baseline`` and an axis angle
+            below ``max_angle``) or ``"order"`` (the next views in file order).
         references: ``"all"`` (every view with enough sources is a reference) or ``"first"``.
-        plane_protocol: one of ``PLANE_PROTOCOLS`` (sets ``disparity_range``), or None.
-        transform: ``(scene, *, generator) -> Scene`` applied last (e.g. ``Compose``).
-        seed: fixes the transforms' randomness per sample (default: torch's global RNG).
+        plane_protocol: one of ``mvsgeom.PLANE_PROTOCOLS`` (sets ``disparity_range``), or None.
+        transform: ``(scene, *, generator) -> Scene`` applied last (e.g. ``mvsgeom.Compose``).
+        seed: fixes the transforms' randomness per sample and the epoch orders of ``scene()``.
+        shuffle: ``scene(index)`` draws each epoch in a seeded random order.
         baseline: ``(min, max)`` baseline for ``sources="baseline"``.
         max_angle: degrees, for ``sources="baseline"``.
         reader_options: passed to every ``read_scene`` call (e.g. ``dtype``, ``intrinsics_scale``).
 
     Example:
         >>> import tempfile
-        >>> from atvsnet.data import synthetic_scene, write_mvsnet
+        >>> from mvsgeom.io import write_mvsnet
         >>> d = tempfile.mkdtemp()
         >>> write_mvsnet(d, synthetic_scene(0, views=4, height=32, width=40, natural_textures=0))
         >>> ds = SceneDataset([d], num_views=3)
@@ -94,40 +154,40 @@ class SceneDataset(Dataset):
     def __init__(self, scenes: Sequence[str | Path | tuple[str | Path, Mapping[str, Any]]], *, num_views: int = 3,
                  format: str = "auto", sources: str = "pair", references: str = "all",
                  plane_protocol: str | None = "camera", transform: Transform | None = None, seed: int | None = None,
-                 baseline: tuple[float, float] = (0.0, math.inf), max_angle: float = 90.0,
+                 shuffle: bool = False, baseline: tuple[float, float] = (0.0, math.inf), max_angle: float = 90.0,
                  reader_options: Mapping[str, Any] | None = None) -> None:
-        if sources not in ("pair", "baseline", "order"):
-            raise ValueError(f"sources must be 'pair', 'baseline' or 'order', got {sources!r}")
+        if sources not in ("pair", "nearest", "baseline", "order"):
+            raise ValueError(f"sources must be 'pair', 'nearest', 'baseline' or 'order', got {sources!r}")
         if references not in ("all", "first"):
             raise ValueError(f"references must be 'all' or 'first', got {references!r}")
         if plane_protocol is not None and plane_protocol not in PLANE_PROTOCOLS:
             raise ValueError(f"plane_protocol must be one of {PLANE_PROTOCOLS} or None, got {plane_protocol!r}")
         if num_views < 1:
             raise ValueError(f"num_views must be >= 1, got {num_views}")
-        self.num_views = num_views
-        self.plane_protocol = plane_protocol
-        self.transform = transform
-        self.seed = seed
+        self.num_views, self.plane_protocol, self.transform = num_views, plane_protocol, transform
+        self.seed, self.shuffle, self.paths = seed, shuffle, []
         self.reader_options = dict(reader_options or {})
         self.samples: list[tuple[Path, str, dict[str, Any], list[str]]] = []
         for entry in scenes:
             path, opts = (entry if isinstance(entry, tuple) else (entry, {}))
             path = Path(path)
+            self.paths.append(path)
             fmt = detect_format(path) if format == "auto" else format
             opts = {**self.reader_options, **dict(opts)}
             names, pair_scores, cam_T_world = self._index(path, fmt, opts)
-            refs = range(len(names)) if references == "all" else range(1)
-            for r in refs:
+            for r in range(len(names)) if references == "all" else range(1):
                 if sources == "pair":
                     if pair_scores is None:
                         raise ValueError(f"{path}: sources='pair' but the scene has no pair scores "
                                          "(use sources='baseline' or 'order')")
                     src = select_by_scores(pair_scores, r, num_views - 1)
+                elif sources == "nearest":
+                    src = choose_sources(len(names), r, num_views - 1, pair_scores)
                 elif sources == "baseline":
                     src = select_by_baseline(cam_T_world, r, num_views - 1, min_baseline=baseline[0],
                                              max_baseline=baseline[1], max_angle=max_angle)
                 else:
-                    src = [j for j in range(r + 1, len(names))][: num_views - 1]
+                    src = list(range(r + 1, len(names)))[: num_views - 1]
                 if len(src) == num_views - 1:
                     self.samples.append((path, fmt, opts, [names[r]] + [names[j] for j in src]))
 
@@ -138,7 +198,7 @@ class SceneDataset(Dataset):
             accepted = inspect.signature(cameras_reader).parameters
             cams = read_cameras(path, format=fmt, **{k: v for k, v in opts.items() if k in accepted})
             return list(cams.names), cams.pair_scores, cams.cam_T_world
-        scene = read_scene(path, format=fmt, **opts)
+        scene = read_scene(path, format=fmt, **{**opts, "load_depth": False})
         return list(scene.names), scene.pair_scores, scene.cam_T_world
 
     def __len__(self) -> int:
@@ -147,27 +207,32 @@ class SceneDataset(Dataset):
     def __getitem__(self, index: int) -> Scene:
         path, fmt, opts, views = self.samples[index]
         if fmt == "demon_h5":
-            names = [int(v[1:]) for v in views]
-            scene = read_scene(path, format=fmt, views=names, **opts)
-        else:
-            scene = read_scene(path, format=fmt, views=views, **opts)
+            views = [int(v[1:]) for v in views]  # the h5 reader selects views by index (v0 = 0)
+        scene = read_scene(path, format=fmt, views=views, **opts)
         if self.plane_protocol is not None:
             scene = with_plane_range(scene, self.plane_protocol)
         if self.transform is not None:
-            scene = self.transform(scene, generator=_generator(self.seed, index))
+            scene = self.transform(scene, generator=sample_generator(self.seed, index))
         return scene
 
+    def describe(self) -> str:
+        return f"{len(self.samples)} reference views from {len(self.paths)} scene(s)"
 
-class SyntheticDataset(Dataset):
-    """``size`` synthetic scenes of one split (seeds ``synthetic_seed(split, start + i)``).
+
+class SyntheticDataset(_Cycling, Dataset):
+    """``size`` synthetic scenes of one split (seeds ``synthetic_seed(split, start + i)``);
+    ``size=None``: endless.
+
+    A seed whose scene fails to render is replaced, deterministically, by the scene of index
+    ``i + RETRY_STRIDE`` (and so on).
 
     Args:
         split: ``"train"``, ``"val"`` or ``"test"``; splits never share seeds.
-        size: number of scenes.
+        size: number of scenes, or None.
         start: first scene index within the split.
-        transform: optional scene transform (e.g. ``PhotometricAugment``).
+        transform: optional scene transform (e.g. ``mvsgeom.synthetic.PhotometricAugment``).
         seed: fixes the transform's randomness per sample (default global RNG).
-        **scene_options: passed to :func:`synthetic_scene` (``views``, ``height``, ``width``,
+        **scene_options: passed to ``synthetic_scene`` (``views``, ``height``, ``width``,
             ``noise``, ...).
 
     Example:
@@ -176,37 +241,60 @@ class SyntheticDataset(Dataset):
         (10, 'synthetic:11')
     """
 
-    def __init__(self, split: str = "train", size: int = 1000, *, start: int = 0, transform: Transform | None = None,
-                 seed: int | None = None, **scene_options: Any) -> None:
+    RETRY_STRIDE = 1_000_000_007
+
+    def __init__(self, split: str = "train", size: int | None = 1000, *, start: int = 0,
+                 transform: Transform | None = None, seed: int | None = None, **scene_options: Any) -> None:
         synthetic_seed(split, start)
-        if size < 0:
+        if size is not None and size < 0:
             raise ValueError(f"size must be >= 0, got {size}")
-        self.split, self.size, self.start = split, int(size), int(start)
+        self.split, self.size, self.start = split, None if size is None else int(size), int(start)
         self.transform, self.seed = transform, seed
+        self._textures = scene_options.pop("textures", None)
         self.scene_options = scene_options
-        self._textures = scene_options.pop("textures", None) or TextureBank()
 
     def __len__(self) -> int:
+        if self.size is None:
+            raise TypeError("an endless synthetic dataset has no length")
         return self.size
 
     def seed_of(self, index: int) -> int:
-        """The renderer seed of sample ``index``."""
-        if not 0 <= index < self.size:
+        """The renderer seed of sample ``index`` (before any retry)."""
+        if self.size is not None and not 0 <= index < self.size:
             raise IndexError(f"index {index} out of range for {self.size} scenes")
-        return synthetic_seed(self.split, self.start + index)
+        return synthetic_seed(self.split, self.start + int(index))
 
     def __getitem__(self, index: int) -> Scene:
-        scene = synthetic_scene(self.seed_of(index), textures=self._textures, **self.scene_options)
+        self.seed_of(index)
+        if self._textures is None:
+            self._textures = TextureBank()
+        error = None
+        for attempt in range(5):
+            try:
+                scene = synthetic_scene(synthetic_seed(self.split, self.start + int(index) + attempt * self.RETRY_STRIDE),
+                                        textures=self._textures, **self.scene_options)
+                break
+            except RuntimeError as e:  # a degenerate layout: take the next deterministic seed
+                error = e
+        else:
+            raise RuntimeError(f"synthetic sample {index}: 5 seeds in a row failed to render") from error
         if self.transform is not None:
-            scene = self.transform(scene, generator=_generator(self.seed, index))
+            scene = self.transform(scene, generator=sample_generator(self.seed, index))
         return scene
+
+    def scene(self, index: int) -> Scene:
+        return self[index] if self.size is None else super().scene(index)
+
+    def describe(self) -> str:
+        return (f"synthetic scenes, split {self.split!r} (seeds synthetic_seed({self.split!r}, {self.start} + i)), "
+                f"options {self.scene_options or 'default'}")
 
 
 class SyntheticStream(IterableDataset):
     """Endless synthetic scenes of one split, scene indices ``start, start + 1, ...``.
 
     With ``DataLoader(num_workers=n)`` worker w renders indices ``start + w, start + w + n, ...``
-    so no scene repeats. ``transform`` / ``seed`` as for :class:`SyntheticDataset`.
+    so no scene repeats. Arguments as for :class:`SyntheticDataset`.
 
     Example:
         >>> it = iter(SyntheticStream("train", views=2, height=16, width=16, natural_textures=0))
@@ -216,19 +304,272 @@ class SyntheticStream(IterableDataset):
 
     def __init__(self, split: str = "train", *, start: int = 0, transform: Transform | None = None,
                  seed: int | None = None, **scene_options: Any) -> None:
-        synthetic_seed(split, start)
-        self.split, self.start = split, int(start)
-        self.transform, self.seed = transform, seed
-        self.scene_options = scene_options
-        self._textures = scene_options.pop("textures", None) or TextureBank()
+        self.scenes = SyntheticDataset(split, None, transform=transform, seed=seed, **scene_options)
+        self.start = int(start)
 
     def __iter__(self) -> Iterator[Scene]:
         info = get_worker_info()
         worker, step = (0, 1) if info is None else (info.id, info.num_workers)
         i = self.start + worker
         while True:
-            scene = synthetic_scene(synthetic_seed(self.split, i), textures=self._textures, **self.scene_options)
-            if self.transform is not None:
-                scene = self.transform(scene, generator=_generator(self.seed, i))
-            yield scene
+            yield self.scenes[i]
             i += step
+
+
+def _scene_paths(root: Path, format: str) -> list[Path]:
+    if not root.exists():
+        raise ValueError(f"--data: {root} does not exist")
+    if format != "auto" and format not in FORMATS:
+        raise ValueError(f"--data: unknown format {format!r}; known: {sorted(FORMATS)}, auto, synthetic")
+
+    def is_scene(p: Path) -> bool:
+        try:
+            found = detect_format(p)
+        except ValueError:
+            return False
+        return format == "auto" or found == format
+
+    if is_scene(root) and not (format == "demon_h5" and root.is_dir()):
+        return [root]
+    subs = sorted(p for p in root.iterdir() if is_scene(p)) if root.is_dir() else []
+    if not subs:
+        raise ValueError(f"--data: {root} is no {format if format != 'auto' else ''} scene and holds none")
+    return subs
+
+
+def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, seed: int = 0,
+                start: int = 0, shuffle: bool = True, synthetic_options: dict[str, Any] | None = None,
+                read_options: dict[str, Any] | None = None) -> SceneDataset | SyntheticDataset:
+    """The dataset of a ``--data`` spec (see the module docstring); sample any index with ``scene(i)``.
+
+    Args:
+        spec: ``synthetic[:SPLIT]``, ``FORMAT:PATH`` or ``PATH``.
+        views: V per sample.
+        size: ``(H, W)`` for synthetic scenes (required for them).
+        seed: folders: the epoch order seed.
+        start: synthetic: the first scene index in the split.
+        shuffle: folders: seeded random epoch order.
+
+    Raises:
+        ValueError: an unknown format, a missing path, or a folder without scenes.
+    """
+    if spec == "synthetic" or spec.startswith("synthetic:"):
+        split = spec.partition(":")[2] or "train"
+        if split not in SPLITS:
+            raise ValueError(f"--data {spec}: the synthetic split must be one of {SPLITS}")
+        if size is None:
+            raise ValueError("--data synthetic needs an image size")
+        return SyntheticDataset(split, None, start=start, views=views, height=size[0], width=size[1],
+                                **dict(synthetic_options or {}))
+    fmt, _, path = spec.partition(":")
+    if not path or len(fmt) == 1:  # no prefix (or a Windows drive letter)
+        fmt, path = "auto", spec
+    return SceneDataset(_scene_paths(Path(path), fmt), num_views=views, format=fmt, sources="nearest",
+                        plane_protocol=None, seed=seed, shuffle=shuffle, reader_options=read_options)
+
+
+# -- batches -------------------------------------------------------------------------------------
+
+def _move(t: torch.Tensor | None, device=None, dtype=None, non_blocking: bool = False) -> torch.Tensor | None:
+    if t is None:
+        return None
+    return t.to(device=device, dtype=dtype if t.is_floating_point() else None, non_blocking=non_blocking)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class SceneBatch:
+    """B scenes of V views each, view 0 the reference.
+
+    Attributes:
+        images: ``(B, V, 3, H, W)``.
+        K: ``(B, V, 3, 3)``.
+        cam_T_world: ``(B, V, 4, 4)``.
+        depth: ``(B, V, 1, H, W)`` or None (None unless every scene has depth).
+        disparity_range: ``(B, V, 2)`` or None.
+        names: per scene, its view names.
+        sources: per scene, where it came from.
+        extras: ``(B, V, ...)`` stacks of the extras every scene has with equal shapes.
+    """
+
+    images: torch.Tensor
+    K: torch.Tensor
+    cam_T_world: torch.Tensor
+    depth: torch.Tensor | None = None
+    disparity_range: torch.Tensor | None = None
+    names: tuple[tuple[str, ...], ...] = ()
+    sources: tuple[str | None, ...] = ()
+    extras: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)
+
+    @property
+    def batch_size(self) -> int:
+        return self.images.shape[0]
+
+    @property
+    def num_views(self) -> int:
+        return self.images.shape[1]
+
+    @property
+    def disparity(self) -> torch.Tensor | None:
+        """``(B, V, 1, H, W)`` GT inverse depth, 0 where unknown."""
+        return None if self.depth is None else depth_to_disparity(self.depth)[0]
+
+    def planes(self, num: int, *, endpoint: bool = True, view: int = 0) -> torch.Tensor:
+        """``(B, D)`` disparity planes over ``disparity_range[:, view]`` (``planes_from_range``)."""
+        if self.disparity_range is None:
+            raise ValueError("SceneBatch.planes: the batch has no disparity_range (set a plane protocol)")
+        return planes_from_range(self.disparity_range[:, view], num, endpoint=endpoint)
+
+    def network_inputs(self, num_planes: int) -> Batch:
+        """What the network takes: standardised float images, ``num_planes`` planes over the
+        reference's range (computed in float64), the reference depth."""
+        if self.disparity_range is None:
+            raise ValueError("collate: a scene has no disparity_range (pick a plane protocol)")
+        return Batch(
+            images=standardize_images(self.images.float()),
+            K=self.K.float(),
+            cam_T_world=self.cam_T_world.float(),
+            planes=planes_from_range(self.disparity_range[:, 0].double(), num_planes).float(),  # (B, D)
+            depth=None if self.depth is None else self.depth[:, 0].float(),
+            sources=[str(s) for s in self.sources],
+        )
+
+    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None,
+           non_blocking: bool = False) -> SceneBatch:
+        """Move tensors (and cast floating ones to ``dtype`` when given)."""
+        mv = lambda t: _move(t, device, dtype, non_blocking)  # noqa: E731
+        return dataclasses.replace(self, images=mv(self.images), K=mv(self.K), cam_T_world=mv(self.cam_T_world),
+                                   depth=mv(self.depth), disparity_range=mv(self.disparity_range),
+                                   extras={k: mv(v) for k, v in self.extras.items()})
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain dict of the fields (tensors and metadata)."""
+        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "extras"}
+        out.update(self.extras)
+        return out
+
+    def pin_memory(self) -> SceneBatch:
+        """For ``DataLoader(pin_memory=True)``."""
+        pin = lambda t: None if t is None else t.pin_memory()  # noqa: E731
+        return dataclasses.replace(self, images=pin(self.images), K=pin(self.K), cam_T_world=pin(self.cam_T_world),
+                                   depth=pin(self.depth), disparity_range=pin(self.disparity_range),
+                                   extras={k: pin(v) for k, v in self.extras.items()})
+
+
+@dataclasses.dataclass
+class Batch:
+    """Network inputs and targets of B samples (view 0 the reference): :meth:`SceneBatch.network_inputs`.
+
+    Attributes:
+        images: ``(B, V, 3, H, W)`` standardised images.
+        K: ``(B, V, 3, 3)``.
+        cam_T_world: ``(B, V, 4, 4)``.
+        planes: ``(B, D)``.
+        depth: ``(B, 1, H, W)`` reference ground-truth depth (0 = unknown), or None.
+        sources: where each sample came from.
+    """
+
+    images: torch.Tensor
+    K: torch.Tensor
+    cam_T_world: torch.Tensor
+    planes: torch.Tensor
+    depth: torch.Tensor | None
+    sources: list[str]
+
+    def to(self, device: torch.device | str) -> Batch:
+        """Every tensor moved to ``device`` (non-blocking where possible)."""
+        mv = lambda t: _move(t, device, non_blocking=True)  # noqa: E731
+        return Batch(mv(self.images), mv(self.K), mv(self.cam_T_world), mv(self.planes), mv(self.depth), self.sources)
+
+    @property
+    def disparity(self) -> torch.Tensor | None:
+        """``(B, 1, H, W)`` ground-truth disparity, 0 where the depth is unknown."""
+        return None if self.depth is None else depth_to_disparity(self.depth)[0]
+
+
+def collate_scenes(scenes: Sequence[Scene]) -> SceneBatch:
+    """Stack scenes of equal view count, size and dtype (a ``DataLoader`` ``collate_fn``).
+
+    Raises:
+        ValueError: empty input, or scenes that differ in V, H, W or dtype (named by index).
+
+    Example:
+        >>> b = collate_scenes([synthetic_scene(i, views=2, height=16, width=16, natural_textures=0) for i in range(3)])
+        >>> tuple(b.images.shape), tuple(b.planes(8).shape)
+        ((3, 2, 3, 16, 16), (3, 8))
+    """
+    if len(scenes) == 0:
+        raise ValueError("collate_scenes: no scenes")
+    first = scenes[0]
+    shape = tuple(first.images.shape)
+    for i, s in enumerate(scenes):
+        if tuple(s.images.shape) != shape or s.images.dtype != first.images.dtype:
+            raise ValueError(f"collate_scenes: scene {i} has images {tuple(s.images.shape)} {s.images.dtype}, scene 0 "
+                             f"{shape} {first.images.dtype}; resize / crop to one size and view count first")
+
+    def stack(values: list[torch.Tensor | None]) -> torch.Tensor | None:
+        return None if any(v is None for v in values) else torch.stack(values)
+
+    extras = {}
+    for key, v0 in first.extras.items():
+        vals = [s.extras.get(key) for s in scenes]
+        if all(v is not None and v.shape == v0.shape and v.dtype == v0.dtype for v in vals):
+            extras[key] = torch.stack(vals)
+    return SceneBatch(*(torch.stack([getattr(s, f) for s in scenes]) for f in ("images", "K", "cam_T_world")),
+                      depth=stack([s.depth for s in scenes]),
+                      disparity_range=stack([s.disparity_range for s in scenes]),
+                      names=tuple(s.names for s in scenes), sources=tuple(s.source for s in scenes), extras=extras)
+
+
+def collate(scenes: Sequence[Scene], num_planes: int) -> Batch:
+    """:func:`collate_scenes` then :meth:`SceneBatch.network_inputs` (images standardised).
+
+    Raises:
+        ValueError: sizes or view counts differ, or a scene has no ``disparity_range``.
+    """
+    return collate_scenes(scenes).network_inputs(num_planes)
+
+
+def parse_size(text: str | None) -> tuple[int, int] | None:
+    """``"64x96"`` -> ``(64, 96)`` (H x W); None stays None.
+
+    Raises:
+        ValueError: not ``HxW`` with positive integers.
+
+    Example:
+        >>> parse_size("64x96")
+        (64, 96)
+    """
+    if text is None:
+        return None
+    try:
+        h, w = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise ValueError(f"size must be HxW (e.g. 64x96), got {text!r}") from None
+    if h < 1 or w < 1:
+        raise ValueError(f"size must be positive, got {text!r}")
+    return h, w
+
+
+def network_size(size: tuple[int, int], requested: tuple[int, int] | None = None,
+                 *, max_side: int | None = None) -> tuple[int, int]:
+    """The input size the network runs at for an image of ``size = (H, W)``.
+
+    ``requested`` (each side a multiple of 32) wins; otherwise each side is rounded to the
+    nearest multiple of 32 (at least 32), after scaling the image down so that its longer side
+    is at most ``max_side`` (keeping the aspect ratio).
+
+    Raises:
+        ValueError: a requested side is not a positive multiple of 32.
+
+    Example:
+        >>> network_size((480, 640)), network_size((480, 640), max_side=320)
+        ((480, 640), (256, 320))
+    """
+    if requested is not None:
+        h, w = requested
+        if h < MULTIPLE or w < MULTIPLE or h % MULTIPLE or w % MULTIPLE:
+            raise ValueError(f"size: both sides must be positive multiples of {MULTIPLE}, got {h}x{w}")
+        return int(h), int(w)
+    H, W = size
+    s = 1.0 if max_side is None else min(1.0, max_side / max(H, W))
+    return tuple(max(MULTIPLE, int(round(x * s / MULTIPLE)) * MULTIPLE) for x in (H, W))  # type: ignore[return-value]

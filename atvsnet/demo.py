@@ -89,7 +89,7 @@ def run_demo(out: str | Path, *, checkpoint: str = "tiny-synthetic", scenes: int
     from tqdm.auto import tqdm
 
     from atvsnet.checkpoint import load_model
-    from atvsnet.sources import open_source
+    from atvsnet.data import open_source
 
     t0 = time.perf_counter()
     model, config, ckpt = load_model(checkpoint)

@@ -9,7 +9,7 @@ Table 1 metrics. The protocol, printed and stored with the numbers:
   disparity is resized back to the input size (bilinear) and compared there, against the
   ground truth at the input size (synthetic scenes are rendered at the size asked for);
 * **planes**: ``D`` planes uniform in disparity over the plane protocol's range
-  (``atvsnet.data.planes``: ``camera`` = the scene's own range, for synthetic scenes the exact
+  (``mvsgeom.ranges``: ``camera`` = the scene's own range, for synthetic scenes the exact
   GT min..max; ``demon_gt`` = GT 10th percentile / 1.3 .. 90th x 1.3; ...);
 * **mask**: pixels with valid ground truth (finite, ``0 < gt < 1e10``) and a valid prediction
   (``0 < pred < 1e10``), as the release; images without a valid pixel are left out of the means.
@@ -97,7 +97,7 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
         gt = scene.depth[:1].float()  # (1, 1, H, W)
         if baseline == "median":
             pred = median_depth(gt)
-            from atvsnet.data.planes import with_plane_range
+            from mvsgeom import with_plane_range
 
             rng = with_plane_range(scene, protocol).disparity_range[0].tolist()
         else:

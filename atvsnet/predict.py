@@ -26,9 +26,8 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from atvsnet.data.planes import with_plane_range
-from atvsnet.data.scene import Scene
-from atvsnet.inputs import collate, network_size, resize_scene
+from atvsnet.data import SceneDataset, collate, network_size
+from mvsgeom import Scene, resize_scene, with_plane_range
 from atvsnet.model import ATVSNet
 
 __all__ = ["Prediction", "predict_scene", "colorize", "predict_folder"]
@@ -63,7 +62,7 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
         scene: V >= 2 views at any size.
         num_planes: D (default ``model.config.num_planes``).
         size: network input size ``(h, w)``, multiples of 32 (default: the nearest multiples).
-        protocol: plane protocol (``atvsnet.data.planes.PLANE_PROTOCOLS``).
+        protocol: plane protocol (``mvsgeom.PLANE_PROTOCOLS``).
         device: where to run.
 
     Returns:
@@ -122,11 +121,10 @@ def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, v
     Returns:
         The ``predictions.json`` content: per view name its sources, sizes and plane range.
     """
-    from atvsnet.data.formats import write_pfm
-    from atvsnet.data.formats._common import write_png
-    from atvsnet.sources import FolderSource
+    from mvsgeom.io import write_pfm, write_png
 
-    source = FolderSource([Path(scene_path)], views, format, shuffle=False, read_options=dict(read_options or {}))
+    source = SceneDataset([Path(scene_path)], num_views=views, format=format, sources="nearest", plane_protocol=None,
+                          reader_options=read_options)
     out = Path(out)
     for sub in ("depth", "confidence", "vis"):
         (out / sub).mkdir(parents=True, exist_ok=True)

@@ -40,17 +40,16 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 import mvsgeom
+from mvsgeom import PLANE_PROTOCOLS, resize_scene, with_plane_range
+from mvsgeom.synthetic import photometric_augment
 from atvsnet import checkpoint as ckpt_io
 from atvsnet.config import ATVSNetConfig
-from atvsnet.data.augment import photometric_augment
-from atvsnet.data.planes import PLANE_PROTOCOLS, with_plane_range
 from atvsnet.distributed import DistContext, setup, teardown
 from atvsnet.freeze import freeze_two_view
-from atvsnet.inputs import Batch, collate, network_size, resize_scene
+from atvsnet.data import Batch, collate, network_size, open_source
 from atvsnet.loss import atvsnet_loss, masked_l1
 from atvsnet.model import ATVSNet
 from atvsnet.schedule import make_optimizer, make_scheduler
-from atvsnet.sources import open_source
 
 CONFIGS = {"tiny": ATVSNetConfig.tiny, "paper": ATVSNetConfig.paper}
 METRICS = "metrics.jsonl"
@@ -75,7 +74,7 @@ class TrainOptions:
         batch_size: samples per step and process.
         height, width: training image size (multiples of 32).
         num_planes: D (default the config's).
-        planes: plane protocol (``atvsnet.data.planes``): ``camera`` (the scene's range; synthetic:
+        planes: plane protocol (``mvsgeom.ranges``): ``camera`` (the scene's range; synthetic:
             exact GT min..max), ``demon_gt``, ``eth3d_sparse``, ``gt_minmax``.
         lr, lr_decay, lr_decay_every, optimizer: the schedule (paper defaults).
         seed: seeds the model initialisation, the sample order and the augmentation.

@@ -27,7 +27,7 @@ sys.path.insert(0, os.path.dirname(__file__))
 import _util  # noqa: E402
 
 import mvsgeom  # noqa: E402
-from mvsgeom import _scenes  # noqa: E402
+from mvsgeom.synthetic import patches  # noqa: E402
 from mvsgeom.classical import NAIVE_ZNCC, classical_mvs  # noqa: E402
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "demon-pairs")
@@ -98,7 +98,7 @@ def real_scenes() -> None:
 
 def speed(rounds: int) -> None:
     V, H, W, D = 5, 640, 960, 128
-    s = _scenes.default_scene(V, H, W, dtype=torch.float32)
+    s = patches.default_scene(V, H, W, dtype=torch.float32)
     planes = torch.linspace(1 / 7, 1 / 2.5, D)
     args = (s["images"], s["K"], s["cam_T_world"], planes)
     print(f"\nspeed: {V} views {W}x{H} float32, D={D}, threads={torch.get_num_threads()}")

@@ -1,4 +1,4 @@
-"""Throughput of atvsnet.data: synthetic scenes per second, and reading an MVSNet scene.
+"""Throughput of mvsgeom.synthetic and mvsgeom.io: synthetic scenes per second, and reading an MVSNet scene.
 
 Usage::
 
@@ -19,7 +19,8 @@ import time
 
 import torch
 
-from atvsnet.data import TextureBank, read_mvsnet, synthetic_scene, write_mvsnet
+from mvsgeom.io import read_mvsnet, write_mvsnet
+from mvsgeom.synthetic import TextureBank, synthetic_scene
 
 
 def _time(fn, n: int) -> tuple[float, float]:

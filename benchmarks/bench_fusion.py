@@ -3,7 +3,7 @@
 Run:  .venv/bin/python benchmarks/bench_fusion.py [--rounds 5] [--size 640x960] [--views 5]
 
 Setting: an exact synthetic scene (a tilted textured plane and an occluding card, ray-traced
-depth for every view, ``mvsgeom._scenes.default_scene``), 5 views of 960x640, float32, CPU.
+depth for every view, ``mvsgeom.patches.default_scene``), 5 views of 960x640, float32, CPU.
 Timed interleaved, round by round, median per candidate:
 
 * ``fuse_depth_maps`` (default thresholds, colours on);
@@ -33,9 +33,9 @@ sys.path.insert(0, os.path.dirname(__file__))
 import _util  # noqa: E402
 
 import mvsgeom  # noqa: E402
-from mvsgeom import _scenes  # noqa: E402
+from mvsgeom.synthetic import patches  # noqa: E402
 from mvsgeom.fusion import fuse_depth_maps  # noqa: E402
-from mvsgeom.ply import read_ply, write_ply  # noqa: E402
+from mvsgeom.io import read_ply, write_ply  # noqa: E402
 from mvsgeom.pointcloud import pointcloud_metrics  # noqa: E402
 
 
@@ -57,7 +57,7 @@ def main() -> None:
     H, W = (int(x) for x in args.size.split("x"))
     V = args.views
     t0 = time.perf_counter()
-    s = _scenes.default_scene(V, H, W, dtype=torch.float32)
+    s = patches.default_scene(V, H, W, dtype=torch.float32)
     d, K, T, img = s["depth"], s["K"], s["cam_T_world"], s["images"]
     print(f"setting: {V} views {W}x{H} float32, threads={torch.get_num_threads()}, scene rendered in {time.perf_counter() - t0:.1f} s")
 
@@ -88,7 +88,7 @@ def main() -> None:
     cloud = fuse_depth_maps(noisy, K, T, images=img)
     x, y = cloud.pixel.unbind(-1)
     survived = int(bad[cloud.view, 0, y, x].sum())
-    dist = _scenes.plane_distance(cloud.points.double(), s["patches"])
+    dist = patches.plane_distance(cloud.points.double(), s["patches"])
     print(f"\nfilter on exact depth + 10 % outliers (5 %..40 % off), default thresholds (>= 2 of {V - 1} sources):")
     print(f"  valid pixels {int((d > 0).sum())}, clean fused {len(clean)}, noisy fused {len(cloud)} ({len(cloud) / len(clean):.3f} of clean)")
     print(f"  injected outliers {int(bad.sum())}, surviving {survived}")

@@ -4,22 +4,28 @@ Conventions (``docs/conventions.md``): images ``(B, C, H, W)``, cost volumes
 ``(B, C, D, H, W)``, planes ``(B, D)`` disparities (``1 / z``), intrinsics ``(B, 3, 3)`` in
 pixels with integer pixel centres, extrinsics ``cam_T_world`` (world to camera, OpenCV axes),
 ``src_T_ref = src_T_world @ inverse(ref_T_world)``, and every sampled quantity with a bool mask.
+
+Subpackages: ``mvsgeom.io`` (file formats, ``read_scene``), ``mvsgeom.synthetic`` (the renderer,
+``synthetic_scene``), ``mvsgeom.testing`` (hypothesis strategies). The core never imports them.
 """
 
-from ._checks import ShapeError
-from .atomic import atomic_write
+from .checks import ShapeError, check_choice, check_shapes
 from .camera import relative_pose, scale_intrinsics
 from .classical import NAIVE_ZNCC, classical_mvs
 from .consistency import geometric_cost_volume, geometric_error, photometric_error
+from .disparity import depth_to_disparity, usable
 from .fusion import FUSION_PRESETS, FusedCloud, fuse_depth_maps
 from .hull import visual_hull
 from .metrics import METRIC_NAMES, depth_metrics
 from .planes import disparity_planes, disparity_planes_from_depth
-from .ply import PLYError, read_ply, write_ply
 from .pointcloud import nearest_distances, pointcloud_metrics
 from .projection import project_disparity
+from .ranges import PLANE_PROTOCOLS, plane_range, planes_from_range, with_plane_range
 from .regression import confidence, expected_disparity
+from .scene import Scene
 from .sweep import plane_sweep
+from .transforms import CenterCrop, Compose, RandomCrop, Resize, crop_scene, resize_scene
+from .views import select_by_baseline, select_by_scores
 from .volumes import concat_volume, groupwise_correlation, variance_volume
 from .warp import rescale_disparity, warp_by_disparity
 
@@ -27,6 +33,11 @@ __version__ = "0.1.0"
 
 __all__ = [
     "ShapeError",
+    "check_shapes",
+    "check_choice",
+    "Scene",
+    "depth_to_disparity",
+    "usable",
     "relative_pose",
     "scale_intrinsics",
     "disparity_planes",
@@ -51,10 +62,18 @@ __all__ = [
     "FUSION_PRESETS",
     "pointcloud_metrics",
     "nearest_distances",
-    "write_ply",
-    "read_ply",
-    "PLYError",
     "classical_mvs",
     "NAIVE_ZNCC",
-    "atomic_write",
+    "PLANE_PROTOCOLS",
+    "plane_range",
+    "with_plane_range",
+    "planes_from_range",
+    "resize_scene",
+    "crop_scene",
+    "Resize",
+    "RandomCrop",
+    "CenterCrop",
+    "Compose",
+    "select_by_scores",
+    "select_by_baseline",
 ]

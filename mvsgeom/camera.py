@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from kornia.geometry.linalg import inverse_transformation
 
-from ._checks import check_floating, check_shapes, full_precision
+from .checks import check_floating, check_shapes, full_precision
 
 __all__ = ["relative_pose", "scale_intrinsics"]
 
@@ -44,7 +44,7 @@ def relative_pose(ref_T_world: torch.Tensor, src_T_world: torch.Tensor) -> torch
 
 
 def _pose_error(a: torch.Tensor, b: torch.Tensor) -> ValueError:
-    from ._checks import ShapeError
+    from .checks import ShapeError
 
     return ShapeError(
         "ref_T_world, src_T_world: expected two (*, 4, 4) tensors of one shape, "
@@ -82,7 +82,7 @@ def scale_intrinsics(
                 [ 0.0000,  0.0000,  1.0000]])
     """
     if K.shape[-2:] != (3, 3):
-        from ._checks import ShapeError
+        from .checks import ShapeError
 
         raise ShapeError(f"K: expected shape (*, 3, 3), got {tuple(K.shape)}")
     check_floating(K=K)

@@ -39,7 +39,7 @@ from kornia.color import rgb_to_grayscale
 from kornia.filters import median_blur
 
 from . import _costs
-from ._checks import ShapeError, check_choice, check_floating, check_shapes
+from .checks import ShapeError, check_choice, check_floating, check_shapes
 from .camera import relative_pose, scale_intrinsics
 from .consistency import geometric_error
 
@@ -115,7 +115,7 @@ def classical_mvs(
         ValueError: for invalid options or planes.
 
     Example:
-        >>> from mvsgeom._scenes import default_scene
+        >>> from mvsgeom.synthetic.patches import default_scene
         >>> s = default_scene(3, 96, 128, card=False)
         >>> planes = torch.linspace(1 / 6, 1 / 3, 32, dtype=torch.float64)
         >>> disp, conf = classical_mvs(s["images"], s["K"], s["cam_T_world"], planes, scale=1.0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from ._checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
+from .checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
 from ._sampling import valid_disparity
 from .projection import check_two_view, project, ray_terms
 from .warp import project_map, sample_rescaled, warp_by_disparity

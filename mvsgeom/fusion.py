@@ -42,7 +42,7 @@ import torch
 from kornia.geometry.camera import unproject_points
 from kornia.geometry.linalg import inverse_transformation, transform_points
 
-from ._checks import check_choice, check_floating, check_shapes
+from .checks import check_choice, check_floating, check_shapes
 from ._sampling import in_bounds, sample_map
 from .camera import relative_pose
 from .projection import pixel_grid, project, ray_terms

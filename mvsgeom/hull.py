@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from ._checks import check_choice, check_floating, check_shapes, full_precision
+from .checks import check_choice, check_floating, check_shapes, full_precision
 from ._sampling import valid_disparity
 from .camera import relative_pose
 from .projection import project, ray_terms

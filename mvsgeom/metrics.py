@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from ._checks import ShapeError, check_floating, check_shapes
+from .checks import ShapeError, check_floating, check_shapes
 
 __all__ = ["depth_metrics", "METRIC_NAMES"]
 

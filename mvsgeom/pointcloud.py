@@ -30,7 +30,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-from ._checks import ShapeError, check_choice
+from .checks import ShapeError, check_choice
 
 __all__ = ["nearest_distances", "pointcloud_metrics"]
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import torch
 from kornia.geometry import create_meshgrid
 
-from ._checks import ShapeError, check_floating, check_shapes, full_precision
+from .checks import ShapeError, check_floating, check_shapes, full_precision
 
 __all__ = ["project_disparity"]
 

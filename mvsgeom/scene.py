@@ -7,7 +7,7 @@ Convention:
     * ``cam_T_world (V, 4, 4)`` world to camera, OpenCV axes (x right, y down, z forward);
     * ``depth (V, 1, H, W)`` z along each camera's optical axis, ``0`` = unknown;
     * ``disparity_range (V, 2)`` the plane range ``(d_min, d_max)`` in inverse depth of each
-      view, as a plane protocol (``atvsnet.data.planes``) or the file gave it;
+      view, as a plane protocol (``mvsgeom.ranges``) or the file gave it;
     * view 0 is the reference wherever a scene is a training / evaluation sample.
 """
 
@@ -19,18 +19,9 @@ from typing import Any
 
 import torch
 
-__all__ = ["Scene", "depth_to_disparity"]
+from .disparity import depth_to_disparity
 
-
-def depth_to_disparity(depth: torch.Tensor) -> torch.Tensor:
-    """``1 / depth`` where the depth is finite and positive, else 0 (unknown); any shape.
-
-    Example:
-        >>> depth_to_disparity(torch.tensor([2.0, 0.0, float("nan")]))
-        tensor([0.5000, 0.0000, 0.0000])
-    """
-    valid = torch.isfinite(depth) & (depth > 0)
-    return torch.where(valid, 1.0 / torch.where(valid, depth, torch.ones_like(depth)), torch.zeros_like(depth))
+__all__ = ["Scene"]
 
 
 def _check(cond: bool, message: str) -> None:
@@ -188,7 +179,7 @@ class Scene:
         """``(V, 1, H, W)`` ground-truth inverse depth (0 where the depth is unknown)."""
         if self.depth is None:
             return None
-        return depth_to_disparity(self.depth)
+        return depth_to_disparity(self.depth)[0]
 
     def __repr__(self) -> str:
         V, _, H, W = self.images.shape

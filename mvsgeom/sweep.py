@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from einops import rearrange
 
-from ._checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
+from .checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
 from ._sampling import _OUTSIDE, bounds_tolerance
 from .projection import check_two_view, project, ray_terms
 

@@ -40,7 +40,7 @@ def resize_scene(scene: Scene, size: tuple[int, int] | None = None, *, scale: fl
         scale: a factor (``H' = round(H * scale)``).
 
     Example:
-        >>> from atvsnet.data import synthetic_scene
+        >>> from mvsgeom.synthetic import synthetic_scene
         >>> s = synthetic_scene(0, views=2, height=32, width=40, natural_textures=0)
         >>> resize_scene(s, (16, 20)).images.shape
         torch.Size([2, 3, 16, 20])
@@ -71,7 +71,7 @@ def crop_scene(scene: Scene, top: int | Sequence[int], left: int | Sequence[int]
     """Crop every view (offsets per view allowed); the principal point moves by the offset.
 
     Example:
-        >>> from atvsnet.data import synthetic_scene
+        >>> from mvsgeom.synthetic import synthetic_scene
         >>> s = synthetic_scene(0, views=2, height=32, width=40, natural_textures=0)
         >>> c = crop_scene(s, 4, 8, 16, 16)
         >>> float(s.K[0, 0, 2] - c.K[0, 0, 2])

@@ -7,7 +7,7 @@ from collections.abc import Iterable
 import torch
 from einops import rearrange
 
-from ._checks import ShapeError, check_floating, check_shapes
+from .checks import ShapeError, check_floating, check_shapes
 
 __all__ = ["concat_volume", "variance_volume", "groupwise_correlation"]
 

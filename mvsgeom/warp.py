@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from kornia.geometry.linalg import inverse_transformation
 
-from ._checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
+from .checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
 from ._sampling import sample, sample_map, valid_disparity
 from .projection import check_two_view, project, ray_terms
 

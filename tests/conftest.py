@@ -1,9 +1,12 @@
-"""Shared test setup: the float64 reference on the path, hypothesis profiles, real-data location."""
+"""Shared test setup: hypothesis profiles, real-data location.
+
+``tests/`` is on the import path through pytest's ``pythonpath`` setting (``pyproject.toml``), so
+test files ``import reference``.
+"""
 
 from __future__ import annotations
 
 import os
-import sys
 from pathlib import Path
 
 import pytest
@@ -11,8 +14,6 @@ import torch
 from hypothesis import HealthCheck, settings
 
 TESTS = Path(__file__).resolve().parent
-if str(TESTS) not in sys.path:  # `import reference` from any test file
-    sys.path.insert(0, str(TESTS))
 
 # Profiles: "default" keeps the fast set fast; HYPOTHESIS_PROFILE=thorough for a deeper run.
 settings.register_profile(

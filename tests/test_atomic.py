@@ -1,4 +1,4 @@
-"""mvsgeom.atomic_write: all or nothing."""
+"""mvsgeom.io.atomic_write: all or nothing."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from mvsgeom import atomic_write
+from mvsgeom.io import atomic_write
 
 
 def test_failure_mid_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):

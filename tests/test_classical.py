@@ -11,7 +11,8 @@ import pytest
 import torch
 
 import mvsgeom
-from mvsgeom import _costs, _scenes
+from mvsgeom import _costs
+from mvsgeom.synthetic import patches
 from mvsgeom.classical import NAIVE_ZNCC, _winner, classical_mvs
 
 DEMON = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "demon-pairs")
@@ -87,7 +88,7 @@ def test_grey_sweep_equals_plane_sweep(dtype):
     src = torch.rand(1, 2, 30, 40, generator=g).to(dtype)
     K = torch.tensor([[[35.0, 0, 19.5], [0, 35, 14.5], [0, 0, 1]]], dtype=dtype)
     K_src = mvsgeom.scale_intrinsics(K, 0.9, 1.1)
-    T = mvsgeom.relative_pose(_scenes.look_at((0, 0, 0), (0, 0, 3), dtype)[None], _scenes.look_at((0.5, 0.1, -0.2), (0, 0, 3), dtype)[None])
+    T = mvsgeom.relative_pose(patches.look_at((0, 0, 0), (0, 0, 3), dtype)[None], patches.look_at((0.5, 0.1, -0.2), (0, 0, 3), dtype)[None])
     planes = torch.linspace(0.0, 1.0, 16, dtype=dtype)
     want, want_mask = mvsgeom.plane_sweep(src, planes[None], K, K_src, T, ref_size=(20, 25))
     got, mask = _costs.GreySweep(src[0], K, K_src, T, (20, 25))(planes)
@@ -121,12 +122,12 @@ def test_winner_parabola_is_exact_on_a_parabola():
 
 @pytest.fixture(scope="module")
 def scene():
-    return _scenes.default_scene(4, 96, 128, dtype=torch.float32)
+    return patches.default_scene(4, 96, 128, dtype=torch.float32)
 
 
 @pytest.fixture(scope="module")
 def big_scene():
-    return _scenes.default_scene(4, 192, 256, dtype=torch.float32)
+    return patches.default_scene(4, 192, 256, dtype=torch.float32)
 
 
 def _plane_errors(disp, scene, planes):
@@ -134,7 +135,7 @@ def _plane_errors(disp, scene, planes):
 
 
 def test_exact_plane_is_recovered_almost_everywhere():
-    s = _scenes.default_scene(3, 96, 128, card=False, dtype=torch.float32)
+    s = patches.default_scene(3, 96, 128, card=False, dtype=torch.float32)
     planes = torch.linspace(1 / 6, 1 / 3, 48)
     disp, conf = classical_mvs(s["images"], s["K"], s["cam_T_world"], planes, scale=1.0)
     err, ok = _plane_errors(disp, s, planes)
@@ -177,7 +178,7 @@ def test_descending_planes_give_the_same_map(scene):
 
 
 def test_textureless_images_give_finite_output():
-    s = _scenes.default_scene(3, 24, 32)
+    s = patches.default_scene(3, 24, 32)
     flat = torch.full_like(s["images"], 0.5)
     for kw in ({}, dict(consistency=True), NAIVE_ZNCC, dict(aggregation="box")):
         disp, conf = classical_mvs(flat, s["K"], s["cam_T_world"], torch.linspace(0.1, 0.5, 8, dtype=torch.float64), **kw)

@@ -59,9 +59,10 @@ def test_train_cli_two_steps(tmp_path):
 
 def test_fuse_ground_truth_depths(tmp_path, capsys):
     """Fusing exact depth maps of 3 views through the CLI keeps most pixels."""
-    from mvsgeom.ply import read_ply
+    from mvsgeom.io import read_ply
 
-    from atvsnet.data import synthetic_scene, write_mvsnet
+    from mvsgeom.io import write_mvsnet
+    from mvsgeom.synthetic import synthetic_scene
 
     scene_dir, pred = tmp_path / "scene", tmp_path / "pred"
     write_mvsnet(scene_dir, synthetic_scene(4, views=3, height=32, width=48, natural_textures=0, num_objects=(1, 2)))

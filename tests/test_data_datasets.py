@@ -8,32 +8,25 @@ import torch
 from torch.utils.data import DataLoader
 
 import mvsgeom
-from atvsnet.data import (
+from atvsnet.data import SceneDataset, SyntheticDataset, SyntheticStream, collate_scenes, synthetic_seed
+from mvsgeom import (
     PLANE_PROTOCOLS,
     CenterCrop,
     Compose,
-    PhotometricAugment,
     RandomCrop,
     Resize,
     Scene,
-    SceneDataset,
-    SyntheticDataset,
-    SyntheticStream,
-    collate_scenes,
     crop_scene,
-    photometric_augment,
     plane_range,
     planes_from_range,
     resize_scene,
     select_by_baseline,
     select_by_scores,
-    standardize_images,
-    synthetic_scene,
-    synthetic_seed,
     with_plane_range,
-    write_mvsnet,
 )
-from atvsnet.data.planes import range_from_gt_percentiles, range_from_sparse_points
+from mvsgeom.io import write_mvsnet
+from mvsgeom.ranges import range_from_gt_percentiles, range_from_sparse_points
+from mvsgeom.synthetic import PhotometricAugment, photometric_augment, standardize_images, synthetic_scene
 
 
 def tiny(seed=0, views=3, h=24, w=32, **kw):

@@ -12,8 +12,8 @@ import torch
 from PIL import Image
 
 import mvsgeom
-from atvsnet.data import (
-    Scene,
+from mvsgeom import Scene
+from mvsgeom.io import (
     SceneFormatError,
     detect_format,
     read_cameras,
@@ -22,14 +22,14 @@ from atvsnet.data import (
     read_pair,
     read_pfm,
     read_scene,
-    synthetic_scene,
     write_mvsnet,
     write_mvsnet_cam,
     write_pair,
     write_pfm,
 )
-from atvsnet.data.formats import read_colmap, read_deepmvs, read_demon_h5, read_demon_pairs, read_release
-from atvsnet.data.formats.colmap import quaternion_to_rotation
+from mvsgeom.io import read_colmap, read_deepmvs, read_demon_h5, read_demon_pairs, read_release
+from mvsgeom.io.colmap import quaternion_to_rotation
+from mvsgeom.synthetic import synthetic_scene
 
 
 def quantized(scene: Scene) -> Scene:
@@ -383,7 +383,7 @@ def test_demon_pairs_malformed(tmp_path, small_scene, break_it, name, match):
 
 
 def _deepmvs(root: Path, scene: Scene, neighbors: bool = True) -> None:
-    from atvsnet.data.formats import write_exr
+    from mvsgeom.io import write_exr
 
     for sub in ("images", "depths", "poses", "neighbors"):
         (root / sub).mkdir(parents=True)
@@ -407,7 +407,7 @@ def test_deepmvs_folder(tmp_path, small_scene):
     assert s.pair_scores[0].tolist() == [0.0, 2.0, 1.0]  # neighbour rank -> score
     assert detect_format(tmp_path / "0000") == "deepmvs"
     (tmp_path / "num_images.json").write_text("[3]")
-    from atvsnet.data.formats import list_deepmvs_sequences
+    from mvsgeom.io import list_deepmvs_sequences
 
     assert list_deepmvs_sequences(tmp_path) == [tmp_path / "0000"]
 
@@ -508,7 +508,7 @@ def test_colmap_image_size_mismatch(tmp_path):
 def _demon_h5(path: Path, scene: Scene, metric: str = "camera_z") -> None:
     h5py = pytest.importorskip("h5py")
     pytest.importorskip("lz4")
-    from atvsnet.data.formats import write_demon_h5_view
+    from mvsgeom.io import write_demon_h5_view
 
     with h5py.File(path, "w") as f:
         for seq in ("seq_a", "seq_b"):
@@ -520,7 +520,7 @@ def _demon_h5(path: Path, scene: Scene, metric: str = "camera_z") -> None:
 
 def test_demon_h5(tmp_path, small_scene):
     _demon_h5(tmp_path / "t.h5", small_scene)
-    from atvsnet.data.formats import list_demon_h5_sequences
+    from mvsgeom.io import list_demon_h5_sequences
 
     assert list_demon_h5_sequences(tmp_path / "t.h5") == ["seq_a", "seq_b"]
     s = read_demon_h5(tmp_path / "t.h5", sequence="seq_b")
@@ -555,7 +555,7 @@ def test_demon_h5_malformed(tmp_path, small_scene):
     expect_error(lambda: read_demon_h5(tmp_path / "t.h5", sequence="nope"), "t.h5", "no group")
     with h5py.File(tmp_path / "c.h5", "w") as f:
         g = f.create_group("s/frames/t0/v0")
-        from atvsnet.data.formats import write_demon_h5_view
+        from mvsgeom.io import write_demon_h5_view
 
         write_demon_h5_view(g, small_scene.images[0], small_scene.depth[0, 0], small_scene.K[0], small_scene.cam_T_world[0])
         raw = g["depth"][()]

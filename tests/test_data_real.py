@@ -13,8 +13,8 @@ import pytest
 import torch
 
 import mvsgeom
-from atvsnet.data import SceneDataset, read_scene, write_mvsnet
-from atvsnet.data.formats import write_release
+from atvsnet.data import SceneDataset
+from mvsgeom.io import read_scene, write_mvsnet, write_release
 
 ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "demon-pairs"
 PAIRS = {"mvs_test_00000": (0.003, 0.85), "sun3d_train_00000": (0.01, 0.75)}  # median rel, share within 1 %

@@ -14,7 +14,7 @@ from atvsnet.cli import main
 from atvsnet.config import ATVSNetConfig
 from atvsnet.evaluate import evaluate, median_depth
 from atvsnet.model import ATVSNet
-from atvsnet.sources import open_source
+from atvsnet.data import open_source
 
 KEYS = ["L1", "L1_inv", "L1_rel", "sc_inv", "inlier_1", "inlier_3", "inlier_5", "inlier_10"]
 SYNTH = ["--synthetic", "num_objects=1,2", "--synthetic", "natural_textures=0"]
@@ -70,7 +70,7 @@ def test_images_without_valid_pixels_are_left_out():
             return 2
 
         def scene(self, i):
-            from atvsnet.data import synthetic_scene
+            from mvsgeom.synthetic import synthetic_scene
 
             s = synthetic_scene(3, views=2, height=32, width=64, natural_textures=0, num_objects=(1, 2))
             return s if i == 0 else s.replace(depth=torch.zeros_like(s.depth))

@@ -11,7 +11,7 @@ import torch
 from kornia.geometry.linalg import inverse_transformation, transform_points
 
 import mvsgeom
-from mvsgeom import _scenes
+from mvsgeom.synthetic import patches
 from mvsgeom.fusion import FUSION_PRESETS, FusedCloud, fuse_depth_maps
 from mvsgeom.pointcloud import pointcloud_metrics
 
@@ -21,7 +21,7 @@ SCENES = ("mvs_test_00000", "sun3d_train_00000")
 
 @pytest.fixture(scope="module")
 def scene():
-    return _scenes.default_scene(4, 48, 64, dtype=torch.float64)
+    return patches.default_scene(4, 48, 64, dtype=torch.float64)
 
 
 def _unproject_all(depth, K, cam_T_world):
@@ -40,7 +40,7 @@ def test_scene_is_exact(scene):
     # every rendered depth lies on one of the patch planes: the scene is exact
     pts = _unproject_all(scene["depth"], scene["K"], scene["cam_T_world"])
     assert pts.shape[0] == (scene["depth"] > 0).sum()
-    assert _scenes.plane_distance(pts, scene["patches"]).max() < 1e-9
+    assert patches.plane_distance(pts, scene["patches"]).max() < 1e-9
 
 
 def test_exact_depths_reproduce_the_surface(scene):
@@ -52,7 +52,7 @@ def test_exact_depths_reproduce_the_surface(scene):
     # every fused point is on the surface, to a small fraction of a pixel's footprint
     # (about 4.5 / 58 = 0.08 at the background): the residual is nearest sampling of
     # the sources on the tilted planes
-    dist = _scenes.plane_distance(cloud.points, scene["patches"])
+    dist = patches.plane_distance(cloud.points, scene["patches"])
     assert dist.max() < 0.02 and (dist < 0.01).double().mean() > 0.999
     gt = _unproject_all(d, K, T)
     m = pointcloud_metrics(cloud.points, gt, (0.02, 0.05))
@@ -65,7 +65,7 @@ def test_exact_depths_reproduce_the_surface(scene):
 def test_bilinear_sampling_is_nearly_exact(scene):
     cloud = fuse_depth_maps(scene["depth"], scene["K"], scene["cam_T_world"], mode="bilinear")
     assert len(cloud) > 0.8 * int((scene["depth"] > 0).sum())
-    assert _scenes.plane_distance(cloud.points, scene["patches"]).quantile(0.99) < 1e-9  # exact off edges
+    assert patches.plane_distance(cloud.points, scene["patches"]).quantile(0.99) < 1e-9  # exact off edges
 
 
 def test_indices_colours_and_counts_describe_each_point(scene):
@@ -106,7 +106,7 @@ def test_injected_outliers_are_removed(scene):
     x, y = cloud.pixel.unbind(-1)
     kept_bad = bad[cloud.view, 0, y, x]
     assert not kept_bad.any()
-    assert _scenes.plane_distance(cloud.points, scene["patches"]).max() < 0.02
+    assert patches.plane_distance(cloud.points, scene["patches"]).max() < 0.02
     clean = fuse_depth_maps(d, K, T)
     assert len(cloud) > 0.75 * len(clean)  # most of the surface stays
 

@@ -10,7 +10,7 @@ import torch
 
 import mvsgeom
 from mvsgeom import ply
-from mvsgeom.ply import PLYError, read_ply, write_ply
+from mvsgeom.io import PLYError, read_ply, write_ply
 
 
 @pytest.mark.parametrize("binary", [True, False])

@@ -31,7 +31,8 @@ def checkpoint(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def mvsnet_scene(tmp_path_factory) -> Path:
     """A 3-view MVSNet folder at 40x56 (not a multiple of 32: predict must resize)."""
-    from atvsnet.data import synthetic_scene, write_mvsnet
+    from mvsgeom.io import write_mvsnet
+    from mvsgeom.synthetic import synthetic_scene
 
     root = tmp_path_factory.mktemp("scene")
     write_mvsnet(root, synthetic_scene(7, views=3, height=40, width=56, natural_textures=0, num_objects=(1, 3)))
@@ -39,7 +40,7 @@ def mvsnet_scene(tmp_path_factory) -> Path:
 
 
 def read_pfm_numpy(path: Path) -> np.ndarray:
-    """A PFM reader written from the format's definition (independent of atvsnet.data)."""
+    """A PFM reader written from the format's definition (independent of mvsgeom.io)."""
     data = path.read_bytes()
     tokens = re.match(rb"(P[Ff])\s+(\d+)\s+(\d+)\s+(\S+)\s", data)
     kind, w, h, scale = tokens.group(1), int(tokens.group(2)), int(tokens.group(3)), float(tokens.group(4))
@@ -92,7 +93,7 @@ def test_predict_writes_maps_at_input_size(checkpoint, mvsnet_scene, tmp_path):
 
 
 def test_sources_follow_pair_txt(checkpoint, mvsnet_scene, tmp_path):
-    from atvsnet.data.formats import read_pair
+    from mvsgeom.io import read_pair
 
     _predict(checkpoint, mvsnet_scene, tmp_path)
     pairs = read_pair(mvsnet_scene / "pair.txt")

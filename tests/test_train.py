@@ -122,7 +122,8 @@ def test_parse_overrides():
 
 def test_train_from_stored_scenes(tmp_path):
     """--data FORMAT:PATH: an MVSNet folder (sources by pair.txt) resized to the training size."""
-    from atvsnet.data import synthetic_scene, write_mvsnet
+    from mvsgeom.io import write_mvsnet
+    from mvsgeom.synthetic import synthetic_scene
 
     scenes = tmp_path / "scenes"
     for i in range(2):

@@ -1,4 +1,8 @@
-"""Readers and writers of the scene formats users bring; ``read_scene`` picks one.
+"""mvsgeom.io: every file format in and out; ``read_scene`` picks the reader of a scene folder.
+
+Scene readers return a :class:`mvsgeom.Scene`; writers take one. Optional dependencies (OpenEXR,
+h5py, lz4, webp) are imported when a format needs them and fail with a
+:class:`MissingExtraError` naming the ``[data]`` extra.
 
 | format name    | what                                                         | module        |
 |----------------|--------------------------------------------------------------|---------------|
@@ -8,6 +12,9 @@
 | ``deepmvs``    | ``images/*.png``, ``depths/*.exr``, ``poses/*.json``             | ``deepmvs``   |
 | ``colmap``     | ``cameras.txt``, ``images.txt``, ``points3D.txt`` (ETH3D)        | ``colmap``    |
 | ``demon_h5``   | DeMoN ``.h5`` (webp, lz4 float16 depth)                         | ``demon_h5``  |
+
+Also: PFM (``read_pfm`` / ``write_pfm``), PLY point clouds (``read_ply`` / ``write_ply``), PNG
+images (``write_png``), scene contact sheets (``preview_panel``) and ``atomic_write``.
 """
 
 from __future__ import annotations
@@ -18,7 +25,8 @@ from typing import Any
 import torch
 
 from ..scene import Scene
-from ._common import MissingExtraError, PathLike, SceneFormatError
+from ._common import MissingExtraError, PathLike, SceneFormatError, read_image, write_png
+from .atomic import atomic_write
 from .cameras import SceneCameras, rescale_file_intrinsics
 from .colmap import is_colmap, read_colmap, read_colmap_cameras
 from .deepmvs import is_deepmvs, list_deepmvs_sequences, read_deepmvs, read_deepmvs_cameras, read_exr, write_exr
@@ -36,6 +44,8 @@ from .mvsnet import (
     write_pair,
 )
 from .pfm import read_pfm, write_pfm
+from .ply import PLYError, read_ply, write_ply
+from .preview import colorize_disparity, preview_panel
 from .release import is_release, read_release, read_release_cameras, write_release
 
 __all__ = [
@@ -46,6 +56,8 @@ __all__ = [
     "read_demon_pairs", "read_demon_pairs_cameras", "read_deepmvs", "read_deepmvs_cameras",
     "list_deepmvs_sequences", "read_exr", "write_exr", "read_colmap", "read_colmap_cameras",
     "read_demon_h5", "list_demon_h5_sequences", "write_demon_h5_view",
+    "read_ply", "write_ply", "PLYError", "read_image", "write_png", "colorize_disparity", "preview_panel",
+    "atomic_write",
 ]
 
 # name -> (detector, scene reader, cameras reader or None); detection tries them in this order
@@ -97,7 +109,8 @@ def read_scene(path: PathLike, *, format: str = "auto", **options: Any) -> Scene
 
     Example:
         >>> import tempfile
-        >>> from atvsnet.data import synthetic_scene, write_mvsnet
+        >>> from mvsgeom.io import write_mvsnet
+        >>> from mvsgeom.synthetic import synthetic_scene
         >>> d = tempfile.mkdtemp()
         >>> write_mvsnet(d, synthetic_scene(1, views=2, height=32, width=40))
         >>> detect_format(d), read_scene(d).num_views

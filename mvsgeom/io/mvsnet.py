@@ -357,7 +357,7 @@ def read_mvsnet(path: PathLike, *, views: Sequence[int | str] | None = None, loa
 
     Example:
         >>> import tempfile, torch
-        >>> from atvsnet.data import synthetic_scene
+        >>> from mvsgeom.synthetic import synthetic_scene
         >>> d = tempfile.mkdtemp()
         >>> write_mvsnet(d, synthetic_scene(0, views=2, height=32, width=40))
         >>> read_mvsnet(d).num_views

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mvsgeom import atomic_write
+from .atomic import atomic_write
 
 from ._common import PathLike, SceneFormatError, require_file
 

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .scene import Scene
+from ..scene import Scene
 
 __all__ = ["colorize_disparity", "preview_panel"]
 
@@ -45,7 +45,7 @@ def preview_panel(scenes: Sequence[Scene], *, path: str | Path | None = None, ga
         uint8 ``(rows, cols, 3)``.
 
     Example:
-        >>> from atvsnet.data import synthetic_scene
+        >>> from mvsgeom.synthetic import synthetic_scene
         >>> preview_panel([synthetic_scene(0, views=2, height=24, width=32, natural_textures=0)]).shape
         (52, 68, 3)
     """

@@ -1,0 +1,28 @@
+"""mvsgeom.synthetic: rendered scenes with exact ground truth for every view.
+
+One renderer (``render.cast_rays``: exact ray-primitive intersection of planes, spheres and
+boxes) is behind everything here: ``synthetic_scene`` (textured, lit rooms for training and the
+examples), ``patches`` (piecewise-planar patch scenes for tests and benchmarks) and the scene
+strategies of ``mvsgeom.testing``. ``augment`` holds the training-time photometric augmentation
+and the per-image standardisation the network expects.
+"""
+
+from .augment import PhotometricAugment, photometric_augment, standardize_images
+from .render import Box, Hits, Sphere, cast_rays, footprint_covariance
+from .scenes import synthetic_scene
+from .textures import ImageTexture, TextureBank, WaveTexture
+
+__all__ = [
+    "synthetic_scene",
+    "TextureBank",
+    "WaveTexture",
+    "ImageTexture",
+    "Sphere",
+    "Box",
+    "Hits",
+    "cast_rays",
+    "footprint_covariance",
+    "PhotometricAugment",
+    "photometric_augment",
+    "standardize_images",
+]

@@ -16,7 +16,7 @@ import dataclasses
 
 import torch
 
-from .scene import Scene
+from ..scene import Scene
 
 __all__ = ["PhotometricAugment", "photometric_augment", "standardize_images"]
 
@@ -80,7 +80,7 @@ class PhotometricAugment:
     """Scene transform applying :func:`photometric_augment` to the images (a dataset ``transform``).
 
     Example:
-        >>> from atvsnet.data import synthetic_scene
+        >>> from mvsgeom.synthetic import synthetic_scene
         >>> aug = PhotometricAugment()
         >>> s = aug(synthetic_scene(0, views=2, height=16, width=16, natural_textures=0),
         ...         generator=torch.Generator().manual_seed(1))

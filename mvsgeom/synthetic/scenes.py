@@ -29,7 +29,7 @@ import torch
 from kornia.geometry.linalg import inverse_transformation
 
 from .render import Box, Sphere, cast_rays, footprint_covariance
-from .scene import Scene
+from ..scene import Scene
 from .textures import ImageTexture, TextureBank, WaveTexture, random_wave_texture
 
 __all__ = ["synthetic_scene"]
