@@ -7,7 +7,6 @@ modules, the paper's loss, stage-2 freezing helpers, and ``atvsnet.data`` (the d
 
 from atvsnet.aggregation import AttentionalAggregation
 from atvsnet.config import ATVSNetConfig
-from atvsnet.data import SceneBatch, collate_scenes
 from atvsnet.features import FeatureExtractor
 from atvsnet.freeze import aggregation_parameters, freeze_two_view, unfreeze
 from atvsnet.loss import atvsnet_loss, masked_l1
@@ -31,7 +30,5 @@ __all__ = [
     "freeze_two_view",
     "unfreeze",
     "aggregation_parameters",
-    "SceneBatch",
-    "collate_scenes",
     "load_pretrained",
 ]

@@ -144,7 +144,7 @@ def residual_stage(
 
 
 class ConvBlock3d(nn.Sequential):
-    """``cb(x, c, s)`` of REFERENCE.md: Conv3d 3x3x3 (stride ``s``) -> norm (no affine) -> ReLU.
+    """``cb(x, c, s)`` of the release (``docs/model.md``): Conv3d 3x3x3 (stride ``s``) -> norm (no affine) -> ReLU.
 
     Shapes:
         ``(B, c_in, D, H, W) -> (B, c_out, ceil(D / s), ceil(H / s), ceil(W / s))``.
@@ -163,7 +163,7 @@ class ConvBlock3d(nn.Sequential):
 
 
 class DeconvBlock3d(nn.Sequential):
-    """``db(x, c)`` of REFERENCE.md: ConvTranspose3d 3x3x3 stride 2 -> norm (no affine) -> ReLU.
+    """``db(x, c)`` of the release (``docs/model.md``): ConvTranspose3d 3x3x3 stride 2 -> norm (no affine) -> ReLU.
 
     Shapes:
         ``(B, c_in, D, H, W) -> (B, c_out, 2D, 2H, 2W)``.

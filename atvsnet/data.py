@@ -6,9 +6,10 @@
    of one split's seeds; endless with ``size=None``) and :class:`SyntheticStream` (an
    ``IterableDataset`` split across ``DataLoader`` workers). ``open_source`` builds one from a
    ``--data`` spec.
-2. **Batching**: :func:`collate_scenes` stacks scenes into a :class:`SceneBatch`.
-3. **Network inputs**: :meth:`SceneBatch.network_inputs` (and :func:`collate`, both steps)
-   give a :class:`Batch`: images standardised per image (``mvsgeom.synthetic.standardize_images``,
+2. **Batching**: ``mvsgeom.collate_scenes`` stacks scenes into a ``mvsgeom.SceneBatch``
+   (use it as the ``DataLoader``'s ``collate_fn``).
+3. **Network inputs**: :func:`network_inputs` (and :func:`collate`, both steps) give a
+   :class:`Batch`: images standardised per image (``mvsgeom.synthetic.standardize_images``,
    as the authors' release does), ``D`` planes uniform in disparity over the reference view's
    ``disparity_range`` (``mvsgeom.planes_from_range``) and the reference depth. The network
    takes H and W divisible by ``MULTIPLE``; :func:`network_size` picks the size and
@@ -43,14 +44,13 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
-from mvsgeom import PLANE_PROTOCOLS, Scene, depth_to_disparity, planes_from_range, with_plane_range
-from mvsgeom import select_by_baseline, select_by_scores
-from mvsgeom.io import FORMATS, detect_format, read_cameras, read_scene
+from mvsgeom import PLANE_PROTOCOLS, Scene, SceneBatch, check_choice, collate_scenes, depth_to_disparity
+from mvsgeom import SOURCE_RULES, planes_from_range, select_sources, with_plane_range
+from mvsgeom.io import FORMATS, detect_format, find_scenes, read_cameras, read_scene
 from mvsgeom.synthetic import TextureBank, standardize_images, synthetic_scene
 
-__all__ = ["SPLITS", "MULTIPLE", "synthetic_seed", "sample_generator", "choose_sources", "SceneDataset",
-           "SyntheticDataset", "SyntheticStream", "open_source", "SceneBatch", "Batch", "collate_scenes",
-           "collate", "network_size", "parse_size"]
+__all__ = ["SPLITS", "MULTIPLE", "synthetic_seed", "sample_generator", "SceneDataset", "SyntheticDataset",
+           "SyntheticStream", "open_source", "Batch", "network_inputs", "collate", "network_size", "parse_size"]
 
 SPLITS = ("train", "val", "test")
 MULTIPLE = 32
@@ -86,26 +86,6 @@ def sample_generator(seed: int | None, index: int) -> torch.Generator:
     return g.manual_seed((int(seed) * 1_000_003 + int(index)) % (2**63))
 
 
-def choose_sources(num_views: int, ref: int, count: int, scores: torch.Tensor | None) -> list[int]:
-    """Indices of ``count`` source views for reference ``ref``: best ``pair.txt`` scores first,
-    then (if the scores list too few) the nearest views by index.
-
-    Raises:
-        ValueError: the scene has fewer than ``count + 1`` views.
-
-    Example:
-        >>> choose_sources(5, 2, 2, None)
-        [1, 3]
-        >>> choose_sources(3, 0, 1, torch.tensor([[0, 0.2, 0.9], [0, 0, 0], [0, 0, 0]]))
-        [2]
-    """
-    if num_views < count + 1:
-        raise ValueError(f"--views {count + 1}: the scene has only {num_views} views")
-    chosen = [] if scores is None else select_by_scores(scores, ref, count)
-    rest = sorted((j for j in range(num_views) if j != ref and j not in chosen), key=lambda j: (abs(j - ref), j))
-    return chosen + rest[: count - len(chosen)]
-
-
 class _Cycling:
     """``scene(index)`` for any index: epoch ``index // len`` in a seeded order (or in order)."""
 
@@ -128,8 +108,8 @@ class SceneDataset(_Cycling, Dataset):
             ``("test.h5", {"sequence": "seq_1"})``).
         num_views: V (reference + V - 1 sources).
         format: reader format name or ``"auto"``.
-        sources: ``"pair"`` (``pair.txt`` / neighbour scores, best first), ``"nearest"`` (the
-            scores first, then the nearest views by index: :func:`choose_sources`),
+        sources: a rule of ``mvsgeom.select_sources``: ``"pair"`` (``pair.txt`` scores, best
+            first), ``"nearest"`` (the scores first, then the nearest views by index),
             ``"baseline"`` (nearest cameras with a baseline in ``baseline`` and an axis angle
             below ``max_angle``) or ``"order"`` (the next views in file order).
         references: ``"all"`` (every view with enough sources is a reference) or ``"first"``.
@@ -156,12 +136,9 @@ class SceneDataset(_Cycling, Dataset):
                  plane_protocol: str | None = "camera", transform: Transform | None = None, seed: int | None = None,
                  shuffle: bool = False, baseline: tuple[float, float] = (0.0, math.inf), max_angle: float = 90.0,
                  reader_options: Mapping[str, Any] | None = None) -> None:
-        if sources not in ("pair", "nearest", "baseline", "order"):
-            raise ValueError(f"sources must be 'pair', 'nearest', 'baseline' or 'order', got {sources!r}")
-        if references not in ("all", "first"):
-            raise ValueError(f"references must be 'all' or 'first', got {references!r}")
-        if plane_protocol is not None and plane_protocol not in PLANE_PROTOCOLS:
-            raise ValueError(f"plane_protocol must be one of {PLANE_PROTOCOLS} or None, got {plane_protocol!r}")
+        check_choice("sources", sources, SOURCE_RULES)
+        check_choice("references", references, ("all", "first"))
+        check_choice("plane_protocol", plane_protocol, (*PLANE_PROTOCOLS, None))
         if num_views < 1:
             raise ValueError(f"num_views must be >= 1, got {num_views}")
         self.num_views, self.plane_protocol, self.transform = num_views, plane_protocol, transform
@@ -176,18 +153,11 @@ class SceneDataset(_Cycling, Dataset):
             opts = {**self.reader_options, **dict(opts)}
             names, pair_scores, cam_T_world = self._index(path, fmt, opts)
             for r in range(len(names)) if references == "all" else range(1):
-                if sources == "pair":
-                    if pair_scores is None:
-                        raise ValueError(f"{path}: sources='pair' but the scene has no pair scores "
-                                         "(use sources='baseline' or 'order')")
-                    src = select_by_scores(pair_scores, r, num_views - 1)
-                elif sources == "nearest":
-                    src = choose_sources(len(names), r, num_views - 1, pair_scores)
-                elif sources == "baseline":
-                    src = select_by_baseline(cam_T_world, r, num_views - 1, min_baseline=baseline[0],
-                                             max_baseline=baseline[1], max_angle=max_angle)
-                else:
-                    src = list(range(r + 1, len(names)))[: num_views - 1]
+                try:
+                    src = select_sources(sources, r, num_views - 1, cam_T_world=cam_T_world, pair_scores=pair_scores,
+                                         baseline=baseline, max_angle=max_angle)
+                except ValueError as e:
+                    raise ValueError(f"{path}: {e}") from None
                 if len(src) == num_views - 1:
                     self.samples.append((path, fmt, opts, [names[r]] + [names[j] for j in src]))
 
@@ -316,27 +286,6 @@ class SyntheticStream(IterableDataset):
             i += step
 
 
-def _scene_paths(root: Path, format: str) -> list[Path]:
-    if not root.exists():
-        raise ValueError(f"--data: {root} does not exist")
-    if format != "auto" and format not in FORMATS:
-        raise ValueError(f"--data: unknown format {format!r}; known: {sorted(FORMATS)}, auto, synthetic")
-
-    def is_scene(p: Path) -> bool:
-        try:
-            found = detect_format(p)
-        except ValueError:
-            return False
-        return format == "auto" or found == format
-
-    if is_scene(root) and not (format == "demon_h5" and root.is_dir()):
-        return [root]
-    subs = sorted(p for p in root.iterdir() if is_scene(p)) if root.is_dir() else []
-    if not subs:
-        raise ValueError(f"--data: {root} is no {format if format != 'auto' else ''} scene and holds none")
-    return subs
-
-
 def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, seed: int = 0,
                 start: int = 0, shuffle: bool = True, synthetic_options: dict[str, Any] | None = None,
                 read_options: dict[str, Any] | None = None) -> SceneDataset | SyntheticDataset:
@@ -364,100 +313,19 @@ def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, s
     fmt, _, path = spec.partition(":")
     if not path or len(fmt) == 1:  # no prefix (or a Windows drive letter)
         fmt, path = "auto", spec
-    return SceneDataset(_scene_paths(Path(path), fmt), num_views=views, format=fmt, sources="nearest",
+    try:
+        paths = find_scenes(path, format=fmt)
+    except ValueError as e:
+        raise ValueError(f"--data: {e}") from None
+    return SceneDataset(paths, num_views=views, format=fmt, sources="nearest",
                         plane_protocol=None, seed=seed, shuffle=shuffle, reader_options=read_options)
 
 
 # -- batches -------------------------------------------------------------------------------------
 
-def _move(t: torch.Tensor | None, device=None, dtype=None, non_blocking: bool = False) -> torch.Tensor | None:
-    if t is None:
-        return None
-    return t.to(device=device, dtype=dtype if t.is_floating_point() else None, non_blocking=non_blocking)
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class SceneBatch:
-    """B scenes of V views each, view 0 the reference.
-
-    Attributes:
-        images: ``(B, V, 3, H, W)``.
-        K: ``(B, V, 3, 3)``.
-        cam_T_world: ``(B, V, 4, 4)``.
-        depth: ``(B, V, 1, H, W)`` or None (None unless every scene has depth).
-        disparity_range: ``(B, V, 2)`` or None.
-        names: per scene, its view names.
-        sources: per scene, where it came from.
-        extras: ``(B, V, ...)`` stacks of the extras every scene has with equal shapes.
-    """
-
-    images: torch.Tensor
-    K: torch.Tensor
-    cam_T_world: torch.Tensor
-    depth: torch.Tensor | None = None
-    disparity_range: torch.Tensor | None = None
-    names: tuple[tuple[str, ...], ...] = ()
-    sources: tuple[str | None, ...] = ()
-    extras: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)
-
-    @property
-    def batch_size(self) -> int:
-        return self.images.shape[0]
-
-    @property
-    def num_views(self) -> int:
-        return self.images.shape[1]
-
-    @property
-    def disparity(self) -> torch.Tensor | None:
-        """``(B, V, 1, H, W)`` GT inverse depth, 0 where unknown."""
-        return None if self.depth is None else depth_to_disparity(self.depth)[0]
-
-    def planes(self, num: int, *, endpoint: bool = True, view: int = 0) -> torch.Tensor:
-        """``(B, D)`` disparity planes over ``disparity_range[:, view]`` (``planes_from_range``)."""
-        if self.disparity_range is None:
-            raise ValueError("SceneBatch.planes: the batch has no disparity_range (set a plane protocol)")
-        return planes_from_range(self.disparity_range[:, view], num, endpoint=endpoint)
-
-    def network_inputs(self, num_planes: int) -> Batch:
-        """What the network takes: standardised float images, ``num_planes`` planes over the
-        reference's range (computed in float64), the reference depth."""
-        if self.disparity_range is None:
-            raise ValueError("collate: a scene has no disparity_range (pick a plane protocol)")
-        return Batch(
-            images=standardize_images(self.images.float()),
-            K=self.K.float(),
-            cam_T_world=self.cam_T_world.float(),
-            planes=planes_from_range(self.disparity_range[:, 0].double(), num_planes).float(),  # (B, D)
-            depth=None if self.depth is None else self.depth[:, 0].float(),
-            sources=[str(s) for s in self.sources],
-        )
-
-    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None,
-           non_blocking: bool = False) -> SceneBatch:
-        """Move tensors (and cast floating ones to ``dtype`` when given)."""
-        mv = lambda t: _move(t, device, dtype, non_blocking)  # noqa: E731
-        return dataclasses.replace(self, images=mv(self.images), K=mv(self.K), cam_T_world=mv(self.cam_T_world),
-                                   depth=mv(self.depth), disparity_range=mv(self.disparity_range),
-                                   extras={k: mv(v) for k, v in self.extras.items()})
-
-    def as_dict(self) -> dict[str, Any]:
-        """Plain dict of the fields (tensors and metadata)."""
-        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "extras"}
-        out.update(self.extras)
-        return out
-
-    def pin_memory(self) -> SceneBatch:
-        """For ``DataLoader(pin_memory=True)``."""
-        pin = lambda t: None if t is None else t.pin_memory()  # noqa: E731
-        return dataclasses.replace(self, images=pin(self.images), K=pin(self.K), cam_T_world=pin(self.cam_T_world),
-                                   depth=pin(self.depth), disparity_range=pin(self.disparity_range),
-                                   extras={k: pin(v) for k, v in self.extras.items()})
-
-
 @dataclasses.dataclass
 class Batch:
-    """Network inputs and targets of B samples (view 0 the reference): :meth:`SceneBatch.network_inputs`.
+    """Network inputs and targets of B samples (view 0 the reference): :func:`network_inputs`.
 
     Attributes:
         images: ``(B, V, 3, H, W)`` standardised images.
@@ -477,7 +345,7 @@ class Batch:
 
     def to(self, device: torch.device | str) -> Batch:
         """Every tensor moved to ``device`` (non-blocking where possible)."""
-        mv = lambda t: _move(t, device, non_blocking=True)  # noqa: E731
+        mv = lambda t: None if t is None else t.to(device, non_blocking=True)  # noqa: E731
         return Batch(mv(self.images), mv(self.K), mv(self.cam_T_world), mv(self.planes), mv(self.depth), self.sources)
 
     @property
@@ -486,47 +354,32 @@ class Batch:
         return None if self.depth is None else depth_to_disparity(self.depth)[0]
 
 
-def collate_scenes(scenes: Sequence[Scene]) -> SceneBatch:
-    """Stack scenes of equal view count, size and dtype (a ``DataLoader`` ``collate_fn``).
+def network_inputs(batch: SceneBatch, num_planes: int) -> Batch:
+    """What the network takes from a :class:`~mvsgeom.SceneBatch`: standardised float images,
+    ``num_planes`` planes over the reference's range (computed in float64), the reference depth.
 
     Raises:
-        ValueError: empty input, or scenes that differ in V, H, W or dtype (named by index).
-
-    Example:
-        >>> b = collate_scenes([synthetic_scene(i, views=2, height=16, width=16, natural_textures=0) for i in range(3)])
-        >>> tuple(b.images.shape), tuple(b.planes(8).shape)
-        ((3, 2, 3, 16, 16), (3, 8))
+        ValueError: the batch has no ``disparity_range``.
     """
-    if len(scenes) == 0:
-        raise ValueError("collate_scenes: no scenes")
-    first = scenes[0]
-    shape = tuple(first.images.shape)
-    for i, s in enumerate(scenes):
-        if tuple(s.images.shape) != shape or s.images.dtype != first.images.dtype:
-            raise ValueError(f"collate_scenes: scene {i} has images {tuple(s.images.shape)} {s.images.dtype}, scene 0 "
-                             f"{shape} {first.images.dtype}; resize / crop to one size and view count first")
-
-    def stack(values: list[torch.Tensor | None]) -> torch.Tensor | None:
-        return None if any(v is None for v in values) else torch.stack(values)
-
-    extras = {}
-    for key, v0 in first.extras.items():
-        vals = [s.extras.get(key) for s in scenes]
-        if all(v is not None and v.shape == v0.shape and v.dtype == v0.dtype for v in vals):
-            extras[key] = torch.stack(vals)
-    return SceneBatch(*(torch.stack([getattr(s, f) for s in scenes]) for f in ("images", "K", "cam_T_world")),
-                      depth=stack([s.depth for s in scenes]),
-                      disparity_range=stack([s.disparity_range for s in scenes]),
-                      names=tuple(s.names for s in scenes), sources=tuple(s.source for s in scenes), extras=extras)
+    if batch.disparity_range is None:
+        raise ValueError("collate: a scene has no disparity_range (pick a plane protocol)")
+    return Batch(
+        images=standardize_images(batch.images.float()),
+        K=batch.K.float(),
+        cam_T_world=batch.cam_T_world.float(),
+        planes=planes_from_range(batch.disparity_range[:, 0].double(), num_planes).float(),  # (B, D)
+        depth=None if batch.depth is None else batch.depth[:, 0].float(),
+        sources=[str(s) for s in batch.sources],
+    )
 
 
 def collate(scenes: Sequence[Scene], num_planes: int) -> Batch:
-    """:func:`collate_scenes` then :meth:`SceneBatch.network_inputs` (images standardised).
+    """``mvsgeom.collate_scenes`` then :func:`network_inputs` (images standardised).
 
     Raises:
         ValueError: sizes or view counts differ, or a scene has no ``disparity_range``.
     """
-    return collate_scenes(scenes).network_inputs(num_planes)
+    return network_inputs(collate_scenes(scenes), num_planes)
 
 
 def parse_size(text: str | None) -> tuple[int, int] | None:

@@ -61,8 +61,7 @@ def make_panel(rows: list[dict[str, torch.Tensor]], path: str | Path, *, zoom: i
     titles = ["reference", "GT inverse depth", "prediction", "|pred - gt| / gt (0..30%)"]
     tiles = []
     for r in rows:
-        gt_disp = torch.where(r["gt"] > 0, 1 / r["gt"].clamp_min(1e-12), 0.0)
-        pred_disp = torch.where(r["pred"] > 0, 1 / r["pred"].clamp_min(1e-12), 0.0)
+        gt_disp, pred_disp = (mvsgeom.depth_to_disparity(r[k])[0] for k in ("gt", "pred"))
         v = gt_disp[gt_disp > 0]
         lo, hi = float(torch.quantile(v, 0.01)), float(torch.quantile(v, 0.99))
         tiles.append([_to_uint8(r["image"], zoom), _to_uint8(colorize(gt_disp, lo, hi), zoom),

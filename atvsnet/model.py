@@ -1,25 +1,14 @@
 """ATVSNet: the aggregated two-view stereo network, for any number of views V >= 2.
 
-Data flow (``../shared/DESIGN.md``), view 0 the reference, N = V - 1 pairs, maps at 1/4:
+Data flow (the table in ``docs/model.md``), view 0 the reference, N = V - 1 pairs, maps at 1/4:
+features per view; per pair a concatenation volume -> CRM -> filtered ``C~_n`` (the same weights
+run source -> reference give ``d~_src_n``); AAM1 -> ``d~_ref``; per pair refinement from
+``V_p, e_p, V_g, e_g, H`` (mvsgeom) -> ``C^R_n``; AAM2 -> head -> x4 -> softmax -> disparity.
 
-1. Features per view: F^h (FEM with SPP) and F^l (low-level), weights shared.
-2. Per pair n: concatenation volume over the D planes -> CRM -> filtered ``C~_n`` and one
-   logits map per stack. The same weights run source -> reference give ``d~_src_n``.
-3. AAM1 aggregates ``{C~_n}`` into one volume; its logits give the initial ``d~_ref``.
-4. Per pair n: refinement from the (aggregated) volume, its logits, ``V_p, e_p, V_g, e_g, H``
-   (mvsgeom): ``C^R_n = volume + residual_n``.
-5. AAM2 aggregates ``{C^R_n}`` -> output head -> logits upsampled x4 -> softmax over D ->
-   expected disparity, depth = 1 / disparity, confidence.
-
-Pairs are processed one after another: only one pair's 64-channel cost volume (and its
-refinement inputs) exists at a time; what is kept across pairs are the 8-channel volumes the
-aggregations need and the source disparities. Nothing but the aggregations (permutation
-invariant) and the visual hull (a mean over views) mixes pairs, so the output does not depend
-on the order of the source views. With V = 2 the aggregations are the identity.
-
-Resizing uses the area pixel-centre rule everywhere (``F.interpolate(align_corners=False)``,
-``x' = s (x + 0.5) - 0.5``), the rule of ``mvsgeom.scale_intrinsics`` that gives the
-1/4-resolution intrinsics. (The release upsamples with corners aligned.)
+Pairs run one after another (one 64-channel cost volume alive at a time). Only the
+aggregations (permutation invariant) and the visual hull (a mean over views) mix pairs, so the
+output does not depend on the order of the source views; with V = 2 the aggregations are the
+identity. Every resize uses the area pixel-centre rule of ``mvsgeom.scale_intrinsics``.
 """
 
 from __future__ import annotations
@@ -182,7 +171,7 @@ class ATVSNet(nn.Module):
             )  # 3 x (B, N, 1, H, W)
         return ATVSNetOutput(
             disparity=disparity,
-            depth=_safe_inverse(disparity),
+            depth=mvsgeom.depth_to_disparity(disparity)[0],
             confidence=confidence,
             initial_disparity=initial,
             stack_disparities=stacks,
@@ -245,16 +234,6 @@ class ATVSNet(nn.Module):
         """
         logits = F.interpolate(logits, size=size, mode="bilinear", align_corners=False)  # (B, D, H, W)
         return mvsgeom.expected_disparity(logits, planes, return_probability=True)
-
-
-def _safe_inverse(disparity: torch.Tensor) -> torch.Tensor:
-    """``1 / d`` where ``d > 0``, else 0 (no estimate); finite values and gradients.
-
-    ``d`` is floored at ``sqrt(tiny)`` so that ``1 / d`` and its gradient ``-1 / d^2`` stay finite.
-    """
-    positive = disparity > 0
-    floor = torch.finfo(disparity.dtype).tiny ** 0.5
-    return torch.where(positive, 1 / torch.where(positive, disparity, 1.0).clamp_min(floor), 0.0)
 
 
 def _check_inputs(images, K, cam_T_world, planes) -> tuple[int, int, int, int]:

@@ -26,9 +26,10 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
+import mvsgeom
 from atvsnet.data import SceneDataset, collate, network_size
-from mvsgeom import Scene, resize_scene, with_plane_range
 from atvsnet.model import ATVSNet
+from mvsgeom import Scene, resize_scene, with_plane_range
 
 __all__ = ["Prediction", "predict_scene", "colorize", "predict_folder"]
 
@@ -81,8 +82,7 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
     if net_hw != (H, W):
         disparity = F.interpolate(disparity, size=(H, W), mode="bilinear", align_corners=False)
         conf = F.interpolate(conf, size=(H, W), mode="bilinear", align_corners=False)
-    ok = torch.isfinite(disparity) & (disparity > 0)
-    depth = torch.where(ok, 1 / torch.where(ok, disparity, 1.0), 0.0)
+    depth, ok = mvsgeom.depth_to_disparity(disparity)
     r = scene.disparity_range[0].tolist()
     return Prediction(depth.cpu(), torch.where(ok, disparity, 0.0).cpu(), conf.clamp(0, 1).cpu(), net_hw,
                       (float(r[0]), float(r[1])))
@@ -101,7 +101,7 @@ def colorize(disparity: torch.Tensor, lo: float | None = None, hi: float | None 
     from kornia.color import ColorMap, apply_colormap
 
     d = disparity.detach().float().cpu().reshape(disparity.shape[-2:])
-    valid = torch.isfinite(d) & (d > 0)
+    valid = mvsgeom.usable(d)
     if not bool(valid.any()):
         return torch.zeros(3, *d.shape)
     v = d[valid]

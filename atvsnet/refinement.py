@@ -1,23 +1,11 @@
 """Refinement (paper Sec. 4.3): a 3-D U-Net infers a residual for the filtered cost volume.
 
-Per pair, at 1/4 resolution. The inputs come in four stems (REFERENCE.md, "Refinement"), each a
-``cb(., b, 1)`` block, concatenated and passed through the U-Net (the CRM's hourglass without
-dense skips); the residual is added to the volume it refines: ``C^R = C + C^delta``.
-
-=============  =================================================================  ==========
-stem           channels (in order)                                                 config
-=============  =================================================================  ==========
-photometric    ``V_p`` F_l, ``e_p`` F_l (tiled over D), ``F^l_ref`` F_l (tiled)    "V_p" "e_p"
-geometric      ``V_g^ref`` 1, ``V_g^src`` 1, ``e_g`` 1 (tiled), ``d_ref`` 1 (tiled)  "V_g" "e_g"
-logits         the logits of the volume being refined, 1                           always
-hull           the visual hull ``H``, 1                                            "H"
-=============  =================================================================  ==========
-
-A stem exists when one of its config names is in ``refine_inputs``; ``F^l_ref`` and ``d_ref``
-ride with their stem. ``V_g^src`` is one channel (the paper; the release repeats it 16 times).
-Disparities are in units of the plane range ``interval * D`` (the release's normalisation of
-``V_g``; applied here to ``e_g`` and ``d_ref`` too, ``d_ref`` measured from the first plane), so
-the refinement does not see the scene's scale.
+Per pair, at 1/4 resolution: four stems (photometric, geometric, logits, hull; the table in
+``docs/model.md``), each a ``cb(., b, 1)`` block, concatenated and passed through the U-Net (the
+CRM's hourglass without dense skips); the residual is added to the volume it refines:
+``C^R = C + C^delta``. A stem exists when one of its config names is in ``refine_inputs``.
+Disparities are in units of the plane range ``interval * D``, so the refinement does not see
+the scene's scale.
 
 All geometry comes from mvsgeom (:func:`photometric_inputs`, :func:`geometric_inputs`).
 """

@@ -1,10 +1,9 @@
 """Cost regularization (CRM): three stacked 3-D encoder-decoders with dense skips.
 
-The wiring is the release's (REFERENCE.md, "Cost regularization"), with base width b:
-hourglass 0 reads the concatenation volume, hourglasses 1 and 2 read the previous output plus
-its two decoder maps ``u1', u2'``, and every decoder also adds hourglass 0's skips ``s1, s2``.
-Each stack has an output head (paper Eq. 8 supervises all three); the last one is the output
-module the model uses for every filtered (and aggregated) volume.
+The wiring is the release's (``docs/model.md``, "CRM wiring"): hourglass 0 reads the
+concatenation volume, hourglasses 1 and 2 the previous output plus its decoder maps, and every
+decoder adds hourglass 0's skips. Each stack has an output head (paper Eq. 8); the last one is
+the output module for every filtered (and aggregated) volume.
 """
 
 from __future__ import annotations

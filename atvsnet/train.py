@@ -40,16 +40,16 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 import mvsgeom
-from mvsgeom import PLANE_PROTOCOLS, resize_scene, with_plane_range
-from mvsgeom.synthetic import photometric_augment
 from atvsnet import checkpoint as ckpt_io
 from atvsnet.config import ATVSNetConfig
+from atvsnet.data import Batch, collate, network_size, open_source, sample_generator
 from atvsnet.distributed import DistContext, setup, teardown
 from atvsnet.freeze import freeze_two_view
-from atvsnet.data import Batch, collate, network_size, open_source
 from atvsnet.loss import atvsnet_loss, masked_l1
 from atvsnet.model import ATVSNet
 from atvsnet.schedule import make_optimizer, make_scheduler
+from mvsgeom import PLANE_PROTOCOLS, resize_scene, with_plane_range
+from mvsgeom.synthetic import photometric_augment
 
 CONFIGS = {"tiny": ATVSNetConfig.tiny, "paper": ATVSNetConfig.paper}
 METRICS = "metrics.jsonl"
@@ -193,11 +193,6 @@ def build_config(name: str, overrides: dict[str, Any] | None = None) -> ATVSNetC
 
 # -- samples ---------------------------------------------------------------------------------------
 
-def _generator(seed: int, index: int) -> torch.Generator:
-    """The augmentation generator of sample ``index``: a pure function of ``(seed, index)``."""
-    return torch.Generator().manual_seed((int(seed) * 1_000_003 + int(index)) % 2**63)
-
-
 class _Samples(Dataset):
     """Index -> a training scene at the training size, augmented with its own seeded generator."""
 
@@ -207,7 +202,7 @@ class _Samples(Dataset):
     def __getitem__(self, index: int):
         scene = resize_scene(with_plane_range(self.source.scene(index), self.planes), self.size)
         if self.do_augment:  # the release's: per view gamma, brightness, colour gains
-            scene = scene.replace(images=photometric_augment(scene.images, generator=_generator(self.seed, index)))
+            scene = scene.replace(images=photometric_augment(scene.images, generator=sample_generator(self.seed, index)))
         return scene
 
     def __len__(self) -> int:  # pragma: no cover - indices come from _StepSampler

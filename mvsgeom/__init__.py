@@ -10,6 +10,7 @@ Subpackages: ``mvsgeom.io`` (file formats, ``read_scene``), ``mvsgeom.synthetic`
 """
 
 from .checks import ShapeError, check_choice, check_shapes
+from .batch import SceneBatch, collate_scenes
 from .camera import relative_pose, scale_intrinsics
 from .classical import NAIVE_ZNCC, classical_mvs
 from .consistency import geometric_cost_volume, geometric_error, photometric_error
@@ -25,7 +26,7 @@ from .regression import confidence, expected_disparity
 from .scene import Scene
 from .sweep import plane_sweep
 from .transforms import CenterCrop, Compose, RandomCrop, Resize, crop_scene, resize_scene
-from .views import select_by_baseline, select_by_scores
+from .views import SOURCE_RULES, select_by_baseline, select_by_scores, select_nearest, select_sources
 from .volumes import concat_volume, groupwise_correlation, variance_volume
 from .warp import rescale_disparity, warp_by_disparity
 
@@ -36,6 +37,8 @@ __all__ = [
     "check_shapes",
     "check_choice",
     "Scene",
+    "SceneBatch",
+    "collate_scenes",
     "depth_to_disparity",
     "usable",
     "relative_pose",
@@ -76,4 +79,7 @@ __all__ = [
     "Compose",
     "select_by_scores",
     "select_by_baseline",
+    "select_nearest",
+    "select_sources",
+    "SOURCE_RULES",
 ]

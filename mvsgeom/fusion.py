@@ -45,6 +45,7 @@ from kornia.geometry.linalg import inverse_transformation, transform_points
 from .checks import check_choice, check_floating, check_shapes
 from ._sampling import in_bounds, sample_map
 from .camera import relative_pose
+from .disparity import depth_to_disparity
 from .projection import pixel_grid, project, ray_terms
 
 __all__ = ["FusedCloud", "fuse_depth_maps", "FUSION_PRESETS"]
@@ -142,10 +143,10 @@ def fuse_depth_maps(
     _check_thresholds(conf_threshold, reproj_px, rel_depth, min_consistent)
     V, _, H, W = depths.shape
 
-    valid = torch.isfinite(depths) & (depths > 0)  # (V, 1, H, W)
+    disp, valid = depth_to_disparity(depths)  # (V, 1, H, W)
     if confidence is not None:
         valid = valid & (confidence > conf_threshold)
-    disp = torch.where(valid, 1 / torch.where(valid, depths, torch.ones_like(depths)), torch.zeros_like(depths))
+        disp = torch.where(valid, disp, torch.zeros_like(disp))
 
     parts: list[tuple[int, torch.Tensor, torch.Tensor, torch.Tensor]] = []
     for r in range(V):
@@ -177,7 +178,7 @@ def _fuse_reference(r, disp, valid, K, cam_T_world, reproj_px, rel_depth, mode):
     P = H * W
     d_ref = disp[r].reshape(P)
     ok_ref = valid[r].reshape(P)
-    z_ref = torch.where(ok_ref, 1 / torch.where(ok_ref, d_ref, torch.ones_like(d_ref)), torch.zeros_like(d_ref))
+    z_ref = torch.where(ok_ref, depth_to_disparity(d_ref)[0], torch.zeros_like(d_ref))
     src = [s for s in range(V) if s != r]
     if not src:
         return z_ref, torch.zeros(P, dtype=torch.long, device=disp.device)
@@ -217,8 +218,8 @@ def _fuse_reference(r, disp, valid, K, cam_T_world, reproj_px, rel_depth, mode):
     # |z_back - z| < rel z  <=>  |d - d_back| < rel d_back  (both disparities > 0)
     agree = ok_back & (dist2 < reproj_px**2) & ((d_ref - d_back).abs() < rel_depth * d_back)
     count = agree.sum(0)
-    z_back = 1 / torch.where(agree, d_back, torch.ones_like(d_back))
-    total = z_ref + torch.where(agree, z_back, torch.zeros_like(z_back)).sum(0)
+    z_back = depth_to_disparity(torch.where(agree, d_back, torch.zeros_like(d_back)))[0]
+    total = z_ref + z_back.sum(0)
     fused = total / (1 + count).to(total.dtype)
     return fused, count
 

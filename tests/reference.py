@@ -1,10 +1,10 @@
-"""A slow, obviously correct float64 reference for mvsgeom, written from DESIGN.md.
+"""A slow, obviously correct float64 reference for mvsgeom, written from docs/conventions.md.
 
 Every function here loops over batch items, planes and pixels in plain Python and does the
-per-pixel math of ``shared/DESIGN.md`` on scalar tensors (so that autograd gives reference
+per-pixel math of ``docs/conventions.md`` on scalar tensors (so that autograd gives reference
 gradients). Nothing here imports mvsgeom. Keep inputs tiny (a few hundred pixels x planes).
 
-Conventions (DESIGN.md):
+Conventions (docs/conventions.md):
 
 * reference pixel ``u = (x, y, 1)``, integer pixel centres;
 * ``h = A u + d b`` with ``A = K_src R K_ref^-1`` and ``b = K_src t`` for ``src_T_ref = [R | t]``;
@@ -507,11 +507,11 @@ def confidence(probability, planes, disparity):
 
 
 def depth_metrics(pred_depth, gt_depth, mask=None):
-    """REFERENCE.md's per-image metrics, in float64 Python arithmetic.
+    """The release's per-image metrics (docs/api.md, depth_metrics), in float64 Python arithmetic.
 
     Valid: ``0 < gt < 1e10`` and ``0 < pred < 1e10`` (non-finite = invalid) and ``mask``.
     ``delta = (max(gt) - min(gt)) / 100`` over the image's valid ground truth (``0 < gt < 1e10``
-    and ``mask``, whatever the prediction there): REFERENCE.md's "over the valid GT".
+    and ``mask``, whatever the prediction there): the release's "over the valid GT".
     """
     keys = [
         "L1", "L1_inv", "L1_rel", "sc_inv", "inlier_1", "inlier_3", "inlier_5", "inlier_10",

@@ -8,7 +8,7 @@ import torch
 from torch.utils.data import DataLoader
 
 import mvsgeom
-from atvsnet.data import SceneDataset, SyntheticDataset, SyntheticStream, collate_scenes, synthetic_seed
+from atvsnet.data import SceneDataset, SyntheticDataset, SyntheticStream, synthetic_seed
 from mvsgeom import (
     PLANE_PROTOCOLS,
     CenterCrop,
@@ -16,6 +16,7 @@ from mvsgeom import (
     RandomCrop,
     Resize,
     Scene,
+    collate_scenes,
     crop_scene,
     plane_range,
     planes_from_range,

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 import mvsgeom
-from atvsnet.data import collate_scenes
+from mvsgeom import collate_scenes
 from mvsgeom.synthetic import TextureBank, synthetic_scene
 
 SEEDS = (0, 1, 2, 5)

@@ -1,4 +1,4 @@
-"""depth_metrics: REFERENCE.md's release definitions, against a plain-Python float64 version."""
+"""depth_metrics: the release's definitions, against a plain-Python float64 version."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""project_disparity: the one projection of DESIGN.md, against the loop reference and Kornia."""
+"""project_disparity: the one projection of docs/conventions.md, against the loop reference and Kornia."""
 
 from __future__ import annotations
 

@@ -1,9 +1,9 @@
-"""The paper config's parameter count, against the count implied by REFERENCE.md's layer list.
+"""The paper config's parameter count, against the count implied by the release's layer list (docs/model.md).
 
-The expected numbers are computed here from the layer list of ``shared/REFERENCE.md``, written
+The expected numbers are computed here from the release's layer list, written
 out by hand, not from the model. Counting rules (docs/model.md): no conv has a bias; 2-D
 BatchNorms have a scale and a shift (2 per channel); 3-D BatchNorms have no affine parameters
-(REFERENCE.md: "BatchNorm without affine parameters"); the FEM's units are pre-activation
+(the release: "BatchNorm without affine parameters"); the FEM's units are pre-activation
 bottlenecks without channel reduction (norm, 1x1, norm, 3x3, norm, 1x1) with a 1x1 projection
 shortcut where width or stride change.
 """

@@ -50,7 +50,7 @@ def read_pfm_numpy(path: Path) -> np.ndarray:
 
 
 def reference_metrics(pred: np.ndarray, gt: np.ndarray) -> dict[str, float]:
-    """Paper Table 1 metrics from REFERENCE.md, in float64 numpy."""
+    """Paper Table 1 metrics (the release's definitions), in float64 numpy."""
     ok = (gt > 0) & (gt < 1e10) & np.isfinite(gt) & (pred > 0) & (pred < 1e10)
     g, p = gt[ok], pred[ok]
     delta = (gt[(gt > 0) & (gt < 1e10)].max() - gt[(gt > 0) & (gt < 1e10)].min()) / 100

@@ -49,7 +49,7 @@ from .preview import colorize_disparity, preview_panel
 from .release import is_release, read_release, read_release_cameras, write_release
 
 __all__ = [
-    "FORMATS", "SceneFormatError", "MissingExtraError", "SceneCameras", "detect_format", "read_scene",
+    "FORMATS", "SceneFormatError", "MissingExtraError", "SceneCameras", "detect_format", "find_scenes", "read_scene",
     "read_cameras", "rescale_file_intrinsics",
     "write_release", "read_mvsnet", "read_mvsnet_cameras", "read_mvsnet_cam", "write_mvsnet_cam", "read_pair", "write_pair",
     "write_mvsnet", "MVSNetCam", "read_pfm", "write_pfm", "read_release", "read_release_cameras",
@@ -85,6 +85,42 @@ def detect_format(path: PathLike) -> str:
             return name
     raise SceneFormatError(p, "unrecognised scene format (looked for cams/*_cam.txt, cameras.txt + images.txt, "
                               "poses/*.json, cam.txt + poses.txt, *_cam.npy, or a .h5 file)")
+
+
+def find_scenes(root: PathLike, *, format: str = "auto") -> list[Path]:
+    """``[root]`` if it is a scene (of ``format``), else its sub-folders (or files) that are.
+
+    Raises:
+        ValueError: a missing path, an unknown format, or a folder that holds no scene.
+
+    Example:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> from mvsgeom.synthetic import synthetic_scene
+        >>> d = Path(tempfile.mkdtemp())
+        >>> write_mvsnet(d / "a", synthetic_scene(1, views=2, height=16, width=16, natural_textures=0))
+        >>> [p.name for p in find_scenes(d)], find_scenes(d / "a") == [d / "a"]
+        (['a'], True)
+    """
+    root = Path(root)
+    if not root.exists():
+        raise ValueError(f"{root} does not exist")
+    if format != "auto" and format not in FORMATS:
+        raise ValueError(f"unknown format {format!r}; known: {sorted(FORMATS)} or 'auto'")
+
+    def is_scene(p: Path) -> bool:
+        try:
+            found = detect_format(p)
+        except ValueError:
+            return False
+        return format == "auto" or found == format
+
+    if is_scene(root) and not (format == "demon_h5" and root.is_dir()):
+        return [root]
+    subs = sorted(p for p in root.iterdir() if is_scene(p)) if root.is_dir() else []
+    if not subs:
+        raise ValueError(f"{root} is no {format if format != 'auto' else ''} scene and holds none")
+    return subs
 
 
 def _reader(path: PathLike, format: str, which: int):
