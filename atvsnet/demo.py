@@ -20,66 +20,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
 import mvsgeom
 from atvsnet.evaluate import TABLE, median_depth
-from atvsnet.predict import colorize, predict_scene
+from atvsnet.predict import predict_scene
+from mvsgeom.io import depth_panel
 
-__all__ = ["run_demo", "make_panel"]
-
-
-def _to_uint8(rgb: torch.Tensor, zoom: int) -> np.ndarray:
-    a = (rgb.clamp(0, 1) * 255).round().to(torch.uint8).permute(1, 2, 0).numpy()
-    return a.repeat(zoom, 0).repeat(zoom, 1)
-
-
-def _error_map(pred: torch.Tensor, gt: torch.Tensor, max_rel: float = 0.3) -> torch.Tensor:
-    from kornia.color import ColorMap, apply_colormap
-
-    ok = (gt > 0) & (pred > 0)
-    rel = torch.where(ok, (pred - gt).abs() / torch.where(ok, gt, 1.0), 0.0)
-    x = (rel / max_rel).clamp(0, 1)
-    rgb = apply_colormap(x[None, None], ColorMap("hot", num_colors=256))[0]
-    return torch.where(ok[None], rgb, 0.5)
-
-
-def make_panel(rows: list[dict[str, torch.Tensor]], path: str | Path, *, zoom: int = 3) -> np.ndarray:
-    """Write a ``len(rows) x 4`` picture panel (reference, GT, prediction, error) to ``path``.
-
-    Args:
-        rows: per scene ``image (3, H, W)`` in [0, 1], ``gt (H, W)`` and ``pred (H, W)`` depths.
-        path: the PNG file.
-        zoom: nearest-neighbour magnification of every tile.
-
-    Returns:
-        The panel, uint8 ``(H', W', 3)``.
-    """
-    from PIL import Image, ImageDraw
-
-    titles = ["reference", "GT inverse depth", "prediction", "|pred - gt| / gt (0..30%)"]
-    tiles = []
-    for r in rows:
-        gt_disp, pred_disp = (mvsgeom.depth_to_disparity(r[k])[0] for k in ("gt", "pred"))
-        v = gt_disp[gt_disp > 0]
-        lo, hi = float(torch.quantile(v, 0.01)), float(torch.quantile(v, 0.99))
-        tiles.append([_to_uint8(r["image"], zoom), _to_uint8(colorize(gt_disp, lo, hi), zoom),
-                      _to_uint8(colorize(pred_disp, lo, hi), zoom), _to_uint8(_error_map(r["pred"], r["gt"]), zoom)])
-    h, w = tiles[0][0].shape[:2]
-    gap, head = 4, 18
-    panel = np.full((head + len(rows) * (h + gap), 4 * (w + gap) - gap, 3), 255, np.uint8)
-    for i, row in enumerate(tiles):
-        for j, t in enumerate(row):
-            y, x = head + i * (h + gap), j * (w + gap)
-            panel[y : y + h, x : x + w] = t
-    img = Image.fromarray(panel)
-    draw = ImageDraw.Draw(img)
-    for j, t in enumerate(titles):
-        draw.text((j * (w + gap) + 2, 3), t, fill=(0, 0, 0))
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    img.save(path)
-    return np.asarray(img)
+__all__ = ["run_demo"]
 
 
 def run_demo(out: str | Path, *, checkpoint: str = "tiny-synthetic", scenes: int = 4, start: int = 0,
@@ -111,7 +59,7 @@ def run_demo(out: str | Path, *, checkpoint: str = "tiny-synthetic", scenes: int
         rows.append({"image": scene.images[0].float(), "gt": gt[0, 0], "pred": pred.depth[0, 0]})
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    make_panel(rows, out / "panel.png")
+    depth_panel(rows, out / "panel.png")
 
     def mean(key: str) -> dict[str, float]:
         return {k: sum(s[key][k] for s in per_scene) / len(per_scene) for k in TABLE}

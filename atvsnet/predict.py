@@ -31,7 +31,7 @@ from atvsnet.data import SceneDataset, collate, network_size
 from atvsnet.model import ATVSNet
 from mvsgeom import Scene, resize_scene, with_plane_range
 
-__all__ = ["Prediction", "predict_scene", "colorize", "predict_folder"]
+__all__ = ["Prediction", "predict_scene", "predict_folder"]
 
 
 @dataclasses.dataclass
@@ -88,30 +88,6 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
                       (float(r[0]), float(r[1])))
 
 
-def colorize(disparity: torch.Tensor, lo: float | None = None, hi: float | None = None,
-             colormap: str = "turbo") -> torch.Tensor:
-    """``(H, W)`` (or ``(1, H, W)``) inverse depth -> ``(3, H, W)`` RGB in [0, 1] with a Kornia
-    colour map; values are scaled from ``lo`` to ``hi`` (default the 1st / 99th percentile of
-    the valid ones); invalid (<= 0) pixels are black.
-
-    Example:
-        >>> colorize(torch.rand(4, 5) + 0.1).shape
-        torch.Size([3, 4, 5])
-    """
-    from kornia.color import ColorMap, apply_colormap
-
-    d = disparity.detach().float().cpu().reshape(disparity.shape[-2:])
-    valid = mvsgeom.usable(d)
-    if not bool(valid.any()):
-        return torch.zeros(3, *d.shape)
-    v = d[valid]
-    lo = float(torch.quantile(v, 0.01)) if lo is None else lo
-    hi = float(torch.quantile(v, 0.99)) if hi is None else hi
-    x = ((d - lo) / max(hi - lo, 1e-12)).clamp(0, 1)
-    rgb = apply_colormap(x[None, None], ColorMap(colormap, num_colors=256))[0]  # (3, H, W)
-    return torch.where(valid[None], rgb, 0.0)
-
-
 def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, views: int, num_planes: int | None = None,
                    size: tuple[int, int] | None = None, protocol: str = "camera", format: str = "auto",
                    device: torch.device | str = "cpu", progress: bool = True,
@@ -121,7 +97,7 @@ def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, v
     Returns:
         The ``predictions.json`` content: per view name its sources, sizes and plane range.
     """
-    from mvsgeom.io import write_pfm, write_png
+    from mvsgeom.io import colorize, write_pfm, write_png
 
     source = SceneDataset([Path(scene_path)], num_views=views, format=format, sources="nearest", plane_protocol=None,
                           reader_options=read_options)

@@ -45,7 +45,7 @@ from .mvsnet import (
 )
 from .pfm import read_pfm, write_pfm
 from .ply import PLYError, read_ply, write_ply
-from .preview import colorize_disparity, preview_panel
+from .preview import colorize, depth_panel, error_map, preview_panel, tile_grid, to_uint8
 from .release import is_release, read_release, read_release_cameras, write_release
 
 __all__ = [
@@ -56,7 +56,8 @@ __all__ = [
     "read_demon_pairs", "read_demon_pairs_cameras", "read_deepmvs", "read_deepmvs_cameras",
     "list_deepmvs_sequences", "read_exr", "write_exr", "read_colmap", "read_colmap_cameras",
     "read_demon_h5", "list_demon_h5_sequences", "write_demon_h5_view",
-    "read_ply", "write_ply", "PLYError", "read_image", "write_png", "colorize_disparity", "preview_panel",
+    "read_ply", "write_ply", "PLYError", "read_image", "write_png", "colorize", "error_map", "to_uint8", "tile_grid",
+    "depth_panel", "preview_panel",
     "atomic_write",
 ]
 

@@ -1,4 +1,4 @@
-"""Contact sheets of scenes: images above their depth (inverse depth, colour mapped)."""
+"""Pictures of scenes and depth maps: Kornia colour maps, error maps, tile panels."""
 
 from __future__ import annotations
 
@@ -8,29 +8,116 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..disparity import usable
 from ..scene import Scene
 
-__all__ = ["colorize_disparity", "preview_panel"]
-
-# a compact perceptual colour ramp (dark blue -> cyan -> yellow -> dark red), linearly interpolated
-_RAMP = np.array([[0.19, 0.07, 0.23], [0.16, 0.47, 0.94], [0.10, 0.85, 0.75], [0.55, 0.98, 0.24],
-                  [0.98, 0.73, 0.20], [0.90, 0.29, 0.05], [0.48, 0.02, 0.01]])
+__all__ = ["colorize", "error_map", "to_uint8", "tile_grid", "depth_panel", "preview_panel"]
 
 
-def colorize_disparity(disparity: torch.Tensor, lo: float | None = None, hi: float | None = None) -> np.ndarray:
-    """``(H, W)`` disparity -> uint8 ``(H, W, 3)``; invalid (<= 0) pixels black."""
-    d = disparity.detach().cpu().double().numpy()
-    valid = np.isfinite(d) & (d > 0)
-    if not valid.any():
-        return np.zeros((*d.shape, 3), np.uint8)
-    lo = float(np.percentile(d[valid], 1)) if lo is None else lo
-    hi = float(np.percentile(d[valid], 99)) if hi is None else hi
-    x = np.clip((d - lo) / max(hi - lo, 1e-12), 0, 1) * (len(_RAMP) - 1)
-    i = np.clip(np.floor(x).astype(int), 0, len(_RAMP) - 2)
-    f = (x - i)[..., None]
-    rgb = _RAMP[i] * (1 - f) + _RAMP[i + 1] * f
-    rgb[~valid] = 0
-    return (rgb * 255).round().astype(np.uint8)
+def colorize(disparity: torch.Tensor, lo: float | None = None, hi: float | None = None,
+             colormap: str = "turbo") -> torch.Tensor:
+    """``(H, W)`` (or ``(1, H, W)``) inverse depth -> ``(3, H, W)`` RGB in [0, 1] with a Kornia
+    colour map; values are scaled from ``lo`` to ``hi`` (default the 1st / 99th percentile of
+    the valid ones); invalid (<= 0) pixels are black.
+
+    Example:
+        >>> rgb = colorize(torch.tensor([[0.5, 1.0], [0.0, 2.0]]))
+        >>> rgb.shape, rgb[:, 1, 0].tolist()
+        (torch.Size([3, 2, 2]), [0.0, 0.0, 0.0])
+    """
+    from kornia.color import ColorMap, apply_colormap
+
+    d = disparity.detach().float().cpu().reshape(disparity.shape[-2:])
+    valid = usable(d)
+    if not bool(valid.any()):
+        return torch.zeros(3, *d.shape)
+    v = d[valid]
+    lo = float(torch.quantile(v, 0.01)) if lo is None else lo
+    hi = float(torch.quantile(v, 0.99)) if hi is None else hi
+    x = ((d - lo) / max(hi - lo, 1e-12)).clamp(0, 1)
+    rgb = apply_colormap(x[None, None], ColorMap(colormap, num_colors=256))[0]  # (3, H, W)
+    return torch.where(valid[None], rgb, 0.0)
+
+
+def error_map(pred: torch.Tensor, gt: torch.Tensor, max_rel: float = 0.3) -> torch.Tensor:
+    """``(H, W)`` depths -> ``(3, H, W)``: ``|pred - gt| / gt`` from 0 to ``max_rel`` in Kornia's
+    ``hot`` colour map, grey where either depth is unknown.
+
+    Example:
+        >>> e = error_map(torch.tensor([[1.0, 0.0]]), torch.tensor([[1.0, 1.0]]))
+        >>> e[:, 0, 0].tolist(), e[:, 0, 1].tolist()
+        ([0.0, 0.0, 0.0], [0.5, 0.5, 0.5])
+    """
+    from kornia.color import ColorMap, apply_colormap
+
+    ok = (gt > 0) & (pred > 0)
+    rel = torch.where(ok, (pred - gt).abs() / torch.where(ok, gt, 1.0), 0.0)
+    x = (rel / max_rel).clamp(0, 1)
+    rgb = apply_colormap(x[None, None], ColorMap("hot", num_colors=256))[0]
+    return torch.where(ok[None], rgb, 0.5)
+
+
+def to_uint8(rgb: torch.Tensor, zoom: int = 1) -> np.ndarray:
+    """``(3, H, W)`` in [0, 1] -> uint8 ``(zoom H, zoom W, 3)`` (nearest-neighbour magnified)."""
+    a = (rgb.detach().cpu().clamp(0, 1) * 255).round().to(torch.uint8).permute(1, 2, 0).numpy()
+    return a.repeat(zoom, 0).repeat(zoom, 1)
+
+
+def tile_grid(rows: Sequence[Sequence[np.ndarray]], *, gap: int = 4) -> np.ndarray:
+    """uint8 tiles of one size, row by row, ``gap`` white pixels between them (short rows are
+    padded with white).
+
+    Example:
+        >>> t = np.zeros((2, 3, 3), np.uint8)
+        >>> tile_grid([[t, t], [t]], gap=1).shape
+        (5, 7, 3)
+    """
+    h, w = rows[0][0].shape[:2]
+    cols = max(len(r) for r in rows)
+    grid = np.full((len(rows) * (h + gap) - gap, cols * (w + gap) - gap, 3), 255, np.uint8)
+    for i, row in enumerate(rows):
+        for j, t in enumerate(row):
+            grid[i * (h + gap) : i * (h + gap) + h, j * (w + gap) : j * (w + gap) + w] = t
+    return grid
+
+
+def depth_panel(rows: list[dict[str, torch.Tensor]], path: str | Path, *, zoom: int = 3) -> np.ndarray:
+    """Write a ``len(rows) x 4`` picture panel (reference, GT, prediction, error) to ``path``.
+
+    GT and prediction share one colour scale (the 1st / 99th percentile of the GT inverse depth).
+
+    Args:
+        rows: per scene ``image (3, H, W)`` in [0, 1], ``gt (H, W)`` and ``pred (H, W)`` depths.
+        path: the PNG file.
+        zoom: nearest-neighbour magnification of every tile.
+
+    Returns:
+        The panel, uint8 ``(H', W', 3)``.
+    """
+    from PIL import Image, ImageDraw
+
+    from ..disparity import depth_to_disparity
+
+    titles = ["reference", "GT inverse depth", "prediction", "|pred - gt| / gt (0..30%)"]
+    tiles = []
+    for r in rows:
+        gt_disp, pred_disp = (depth_to_disparity(r[k])[0] for k in ("gt", "pred"))
+        v = gt_disp[gt_disp > 0]
+        lo, hi = float(torch.quantile(v, 0.01)), float(torch.quantile(v, 0.99))
+        tiles.append([to_uint8(t, zoom) for t in (r["image"], colorize(gt_disp, lo, hi), colorize(pred_disp, lo, hi),
+                                                   error_map(r["pred"], r["gt"]))])
+    gap, head = 4, 18
+    grid = tile_grid(tiles, gap=gap)
+    panel = np.full((head + grid.shape[0] + gap, grid.shape[1], 3), 255, np.uint8)
+    panel[head : head + grid.shape[0]] = grid
+    img = Image.fromarray(panel)
+    draw = ImageDraw.Draw(img)
+    w = tiles[0][0].shape[1]
+    for j, t in enumerate(titles):
+        draw.text((j * (w + gap) + 2, 3), t, fill=(0, 0, 0))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    img.save(path)
+    return np.asarray(img)
 
 
 def preview_panel(scenes: Sequence[Scene], *, path: str | Path | None = None, gap: int = 4) -> np.ndarray:
@@ -50,21 +137,13 @@ def preview_panel(scenes: Sequence[Scene], *, path: str | Path | None = None, ga
         (52, 68, 3)
     """
     H, W = scenes[0].size
-    V = max(s.num_views for s in scenes)
     rows = []
     for s in scenes:
-        img_row = [(s.images[v].detach().cpu().double().clamp(0, 1).permute(1, 2, 0).numpy() * 255).round()
-                   .astype(np.uint8) for v in range(s.num_views)]
         disp = s.disparity
-        dep_row = [colorize_disparity(disp[v, 0]) if disp is not None else np.zeros((H, W, 3), np.uint8)
-                   for v in range(s.num_views)]
-        for row in (img_row, dep_row):
-            row += [np.full((H, W, 3), 255, np.uint8)] * (V - len(row))
-            tiles = []
-            for t in row:
-                tiles += [t, np.full((H, gap, 3), 255, np.uint8)]
-            rows += [np.concatenate(tiles[:-1], 1), np.full((gap, V * W + (V - 1) * gap, 3), 255, np.uint8)]
-    panel = np.concatenate(rows[:-1], 0)
+        rows.append([to_uint8(im.double()) for im in s.images])
+        rows.append([to_uint8(colorize(d[0])) if disp is not None else np.zeros((H, W, 3), np.uint8)
+                     for d in (disp if disp is not None else s.images)])
+    panel = tile_grid(rows, gap=gap)
     if path is not None:
         from PIL import Image
 
