@@ -1,34 +1,23 @@
 """The one data pipeline: ``mvsgeom.Scene`` samples -> ``(B, V, ...)`` batches -> network inputs.
 
-1. **Datasets** of V-view samples, each a :class:`mvsgeom.Scene` with the reference first:
-   :class:`SceneDataset` (stored scenes, any format ``mvsgeom.io.read_scene`` reads; one sample
-   per (scene, reference view)), :class:`SyntheticDataset` (``mvsgeom.synthetic.synthetic_scene``
-   of one split's seeds; endless with ``size=None``) and :class:`SyntheticStream` (an
-   ``IterableDataset`` split across ``DataLoader`` workers). ``open_source`` builds one from a
-   ``--data`` spec.
-2. **Batching**: ``mvsgeom.collate_scenes`` stacks scenes into a ``mvsgeom.SceneBatch``
-   (use it as the ``DataLoader``'s ``collate_fn``).
-3. **Network inputs**: :func:`network_inputs` (and :func:`collate`, both steps) give a
-   :class:`Batch`: images standardised per image (``mvsgeom.synthetic.standardize_images``,
-   as the authors' release does), ``D`` planes uniform in disparity over the reference view's
-   ``disparity_range`` (``mvsgeom.planes_from_range``) and the reference depth. The network
-   takes H and W divisible by ``MULTIPLE``; :func:`network_size` picks the size and
-   ``mvsgeom.resize_scene`` resizes (images bilinear, ``align_corners=False``, antialiased when
-   shrinking; intrinsics by ``mvsgeom.scale_intrinsics``; depth ``nearest-exact``).
+1. **Datasets** of V-view samples (``mvsgeom.Scene``, reference first): :class:`SceneDataset`
+   (stored scenes, one sample per (scene, reference view)), :class:`SyntheticDataset` (one
+   split's seeds of ``mvsgeom.synthetic.synthetic_scene``; endless with ``size=None``),
+   :class:`SyntheticStream` (split across ``DataLoader`` workers); :func:`open_source` builds
+   one from a ``--data`` spec: ``synthetic[:SPLIT]`` (default the train split), ``FORMAT:PATH``
+   (a name of ``mvsgeom.io.FORMATS`` or ``auto``) or ``PATH`` (a scene folder, or a folder of
+   scene folders).
+2. **Batching**: ``mvsgeom.collate_scenes`` -> ``mvsgeom.SceneBatch`` (a ``collate_fn``).
+3. **Network inputs**: :func:`network_inputs` (:func:`collate` does 2 and 3) -> :class:`Batch`:
+   images standardised per image (``mvsgeom.synthetic.standardize_images``, as the release),
+   ``D`` planes uniform in disparity over the reference's ``disparity_range``
+   (``mvsgeom.planes_from_range``), the reference depth. H and W must be multiples of
+   ``MULTIPLE`` (:func:`network_size`; resize with ``mvsgeom.resize_scene``).
 
-| ``--data`` spec | samples |
-|---|---|
-| ``synthetic`` / ``synthetic:train`` | synthetic scenes of the train split's seeds (:func:`synthetic_seed`), endless |
-| ``synthetic:val``, ``synthetic:test`` | the same from the val / test split's seeds, never trained on |
-| ``FORMAT:PATH`` | scenes read with ``read_scene(format=FORMAT)`` (a name of ``mvsgeom.io.FORMATS``) or ``auto`` |
-| ``PATH`` | the same with the format detected |
-
-A PATH is one scene folder, or a folder whose sub-folders are scenes. ``scene(index)`` of any
-dataset accepts every index: finite datasets cycle over epochs, each in its own seeded order, so
-the sample of any training step is known without replaying the ones before it. Randomness of
-transforms: with ``seed=None`` each sample draws a seed from torch's global generator (which
-``DataLoader`` seeds per worker and epoch); with an integer ``seed`` sample i always gets the
-same augmentation (:func:`sample_generator`).
+``scene(index)`` accepts any index: finite datasets cycle over epochs, each in its own seeded
+order, so the sample of any training step is known without replaying the ones before it. A
+transform gets :func:`sample_generator` ``(seed, index)``: fixed per sample for an integer
+``seed``, else drawn from torch's global generator (which ``DataLoader`` seeds per worker).
 """
 
 from __future__ import annotations

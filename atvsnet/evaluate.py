@@ -1,7 +1,7 @@
 """Evaluation: ``mvsgeom.depth_metrics`` per reference view and averaged, with the protocol.
 
 ``atvsnet evaluate --checkpoint CKPT --data SPEC --views V [--out FILE.json]`` runs the network on
-every sample of SPEC (``atvsnet.sources``; ``synthetic`` here means the *test* split's seeds,
+every sample of SPEC (``atvsnet.data.open_source``; ``synthetic`` here means the *test* split's seeds,
 ``atvsnet.data.synthetic_seed("test", i)``, which training never draws) and reports the paper's
 Table 1 metrics. The protocol, printed and stored with the numbers:
 

@@ -1,4 +1,4 @@
-"""Camera helpers: relative poses and intrinsics of resized images.
+"""Camera helpers: relative poses, intrinsics of resized images, look-at poses, pixel rays.
 
 Convention:
     ``cam_T_world`` maps world points to camera points (OpenCV / COLMAP / MVSNet): x right,
@@ -10,11 +10,13 @@ Convention:
 from __future__ import annotations
 
 import torch
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from kornia.geometry.linalg import inverse_transformation
+from kornia.geometry import create_meshgrid
 
-from .checks import check_floating, check_shapes, full_precision
+from .checks import ShapeError, check_floating, check_shapes, full_precision
 
-__all__ = ["relative_pose", "scale_intrinsics"]
+__all__ = ["relative_pose", "scale_intrinsics", "look_at", "pixel_rays"]
 
 
 @full_precision
@@ -44,8 +46,6 @@ def relative_pose(ref_T_world: torch.Tensor, src_T_world: torch.Tensor) -> torch
 
 
 def _pose_error(a: torch.Tensor, b: torch.Tensor) -> ValueError:
-    from .checks import ShapeError
-
     return ShapeError(
         "ref_T_world, src_T_world: expected two (*, 4, 4) tensors of one shape, "
         f"got {tuple(a.shape)} and {tuple(b.shape)}"
@@ -82,8 +82,6 @@ def scale_intrinsics(
                 [ 0.0000,  0.0000,  1.0000]])
     """
     if K.shape[-2:] != (3, 3):
-        from .checks import ShapeError
-
         raise ShapeError(f"K: expected shape (*, 3, 3), got {tuple(K.shape)}")
     check_floating(K=K)
     scale_y = scale_x if scale_y is None else scale_y
@@ -101,3 +99,63 @@ def scale_intrinsics(
         -2,
     )
     return S @ K
+
+
+def look_at(eye: torch.Tensor, target: torch.Tensor, *, down: torch.Tensor | None = None,
+            roll: float | torch.Tensor = 0.0) -> torch.Tensor:
+    """``cam_T_world`` of a camera at ``eye`` looking at ``target``: ``(*, 3), (*, 3) -> (*, 4, 4)``.
+
+    Convention: OpenCV axes. The camera z axis points from ``eye`` to ``target``; its x axis is
+    ``down x z`` (normalised) and its y axis ``z x x``, so the image's +y points as close to
+    ``down`` (default world +y) as the viewing direction allows. ``roll`` then turns the camera
+    about its optical axis (radians, Kornia's axis-angle rotation).
+
+    Raises:
+        ValueError: ``eye == target``, or ``down`` parallel to the viewing direction.
+
+    Example:
+        >>> T = look_at(torch.tensor([0.0, 0.0, -2.0]), torch.zeros(3))
+        >>> torch.allclose(T[:3, :3], torch.eye(3)), T[:3, 3].tolist()
+        (True, [0.0, 0.0, 2.0])
+        >>> p = look_at(torch.tensor([1.0, 2.0, 0.5]), torch.tensor([0.0, 0.3, 4.0]), roll=0.2) @ torch.tensor([0.0, 0.3, 4.0, 1.0])
+        >>> torch.allclose(p[:2], torch.zeros(2), atol=1e-6)  # the target is on the optical axis
+        True
+    """
+    check_floating(eye=eye, target=target)
+    eye, target = torch.broadcast_tensors(eye, target)
+    down = torch.tensor([0.0, 1.0, 0.0], dtype=eye.dtype, device=eye.device) if down is None else down
+    z = target - eye
+    x = torch.linalg.cross(down.expand_as(z), z, dim=-1)
+    if bool((z.norm(dim=-1) == 0).any()) or bool((x.norm(dim=-1) <= 1e-12 * z.norm(dim=-1)).any()):
+        raise ValueError("look_at: eye equals target, or down is parallel to the viewing direction")
+    z = z / z.norm(dim=-1, keepdim=True)
+    x = x / x.norm(dim=-1, keepdim=True)
+    R = torch.stack([x, torch.linalg.cross(z, x, dim=-1), z], -2)  # rows: camera axes in world
+    roll = torch.as_tensor(roll, dtype=eye.dtype, device=eye.device)
+    if bool((roll != 0).any()):
+        axis = torch.zeros(*R.shape[:-2], 3, dtype=eye.dtype, device=eye.device)
+        axis[..., 2] = roll
+        R = axis_angle_to_rotation_matrix(axis.reshape(-1, 3)).reshape(R.shape) @ R
+    T = torch.zeros(*R.shape[:-2], 4, 4, dtype=eye.dtype, device=eye.device)
+    T[..., :3, :3] = R
+    T[..., :3, 3] = -(R @ eye[..., None])[..., 0]
+    T[..., 3, 3] = 1
+    return T
+
+
+def pixel_rays(K: torch.Tensor, height: int, width: int) -> torch.Tensor:
+    """Camera-frame ray of every pixel centre, scaled to ``z = 1``: ``K^-1 (x, y, 1)``.
+
+    ``K (B, 3, 3) -> (B, H * W, 3)``, x fastest; multiply by a depth map (``z``) to get the
+    points. Solved exactly, skew included (Kornia's ``unproject_points`` drops the skew term).
+
+    Example:
+        >>> K = torch.tensor([[[2.0, 0.0, 1.0], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]]])
+        >>> pixel_rays(K, 2, 3)[0, [0, 5]].tolist()
+        [[-0.5, -0.25, 1.0], [0.5, 0.25, 1.0]]
+    """
+    check_shapes({"K": (K, "B 3 3")})
+    check_floating(K=K)
+    xy = create_meshgrid(height, width, normalized_coordinates=False, device=K.device, dtype=K.dtype).reshape(-1, 2)
+    u = torch.cat([xy, torch.ones_like(xy[:, :1])], 1)  # (H*W, 3)
+    return torch.linalg.solve(K, u.T.expand(K.shape[0], 3, -1)).transpose(1, 2)  # (B, H*W, 3)

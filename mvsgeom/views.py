@@ -77,7 +77,7 @@ def select_nearest(num_views: int, reference: int, num_sources: int, pair_scores
         [2]
     """
     if num_views < num_sources + 1:
-        raise ValueError(f"--views {num_sources + 1}: the scene has only {num_views} views")
+        raise ValueError(f"{num_sources} sources need {num_sources + 1} views; the scene has only {num_views} views")
     chosen = [] if pair_scores is None else select_by_scores(pair_scores, reference, num_sources)
     rest = sorted((j for j in range(num_views) if j != reference and j not in chosen),
                   key=lambda j: (abs(j - reference), j))

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from kornia.geometry.conversions import quaternion_to_rotation_matrix
 
 from ..scene import Scene
 from ._common import (
@@ -55,14 +56,10 @@ _FISHEYE = {"SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE", "OPENCV_FISHEYE", "THIN_P
 
 
 def quaternion_to_rotation(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
-    """Rotation matrix of a (normalised) Hamilton quaternion, as COLMAP stores it."""
-    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-    w, x, y, z = qw / n, qx / n, qy / n, qz / n
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    """Rotation matrix of a Hamilton quaternion ``(w, x, y, z)``, as COLMAP stores it (normalised
+    first; Kornia's conversion)."""
+    q = torch.tensor([qw, qx, qy, qz], dtype=torch.float64)
+    return quaternion_to_rotation_matrix(q / q.norm()).numpy()
 
 
 def find_colmap_model(path: Path) -> Path:

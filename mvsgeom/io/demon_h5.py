@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..camera import pixel_rays
 from ..scene import Scene
 from ._common import (
     PathLike,
@@ -84,10 +85,7 @@ def _view(group, where: str, path: Path, dtype: torch.dtype):
     Kt = as_tensor(K, torch.float64)
     if metric == "ray_length":
         # z = r / |K^-1 (x, y, 1)|
-        ys, xs = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64),
-                                indexing="ij")
-        rays = torch.linalg.solve(Kt, torch.stack([xs, ys, torch.ones_like(xs)]).reshape(3, -1))
-        depth = depth / rays.norm(dim=0).reshape(h, w)
+        depth = depth / pixel_rays(Kt[None], h, w)[0].norm(dim=-1).reshape(h, w)
     elif metric != "camera_z":
         raise SceneFormatError(path, f"{where}/depth: unknown depth_metric {metric!r}")
     if tuple(image.shape[-2:]) != (h, w):

@@ -17,6 +17,9 @@ from dataclasses import dataclass
 
 import torch
 
+from ..camera import look_at as _look_at
+from ..camera import pixel_rays
+
 __all__ = ["Patch", "look_at", "render", "default_scene", "plane_distance"]
 
 
@@ -33,17 +36,8 @@ class Patch:
 
 
 def look_at(center, target, dtype=torch.float64) -> torch.Tensor:
-    """``(4, 4)`` world-to-camera transform of a camera at ``center`` looking at ``target`` (y down)."""
-    c = torch.as_tensor(center, dtype=dtype)
-    z = torch.as_tensor(target, dtype=dtype) - c
-    z = z / z.norm()
-    x = torch.linalg.cross(torch.tensor([0.0, 1.0, 0.0], dtype=dtype), z)
-    x = x / x.norm()
-    y = torch.linalg.cross(z, x)
-    T = torch.eye(4, dtype=dtype)
-    T[:3, :3] = torch.stack([x, y, z])
-    T[:3, 3] = -T[:3, :3] @ c
-    return T
+    """``mvsgeom.look_at`` of two points given as sequences: ``(4, 4)`` ``cam_T_world``."""
+    return _look_at(torch.as_tensor(center, dtype=dtype), torch.as_tensor(target, dtype=dtype))
 
 
 def _texture(a: torch.Tensor, b: torch.Tensor, patch: Patch) -> torch.Tensor:
@@ -69,15 +63,14 @@ def render(
     """
     V = K.shape[0]
     dtype = K.dtype
-    ys, xs = torch.meshgrid(torch.arange(height, dtype=dtype), torch.arange(width, dtype=dtype), indexing="ij")
-    u = torch.stack([xs, ys, torch.ones_like(xs)], -1).reshape(-1, 3)  # (P, 3)
+    rays = pixel_rays(K, height, width)  # (V, P, 3), z_cam = 1
     images, depths = [], []
     for v in range(V):
         R, t = cam_T_world[v, :3, :3], cam_T_world[v, :3, 3]
         C = -R.T @ t
-        w = (torch.linalg.inv(K[v]) @ u.T).T @ R  # world direction per pixel, z_cam = 1: (P, 3)
-        best = torch.full((u.shape[0],), math.inf, dtype=dtype)
-        value = torch.zeros(u.shape[0], 3, dtype=dtype)
+        w = rays[v] @ R  # world direction per pixel, z_cam = 1: (P, 3)
+        best = torch.full((w.shape[0],), math.inf, dtype=dtype)
+        value = torch.zeros(w.shape[0], 3, dtype=dtype)
         for i, p in enumerate(patches):
             o, e1, e2 = (torch.tensor(x, dtype=dtype) for x in (p.origin, p.e1, p.e2))
             n = torch.linalg.cross(e1, e2)

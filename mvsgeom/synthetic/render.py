@@ -16,6 +16,8 @@ import math
 
 import torch
 
+from ..camera import pixel_rays
+
 __all__ = ["Sphere", "Box", "Hits", "cast_rays", "footprint_covariance"]
 
 
@@ -63,14 +65,10 @@ class Hits:
 
 def _rays(K: torch.Tensor, cam_T_world: torch.Tensor, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Origins ``(V, 3)`` and directions ``(V, H*W, 3)`` (unit z in the camera) in world."""
-    dtype, device = K.dtype, K.device
-    ys, xs = torch.meshgrid(torch.arange(height, dtype=dtype, device=device),
-                            torch.arange(width, dtype=dtype, device=device), indexing="ij")
-    u = torch.stack([xs, ys, torch.ones_like(xs)], -1).reshape(-1, 3)  # (P, 3)
     R = cam_T_world[:, :3, :3]
     t = cam_T_world[:, :3, 3]
     origin = -(R.transpose(1, 2) @ t[..., None])[..., 0]  # (V, 3)
-    cam_dir = torch.linalg.solve(K, u.T.expand(K.shape[0], 3, -1))  # (V, 3, P), z = 1
+    cam_dir = pixel_rays(K, height, width).transpose(1, 2)  # (V, 3, P), z = 1
     return origin, (R.transpose(1, 2) @ cam_dir).transpose(1, 2).contiguous()  # world dir (V, P, 3)
 
 

@@ -26,7 +26,10 @@ import math
 
 import numpy as np
 import torch
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix, quaternion_to_rotation_matrix
 from kornia.geometry.linalg import inverse_transformation
+
+from ..camera import look_at
 
 from .render import Box, Sphere, cast_rays, footprint_covariance
 from ..scene import Scene
@@ -39,36 +42,21 @@ FOOTPRINT_SAMPLES = 512  # pixels per surface used to estimate them
 
 
 def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
-    axis = axis / np.linalg.norm(axis)
-    x, y, z = axis
-    c, s, C = math.cos(angle), math.sin(angle), 1 - math.cos(angle)
-    return np.array([[c + x * x * C, x * y * C - z * s, x * z * C + y * s],
-                     [y * x * C + z * s, c + y * y * C, y * z * C - x * s],
-                     [z * x * C - y * s, z * y * C + x * s, c + z * z * C]])
+    """Rotation by ``angle`` about ``axis`` (Kornia's axis-angle conversion)."""
+    aa = torch.from_numpy(axis / np.linalg.norm(axis) * angle)[None]
+    return axis_angle_to_rotation_matrix(aa)[0].numpy()
 
 
 def _random_rotation(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                     [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                     [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    """A uniformly random rotation: a normalised Gaussian quaternion ``(w, x, y, z)`` (Kornia)."""
+    q = torch.from_numpy(rng.normal(size=4))
+    return quaternion_to_rotation_matrix(q / q.norm()).numpy()
 
 
 def _look_at(center: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
-    """World-to-camera 4x4 (OpenCV axes, y down) of a camera at ``center`` looking at ``target``."""
-    z = target - center
-    z = z / np.linalg.norm(z)
-    x = np.cross(np.array([0.0, 1.0, 0.0]), z)
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z])
-    R = _rot(np.array([0.0, 0.0, 1.0]), roll) @ R
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = -R @ center
-    return T
+    """World-to-camera 4x4 of a camera at ``center`` looking at ``target`` (``mvsgeom.look_at``)."""
+    return look_at(torch.from_numpy(np.asarray(center, float)), torch.from_numpy(np.asarray(target, float)),
+                   roll=roll).numpy()
 
 
 def _layout(rng: np.random.Generator, tan_half: float, aspect: float, num_objects: tuple[int, int],
