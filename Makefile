@@ -24,6 +24,7 @@ demo: $(STAMP)
 	$(BIN)/python -m atvsnet demo --out $(OUT)
 
 test: $(STAMP)
+	$(BIN)/lint-imports
 	$(BIN)/python -m pytest -q -m "not slow" -n $(JOBS)
 
 test-all: $(STAMP)

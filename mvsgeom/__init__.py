@@ -11,7 +11,7 @@ Subpackages: ``mvsgeom.io`` (file formats, ``read_scene``), ``mvsgeom.synthetic`
 
 from .checks import ShapeError, check_choice, check_shapes
 from .batch import SceneBatch, collate_scenes
-from .camera import relative_pose, scale_intrinsics
+from .camera import look_at, pixel_rays, relative_pose, scale_intrinsics
 from .classical import NAIVE_ZNCC, classical_mvs
 from .consistency import geometric_cost_volume, geometric_error, photometric_error
 from .disparity import depth_to_disparity, usable
@@ -43,6 +43,8 @@ __all__ = [
     "usable",
     "relative_pose",
     "scale_intrinsics",
+    "look_at",
+    "pixel_rays",
     "disparity_planes",
     "disparity_planes_from_depth",
     "project_disparity",
