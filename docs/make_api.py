@@ -12,7 +12,7 @@ import inspect
 import sys
 from pathlib import Path
 
-PACKAGES = ("mvsgeom", "atvsnet")
+PACKAGES = ("mvsgeom", "mvsgeom.io", "mvsgeom.synthetic", "atvsnet", "atvsnet.data")
 HEADER = """# API
 
 Every public name, importable from its package. Generated from the docstrings by

@@ -114,7 +114,15 @@ def check_floating(**tensors: torch.Tensor) -> torch.dtype:
 
 
 def check_choice(name: str, value: object, choices: tuple) -> None:
-    """Raise ``ValueError`` unless ``value`` is one of ``choices``."""
+    """Raise ``ValueError`` unless ``value`` is one of ``choices``.
+
+    Example:
+        >>> check_choice("mode", "nearest", ("nearest", "bilinear"))
+        >>> check_choice("mode", "cubic", ("nearest", "bilinear"))
+        Traceback (most recent call last):
+        ...
+        ValueError: mode: expected one of ('nearest', 'bilinear'), got 'cubic'
+    """
     if value not in choices:
         raise ValueError(f"{name}: expected one of {choices}, got {value!r}")
 

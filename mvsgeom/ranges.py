@@ -98,7 +98,14 @@ def range_from_sparse_points(points: torch.Tensor, cam_T_world: torch.Tensor, *,
 
 
 def plane_range(scene: Scene, protocol: str, *, view: int = 0) -> torch.Tensor:
-    """``(2,)`` plane range of ``view`` by a named protocol (``PLANE_PROTOCOLS``)."""
+    """``(2,)`` plane range of ``view`` by a named protocol (``PLANE_PROTOCOLS``).
+
+    Example:
+        >>> depth = torch.tensor([[[[1.0, 2.0], [4.0, 0.0]]]])  # 0 = unknown
+        >>> s = Scene(torch.zeros(1, 3, 2, 2), torch.eye(3)[None], torch.eye(4)[None], depth=depth)
+        >>> plane_range(s, "gt_minmax").tolist()
+        [0.25, 1.0]
+    """
     if protocol == "camera":
         return range_from_camera(scene, view)
     if protocol in ("demon_gt", "gt_minmax"):
@@ -122,6 +129,12 @@ def with_plane_range(scene: Scene, protocol: str, *, views: str = "reference") -
         protocol: a name from ``PLANE_PROTOCOLS``.
         views: ``"reference"`` computes view 0's range and keeps the others from the scene
             (or copies view 0's where the scene has none); ``"all"`` computes every view's.
+
+    Example:
+        >>> depth = torch.tensor([[[[1.0, 2.0], [4.0, 0.0]]]])
+        >>> s = Scene(torch.zeros(1, 3, 2, 2), torch.eye(3)[None], torch.eye(4)[None], depth=depth)
+        >>> with_plane_range(s, "gt_minmax").disparity_range.tolist()
+        [[0.25, 1.0]]
     """
     if protocol == "camera":
         range_from_camera(scene, 0)
