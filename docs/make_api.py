@@ -48,6 +48,8 @@ def render() -> str:
                 out.append(f"\n### `{name}`\n\n```python\n{_signature(name, obj)}\n```\n\n{_summary(obj)} (`{module}`)\n")
             elif inspect.ismodule(obj):
                 out.append(f"\n### `{pkg_name}.{name}`\n\n{_summary(obj)}\n")
+            elif isinstance(obj, dict) and any(callable(v) or isinstance(v, tuple) for v in obj.values()):
+                out.append(f"\n### `{name}`\n\nkeys `{list(obj)}`\n")  # values would show addresses
             else:
                 out.append(f"\n### `{name}`\n\n`{obj!r}`\n")
     return "".join(out)
