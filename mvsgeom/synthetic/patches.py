@@ -18,9 +18,9 @@ from dataclasses import dataclass
 import torch
 
 from ..camera import look_at as _look_at
-from ..camera import pixel_rays
+from .render import Plane, cast_rays
 
-__all__ = ["Patch", "look_at", "render", "default_scene", "plane_distance"]
+__all__ = ["Patch", "look_at", "as_plane", "render", "default_scene", "plane_distance"]
 
 
 @dataclass(frozen=True)
@@ -53,41 +53,32 @@ def _texture(a: torch.Tensor, b: torch.Tensor, patch: Patch) -> torch.Tensor:
     return 0.5 + 0.9 * (amp * arg.sin()).sum(-1)
 
 
+def as_plane(patch: Patch, dtype: torch.dtype = torch.float64) -> Plane:
+    """The patch as a renderer :class:`~mvsgeom.synthetic.render.Plane` (bounded where ``half`` is finite)."""
+    o, e1, e2 = (torch.tensor(x, dtype=dtype) for x in (patch.origin, patch.e1, patch.e2))
+    bounds = tuple((sign * e, float(h + sign * (e @ o))) for e, h in ((e1, patch.half[0]), (e2, patch.half[1]))
+                   if math.isfinite(h) for sign in (1.0, -1.0))
+    return Plane(o, torch.stack([e1, e2, torch.linalg.cross(e1, e2)], 1), bounds)
+
+
 def render(
     patches: list[Patch], K: torch.Tensor, cam_T_world: torch.Tensor, height: int, width: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Render ``(V, 3, H, W)`` images and ``(V, 1, H, W)`` exact depths (0 = no hit).
 
-    ``K (V, 3, 3)`` and ``cam_T_world (V, 4, 4)`` set the dtype; colour channels are the
-    texture scaled by a per-patch tint.
+    Ray cast by ``render.cast_rays`` (the patches as bounded planes); ``K (V, 3, 3)`` and
+    ``cam_T_world (V, 4, 4)`` set the dtype; colour channels are the texture at the hit's
+    in-plane coordinates scaled by a per-patch tint.
     """
-    V = K.shape[0]
     dtype = K.dtype
-    rays = pixel_rays(K, height, width)  # (V, P, 3), z_cam = 1
-    images, depths = [], []
-    for v in range(V):
-        R, t = cam_T_world[v, :3, :3], cam_T_world[v, :3, 3]
-        C = -R.T @ t
-        w = rays[v] @ R  # world direction per pixel, z_cam = 1: (P, 3)
-        best = torch.full((w.shape[0],), math.inf, dtype=dtype)
-        value = torch.zeros(w.shape[0], 3, dtype=dtype)
-        for i, p in enumerate(patches):
-            o, e1, e2 = (torch.tensor(x, dtype=dtype) for x in (p.origin, p.e1, p.e2))
-            n = torch.linalg.cross(e1, e2)
-            den = w @ n
-            ok = den.abs() > 1e-12
-            z = torch.where(ok, ((o - C) @ n) / torch.where(ok, den, torch.ones_like(den)), torch.full_like(den, -1.0))
-            X = C + z[:, None] * w
-            a, b = (X - o) @ e1, (X - o) @ e2
-            hit = ok & (z > 0) & (a.abs() <= p.half[0]) & (b.abs() <= p.half[1]) & (z < best)
-            tex = _texture(a, b, p)
-            tint = torch.tensor([1.0, 0.9 - 0.2 * (i % 3), 0.7 + 0.15 * (i % 2)], dtype=dtype)
-            best = torch.where(hit, z, best)
-            value = torch.where(hit[:, None], tex[:, None] * tint, value)
-        depth = torch.where(torch.isfinite(best), best, torch.zeros_like(best))
-        depths.append(depth.reshape(1, height, width))
-        images.append(value.T.reshape(3, height, width).clamp(0, 1))
-    return torch.stack(images), torch.stack(depths)
+    hits = cast_rays([as_plane(p, dtype) for p in patches], K, cam_T_world, height, width)
+    value = torch.zeros(*hits.depth.shape, 3, dtype=dtype)  # (V, H, W, 3)
+    for i, p in enumerate(patches):
+        tex = _texture(hits.local[..., 0], hits.local[..., 1], p)
+        tint = torch.tensor([1.0, 0.9 - 0.2 * (i % 3), 0.7 + 0.15 * (i % 2)], dtype=dtype)
+        value = torch.where((hits.obj == i)[..., None], tex[..., None] * tint, value)
+    depth = torch.where(torch.isfinite(hits.depth), hits.depth, torch.zeros_like(hits.depth))
+    return value.permute(0, 3, 1, 2).clamp(0, 1), depth[:, None]
 
 
 def default_scene(

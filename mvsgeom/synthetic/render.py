@@ -18,7 +18,7 @@ import torch
 
 from ..camera import pixel_rays
 
-__all__ = ["Sphere", "Box", "Hits", "cast_rays", "footprint_covariance"]
+__all__ = ["Sphere", "Box", "Plane", "Hits", "cast_rays", "footprint_covariance"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -41,13 +41,25 @@ class Box:
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
+class Plane:
+    """A plane through ``center`` with normal ``rotation[:, 2]``, optionally bounded by half-spaces
+    ``m . X <= e`` (``bounds``: pairs ``(m (3,), e)``); ``rotation`` columns are two in-plane axes
+    and the normal, so a hit's ``local[:2]`` are its in-plane coordinates."""
+
+    center: torch.Tensor
+    rotation: torch.Tensor
+    bounds: tuple[tuple[torch.Tensor, float], ...] = ()
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
 class Hits:
     """Per-pixel result of :func:`cast_rays`, all ``(V, H, W, ...)``.
 
     Attributes:
         depth: z in the camera (``inf`` where nothing is hit).
         obj: index of the primitive hit (``-1`` none).
-        face: box face ``2 * axis + (local coordinate > 0)``, 0 for spheres.
+        face: box face ``2 * axis + (local coordinate > 0)``, 0 for spheres, ``4 + (normal
+            faces +z)`` for planes.
         local: hit point in the primitive's frame ``(V, H, W, 3)``.
         normal: unit world normal facing the camera ``(V, H, W, 3)``.
         cosine: ``|<normal, unit ray>|`` ``(V, H, W)``.
@@ -72,13 +84,13 @@ def _rays(K: torch.Tensor, cam_T_world: torch.Tensor, height: int, width: int) -
     return origin, (R.transpose(1, 2) @ cam_dir).transpose(1, 2).contiguous()  # world dir (V, P, 3)
 
 
-def cast_rays(primitives: list[Sphere | Box], K: torch.Tensor, cam_T_world: torch.Tensor, height: int,
+def cast_rays(primitives: list[Sphere | Box | Plane], K: torch.Tensor, cam_T_world: torch.Tensor, height: int,
               width: int, *, eps: float = 1e-9) -> Hits:
     """Nearest hit of every pixel ray of every view.
 
     Args:
-        primitives: spheres and boxes (world frame); cameras must lie outside every object
-            and inside every ``inside`` box.
+        primitives: spheres, boxes and planes (world frame); cameras must lie outside every
+            object and inside every ``inside`` box.
         K: ``(V, 3, 3)``; its dtype and device are used throughout (float64 recommended).
         cam_T_world: ``(V, 4, 4)``.
         height, width: image size.
@@ -154,6 +166,23 @@ def cast_rays(primitives: list[Sphere | Box], K: torch.Tensor, cam_T_world: torc
         best_t = torch.where(better, t, best_t)
         best_obj = torch.where(better, i, best_obj)
         best_face = torch.where(better, 2 * axis + positive.long(), best_face)
+
+    for i, plane in enumerate(primitives):
+        if not isinstance(plane, Plane):
+            continue
+        n = plane.rotation[:, 2].to(device, dtype)
+        den = dirs @ n  # (V, P)
+        num = (plane.center.to(device, dtype) - origin) @ n  # (V,)
+        t = num[:, None] / torch.where(den == 0, torch.ones_like(den), den)
+        ok = (den != 0) & torch.isfinite(t) & (t > eps)
+        X = origin[:, None, :] + torch.where(ok, t, torch.zeros_like(t))[..., None] * dirs
+        for m, e in plane.bounds:
+            ok = ok & (X @ m.to(device, dtype) <= e)
+        t = torch.where(ok, t, inf)
+        better = t < best_t
+        best_t = torch.where(better, t, best_t)
+        best_obj = torch.where(better, i, best_obj)
+        best_face = torch.where(better, 4 + (den < 0).long(), best_face)
 
     # hit geometry of the winning primitive
     point = origin[:, None, :] + best_t.clamp(max=torch.finfo(dtype).max)[..., None] * dirs
