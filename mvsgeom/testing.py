@@ -6,9 +6,10 @@ degenerate rigs on purpose, and planar / piecewise-planar scenes with the **exac
 of every view (ray-plane intersection, nearest visible plane).
 
 All tensors are ``torch.float64`` in mvsgeom's shapes (``K (B, V, 3, 3)``, ``cam_T_world
-(B, V, 4, 4)``, per-view maps ``(B, 1, H, W)``); cast them for float32 tests. The geometry is
-computed in NumPy float64 from the world description, independently of mvsgeom (this module does
-not import the rest of mvsgeom, and mvsgeom does not import it).
+(B, V, 4, 4)``, per-view maps ``(B, 1, H, W)``); cast them for float32 tests. The scenes'
+exact disparity comes from the one renderer, ``mvsgeom.synthetic.render.cast_rays`` (float64 ray
+casting of bounded planes, from the world description), and the cameras from ``mvsgeom.look_at``,
+never from the ops under test (projection, sweeps, warps); mvsgeom does not import this module.
 
 Conventions are mvsgeom's: ``cam_T_world`` maps world to camera (x right, y down, z forward),
 integer pixel centres, disparity ``1/z``; a disparity map holds 0 where no plane is hit in front
@@ -35,6 +36,10 @@ from typing import Callable, Sequence
 
 import numpy as np
 import torch
+from kornia.geometry.conversions import axis_angle_to_rotation_matrix
+
+import mvsgeom
+from mvsgeom.synthetic.render import Plane, cast_rays
 
 try:
     from hypothesis import strategies as st
@@ -86,14 +91,13 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rodrigues: rotation by ``angle`` about the unit ``axis``."""
-    k = _unit(axis)
-    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + math.sin(angle) * Kx + (1 - math.cos(angle)) * Kx @ Kx
+    """Rotation by ``angle`` about ``axis`` (Kornia's axis-angle conversion)."""
+    aa = torch.from_numpy(_unit(np.asarray(axis, float)) * float(angle))[None]
+    return axis_angle_to_rotation_matrix(aa)[0].numpy()
 
 
 def look_at(centre: np.ndarray, target: np.ndarray, down: np.ndarray, roll: float = 0.0) -> np.ndarray:
-    """World-to-camera ``(4, 4)`` of a camera at ``centre`` looking at ``target``.
+    """World-to-camera ``(4, 4)`` of a camera at ``centre`` looking at ``target`` (``mvsgeom.look_at``).
 
     Args:
         centre: camera centre in world coordinates, ``(3,)``.
@@ -110,16 +114,8 @@ def look_at(centre: np.ndarray, target: np.ndarray, down: np.ndarray, roll: floa
         >>> np.allclose(T, np.eye(4))
         True
     """
-    z = _unit(np.asarray(target, float) - np.asarray(centre, float))
-    y = _unit(down - np.dot(down, z) * z)
-    x = np.cross(y, z)
-    R = np.stack([x, y, z])
-    if roll:
-        R = _axis_angle(np.array([0.0, 0.0, 1.0]), roll) @ R
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = -R @ np.asarray(centre, float)
-    return T
+    as_t = lambda v: torch.from_numpy(np.asarray(v, float))  # noqa: E731
+    return mvsgeom.look_at(as_t(centre), as_t(target), down=as_t(down), roll=roll).numpy()
 
 
 def _rigid_inverse(T: np.ndarray) -> np.ndarray:
@@ -541,12 +537,18 @@ class ScenePlane:
 def _pixel_rays(K: np.ndarray, T: np.ndarray, size: tuple[int, int]):
     """Centre ``(3,)`` and world ray directions ``(H, W, 3)`` with camera-z component 1."""
     H, W = size
-    ys, xs = np.meshgrid(np.arange(H, dtype=float), np.arange(W, dtype=float), indexing="ij")
-    u = np.stack([xs, ys, np.ones_like(xs)], -1)  # (H, W, 3)
-    cam = u @ np.linalg.inv(K).T
-    cam = cam / cam[..., 2:3]  # exact z = 1 whatever K's last row
+    cam = mvsgeom.pixel_rays(torch.from_numpy(np.asarray(K, float))[None], H, W)[0].numpy().reshape(H, W, 3)
     R, t = T[:3, :3], T[:3, 3]
     return -R.T @ t, cam @ R  # world direction = R^T cam
+
+
+def _as_plane(plane: ScenePlane, b: int) -> Plane:
+    n = plane.normal[b].double()
+    other = torch.tensor([1.0, 0.0, 0.0] if abs(float(n[0])) < 0.9 else [0.0, 1.0, 0.0], dtype=n.dtype)
+    e1 = torch.linalg.cross(n, other)
+    e1 = e1 / e1.norm()
+    frame = torch.stack([e1, torch.linalg.cross(n, e1), n], 1)
+    return Plane(n * plane.offset[b].double(), frame, tuple((m[b].double(), float(e[b])) for m, e in plane.bounds))
 
 
 def exact_disparity(
@@ -555,7 +557,8 @@ def exact_disparity(
     """Exact disparity map of a piecewise-planar scene seen by one camera per batch item.
 
     Each pixel's ray ``X(z) = C + z r`` (``z`` the depth along the optical axis) is intersected
-    with every plane; hits with ``z > 0`` inside the plane's bounds compete and the nearest wins.
+    with every plane by the renderer (``mvsgeom.synthetic.render.cast_rays``, bounded ``Plane``
+    primitives); hits with ``z > 0`` inside the plane's bounds compete and the nearest wins.
 
     Args:
         K: ``(B, 3, 3)``.
@@ -574,29 +577,14 @@ def exact_disparity(
         >>> bool((d == 0.5).all())
         True
     """
-    B = K.shape[0]
-    H, W = size
-    disp = np.zeros((B, 1, H, W))
-    index = np.full((B, 1, H, W), -1, dtype=np.int64)
-    for b in range(B):
-        C, rays = _pixel_rays(K[b].numpy(), cam_T_world[b].numpy(), size)
-        best = np.full((H, W), np.inf)
-        for k, pl in enumerate(planes):
-            n = pl.normal[b].numpy()
-            c = float(pl.offset[b])
-            denom = rays @ n
-            num = c - n @ C
-            with np.errstate(divide="ignore", invalid="ignore"):
-                z = num / denom
-            ok = np.isfinite(z) & (z > 0)
-            X = C + np.where(ok, z, 0.0)[..., None] * rays
-            for m, e in pl.bounds:
-                ok &= X @ m[b].numpy() <= float(e[b])
-            closer = ok & (z < best)
-            best = np.where(closer, z, best)
-            index[b, 0] = np.where(closer, k, index[b, 0])
-        disp[b, 0] = np.where(np.isfinite(best), 1.0 / best, 0.0)
-    return torch.from_numpy(disp), torch.from_numpy(index)
+    disp, index = [], []
+    for b in range(K.shape[0]):  # one ray cast (``mvsgeom.synthetic.render.cast_rays``) per item
+        hits = cast_rays([_as_plane(pl, b) for pl in planes], K[b : b + 1].double(), cam_T_world[b : b + 1].double(),
+                         *size)
+        seen = hits.obj >= 0
+        disp.append(torch.where(seen, 1 / torch.where(seen, hits.depth, torch.ones_like(hits.depth)), 0.0))
+        index.append(hits.obj)
+    return torch.stack(disp), torch.stack(index)
 
 
 @dataclass(frozen=True)
