@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import torch
 
-__all__ = ["SceneFormatError", "MissingExtraError", "require_extra", "read_image", "write_png",
+__all__ = ["SceneFormatError", "MissingExtraError", "require_extra", "read_image", "write_png", "read_depth_maps",
            "require_file", "read_text_lines", "parse_numbers", "check_matrix", "check_pose",
            "IMAGE_SUFFIXES", "find_image", "PathLike"]
 
@@ -208,3 +208,28 @@ def stack_images(images: Sequence[torch.Tensor], where: PathLike) -> torch.Tenso
 def clean_depth(d: torch.Tensor) -> torch.Tensor:
     """Non-finite and non-positive depth -> 0 (unknown)."""
     return torch.where(torch.isfinite(d) & (d > 0), d, torch.zeros_like(d))
+
+
+def read_depth_maps(folder: Path, names: Sequence[str], suffix: str, read: Any, size: tuple[int, int], *,
+                    dtype: torch.dtype, resample: str = "error") -> torch.Tensor:
+    """``(V, 1, H, W)`` depth maps ``folder/<name><suffix>`` read by ``read(path) -> (H, W)``
+    array; 0 where a file is missing (unknown), cleaned by :func:`clean_depth`. A map of another
+    size than its image is resampled ``nearest-exact`` when ``resample="nearest"``, else an error."""
+    H, W = size
+    maps = []
+    for name in names:
+        f = folder / f"{name}{suffix}"
+        if not f.exists():
+            maps.append(torch.zeros(1, H, W, dtype=dtype))
+            continue
+        d = read(f)
+        if d.ndim != 2:
+            raise SceneFormatError(f, f"depth map must have 1 channel, got shape {d.shape}")
+        dt = clean_depth(torch.from_numpy(d).to(dtype))[None]
+        if dt.shape[-2:] != (H, W):
+            if resample != "nearest":
+                raise SceneFormatError(f, f"depth map is {tuple(dt.shape[-2:])} but its image is {(H, W)} "
+                                          "(pass depth_resample='nearest' to resample it)")
+            dt = torch.nn.functional.interpolate(dt[None], size=(H, W), mode="nearest-exact")[0]
+        maps.append(dt)
+    return torch.stack(maps)

@@ -24,17 +24,8 @@ import torch
 from kornia.geometry.conversions import quaternion_to_rotation_matrix
 
 from ..scene import Scene
-from ._common import (
-    PathLike,
-    SceneFormatError,
-    as_tensor,
-    check_matrix,
-    parse_numbers,
-    read_image,
-    read_text_lines,
-    resolve_views,
-    stack_images,
-)
+from ._common import PathLike, SceneFormatError, as_tensor, check_matrix, parse_numbers, read_image
+from ._common import read_text_lines, resolve_views, stack_images
 from .cameras import SceneCameras
 
 __all__ = ["read_colmap_cameras", "read_colmap", "find_colmap_model", "is_colmap", "quaternion_to_rotation"]

@@ -18,20 +18,8 @@ import numpy as np
 import torch
 
 from ..scene import Scene
-from ._common import (
-    PathLike,
-    SceneFormatError,
-    as_tensor,
-    check_intrinsics,
-    check_pose,
-    clean_depth,
-    find_image,
-    read_image,
-    require_extra,
-    require_file,
-    resolve_views,
-    stack_images,
-)
+from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, find_image
+from ._common import read_depth_maps, read_image, require_extra, require_file, resolve_views, stack_images
 from .cameras import SceneCameras
 
 __all__ = ["read_exr", "write_exr", "read_deepmvs_cameras", "read_deepmvs", "list_deepmvs_sequences", "is_deepmvs"]
@@ -188,17 +176,7 @@ def read_deepmvs(path: PathLike, *, views: Sequence[int | str] | None = None, lo
     H, W = images.shape[-2:]
     depth = None
     if load_depth and (root / "depths").is_dir():
-        maps = []
-        for i in idx:
-            f = root / "depths" / f"{cams.names[i]}.exr"
-            if not f.exists():
-                maps.append(torch.zeros(1, H, W, dtype=dtype))
-                continue
-            d = read_exr(f)
-            if d.shape != (H, W):
-                raise SceneFormatError(f, f"depth map is {d.shape}, its image is {(H, W)}")
-            maps.append(clean_depth(torch.from_numpy(d).to(dtype))[None])
-        depth = torch.stack(maps)
+        depth = read_depth_maps(root / "depths", [cams.names[i] for i in idx], ".exr", read_exr, (H, W), dtype=dtype)
     sel = torch.tensor(idx)
     ps = cams.pair_scores
     return Scene(images, cams.K[sel], cams.cam_T_world[sel], depth=depth, names=tuple(cams.names[i] for i in idx),

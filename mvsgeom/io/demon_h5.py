@@ -19,18 +19,8 @@ import torch
 
 from ..camera import pixel_rays
 from ..scene import Scene
-from ._common import (
-    PathLike,
-    SceneFormatError,
-    as_tensor,
-    check_intrinsics,
-    check_pose,
-    clean_depth,
-    decode_image_bytes,
-    require_extra,
-    require_file,
-    stack_images,
-)
+from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, clean_depth
+from ._common import decode_image_bytes, require_extra, require_file, stack_images
 
 __all__ = ["read_demon_h5", "list_demon_h5_sequences", "write_demon_h5_view", "is_demon_h5"]
 

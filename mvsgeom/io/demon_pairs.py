@@ -16,19 +16,8 @@ import numpy as np
 import torch
 
 from ..scene import Scene
-from ._common import (
-    PathLike,
-    SceneFormatError,
-    as_tensor,
-    check_intrinsics,
-    check_pose,
-    find_image,
-    parse_numbers,
-    read_image,
-    read_text_lines,
-    resolve_views,
-    stack_images,
-)
+from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, find_image
+from ._common import parse_numbers, read_image, read_text_lines, resolve_views, stack_images
 from .cameras import SceneCameras
 
 __all__ = ["read_demon_pairs_cameras", "read_demon_pairs", "is_demon_pairs"]

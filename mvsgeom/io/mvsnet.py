@@ -31,21 +31,9 @@ import numpy as np
 import torch
 
 from ..scene import Scene
-from ._common import (
-    PathLike,
-    SceneFormatError,
-    as_tensor,
-    check_intrinsics,
-    check_pose,
-    find_image,
-    parse_numbers,
-    clean_depth,
-    read_image,
-    read_text_lines,
-    resolve_views,
-    stack_images,
-    write_png,
-)
+from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, find_image
+from ._common import parse_numbers, read_depth_maps, read_image, read_text_lines, resolve_views, stack_images
+from ._common import write_png
 from .cameras import SceneCameras, rescale_file_intrinsics
 from .pfm import read_pfm, write_pfm
 
@@ -374,23 +362,8 @@ def read_mvsnet(path: PathLike, *, views: Sequence[int | str] | None = None, loa
     H, W = images.shape[-2:]
     depth = None
     if load_depth and (root / "depths").is_dir():
-        maps = []
-        for i in idx:
-            f = root / "depths" / f"{cams.names[i]}.pfm"
-            if not f.exists():
-                maps.append(torch.zeros(1, H, W, dtype=dtype))
-                continue
-            d = read_pfm(f)
-            if d.ndim != 2:
-                raise SceneFormatError(f, f"depth map must have 1 channel, got shape {d.shape}")
-            dt = clean_depth(torch.from_numpy(d).to(dtype))[None]
-            if dt.shape[-2:] != (H, W):
-                if depth_resample != "nearest":
-                    raise SceneFormatError(f, f"depth map is {tuple(dt.shape[-2:])} but its image is {(H, W)} "
-                                              "(pass depth_resample='nearest' to resample it)")
-                dt = torch.nn.functional.interpolate(dt[None], size=(H, W), mode="nearest-exact")[0]
-            maps.append(dt)
-        depth = torch.stack(maps)
+        depth = read_depth_maps(root / "depths", [cams.names[i] for i in idx], ".pfm", read_pfm, (H, W), dtype=dtype,
+                                resample=depth_resample)
     sel = torch.tensor(idx)
     ps = cams.pair_scores
     return Scene(

@@ -21,17 +21,8 @@ import numpy as np
 import torch
 
 from ..scene import Scene
-from ._common import (
-    PathLike,
-    SceneFormatError,
-    as_tensor,
-    check_intrinsics,
-    check_pose,
-    find_image,
-    read_image,
-    resolve_views,
-    stack_images,
-)
+from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, find_image
+from ._common import read_image, resolve_views, stack_images
 from .cameras import SceneCameras, rescale_file_intrinsics
 
 __all__ = ["read_release_cam", "read_release_cameras", "read_release", "write_release", "is_release"]
