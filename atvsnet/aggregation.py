@@ -13,6 +13,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from atvsnet.config import AGGREGATIONS
+from mvsgeom import check_choice
 
 
 class AttentionalAggregation(nn.Module):
@@ -47,8 +48,7 @@ class AttentionalAggregation(nn.Module):
 
     def __init__(self, channels: int, *, kind: str = "aam"):
         super().__init__()
-        if kind not in AGGREGATIONS:
-            raise ValueError(f"kind must be one of {AGGREGATIONS}, got {kind!r}")
+        check_choice("kind", kind, AGGREGATIONS)
         self.kind = kind
         self.w_self = _attention_conv(channels) if kind in ("aam", "attsets") else None
         self.w_others = _attention_conv(channels) if kind == "aam" else None

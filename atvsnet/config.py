@@ -11,6 +11,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from atvsnet._blocks import NORMS
+from mvsgeom import check_choice
 
 AGGREGATIONS = ("aam", "attsets", "mean")
 AGGREGATION_POINTS = ("aam1", "aam2")
@@ -99,12 +100,12 @@ class ATVSNetConfig:
             raise ValueError(f"fem_units must be 4 positive ints, got {self.fem_units!r}")
         if not self.spp_pools or any(not isinstance(p, int) or p < 1 for p in self.spp_pools):
             raise ValueError(f"spp_pools must be a non-empty tuple of positive ints, got {self.spp_pools!r}")
-        _check_choice("norm", self.norm, NORMS)
-        _check_choice("aggregation", self.aggregation, AGGREGATIONS)
+        check_choice("norm", self.norm, NORMS)
+        check_choice("aggregation", self.aggregation, AGGREGATIONS)
         _check_subset("aggregation_points", self.aggregation_points, AGGREGATION_POINTS)
         _check_subset("refine_inputs", self.refine_inputs, REFINE_INPUTS)
-        _check_choice("sample_at", self.sample_at, SAMPLE_AT)
-        _check_choice("hull_invalid", self.hull_invalid, HULL_INVALID)
+        check_choice("sample_at", self.sample_at, SAMPLE_AT)
+        check_choice("hull_invalid", self.hull_invalid, HULL_INVALID)
         if self.hull_temperature is not None and not self.hull_temperature > 0:
             raise ValueError(f"hull_temperature must be None or > 0, got {self.hull_temperature!r}")
         if self.sweep_chunk is not None:
@@ -184,11 +185,6 @@ class ATVSNetConfig:
 def _check_positive_int(name: str, value: object) -> None:
     if not isinstance(value, int) or isinstance(value, bool) or value < 1:
         raise ValueError(f"{name} must be a positive int, got {value!r}")
-
-
-def _check_choice(name: str, value: object, choices: tuple[str, ...]) -> None:
-    if value not in choices:
-        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
 
 
 def _check_subset(name: str, value: object, choices: tuple[str, ...]) -> None:

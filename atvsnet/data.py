@@ -33,6 +33,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
+from atvsnet.model import MULTIPLE
 from mvsgeom import PLANE_PROTOCOLS, Scene, SceneBatch, check_choice, collate_scenes, depth_to_disparity
 from mvsgeom import SOURCE_RULES, planes_from_range, select_sources, with_plane_range
 from mvsgeom.io import FORMATS, detect_format, find_scenes, read_cameras, read_scene
@@ -42,7 +43,6 @@ __all__ = ["SPLITS", "MULTIPLE", "synthetic_seed", "sample_generator", "SceneDat
            "SyntheticStream", "open_source", "Batch", "network_inputs", "collate", "network_size", "parse_size"]
 
 SPLITS = ("train", "val", "test")
-MULTIPLE = 32
 Transform = Callable[..., Scene]
 
 

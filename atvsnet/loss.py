@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import torch
 
+import mvsgeom
 from atvsnet.model import ATVSNetOutput
 
 REFINED_WEIGHT = 0.8
@@ -39,12 +40,11 @@ def masked_l1(
         >>> masked_l1(torch.full((1, 1, 2, 2), 1.5), target)
         tensor(0.5000)
     """
-    if target.dim() != 4 or target.shape[1] != 1:
-        raise ValueError(f"target: expected (B, 1, H, W), got {tuple(target.shape)}")
+    mvsgeom.check_shapes({"target": (target, "B 1 H W")})
     if prediction.dim() == 5:
         target = target.unsqueeze(1)  # (B, 1, 1, H, W) against (B, N, 1, H, W)
         mask = None if mask is None else mask.unsqueeze(1)
-    valid = torch.isfinite(target) & (target > 0)
+    valid = mvsgeom.usable(target)
     if mask is not None:
         valid = valid & mask
     valid = valid.expand_as(prediction)

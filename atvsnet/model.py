@@ -237,21 +237,14 @@ class ATVSNet(nn.Module):
 
 
 def _check_inputs(images, K, cam_T_world, planes) -> tuple[int, int, int, int]:
-    if images.dim() != 5 or images.shape[2] != 3:
-        raise mvsgeom.ShapeError(f"images: expected (B, V, 3, H, W), got {tuple(images.shape)}")
-    B, V, _, H, W = images.shape
+    dims = mvsgeom.check_shapes({"images": (images, "B V 3 H W")})
+    B, V, H, W = (dims[k] for k in "BVHW")
     if V < 2:
         raise mvsgeom.ShapeError(f"images: need V >= 2 views (a reference and a source), got V = {V}")
     if H % MULTIPLE or W % MULTIPLE:
         raise mvsgeom.ShapeError(f"images: H and W must be divisible by {MULTIPLE}, got {H}x{W}")
-    for name, x, tail in (("K", K, (3, 3)), ("cam_T_world", cam_T_world, (4, 4))):
-        if tuple(x.shape) != (B, V, *tail):
-            raise mvsgeom.ShapeError(
-                f"{name}: expected (B, V, {tail[0]}, {tail[1]}) = {(B, V, *tail)} to match images "
-                f"{tuple(images.shape)}, got {tuple(x.shape)}"
-            )
-    if planes.dim() != 2 or planes.shape[0] != B or planes.shape[1] % 8:
-        raise mvsgeom.ShapeError(
-            f"planes: expected (B, D) with B = {B} and D divisible by 8, got {tuple(planes.shape)}"
-        )
+    mvsgeom.check_shapes({"K": (K, "B V 3 3"), "cam_T_world": (cam_T_world, "B V 4 4"), "planes": (planes, "B D")},
+                         dims=dims)
+    if dims["D"] % 8:
+        raise mvsgeom.ShapeError(f"planes: expected (B, D) with D divisible by 8, got {tuple(planes.shape)}")
     return B, V, H, W

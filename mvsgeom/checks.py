@@ -65,7 +65,7 @@ def check_shapes(
             want = " or ".join("(" + ", ".join(t) + ")" for t in options)
             bound = ", ".join(f"{k}={v}" for k, v in dims.items())
             raise ShapeError(
-                f"{name}: expected shape {want}, got {_fmt(tuple(x.shape))}"
+                f"{name}: expected {want}, got {_fmt(tuple(x.shape))}"
                 + (f" (already bound: {bound})" if bound else "")
                 + f"; {errors[0]}"
             )
@@ -121,10 +121,10 @@ def check_choice(name: str, value: object, choices: tuple) -> None:
         >>> check_choice("mode", "cubic", ("nearest", "bilinear"))
         Traceback (most recent call last):
         ...
-        ValueError: mode: expected one of ('nearest', 'bilinear'), got 'cubic'
+        ValueError: mode must be one of ('nearest', 'bilinear'), got 'cubic'
     """
     if value not in choices:
-        raise ValueError(f"{name}: expected one of {choices}, got {value!r}")
+        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
 
 
 def full_precision(fn):

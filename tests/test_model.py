@@ -348,10 +348,10 @@ def test_stage2_trains_only_the_aggregation_modules():
 
 
 def test_depth_is_a_safe_inverse():
-    from atvsnet.model import _safe_inverse
+    from mvsgeom import depth_to_disparity  # what the model's depth is
 
     d = torch.tensor([0.5, 0.0, -1.0, 1e-30]).requires_grad_()
-    depth = _safe_inverse(d)
+    depth = depth_to_disparity(d)[0]
     depth.sum().backward()
     assert depth[:3].tolist() == [2.0, 0.0, 0.0] and math.isfinite(depth[3].item())
     assert torch.isfinite(d.grad).all()
