@@ -8,7 +8,7 @@ and the per-image standardisation the network expects.
 """
 
 from .augment import PhotometricAugment, photometric_augment, standardize_images
-from .render import Box, Hits, Sphere, cast_rays, footprint_covariance
+from .render import Box, Hits, Plane, Sphere, cast_rays, footprint_covariance
 from .scenes import synthetic_scene
 from .textures import ImageTexture, TextureBank, WaveTexture
 
@@ -19,6 +19,7 @@ __all__ = [
     "ImageTexture",
     "Sphere",
     "Box",
+    "Plane",
     "Hits",
     "cast_rays",
     "footprint_covariance",
