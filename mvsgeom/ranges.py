@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import torch
 
+from .disparity import usable
 from .scene import Scene
 
 __all__ = ["PLANE_PROTOCOLS", "range_from_camera", "range_from_gt_percentiles", "range_from_sparse_points",
@@ -29,7 +30,7 @@ PLANE_PROTOCOLS = ("camera", "demon_gt", "eth3d_sparse", "gt_minmax")
 
 def _valid_disparity(depth: torch.Tensor) -> torch.Tensor:
     d = depth.reshape(-1)
-    d = d[torch.isfinite(d) & (d > 0)]
+    d = d[usable(d)]
     return 1.0 / d
 
 

@@ -12,6 +12,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..disparity import usable
+
 __all__ = ["SceneFormatError", "MissingExtraError", "require_extra", "read_image", "write_png", "read_depth_maps",
            "require_file", "read_text_lines", "parse_numbers", "check_matrix", "check_pose",
            "IMAGE_SUFFIXES", "find_image", "PathLike"]
@@ -207,7 +209,7 @@ def stack_images(images: Sequence[torch.Tensor], where: PathLike) -> torch.Tenso
 
 def clean_depth(d: torch.Tensor) -> torch.Tensor:
     """Non-finite and non-positive depth -> 0 (unknown)."""
-    return torch.where(torch.isfinite(d) & (d > 0), d, torch.zeros_like(d))
+    return torch.where(usable(d), d, torch.zeros_like(d))
 
 
 def read_depth_maps(folder: Path, names: Sequence[str], suffix: str, read: Any, size: tuple[int, int], *,

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from ..scene import Scene
-from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, find_image
+from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, clean_depth, find_image
 from ._common import parse_numbers, read_image, read_text_lines, resolve_views, stack_images
 from .cameras import SceneCameras
 
@@ -99,7 +99,7 @@ def read_demon_pairs(path: PathLike, *, views: Sequence[int | str] | None = None
             if d.shape != (H, W) or not np.issubdtype(d.dtype, np.floating):
                 raise SceneFormatError(f, f"depth must be floating ({H}, {W}) like its image, got {d.dtype} {d.shape}")
             dt = torch.from_numpy(d.astype(np.float64)).to(dtype)
-            maps.append(torch.where(torch.isfinite(dt) & (dt > 0), dt, torch.zeros_like(dt))[None])
+            maps.append(clean_depth(dt)[None])
         depth = torch.stack(maps)
     sel = torch.tensor(idx)
     return Scene(images, cams.K[sel], cams.cam_T_world[sel], depth=depth,

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from ..scene import Scene
-from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, find_image
+from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, clean_depth, find_image
 from ._common import read_image, resolve_views, stack_images
 from .cameras import SceneCameras, rescale_file_intrinsics
 
@@ -133,7 +133,7 @@ def read_release(path: PathLike, *, views: Sequence[int | str] | None = None, lo
             if not np.issubdtype(d.dtype, np.floating):
                 raise SceneFormatError(f, f"depth must be floating, got {d.dtype}")
             dt = torch.from_numpy(d.astype(np.float64)).to(dtype)
-            dt = torch.where(torch.isfinite(dt) & (dt > 0), dt, torch.zeros_like(dt))
+            dt = clean_depth(dt)
             maps.append(dt[None])
         depth = torch.stack(maps)
     sel = torch.tensor(idx)
