@@ -24,7 +24,7 @@ data only (shipped weights do; old training checkpoints with numpy RNG arrays ar
 Weights shipped inside the package (``atvsnet.weights``, a data-only package) hold ``config``,
 ``model``, ``step``, ``train`` and ``note``; :func:`load_pretrained` finds them by name.
 
-Writes are atomic (``mvsgeom.atomic_write``): a temporary file in the same folder, flushed and
+Writes are atomic (``mvsgeom.io.atomic_write``): a temporary file in the same folder, flushed and
 fsync'ed, then ``os.replace``'d over the target; a crash mid-write leaves the previous file.
 """
 
@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from mvsgeom import atomic_write
+from mvsgeom.io import atomic_write
 
 from atvsnet import weights
 from atvsnet.config import ATVSNetConfig

@@ -78,7 +78,7 @@ def _add_train(sub) -> None:
 
 def _train_options(args):
     """``TrainOptions`` from parsed ``train`` arguments (checked by the dataclass)."""
-    from atvsnet.inputs import parse_size
+    from atvsnet.data import parse_size
     from atvsnet.options import TrainOptions, parse_key_values, parse_overrides
 
     values = {f.name: getattr(args, f.name) for f in dataclasses.fields(TrainOptions) if hasattr(args, f.name)}
@@ -195,8 +195,7 @@ def _add_evaluate(sub) -> None:
 
 def _cmd_evaluate(args) -> int:
     from atvsnet.evaluate import evaluate, format_table, write_json
-    from atvsnet.inputs import parse_size
-    from atvsnet.sources import open_source
+    from atvsnet.data import open_source, parse_size
 
     from atvsnet.options import check_out_path, check_source_options, parse_key_values
 
@@ -246,7 +245,7 @@ def _add_predict(sub) -> None:
 
 
 def _cmd_predict(args) -> int:
-    from atvsnet.inputs import parse_size
+    from atvsnet.data import parse_size
     from atvsnet.predict import predict_folder
 
     from atvsnet.options import check_out_path, check_source_options, parse_key_values
@@ -289,9 +288,8 @@ def _cmd_fuse(args) -> int:
 
     import torch
 
-    from atvsnet.data.formats import read_pfm, read_scene
+    from mvsgeom.io import read_pfm, read_scene, write_ply
     from mvsgeom.fusion import FUSION_PRESETS, fuse_depth_maps
-    from mvsgeom.ply import write_ply
 
     from atvsnet.options import check_out_path
 

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from atvsnet.config import ATVSNetConfig
-from atvsnet.data.planes import PLANE_PROTOCOLS
+from mvsgeom import PLANE_PROTOCOLS
 
 CONFIGS = {"tiny": ATVSNetConfig.tiny, "paper": ATVSNetConfig.paper}
 MAX_LR = 1.0
@@ -113,7 +113,7 @@ class TrainOptions:
             raise ValueError(f"--lr-decay must be in (0, 1], got {self.lr_decay}")
         if self.optimizer not in ("rmsprop", "adam"):
             raise ValueError(f"--optimizer must be 'rmsprop' or 'adam', got {self.optimizer!r}")
-        from atvsnet.inputs import network_size
+        from atvsnet.data import network_size
 
         network_size((self.height, self.width), (self.height, self.width))  # checks multiples of 32
         check_out_path(self.out, kind="dir", flag="--out")
@@ -266,8 +266,8 @@ def check_source_options(data: str, synthetic: dict[str, Any], read: dict[str, A
         ...     print(str(e)[:33])
         --synthetic foo=1: unknown option
     """
-    from atvsnet.data import synthetic_scene
-    from atvsnet.data.formats import FORMATS
+    from mvsgeom.synthetic import synthetic_scene
+    from mvsgeom.io import FORMATS
 
     known = _keywords(synthetic_scene, ("seed", "views", "height", "width", "textures"))
     _check_keys("--synthetic", synthetic, known)

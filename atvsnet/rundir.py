@@ -5,7 +5,7 @@
   it ends. A second trainer on the same folder gets :class:`RunLockedError` at once, naming the
   holder. A lock file left by a killed run is simply taken over.
 * **Stale temporaries.** :func:`remove_stale_temporaries` deletes ``.NAME.*.tmp`` files that an
-  atomic write (``mvsgeom.atomic_write``) left when its process was killed; only called with the
+  atomic write (``mvsgeom.io.atomic_write``) left when its process was killed; only called with the
   lock held, so none of them belongs to a live writer.
 * **Metrics.** ``metrics.jsonl`` is only ever appended to, one JSON line per logged step. On
   resume :func:`keep_metrics` keeps the lines up to the checkpoint's step by writing them to a
@@ -26,7 +26,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from mvsgeom import atomic_write
+from mvsgeom.io import atomic_write
 
 LOCK = ".lock"
 

@@ -47,17 +47,16 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 import mvsgeom
 from atvsnet import checkpoint as ckpt_io
-from atvsnet.data.augment import photometric_augment
-from atvsnet.data.planes import with_plane_range
 from atvsnet.distributed import DistContext, setup, teardown
 from atvsnet.freeze import freeze_two_view
-from atvsnet.inputs import Batch, collate, resize_scene
+from atvsnet.data import Batch, collate, open_source, sample_generator
 from atvsnet.loss import atvsnet_loss, masked_l1
 from atvsnet.model import ATVSNet
 from atvsnet.options import CONFIGS, TrainOptions, build_config, parse_overrides, resume_changes
 from atvsnet.rundir import keep_metrics, lock_run, read_metrics, remove_stale_temporaries, write_json
 from atvsnet.schedule import make_optimizer, make_scheduler
-from atvsnet.sources import open_source
+from mvsgeom import resize_scene, with_plane_range
+from mvsgeom.synthetic import photometric_augment
 
 METRICS = "metrics.jsonl"
 OPTIONS = "options.json"
@@ -66,11 +65,6 @@ __all__ = ["TrainOptions", "Trainer", "train", "build_config", "parse_overrides"
 
 
 # -- samples ---------------------------------------------------------------------------------------
-
-def _generator(seed: int, index: int) -> torch.Generator:
-    """The augmentation generator of sample ``index``: a pure function of ``(seed, index)``."""
-    return torch.Generator().manual_seed((int(seed) * 1_000_003 + int(index)) % 2**63)
-
 
 class _Samples(Dataset):
     """Index -> a training scene at the training size, augmented with its own seeded generator."""
@@ -81,7 +75,7 @@ class _Samples(Dataset):
     def __getitem__(self, index: int):
         scene = resize_scene(with_plane_range(self.source.scene(index), self.planes), self.size)
         if self.do_augment:  # the release's: per view gamma, brightness, colour gains
-            scene = scene.replace(images=photometric_augment(scene.images, generator=_generator(self.seed, index)))
+            scene = scene.replace(images=photometric_augment(scene.images, generator=sample_generator(self.seed, index)))
         return scene
 
     def __len__(self) -> int:  # pragma: no cover - indices come from _StepSampler

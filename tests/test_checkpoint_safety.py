@@ -76,7 +76,8 @@ def _refused(capsys, argv: list[str], path: Path, marker: Path) -> None:
 
 
 def test_evaluate_predict_demo_refuse_the_payload(evil, tmp_path, capsys):
-    from atvsnet.data import synthetic_scene, write_mvsnet
+    from mvsgeom.io import write_mvsnet
+    from mvsgeom.synthetic import synthetic_scene
 
     path, marker = evil
     scene = tmp_path / "scene"

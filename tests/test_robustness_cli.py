@@ -109,7 +109,8 @@ def test_evaluate_user_errors(checkpoint, a_file, tmp_path, capsys):
 
 
 def test_predict_user_errors(checkpoint, a_file, tmp_path, capsys):
-    from atvsnet.data import synthetic_scene, write_mvsnet
+    from mvsgeom.io import write_mvsnet
+    from mvsgeom.synthetic import synthetic_scene
 
     scene = tmp_path / "scene"
     write_mvsnet(scene, synthetic_scene(3, views=2, height=32, width=32, natural_textures=0, num_objects=(1, 2)))

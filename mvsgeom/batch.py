@@ -1,4 +1,4 @@
-"""Batching Scenes of equal size into ``(B, V, ...)`` tensors."""
+"""A batch of scenes: ``collate_scenes`` stacks :class:`~mvsgeom.scene.Scene` s into ``(B, V, ...)``."""
 
 from __future__ import annotations
 
@@ -8,14 +8,16 @@ from typing import Any
 
 import torch
 
-from .scene import Scene, depth_to_disparity
+from .disparity import depth_to_disparity
+from .ranges import planes_from_range
+from .scene import Scene
 
 __all__ = ["SceneBatch", "collate_scenes"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
 class SceneBatch:
-    """B scenes of V views each, view 0 the reference (what ``ATVSNet.forward`` takes).
+    """B scenes of V views each, view 0 the reference: the ``(B, V, ...)`` stack of :class:`Scene`.
 
     Attributes:
         images: ``(B, V, 3, H, W)``.
@@ -48,14 +50,10 @@ class SceneBatch:
     @property
     def disparity(self) -> torch.Tensor | None:
         """``(B, V, 1, H, W)`` GT inverse depth, 0 where unknown."""
-        if self.depth is None:
-            return None
-        return depth_to_disparity(self.depth)
+        return None if self.depth is None else depth_to_disparity(self.depth)[0]
 
     def planes(self, num: int, *, endpoint: bool = True, view: int = 0) -> torch.Tensor:
         """``(B, D)`` disparity planes over ``disparity_range[:, view]`` (``planes_from_range``)."""
-        from .planes import planes_from_range
-
         if self.disparity_range is None:
             raise ValueError("SceneBatch.planes: the batch has no disparity_range (set a plane protocol)")
         return planes_from_range(self.disparity_range[:, view], num, endpoint=endpoint)
@@ -63,12 +61,10 @@ class SceneBatch:
     def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None,
            non_blocking: bool = False) -> SceneBatch:
         """Move tensors (and cast floating ones to ``dtype`` when given)."""
-
         def mv(t: torch.Tensor | None) -> torch.Tensor | None:
             if t is None:
                 return None
-            d = dtype if (dtype is not None and t.is_floating_point()) else None
-            return t.to(device=device, dtype=d, non_blocking=non_blocking)
+            return t.to(device=device, dtype=dtype if t.is_floating_point() else None, non_blocking=non_blocking)
 
         return dataclasses.replace(self, images=mv(self.images), K=mv(self.K), cam_T_world=mv(self.cam_T_world),
                                    depth=mv(self.depth), disparity_range=mv(self.disparity_range),
@@ -82,13 +78,11 @@ class SceneBatch:
 
     def pin_memory(self) -> SceneBatch:
         """For ``DataLoader(pin_memory=True)``."""
-
-        def pin(t: torch.Tensor | None) -> torch.Tensor | None:
-            return None if t is None else t.pin_memory()
-
+        pin = lambda t: None if t is None else t.pin_memory()  # noqa: E731
         return dataclasses.replace(self, images=pin(self.images), K=pin(self.K), cam_T_world=pin(self.cam_T_world),
                                    depth=pin(self.depth), disparity_range=pin(self.disparity_range),
                                    extras={k: pin(v) for k, v in self.extras.items()})
+
 
 
 def collate_scenes(scenes: Sequence[Scene]) -> SceneBatch:
@@ -98,7 +92,7 @@ def collate_scenes(scenes: Sequence[Scene]) -> SceneBatch:
         ValueError: empty input, or scenes that differ in V, H, W or dtype (named by index).
 
     Example:
-        >>> from atvsnet.data import synthetic_scene
+        >>> from mvsgeom.synthetic import synthetic_scene
         >>> b = collate_scenes([synthetic_scene(i, views=2, height=16, width=16, natural_textures=0) for i in range(3)])
         >>> tuple(b.images.shape), tuple(b.planes(8).shape)
         ((3, 2, 3, 16, 16), (3, 8))
@@ -112,24 +106,15 @@ def collate_scenes(scenes: Sequence[Scene]) -> SceneBatch:
             raise ValueError(f"collate_scenes: scene {i} has images {tuple(s.images.shape)} {s.images.dtype}, scene 0 "
                              f"{shape} {first.images.dtype}; resize / crop to one size and view count first")
 
-    def stack(field: str) -> torch.Tensor | None:
-        vals = [getattr(s, field) for s in scenes]
-        if any(v is None for v in vals):
-            return None
-        return torch.stack(vals)
+    def stack(values: list[torch.Tensor | None]) -> torch.Tensor | None:
+        return None if any(v is None for v in values) else torch.stack(values)
 
     extras = {}
     for key, v0 in first.extras.items():
         vals = [s.extras.get(key) for s in scenes]
         if all(v is not None and v.shape == v0.shape and v.dtype == v0.dtype for v in vals):
             extras[key] = torch.stack(vals)
-    return SceneBatch(
-        images=torch.stack([s.images for s in scenes]),
-        K=torch.stack([s.K for s in scenes]),
-        cam_T_world=torch.stack([s.cam_T_world for s in scenes]),
-        depth=stack("depth"),
-        disparity_range=stack("disparity_range"),
-        names=tuple(s.names for s in scenes),
-        sources=tuple(s.source for s in scenes),
-        extras=extras,
-    )
+    return SceneBatch(*(torch.stack([getattr(s, f) for s in scenes]) for f in ("images", "K", "cam_T_world")),
+                      depth=stack([s.depth for s in scenes]),
+                      disparity_range=stack([s.disparity_range for s in scenes]),
+                      names=tuple(s.names for s in scenes), sources=tuple(s.source for s in scenes), extras=extras)

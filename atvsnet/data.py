@@ -1,0 +1,417 @@
+"""The one data pipeline: ``mvsgeom.Scene`` samples -> ``(B, V, ...)`` batches -> network inputs.
+
+1. **Datasets** of V-view samples (``mvsgeom.Scene``, reference first): :class:`SceneDataset`
+   (stored scenes, one sample per (scene, reference view)), :class:`SyntheticDataset` (one
+   split's seeds of ``mvsgeom.synthetic.synthetic_scene``; endless with ``size=None``),
+   :class:`SyntheticStream` (split across ``DataLoader`` workers); :func:`open_source` builds
+   one from a ``--data`` spec: ``synthetic[:SPLIT]`` (default the train split), ``FORMAT:PATH``
+   (a name of ``mvsgeom.io.FORMATS`` or ``auto``) or ``PATH`` (a scene folder, or a folder of
+   scene folders).
+2. **Batching**: ``mvsgeom.collate_scenes`` -> ``mvsgeom.SceneBatch`` (a ``collate_fn``).
+3. **Network inputs**: :func:`network_inputs` (:func:`collate` does 2 and 3) -> :class:`Batch`:
+   images standardised per image (``mvsgeom.synthetic.standardize_images``, as the release),
+   ``D`` planes uniform in disparity over the reference's ``disparity_range``
+   (``mvsgeom.planes_from_range``), the reference depth. H and W must be multiples of
+   ``MULTIPLE`` (:func:`network_size`; resize with ``mvsgeom.resize_scene``).
+
+``scene(index)`` accepts any index: finite datasets cycle over epochs, each in its own seeded
+order, so the sample of any training step is known without replaying the ones before it. A
+transform gets :func:`sample_generator` ``(seed, index)``: fixed per sample for an integer
+``seed``, else drawn from torch's global generator (which ``DataLoader`` seeds per worker).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import math
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset, IterableDataset, get_worker_info
+
+from atvsnet.model import MULTIPLE
+from mvsgeom import PLANE_PROTOCOLS, Scene, SceneBatch, check_choice, collate_scenes, depth_to_disparity
+from mvsgeom import SOURCE_RULES, planes_from_range, select_sources, with_plane_range
+from mvsgeom.io import FORMATS, detect_format, find_scenes, read_cameras, read_scene
+from mvsgeom.synthetic import TextureBank, standardize_images, synthetic_scene
+
+__all__ = ["SPLITS", "MULTIPLE", "synthetic_seed", "sample_generator", "SceneDataset", "SyntheticDataset",
+           "SyntheticStream", "open_source", "Batch", "network_inputs", "collate", "network_size", "parse_size"]
+
+SPLITS = ("train", "val", "test")
+Transform = Callable[..., Scene]
+
+
+def synthetic_seed(split: str, index: int) -> int:
+    """Seed of synthetic scene ``index`` of ``split``: ``3 index + position of split in SPLITS``.
+
+    Example:
+        >>> [synthetic_seed("train", i) for i in range(3)], synthetic_seed("test", 0)
+        ([0, 3, 6], 2)
+    """
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    if index < 0:
+        raise ValueError(f"index must be >= 0, got {index}")
+    return len(SPLITS) * int(index) + SPLITS.index(split)
+
+
+def sample_generator(seed: int | None, index: int) -> torch.Generator:
+    """The transform generator of sample ``index``: a pure function of ``(seed, index)``, or a
+    draw from torch's global generator when ``seed`` is None.
+
+    Example:
+        >>> a, b = (torch.rand(2, generator=sample_generator(7, 3)) for _ in range(2))
+        >>> torch.equal(a, b)
+        True
+    """
+    g = torch.Generator()
+    if seed is None:
+        return g.manual_seed(int(torch.randint(0, 2**62, (1,))))
+    return g.manual_seed((int(seed) * 1_000_003 + int(index)) % (2**63))
+
+
+class _Cycling:
+    """``scene(index)`` for any index: epoch ``index // len`` in a seeded order (or in order)."""
+
+    seed: int | None = None
+    shuffle: bool = False
+
+    def scene(self, index: int) -> Scene:
+        n = len(self)
+        epoch, pos = divmod(int(index), n)
+        if self.shuffle:
+            pos = int(np.random.default_rng([self.seed or 0, epoch]).permutation(n)[pos])
+        return self[pos]
+
+
+class SceneDataset(_Cycling, Dataset):
+    """V-view samples from stored scenes.
+
+    Args:
+        scenes: scene paths, or ``(path, reader_options)`` pairs (e.g.
+            ``("test.h5", {"sequence": "seq_1"})``).
+        num_views: V (reference + V - 1 sources).
+        format: reader format name or ``"auto"``.
+        sources: a rule of ``mvsgeom.select_sources``: ``"pair"`` (``pair.txt`` scores, best
+            first), ``"nearest"`` (the scores first, then the nearest views by index),
+            ``"baseline"`` (nearest cameras with a baseline in ``baseline`` and an axis angle
+            below ``max_angle``) or ``"order"`` (the next views in file order).
+        references: ``"all"`` (every view with enough sources is a reference) or ``"first"``.
+        plane_protocol: one of ``mvsgeom.PLANE_PROTOCOLS`` (sets ``disparity_range``), or None.
+        transform: ``(scene, *, generator) -> Scene`` applied last (e.g. ``mvsgeom.Compose``).
+        seed: fixes the transforms' randomness per sample and the epoch orders of ``scene()``.
+        shuffle: ``scene(index)`` draws each epoch in a seeded random order.
+        baseline: ``(min, max)`` baseline for ``sources="baseline"``.
+        max_angle: degrees, for ``sources="baseline"``.
+        reader_options: passed to every ``read_scene`` call (e.g. ``dtype``, ``intrinsics_scale``).
+
+    Example:
+        >>> import tempfile
+        >>> from mvsgeom.io import write_mvsnet
+        >>> d = tempfile.mkdtemp()
+        >>> write_mvsnet(d, synthetic_scene(0, views=4, height=32, width=40, natural_textures=0))
+        >>> ds = SceneDataset([d], num_views=3)
+        >>> len(ds), ds[0].num_views
+        (4, 3)
+    """
+
+    def __init__(self, scenes: Sequence[str | Path | tuple[str | Path, Mapping[str, Any]]], *, num_views: int = 3,
+                 format: str = "auto", sources: str = "pair", references: str = "all",
+                 plane_protocol: str | None = "camera", transform: Transform | None = None, seed: int | None = None,
+                 shuffle: bool = False, baseline: tuple[float, float] = (0.0, math.inf), max_angle: float = 90.0,
+                 reader_options: Mapping[str, Any] | None = None) -> None:
+        check_choice("sources", sources, SOURCE_RULES)
+        check_choice("references", references, ("all", "first"))
+        check_choice("plane_protocol", plane_protocol, (*PLANE_PROTOCOLS, None))
+        if num_views < 1:
+            raise ValueError(f"num_views must be >= 1, got {num_views}")
+        self.num_views, self.plane_protocol, self.transform = num_views, plane_protocol, transform
+        self.seed, self.shuffle, self.paths = seed, shuffle, []
+        self.reader_options = dict(reader_options or {})
+        self.samples: list[tuple[Path, str, dict[str, Any], list[str]]] = []
+        for entry in scenes:
+            path, opts = (entry if isinstance(entry, tuple) else (entry, {}))
+            path = Path(path)
+            self.paths.append(path)
+            fmt = detect_format(path) if format == "auto" else format
+            opts = {**self.reader_options, **dict(opts)}
+            names, pair_scores, cam_T_world = self._index(path, fmt, opts)
+            for r in range(len(names)) if references == "all" else range(1):
+                try:
+                    src = select_sources(sources, r, num_views - 1, cam_T_world=cam_T_world, pair_scores=pair_scores,
+                                         baseline=baseline, max_angle=max_angle)
+                except ValueError as e:
+                    raise ValueError(f"{path}: {e}") from None
+                if len(src) == num_views - 1:
+                    self.samples.append((path, fmt, opts, [names[r]] + [names[j] for j in src]))
+
+    @staticmethod
+    def _index(path: Path, fmt: str, opts: dict[str, Any]):
+        cameras_reader = FORMATS[fmt][2]
+        if cameras_reader is not None:
+            accepted = inspect.signature(cameras_reader).parameters
+            cams = read_cameras(path, format=fmt, **{k: v for k, v in opts.items() if k in accepted})
+            return list(cams.names), cams.pair_scores, cams.cam_T_world
+        scene = read_scene(path, format=fmt, **{**opts, "load_depth": False})
+        return list(scene.names), scene.pair_scores, scene.cam_T_world
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def __getitem__(self, index: int) -> Scene:
+        path, fmt, opts, views = self.samples[index]
+        if fmt == "demon_h5":
+            views = [int(v[1:]) for v in views]  # the h5 reader selects views by index (v0 = 0)
+        scene = read_scene(path, format=fmt, views=views, **opts)
+        if self.plane_protocol is not None:
+            scene = with_plane_range(scene, self.plane_protocol)
+        if self.transform is not None:
+            scene = self.transform(scene, generator=sample_generator(self.seed, index))
+        return scene
+
+    def describe(self) -> str:
+        return f"{len(self.samples)} reference views from {len(self.paths)} scene(s)"
+
+
+class SyntheticDataset(_Cycling, Dataset):
+    """``size`` synthetic scenes of one split (seeds ``synthetic_seed(split, start + i)``);
+    ``size=None``: endless.
+
+    A seed whose scene fails to render is replaced, deterministically, by the scene of index
+    ``i + RETRY_STRIDE`` (and so on).
+
+    Args:
+        split: ``"train"``, ``"val"`` or ``"test"``; splits never share seeds.
+        size: number of scenes, or None.
+        start: first scene index within the split.
+        transform: optional scene transform (e.g. ``mvsgeom.synthetic.PhotometricAugment``).
+        seed: fixes the transform's randomness per sample (default global RNG).
+        **scene_options: passed to ``synthetic_scene`` (``views``, ``height``, ``width``,
+            ``noise``, ...).
+
+    Example:
+        >>> ds = SyntheticDataset("test", 10, views=2, height=16, width=16, natural_textures=0)
+        >>> len(ds), ds[3].source
+        (10, 'synthetic:11')
+    """
+
+    RETRY_STRIDE = 1_000_000_007
+
+    def __init__(self, split: str = "train", size: int | None = 1000, *, start: int = 0,
+                 transform: Transform | None = None, seed: int | None = None, **scene_options: Any) -> None:
+        synthetic_seed(split, start)
+        if size is not None and size < 0:
+            raise ValueError(f"size must be >= 0, got {size}")
+        self.split, self.size, self.start = split, None if size is None else int(size), int(start)
+        self.transform, self.seed = transform, seed
+        self._textures = scene_options.pop("textures", None)
+        self.scene_options = scene_options
+
+    def __len__(self) -> int:
+        if self.size is None:
+            raise TypeError("an endless synthetic dataset has no length")
+        return self.size
+
+    def seed_of(self, index: int) -> int:
+        """The renderer seed of sample ``index`` (before any retry)."""
+        if self.size is not None and not 0 <= index < self.size:
+            raise IndexError(f"index {index} out of range for {self.size} scenes")
+        return synthetic_seed(self.split, self.start + int(index))
+
+    def __getitem__(self, index: int) -> Scene:
+        self.seed_of(index)
+        if self._textures is None:
+            self._textures = TextureBank()
+        error = None
+        for attempt in range(5):
+            try:
+                scene = synthetic_scene(synthetic_seed(self.split, self.start + int(index) + attempt * self.RETRY_STRIDE),
+                                        textures=self._textures, **self.scene_options)
+                break
+            except RuntimeError as e:  # a degenerate layout: take the next deterministic seed
+                error = e
+        else:
+            raise RuntimeError(f"synthetic sample {index}: 5 seeds in a row failed to render") from error
+        if self.transform is not None:
+            scene = self.transform(scene, generator=sample_generator(self.seed, index))
+        return scene
+
+    def scene(self, index: int) -> Scene:
+        return self[index] if self.size is None else super().scene(index)
+
+    def describe(self) -> str:
+        return (f"synthetic scenes, split {self.split!r} (seeds synthetic_seed({self.split!r}, {self.start} + i)), "
+                f"options {self.scene_options or 'default'}")
+
+
+class SyntheticStream(IterableDataset):
+    """Endless synthetic scenes of one split, scene indices ``start, start + 1, ...``.
+
+    With ``DataLoader(num_workers=n)`` worker w renders indices ``start + w, start + w + n, ...``
+    so no scene repeats. Arguments as for :class:`SyntheticDataset`.
+
+    Example:
+        >>> it = iter(SyntheticStream("train", views=2, height=16, width=16, natural_textures=0))
+        >>> [next(it).source for _ in range(2)]
+        ['synthetic:0', 'synthetic:3']
+    """
+
+    def __init__(self, split: str = "train", *, start: int = 0, transform: Transform | None = None,
+                 seed: int | None = None, **scene_options: Any) -> None:
+        self.scenes = SyntheticDataset(split, None, transform=transform, seed=seed, **scene_options)
+        self.start = int(start)
+
+    def __iter__(self) -> Iterator[Scene]:
+        info = get_worker_info()
+        worker, step = (0, 1) if info is None else (info.id, info.num_workers)
+        i = self.start + worker
+        while True:
+            yield self.scenes[i]
+            i += step
+
+
+def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, seed: int = 0,
+                start: int = 0, shuffle: bool = True, synthetic_options: dict[str, Any] | None = None,
+                read_options: dict[str, Any] | None = None) -> SceneDataset | SyntheticDataset:
+    """The dataset of a ``--data`` spec (see the module docstring); sample any index with ``scene(i)``.
+
+    Args:
+        spec: ``synthetic[:SPLIT]``, ``FORMAT:PATH`` or ``PATH``.
+        views: V per sample.
+        size: ``(H, W)`` for synthetic scenes (required for them).
+        seed: folders: the epoch order seed.
+        start: synthetic: the first scene index in the split.
+        shuffle: folders: seeded random epoch order.
+
+    Raises:
+        ValueError: an unknown format, a missing path, or a folder without scenes.
+    """
+    if spec == "synthetic" or spec.startswith("synthetic:"):
+        split = spec.partition(":")[2] or "train"
+        if split not in SPLITS:
+            raise ValueError(f"--data {spec}: the synthetic split must be one of {SPLITS}")
+        if size is None:
+            raise ValueError("--data synthetic needs an image size")
+        return SyntheticDataset(split, None, start=start, views=views, height=size[0], width=size[1],
+                                **dict(synthetic_options or {}))
+    fmt, _, path = spec.partition(":")
+    if not path or len(fmt) == 1:  # no prefix (or a Windows drive letter)
+        fmt, path = "auto", spec
+    try:
+        paths = find_scenes(path, format=fmt)
+    except ValueError as e:
+        raise ValueError(f"--data: {e}") from None
+    return SceneDataset(paths, num_views=views, format=fmt, sources="nearest",
+                        plane_protocol=None, seed=seed, shuffle=shuffle, reader_options=read_options)
+
+
+# -- batches -------------------------------------------------------------------------------------
+
+@dataclasses.dataclass
+class Batch:
+    """Network inputs and targets of B samples (view 0 the reference): :func:`network_inputs`.
+
+    Attributes:
+        images: ``(B, V, 3, H, W)`` standardised images.
+        K: ``(B, V, 3, 3)``.
+        cam_T_world: ``(B, V, 4, 4)``.
+        planes: ``(B, D)``.
+        depth: ``(B, 1, H, W)`` reference ground-truth depth (0 = unknown), or None.
+        sources: where each sample came from.
+    """
+
+    images: torch.Tensor
+    K: torch.Tensor
+    cam_T_world: torch.Tensor
+    planes: torch.Tensor
+    depth: torch.Tensor | None
+    sources: list[str]
+
+    def to(self, device: torch.device | str) -> Batch:
+        """Every tensor moved to ``device`` (non-blocking where possible)."""
+        mv = lambda t: None if t is None else t.to(device, non_blocking=True)  # noqa: E731
+        return Batch(mv(self.images), mv(self.K), mv(self.cam_T_world), mv(self.planes), mv(self.depth), self.sources)
+
+    @property
+    def disparity(self) -> torch.Tensor | None:
+        """``(B, 1, H, W)`` ground-truth disparity, 0 where the depth is unknown."""
+        return None if self.depth is None else depth_to_disparity(self.depth)[0]
+
+
+def network_inputs(batch: SceneBatch, num_planes: int) -> Batch:
+    """What the network takes from a :class:`~mvsgeom.SceneBatch`: standardised float images,
+    ``num_planes`` planes over the reference's range (computed in float64), the reference depth.
+
+    Raises:
+        ValueError: the batch has no ``disparity_range``.
+    """
+    if batch.disparity_range is None:
+        raise ValueError("collate: a scene has no disparity_range (pick a plane protocol)")
+    return Batch(
+        images=standardize_images(batch.images.float()),
+        K=batch.K.float(),
+        cam_T_world=batch.cam_T_world.float(),
+        planes=planes_from_range(batch.disparity_range[:, 0].double(), num_planes).float(),  # (B, D)
+        depth=None if batch.depth is None else batch.depth[:, 0].float(),
+        sources=[str(s) for s in batch.sources],
+    )
+
+
+def collate(scenes: Sequence[Scene], num_planes: int) -> Batch:
+    """``mvsgeom.collate_scenes`` then :func:`network_inputs` (images standardised).
+
+    Raises:
+        ValueError: sizes or view counts differ, or a scene has no ``disparity_range``.
+    """
+    return network_inputs(collate_scenes(scenes), num_planes)
+
+
+def parse_size(text: str | None) -> tuple[int, int] | None:
+    """``"64x96"`` -> ``(64, 96)`` (H x W); None stays None.
+
+    Raises:
+        ValueError: not ``HxW`` with positive integers.
+
+    Example:
+        >>> parse_size("64x96")
+        (64, 96)
+    """
+    if text is None:
+        return None
+    try:
+        h, w = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise ValueError(f"size must be HxW (e.g. 64x96), got {text!r}") from None
+    if h < 1 or w < 1:
+        raise ValueError(f"size must be positive, got {text!r}")
+    return h, w
+
+
+def network_size(size: tuple[int, int], requested: tuple[int, int] | None = None,
+                 *, max_side: int | None = None) -> tuple[int, int]:
+    """The input size the network runs at for an image of ``size = (H, W)``.
+
+    ``requested`` (each side a multiple of 32) wins; otherwise each side is rounded to the
+    nearest multiple of 32 (at least 32), after scaling the image down so that its longer side
+    is at most ``max_side`` (keeping the aspect ratio).
+
+    Raises:
+        ValueError: a requested side is not a positive multiple of 32.
+
+    Example:
+        >>> network_size((480, 640)), network_size((480, 640), max_side=320)
+        ((480, 640), (256, 320))
+    """
+    if requested is not None:
+        h, w = requested
+        if h < MULTIPLE or w < MULTIPLE or h % MULTIPLE or w % MULTIPLE:
+            raise ValueError(f"size: both sides must be positive multiples of {MULTIPLE}, got {h}x{w}")
+        return int(h), int(w)
+    H, W = size
+    s = 1.0 if max_side is None else min(1.0, max_side / max(H, W))
+    return tuple(max(MULTIPLE, int(round(x * s / MULTIPLE)) * MULTIPLE) for x in (H, W))  # type: ignore[return-value]
