@@ -7,6 +7,7 @@ pixels with integer pixel centres, extrinsics ``cam_T_world`` (world to camera, 
 """
 
 from ._checks import ShapeError
+from .align import Similarity, similarity_align
 from .atomic import atomic_write
 from .camera import relative_pose, scale_intrinsics
 from .classical import NAIVE_ZNCC, classical_mvs
@@ -19,8 +20,10 @@ from .ply import PLYError, read_ply, write_ply
 from .pointcloud import nearest_distances, pointcloud_metrics
 from .projection import project_disparity
 from .regression import confidence, expected_disparity
+from .splat import splat_points
 from .sweep import plane_sweep
 from .volumes import concat_volume, groupwise_correlation, variance_volume
+from .viewselect import depth_ranges_from_points, view_selection_scores
 from .warp import rescale_disparity, warp_by_disparity
 
 __version__ = "0.1.0"
@@ -57,4 +60,9 @@ __all__ = [
     "classical_mvs",
     "NAIVE_ZNCC",
     "atomic_write",
+    "view_selection_scores",
+    "depth_ranges_from_points",
+    "similarity_align",
+    "Similarity",
+    "splat_points",
 ]

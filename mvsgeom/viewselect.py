@@ -1,0 +1,125 @@
+"""Source-view selection and per-view depth ranges from sparse structure-from-motion points.
+
+Convention (MVSNet's ``colmap2mvsnet``, Yao et al. 2018):
+
+* the score of view ``j`` as a source for reference ``i`` sums, over the sparse points that
+  both views observe, ``G(theta)``, where ``theta`` is the angle in degrees at the point
+  between the rays to the two camera centres and
+  ``G(theta) = exp(-(theta - theta0)^2 / (2 sigma^2))`` with ``sigma = sigma1`` for
+  ``theta <= theta0`` and ``sigma2`` above (defaults 5, 1, 10: a baseline of about five
+  degrees is best; smaller ones fall off fast, larger ones slowly);
+* the depth range of a view takes the depths (``z`` in that camera) of the points it
+  observes, in front of it: ``depth_min = margin_min * q(low)`` and
+  ``depth_max = margin_max * q(high)``, ``q`` the empirical quantile (defaults 1 % and 99 %,
+  margins 0.75 and 1.25, as MVSNet).
+
+The scores are a ``(V, V)`` matrix with a zero diagonal, the layout of ``pair.txt`` (row =
+reference). Points are world coordinates, extrinsics world-to-camera (OpenCV axes).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from kornia.geometry.linalg import inverse_transformation, transform_points
+
+from ._checks import ShapeError, check_floating, check_shapes
+
+__all__ = ["view_selection_scores", "depth_ranges_from_points"]
+
+
+def view_selection_scores(
+    points: torch.Tensor,
+    visibility: torch.Tensor,
+    cam_T_world: torch.Tensor,
+    *,
+    theta0: float = 5.0,
+    sigma1: float = 1.0,
+    sigma2: float = 10.0,
+) -> torch.Tensor:
+    """MVSNet's view-selection score of every (reference, source) pair (module docstring).
+
+    Args:
+        points: ``(P, 3)`` world points.
+        visibility: ``(V, P)`` bool, point ``p`` observed in view ``v``.
+        cam_T_world: ``(V, 4, 4)`` world-to-camera transforms.
+        theta0, sigma1, sigma2: the score's best angle and its widths below / above, degrees.
+
+    Returns:
+        ``(V, V)`` scores, dtype of ``points``; symmetric, zero on the diagonal and for pairs
+        that share no point (a point at a camera centre adds nothing).
+
+    Example:
+        >>> T = torch.eye(4).repeat(2, 1, 1); T[1, 0, 3] = -math.tan(math.radians(5.0))
+        >>> s = view_selection_scores(torch.tensor([[0.0, 0, 1]]), torch.ones(2, 1, dtype=torch.bool), T)
+        >>> round(float(s[0, 1]), 4), float(s[0, 0])  # one point seen at (almost) 5 degrees
+        (1.0, 0.0)
+    """
+    check_shapes({"points": (points, "P 3"), "visibility": (visibility, "V P"), "cam_T_world": (cam_T_world, "V 4 4")})
+    check_floating(points=points, cam_T_world=cam_T_world)
+    if visibility.dtype != torch.bool:
+        raise ShapeError(f"visibility: expected a bool tensor, got {visibility.dtype}")
+    if not (sigma1 > 0 and sigma2 > 0 and math.isfinite(theta0)):
+        raise ValueError(f"sigma1, sigma2 must be > 0 and theta0 finite, got {sigma1}, {sigma2}, {theta0}")
+    centers = inverse_transformation(cam_T_world.to(points.dtype))[:, :3, 3]  # (V, 3)
+    rays = centers[:, None, :] - points[None]  # (V, P, 3) from each point to each centre
+    norm = rays.norm(dim=-1, keepdim=True)
+    ok = visibility & (norm[..., 0] > 0)
+    unit = torch.where(ok[..., None], rays / torch.where(norm > 0, norm, torch.ones_like(norm)), torch.zeros_like(rays))
+    V = cam_T_world.shape[0]
+    scores = points.new_zeros(V, V)
+    for i in range(V):  # O(V^2 P) time, O(V P) memory
+        cos = (unit[i : i + 1] * unit).sum(-1).clamp(-1, 1)  # (V, P)
+        theta = torch.rad2deg(torch.arccos(cos))
+        sigma = torch.where(theta <= theta0, theta.new_tensor(sigma1), theta.new_tensor(sigma2))
+        g = torch.exp(-((theta - theta0) ** 2) / (2 * sigma**2))
+        both = ok[i : i + 1] & ok
+        scores[i] = torch.where(both, g, torch.zeros_like(g)).sum(-1)
+    scores.fill_diagonal_(0)
+    return scores
+
+
+def depth_ranges_from_points(
+    points: torch.Tensor,
+    visibility: torch.Tensor,
+    cam_T_world: torch.Tensor,
+    *,
+    quantiles: tuple[float, float] = (0.01, 0.99),
+    margins: tuple[float, float] = (0.75, 1.25),
+) -> torch.Tensor:
+    """Per-view depth range ``(depth_min, depth_max)`` from the sparse points each view sees.
+
+    Args:
+        points: ``(P, 3)`` world points.
+        visibility: ``(V, P)`` bool.
+        cam_T_world: ``(V, 4, 4)`` world-to-camera transforms.
+        quantiles: low and high quantile of the observed depths.
+        margins: factors applied to them.
+
+    Returns:
+        ``(V, 2)`` depths, dtype of ``points``; ``(0, 0)`` for a view that sees no point in
+        front of it (no range: the caller must supply one).
+
+    Example:
+        >>> pts = torch.tensor([[0.0, 0, 2], [0, 0, 4], [0, 0, -1]])
+        >>> depth_ranges_from_points(pts, torch.ones(1, 3, dtype=torch.bool), torch.eye(4)[None],
+        ...                          quantiles=(0.0, 1.0), margins=(1.0, 1.0))
+        tensor([[2., 4.]])
+    """
+    check_shapes({"points": (points, "P 3"), "visibility": (visibility, "V P"), "cam_T_world": (cam_T_world, "V 4 4")})
+    check_floating(points=points, cam_T_world=cam_T_world)
+    lo_q, hi_q = (float(q) for q in quantiles)
+    if not 0 <= lo_q <= hi_q <= 1:
+        raise ValueError(f"quantiles: expected 0 <= low <= high <= 1, got {quantiles}")
+    if not all(m > 0 and math.isfinite(m) for m in margins):
+        raise ValueError(f"margins: expected positive finite factors, got {margins}")
+    V = cam_T_world.shape[0]
+    z = transform_points(cam_T_world.to(points.dtype), points[None].expand(V, -1, -1))[..., 2]  # (V, P)
+    out = points.new_zeros(V, 2)
+    for v in range(V):
+        zs = z[v][visibility[v] & (z[v] > 0) & torch.isfinite(z[v])]
+        if zs.numel():
+            out[v, 0] = margins[0] * torch.quantile(zs, lo_q)
+            out[v, 1] = margins[1] * torch.quantile(zs, hi_q)
+    return out
