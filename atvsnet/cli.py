@@ -10,6 +10,7 @@ Examples::
     atvsnet evaluate --checkpoint tiny-synthetic --data synthetic:test --views 2 --out eval.json
     atvsnet predict --checkpoint tiny-synthetic --scene SCENE_DIR --views 2 --out pred/
     atvsnet demo --out out/demo
+    atvsnet sample --out sample && atvsnet reconstruct sample/photos --out recon
 """
 
 from __future__ import annotations
@@ -347,6 +348,10 @@ def build_parser() -> argparse.ArgumentParser:
         fn = globals().get(name)
         if fn is not None:
             fn(sub)
+    from atvsnet.cli_reconstruct import add_reconstruct, add_sample
+
+    add_reconstruct(sub)
+    add_sample(sub)
     return parser
 
 
