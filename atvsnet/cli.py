@@ -304,7 +304,8 @@ def _cmd_fuse(args) -> int:
                             confidence=torch.stack(confs).double(), images=scene.images.double(), **th)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     write_ply(args.out, cloud.points, cloud.colors, binary=not args.ascii)
-    print(f"fused {len(names)} depth maps into {len(cloud)} points ({args.preset}: {th}) -> {args.out}")
+    print(f"fused {len(names)} depth maps into {len(cloud)} points ({args.preset}: {th}) -> {args.out}\n"
+          f"rejections: {dict(cloud.report)}")
     return 0
 
 

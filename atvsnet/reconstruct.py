@@ -342,14 +342,13 @@ def _fuse(scene: Path, out: Path, opts: ReconstructOptions) -> dict[str, Any]:
         th["conf_threshold"] = opts.conf_threshold
     if opts.min_consistent is not None:
         th["min_consistent"] = opts.min_consistent
-    th["min_consistent"] = min(th["min_consistent"], len(ids) - 1)
     cloud = mvsgeom.fuse_depth_maps(depths.double(), full.K, full.cam_T_world, confidence=confs.double(),
                                     images=full.images, **th)
     mvsgeom.write_ply(out / "fused.ply", cloud.points, cloud.colors)
     img, _ = mvsgeom.splat_points(cloud.points, cloud.colors, full.K[0], full.cam_T_world[0], full.size)
     side = torch.cat([full.images[0], img], -1).clamp(0, 1)
     Image.fromarray((side.permute(1, 2, 0).numpy() * 255).round().astype(np.uint8)).save(out / "preview.png")
-    return {"points": len(cloud), "thresholds": th}
+    return {"points": len(cloud), "thresholds": th, "report": dict(cloud.report)}
 
 
 def reconstruct(photos: str | Path, out: str | Path, options: ReconstructOptions | None = None) -> dict[str, Any]:

@@ -35,7 +35,9 @@ Presets (:data:`FUSION_PRESETS`, pass as ``**FUSION_PRESETS[name]``):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import warnings
+from collections.abc import Mapping
+from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import torch
@@ -70,6 +72,13 @@ class FusedCloud:
         view: ``(N,)`` int64, the view whose pixel produced the point.
         pixel: ``(N, 2)`` int64, that pixel's ``(x, y)``.
         num_consistent: ``(N,)`` int64, how many other views agreed.
+        report: why pixels were dropped, counted over all reference pixels: ``no_estimate``
+            (depth <= 0 or not finite), ``low_confidence``, ``too_few_views`` (fewer than
+            ``min_consistent`` agreed), ``kept``; and over (pixel, other view) pairs of the
+            pixels with an estimate: ``pair_unseen`` (outside, behind, or no estimate there),
+            ``pair_reprojection`` (seen, reprojected farther than ``reproj_px``),
+            ``pair_depth`` (seen, reprojected close, depth off by ``rel_depth`` or more),
+            ``pair_agree``; and ``min_consistent``, the view count used.
     """
 
     points: torch.Tensor
@@ -77,6 +86,7 @@ class FusedCloud:
     view: torch.Tensor
     pixel: torch.Tensor
     num_consistent: torch.Tensor
+    report: Mapping[str, int] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -113,12 +123,15 @@ def fuse_depth_maps(
         reproj_px: largest reprojection distance in reference pixels (``inf``: no test).
         rel_depth: largest relative depth difference ``|z_reproj - z| / z``.
         min_consistent: other views that must agree (``0`` keeps every estimate, still
-            averaged with the views that agree).
+            averaged with the views that agree). With two views it is lowered to 1, with a
+            warning (the one source must agree); more than ``V - 1`` otherwise warns that the
+            cloud is empty.
         mode: sampling of the source maps, ``"nearest"`` or ``"bilinear"`` (valid only where
             all four neighbours hold an estimate).
 
     Returns:
-        A :class:`FusedCloud`; empty (``N = 0``) when nothing passes, e.g. for one view.
+        A :class:`FusedCloud` with a ``report`` of the rejections; empty (``N = 0``) when
+        nothing passes, e.g. for one view (with a warning).
 
     Raises:
         ShapeError: for inconsistent shapes, dtypes or devices.
@@ -141,19 +154,33 @@ def fuse_depth_maps(
     check_choice("mode", mode, ("nearest", "bilinear"))
     _check_thresholds(conf_threshold, reproj_px, rel_depth, min_consistent)
     V, _, H, W = depths.shape
+    if min_consistent > V - 1:
+        if V == 2:  # one source: it is the only view that can confirm a pixel
+            warnings.warn(f"fuse_depth_maps: min_consistent={min_consistent} but two views; using min_consistent=1",
+                          stacklevel=2)
+            min_consistent = 1
+        else:
+            warnings.warn(f"fuse_depth_maps: min_consistent={min_consistent} but only {V - 1} other view(s): "
+                          "the cloud is empty (lower min_consistent; 0 keeps every estimate)", stacklevel=2)
 
-    valid = torch.isfinite(depths) & (depths > 0)  # (V, 1, H, W)
-    if confidence is not None:
-        valid = valid & (confidence > conf_threshold)
+    has = torch.isfinite(depths) & (depths > 0)  # (V, 1, H, W)
+    valid = has & (confidence > conf_threshold) if confidence is not None else has
     disp = torch.where(valid, 1 / torch.where(valid, depths, torch.ones_like(depths)), torch.zeros_like(depths))
 
     parts: list[tuple[int, torch.Tensor, torch.Tensor, torch.Tensor]] = []
+    report = dict(no_estimate=int((~has).sum()), low_confidence=int((has & ~valid).sum()), too_few_views=0, kept=0,
+                  pair_unseen=0, pair_reprojection=0, pair_depth=0, pair_agree=0, min_consistent=min_consistent)
     for r in range(V):
-        fused, count = _fuse_reference(r, disp, valid, K, cam_T_world, reproj_px, rel_depth, mode)
+        fused, count, pairs = _fuse_reference(r, disp, valid, K, cam_T_world, reproj_px, rel_depth, mode)
         keep = valid[r, 0].flatten() & (count >= min_consistent)  # (P,)
         idx = keep.nonzero()[:, 0]
         parts.append((r, idx, fused[idx], count[idx]))
-    return _assemble(parts, K, cam_T_world, images, H, W, depths)
+        report["kept"] += int(idx.numel())
+        report["too_few_views"] += int(valid[r].sum()) - int(idx.numel())
+        for k, v in pairs.items():
+            report[k] += v
+    cloud = _assemble(parts, K, cam_T_world, images, H, W, depths)
+    return FusedCloud(cloud.points, cloud.colors, cloud.view, cloud.pixel, cloud.num_consistent, report)
 
 
 def _check_thresholds(conf_threshold, reproj_px, rel_depth, min_consistent) -> None:
@@ -170,8 +197,8 @@ def _check_thresholds(conf_threshold, reproj_px, rel_depth, min_consistent) -> N
 def _fuse_reference(r, disp, valid, K, cam_T_world, reproj_px, rel_depth, mode):
     """Consistency of reference ``r`` against all other views, batched over the sources.
 
-    Returns the fused depth ``(P,)`` (0 where the reference has no estimate) and the number
-    of agreeing views ``(P,)`` int64.
+    Returns the fused depth ``(P,)`` (0 where the reference has no estimate), the number
+    of agreeing views ``(P,)`` int64 and the pair counts of the report.
     """
     V, _, H, W = disp.shape
     P = H * W
@@ -180,7 +207,7 @@ def _fuse_reference(r, disp, valid, K, cam_T_world, reproj_px, rel_depth, mode):
     z_ref = torch.where(ok_ref, 1 / torch.where(ok_ref, d_ref, torch.ones_like(d_ref)), torch.zeros_like(d_ref))
     src = [s for s in range(V) if s != r]
     if not src:
-        return z_ref, torch.zeros(P, dtype=torch.long, device=disp.device)
+        return z_ref, torch.zeros(P, dtype=torch.long, device=disp.device), {}
     S = len(src)
     K_ref = K[r : r + 1].expand(S, 3, 3)
     K_src = K[src]
@@ -215,12 +242,17 @@ def _fuse_reference(r, disp, valid, K, cam_T_world, reproj_px, rel_depth, mode):
     grid = pixel_grid(H, W, K)[:2].T  # (P, 2) reference pixel centres
     dist2 = (xy_back - grid).square().sum(-1)  # (S, P)
     # |z_back - z| < rel z  <=>  |d - d_back| < rel d_back  (both disparities > 0)
-    agree = ok_back & (dist2 < reproj_px**2) & ((d_ref - d_back).abs() < rel_depth * d_back)
+    close = dist2 < reproj_px**2
+    depth_ok = (d_ref - d_back).abs() < rel_depth * d_back
+    agree = ok_back & close & depth_ok
     count = agree.sum(0)
+    seen = ok_back & ok_ref  # (S, P)
+    pairs = dict(pair_unseen=int((~ok_back & ok_ref).sum()), pair_reprojection=int((seen & ~close).sum()),
+                 pair_depth=int((seen & close & ~depth_ok).sum()), pair_agree=int(agree.sum()))
     z_back = 1 / torch.where(agree, d_back, torch.ones_like(d_back))
     total = z_ref + torch.where(agree, z_back, torch.zeros_like(z_back)).sum(0)
     fused = total / (1 + count).to(total.dtype)
-    return fused, count
+    return fused, count, pairs
 
 
 def _nearest_index(xy, ok, H, W):

@@ -320,3 +320,32 @@ def test_property_degenerate_rigs_never_fail(rig):
     depth = torch.full((2, 1, H, W), float(rig.near[0]) * 1.5, dtype=torch.float64)
     cloud = fuse_depth_maps(depth, K, T, min_consistent=1)
     assert torch.isfinite(cloud.points).all() and cloud.points.shape[1] == 3
+
+
+def test_report_counts_every_pixel_and_pair_once(scene):
+    d = scene["depth"].clone()
+    d[0, :, :4] = 0  # no estimate
+    conf = torch.ones_like(d)
+    conf[1, :, :6] = 0.5  # low confidence
+    d[2] = d[2] * 1.2  # view 2 disagrees with everyone
+    cloud = fuse_depth_maps(d, scene["K"], scene["cam_T_world"], confidence=conf, conf_threshold=0.8, min_consistent=1)
+    r = cloud.report
+    V, _, H, W = d.shape
+    assert r["no_estimate"] == 4 * W and r["low_confidence"] == 6 * W
+    assert r["no_estimate"] + r["low_confidence"] + r["too_few_views"] + r["kept"] == V * H * W
+    assert r["kept"] == len(cloud)
+    valid = V * H * W - r["no_estimate"] - r["low_confidence"]
+    assert r["pair_unseen"] + r["pair_reprojection"] + r["pair_depth"] + r["pair_agree"] == valid * (V - 1)
+    assert int(cloud.num_consistent.sum()) == r["pair_agree"]  # min_consistent=1: every agreeing pixel is kept
+    # view 2 (20 % off) is rejected by the depth test, not the pixel test, for most pairs
+    only2 = fuse_depth_maps(d[[0, 2]], scene["K"][[0, 2]], scene["cam_T_world"][[0, 2]], min_consistent=1).report
+    assert only2["pair_depth"] > only2["pair_reprojection"] + only2["pair_agree"]
+
+
+def test_two_views_lower_min_consistent_with_a_warning(scene):
+    idx = [0, 1]
+    with pytest.warns(UserWarning, match="min_consistent=1"):
+        cloud = fuse_depth_maps(scene["depth"][idx], scene["K"][idx], scene["cam_T_world"][idx], min_consistent=2)
+    assert len(cloud) > 0 and cloud.report["min_consistent"] == 1
+    with pytest.warns(UserWarning, match="empty"):
+        assert len(fuse_depth_maps(scene["depth"], scene["K"], scene["cam_T_world"], min_consistent=4)) == 0
