@@ -86,6 +86,10 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
             count = len(source)
         except TypeError:
             raise ValueError("evaluate: an endless (synthetic) source needs a --count") from None
+    if size is not None and baseline != "median":
+        from atvsnet.inputs import network_size
+
+        network_size(size, size)  # a bad --size fails here, before any progress bar
     from tqdm.auto import tqdm
 
     rows: list[dict[str, Any]] = []
@@ -139,9 +143,12 @@ def format_table(result: EvalResult, *, per_image: bool = True, title: str | Non
     lines = []
     if title:
         lines.append(title)
+    def sizes(hw: list) -> str:  # [[64, 96], [32, 48]] -> "64x96, 32x48"
+        return ", ".join(f"{h}x{w}" for h, w in hw[:3]) + (", ..." if len(hw) > 3 else "") if hw else "-"
+
     lines.append(f"protocol: {p.get('baseline')} | data {p.get('data', '?')} | views {p.get('views', '?')} | "
-                 f"input {p['input_sizes'][:3]}{'...' if len(p['input_sizes']) > 3 else ''} -> network "
-                 f"{p['network_sizes'][:3] or '-'} | compared at the input size | D = {p['num_planes']} | "
+                 f"input {sizes(p['input_sizes'])} -> network "
+                 f"{sizes(p['network_sizes'])} | compared at the input size | D = {p['num_planes']} | "
                  f"planes '{p['plane_protocol']}' | mask: valid GT and prediction | "
                  f"{p['images_with_valid_pixels']}/{p['images']} images")
     header = f"{'image':<28}" + "".join(f"{k:>10}" for k in TABLE)

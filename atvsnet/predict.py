@@ -126,6 +126,8 @@ def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, v
     from atvsnet.data.formats._common import write_png
     from atvsnet.sources import FolderSource
 
+    if size is not None:
+        network_size(size, size)  # a bad --size fails here, before any progress bar
     source = FolderSource([Path(scene_path)], views, format, shuffle=False, read_options=dict(read_options or {}))
     out = Path(out)
     for sub in ("depth", "confidence", "vis"):

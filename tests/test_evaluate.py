@@ -47,6 +47,7 @@ def test_json_and_table(checkpoint, tmp_path, capsys):
         assert result[k] == pytest.approx(sum(r[k] for r in result["per_image"]) / 2)
     # the protocol is printed with the numbers and stored with them
     assert "protocol:" in text and "planes 'camera'" in text and "D = 8" in text and "mean" in text
+    assert "input 32x64 -> network 32x64" in text and "[[" not in text  # sizes read as HxW
     p = result["protocol"]
     assert p["input_sizes"] == [[32, 64]] and p["num_planes"] == 8 and "mask" in p
     assert "test" in p["source"]  # synthetic means the test split

@@ -40,7 +40,8 @@ def range_from_camera(scene: Scene, view: int = 0) -> torch.Tensor:
         ValueError: the scene has no ``disparity_range``.
     """
     if scene.disparity_range is None:
-        raise ValueError(f"plane protocol 'camera': scene {scene.source!r} has no camera depth range")
+        raise ValueError(f"plane protocol 'camera': scene {scene.source!r} has no camera depth range; choose "
+                         "another with --planes (eth3d_sparse: from sparse points; gt_minmax, demon_gt: from GT depth)")
     return scene.disparity_range[view]
 
 

@@ -1,0 +1,51 @@
+"""First-run friction points, each checked: hints in errors, errors before progress bars, fuse on two views."""
+
+from __future__ import annotations
+
+import pytest
+
+from atvsnet.cli import main
+from atvsnet.data import synthetic_scene, write_mvsnet, write_pfm
+
+
+@pytest.fixture(scope="module")
+def scene_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("scene")
+    write_mvsnet(d, synthetic_scene(0, views=2, height=32, width=64, natural_textures=0).replace(extras={}))
+    return d
+
+
+def test_no_camera_depth_range_suggests_planes(tmp_path, capsys):
+    d = tmp_path / "norange"
+    s = synthetic_scene(0, views=2, height=32, width=64, natural_textures=0)
+    write_mvsnet(d, s.replace(disparity_range=None, extras={}))
+    rc = main(["predict", "--checkpoint", "tiny-synthetic", "--scene", str(d), "--views", "2", "--out",
+               str(tmp_path / "p"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "no camera depth range" in err and "--planes" in err
+
+
+@pytest.mark.parametrize("command", ["predict", "evaluate"])
+def test_bad_size_fails_before_any_progress_bar(command, scene_dir, tmp_path, capsys):
+    args = ["--checkpoint", "tiny-synthetic", "--views", "2", "--size", "100x100"]
+    if command == "predict":
+        args += ["--scene", str(scene_dir), "--out", str(tmp_path / "p")]
+    else:
+        args += ["--data", "synthetic", "--count", "1"]
+    rc = main([command, *args])
+    err = capsys.readouterr().err
+    assert rc == 2 and "multiples of 32" in err
+    assert "view/s" not in err and "it/s" not in err and "%|" not in err  # no tqdm bar was drawn
+    assert not (tmp_path / "p" / "depth").exists() or not any((tmp_path / "p" / "depth").iterdir())
+
+
+def test_fuse_on_two_views_is_not_silently_empty(scene_dir, tmp_path, capsys):
+    from atvsnet.data import read_mvsnet
+
+    s = read_mvsnet(scene_dir)
+    for i, n in enumerate(s.names):
+        write_pfm(tmp_path / "pred" / "depth" / f"{n}.pfm", s.depth[i, 0].numpy())
+    with pytest.warns(UserWarning, match="min_consistent=1"):
+        rc = main(["fuse", "--pred", str(tmp_path / "pred"), "--scene", str(scene_dir), "--out", str(tmp_path / "c.ply")])
+    out = capsys.readouterr().out
+    assert rc == 0 and "into 0 points" not in out and "rejections:" in out and "pair_depth" in out
