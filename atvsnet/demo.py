@@ -6,7 +6,7 @@ writes:
 
 * ``DIR/panel.png``: one row per scene: reference image, ground-truth inverse depth, predicted
   inverse depth (same colour scale, Kornia ``turbo``), relative depth error ``|pred - gt| / gt``
-  (``hot``, 0 .. 30 %);
+  (``hot``, 0 .. 30 %: white = 30 % or more, grey = no estimate), with colour bars and a legend;
 * ``DIR/metrics.json``: ``mvsgeom.depth_metrics`` per scene and averaged, for the model and for
   the oracle-constant baseline (every pixel at the GT median depth), with the protocol.
 
@@ -68,16 +68,27 @@ def make_panel(rows: list[dict[str, torch.Tensor]], path: str | Path, *, zoom: i
         tiles.append([_to_uint8(r["image"], zoom), _to_uint8(colorize(gt_disp, lo, hi), zoom),
                       _to_uint8(colorize(pred_disp, lo, hi), zoom), _to_uint8(_error_map(r["pred"], r["gt"]), zoom)])
     h, w = tiles[0][0].shape[:2]
-    gap, head = 4, 18
-    panel = np.full((head + len(rows) * (h + gap), 4 * (w + gap) - gap, 3), 255, np.uint8)
+    gap, head, foot, bar = 4, 18, 40, 10
+    panel = np.full((head + len(rows) * (h + gap) + foot, 4 * (w + gap) - gap, 3), 255, np.uint8)
     for i, row in enumerate(tiles):
         for j, t in enumerate(row):
             y, x = head + i * (h + gap), j * (w + gap)
             panel[y : y + h, x : x + w] = t
+    # colour bars under the depth columns (one scale per row: far .. near) and the error column
+    yb = head + len(rows) * (h + gap) + 2
+    ramp = torch.linspace(0, 1, 2 * w + gap)[None].expand(bar, -1)
+    panel[yb : yb + bar, w + gap : 3 * w + 2 * gap] = _to_uint8(colorize(ramp + 1, 1.0, 2.0), 1)
+    err_ramp = torch.linspace(0, 1, w)[None].expand(bar, -1)
+    panel[yb : yb + bar, 3 * (w + gap) :] = _to_uint8(_error_map(1 + 0.3 * err_ramp, torch.ones(bar, w)), 1)
     img = Image.fromarray(panel)
     draw = ImageDraw.Draw(img)
     for j, t in enumerate(titles):
         draw.text((j * (w + gap) + 2, 3), t, fill=(0, 0, 0))
+    legend = [(w + gap, "far (per-row 1st pct)"), (3 * w + gap - 110, "near (99th pct)"), (3 * (w + gap), "0%"),
+              (4 * w + 3 * gap - 42, ">=30%")]
+    for x, t in legend:
+        draw.text((x + 2, yb + bar + 2), t, fill=(0, 0, 0))
+    draw.text((2, yb + 2), "error: grey = no estimate", fill=(0, 0, 0))
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     img.save(path)
     return np.asarray(img)
