@@ -244,9 +244,14 @@ def _write_scene(cams: _Cameras, scene: Path, opts: ReconstructOptions) -> None:
         scores = mvsgeom.view_selection_scores(cams.points, cams.visibility, cams.cam_T_world)
     else:
         scores = cams.pair_scores
+    if depth_range is not None:
+        ok = (depth_range[:, 1] > depth_range[:, 0]) & (depth_range[:, 0] > 0)
+        if bool(ok.any()) and not bool(ok.all()):  # views that see no sparse point: the range of all others
+            union = torch.stack([depth_range[ok, 0].min(), depth_range[ok, 1].max()])
+            depth_range = torch.where(ok[:, None], depth_range, union)
     if depth_range is None or not bool((depth_range[:, 1] > depth_range[:, 0]).all() and (depth_range[:, 0] > 0).all()):
-        raise ValueError("no depth range for some views: the cameras carry no sparse points seen in front of "
-                         "them and no depth line (give cam files with a depth range)")
+        raise ValueError("no depth range: the cameras carry no sparse points seen in front of them and no depth "
+                         "line (give MVSNet cam files with a depth range)")
     (scene / "images").mkdir(parents=True, exist_ok=True)
     (scene / "cams").mkdir(exist_ok=True)
     for i, (vid, path) in enumerate(zip(ids, cams.paths)):

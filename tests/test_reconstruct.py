@@ -125,11 +125,35 @@ def test_cameras_from_an_existing_colmap_text_model(sample, sfm_run, tmp_path):
     torch.testing.assert_close(a.K[:, :2] * 2, b.K[:, :2], atol=0.6, rtol=0)  # half the size: K halves (area rule)
 
 
-@needs_textures
-def test_cameras_from_an_mvsnet_scene_give_a_cloud_in_the_world_frame(tmp_path):
-    """Exact cameras (no pycolmap needed): the cloud lands on the renderer's surfaces unaligned."""
-    root = tmp_path / "small"
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    if not TextureBank().available:
+        pytest.skip("photo textures need scikit-image (pip install mvsgeom-atvsnet[data])")
+    root = tmp_path_factory.mktemp("small")
     assert main(["sample", "--out", str(root), "--views", "6", "--size", "120x160"]) == 0
+    return root
+
+
+@needs_textures
+def test_method_atvsnet_writes_maps_in_the_scene_range(small, tmp_path):
+    out = tmp_path / "out"
+    assert main(["reconstruct", str(small / "scene" / "images"), "--out", str(out), "--cameras", str(small / "scene"),
+                 "--method", "atvsnet", "--checkpoint", "tiny-synthetic", "--num-planes", "32", "--no-progress"]) == 0
+    cams = read_mvsnet_cameras(out / "scene", dtype=torch.float64)
+    from atvsnet.data.formats import read_pfm
+
+    for i, n in enumerate(cams.names):
+        d = read_pfm(out / "depth" / f"{n}.pfm")
+        assert d.shape == (120, 160)
+        lo, hi = 1 / float(cams.disparity_range[i, 1]), 1 / float(cams.disparity_range[i, 0])
+        assert (d > 0).mean() > 0.9 and d[d > 0].min() >= lo * 0.999 and d[d > 0].max() <= hi * 1.001
+    assert json.loads((out / "reconstruct.json").read_text())["method"] == "atvsnet"
+
+
+@needs_textures
+def test_cameras_from_an_mvsnet_scene_give_a_cloud_in_the_world_frame(small, tmp_path):
+    """Exact cameras (no pycolmap needed): the cloud lands on the renderer's surfaces unaligned."""
+    root = small
     gt = torch.as_tensor(mvsgeom.read_ply(root / "gt_points.ply")[0], dtype=torch.float64)
     tau = 0.01 * float((gt.max(0).values - gt.min(0).values).norm())
     out = tmp_path / "out"
