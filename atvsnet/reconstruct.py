@@ -105,8 +105,9 @@ def _photos(folder: Path) -> list[str]:
 def sfm_cameras(photos: str | Path, work: str | Path, *, progress: bool = True) -> Path:
     """Structure from motion on a folder of photos; returns the undistorted model folder.
 
-    Writes ``work/database.db``, ``work/sparse/`` (binary, the largest model) and
-    ``work/dense/`` (``images/`` undistorted to pinhole, ``sparse/`` binary). Skips what exists.
+    Writes ``work/database.db``, ``work/sparse/`` (every model), ``work/best/`` (binary, the
+    model with most registered images) and ``work/dense/`` (``images/`` undistorted to pinhole,
+    ``sparse/`` binary). Skips what exists. ``progress=False`` keeps COLMAP's INFO log quiet.
 
     Example:
         >>> sfm_cameras("no/such/folder", "work")  # doctest: +ELLIPSIS
@@ -119,6 +120,8 @@ def sfm_cameras(photos: str | Path, work: str | Path, *, progress: bool = True) 
     if (dense / "sparse" / "images.bin").is_file():
         return dense
     pycolmap = _pycolmap()
+    if not progress:  # COLMAP's own log lines are its progress report
+        pycolmap.logging.minloglevel = max(int(pycolmap.logging.minloglevel), 1)
     work.mkdir(parents=True, exist_ok=True)
     db = work / "database.db"
     if db.exists():
