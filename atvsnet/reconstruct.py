@@ -37,6 +37,7 @@ import mvsgeom
 from atvsnet.data.formats import (
     read_mvsnet,
     read_mvsnet_cameras,
+    read_pair,
     read_pfm,
     write_mvsnet_cam,
     write_pair,
@@ -282,8 +283,6 @@ def _write_scene(cams: _Cameras, scene: Path, opts: ReconstructOptions) -> None:
 
 
 def _sources(scene: Path, ids: list[str], num_sources: int) -> dict[str, list[str]]:
-    from atvsnet.data.formats import read_pair
-
     pairs = read_pair(scene / "pair.txt")
     return {ids[r]: [ids[s] for s, _ in pairs.get(r, [])[:num_sources]] for r in range(len(ids))}
 
