@@ -10,6 +10,7 @@ Examples::
     atvsnet evaluate --checkpoint tiny-synthetic --data synthetic:test --views 2 --out eval.json
     atvsnet predict --checkpoint tiny-synthetic --scene SCENE_DIR --views 2 --out pred/
     atvsnet demo --out out/demo
+    atvsnet sample --out sample && atvsnet reconstruct sample/photos --out recon
 """
 
 from __future__ import annotations
@@ -317,7 +318,8 @@ def _cmd_fuse(args) -> int:
                             confidence=torch.stack(confs).double(), images=scene.images.double(), **th)
     Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     write_ply(args.out, cloud.points, cloud.colors, binary=not args.ascii)
-    print(f"fused {len(names)} depth maps into {len(cloud)} points ({args.preset}: {th}) -> {args.out}")
+    print(f"fused {len(names)} depth maps into {len(cloud)} points ({args.preset}: {th}) -> {args.out}\n"
+          f"rejections: {dict(cloud.report)}")
     return 0
 
 
@@ -364,6 +366,10 @@ def build_parser() -> argparse.ArgumentParser:
         fn = globals().get(name)
         if fn is not None:
             fn(sub)
+    from atvsnet.cli_reconstruct import add_reconstruct, add_sample
+
+    add_reconstruct(sub)
+    add_sample(sub)
     return parser
 
 

@@ -99,6 +99,8 @@ def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, v
     """
     from mvsgeom.io import colorize, write_pfm, write_png
 
+    if size is not None:
+        network_size(size, size)  # a bad --size fails here, before any progress bar
     source = SceneDataset([Path(scene_path)], num_views=views, format=format, sources="nearest", plane_protocol=None,
                           reader_options=read_options)
     out = Path(out)

@@ -12,6 +12,7 @@ Subpackages: ``mvsgeom.io`` (file formats, ``read_scene``), ``mvsgeom.synthetic`
 from .checks import ShapeError, check_choice, check_shapes
 from .batch import SceneBatch, collate_scenes
 from .camera import look_at, pixel_rays, relative_pose, scale_intrinsics
+from .align import Similarity, similarity_align
 from .classical import NAIVE_ZNCC, classical_mvs
 from .consistency import geometric_cost_volume, geometric_error, photometric_error
 from .disparity import depth_to_disparity, usable
@@ -24,10 +25,12 @@ from .projection import project_disparity
 from .ranges import PLANE_PROTOCOLS, plane_range, planes_from_range, with_plane_range
 from .regression import confidence, expected_disparity
 from .scene import Scene
+from .splat import splat_points
 from .sweep import plane_sweep
 from .transforms import CenterCrop, Compose, RandomCrop, Resize, crop_scene, resize_scene
 from .views import SOURCE_RULES, select_by_baseline, select_by_scores, select_nearest, select_sources
 from .volumes import concat_volume, groupwise_correlation, variance_volume
+from .viewselect import depth_ranges_from_points, view_selection_scores
 from .warp import rescale_disparity, warp_by_disparity
 
 __version__ = "0.1.0"
@@ -84,4 +87,9 @@ __all__ = [
     "select_nearest",
     "select_sources",
     "SOURCE_RULES",
+    "view_selection_scores",
+    "depth_ranges_from_points",
+    "similarity_align",
+    "Similarity",
+    "splat_points",
 ]
