@@ -56,8 +56,9 @@ def sample(
     """
     height, width = src.shape[-2:]
     mask = valid & in_bounds(xy, height, width, mode)
-    if mode == "bilinear":  # samples within the rounding tolerance of the border land on it
-        xy = torch.stack([xy[..., 0].clamp(0, width - 1), xy[..., 1].clamp(0, height - 1)], -1)
+    # in-bounds samples land on the image: bilinear ones within the rounding tolerance of the
+    # border, nearest ones that the grid's rounding would push to the pixel past the border
+    xy = torch.stack([xy[..., 0].clamp(0, width - 1), xy[..., 1].clamp(0, height - 1)], -1)
     grid = normalize_pixel_coordinates(xy, height, width)
     grid = torch.where(mask[..., None], grid, torch.full_like(grid, _OUTSIDE))
     out = F.grid_sample(src, grid.to(src.dtype), mode=mode, padding_mode="zeros", align_corners=True)

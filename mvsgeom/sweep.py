@@ -5,9 +5,10 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from einops import rearrange
+from kornia.geometry.conversions import normalize_pixel_coordinates
 
 from ._checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
-from ._sampling import _OUTSIDE, bounds_tolerance
+from ._sampling import _OUTSIDE, bounds_tolerance, in_bounds
 from .projection import check_two_view, project, ray_terms
 
 __all__ = ["plane_sweep"]
@@ -75,8 +76,10 @@ def plane_sweep(
     if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
         raise ValueError(f"chunk: expected a positive int or None, got {chunk!r}")
     Hs, Ws = src.shape[-2:]
-    # fold the pixel -> grid_sample normalisation into K_src, so h / h_z is the grid itself
-    Au, b = ray_terms(K_ref, _normalizing(Hs, Ws, K_src) @ K_src, src_T_ref, H, W)
+    # fold the pixel -> grid_sample normalisation into K_src, so h / h_z is the grid itself;
+    # nearest projects to pixels: its half-open border x < W - 0.5 is not exact in grid units
+    K_grid = K_src if mode == "nearest" else _normalizing(Hs, Ws, K_src) @ K_src
+    Au, b = ray_terms(K_ref, K_grid, src_T_ref, H, W)
     usable = torch.isfinite(planes) & (planes >= 0)
     if chunk is None or chunk >= D:
         return _sweep(src, planes, usable, Au, b, H, W, mode)
@@ -99,12 +102,10 @@ def _normalizing(height: int, width: int, like: torch.Tensor) -> torch.Tensor:
     return torch.tensor([[sx, 0.0, ox], [0.0, sy, oy], [0.0, 0.0, 1.0]], dtype=like.dtype, device=like.device)
 
 
-def _inside(g: torch.Tensor, size: int, mode: str) -> torch.Tensor:
-    """Bounds test in grid units: pixels ``[0, size - 1]`` (bilinear, with a rounding tolerance
-    of :func:`mvsgeom._sampling.bounds_tolerance` pixels), ``[-0.5, size - 0.5)`` (nearest)."""
+def _inside(g: torch.Tensor, size: int) -> torch.Tensor:
+    """Bilinear bounds test in grid units: pixels ``[0, size - 1]``, with a rounding tolerance
+    of :func:`mvsgeom._sampling.bounds_tolerance` pixels."""
     s, o = _affine(size)
-    if mode == "nearest":
-        return (g >= o - 0.5 * s) & (g < s * (size - 0.5) + o)
     tol = bounds_tolerance(g.dtype) * s
     return (g >= o - tol) & (g <= s * (size - 1) + o + tol)
 
@@ -126,16 +127,20 @@ def _sweep(src, planes, usable, Au, b, H, W, mode):
     """Warp one chunk of planes: ``(B, C, d, H, W)`` and ``(B, d, H, W)``.
 
     ``Au`` and ``b`` carry the normalisation, so the projection yields grid coordinates;
-    the bounds test is done on them (``|g| <= 1`` for bilinear, half a pixel more for nearest).
+    the bilinear bounds test is done on them (``|g| <= 1``); nearest ``Au, b`` yield pixels.
     """
     B, C, Hs, Ws = src.shape
     d = planes.shape[1]
     grid, _, front = project(Au, b, planes[..., None], usable[..., None])  # (B, d, H*W, 2)
+    if mode == "nearest":  # pixels: the bounds of warp_by_disparity, then grid units
+        mask = front & in_bounds(grid, Hs, Ws, mode)
+        grid = normalize_pixel_coordinates(grid, Hs, Ws)
+    else:
+        mask = front & _inside(grid[..., 0], Ws) & _inside(grid[..., 1], Hs)
+    # in-bounds samples land on the image: bilinear ones within the rounding tolerance of the
+    # border, nearest ones that the grid's rounding would push to the pixel past the border
     gx, gy = grid.unbind(-1)
-    inside = _inside(gx, Ws, mode) & _inside(gy, Hs, mode)
-    mask = front & inside
-    if mode == "bilinear":  # samples within the rounding tolerance of the border land on it
-        grid = torch.stack([_clamp(gx, Ws), _clamp(gy, Hs)], -1)
+    grid = torch.stack([_clamp(gx, Ws), _clamp(gy, Hs)], -1)
     # half-precision features are sampled in float32: a float16 grid would misplace samples by
     # up to ~0.1 pixel on a 1000-pixel-wide image
     work = src if src.dtype in (torch.float32, torch.float64) else src.float()
