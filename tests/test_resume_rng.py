@@ -1,0 +1,44 @@
+"""``--resume`` restores the torch / numpy / python RNG states saved in the checkpoint."""
+
+from __future__ import annotations
+
+import random
+
+import numpy as np
+import torch
+
+import atvsnet.train
+from atvsnet import checkpoint as ckpt_io
+from atvsnet.train import TrainOptions, train
+
+FAST = dict(config="tiny", height=32, width=64, num_planes=8, batch_size=1, log_every=1, progress=False,
+            synthetic={"num_objects": (1, 2)})
+
+
+def test_resume_restores_the_saved_rng_states(tmp_path, monkeypatch):
+    """The states right after the restore (before the data loader draws its seed) equal the saved."""
+    restored = []
+    original = atvsnet.train._set_rng_state
+
+    def spy(*args, **kwargs):
+        original(*args, **kwargs)
+        restored.append((torch.get_rng_state(), np.random.get_state(), random.getstate()))
+
+    monkeypatch.setattr(atvsnet.train, "_set_rng_state", spy)
+    out = tmp_path / "run"
+    train(TrainOptions(**FAST, steps=1, out=str(out)))
+    saved = ckpt_io.load_checkpoint(out / ckpt_io.LAST)["rng"][0]
+    # scramble every generator, then resume a run that has no step left: only the restore runs
+    torch.manual_seed(12345)
+    np.random.seed(12345)
+    random.seed(12345)
+    train(TrainOptions(**FAST, steps=1, out=str(out), resume=True))
+    assert len(restored) == 1, "--resume did not restore the RNG states"
+    torch_now, numpy_now, python_now = restored[0]
+    assert torch.equal(torch_now, torch.as_tensor(saved["torch"]))
+    numpy_saved = saved["numpy"]
+    assert numpy_now[0] == numpy_saved[0] and np.array_equal(numpy_now[1], np.asarray(numpy_saved[1]))
+    assert tuple(numpy_now[2:]) == tuple(numpy_saved[2:])
+    assert python_now == tuple(
+        tuple(x) if isinstance(x, list) else x for x in saved["python"]
+    )
