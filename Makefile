@@ -9,7 +9,7 @@ TORCH ?= torch==2.13.0
 OUT ?= out/demo
 JOBS ?= 2
 
-.PHONY: venv demo test test-all bench clean
+.PHONY: venv demo test test-all mutate bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -28,6 +28,10 @@ test: $(STAMP)
 
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q -n $(JOBS)
+
+# mutation score of the fast suite (tests/mutants.toml, one mutant at a time on a scratch copy)
+mutate: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/python tests/mutate.py
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_sweep.py

@@ -127,8 +127,8 @@ def plane_range(planes: torch.Tensor) -> torch.Tensor:
     For uniform planes ``interval = (d_last - d_first) / (D - 1)``.
 
     Example:
-        >>> plane_range(torch.tensor([[0.0, 0.5, 1.0, 1.5]]))
-        tensor([2.])
+        >>> plane_range(torch.tensor([[0.0, 0.5, 1.0, 1.5]])).tolist()  # 0.5 * 4, not 1.5
+        [2.0]
     """
     D = planes.shape[1]
     span = (planes[:, -1] - planes[:, 0]).abs() * D / max(D - 1, 1)

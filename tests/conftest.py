@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from hypothesis import HealthCheck, settings
+from hypothesis import HealthCheck, Phase, settings
 
 TESTS = Path(__file__).resolve().parent
 if str(TESTS) not in sys.path:  # `import reference` from any test file
@@ -31,6 +31,16 @@ settings.register_profile(
 settings.register_profile(
     "ci",
     derandomize=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+# tests/mutate.py: the same examples every run (a reproducible score), no shrinking of a failure
+# (only the verdict matters) and no example database (the scratch copy is thrown away)
+settings.register_profile(
+    "mutate",
+    derandomize=True,
+    database=None,
+    phases=[Phase.explicit, Phase.generate],
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
