@@ -104,7 +104,8 @@ def run_tests(copy: Path, tests: tuple[str, ...], timeout: float) -> tuple[int |
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", default=None, help="run the mutants whose name contains this")
+    parser.add_argument("--only", default=None, help="run the mutants whose name contains one of these "
+                        "comma-separated strings")
     parser.add_argument("--list", action="store_true", help="list the mutants and exit")
     parser.add_argument("--min-score", type=float, default=95.0, help="percent per package (default 95)")
     parser.add_argument("--timeout", type=float, default=300.0, help="seconds per mutant (a timeout kills it)")
@@ -113,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
 
     mutants = load()
     if args.only:
-        mutants = [m for m in mutants if args.only in m.name]
+        mutants = [m for m in mutants if any(part in m.name for part in args.only.split(","))]
     if args.list:
         for m in mutants:
             print(f"{m.package:8s} {m.name:34s} {m.file}: {m.why}")

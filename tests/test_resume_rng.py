@@ -27,6 +27,14 @@ def test_resume_restores_the_saved_rng_states(tmp_path, monkeypatch):
     monkeypatch.setattr(atvsnet.train, "_set_rng_state", spy)
     out = tmp_path / "run"
     train(TrainOptions(**FAST, steps=1, out=str(out)))
+    # the states in the checkpoint made distinct from anything a fresh run would seed
+    state = ckpt_io.load_checkpoint(out / ckpt_io.LAST)
+    torch.manual_seed(777)
+    np.random.seed(777)
+    np.random.rand(3)  # a numpy state mid-stream
+    random.seed(777)
+    state["rng"] = [{"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}]
+    ckpt_io.save_atomic(state, out / ckpt_io.LAST)
     saved = ckpt_io.load_checkpoint(out / ckpt_io.LAST)["rng"][0]
     # scramble every generator, then resume a run that has no step left: only the restore runs
     torch.manual_seed(12345)
