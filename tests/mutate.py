@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -112,6 +113,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-baseline", action="store_true", help="skip the run of the unmutated copy")
     args = parser.parse_args(argv)
 
+    # a killed run still removes its scratch copy
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     mutants = load()
     if args.only:
         mutants = [m for m in mutants if any(part in m.name for part in args.only.split(","))]
