@@ -49,7 +49,7 @@ class Mutant:
 
 
 def load(path: Path = MUTANTS, root: Path = ROOT) -> list[Mutant]:
-    """The mutants of ``path``, checked against the sources in ``root``; raises ``SystemExit(2)``
+    """The mutants of ``path``, checked against the sources in ``root``; raises ``ValueError``
     listing every problem (unknown fields, missing files or tests, snippets not found exactly once)."""
     raw = tomllib.loads(path.read_text())["mutant"]
     mutants, problems = [], []
@@ -82,8 +82,7 @@ def load(path: Path = MUTANTS, root: Path = ROOT) -> list[Mutant]:
     names = [m.name for m in mutants]
     problems += [f"duplicate mutant name {n!r}" for n in sorted({n for n in names if names.count(n) > 1})]
     if problems:
-        print(f"{path}: {len(problems)} problem(s)", *problems, sep="\n  ", file=sys.stderr)
-        raise SystemExit(2)
+        raise ValueError("\n  ".join([f"{path}: {len(problems)} problem(s)", *problems]))
     return mutants
 
 
@@ -115,7 +114,11 @@ def main(argv: list[str] | None = None) -> int:
 
     # a killed run still removes its scratch copy
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
-    mutants = load()
+    try:
+        mutants = load()
+    except ValueError as e:
+        print(e, file=sys.stderr)
+        return 2
     if args.only:
         mutants = [m for m in mutants if any(part in m.name for part in args.only.split(","))]
     if args.list:
