@@ -1,0 +1,239 @@
+"""Real-data evaluation: every method under ONE protocol, paper Table 1 metrics (docs/training.md).
+
+Run:  OMP_NUM_THREADS=1 PYTHONPATH=. .venv/bin/python benchmarks/bench_realdata.py \
+          [--count 20] [--size 96x128] [--synthetic-size 64x96] [--threads 1] [--checkpoint NAME]
+
+Rows (methods), each on exactly the same samples, planes and resolution:
+
+* ``shipped``: ``atvsnet.load_pretrained()`` (or ``--checkpoint``);
+* ``untrained``: the same config with fresh weights (``torch.manual_seed(--seed)``);
+* ``median``: a constant depth equal to the median of the reference's valid GT (an oracle for
+  the scale);
+* ``classical``: ``mvsgeom.classical_mvs`` with its default options;
+* ``classical+check``: the same with ``consistency=True`` (the pixels it drops have no estimate
+  and are not scored: its *density*, the share of valid-GT pixels it keeps, is printed).
+
+Data sets (columns of the run; one table each):
+
+* the synthetic **test** split (``synthetic_seed("test", i)``, i < ``--count``), rendered at
+  ``--synthetic-size`` with the shipped checkpoint's training renderer options, V = 2;
+* the shared DeMoN pairs (``--demon-pairs``), every view with GT once the reference, V = 2;
+* the Middlebury 2014 *Motorcycle* pair scikit-image ships, if a reader is importable (left view
+  the reference; the right one has no GT), else the row is skipped with the reason.
+
+Protocol (the same for every row):
+
+* **planes**: ``D`` (``--num-planes``, default the shipped model's) planes uniform in disparity
+  over the range of the plane protocol ``--planes``. The default ``auto`` is the CLI's default
+  (``camera``: the range the scene's files give) where that range does not come from the GT
+  (Motorcycle: a 0..64 px stereo search range), and otherwise ``demon_gt`` (GT inverse-depth 10th
+  percentile / 1.3 .. 90th x 1.3, the DeMoN test protocol): never GT-tight. (The synthetic
+  scenes' own ``camera`` range *is* the exact GT min..max, and the DeMoN pairs have none.)
+* **resolution**: the networks run at ``--size`` (multiples of 32) for the real scenes and at the
+  render size for synthetic ones; ``classical_mvs`` processes at the same height (``scale = h / H``)
+  and every estimate is brought back to the input size (bilinear) and compared there against
+  the GT at the input size;
+* **metrics**: ``mvsgeom.depth_metrics`` per reference image on pixels with valid GT and a valid
+  estimate, then averaged over images (inliers in percent).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import inspect
+import os
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+import mvsgeom
+from atvsnet import weights
+from atvsnet.checkpoint import load_checkpoint, load_model, load_pretrained
+from atvsnet.data.planes import planes_from_range, with_plane_range
+from atvsnet.evaluate import TABLE, median_depth
+from atvsnet.inputs import network_size, parse_size
+from atvsnet.model import ATVSNet
+from atvsnet.predict import predict_scene
+from atvsnet.sources import choose_sources, open_source
+
+ROOT = Path(__file__).resolve().parents[1]
+DEFAULT_WEIGHTS = inspect.signature(load_pretrained).parameters["name"].default
+METHODS = ("shipped", "untrained", "median", "classical", "classical+check")
+# Where a Middlebury Motorcycle reader may live (the data layer is moving to mvsgeom.io).
+MOTORCYCLE_READERS = ("mvsgeom.io:read_middlebury_motorcycle",
+                      "atvsnet.data.formats.middlebury:read_middlebury_motorcycle",
+                      "atvsnet.data:read_middlebury_motorcycle")
+
+
+def find_motorcycle_reader():
+    """``(reader, None)`` or ``(None, reason)``."""
+    tried = []
+    for spec in MOTORCYCLE_READERS:
+        mod, name = spec.split(":")
+        try:
+            return getattr(importlib.import_module(mod), name), None
+        except (ImportError, AttributeError) as exc:
+            tried.append(f"{spec} ({type(exc).__name__})")
+    return None, "no Middlebury Motorcycle reader importable: tried " + ", ".join(tried)
+
+
+def choose_protocol(scene, requested: str) -> str:
+    """The plane protocol of one sample under ``--planes requested`` (see the module docstring)."""
+    if requested != "auto":
+        return requested
+    if scene.disparity_range is not None and not str(scene.source).startswith("synthetic"):
+        return "camera"
+    return "demon_gt"
+
+
+def run_method(method: str, models: dict, scene, *, D: int, net_hw, protocol: str):
+    """``(pred_depth (1, 1, H, W), disparity_range)`` of ``method`` on one sample."""
+    gt = scene.depth[:1].float()
+    ranged = with_plane_range(scene, protocol)
+    rng = ranged.disparity_range[0]
+    if method == "median":
+        return median_depth(gt), rng
+    if method in ("shipped", "untrained"):
+        p = predict_scene(models[method], scene, num_planes=D, size=net_hw, protocol=protocol)
+        return p.depth, rng
+    H = scene.size[0]
+    planes = planes_from_range(rng.double(), D)[0].to(scene.images.dtype)
+    disp, _ = mvsgeom.classical_mvs(ranged.images, ranged.K, ranged.cam_T_world, planes, scale=net_hw[0] / H,
+                                    consistency=method == "classical+check")
+    ok = disp > 0
+    return torch.where(ok, 1 / torch.where(ok, disp, torch.ones_like(disp)), torch.zeros_like(disp)).float(), rng
+
+
+def samples_of_scene(scene):
+    """Every view with GT once the reference, its best (or nearest) other view the source."""
+    for ref in range(scene.num_views):
+        if scene.depth is None or not bool((scene.depth[ref] > 0).any()):
+            continue
+        yield scene.select([ref] + choose_sources(scene.num_views, ref, 1, scene.pair_scores))
+
+
+def evaluate_set(name: str, samples, models, *, D: int, net_hw, planes: str, methods=METHODS) -> dict:
+    """Mean metrics per method over ``samples`` (a list of 2-view scenes), plus density and time."""
+    rows = {m: [] for m in methods}
+    seconds = {m: 0.0 for m in methods}
+    protocols = set()
+    for scene in samples:
+        gt = scene.depth[:1].float()
+        valid = torch.isfinite(gt) & (gt > 0) & (gt < 1e10)
+        protocol = choose_protocol(scene, planes)
+        protocols.add(protocol)
+        hw = net_hw or network_size(scene.size)
+        for m in methods:
+            t0 = time.perf_counter()
+            pred, _ = run_method(m, models, scene, D=D, net_hw=hw, protocol=protocol)
+            seconds[m] += time.perf_counter() - t0
+            met = mvsgeom.depth_metrics(pred, gt, valid)
+            r = {k: float(v[0]) for k, v in met.items()}
+            r["density"] = 100 * r["valid_pixels"] / max(int(valid.sum()), 1)
+            rows[m].append(r)
+    out = {}
+    for m, rs in rows.items():
+        ok = [r for r in rs if r["valid_pixels"] > 0]
+        mean = {k: sum(r[k] for r in ok) / len(ok) if ok else float("nan") for k in (*TABLE, "density")}
+        out[m] = {**mean, "images": len(rs), "scored": len(ok), "seconds": seconds[m]}
+    return {"name": name, "methods": out, "protocols": sorted(protocols), "images": len(samples)}
+
+
+def markdown(result: dict, labels: dict) -> str:
+    head = "| " + result["name"] + " | " + " | ".join(TABLE) + " | density % |"
+    lines = [head, "|---" * (len(TABLE) + 2) + "|"]
+    for m, r in result["methods"].items():
+        cells = [f"{r[k]:.4f}" if k in ("L1", "L1_inv", "L1_rel", "sc_inv") else f"{r[k]:.2f}" for k in TABLE]
+        lines.append(f"| {labels[m]} | " + " | ".join(cells) + f" | {r['density']:.1f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--checkpoint", default=None, help="checkpoint for the 'shipped' row (default load_pretrained())")
+    ap.add_argument("--count", type=int, default=20, help="synthetic test scenes (default 20)")
+    ap.add_argument("--size", default="96x128", help="network size HxW for the real scenes (default 96x128)")
+    ap.add_argument("--synthetic-size", default="64x96", help="render (and network) size of the synthetic scenes")
+    ap.add_argument("--num-planes", type=int, default=None, help="D (default: the shipped model's)")
+    ap.add_argument("--planes", default="auto", help="plane protocol: auto (default; see the docstring), camera, "
+                                                     "demon_gt, eth3d_sparse")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    ap.add_argument("--seed", type=int, default=0, help="init seed of the untrained network")
+    ap.add_argument("--demon-pairs", type=Path,
+                    default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared")) / "data" / "demon-pairs")
+    ap.add_argument("--sets", default="synthetic,demon,motorcycle", help="comma list of synthetic, demon, motorcycle")
+    args = ap.parse_args(argv)
+    if args.count < 0:
+        ap.error(f"--count must be >= 0, got {args.count}")
+    if args.planes == "gt_minmax":
+        ap.error("--planes gt_minmax is GT-tight; this benchmark does not offer it")
+    torch.set_num_threads(args.threads)
+    size, synth_size = parse_size(args.size), parse_size(args.synthetic_size)
+
+    if args.checkpoint:
+        shipped, _, ckpt = load_model(args.checkpoint)
+        ckpt_name = args.checkpoint
+    else:
+        shipped = load_pretrained()
+        ckpt = load_checkpoint(weights.path(DEFAULT_WEIGHTS))
+        ckpt_name = f"load_pretrained(), {DEFAULT_WEIGHTS}"
+    shipped.eval()
+    torch.manual_seed(args.seed)
+    untrained = ATVSNet(shipped.config).eval()
+    models = {"shipped": shipped, "untrained": untrained}
+    D = args.num_planes or shipped.config.num_planes
+    labels = {"shipped": f"shipped model ({ckpt_name})", "untrained": f"same network, untrained (seed {args.seed})",
+              "median": "constant depth = GT median", "classical": "classical_mvs",
+              "classical+check": "classical_mvs + geometric check"}
+    print(f"torch threads {torch.get_num_threads()} | D = {D} | planes {args.planes} | real scenes: network at "
+          f"{size[0]}x{size[1]} | synthetic: {args.count} test scenes at {synth_size[0]}x{synth_size[1]}, V = 2",
+          flush=True)
+
+    results = []
+    sets = args.sets.split(",")
+    t0 = time.perf_counter()
+    if "synthetic" in sets and args.count:
+        train = dict(ckpt.get("train") or {})
+        synth_opts = {"natural_textures": 0.0, **dict(train.get("synthetic") or {})}
+        src = open_source("synthetic:test", views=2, size=synth_size, start=0, shuffle=False,
+                          synthetic_options=synth_opts)
+        samples = [src.scene(i) for i in range(args.count)]
+        results.append(evaluate_set(f"synthetic test ({args.count})", samples, models, D=D, net_hw=synth_size,
+                                    planes=args.planes))
+    if "demon" in sets:
+        from atvsnet.data import read_scene
+
+        folders = sorted(p for p in args.demon_pairs.glob("*") if p.is_dir()) if args.demon_pairs.is_dir() else []
+        if not folders:
+            print(f"DeMoN pairs: skipped (no scene folders in {args.demon_pairs})")
+        else:
+            samples = [s for f in folders for s in samples_of_scene(read_scene(f))]
+            results.append(evaluate_set(f"DeMoN pairs ({len(samples)} refs)", samples, models, D=D, net_hw=size,
+                                        planes=args.planes))
+    if "motorcycle" in sets:
+        reader, reason = find_motorcycle_reader()
+        if reader is None:
+            print(f"Middlebury Motorcycle: skipped ({reason})")
+        else:
+            try:
+                scene = reader()
+            except (OSError, ValueError) as exc:
+                print(f"Middlebury Motorcycle: skipped (reader failed: {exc})")
+            else:
+                samples = list(samples_of_scene(scene))
+                results.append(evaluate_set("Middlebury Motorcycle (left ref)", samples, models, D=D, net_hw=size,
+                                            planes=args.planes))
+    for r in results:
+        print()
+        print(f"{r['name']}: plane protocol(s) {', '.join(r['protocols'])}; seconds per method: "
+              + ", ".join(f"{m} {v['seconds']:.1f}" for m, v in r["methods"].items()))
+        print(markdown(r, labels))
+    print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
