@@ -1,7 +1,8 @@
 """ATVSNetConfig: every size and switch of the network, in one frozen dataclass.
 
 ``ATVSNetConfig.paper()`` gives the paper's network (widths of the authors' release),
-``ATVSNetConfig.tiny()`` a narrow one for tests, and ``ATVSNetConfig.ablations()`` the variants of
+``ATVSNetConfig.tiny()`` a narrow one for tests, ``ATVSNetConfig.small()`` one in between (about the
+geometric mean of the two in parameters), and ``ATVSNetConfig.ablations()`` the variants of
 the paper's Tables 3 and 4, each one ``dataclasses.replace`` away from the base config.
 """
 
@@ -155,6 +156,30 @@ class ATVSNetConfig:
             refine_channels=4,
             num_planes=32,
             norm_groups=4,
+        )
+
+    @classmethod
+    def small(cls) -> ATVSNetConfig:
+        """Between tiny and paper: 1.03M parameters (tiny 0.32M, paper 3.27M), D = 64.
+
+        FEM F = 16, width 16 (stages 16, 32, 64, 64) with (2, 3, 2, 2) units and SPP pools
+        (32, 16, 8); F^l 8 with 2 units; CRM 6 (encoder 12, 24, 48); refinement 6.
+
+        Example:
+            >>> cfg = ATVSNetConfig.small()
+            >>> ATVSNetConfig.tiny().fem_width < cfg.fem_width < ATVSNetConfig.paper().fem_width
+            True
+        """
+        return cls(
+            feature_channels=16,
+            fem_width=16,
+            fem_units=(2, 3, 2, 2),
+            spp_pools=(32, 16, 8),
+            low_level_channels=8,
+            low_level_units=2,
+            crm_channels=6,
+            refine_channels=6,
+            num_planes=64,
         )
 
     def ablations(self) -> dict[str, ATVSNetConfig]:

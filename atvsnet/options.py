@@ -20,7 +20,7 @@ from typing import Any
 from atvsnet.config import ATVSNetConfig
 from atvsnet.data.planes import PLANE_PROTOCOLS
 
-CONFIGS = {"tiny": ATVSNetConfig.tiny, "paper": ATVSNetConfig.paper}
+CONFIGS = {"tiny": ATVSNetConfig.tiny, "small": ATVSNetConfig.small, "paper": ATVSNetConfig.paper}
 MAX_LR = 1.0
 
 __all__ = ["CONFIGS", "TrainOptions", "parse_value", "parse_overrides", "parse_key_values", "build_config",
