@@ -58,7 +58,8 @@ class TrainOptions:
                                     "the run lives)", required=True)
     resume: bool = _opt(False, "continue from OUT/checkpoint-last.pt if present (every setting that shapes the "
                                "model, optimizer or data must be as before)")
-    init: str | None = _opt(None, "stage 2: the stage-1 checkpoint (file, run folder or shipped name)")
+    init: str | None = _opt(None, "stage 2: the stage-1 checkpoint (file, run folder or shipped name); stage 1: "
+                                   "weights to fine-tune (every weight trained; the checkpoint's config, --config unused)")
     views: int | None = _opt(None, "views per sample (default 2 in stage 1, 3 in stage 2)", resume="fixed")
     batch_size: int = _opt(4, "samples per step and process", resume="fixed")
     height: int = _opt(64, "training size HxW, multiples of 32", flag="--size", resume="fixed")

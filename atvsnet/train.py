@@ -210,13 +210,14 @@ class Trainer:
         return ckpt_io.load_checkpoint(self.last, map_location="cpu")
 
     def build(self, state: dict[str, Any] | None) -> None:
-        """Config, model (stage 2: the ``init`` weights, frozen), optimizer, schedule, AMP. Refuses a
+        """Config, model (stage 2: the ``init`` weights, frozen; stage 1 with ``init``: those weights,
+        all trained, e.g. fine-tuning at a larger size), optimizer, schedule, AMP. Refuses a
         resume whose settings differ from the run's before anything is written."""
         opts, init = self.opts, None
         _seed_everything(opts.seed)
         if state is not None:
             config = ckpt_io.config_from_dict(state["config"])
-        elif opts.stage == 2:
+        elif opts.stage == 2 or opts.init is not None:  # stage 1 with --init: fine-tune every weight
             if opts.init is None:
                 raise ValueError("--stage 2 needs --init CKPT (the stage-1 weights) or a run to --resume")
             init = ckpt_io.load_checkpoint(opts.init, map_location="cpu")

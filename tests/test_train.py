@@ -152,3 +152,23 @@ def test_amp_runs_or_falls_back_with_a_warning(tmp_path):
     assert summary["steps"] == 2 and all(v == v for _, v in _losses(tmp_path))
     if not summary["amp"]:
         assert any("AMP disabled" in str(w.message) for w in caught)
+
+
+def test_stage1_init_fine_tunes_every_weight_from_the_checkpoint(tmp_path):
+    """Stage 1 with --init (the recipe's fine-tuning at a larger size): the run starts from the
+    checkpoint's weights, not from its own seed, and trains the two-view network too."""
+    from atvsnet.distributed import setup
+    from atvsnet.train import Trainer
+
+    first = tmp_path / "s1"
+    train(TrainOptions(**FAST, steps=1, out=str(first)))
+    before = ckpt_io.load_checkpoint(first)["model"]
+    opts = TrainOptions(**{**FAST, "width": 96}, seed=1, steps=1, out=str(tmp_path / "ft"), init=str(first))
+    trainer = Trainer(opts, setup("cpu"))
+    trainer.build(None)
+    assert all(torch.equal(before[k], v) for k, v in trainer.model.state_dict().items())
+    train(opts)
+    after = ckpt_io.load_checkpoint(tmp_path / "ft")
+    changed = {k for k in before if not torch.equal(before[k], after["model"][k])}
+    assert any(k.startswith("features.") for k in changed), sorted(changed)[:5]
+    assert after["train"]["width"] == 96
