@@ -3,6 +3,7 @@ interpolation of linear images), colour maps, the photo bank's files and errors.
 
 from __future__ import annotations
 
+import importlib.util
 import math
 
 import numpy as np
@@ -12,6 +13,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mvsgeom.photo_textures import EXCLUDED, PhotoBank, photo_patch, random_photo_patch
+
+
+def skimage_bank() -> PhotoBank:
+    if importlib.util.find_spec("skimage") is None:
+        pytest.skip("scikit-image is not installed (the 'data' extra): no bundled photos")
+    return PhotoBank()
 
 
 def ramp(H: int = 60, W: int = 80) -> tuple[torch.Tensor, torch.Tensor]:
@@ -109,16 +116,14 @@ def test_bank_errors(tmp_path):
 
 
 def test_skimage_photos_ship_without_the_motorcycle():
-    bank = PhotoBank()
-    if len(bank) == 0:  # pragma: no cover
-        pytest.skip("scikit-image's data folder is absent")
+    bank = skimage_bank()
     names = {p.name for p in bank.paths}
     assert {"astronaut.png", "coffee.png", "chelsea.png", "rocket.jpg"} <= names
     assert not names & set(EXCLUDED)
 
 
 def test_random_patches_are_seeded_in_range_and_varied():
-    bank = PhotoBank()
+    bank = skimage_bank()
     patches = [random_photo_patch(bank, (24, 32), torch.Generator().manual_seed(s))[0] for s in range(6)]
     again = random_photo_patch(bank, (24, 32), torch.Generator().manual_seed(0))[0]
     assert torch.equal(patches[0], again)
