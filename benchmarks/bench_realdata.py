@@ -52,12 +52,12 @@ import torch
 import mvsgeom
 from atvsnet import weights
 from atvsnet.checkpoint import load_checkpoint, load_model, load_pretrained
-from atvsnet.data.planes import planes_from_range, with_plane_range
 from atvsnet.evaluate import TABLE, median_depth
-from atvsnet.inputs import network_size, parse_size
+from atvsnet.data import network_size, open_source, parse_size
 from atvsnet.model import ATVSNet
 from atvsnet.predict import predict_scene
-from atvsnet.sources import choose_sources, open_source
+from mvsgeom import planes_from_range, select_nearest, with_plane_range
+from mvsgeom.io import read_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_WEIGHTS = inspect.signature(load_pretrained).parameters["name"].default
@@ -112,7 +112,7 @@ def samples_of_scene(scene):
     for ref in range(scene.num_views):
         if scene.depth is None or not bool((scene.depth[ref] > 0).any()):
             continue
-        yield scene.select([ref] + choose_sources(scene.num_views, ref, 1, scene.pair_scores))
+        yield scene.select([ref] + select_nearest(scene.num_views, ref, 1, scene.pair_scores))
 
 
 def evaluate_set(name: str, samples, models, *, D: int, net_hw, planes: str, methods=METHODS) -> dict:
@@ -204,7 +204,6 @@ def main(argv=None) -> int:
         results.append(evaluate_set(f"synthetic test ({args.count})", samples, models, D=D, net_hw=synth_size,
                                     planes=args.planes))
     if "demon" in sets:
-        from atvsnet.data import read_scene
 
         folders = sorted(p for p in args.demon_pairs.glob("*") if p.is_dir()) if args.demon_pairs.is_dir() else []
         if not folders:

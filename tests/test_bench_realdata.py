@@ -11,7 +11,7 @@ import torch
 from atvsnet.checkpoint import load_pretrained
 from atvsnet.evaluate import evaluate
 from atvsnet.model import ATVSNet
-from atvsnet.sources import open_source
+from atvsnet.data import open_source
 
 PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_realdata.py"
 

@@ -30,10 +30,11 @@ from kornia.geometry.transform import remap
 
 __all__ = ["WaveTexture", "ImageTexture", "TextureBank", "random_wave_texture", "image_pyramid", "NATURAL_IMAGES"]
 
-# scikit-image's bundled sample images used as natural textures (colour and grey)
+# scikit-image's bundled sample images used as natural textures (colour and grey); never the
+# Middlebury motorcycle pair, which is a real-data evaluation scene
 NATURAL_IMAGES = (
     "astronaut.png", "brick.png", "camera.png", "chelsea.png", "coffee.png", "coins.png", "color.png",
-    "grass.png", "gravel.png", "hubble_deep_field.jpg", "ihc.png", "moon.png", "motorcycle_left.png",
+    "grass.png", "gravel.png", "hubble_deep_field.jpg", "ihc.png", "moon.png",
     "rocket.jpg", "retina.jpg", "page.png",
 )
 WAVE_KINDS = ("fractal", "mixed", "stripes", "checker")

@@ -1,4 +1,4 @@
-"""mvsgeom.photo_textures: patches against explicit references (index arithmetic, exact bilinear
+"""mvsgeom.synthetic.photos: patches against explicit references (index arithmetic, exact bilinear
 interpolation of linear images), colour maps, the photo bank's files and errors."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from mvsgeom.photo_textures import EXCLUDED, PhotoBank, photo_patch, random_photo_patch
+from mvsgeom.synthetic.photos import EXCLUDED, PhotoBank, photo_patch, random_photo_patch
 
 
 def skimage_bank() -> PhotoBank:
