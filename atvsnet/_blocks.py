@@ -6,10 +6,12 @@ paper have none either. ``docs/model.md`` counts parameters with the same rule.
 
 Normalisation is one of three kinds, chosen by ``ATVSNetConfig.norm``:
 
-- ``"batch"``: batch statistics in training *and* evaluation (``track_running_stats=False``).
-  This is what the authors' release does: it runs every BatchNorm in training mode at test time,
-  so with batch 1 it normalises each image by its own statistics. ``model.eval()`` changes
-  nothing, and results at test time depend on the other items of the batch, as in the release.
+- ``"batch"``: batch statistics in training (``track_running_stats=False``, no running
+  averages); in evaluation (``model.eval()``) each item is normalised by its own statistics.
+  The authors' release runs every BatchNorm in training mode at test time with batch 1, so it
+  normalises each image by its own statistics: evaluation here gives exactly that for every
+  item of any batch, and no item of a batch influences another's output (one NaN pixel in
+  one item cannot spread to the others).
 - ``"instance"``: per-item statistics, always; equal to ``"batch"`` at batch size 1.
 - ``"group"``: ``GroupNorm`` with ``gcd(groups, channels)`` groups.
 
@@ -22,9 +24,31 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 NORMS = ("batch", "instance", "group")
+
+
+class _PerItemAtEval:
+    """Batch statistics in training; per-item statistics (``instance_norm``) in evaluation.
+
+    At batch size 1 the two are the same computation, so evaluation of a batch equals the
+    evaluation of each item alone: what the release does at test time (batch 1).
+    """
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if self.training:
+            return super().forward(x)
+        return F.instance_norm(x, weight=self.weight, bias=self.bias, use_input_stats=True, eps=self.eps)
+
+
+class BatchNorm2d(_PerItemAtEval, nn.BatchNorm2d):
+    """``nn.BatchNorm2d`` whose evaluation normalises each item by its own statistics."""
+
+
+class BatchNorm3d(_PerItemAtEval, nn.BatchNorm3d):
+    """``nn.BatchNorm3d`` whose evaluation normalises each item by its own statistics."""
 
 
 def make_norm(kind: str, channels: int, *, dims: int, affine: bool, groups: int = 8) -> nn.Module:
@@ -35,7 +59,7 @@ def make_norm(kind: str, channels: int, *, dims: int, affine: bool, groups: int 
         4
     """
     if kind == "batch":
-        cls = nn.BatchNorm2d if dims == 2 else nn.BatchNorm3d
+        cls = BatchNorm2d if dims == 2 else BatchNorm3d
         return cls(channels, affine=affine, track_running_stats=False)
     if kind == "instance":
         cls = nn.InstanceNorm2d if dims == 2 else nn.InstanceNorm3d

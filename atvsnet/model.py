@@ -83,11 +83,22 @@ class ATVSNet(nn.Module):
 
     Shapes:
         ``forward(images (B, V, 3, H, W), K (B, V, 3, 3), cam_T_world (B, V, 4, 4),
-        planes (B, D), *, intermediates=None)`` -> :class:`ATVSNetOutput`. V >= 2, H and W
-        divisible by 32, D divisible by 8. ``K`` are full-resolution pixel intrinsics,
+        planes (B, D), *, intermediates=None)`` -> :class:`ATVSNetOutput`. B >= 1, V >= 2,
+        H and W positive multiples of 32 (with ``norm="batch"`` or ``"instance"`` at least
+        32x64 or 64x32), D a positive multiple of 8. ``K`` are full-resolution pixel intrinsics,
         ``cam_T_world`` world-to-camera, ``planes`` reference-camera disparities (used for
         every pair's sweep, both directions). ``intermediates`` (default: ``self.training``)
         also computes the per-stack disparities for the loss.
+
+    Invalid inputs:
+        Refused with ``ShapeError`` / ``ValueError`` naming the argument: empty ``B``, ``H``,
+        ``W`` or ``D``; sizes below the minimum above; integer (e.g. uint8) images (the
+        network takes standardised floats, a silent cast would get the range wrong);
+        non-floating or mixed-dtype ``K``, ``cam_T_world``, ``planes``; NaN, inf or negative
+        planes; non-finite or non-pinhole ``K``; non-rigid poses (see
+        :func:`mvsgeom.check_intrinsics`, :func:`mvsgeom.check_rigid`). Floating images of
+        another dtype (float64 into a float32 model) are cast to the parameters' dtype. In
+        ``eval()`` every item is computed independently of the others in its batch.
 
     Example:
         >>> import mvsgeom
@@ -124,7 +135,10 @@ class ATVSNet(nn.Module):
         intermediates: bool | None = None,
     ) -> ATVSNetOutput:
         cfg = self.config
-        B, V, H, W = _check_inputs(images, K, cam_T_world, planes)
+        B, V, H, W = _check_inputs(images, K, cam_T_world, planes, cfg.norm)
+        param = next(self.parameters(), None)
+        if param is not None and images.dtype != param.dtype:
+            images = images.to(param.dtype)  # float64 images into a float32 model: cast
         intermediates = self.training if intermediates is None else intermediates
         size = (H, W)
 
@@ -257,22 +271,56 @@ def _safe_inverse(disparity: torch.Tensor) -> torch.Tensor:
     return torch.where(positive, 1 / torch.where(positive, disparity, 1.0).clamp_min(floor), 0.0)
 
 
-def _check_inputs(images, K, cam_T_world, planes) -> tuple[int, int, int, int]:
+def _check_inputs(images, K, cam_T_world, planes, norm: str) -> tuple[int, int, int, int]:
+    """Refuse every input the network cannot use, naming the argument (see ``ATVSNet``)."""
+    for name, x in (("images", images), ("K", K), ("cam_T_world", cam_T_world), ("planes", planes)):
+        if not isinstance(x, torch.Tensor):
+            raise mvsgeom.ShapeError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
     if images.dim() != 5 or images.shape[2] != 3:
         raise mvsgeom.ShapeError(f"images: expected (B, V, 3, H, W), got {tuple(images.shape)}")
     B, V, _, H, W = images.shape
+    if B < 1:
+        raise mvsgeom.ShapeError(f"images: batch size B must be >= 1, got {tuple(images.shape)}")
     if V < 2:
         raise mvsgeom.ShapeError(f"images: need V >= 2 views (a reference and a source), got V = {V}")
-    if H % MULTIPLE or W % MULTIPLE:
-        raise mvsgeom.ShapeError(f"images: H and W must be divisible by {MULTIPLE}, got {H}x{W}")
+    if H < MULTIPLE or W < MULTIPLE or H % MULTIPLE or W % MULTIPLE:
+        raise mvsgeom.ShapeError(
+            f"images: H and W must be positive multiples of {MULTIPLE} (at least {MULTIPLE}), got {H}x{W}"
+        )
+    if norm in ("batch", "instance") and H * W < 2 * MULTIPLE * MULTIPLE:
+        raise mvsgeom.ShapeError(
+            f"images: {H}x{W} is below the minimum size {MULTIPLE}x{2 * MULTIPLE} (or {2 * MULTIPLE}x{MULTIPLE}) "
+            f"for norm={norm!r}: the deepest 3-D level would hold one cell per channel, which "
+            f"{norm} normalisation cannot normalise (norm='group' allows {MULTIPLE}x{MULTIPLE})"
+        )
+    if not images.is_floating_point():
+        raise mvsgeom.ShapeError(
+            f"images: expected floating-point images (standardised per image, see "
+            f"atvsnet.inputs.standardize), got dtype {images.dtype}; convert first, e.g. images.float() / 255"
+        )
     for name, x, tail in (("K", K, (3, 3)), ("cam_T_world", cam_T_world, (4, 4))):
         if tuple(x.shape) != (B, V, *tail):
             raise mvsgeom.ShapeError(
                 f"{name}: expected (B, V, {tail[0]}, {tail[1]}) = {(B, V, *tail)} to match images "
                 f"{tuple(images.shape)}, got {tuple(x.shape)}"
             )
-    if planes.dim() != 2 or planes.shape[0] != B or planes.shape[1] % 8:
+    if planes.dim() != 2 or planes.shape[0] != B or planes.shape[1] < 1 or planes.shape[1] % 8:
         raise mvsgeom.ShapeError(
-            f"planes: expected (B, D) with B = {B} and D divisible by 8, got {tuple(planes.shape)}"
+            f"planes: expected (B, D) with B = {B} and D a positive multiple of 8, got {tuple(planes.shape)}"
         )
+    for name, x in (("K", K), ("cam_T_world", cam_T_world), ("planes", planes)):
+        if not x.is_floating_point():
+            raise mvsgeom.ShapeError(f"{name}: expected a floating-point tensor, got dtype {x.dtype}")
+        if x.dtype != K.dtype:
+            raise mvsgeom.ShapeError(f"{name}: dtype {x.dtype} differs from K's dtype {K.dtype}")
+        if x.device != images.device:
+            raise mvsgeom.ShapeError(f"{name}: on device {x.device}, but images is on {images.device}")
+    bad = ~(torch.isfinite(planes) & (planes >= 0))
+    if bool(bad.any()):
+        raise ValueError(
+            f"planes: expected finite disparities >= 0, got {int(bad.sum())} other entries "
+            f"(e.g. {float(planes[bad][0])})"
+        )
+    mvsgeom.check_intrinsics(K=K)
+    mvsgeom.check_rigid(cam_T_world=cam_T_world)
     return B, V, H, W

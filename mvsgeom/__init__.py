@@ -6,7 +6,7 @@ pixels with integer pixel centres, extrinsics ``cam_T_world`` (world to camera, 
 ``src_T_ref = src_T_world @ inverse(ref_T_world)``, and every sampled quantity with a bool mask.
 """
 
-from ._checks import ShapeError
+from ._checks import ShapeError, check_intrinsics, check_rigid
 from .atomic import atomic_write
 from .camera import relative_pose, scale_intrinsics
 from .classical import NAIVE_ZNCC, classical_mvs
@@ -27,6 +27,8 @@ __version__ = "0.1.0"
 
 __all__ = [
     "ShapeError",
+    "check_intrinsics",
+    "check_rigid",
     "relative_pose",
     "scale_intrinsics",
     "disparity_planes",

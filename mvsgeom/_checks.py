@@ -12,7 +12,7 @@ from collections.abc import Mapping
 
 import torch
 
-__all__ = ["ShapeError", "check_shapes", "check_floating", "check_choice"]
+__all__ = ["ShapeError", "check_shapes", "check_floating", "check_choice", "check_intrinsics", "check_rigid"]
 
 
 class ShapeError(ValueError):
@@ -136,3 +136,110 @@ def full_precision(fn):
             return fn(*args, **kwargs)
 
     return wrapper
+
+
+def _tolerance(dtype: torch.dtype, floor: float) -> float:
+    return max(floor, float(torch.finfo(dtype).eps) ** 0.5)
+
+
+def _first_bad(bad: torch.Tensor) -> tuple[int, ...]:
+    """Index (over the leading dimensions) of the first ``True`` of ``bad``."""
+    return tuple(int(i) for i in torch.nonzero(bad)[0])
+
+
+def check_intrinsics(**tensors: torch.Tensor) -> None:
+    """Refuse intrinsics ``(*, 3, 3)`` that are not a usable pinhole camera, naming the argument.
+
+    A pinhole ``K`` is finite, has the last row ``(0, 0, 1)`` (to ``max(1e-5, 8 eps)``), positive focal
+    lengths ``K[0, 0], K[1, 1]`` and an invertible upper ``2 x 2`` block (``det`` above
+    ``sqrt(eps)`` times its squared Frobenius norm): so ``K^-1`` exists and is accurate.
+    One host synchronisation per call.
+
+    Raises:
+        ValueError: naming the argument, the first offending matrix and what is wrong.
+
+    Example:
+        >>> check_intrinsics(K=torch.eye(3)[None])
+        >>> try:
+        ...     check_intrinsics(K=torch.zeros(1, 3, 3))
+        ... except ValueError as e:
+        ...     print(str(e)[:40])
+        K: matrix (0,) is not a pinhole intrinsi
+    """
+    for name, K in tensors.items():
+        if K.numel() == 0:
+            continue
+        k = K.detach()
+        k = k.to(torch.promote_types(k.dtype, torch.float32))
+        finite = torch.isfinite(k).all(-1).all(-1)
+        k = torch.where(finite[..., None, None], k, torch.eye(3, dtype=k.dtype, device=k.device))
+        row_tol = max(1e-5, 8 * float(torch.finfo(K.dtype).eps))
+        row = (k[..., 2, :] - k.new_tensor([0.0, 0.0, 1.0])).abs().amax(-1) > row_tol
+        focal = (k[..., 0, 0] <= 0) | (k[..., 1, 1] <= 0)
+        a, b, c, d = k[..., 0, 0], k[..., 0, 1], k[..., 1, 0], k[..., 1, 1]
+        det = a * d - b * c
+        singular = det <= _tolerance(K.dtype, 0.0) * (a * a + b * b + c * c + d * d)
+        flags = torch.stack([~finite, row, focal, singular])  # (4, *)
+        any_bad = flags.flatten(1).any(1).tolist()
+        if not any(any_bad):
+            continue
+        what = ("contains NaN or inf", "last row must be (0, 0, 1)", "focal lengths K[0, 0], K[1, 1] must be > 0",
+                "is singular (det of its upper 2 x 2 block ~ 0)")
+        i = any_bad.index(True)
+        idx = _first_bad(flags[i])
+        raise ValueError(f"{name}: matrix {idx} is not a pinhole intrinsic matrix: {what[i]}; got {K[idx].tolist()}")
+
+
+def check_rigid(**tensors: torch.Tensor) -> None:
+    """Refuse poses ``(*, 4, 4)`` that are not rigid transforms, naming the argument.
+
+    A rigid ``T = [[R, t], [0, 1]]`` is finite, has the bottom row ``(0, 0, 0, 1)`` and a
+    rotation block with ``|R^T R - I| <= tol`` and ``det R > 0``; ``tol = max(1e-3,
+    sqrt(eps))`` (poses stored with a few decimals pass; a scaled or sheared ``R`` does not).
+    One host synchronisation per call.
+
+    Raises:
+        ValueError: naming the argument, the first offending matrix and what is wrong.
+
+    Example:
+        >>> check_rigid(T=torch.eye(4)[None])
+        >>> try:
+        ...     check_rigid(T=2 * torch.eye(4)[None])
+        ... except ValueError as e:
+        ...     print(str(e)[:45])
+        T: matrix (0,) is not a rigid transform: bott
+    """
+    for name, T in tensors.items():
+        if T.numel() == 0:
+            continue
+        t = T.detach()
+        t = t.to(torch.promote_types(t.dtype, torch.float32))
+        tol = _tolerance(T.dtype, 1e-3)
+        finite = torch.isfinite(t).all(-1).all(-1)
+        t = torch.where(finite[..., None, None], t, torch.eye(4, dtype=t.dtype, device=t.device))
+        bottom = (t[..., 3, :] - t.new_tensor([0.0, 0.0, 0.0, 1.0])).abs().amax(-1) > tol
+        R = t[..., :3, :3]
+        eye = torch.eye(3, dtype=t.dtype, device=t.device)
+        ortho = (R.transpose(-1, -2) @ R - eye).abs().amax((-2, -1)) > tol
+        det = (R[..., 0, :] * torch.linalg.cross(R[..., 1, :], R[..., 2, :])).sum(-1)
+        flags = torch.stack([~finite, bottom, ortho, det <= 0])
+        any_bad = flags.flatten(1).any(1).tolist()
+        if not any(any_bad):
+            continue
+        what = ("contains NaN or inf", "bottom row must be (0, 0, 0, 1)",
+                f"rotation block is not orthonormal (|R^T R - I| > {tol:.3g})", "rotation block has det <= 0 (a reflection)")
+        i = any_bad.index(True)
+        idx = _first_bad(flags[i])
+        raise ValueError(f"{name}: matrix {idx} is not a rigid transform: {what[i]}; got {T[idx].tolist()}")
+
+
+def check_nonempty(**sizes: int) -> None:
+    """Raise ``ShapeError`` for a dimension of size 0, naming it (``argument: dim``)."""
+    for name, size in sizes.items():
+        if size < 1:
+            raise ShapeError(f"{name}: must be >= 1, got 0 (empty inputs are not supported here)")
+
+
+def is_empty(*sizes: int) -> bool:
+    """Whether any of ``sizes`` is 0 (an op then returns empty outputs of the right shape)."""
+    return any(s == 0 for s in sizes)

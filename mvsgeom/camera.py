@@ -12,7 +12,7 @@ from __future__ import annotations
 import torch
 from kornia.geometry.linalg import inverse_transformation
 
-from ._checks import check_floating, check_shapes, full_precision
+from ._checks import check_floating, check_rigid, full_precision
 
 __all__ = ["relative_pose", "scale_intrinsics"]
 
@@ -38,6 +38,7 @@ def relative_pose(ref_T_world: torch.Tensor, src_T_world: torch.Tensor) -> torch
     if ref_T_world.shape[-2:] != (4, 4) or ref_T_world.shape != src_T_world.shape:
         raise _pose_error(ref_T_world, src_T_world)
     check_floating(ref_T_world=ref_T_world, src_T_world=src_T_world)
+    check_rigid(ref_T_world=ref_T_world, src_T_world=src_T_world)
     lead = ref_T_world.shape[:-2]
     ref_inv = inverse_transformation(ref_T_world.reshape(-1, 4, 4))
     return (src_T_world.reshape(-1, 4, 4) @ ref_inv).reshape(*lead, 4, 4)

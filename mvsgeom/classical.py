@@ -39,7 +39,7 @@ from kornia.color import rgb_to_grayscale
 from kornia.filters import median_blur
 
 from . import _costs
-from ._checks import ShapeError, check_choice, check_floating, check_shapes
+from ._checks import ShapeError, check_choice, check_floating, check_intrinsics, check_nonempty, check_rigid, check_shapes
 from .camera import relative_pose, scale_intrinsics
 from .consistency import geometric_error
 
@@ -126,6 +126,9 @@ def classical_mvs(
     check_shapes({"images": (images, "V C H W"), "K": (K, "V 3 3"), "cam_T_world": (cam_T_world, "V 4 4"), "planes": (planes, "D")})
     check_floating(images=images, K=K, cam_T_world=cam_T_world, planes=planes)
     V, C, H, W = images.shape
+    check_nonempty(**{"images: H": H, "images: W": W, "planes: D": planes.shape[0]})
+    check_intrinsics(K=K)
+    check_rigid(cam_T_world=cam_T_world)
     if V < 2:
         raise ShapeError(f"images: expected at least 2 views (V >= 2), got shape {tuple(images.shape)}")
     if C not in (1, 3):

@@ -42,8 +42,10 @@ def geometric_cost_volume(
 
     Convention:
         Entries without an estimate (missing reference or source disparity, behind a
-        camera, out of the source image) are 0 and flagged ``False`` in the mask. Nothing is
-        normalised; the release divides by ``interval * D``.
+        camera, out of the source image) are 0 and flagged ``False`` in the mask; so are all
+        entries of a negative or non-finite (NaN, inf) plane, as in :func:`mvsgeom.plane_sweep`.
+        Nothing is normalised; the release divides by ``interval * D``. Non-finite or
+        non-pinhole intrinsics and non-rigid poses raise ``ValueError`` naming the argument.
 
     Args:
         disparity_ref: ``(B, 1, H, W)``; disparity_src: ``(B, 1, Hs, Ws)``.
@@ -70,20 +72,21 @@ def geometric_cost_volume(
     check_choice("sample_at", sample_at, ("estimate", "plane"))
     B, _, H, W = disparity_ref.shape
     D = planes.shape[1]
-    d_i = planes[:, :, None, None]  # (B, D, 1, 1)
+    usable = torch.isfinite(planes) & (planes >= 0)  # (B, D): negative / non-finite planes are no hypotheses
+    plane_ok = usable[:, :, None, None]  # (B, D, 1, 1)
+    d_i = torch.where(plane_ok, planes[:, :, None, None], torch.zeros_like(planes[:, :, None, None]))
     ref_ok = valid_disparity(disparity_ref)  # (B, 1, H, W)
     ref_clean = torch.where(ref_ok, disparity_ref, torch.zeros_like(disparity_ref))
     v_ref = (ref_clean - d_i).abs()  # (B, D, H, W)
-    m_ref = ref_ok.expand(B, D, H, W)
+    m_ref = ref_ok & plane_ok  # (B, D, H, W)
     if sample_at == "estimate":
         xy, _, ok = project_map(disparity_ref, K_ref, K_src, src_T_ref)  # (B, H, W, 2)
         s, s_ok = sample_rescaled(disparity_src, xy, ok, K_ref, K_src, src_T_ref, mode=mode)  # (B, 1, H, W)
         v_src = (s - d_i).abs()  # (B, D, H, W)
-        m_src = s_ok[:, None].expand(B, D, H, W)
+        m_src = s_ok[:, None] & plane_ok
     else:
         Au, b = ray_terms(K_ref, K_src, src_T_ref, H, W)
-        usable = (torch.isfinite(planes) & (planes >= 0))[..., None]
-        xy, _, ok = project(Au, b, planes[..., None], usable)  # (B, D, H*W, 2)
+        xy, _, ok = project(Au, b, planes[..., None], usable[..., None])  # (B, D, H*W, 2)
         s, s_ok = sample_rescaled(disparity_src, xy, ok, K_ref, K_src, src_T_ref, mode=mode)  # (B, 1, D, H*W)
         v_src = (s[:, 0].reshape(B, D, H, W) - d_i).abs()
         m_src = s_ok.reshape(B, D, H, W)

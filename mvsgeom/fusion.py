@@ -42,7 +42,7 @@ import torch
 from kornia.geometry.camera import unproject_points
 from kornia.geometry.linalg import inverse_transformation, transform_points
 
-from ._checks import check_choice, check_floating, check_shapes
+from ._checks import check_choice, check_floating, check_intrinsics, check_rigid, check_shapes
 from ._sampling import in_bounds, sample_map
 from .camera import relative_pose
 from .projection import pixel_grid, project, ray_terms
@@ -138,6 +138,8 @@ def fuse_depth_maps(
         specs["images"] = (images, "V C H W")
     check_shapes(specs)
     check_floating(depths=depths, K=K, cam_T_world=cam_T_world)
+    check_intrinsics(K=K)
+    check_rigid(cam_T_world=cam_T_world)
     check_choice("mode", mode, ("nearest", "bilinear"))
     _check_thresholds(conf_threshold, reproj_px, rel_depth, min_consistent)
     V, _, H, W = depths.shape

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from ._checks import check_choice, check_floating, check_shapes, full_precision
+from ._checks import check_choice, check_floating, check_intrinsics, check_rigid, check_shapes, full_precision
 from ._sampling import valid_disparity
 from .camera import relative_pose
 from .projection import project, ray_terms
@@ -70,6 +70,8 @@ def visual_hull(
         }
     )
     check_floating(planes=planes, disparities=disparities, K=K, cam_T_world=cam_T_world)
+    check_intrinsics(K=K)
+    check_rigid(cam_T_world=cam_T_world)
     check_choice("invalid", invalid, ("ignore", "carve"))
     check_choice("mode", mode, ("nearest", "bilinear"))
     if temperature is not None and not temperature > 0:

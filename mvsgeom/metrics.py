@@ -32,7 +32,10 @@ def depth_metrics(
           ``sq_rel = mean((gt - pred)^2 / gt^2)`` (the release divides by ``gt^2``).
 
         An image with no valid pixel gets 0 for every metric and ``valid_pixels = 0``;
-        average only over images with ``valid_pixels > 0``.
+        average only over images with ``valid_pixels > 0``. Empty inputs are fine: ``B = 0``
+        gives ``(0,)`` tensors, ``H = 0`` or ``W = 0`` images without valid pixels.
+        float16 / bfloat16 depths are evaluated in float32 (their sums and squares
+        overflow): the results are float32 then, else the inputs' dtype.
 
     Args:
         pred_depth: ``(B, 1, H, W)`` or ``(B, H, W)`` predicted depth.
@@ -56,7 +59,11 @@ def depth_metrics(
         specs["mask"] = (mask, pattern)
     check_shapes(specs)
     check_floating(pred_depth=pred_depth, gt_depth=gt_depth)
-    pred, gt = pred_depth.flatten(1), gt_depth.flatten(1)  # (B, P)
+    work = torch.promote_types(pred_depth.dtype, torch.float32)  # half precision: sums overflow
+    pred, gt = pred_depth.flatten(1).to(work), gt_depth.flatten(1).to(work)  # (B, P)
+    if pred.shape[1] == 0:  # H or W = 0: one invalid pixel per image keeps every reduction defined
+        pred, gt = pred.new_zeros(pred.shape[0], 1), gt.new_zeros(gt.shape[0], 1)
+        mask = None
     gt_ok = (gt > 0) & (gt < _LIMIT)
     if mask is not None:
         gt_ok = gt_ok & mask.flatten(1)

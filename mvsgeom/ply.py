@@ -132,10 +132,17 @@ def _parse_header(f) -> tuple[str, list[tuple[str, int, list]]]:
                 raise PLYError(f"unknown format line: {line!r}")
             fmt = words[1]
         elif words[0] == "element":
+            if len(words) != 3:
+                raise PLYError(f"element line must be 'element NAME COUNT', got {line!r}")
+            if not words[2].isdigit():  # rejects signs, decimals, words
+                raise PLYError(f"element {words[1]!r}: count must be a non-negative integer, got {words[2]!r}")
             elements.append((words[1], int(words[2]), []))
         elif words[0] == "property":
             if not elements:
                 raise PLYError("property before any element")
+            if len(words) < (5 if len(words) > 1 and words[1] == "list" else 3):
+                raise PLYError(f"short property line (expected 'property TYPE NAME' or "
+                               f"'property list COUNT_TYPE ITEM_TYPE NAME'): {line!r}")
             if words[1] == "list":
                 elements[-1][2].append((words[4], None))
             else:
@@ -159,8 +166,13 @@ def read_ply(path: str | os.PathLike) -> tuple[torch.Tensor, torch.Tensor | None
         ``points`` ``(N, 3)`` float32 and ``colors`` ``(N, 3)`` uint8, or ``None`` when the
         file has no ``red green blue`` vertex properties.
 
+    Colours: integer ``red green blue`` properties must hold 0..255 and float ones ``[0, 1]``
+    (read as ``value * 255``, rounded); anything else is refused rather than wrapped.
+
     Raises:
-        PLYError: for a malformed file or one without ``x y z`` vertices.
+        PLYError: for a malformed file (a bad or short header line, a negative or
+            non-numeric element count, a missing or non-numeric value, out-of-range colours)
+            or one without ``x y z`` vertices; the message always starts with the file name.
 
     Example:
         >>> import tempfile, os
@@ -171,8 +183,18 @@ def read_ply(path: str | os.PathLike) -> tuple[torch.Tensor, torch.Tensor | None
         (torch.Size([4, 3]), True)
     """
     with open(path, "rb") as f:
-        fmt, elements = _parse_header(f)
+        try:
+            fmt, elements = _parse_header(f)
+        except PLYError as exc:
+            raise PLYError(f"{os.fspath(path)}: {exc}") from None
         body = f.read()
+    try:
+        return _read_vertices(fmt, elements, body)
+    except (PLYError, ValueError, TypeError) as exc:  # e.g. numpy refusing duplicate property names
+        raise PLYError(f"{os.fspath(path)}: {exc}") from None
+
+
+def _read_vertices(fmt: str, elements: list, body: bytes) -> tuple[torch.Tensor, torch.Tensor | None]:
     vertex = None
     offset = 0
     lines = body.decode("ascii", errors="replace").splitlines() if fmt == "ascii" else None
@@ -198,7 +220,14 @@ def read_ply(path: str | os.PathLike) -> tuple[torch.Tensor, torch.Tensor | None
         rows = lines[offset : offset + count]
         if len(rows) < count:
             raise PLYError(f"expected {count} vertex lines, found {len(rows)}")
-        table = np.array([r.split()[: len(names)] for r in rows], dtype=np.float64).reshape(count, len(names))
+        fields = [r.split()[: len(names)] for r in rows]
+        short = next((i for i, f in enumerate(fields) if len(f) < len(names)), None)
+        if short is not None:
+            raise PLYError(f"vertex line {short}: expected {len(names)} values, got {len(fields[short])}")
+        try:
+            table = np.array(fields, dtype=np.float64).reshape(count, len(names))
+        except ValueError as exc:
+            raise PLYError(f"non-numeric vertex value ({exc})") from None
         cols = {p: table[:, i] for i, p in enumerate(names)}
     else:
         endian = "<" if fmt == "binary_little_endian" else ">"
@@ -210,5 +239,18 @@ def read_ply(path: str | os.PathLike) -> tuple[torch.Tensor, torch.Tensor | None
     points = torch.from_numpy(np.stack([cols["x"], cols["y"], cols["z"]], 1).astype(np.float32))
     colors = None
     if {"red", "green", "blue"} <= set(names):
-        colors = torch.from_numpy(np.stack([cols["red"], cols["green"], cols["blue"]], 1).astype(np.uint8))
+        types = dict(props)
+        colors = torch.from_numpy(np.stack([_color_u8(cols[c], types[c], c) for c in ("red", "green", "blue")], 1))
     return points, colors
+
+
+def _color_u8(values: np.ndarray, kind: str, name: str) -> np.ndarray:
+    """One colour channel as uint8: integers must lie in 0..255, floats in [0, 1] (scaled by 255)."""
+    v = np.asarray(values, dtype=np.float64)
+    if kind.startswith("f"):  # float colours: the [0, 1] convention of write_ply
+        if v.size and not (np.isfinite(v).all() and v.min() >= 0 and v.max() <= 1):
+            raise PLYError(f"colour {name!r} (float) has values outside [0, 1] (range {v.min()!r} .. {v.max()!r})")
+        return np.rint(v * 255.0).astype(np.uint8)
+    if v.size and not (v.min() >= 0 and v.max() <= 255 and (v == np.rint(v)).all()):
+        raise PLYError(f"colour {name!r} has values outside the integers 0..255 (range {v.min()!r} .. {v.max()!r})")
+    return v.astype(np.uint8)

@@ -47,6 +47,12 @@ def _as_points(x, name: str) -> torch.Tensor:
         raise ShapeError(f"{name}: expected shape (N, 3), got {tuple(x.shape)}")
     if not x.is_floating_point():
         x = x.to(torch.get_default_dtype())
+    bad = int((~torch.isfinite(x).all(1)).sum())
+    if bad:
+        raise ValueError(
+            f"{name}: {bad} of {x.shape[0]} points have NaN or inf coordinates; "
+            f"drop them first, e.g. {name}[torch.isfinite({name}).all(1)]"
+        )
     return x
 
 
@@ -78,6 +84,10 @@ def nearest_distances(
 
     Returns:
         ``(N,)`` distances in ``query``'s dtype and device; ``inf`` where ``M = 0``.
+
+    Raises:
+        ValueError: for points with NaN or inf coordinates (refused, not filtered: a
+            distance to an undefined point has no meaning), naming the argument.
 
     Example:
         >>> q = torch.tensor([[0.0, 0, 0], [1, 1, 1]])
@@ -145,6 +155,11 @@ def pointcloud_metrics(
 
     Returns:
         ``{tau: {"accuracy": a, "completeness": c, "f1": f}}``, fractions in ``[0, 1]``.
+
+    Raises:
+        ValueError: for points with NaN or inf coordinates in either cloud (refused, not
+            silently filtered, since dropping them would change both fractions), naming
+            the argument.
 
     Example:
         >>> gt = torch.tensor([[0.0, 0, 0], [1, 0, 0]])

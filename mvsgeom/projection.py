@@ -18,7 +18,7 @@ from __future__ import annotations
 import torch
 from kornia.geometry import create_meshgrid
 
-from ._checks import ShapeError, check_floating, check_shapes, full_precision
+from ._checks import ShapeError, check_floating, check_intrinsics, check_rigid, check_shapes, full_precision
 
 __all__ = ["project_disparity"]
 
@@ -75,6 +75,8 @@ def check_two_view(
     """Validate the ``(K_ref, K_src, src_T_ref)`` triple shared by every two-view op."""
     dims = check_shapes({"K_ref": (K_ref, "B 3 3"), "K_src": (K_src, "B 3 3"), "src_T_ref": (src_T_ref, "B 4 4")}, dims=dims)
     check_floating(K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
+    check_intrinsics(K_ref=K_ref, K_src=K_src)
+    check_rigid(src_T_ref=src_T_ref)
     return dims
 
 

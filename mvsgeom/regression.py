@@ -38,7 +38,11 @@ def expected_disparity(
         return_probability: also return the ``(B, D, H, W)`` distribution.
 
     Returns:
-        ``disparity`` ``(B, 1, H, W)`` (and ``probability`` if asked).
+        ``disparity`` ``(B, 1, H, W)`` (and ``probability`` if asked). A pixel whose logits
+        have no finite maximum (all ``-inf``, or any ``+inf`` or NaN) has no distribution:
+        its probability is 0 on every plane and its disparity 0 ("no estimate"), with zero
+        gradient; ``-inf`` on only some planes is a valid zero probability. ``planes`` must
+        be finite (not checked).
 
     Example:
         >>> logits = torch.zeros(1, 3, 2, 2)
@@ -48,7 +52,12 @@ def expected_disparity(
     logits = _volume(logits, "logits")
     check_floating(logits=logits, planes=planes.to(logits.dtype) if planes.is_floating_point() else planes)
     # half-precision logits (autocast) are normalised in the planes' precision
-    prob = logits.to(torch.promote_types(logits.dtype, planes.dtype)).softmax(1)
+    x = logits.to(torch.promote_types(logits.dtype, planes.dtype))
+    # a pixel whose logits have no finite maximum (all -inf, a +inf or a NaN) has no
+    # distribution: probability 0, disparity 0, no gradient (softmax would give NaN)
+    bad = ~torch.isfinite(x.amax(1, keepdim=True)) if x.shape[1] else torch.zeros_like(x[:, :1], dtype=torch.bool)
+    x = torch.where(bad, torch.zeros_like(x), x)
+    prob = torch.where(bad, torch.zeros_like(x), x.softmax(1))
     disparity = (prob * _planes(planes, logits)).sum(1, keepdim=True)
     return (disparity, prob) if return_probability else disparity
 

@@ -6,7 +6,7 @@ import torch
 import torch.nn.functional as F
 from einops import rearrange
 
-from ._checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
+from ._checks import ShapeError, check_choice, check_floating, check_shapes, full_precision, is_empty
 from ._sampling import _OUTSIDE, bounds_tolerance
 from .projection import check_two_view, project, ray_terms
 
@@ -36,7 +36,10 @@ def plane_sweep(
         ``K_ref`` describes the reference grid of size ``ref_size`` and ``K_src`` the grid of
         ``src``; the two may differ (e.g. features at another stride). Invalid samples
         (behind the source camera, out of its image, negative or non-finite planes) are 0
-        and pass no gradient. ``d = 0`` is the plane at infinity and is valid.
+        and pass no gradient. ``d = 0`` is the plane at infinity and is valid. Empty inputs
+        (``B``, ``C``, ``D``, ``H`` or ``W`` = 0) give empty outputs; an empty source image
+        (``Hs`` or ``Ws`` = 0) gives all-masked zeros. Non-finite or non-pinhole intrinsics
+        and non-rigid poses raise ``ValueError`` naming the argument.
 
     Args:
         src: ``(B, C, Hs, Ws)`` source features. float16/bfloat16 features are sampled in
@@ -75,6 +78,8 @@ def plane_sweep(
     if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
         raise ValueError(f"chunk: expected a positive int or None, got {chunk!r}")
     Hs, Ws = src.shape[-2:]
+    if is_empty(B, C, D, H, W, Hs, Ws):  # empty output, or an empty source: all masked zeros
+        return src.new_zeros(B, C, D, H, W), torch.zeros(B, D, H, W, dtype=torch.bool, device=src.device)
     # fold the pixel -> grid_sample normalisation into K_src, so h / h_z is the grid itself
     Au, b = ray_terms(K_ref, _normalizing(Hs, Ws, K_src) @ K_src, src_T_ref, H, W)
     usable = torch.isfinite(planes) & (planes >= 0)

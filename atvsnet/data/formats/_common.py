@@ -119,6 +119,8 @@ def read_image(path: PathLike, *, dtype: torch.dtype = torch.float32) -> torch.T
         with Image.open(p) as img:
             img.load()
             arr = _pil_to_array(img)
+    except Image.DecompressionBombError as exc:  # declared size above PIL's limit: refused before decoding
+        raise SceneFormatError(p, f"image too large to decode safely ({exc})") from None
     except (UnidentifiedImageError, OSError, SyntaxError) as exc:
         raise SceneFormatError(p, f"unreadable or truncated image ({exc})") from None
     return torch.from_numpy(arr).to(dtype)
@@ -134,6 +136,8 @@ def decode_image_bytes(data: bytes, path: PathLike, *, dtype: torch.dtype = torc
         with Image.open(io.BytesIO(data)) as img:
             img.load()
             arr = _pil_to_array(img)
+    except Image.DecompressionBombError as exc:  # declared size above PIL's limit: refused before decoding
+        raise SceneFormatError(path, f"image too large to decode safely ({exc})") from None
     except (UnidentifiedImageError, OSError, SyntaxError) as exc:
         raise SceneFormatError(path, f"undecodable image bytes ({exc})") from None
     return torch.from_numpy(arr).to(dtype)
