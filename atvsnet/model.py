@@ -285,7 +285,7 @@ def _check_inputs(images, K, cam_T_world, planes, norm: str) -> tuple[int, int, 
         raise mvsgeom.ShapeError(f"images: need V >= 2 views (a reference and a source), got V = {V}")
     if H < MULTIPLE or W < MULTIPLE or H % MULTIPLE or W % MULTIPLE:
         raise mvsgeom.ShapeError(
-            f"images: H and W must be positive multiples of {MULTIPLE} (at least {MULTIPLE}), got {H}x{W}"
+            f"images: H and W must be positive and divisible by {MULTIPLE} (at least {MULTIPLE}), got {H}x{W}"
         )
     if norm in ("batch", "instance") and H * W < 2 * MULTIPLE * MULTIPLE:
         raise mvsgeom.ShapeError(
