@@ -30,6 +30,11 @@ def relative_pose(ref_T_world: torch.Tensor, src_T_world: torch.Tensor) -> torch
         Uses Kornia's closed-form rigid inverse (``R^T, -R^T t``), so it is exact and
         differentiable.
 
+    Raises:
+        ValueError: for a pose that is not rigid (NaN/inf, bottom row not ``(0, 0, 0, 1)``,
+            rotation block not orthonormal or a reflection; see :func:`mvsgeom.check_rigid`),
+            naming the argument: the closed-form inverse would be silently wrong.
+
     Example:
         >>> T = torch.eye(4)[None]
         >>> relative_pose(T, T)[0].diagonal()

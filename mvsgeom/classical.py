@@ -111,8 +111,10 @@ def classical_mvs(
         in ``[0, 1]``, on the input grid, dtype of ``images``.
 
     Raises:
-        ShapeError: for inconsistent shapes, dtypes or devices.
-        ValueError: for invalid options or planes.
+        ShapeError: for inconsistent shapes, dtypes or devices, and for empty images
+            (``H`` or ``W`` = 0) or no planes (``D`` = 0).
+        ValueError: for invalid options or planes, NaN/inf, singular or non-pinhole ``K``
+            and non-rigid ``cam_T_world`` (naming the argument and the view).
 
     Example:
         >>> from mvsgeom._scenes import default_scene

@@ -118,6 +118,10 @@ def photometric_error(
     Returns:
         ``e_p`` ``(B, C, H, W)`` (0 where invalid) and ``mask`` ``(B, 1, H, W)`` bool.
 
+    Raises:
+        ValueError: for NaN/inf, singular or non-pinhole ``K_ref``/``K_src`` and a
+            non-rigid ``src_T_ref``, naming the argument.
+
     Example:
         >>> K = torch.tensor([[[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]]])
         >>> img = torch.rand(1, 3, 24, 32)
@@ -153,6 +157,10 @@ def geometric_error(
 
     Returns:
         ``e_g`` ``(B, 1, H, W)`` in reference disparity units (0 where invalid) and ``mask``.
+
+    Raises:
+        ValueError: for NaN/inf, singular or non-pinhole ``K_ref``/``K_src`` and a
+            non-rigid ``src_T_ref``, naming the argument.
 
     Example:
         >>> K = torch.tensor([[[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]]])

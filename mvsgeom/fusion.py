@@ -122,7 +122,8 @@ def fuse_depth_maps(
 
     Raises:
         ShapeError: for inconsistent shapes, dtypes or devices.
-        ValueError: for out-of-range thresholds.
+        ValueError: for out-of-range thresholds, NaN/inf, singular or non-pinhole ``K``
+            and non-rigid ``cam_T_world`` (naming the argument and the view).
 
     Example:
         >>> K = torch.tensor([[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]]).expand(2, 3, 3)

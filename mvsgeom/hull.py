@@ -51,7 +51,12 @@ def visual_hull(
         mode: sampling of the views' maps, ``"nearest"`` or ``"bilinear"``.
 
     Returns:
-        ``(B, 1, D, H, W)`` in ``[0, 1]``.
+        ``(B, 1, D, H, W)`` in ``[0, 1]``; 0 on every negative or non-finite plane (no
+        hypothesis there), as :func:`mvsgeom.plane_sweep` masks them.
+
+    Raises:
+        ValueError: for NaN/inf, singular or non-pinhole ``K`` and non-rigid
+            ``cam_T_world`` (naming the argument and the ``(b, v)`` of the first bad matrix).
 
     Example:
         >>> K = torch.tensor([[[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]]]).expand(1, 2, 3, 3)

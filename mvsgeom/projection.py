@@ -105,6 +105,10 @@ def project_disparity(
         ``(B, D, H, W)`` the hypotheses' disparities in the source camera, and ``in_front``
         ``(B, D, H, W)`` bool. Entries not in front hold 0. Bounds are not checked here.
 
+    Raises:
+        ValueError: for NaN/inf, singular or non-pinhole ``K_ref``/``K_src`` and a
+            non-rigid ``src_T_ref``, naming the argument.
+
     Example:
         >>> K = torch.tensor([[[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]]])
         >>> T = torch.eye(4)[None]

@@ -53,6 +53,10 @@ def warp_by_disparity(
     Returns:
         ``warped`` ``(B, C, H, W)`` and ``mask`` ``(B, 1, H, W)`` bool.
 
+    Raises:
+        ValueError: for NaN/inf, singular or non-pinhole ``K_ref``/``K_src`` and a
+            non-rigid ``src_T_ref``, naming the argument.
+
     Example:
         >>> K = torch.tensor([[[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]]])
         >>> src = torch.rand(1, 3, 24, 32)
@@ -90,6 +94,11 @@ def rescale_disparity(
     Returns:
         ``disparity`` ``(B, 1, Hs, Ws)`` in the reference camera and ``mask``
         ``(B, 1, Hs, Ws)`` bool (estimate present and the point in front of the reference).
+
+    Raises:
+        ValueError: for NaN/inf, singular or non-pinhole ``K_ref``/``K_src`` and a
+            non-rigid ``src_T_ref`` (a scaled rotation would silently rescale every
+            disparity), naming the argument.
 
     Example:
         >>> K = torch.tensor([[[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]]])
