@@ -147,6 +147,7 @@ def _first_bad(bad: torch.Tensor) -> tuple[int, ...]:
     return tuple(int(i) for i in torch.nonzero(bad)[0])
 
 
+@full_precision
 def check_intrinsics(**tensors: torch.Tensor) -> None:
     """Refuse intrinsics ``(*, 3, 3)`` that are not a usable pinhole camera, naming the argument.
 
@@ -190,6 +191,7 @@ def check_intrinsics(**tensors: torch.Tensor) -> None:
         raise ValueError(f"{name}: matrix {idx} is not a pinhole intrinsic matrix: {what[i]}; got {K[idx].tolist()}")
 
 
+@full_precision
 def check_rigid(**tensors: torch.Tensor) -> None:
     """Refuse poses ``(*, 4, 4)`` that are not rigid transforms, naming the argument.
 

@@ -452,3 +452,15 @@ def test_png_declaring_30000_squared_is_refused_naming_the_file(tmp_path):
         read_image(path)
     with pytest.raises(SceneFormatError, match="^inside.h5: image too large"):
         decode_image_bytes(path.read_bytes(), "inside.h5")
+
+
+def test_camera_checks_are_exact_under_autocast():
+    """A valid pose passes under bfloat16 autocast (the check's R^T R is not computed in bf16)."""
+    a = torch.tensor(0.7)
+    T = torch.eye(4)[None].clone()
+    T[0, :3, :3] = torch.tensor([[a.cos(), -a.sin(), 0], [a.sin(), a.cos(), 0], [0, 0, 1]]) @ torch.tensor(
+        [[1, 0, 0], [0, a.cos(), -a.sin()], [0, a.sin(), a.cos()]]
+    )
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        mvsgeom.check_rigid(T=T)
+        mvsgeom.check_intrinsics(K=_K(dtype=torch.float32))
