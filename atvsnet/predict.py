@@ -26,12 +26,12 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from atvsnet.data.planes import with_plane_range
-from atvsnet.data.scene import Scene
-from atvsnet.inputs import collate, network_size, resize_scene
+import mvsgeom
+from atvsnet.data import SceneDataset, collate, network_size
 from atvsnet.model import ATVSNet
+from mvsgeom import Scene, resize_scene, with_plane_range
 
-__all__ = ["Prediction", "predict_scene", "colorize", "predict_folder"]
+__all__ = ["Prediction", "predict_scene", "predict_folder"]
 
 
 @dataclasses.dataclass
@@ -63,7 +63,7 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
         scene: V >= 2 views at any size.
         num_planes: D (default ``model.config.num_planes``).
         size: network input size ``(h, w)``, multiples of 32 (default: the nearest multiples).
-        protocol: plane protocol (``atvsnet.data.planes.PLANE_PROTOCOLS``).
+        protocol: plane protocol (``mvsgeom.PLANE_PROTOCOLS``).
         device: where to run.
 
     Returns:
@@ -82,35 +82,10 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
     if net_hw != (H, W):
         disparity = F.interpolate(disparity, size=(H, W), mode="bilinear", align_corners=False)
         conf = F.interpolate(conf, size=(H, W), mode="bilinear", align_corners=False)
-    ok = torch.isfinite(disparity) & (disparity > 0)
-    depth = torch.where(ok, 1 / torch.where(ok, disparity, 1.0), 0.0)
+    depth, ok = mvsgeom.depth_to_disparity(disparity)
     r = scene.disparity_range[0].tolist()
     return Prediction(depth.cpu(), torch.where(ok, disparity, 0.0).cpu(), conf.clamp(0, 1).cpu(), net_hw,
                       (float(r[0]), float(r[1])))
-
-
-def colorize(disparity: torch.Tensor, lo: float | None = None, hi: float | None = None,
-             colormap: str = "turbo") -> torch.Tensor:
-    """``(H, W)`` (or ``(1, H, W)``) inverse depth -> ``(3, H, W)`` RGB in [0, 1] with a Kornia
-    colour map; values are scaled from ``lo`` to ``hi`` (default the 1st / 99th percentile of
-    the valid ones); invalid (<= 0) pixels are black.
-
-    Example:
-        >>> colorize(torch.rand(4, 5) + 0.1).shape
-        torch.Size([3, 4, 5])
-    """
-    from kornia.color import ColorMap, apply_colormap
-
-    d = disparity.detach().float().cpu().reshape(disparity.shape[-2:])
-    valid = torch.isfinite(d) & (d > 0)
-    if not bool(valid.any()):
-        return torch.zeros(3, *d.shape)
-    v = d[valid]
-    lo = float(torch.quantile(v, 0.01)) if lo is None else lo
-    hi = float(torch.quantile(v, 0.99)) if hi is None else hi
-    x = ((d - lo) / max(hi - lo, 1e-12)).clamp(0, 1)
-    rgb = apply_colormap(x[None, None], ColorMap(colormap, num_colors=256))[0]  # (3, H, W)
-    return torch.where(valid[None], rgb, 0.0)
 
 
 def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, views: int, num_planes: int | None = None,
@@ -122,11 +97,10 @@ def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, v
     Returns:
         The ``predictions.json`` content: per view name its sources, sizes and plane range.
     """
-    from atvsnet.data.formats import write_pfm
-    from atvsnet.data.formats._common import write_png
-    from atvsnet.sources import FolderSource
+    from mvsgeom.io import colorize, write_pfm, write_png
 
-    source = FolderSource([Path(scene_path)], views, format, shuffle=False, read_options=dict(read_options or {}))
+    source = SceneDataset([Path(scene_path)], num_views=views, format=format, sources="nearest", plane_protocol=None,
+                          reader_options=read_options)
     out = Path(out)
     for sub in ("depth", "confidence", "vis"):
         (out / sub).mkdir(parents=True, exist_ok=True)

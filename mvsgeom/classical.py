@@ -39,7 +39,7 @@ from kornia.color import rgb_to_grayscale
 from kornia.filters import median_blur
 
 from . import _costs
-from ._checks import ShapeError, check_choice, check_floating, check_intrinsics, check_nonempty, check_rigid, check_shapes
+from .checks import ShapeError, check_choice, check_floating, check_intrinsics, check_nonempty, check_rigid, check_shapes
 from .camera import relative_pose, scale_intrinsics
 from .consistency import geometric_error
 
@@ -117,7 +117,7 @@ def classical_mvs(
             and non-rigid ``cam_T_world`` (naming the argument and the view).
 
     Example:
-        >>> from mvsgeom._scenes import default_scene
+        >>> from mvsgeom.synthetic.patches import default_scene
         >>> s = default_scene(3, 96, 128, card=False)
         >>> planes = torch.linspace(1 / 6, 1 / 3, 32, dtype=torch.float64)
         >>> disp, conf = classical_mvs(s["images"], s["K"], s["cam_T_world"], planes, scale=1.0)

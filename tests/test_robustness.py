@@ -15,6 +15,7 @@ import pytest
 import torch
 
 import mvsgeom
+import mvsgeom.io
 from atvsnet.config import ATVSNetConfig
 from atvsnet.model import ATVSNet
 
@@ -410,8 +411,8 @@ PLY_CASES = {
 def test_read_ply_errors_name_the_file(tmp_path, case):
     path = tmp_path / "bad.ply"
     path.write_text(PLY_CASES[case])
-    with pytest.raises(mvsgeom.PLYError) as info:
-        mvsgeom.read_ply(path)
+    with pytest.raises(mvsgeom.io.PLYError) as info:
+        mvsgeom.io.read_ply(path)
     assert str(info.value).startswith(str(path) + ": ")
 
 
@@ -420,15 +421,15 @@ def test_read_ply_binary_ushort_colours_out_of_range(tmp_path):
     head = ("ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
             "property float z\nproperty ushort red\nproperty ushort green\nproperty ushort blue\nend_header\n")
     path.write_bytes(head.encode() + struct.pack("<3f3H", 0, 0, 0, 300, 0, 0))
-    with pytest.raises(mvsgeom.PLYError, match=f"^{path}: colour 'red'"):
-        mvsgeom.read_ply(path)
+    with pytest.raises(mvsgeom.io.PLYError, match=f"^{path}: colour 'red'"):
+        mvsgeom.io.read_ply(path)
 
 
 def test_read_ply_float_colours_in_unit_range_are_scaled(tmp_path):
     path = tmp_path / "float.ply"
     path.write_text(_HEAD + "element vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
                     "property float red\nproperty float green\nproperty float blue\nend_header\n1 2 3 0 0.5 1\n")
-    points, colors = mvsgeom.read_ply(path)
+    points, colors = mvsgeom.io.read_ply(path)
     assert points.tolist() == [[1.0, 2.0, 3.0]] and colors.tolist() == [[0, 128, 255]]
 
 
@@ -444,7 +445,8 @@ def _png_header_only(width: int, height: int) -> bytes:
 
 
 def test_png_declaring_30000_squared_is_refused_naming_the_file(tmp_path):
-    from atvsnet.data.formats._common import SceneFormatError, decode_image_bytes, read_image
+    from mvsgeom.io import SceneFormatError, read_image
+    from mvsgeom.io._common import decode_image_bytes
 
     path = tmp_path / "bomb.png"
     path.write_bytes(_png_header_only(30000, 30000))

@@ -1,4 +1,8 @@
-"""Readers and writers of the scene formats users bring; ``read_scene`` picks one.
+"""mvsgeom.io: every file format in and out; ``read_scene`` picks the reader of a scene folder.
+
+Scene readers return a :class:`mvsgeom.Scene`; writers take one. Optional dependencies (OpenEXR,
+h5py, lz4, webp) are imported when a format needs them and fail with a
+:class:`MissingExtraError` naming the ``[data]`` extra.
 
 | format name    | what                                                         | module        |
 |----------------|--------------------------------------------------------------|---------------|
@@ -8,6 +12,9 @@
 | ``deepmvs``    | ``images/*.png``, ``depths/*.exr``, ``poses/*.json``             | ``deepmvs``   |
 | ``colmap``     | ``cameras.txt``, ``images.txt``, ``points3D.txt`` (ETH3D)        | ``colmap``    |
 | ``demon_h5``   | DeMoN ``.h5`` (webp, lz4 float16 depth)                         | ``demon_h5``  |
+
+Also: PFM (``read_pfm`` / ``write_pfm``), PLY point clouds (``read_ply`` / ``write_ply``), PNG
+images (``write_png``), scene contact sheets (``preview_panel``) and ``atomic_write``.
 """
 
 from __future__ import annotations
@@ -18,7 +25,8 @@ from typing import Any
 import torch
 
 from ..scene import Scene
-from ._common import MissingExtraError, PathLike, SceneFormatError
+from ._common import MissingExtraError, PathLike, SceneFormatError, read_image, write_png
+from .atomic import atomic_write
 from .cameras import SceneCameras, rescale_file_intrinsics
 from .colmap import is_colmap, read_colmap, read_colmap_cameras
 from .deepmvs import is_deepmvs, list_deepmvs_sequences, read_deepmvs, read_deepmvs_cameras, read_exr, write_exr
@@ -36,16 +44,21 @@ from .mvsnet import (
     write_pair,
 )
 from .pfm import read_pfm, write_pfm
+from .ply import PLYError, read_ply, write_ply
+from .preview import colorize, depth_panel, error_map, preview_panel, tile_grid, to_uint8
 from .release import is_release, read_release, read_release_cameras, write_release
 
 __all__ = [
-    "FORMATS", "SceneFormatError", "MissingExtraError", "SceneCameras", "detect_format", "read_scene",
+    "FORMATS", "SceneFormatError", "MissingExtraError", "SceneCameras", "detect_format", "find_scenes", "read_scene",
     "read_cameras", "rescale_file_intrinsics",
     "write_release", "read_mvsnet", "read_mvsnet_cameras", "read_mvsnet_cam", "write_mvsnet_cam", "read_pair", "write_pair",
     "write_mvsnet", "MVSNetCam", "read_pfm", "write_pfm", "read_release", "read_release_cameras",
     "read_demon_pairs", "read_demon_pairs_cameras", "read_deepmvs", "read_deepmvs_cameras",
     "list_deepmvs_sequences", "read_exr", "write_exr", "read_colmap", "read_colmap_cameras",
     "read_demon_h5", "list_demon_h5_sequences", "write_demon_h5_view",
+    "read_ply", "write_ply", "PLYError", "read_image", "write_png", "colorize", "error_map", "to_uint8", "tile_grid",
+    "depth_panel", "preview_panel",
+    "atomic_write",
 ]
 
 # name -> (detector, scene reader, cameras reader or None); detection tries them in this order
@@ -75,6 +88,42 @@ def detect_format(path: PathLike) -> str:
                               "poses/*.json, cam.txt + poses.txt, *_cam.npy, or a .h5 file)")
 
 
+def find_scenes(root: PathLike, *, format: str = "auto") -> list[Path]:
+    """``[root]`` if it is a scene (of ``format``), else its sub-folders (or files) that are.
+
+    Raises:
+        ValueError: a missing path, an unknown format, or a folder that holds no scene.
+
+    Example:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> from mvsgeom.synthetic import synthetic_scene
+        >>> d = Path(tempfile.mkdtemp())
+        >>> write_mvsnet(d / "a", synthetic_scene(1, views=2, height=16, width=16, natural_textures=0))
+        >>> [p.name for p in find_scenes(d)], find_scenes(d / "a") == [d / "a"]
+        (['a'], True)
+    """
+    root = Path(root)
+    if not root.exists():
+        raise ValueError(f"{root} does not exist")
+    if format != "auto" and format not in FORMATS:
+        raise ValueError(f"unknown format {format!r}; known: {sorted(FORMATS)} or 'auto'")
+
+    def is_scene(p: Path) -> bool:
+        try:
+            found = detect_format(p)
+        except ValueError:
+            return False
+        return format == "auto" or found == format
+
+    if is_scene(root) and not (format == "demon_h5" and root.is_dir()):
+        return [root]
+    subs = sorted(p for p in root.iterdir() if is_scene(p)) if root.is_dir() else []
+    if not subs:
+        raise ValueError(f"{root} is no {format if format != 'auto' else ''} scene and holds none")
+    return subs
+
+
 def _reader(path: PathLike, format: str, which: int):
     name = detect_format(path) if format == "auto" else format
     if name not in FORMATS:
@@ -97,7 +146,8 @@ def read_scene(path: PathLike, *, format: str = "auto", **options: Any) -> Scene
 
     Example:
         >>> import tempfile
-        >>> from atvsnet.data import synthetic_scene, write_mvsnet
+        >>> from mvsgeom.io import write_mvsnet
+        >>> from mvsgeom.synthetic import synthetic_scene
         >>> d = tempfile.mkdtemp()
         >>> write_mvsnet(d, synthetic_scene(1, views=2, height=32, width=40))
         >>> detect_format(d), read_scene(d).num_views
