@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import mvsgeom
-from mvsgeom import ply
+from mvsgeom.io import ply
 from mvsgeom.io import PLYError, read_ply, write_ply
 
 
