@@ -72,11 +72,22 @@ class ATVSNet(nn.Module):
 
     Shapes:
         ``forward(images (B, V, 3, H, W), K (B, V, 3, 3), cam_T_world (B, V, 4, 4),
-        planes (B, D), *, intermediates=None)`` -> :class:`ATVSNetOutput`. V >= 2, H and W
-        divisible by 32, D divisible by 8. ``K`` are full-resolution pixel intrinsics,
+        planes (B, D), *, intermediates=None)`` -> :class:`ATVSNetOutput`. B >= 1, V >= 2,
+        H and W positive multiples of 32 (with ``norm="batch"`` or ``"instance"`` at least
+        32x64 or 64x32), D a positive multiple of 8. ``K`` are full-resolution pixel intrinsics,
         ``cam_T_world`` world-to-camera, ``planes`` reference-camera disparities (used for
         every pair's sweep, both directions). ``intermediates`` (default: ``self.training``)
         also computes the per-stack disparities for the loss.
+
+    Invalid inputs:
+        Refused with ``ShapeError`` / ``ValueError`` naming the argument: empty ``B``, ``H``,
+        ``W`` or ``D``; sizes below the minimum above; integer (e.g. uint8) images (the
+        network takes standardised floats, a silent cast would get the range wrong);
+        non-floating or mixed-dtype ``K``, ``cam_T_world``, ``planes``; NaN, inf or negative
+        planes; non-finite or non-pinhole ``K``; non-rigid poses (see
+        :func:`mvsgeom.check_intrinsics`, :func:`mvsgeom.check_rigid`). Floating images of
+        another dtype (float64 into a float32 model) are cast to the parameters' dtype. In
+        ``eval()`` every item is computed independently of the others in its batch.
 
     Example:
         >>> import mvsgeom
@@ -113,7 +124,10 @@ class ATVSNet(nn.Module):
         intermediates: bool | None = None,
     ) -> ATVSNetOutput:
         cfg = self.config
-        B, V, H, W = _check_inputs(images, K, cam_T_world, planes)
+        B, V, H, W = _check_inputs(images, K, cam_T_world, planes, cfg.norm)
+        param = next(self.parameters(), None)
+        if param is not None and images.dtype != param.dtype:
+            images = images.to(param.dtype)  # float64 images into a float32 model: cast
         intermediates = self.training if intermediates is None else intermediates
         size = (H, W)
 
@@ -236,15 +250,44 @@ class ATVSNet(nn.Module):
         return mvsgeom.expected_disparity(logits, planes, return_probability=True)
 
 
-def _check_inputs(images, K, cam_T_world, planes) -> tuple[int, int, int, int]:
+def _check_inputs(images, K, cam_T_world, planes, norm: str) -> tuple[int, int, int, int]:
+    """Refuse every input the network cannot use, naming the argument (see ``ATVSNet``)."""
     dims = mvsgeom.check_shapes({"images": (images, "B V 3 H W")})
     B, V, H, W = (dims[k] for k in "BVHW")
+    if B < 1:
+        raise mvsgeom.ShapeError(f"images: batch size B must be >= 1, got {tuple(images.shape)}")
     if V < 2:
         raise mvsgeom.ShapeError(f"images: need V >= 2 views (a reference and a source), got V = {V}")
-    if H % MULTIPLE or W % MULTIPLE:
-        raise mvsgeom.ShapeError(f"images: H and W must be divisible by {MULTIPLE}, got {H}x{W}")
+    if H < MULTIPLE or W < MULTIPLE or H % MULTIPLE or W % MULTIPLE:
+        raise mvsgeom.ShapeError(
+            f"images: H and W must be positive and divisible by {MULTIPLE} (at least {MULTIPLE}), got {H}x{W}"
+        )
+    if norm in ("batch", "instance") and H * W < 2 * MULTIPLE * MULTIPLE:
+        raise mvsgeom.ShapeError(
+            f"images: {H}x{W} is below the minimum size {MULTIPLE}x{2 * MULTIPLE} (or {2 * MULTIPLE}x{MULTIPLE}) "
+            f"for norm={norm!r}: the deepest 3-D level would hold one cell per channel, which "
+            f"{norm} normalisation cannot normalise (norm='group' allows {MULTIPLE}x{MULTIPLE})"
+        )
+    if not images.is_floating_point():
+        raise mvsgeom.ShapeError(
+            f"images: expected floating-point images (standardised per image, see "
+            f"mvsgeom.synthetic.standardize_images), got dtype {images.dtype}; convert first, e.g. images.float() / 255"
+        )
     mvsgeom.check_shapes({"K": (K, "B V 3 3"), "cam_T_world": (cam_T_world, "B V 4 4"), "planes": (planes, "B D")},
                          dims=dims)
-    if dims["D"] % 8:
-        raise mvsgeom.ShapeError(f"planes: expected (B, D) with D divisible by 8, got {tuple(planes.shape)}")
+    if dims["D"] < 1 or dims["D"] % 8:
+        raise mvsgeom.ShapeError(f"planes: expected (B, D) with D a positive multiple of 8, got {tuple(planes.shape)}")
+    for name, x in (("K", K), ("cam_T_world", cam_T_world), ("planes", planes)):
+        if not x.is_floating_point():
+            raise mvsgeom.ShapeError(f"{name}: expected a floating-point tensor, got dtype {x.dtype}")
+        if x.dtype != K.dtype:
+            raise mvsgeom.ShapeError(f"{name}: dtype {x.dtype} differs from K's dtype {K.dtype}")
+    bad = ~(torch.isfinite(planes) & (planes >= 0))
+    if bool(bad.any()):
+        raise ValueError(
+            f"planes: expected finite disparities >= 0, got {int(bad.sum())} other entries "
+            f"(e.g. {float(planes[bad][0])})"
+        )
+    mvsgeom.check_intrinsics(K=K)
+    mvsgeom.check_rigid(cam_T_world=cam_T_world)
     return B, V, H, W

@@ -9,7 +9,7 @@ Subpackages: ``mvsgeom.io`` (file formats, ``read_scene``), ``mvsgeom.synthetic`
 ``synthetic_scene``), ``mvsgeom.testing`` (hypothesis strategies). The core never imports them.
 """
 
-from .checks import ShapeError, check_choice, check_shapes
+from .checks import ShapeError, check_choice, check_intrinsics, check_rigid, check_shapes
 from .batch import SceneBatch, collate_scenes
 from .camera import look_at, pixel_rays, relative_pose, scale_intrinsics
 from .align import Similarity, similarity_align
@@ -39,6 +39,8 @@ __all__ = [
     "ShapeError",
     "check_shapes",
     "check_choice",
+    "check_intrinsics",
+    "check_rigid",
     "Scene",
     "SceneBatch",
     "collate_scenes",

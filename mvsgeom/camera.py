@@ -14,7 +14,7 @@ from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from kornia.geometry.linalg import inverse_transformation
 from kornia.geometry import create_meshgrid
 
-from .checks import ShapeError, check_floating, check_shapes, full_precision
+from .checks import ShapeError, check_floating, check_rigid, check_shapes, full_precision
 
 __all__ = ["relative_pose", "scale_intrinsics", "look_at", "pixel_rays"]
 
@@ -32,6 +32,11 @@ def relative_pose(ref_T_world: torch.Tensor, src_T_world: torch.Tensor) -> torch
         Uses Kornia's closed-form rigid inverse (``R^T, -R^T t``), so it is exact and
         differentiable.
 
+    Raises:
+        ValueError: for a pose that is not rigid (NaN/inf, bottom row not ``(0, 0, 0, 1)``,
+            rotation block not orthonormal or a reflection; see :func:`mvsgeom.check_rigid`),
+            naming the argument: the closed-form inverse would be silently wrong.
+
     Example:
         >>> T = torch.eye(4)[None]
         >>> relative_pose(T, T)[0].diagonal()
@@ -40,6 +45,7 @@ def relative_pose(ref_T_world: torch.Tensor, src_T_world: torch.Tensor) -> torch
     if ref_T_world.shape[-2:] != (4, 4) or ref_T_world.shape != src_T_world.shape:
         raise _pose_error(ref_T_world, src_T_world)
     check_floating(ref_T_world=ref_T_world, src_T_world=src_T_world)
+    check_rigid(ref_T_world=ref_T_world, src_T_world=src_T_world)
     lead = ref_T_world.shape[:-2]
     ref_inv = inverse_transformation(ref_T_world.reshape(-1, 4, 4))
     return (src_T_world.reshape(-1, 4, 4) @ ref_inv).reshape(*lead, 4, 4)

@@ -18,7 +18,7 @@ from __future__ import annotations
 import torch
 from kornia.geometry import create_meshgrid
 
-from .checks import ShapeError, check_floating, check_shapes, full_precision
+from .checks import ShapeError, check_floating, check_intrinsics, check_rigid, check_shapes, full_precision
 
 __all__ = ["project_disparity"]
 
@@ -75,6 +75,8 @@ def check_two_view(
     """Validate the ``(K_ref, K_src, src_T_ref)`` triple shared by every two-view op."""
     dims = check_shapes({"K_ref": (K_ref, "B 3 3"), "K_src": (K_src, "B 3 3"), "src_T_ref": (src_T_ref, "B 4 4")}, dims=dims)
     check_floating(K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
+    check_intrinsics(K_ref=K_ref, K_src=K_src)
+    check_rigid(src_T_ref=src_T_ref)
     return dims
 
 
@@ -102,6 +104,10 @@ def project_disparity(
         ``xy`` ``(B, D, H, W, 2)`` source pixel coordinates, ``disparity_src``
         ``(B, D, H, W)`` the hypotheses' disparities in the source camera, and ``in_front``
         ``(B, D, H, W)`` bool. Entries not in front hold 0. Bounds are not checked here.
+
+    Raises:
+        ValueError: for NaN/inf, singular or non-pinhole ``K_ref``/``K_src`` and a
+            non-rigid ``src_T_ref``, naming the argument.
 
     Example:
         >>> K = torch.tensor([[[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]]])
