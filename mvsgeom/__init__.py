@@ -19,6 +19,13 @@ from .ply import PLYError, read_ply, write_ply
 from .pointcloud import nearest_distances, pointcloud_metrics
 from .projection import project_disparity
 from .regression import confidence, expected_disparity
+from .selfsup import (
+    SelfSupervisedLoss,
+    disparity_smoothness,
+    geometric_consistency,
+    photometric_reconstruction,
+    self_supervised_loss,
+)
 from .sweep import plane_sweep
 from .volumes import concat_volume, groupwise_correlation, variance_volume
 from .warp import rescale_disparity, warp_by_disparity
@@ -57,4 +64,9 @@ __all__ = [
     "classical_mvs",
     "NAIVE_ZNCC",
     "atomic_write",
+    "photometric_reconstruction",
+    "geometric_consistency",
+    "disparity_smoothness",
+    "self_supervised_loss",
+    "SelfSupervisedLoss",
 ]
