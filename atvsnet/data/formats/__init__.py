@@ -8,6 +8,7 @@
 | ``deepmvs``    | ``images/*.png``, ``depths/*.exr``, ``poses/*.json``             | ``deepmvs``   |
 | ``colmap``     | ``cameras.txt``, ``images.txt``, ``points3D.txt`` (ETH3D)        | ``colmap``    |
 | ``demon_h5``   | DeMoN ``.h5`` (webp, lz4 float16 depth)                         | ``demon_h5``  |
+| ``middlebury_motorcycle`` | ``motorcycle_{left,right}.png``, ``motorcycle_disp.npz`` (scikit-image's copy) | ``middlebury`` |
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from .mvsnet import (
     write_mvsnet_cam,
     write_pair,
 )
+from .middlebury import is_middlebury_motorcycle, read_middlebury_motorcycle
 from .pfm import read_pfm, write_pfm
 from .release import is_release, read_release, read_release_cameras, write_release
 
@@ -45,7 +47,7 @@ __all__ = [
     "write_mvsnet", "MVSNetCam", "read_pfm", "write_pfm", "read_release", "read_release_cameras",
     "read_demon_pairs", "read_demon_pairs_cameras", "read_deepmvs", "read_deepmvs_cameras",
     "list_deepmvs_sequences", "read_exr", "write_exr", "read_colmap", "read_colmap_cameras",
-    "read_demon_h5", "list_demon_h5_sequences", "write_demon_h5_view",
+    "read_demon_h5", "list_demon_h5_sequences", "write_demon_h5_view", "read_middlebury_motorcycle",
 ]
 
 # name -> (detector, scene reader, cameras reader or None); detection tries them in this order
@@ -56,6 +58,7 @@ FORMATS: dict[str, tuple[Any, Any, Any]] = {
     "deepmvs": (is_deepmvs, read_deepmvs, read_deepmvs_cameras),
     "demon_pairs": (is_demon_pairs, read_demon_pairs, read_demon_pairs_cameras),
     "release": (is_release, read_release, read_release_cameras),
+    "middlebury_motorcycle": (is_middlebury_motorcycle, read_middlebury_motorcycle, None),
 }
 
 
