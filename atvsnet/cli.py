@@ -1,4 +1,4 @@
-"""The ``atvsnet`` command line: ``train``, ``evaluate``, ``predict``, ``fuse``, ``demo``.
+"""The ``atvsnet`` command line: ``train``, ``evaluate``, ``predict``, ``adapt``, ``fuse``, ``demo``.
 
 Every subcommand has ``--help``. ``python -m atvsnet ...`` is the same program. Heavy imports
 happen inside the subcommands, so ``--help`` is quick.
@@ -9,6 +9,7 @@ Examples::
     atvsnet train --config tiny --data synthetic --stage 1 --steps 4000 --out runs/tiny --resume
     atvsnet evaluate --checkpoint tiny-synthetic --data synthetic:test --views 2 --out eval.json
     atvsnet predict --checkpoint tiny-synthetic --scene SCENE_DIR --views 2 --out pred/
+    atvsnet adapt --checkpoint tiny-synthetic --scene SCENE_DIR --views 2 --steps 50 --out adapted/
     atvsnet demo --out out/demo
 """
 
@@ -233,6 +234,8 @@ def _add_predict(sub) -> None:
     p.add_argument("--scene", required=True, help="scene folder (MVSNet: images/, cams/, pair.txt)")
     p.add_argument("--format", default="auto", help="scene format (default: detected)")
     p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--adapt", type=int, default=0, metavar="STEPS",
+                   help="first adapt the network to the scene for STEPS self-supervised steps (atvsnet adapt)")
     _add_read_arg(p)
     _add_eval_args(p)
     _add_model_args(p)
@@ -245,6 +248,8 @@ def _cmd_predict(args) -> int:
 
     model, config, ckpt, device = _load_for_inference(args)
     num_planes = args.num_planes or _train_info(ckpt).get("num_planes") or config.num_planes
+    if args.adapt:
+        return _run_adapt(args, model, num_planes, device, steps=args.adapt)
     summary = predict_folder(model, args.scene, args.out, views=args.views, num_planes=num_planes,
                              size=parse_size(args.size), protocol=args.planes, format=args.format,
                              device=device, progress=args.progress, read_options=_kv_options(args.read, "--read"))
@@ -335,6 +340,50 @@ def _cmd_demo(args) -> int:
     return 0
 
 
+def _add_adapt(sub) -> None:
+    p = sub.add_parser("adapt", help="fine-tune a checkpoint on one scene without labels, then predict it",
+                       description="Test-time adaptation (atvsnet.adapt): self-supervised fine-tuning on the scene "
+                                   "itself (every view in turn the reference; photometric + geometric + smoothness "
+                                   "loss of mvsgeom), then predict's outputs with the adapted weights, plus "
+                                   "OUT/adapted.pt and OUT/adapt.json (loss per step, time).")
+    p.add_argument("--checkpoint", required=True, help="checkpoint file, run folder or shipped name (tiny-synthetic)")
+    p.add_argument("--scene", required=True, help="scene folder (any format read_scene detects)")
+    p.add_argument("--format", default="auto", help="scene format (default: detected)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--steps", type=int, default=50, help="step budget (default 50)")
+    p.add_argument("--max-seconds", type=float, default=None, help="time budget in seconds (default none)")
+    p.add_argument("--trainable", choices=["all", "norm", "heads"], default="all", help="what adapts (default all)")
+    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
+    p.add_argument("--bf16", action="store_true", help="run the network under bfloat16 autocast")
+    _add_read_arg(p)
+    _add_eval_args(p)
+    _add_model_args(p)
+    p.set_defaults(func=_cmd_adapt, baseline="model")
+
+
+def _run_adapt(args, model, num_planes, device, *, steps: int) -> int:
+    from atvsnet.adapt import adapt_folder
+    from atvsnet.inputs import parse_size
+
+    rec = adapt_folder(model, args.scene, args.out, views=args.views, steps=steps,
+                       max_seconds=getattr(args, "max_seconds", None), size=parse_size(args.size),
+                       num_planes=num_planes, protocol=args.planes, format=args.format,
+                       trainable=getattr(args, "trainable", "all"), lr=getattr(args, "lr", 1e-4),
+                       bf16=getattr(args, "bf16", False), device=device, progress=args.progress,
+                       read_options=_kv_options(args.read, "--read"))
+    loss = [h["loss"] for h in rec["history"]]
+    print(f"adapted {rec['steps']} steps in {rec['seconds']:.1f} s (loss {loss[0]:.4f} -> {loss[-1]:.4f}); "
+          f"wrote {len(rec['predictions'])} depth maps and adapted.pt to {args.out}" if loss else
+          f"no adaptation steps; wrote {len(rec['predictions'])} depth maps to {args.out}")
+    return 0
+
+
+def _cmd_adapt(args) -> int:
+    model, config, ckpt, device = _load_for_inference(args)
+    num_planes = args.num_planes or _train_info(ckpt).get("num_planes") or config.num_planes
+    return _run_adapt(args, model, num_planes, device, steps=args.steps)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``atvsnet`` argument parser with every subcommand."""
     parser = argparse.ArgumentParser(
@@ -343,7 +392,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     _add_train(sub)
-    for name in ("_add_evaluate", "_add_predict", "_add_fuse", "_add_demo"):
+    for name in ("_add_evaluate", "_add_predict", "_add_adapt", "_add_fuse", "_add_demo"):
         fn = globals().get(name)
         if fn is not None:
             fn(sub)

@@ -12,7 +12,7 @@ import pytest
 
 from atvsnet.cli import build_parser, main
 
-COMMANDS = ["train", "evaluate", "predict", "fuse", "demo"]
+COMMANDS = ["train", "evaluate", "predict", "adapt", "fuse", "demo"]
 
 
 @pytest.mark.parametrize("command", COMMANDS)

@@ -1,0 +1,141 @@
+"""Test-time adaptation (atvsnet.adapt) and its command line (atvsnet adapt, predict --adapt)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from mvsgeom import self_supervised_loss
+
+from atvsnet.adapt import adapt_scene, adaptable_parameters
+from atvsnet.checkpoint import FORMAT, config_to_dict, load_model, save_atomic
+from atvsnet.cli import main
+from atvsnet.config import ATVSNetConfig
+from atvsnet.data import read_pfm, synthetic_scene
+from atvsnet.inputs import collate
+from atvsnet.model import ATVSNet
+
+
+@pytest.fixture(scope="module")
+def model():
+    torch.manual_seed(0)
+    return ATVSNet(ATVSNetConfig.tiny()).eval()
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return synthetic_scene(5, views=3, height=32, width=64, natural_textures=0, num_objects=(1, 2))
+
+
+def _loss_of(model, scene, D=8):
+    """The self-supervised loss of ``model`` on (reference 0, sources 1, 2): one fixed sample."""
+    orders = [[0, 1, 2], [1, 0, 2], [2, 0, 1]]
+    batch = collate([scene.select(o) for o in orders], D)
+    with torch.no_grad():
+        out = model(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=False)
+    return float(self_supervised_loss(scene.images[None], out.disparity[None], scene.K[None], scene.cam_T_world[None]).total)
+
+
+def _params(m):
+    return {k: v.detach().clone() for k, v in m.named_parameters()}
+
+
+@pytest.mark.parametrize("trainable", ["all", "heads"])
+def test_only_the_chosen_parameters_move_and_the_input_model_stays(model, scene, trainable):
+    before = _params(model)
+    r = adapt_scene(model, scene, steps=2, num_planes=8, trainable=trainable, lr=1e-2, progress=False)
+    chosen = {n for n, p in r.model.named_parameters() if any(p is q for q in adaptable_parameters(r.model, trainable))}
+    after = _params(r.model)
+    assert all(torch.equal(before[k], v) for k, v in _params(model).items())  # the input is untouched
+    moved = {k for k in before if not torch.equal(before[k], after[k])}
+    assert moved and moved <= chosen
+    if trainable == "heads":
+        assert all("head" in k for k in chosen) and len(chosen) == 4
+    assert not r.model.training and all(p.requires_grad for p in r.model.parameters())
+
+
+@pytest.mark.parametrize("norm", ["batch", "instance", "group"])
+def test_norm_selects_the_affine_norm_parameters_or_says_there_are_none(norm):
+    m = ATVSNet(dataclasses.replace(ATVSNetConfig.tiny(), norm=norm))
+    kinds = (torch.nn.modules.batchnorm._NormBase, torch.nn.GroupNorm)
+    want = {id(p) for mod in m.modules() if isinstance(mod, kinds) for p in mod.parameters(recurse=False)}
+    if want:
+        assert {id(p) for p in adaptable_parameters(m, "norm")} == want
+    else:
+        with pytest.raises(ValueError, match="trainable='norm'"):
+            adaptable_parameters(m, "norm")
+
+
+def test_adaptation_lowers_the_self_supervised_loss(model, scene):
+    start = _loss_of(model, scene)
+    r = adapt_scene(model, scene, steps=12, num_planes=8, lr=3e-3, progress=False)
+    end = _loss_of(r.model, scene)
+    assert end < start, (start, end)
+    assert [h["reference"] for h in r.history[:4]] == [0, 1, 2, 0]  # every view in turn the reference
+    assert all(np.isfinite(h["loss"]) for h in r.history)
+
+
+def test_budgets(model, scene):
+    r = adapt_scene(model, scene, steps=50, max_seconds=1e-3, num_planes=8, progress=False)
+    assert r.steps == 1 and len(r.history) == 1
+    r0 = adapt_scene(model, scene, steps=0, num_planes=8, progress=False)
+    assert r0.steps == 0 and all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), r0.model.state_dict().values()))
+
+
+def test_bad_options_are_named(model, scene):
+    with pytest.raises(ValueError, match="steps"):
+        adapt_scene(model, scene, steps=-1, progress=False)
+    with pytest.raises(ValueError, match="max_seconds"):
+        adapt_scene(model, scene, max_seconds=0, progress=False)
+    with pytest.raises(ValueError, match="views"):
+        adapt_scene(model, scene, views=4, progress=False)
+    with pytest.raises(ValueError, match="trainable"):
+        adapt_scene(model, scene, trainable="decoder", progress=False)
+    with pytest.raises(ValueError, match="at least 2"):
+        adapt_scene(model, scene.select([0]), progress=False)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(model, tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    save_atomic({"format": FORMAT, "config": config_to_dict(model.config), "model": model.state_dict(), "step": 0,
+                 "train": {"num_planes": 8}}, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def scene_dir(tmp_path_factory) -> Path:
+    from atvsnet.data import write_mvsnet
+
+    root = tmp_path_factory.mktemp("scene")
+    write_mvsnet(root, synthetic_scene(7, views=3, height=40, width=56, natural_textures=0, num_objects=(1, 2)))
+    return root
+
+
+def test_cli_adapt_writes_weights_predictions_and_record(checkpoint, scene_dir, tmp_path, capsys):
+    out = tmp_path / "adapted"
+    assert main(["adapt", "--checkpoint", str(checkpoint), "--scene", str(scene_dir), "--views", "2", "--steps", "2",
+                 "--trainable", "heads", "--out", str(out), "--no-progress"]) == 0
+    assert "adapted 2 steps" in capsys.readouterr().out
+    names = sorted(p.stem for p in (scene_dir / "images").iterdir())
+    assert sorted(p.stem for p in (out / "depth").glob("*.pfm")) == names
+    assert read_pfm(out / "depth" / f"{names[0]}.pfm").shape == (40, 56)
+    rec = json.loads((out / "adapt.json").read_text())
+    assert rec["steps"] == 2 and len(rec["history"]) == 2 and rec["trainable"] == "heads"
+    assert sorted(json.loads((out / "predictions.json").read_text())["predictions"]) == names
+    adapted, _, _ = load_model(out / "adapted.pt")
+    original, _, _ = load_model(checkpoint)
+    changed = [k for k, v in adapted.state_dict().items() if not torch.equal(v, original.state_dict()[k])]
+    assert changed and all("head" in k for k in changed)
+
+
+def test_cli_predict_adapt_shortcut(checkpoint, scene_dir, tmp_path):
+    out = tmp_path / "pred"
+    assert main(["predict", "--checkpoint", str(checkpoint), "--scene", str(scene_dir), "--views", "2", "--adapt", "1",
+                 "--out", str(out), "--no-progress"]) == 0
+    assert (out / "adapted.pt").is_file() and json.loads((out / "adapt.json").read_text())["steps"] == 1
+    assert len(list((out / "depth").glob("*.pfm"))) == 3
