@@ -88,7 +88,7 @@ def main() -> None:
               f"({rec['L1_rel_change_pct']:+.1f} %)  inlier_3 {before['inlier_3']:.2f} -> {after['inlier_3']:.2f}",
               flush=True)
     if args.out:
-        Path(args.out).write_text(json.dumps({"options": vars(args), "records": records}, indent=2) + "\n")
+        Path(args.out).write_text(json.dumps({"options": vars(args), "records": records}, indent=2, default=str) + "\n")
 
 
 if __name__ == "__main__":
