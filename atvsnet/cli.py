@@ -353,7 +353,7 @@ def _add_adapt(sub) -> None:
     p.add_argument("--steps", type=int, default=50, help="step budget (default 50)")
     p.add_argument("--max-seconds", type=float, default=None, help="time budget in seconds (default none)")
     p.add_argument("--trainable", choices=["all", "norm", "heads"], default="all", help="what adapts (default all)")
-    p.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default 1e-4)")
+    p.add_argument("--lr", type=float, default=3e-4, help="Adam learning rate (default 3e-4)")
     p.add_argument("--bf16", action="store_true", help="run the network under bfloat16 autocast")
     _add_read_arg(p)
     _add_eval_args(p)
@@ -368,7 +368,7 @@ def _run_adapt(args, model, num_planes, device, *, steps: int) -> int:
     rec = adapt_folder(model, args.scene, args.out, views=args.views, steps=steps,
                        max_seconds=getattr(args, "max_seconds", None), size=parse_size(args.size),
                        num_planes=num_planes, protocol=args.planes, format=args.format,
-                       trainable=getattr(args, "trainable", "all"), lr=getattr(args, "lr", 1e-4),
+                       trainable=getattr(args, "trainable", "all"), lr=getattr(args, "lr", 3e-4),
                        bf16=getattr(args, "bf16", False), device=device, progress=args.progress,
                        read_options=_kv_options(args.read, "--read"))
     loss = [h["loss"] for h in rec["history"]]

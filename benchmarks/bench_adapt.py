@@ -1,6 +1,6 @@
 """Before / after test-time adaptation of a checkpoint on the real scenes (docs/training.md).
 
-    OMP_NUM_THREADS=2 PYTHONPATH=. python benchmarks/bench_adapt.py --steps 40 --lr 1e-4 \
+    OMP_NUM_THREADS=2 PYTHONPATH=. python benchmarks/bench_adapt.py --steps 40 --lr 3e-4 --bf16 \
         --demon-pairs ../shared/data/demon-pairs
 
 Per scene: the shipped model's metrics (``mvsgeom.depth_metrics`` at the input size, every view
@@ -50,7 +50,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=40)
     ap.add_argument("--max-seconds", type=float, default=300.0)
-    ap.add_argument("--lr", type=float, default=1e-4)
+    ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--trainable", default="all")
     ap.add_argument("--bf16", action="store_true", help="adapt under bfloat16 autocast")
     ap.add_argument("--scenes", default="mvs_test_00000,sun3d_train_00000,motorcycle")
