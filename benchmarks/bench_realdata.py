@@ -40,7 +40,6 @@ Protocol (the same for every row):
 from __future__ import annotations
 
 import argparse
-import importlib
 import inspect
 import os
 import sys
@@ -57,29 +56,11 @@ from atvsnet.data import network_size, open_source, parse_size
 from atvsnet.model import ATVSNet
 from atvsnet.predict import predict_scene
 from mvsgeom import planes_from_range, select_nearest, with_plane_range
-from mvsgeom.io import read_scene
+from mvsgeom.io import read_middlebury_motorcycle, read_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_WEIGHTS = inspect.signature(load_pretrained).parameters["name"].default
 METHODS = ("shipped", "untrained", "median", "classical", "classical+check")
-# Where a Middlebury Motorcycle reader may live (the data layer is moving to mvsgeom.io).
-MOTORCYCLE_READERS = ("mvsgeom.io:read_middlebury_motorcycle",
-                      "atvsnet.data.formats.middlebury:read_middlebury_motorcycle",
-                      "atvsnet.data:read_middlebury_motorcycle")
-
-
-def find_motorcycle_reader():
-    """``(reader, None)`` or ``(None, reason)``."""
-    tried = []
-    for spec in MOTORCYCLE_READERS:
-        mod, name = spec.split(":")
-        try:
-            return getattr(importlib.import_module(mod), name), None
-        except (ImportError, AttributeError) as exc:
-            tried.append(f"{spec} ({type(exc).__name__})")
-    return None, "no Middlebury Motorcycle reader importable: tried " + ", ".join(tried)
-
-
 def choose_protocol(scene, requested: str) -> str:
     """The plane protocol of one sample under ``--planes requested`` (see the module docstring)."""
     if requested != "auto":
@@ -213,18 +194,14 @@ def main(argv=None) -> int:
             results.append(evaluate_set(f"DeMoN pairs ({len(samples)} refs)", samples, models, D=D, net_hw=size,
                                         planes=args.planes))
     if "motorcycle" in sets:
-        reader, reason = find_motorcycle_reader()
-        if reader is None:
-            print(f"Middlebury Motorcycle: skipped ({reason})")
+        try:
+            scene = read_middlebury_motorcycle()
+        except (OSError, ValueError) as exc:
+            print(f"Middlebury Motorcycle: skipped (reader failed: {exc})")
         else:
-            try:
-                scene = reader()
-            except (OSError, ValueError) as exc:
-                print(f"Middlebury Motorcycle: skipped (reader failed: {exc})")
-            else:
-                samples = list(samples_of_scene(scene))
-                results.append(evaluate_set("Middlebury Motorcycle (left ref)", samples, models, D=D, net_hw=size,
-                                            planes=args.planes))
+            samples = list(samples_of_scene(scene))
+            results.append(evaluate_set("Middlebury Motorcycle (left ref)", samples, models, D=D, net_hw=size,
+                                        planes=args.planes))
     for r in results:
         print()
         print(f"{r['name']}: plane protocol(s) {', '.join(r['protocols'])}; seconds per method: "

@@ -26,6 +26,13 @@ from .ranges import PLANE_PROTOCOLS, plane_range, planes_from_range, with_plane_
 from .regression import confidence, expected_disparity
 from .scene import Scene
 from .splat import splat_points
+from .selfsup import (
+    SelfSupervisedLoss,
+    disparity_smoothness,
+    geometric_consistency,
+    photometric_reconstruction,
+    self_supervised_loss,
+)
 from .sweep import plane_sweep
 from .transforms import CenterCrop, Compose, RandomCrop, Resize, crop_scene, resize_scene
 from .views import SOURCE_RULES, select_by_baseline, select_by_scores, select_nearest, select_sources
@@ -94,4 +101,9 @@ __all__ = [
     "similarity_align",
     "Similarity",
     "splat_points",
+    "photometric_reconstruction",
+    "geometric_consistency",
+    "disparity_smoothness",
+    "self_supervised_loss",
+    "SelfSupervisedLoss",
 ]

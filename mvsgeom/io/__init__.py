@@ -12,6 +12,7 @@ h5py, lz4, webp) are imported when a format needs them and fail with a
 | ``deepmvs``    | ``images/*.png``, ``depths/*.exr``, ``poses/*.json``             | ``deepmvs``   |
 | ``colmap``     | ``cameras.txt``, ``images.txt``, ``points3D.txt`` (ETH3D)        | ``colmap``    |
 | ``demon_h5``   | DeMoN ``.h5`` (webp, lz4 float16 depth)                         | ``demon_h5``  |
+| ``middlebury_motorcycle`` | ``motorcycle_{left,right}.png``, ``motorcycle_disp.npz`` (scikit-image's copy) | ``middlebury`` |
 
 Also: PFM (``read_pfm`` / ``write_pfm``), PLY point clouds (``read_ply`` / ``write_ply``), PNG
 images (``write_png``), scene contact sheets (``preview_panel``) and ``atomic_write``.
@@ -43,6 +44,7 @@ from .mvsnet import (
     write_mvsnet_cam,
     write_pair,
 )
+from .middlebury import is_middlebury_motorcycle, read_middlebury_motorcycle
 from .pfm import read_pfm, write_pfm
 from .ply import PLYError, read_ply, write_ply
 from .preview import colorize, depth_panel, error_map, preview_panel, tile_grid, to_uint8
@@ -55,7 +57,7 @@ __all__ = [
     "write_mvsnet", "MVSNetCam", "read_pfm", "write_pfm", "read_release", "read_release_cameras",
     "read_demon_pairs", "read_demon_pairs_cameras", "read_deepmvs", "read_deepmvs_cameras",
     "list_deepmvs_sequences", "read_exr", "write_exr", "read_colmap", "read_colmap_cameras",
-    "read_demon_h5", "list_demon_h5_sequences", "write_demon_h5_view",
+    "read_demon_h5", "list_demon_h5_sequences", "write_demon_h5_view", "read_middlebury_motorcycle",
     "read_ply", "write_ply", "PLYError", "read_image", "write_png", "colorize", "error_map", "to_uint8", "tile_grid",
     "depth_panel", "preview_panel",
     "atomic_write",
@@ -69,6 +71,7 @@ FORMATS: dict[str, tuple[Any, Any, Any]] = {
     "deepmvs": (is_deepmvs, read_deepmvs, read_deepmvs_cameras),
     "demon_pairs": (is_demon_pairs, read_demon_pairs, read_demon_pairs_cameras),
     "release": (is_release, read_release, read_release_cameras),
+    "middlebury_motorcycle": (is_middlebury_motorcycle, read_middlebury_motorcycle, None),
 }
 
 
