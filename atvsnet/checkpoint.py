@@ -1,31 +1,10 @@
-"""Checkpoints as data: atomic writes, safe loading, checked weights, loading a model by name.
+"""Checkpoints as plain data (the format: ``docs/training.md``, "Checkpoints are data").
 
-A checkpoint is one ``torch.save`` file holding *only plain data*: dicts, lists, tuples,
-strings, numbers, booleans, None and tensors::
-
-    {"format": "atvsnet-checkpoint/2",
-     "config": {...},              # ATVSNetConfig as a plain dict (tuples as lists)
-     "model": {name: tensor},      # the state_dict
-     "step": int,                  # optimizer steps taken
-     "train": {...},               # the TrainOptions that produced it, JSON-normalised, optional
-     "optimizer", "scheduler", "scaler": state_dicts (tensors and numbers),
-     "rng": [per rank {"torch": uint8 tensor, "numpy": {...}, "python": [...], "cuda": ...}],
-     "sampler": {"position": int, "seed": int}}
-
-Loading never runs code from the file: it uses ``torch.load(weights_only=True)``, PyTorch's
-restricted unpickler, which rebuilds only those types and refuses anything else (a pickled
-``__reduce__`` payload is refused before it can run). Then the structure is checked (format,
-config keys, ``model`` a dict of tensors) and the weights against the config (every stored
-tensor the network has must have its shape, every floating tensor must be finite). Each
-failure is a :class:`CheckpointError` naming the file (and the tensor). Format
-``atvsnet-checkpoint/1`` files (the same layout, numpy RNG state) load too when they hold plain
-data only (shipped weights do; old training checkpoints with numpy RNG arrays are refused).
-
-Weights shipped inside the package (``atvsnet.weights``, a data-only package) hold ``config``,
-``model``, ``step``, ``train`` and ``note``; :func:`load_pretrained` finds them by name.
-
-Writes are atomic (``mvsgeom.io.atomic_write``): a temporary file in the same folder, flushed and
-fsync'ed, then ``os.replace``'d over the target; a crash mid-write leaves the previous file.
+One ``torch.save`` file of dicts, lists, strings, numbers, None and tensors, read with
+``torch.load(weights_only=True)`` (a pickled ``__reduce__`` payload is refused before it runs),
+then checked: format, config keys, weight shapes and finiteness against the config. Every
+failure is a :class:`CheckpointError` naming the file. Writes are atomic
+(``mvsgeom.io.atomic_write``). Shipped weights (``atvsnet.weights``) load by name.
 """
 
 from __future__ import annotations
@@ -44,19 +23,15 @@ from atvsnet.config import ATVSNetConfig
 from atvsnet.model import ATVSNet
 
 FORMAT = "atvsnet-checkpoint/2"
-READABLE_FORMATS = ("atvsnet-checkpoint/1", FORMAT)
 LAST = "checkpoint-last.pt"
 
-__all__ = [
-    "FORMAT", "LAST", "CheckpointError", "save_atomic", "load_checkpoint", "config_to_dict",
-    "config_from_dict", "check_weights", "model_from_checkpoint", "load_model", "resolve_checkpoint",
-    "load_pretrained", "export_weights", "plain",
-]
+__all__ = ["FORMAT", "LAST", "CheckpointError", "save_atomic", "load_checkpoint", "config_to_dict", "config_from_dict",
+           "check_weights", "model_from_checkpoint", "load_model", "resolve_checkpoint", "load_pretrained",
+           "export_weights", "plain"]
 
 
 class CheckpointError(ValueError):
-    """A checkpoint file is missing, unreadable, not plain data, or not an atvsnet checkpoint
-    whose weights fit its config (the message names the file)."""
+    """A checkpoint that is missing, unreadable, not plain data or not fitting its config (names the file)."""
 
 
 def plain(obj: Any) -> Any:
@@ -70,14 +45,7 @@ def plain(obj: Any) -> Any:
 
 
 def save_atomic(obj: Any, path: str | os.PathLike) -> Path:
-    """``torch.save(obj)`` to ``path`` atomically (temporary file + fsync + ``os.replace``).
-
-    Args:
-        obj: plain data (see the module docstring); anything else could not be loaded back.
-        path: destination file; its folder is created if needed.
-
-    Returns:
-        The destination path.
+    """``torch.save(obj)`` to ``path`` (folder created) atomically; returns the path.
 
     Example:
         >>> import tempfile, os
@@ -85,15 +53,14 @@ def save_atomic(obj: Any, path: str | os.PathLike) -> Path:
         >>> torch.load(p, weights_only=True)["a"], sorted(os.listdir(p.parent))
         (1, ['x.pt'])
     """
-    path = Path(path)
     with atomic_write(path) as f:
         torch.save(obj, f)
-    return path
+    return Path(path)
 
 
 def config_to_dict(config: ATVSNetConfig) -> dict[str, Any]:
-    """``ATVSNetConfig`` -> plain dict (tuples become lists, so it also serialises as JSON)."""
-    return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(config).items()}
+    """``ATVSNetConfig`` -> plain dict (tuples become lists)."""
+    return plain(dataclasses.asdict(config))
 
 
 def config_from_dict(d: dict[str, Any]) -> ATVSNetConfig:
@@ -104,41 +71,26 @@ def config_from_dict(d: dict[str, Any]) -> ATVSNetConfig:
         True
     """
     fields = {f.name for f in dataclasses.fields(ATVSNetConfig)}
-    unknown = sorted(set(d) - fields)
-    if unknown:
+    if unknown := sorted(set(d) - fields):
         raise CheckpointError(f"model config has unknown keys {unknown}; known: {sorted(fields)}")
     return ATVSNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
 def resolve_checkpoint(name_or_path: str | os.PathLike) -> Path:
-    """A checkpoint path: an existing file, a training folder (its ``checkpoint-last.pt``) or
-    the name of shipped weights (``"tiny-synthetic"``).
-
-    Raises:
-        CheckpointError: nothing of that name exists.
-    """
+    """An existing file, a training folder (its ``checkpoint-last.pt``) or shipped weights' name."""
     p = Path(name_or_path)
-    if p.is_dir():
-        p = p / LAST
+    p = p / LAST if p.is_dir() else p
     if p.is_file():
         return p
     if str(name_or_path) in weights.available():
         return weights.path(str(name_or_path))
-    raise CheckpointError(
-        f"checkpoint {str(name_or_path)!r}: no such file or training folder, and not the name of "
-        f"shipped weights (available: {weights.available()})"
-    )
+    raise CheckpointError(f"checkpoint {str(name_or_path)!r}: no such file or training folder, and not the name of "
+                          f"shipped weights (available: {weights.available()})")
 
 
 def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | os.PathLike = "?") -> None:
-    """Refuse weights that do not fit ``config``: a stored tensor of the network with another
-    shape, or a floating tensor with NaN / inf entries.
-
-    Keys the network lacks are ignored (overrides that remove modules leave them unused);
-    missing keys are :func:`model_from_checkpoint`'s business.
-
-    Raises:
-        CheckpointError: naming ``path`` and the tensor.
+    """Refuse a tensor of the network stored with another shape, or a floating one with NaN /
+    inf; keys the network lacks are ignored (:func:`model_from_checkpoint` reports missing ones).
 
     Example:
         >>> m = ATVSNet(ATVSNetConfig.tiny())
@@ -164,31 +116,21 @@ def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | o
             raise CheckpointError(f"checkpoint {path}: tensor {key!r} has non-finite entries (NaN or inf)")
 
 
-def _read(path: Path, map_location: Any) -> Any:
+def load_checkpoint(name_or_path: str | os.PathLike, *, map_location: Any = "cpu") -> dict[str, Any]:
+    """Load and check the checkpoint dictionary of a file, folder or name (:func:`resolve_checkpoint`)."""
+    path = resolve_checkpoint(name_or_path)
     try:
-        return torch.load(path, map_location=map_location, weights_only=True)
+        ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # noqa: BLE001 - re-raised with the file name
         if type(e).__name__ == "UnpicklingError":
             raise CheckpointError(
                 f"checkpoint {path}: refused, it is not plain data (tensors, numbers, strings, lists, dicts); "
                 f"nothing of it was run ({str(e).splitlines()[0][:200]})") from None
         raise CheckpointError(f"checkpoint {path}: cannot be read ({type(e).__name__}: {e})") from None
-
-
-def load_checkpoint(name_or_path: str | os.PathLike, *, map_location: Any = "cpu") -> dict[str, Any]:
-    """Load and check a checkpoint dictionary (see :func:`resolve_checkpoint` for what may be
-    named, and the module docstring for what is checked).
-
-    Raises:
-        CheckpointError: missing or unreadable file, not plain data, not an atvsnet checkpoint,
-            or weights that do not fit the stored config.
-    """
-    path = resolve_checkpoint(name_or_path)
-    ckpt = _read(path, map_location)
-    if not isinstance(ckpt, dict) or ckpt.get("format") not in READABLE_FORMATS:
+    if not isinstance(ckpt, dict) or ckpt.get("format") not in ("atvsnet-checkpoint/1", FORMAT):
         raise CheckpointError(f"checkpoint {path}: not an atvsnet checkpoint (expected format {FORMAT!r})")
-    for key, kind in (("config", dict), ("model", dict)):
-        if not isinstance(ckpt.get(key), kind):
+    for key in ("config", "model"):
+        if not isinstance(ckpt.get(key), dict):
             raise CheckpointError(f"checkpoint {path}: missing or malformed {key!r}")
     try:
         config = config_from_dict(ckpt["config"])
@@ -199,49 +141,32 @@ def load_checkpoint(name_or_path: str | os.PathLike, *, map_location: Any = "cpu
     return ckpt
 
 
-def model_from_checkpoint(
-    ckpt: dict[str, Any], *, overrides: dict[str, Any] | None = None
-) -> tuple[ATVSNet, ATVSNetConfig]:
-    """Build the network of a checkpoint and load its weights, with optional config overrides.
-
-    Overrides that remove modules (``refine=False``, ``aggregation="mean"``) leave some stored
-    weights unused, which is fine; an override that needs weights the checkpoint lacks, or
-    changes their shapes, is an error naming them.
-
-    Returns:
-        ``(model, config)``; the model is on the CPU in eval mode.
-    """
+def model_from_checkpoint(ckpt: dict[str, Any], *, overrides: dict[str, Any] | None = None
+                          ) -> tuple[ATVSNet, ATVSNetConfig]:
+    """``(model, config)`` of a checkpoint (CPU, eval mode), with optional config overrides;
+    weights an override leaves unused are fine, missing or reshaped ones an error naming them."""
     path = ckpt.get("path", "?")
     config = config_from_dict(ckpt["config"])
     if overrides:
         config = dataclasses.replace(config, **overrides)
         check_weights(ckpt["model"], config, path=path)
     model = ATVSNet(config)
-    missing, _unexpected = model.load_state_dict(ckpt["model"], strict=False)
+    missing, _ = model.load_state_dict(ckpt["model"], strict=False)
     if missing:
-        raise CheckpointError(
-            f"checkpoint {path}: the config {overrides or {}} needs weights it lacks: "
-            f"{missing[:6]}{' ...' if len(missing) > 6 else ''}"
-        )
-    model.eval()
-    return model, config
+        raise CheckpointError(f"checkpoint {path}: the config {overrides or {}} needs weights it lacks: "
+                              f"{missing[:6]}{' ...' if len(missing) > 6 else ''}")
+    return model.eval(), config
 
 
-def load_model(
-    name_or_path: str | os.PathLike, *, overrides: dict[str, Any] | None = None, map_location: Any = "cpu"
-) -> tuple[ATVSNet, ATVSNetConfig, dict[str, Any]]:
+def load_model(name_or_path: str | os.PathLike, *, overrides: dict[str, Any] | None = None, map_location: Any = "cpu"
+               ) -> tuple[ATVSNet, ATVSNetConfig, dict[str, Any]]:
     """``(model, config, checkpoint)`` from a file, training folder or shipped-weights name."""
     ckpt = load_checkpoint(name_or_path, map_location=map_location)
-    model, config = model_from_checkpoint(ckpt, overrides=overrides)
-    return model, config, ckpt
+    return (*model_from_checkpoint(ckpt, overrides=overrides), ckpt)
 
 
 def load_pretrained(name: str = "tiny-synthetic", *, map_location: Any = "cpu") -> ATVSNet:
-    """The shipped model ``name`` (``atvsnet.weights.available()``), in eval mode, on the CPU
-    (or ``map_location``).
-
-    Returns:
-        ``atvsnet.ATVSNet`` with the stored config (``model.config``).
+    """The shipped model ``name`` (``atvsnet.weights.available()``) in eval mode, config in ``model.config``.
 
     Example:
         >>> model = load_pretrained("tiny-synthetic")
@@ -253,7 +178,7 @@ def load_pretrained(name: str = "tiny-synthetic", *, map_location: Any = "cpu") 
 
 def export_weights(src: str | os.PathLike, dst: str | os.PathLike, *, note: str | None = None) -> Path:
     """Write the inference part of a training checkpoint (config, model, step, train options)
-    to ``dst`` atomically: what ``atvsnet/weights/*.pt`` ship. Weights are kept as stored.
+    to ``dst`` atomically: what ``atvsnet/weights/*.pt`` ship.
 
     Example:
         >>> import tempfile, os
@@ -266,12 +191,6 @@ def export_weights(src: str | os.PathLike, dst: str | os.PathLike, *, note: str 
         ['config', 'format', 'model', 'note', 'path', 'step', 'train']
     """
     ckpt = load_checkpoint(src)
-    slim = {
-        "format": FORMAT,
-        "config": ckpt["config"],
-        "model": {k: v.detach().clone() for k, v in ckpt["model"].items()},
-        "step": int(ckpt.get("step", 0)),
-        "train": plain(ckpt.get("train")),
-        "note": note,
-    }
-    return save_atomic(slim, dst)
+    return save_atomic({"format": FORMAT, "config": ckpt["config"],
+                        "model": {k: v.detach().clone() for k, v in ckpt["model"].items()},
+                        "step": int(ckpt.get("step", 0)), "train": plain(ckpt.get("train")), "note": note}, dst)

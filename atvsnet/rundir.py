@@ -1,19 +1,7 @@
 """The run folder of ``atvsnet train``: one run at a time, files that survive a kill -9.
 
-* **Lock.** :func:`lock_run` takes an exclusive ``fcntl.flock`` on ``OUT/.lock`` (which records
-  ``pid`` and ``host``) for the run's life; the kernel releases it when the process ends, however
-  it ends. A second trainer on the same folder gets :class:`RunLockedError` at once, naming the
-  holder. A lock file left by a killed run is simply taken over.
-* **Stale temporaries.** :func:`remove_stale_temporaries` deletes ``.NAME.*.tmp`` files that an
-  atomic write (``mvsgeom.io.atomic_write``) left when its process was killed; only called with the
-  lock held, so none of them belongs to a live writer.
-* **Metrics.** ``metrics.jsonl`` is only ever appended to, one JSON line per logged step. On
-  resume :func:`keep_metrics` keeps the lines up to the checkpoint's step by writing them to a
-  temporary file and ``os.replace``-ing it over the old file (the old file stays whole until
-  the rename), and only when something must go. :func:`read_metrics` drops a torn *last* line
-  (a kill in the middle of a write) with a warning; an unparsable line anywhere else is an error
-  naming the file and the line.
-* **Options.** :func:`write_json` writes ``options.json`` atomically.
+The lock, the stale temporaries, ``metrics.jsonl`` and ``options.json`` are described in
+``docs/training.md`` ("The run folder").
 """
 
 from __future__ import annotations
@@ -26,7 +14,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from mvsgeom.io import atomic_write
+from mvsgeom.io import atomic_write, remove_stale_temporaries
 
 LOCK = ".lock"
 
@@ -50,14 +38,10 @@ class RunLock:
 
     def release(self) -> None:
         """Remove the lock file and release the lock (idempotent)."""
-        if self._fd is None:
-            return
-        try:
-            os.unlink(self.path)
-        except FileNotFoundError:
-            pass
-        os.close(self._fd)  # closing the descriptor releases the flock
-        self._fd = None
+        if self._fd is not None:
+            Path(self.path).unlink(missing_ok=True)
+            os.close(self._fd)  # closing the descriptor releases the flock
+            self._fd = None
 
     def __enter__(self) -> RunLock:
         return self
@@ -67,10 +51,8 @@ class RunLock:
 
 
 def lock_run(folder: str | os.PathLike) -> RunLock:
-    """Lock ``folder`` (created if needed) for this process.
-
-    Raises:
-        RunLockedError: another process holds it.
+    """Lock ``folder`` (created if needed) for this process with an exclusive ``flock`` on
+    ``folder/.lock``; :class:`RunLockedError` naming the holder if another process has it.
 
     Example:
         >>> import tempfile
@@ -100,29 +82,19 @@ def lock_run(folder: str | os.PathLike) -> RunLock:
             raise RunLockedError(f"--out {folder} is in use by {holder} (lock {path}); wait for it or pick "
                                  "another --out") from None
         try:  # the file we locked may have been unlinked by a releasing holder meanwhile: retry
-            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+            if os.fstat(fd).st_ino == os.stat(path).st_ino:
+                break
         except FileNotFoundError:
-            same = False
-        if same:
-            break
+            pass
         os.close(fd)
     os.ftruncate(fd, 0)
     os.write(fd, f"pid {os.getpid()} on host {socket.gethostname()}\n".encode())
     return RunLock(folder, fd)
 
 
-def remove_stale_temporaries(folder: str | os.PathLike, names: tuple[str, ...]) -> list[Path]:
-    """Delete ``.NAME.*.tmp`` (left by killed atomic writes of ``NAME``) in ``folder``; returns them."""
-    stale = [p for name in names for p in Path(folder).glob(f".{name}.*.tmp") if p.is_file()]
-    for p in stale:
-        p.unlink()
-    return stale
-
-
 def _parse(path: Path, text: str) -> list[tuple[dict[str, Any], str]]:
     """``(record, line)`` per non-empty line; a torn last line is dropped with a warning."""
-    lines = text.splitlines()
-    out = []
+    lines, out = text.splitlines(), []
     for i, line in enumerate(lines):
         if not line.strip():
             continue
@@ -141,29 +113,24 @@ def _parse(path: Path, text: str) -> list[tuple[dict[str, Any], str]]:
 
 
 def read_metrics(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """The records of a ``metrics.jsonl`` (empty if the file does not exist).
-
-    Raises:
-        MetricsError: an unparsable line other than a torn last one (names file and line).
+    """The records of a ``metrics.jsonl`` (none if it does not exist); a torn last line is
+    dropped with a warning, any other unparsable line is a :class:`MetricsError`.
 
     Example:
-        >>> import tempfile
+        >>> import tempfile, warnings
         >>> p = Path(tempfile.mkdtemp()) / "metrics.jsonl"
         >>> _ = p.write_text('{"step": 1, "loss": 0.5}\\n{"step": 2, "lo')
-        >>> import warnings
         >>> with warnings.catch_warnings(record=True):
         ...     [r["step"] for r in read_metrics(p)]
         [1]
     """
     path = Path(path)
-    if not path.exists():
-        return []
-    return [r for r, _ in _parse(path, path.read_text())]
+    return [r for r, _ in _parse(path, path.read_text())] if path.exists() else []
 
 
 def keep_metrics(path: str | os.PathLike, step: int) -> int:
-    """Keep the lines of steps ``<= step`` (those after the last checkpoint of a killed run go),
-    replacing the file atomically, and only if a line must go. Returns the lines kept.
+    """Keep the lines of steps ``<= step``, replacing the file atomically and only if a line
+    must go; returns the lines kept.
 
     Example:
         >>> import tempfile
@@ -185,7 +152,6 @@ def keep_metrics(path: str | os.PathLike, step: int) -> int:
 
 def write_json(obj: Any, path: str | os.PathLike) -> Path:
     """``obj`` as indented JSON to ``path``, atomically (objects JSON lacks become ``str``)."""
-    path = Path(path)
     with atomic_write(path) as f:
         f.write((json.dumps(obj, indent=2, default=str) + "\n").encode())
-    return path
+    return Path(path)

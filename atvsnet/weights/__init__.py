@@ -1,15 +1,11 @@
 """Weights shipped inside the package, loadable by name (``--checkpoint tiny-synthetic``).
 
-A data-only package: it lists and finds the files; ``atvsnet.checkpoint.load_pretrained``
-loads them (as plain data, see ``atvsnet.checkpoint``).
-
-| name             | what                                                                  |
-|------------------|-----------------------------------------------------------------------|
-| ``tiny-synthetic`` | ``ATVSNetConfig.tiny()`` trained, stage 1 (two views) then stage 2, on synthetic scenes on a CPU; see ``docs/training.md`` |
+A data-only package: it lists and finds the files, ``atvsnet.checkpoint.load_pretrained`` loads
+them. ``tiny-synthetic``: ``ATVSNetConfig.tiny()`` trained on synthetic scenes (``docs/training.md``).
 
 Example:
-    >>> "tiny-synthetic" in available()
-    True
+    >>> "tiny-synthetic" in available() and path("tiny-synthetic").name
+    'tiny-synthetic.pt'
 """
 
 from __future__ import annotations
@@ -32,15 +28,7 @@ def available() -> list[str]:
 
 
 def path(name: str) -> Path:
-    """The file of shipped weights ``name``.
-
-    Raises:
-        ValueError: no shipped weights of that name (the message lists the available ones).
-
-    Example:
-        >>> path("tiny-synthetic").name
-        'tiny-synthetic.pt'
-    """
+    """The file of shipped weights ``name``; ValueError listing the available ones if none."""
     p = _HERE / f"{name}.pt"
     if not p.is_file():
         raise ValueError(f"no shipped weights named {name!r}; available: {available()}")

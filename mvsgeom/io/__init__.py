@@ -14,7 +14,8 @@ h5py, lz4, webp) are imported when a format needs them and fail with a
 | ``demon_h5``   | DeMoN ``.h5`` (webp, lz4 float16 depth)                         | ``demon_h5``  |
 
 Also: PFM (``read_pfm`` / ``write_pfm``), PLY point clouds (``read_ply`` / ``write_ply``), PNG
-images (``write_png``), scene contact sheets (``preview_panel``) and ``atomic_write``.
+images (``write_png``), scene contact sheets (``preview_panel``), ``atomic_write`` and
+``remove_stale_temporaries``.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ import torch
 
 from ..scene import Scene
 from ._common import MissingExtraError, PathLike, SceneFormatError, read_image, write_png
-from .atomic import atomic_write
+from .atomic import atomic_write, remove_stale_temporaries
 from .cameras import SceneCameras, rescale_file_intrinsics
 from .colmap import is_colmap, read_colmap, read_colmap_cameras
 from .deepmvs import is_deepmvs, list_deepmvs_sequences, read_deepmvs, read_deepmvs_cameras, read_exr, write_exr
@@ -58,7 +59,7 @@ __all__ = [
     "read_demon_h5", "list_demon_h5_sequences", "write_demon_h5_view",
     "read_ply", "write_ply", "PLYError", "read_image", "write_png", "colorize", "error_map", "to_uint8", "tile_grid",
     "depth_panel", "preview_panel",
-    "atomic_write",
+    "atomic_write", "remove_stale_temporaries",
 ]
 
 # name -> (detector, scene reader, cameras reader or None); detection tries them in this order

@@ -15,7 +15,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import BinaryIO
 
-__all__ = ["atomic_write"]
+__all__ = ["atomic_write", "remove_stale_temporaries"]
 
 
 @contextlib.contextmanager
@@ -60,3 +60,21 @@ def atomic_write(path: str | os.PathLike) -> Iterator[BinaryIO]:
             os.close(dir_fd)
     except OSError:  # some file systems cannot fsync a folder
         pass
+
+
+def remove_stale_temporaries(folder: str | os.PathLike, names: tuple[str, ...]) -> list[Path]:
+    """Delete the temporaries ``.NAME.*.tmp`` that :func:`atomic_write` of ``NAME`` left in
+    ``folder`` when its process was killed; returns them. Call it only when no writer of those
+    names is alive (e.g. with the folder locked).
+
+    Example:
+        >>> import tempfile
+        >>> d = Path(tempfile.mkdtemp())
+        >>> _ = (d / ".a.bin.x1y2.tmp").write_bytes(b"half"), (d / "a.bin").write_bytes(b"whole")
+        >>> [p.name for p in remove_stale_temporaries(d, ("a.bin",))], sorted(os.listdir(d))
+        (['.a.bin.x1y2.tmp'], ['a.bin'])
+    """
+    stale = [p for name in names for p in Path(folder).glob(f".{name}.*.tmp") if p.is_file()]
+    for p in stale:
+        p.unlink()
+    return stale
