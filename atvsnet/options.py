@@ -1,10 +1,8 @@
 """The options of ``atvsnet train`` (:class:`TrainOptions`), their checks, and the parsers of
 ``--set`` / ``--synthetic`` / ``--read`` values.
 
-Each field's metadata carries its command-line help (``help``), and optionally its flag
-(``flag``), choices, and whether a resumed run must keep it (``resume="fixed"``): the CLI
-(``atvsnet.cli``) builds the ``train`` flags from these fields, and :func:`resume_changes`
-compares the fixed ones against the run being resumed.
+A field's metadata holds its ``help``, optionally its ``flag``, ``choices`` and ``resume="fixed"``
+(a resumed run must keep it): ``atvsnet.cli`` builds the flags, :func:`resume_changes` compares.
 """
 
 from __future__ import annotations
@@ -90,29 +88,23 @@ class TrainOptions:
     progress: bool = _opt(True, "no progress bar")
 
     def __post_init__(self) -> None:
-        if self.config not in CONFIGS:
-            raise ValueError(f"--config must be one of {sorted(CONFIGS)}, got {self.config!r}")
-        if self.stage not in (1, 2):
-            raise ValueError(f"--stage must be 1 or 2, got {self.stage!r}")
-        for name in ("steps", "batch_size", "log_every", "checkpoint_every", "lr_decay_every"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(self, name)}")
+        bounds = {"lr": MAX_LR, "lr_decay": 1}
+        for f in dataclasses.fields(self):
+            flag, value = f.metadata.get("flag") or "--" + f.name.replace("_", "-"), getattr(self, f.name)
+            if "choices" in f.metadata and value not in f.metadata["choices"]:
+                raise ValueError(f"{flag} must be one of {f.metadata['choices']}, got {value!r}")
+            if f.name in ("steps", "batch_size", "log_every", "checkpoint_every", "lr_decay_every") and int(value) < 1:
+                raise ValueError(f"{flag} must be >= 1, got {value}")
+            if f.name in bounds and not (math.isfinite(value) and 0 < value <= bounds[f.name]):
+                raise ValueError(f"{flag} must be in (0, {bounds[f.name]}], got {value}")
         if self.workers < 0:
             raise ValueError(f"--workers must be >= 0, got {self.workers}")
         if self.views is None:
             self.views = 2 if self.stage == 1 else 3
-        if self.planes not in PLANE_PROTOCOLS:
-            raise ValueError(f"--planes must be one of {PLANE_PROTOCOLS}, got {self.planes!r}")
         if self.views < 2:
             raise ValueError(f"--views must be >= 2, got {self.views}")
         if self.num_planes is not None and (self.num_planes < 8 or self.num_planes % 8):
             raise ValueError(f"--num-planes must be a positive multiple of 8, got {self.num_planes}")
-        if not (math.isfinite(self.lr) and 0 < self.lr <= MAX_LR):
-            raise ValueError(f"--lr must be in (0, {MAX_LR}], got {self.lr}")
-        if not (math.isfinite(self.lr_decay) and 0 < self.lr_decay <= 1):
-            raise ValueError(f"--lr-decay must be in (0, 1], got {self.lr_decay}")
-        if self.optimizer not in ("rmsprop", "adam"):
-            raise ValueError(f"--optimizer must be 'rmsprop' or 'adam', got {self.optimizer!r}")
         from atvsnet.data import network_size
 
         network_size((self.height, self.width), (self.height, self.width))  # checks multiples of 32
@@ -147,23 +139,23 @@ def parse_value(text: str) -> Any:
     return text.strip()
 
 
+def _pairs(items: list[str] | None, flag: str):
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ValueError(f"{flag} {item!r}: expected key=value")
+        yield item, key.strip(), parse_value(value)
+
+
 def parse_key_values(items: list[str] | None, flag: str) -> dict[str, Any]:
     """``["a=1", "b=x,y"]`` -> ``{"a": 1, "b": ("x", "y")}`` (``--synthetic`` / ``--read``);
-    ``dtype=float64`` becomes the torch dtype.
-
-    Raises:
-        ValueError: not ``key=value``, or a ``dtype`` that is no torch dtype (names ``flag``).
+    ``dtype=float64`` becomes the torch dtype. ValueError naming ``flag`` for a bad item or dtype.
 
     Example:
         >>> parse_key_values(["num_objects=1,2", "dtype=float64"], "--read")
         {'num_objects': (1, 2), 'dtype': torch.float64}
     """
-    out: dict[str, Any] = {}
-    for item in items or []:
-        k, sep, v = item.partition("=")
-        if not sep or not k.strip():
-            raise ValueError(f"{flag} {item!r}: expected key=value")
-        out[k.strip()] = parse_value(v)
+    out = {key: value for _, key, value in _pairs(items, flag)}
     if isinstance(out.get("dtype"), str):
         import torch
 
@@ -174,13 +166,8 @@ def parse_key_values(items: list[str] | None, flag: str) -> dict[str, Any]:
 
 
 def parse_overrides(items: list[str] | None, base: ATVSNetConfig | None = None) -> dict[str, Any]:
-    """``["aggregation=mean", "refine=false"]`` -> ``{"aggregation": "mean", "refine": False}``.
-
-    Values as :func:`parse_value`. A field whose value in ``base`` is a tuple always gets a
-    tuple (``refine_inputs=V_p`` -> ``("V_p",)``).
-
-    Raises:
-        ValueError: not ``key=value``, or a key that is no ``ATVSNetConfig`` field.
+    """``--set`` items -> ``ATVSNetConfig`` overrides, values as :func:`parse_value`; a field
+    that is a tuple in ``base`` always gets a tuple. ValueError for a bad item or unknown field.
 
     Example:
         >>> parse_overrides(["aggregation=mean", "refine=false", "aggregation_points=aam2"])
@@ -189,14 +176,9 @@ def parse_overrides(items: list[str] | None, base: ATVSNetConfig | None = None) 
     base = base or ATVSNetConfig.tiny()
     fields = {f.name for f in dataclasses.fields(ATVSNetConfig)}
     out: dict[str, Any] = {}
-    for item in items or []:
-        key, sep, value = item.partition("=")
-        key = key.strip()
-        if not sep:
-            raise ValueError(f"--set {item!r}: expected key=value")
+    for item, key, v in _pairs(items, "--set"):
         if key not in fields:
             raise ValueError(f"--set {item!r}: {key!r} is not an ATVSNetConfig field; known: {sorted(fields)}")
-        v = parse_value(value)
         if isinstance(getattr(base, key), tuple) and not isinstance(v, tuple):
             v = () if v is None or v == "" else (v,)
         out[key] = v
@@ -213,12 +195,8 @@ def build_config(name: str, overrides: dict[str, Any] | None = None) -> ATVSNetC
 # -- checks before any work ----------------------------------------------------------------------
 
 def check_out_path(path: str | Path, *, kind: str, flag: str = "--out") -> Path:
-    """Refuse an output path that cannot be what it must be, before any work: ``kind="dir"``
-    (a folder, existing or to be made) or ``"file"``; its nearest existing ancestor must be a
-    writable folder.
-
-    Raises:
-        ValueError: naming ``flag``, the path and what is wrong.
+    """Refuse, naming ``flag``, an output path that cannot be a ``kind="dir"`` (existing or to be
+    made) or a ``"file"``, or whose nearest existing ancestor is no writable folder.
 
     Example:
         >>> import tempfile, os
@@ -254,10 +232,8 @@ def _keywords(fn, drop: tuple[str, ...] = ()) -> set[str] | None:
 
 
 def check_source_options(data: str, synthetic: dict[str, Any], read: dict[str, Any]) -> None:
-    """Refuse ``--synthetic`` / ``--read`` keys the renderer / scene reader does not take.
-
-    Raises:
-        ValueError: naming the flag, the key and the keys known.
+    """Refuse ``--synthetic`` / ``--read`` keys the renderer / scene reader does not take
+    (ValueError naming the flag, the key and the keys known).
 
     Example:
         >>> try:
@@ -266,21 +242,18 @@ def check_source_options(data: str, synthetic: dict[str, Any], read: dict[str, A
         ...     print(str(e)[:33])
         --synthetic foo=1: unknown option
     """
-    from mvsgeom.synthetic import synthetic_scene
     from mvsgeom.io import FORMATS
+    from mvsgeom.synthetic import synthetic_scene
 
-    known = _keywords(synthetic_scene, ("seed", "views", "height", "width", "textures"))
-    _check_keys("--synthetic", synthetic, known)
     fmt = data.partition(":")[0] if ":" in data else "auto"
     readers = [FORMATS[fmt][1]] if fmt in FORMATS else [r for _, r, _ in FORMATS.values()]
     sets = [_keywords(r, ("path", "views")) for r in readers]
-    _check_keys("--read", read, None if None in sets else set().union(*sets))
-
-
-def _check_keys(flag: str, options: dict[str, Any], known: set[str] | None) -> None:
-    for key, value in options.items():
-        if known is not None and key not in known:
-            raise ValueError(f"{flag} {key}={value}: unknown option; known: {sorted(known)}")
+    renderer = _keywords(synthetic_scene, ("seed", "views", "height", "width", "textures"))
+    for flag, options, known in (("--synthetic", synthetic, renderer),
+                                 ("--read", read, None if None in sets else set().union(*sets))):
+        for key, value in options.items():
+            if known is not None and key not in known:
+                raise ValueError(f"{flag} {key}={value}: unknown option; known: {sorted(known)}")
 
 
 def resume_changes(before: dict[str, Any], opts: TrainOptions, **resolved: Any) -> list[str]:
