@@ -1,23 +1,8 @@
 """The one data pipeline: ``mvsgeom.Scene`` samples -> ``(B, V, ...)`` batches -> network inputs.
 
-1. **Datasets** of V-view samples (``mvsgeom.Scene``, reference first): :class:`SceneDataset`
-   (stored scenes, one sample per (scene, reference view)), :class:`SyntheticDataset` (one
-   split's seeds of ``mvsgeom.synthetic.synthetic_scene``; endless with ``size=None``),
-   :class:`SyntheticStream` (split across ``DataLoader`` workers); :func:`open_source` builds
-   one from a ``--data`` spec: ``synthetic[:SPLIT]`` (default the train split), ``FORMAT:PATH``
-   (a name of ``mvsgeom.io.FORMATS`` or ``auto``) or ``PATH`` (a scene folder, or a folder of
-   scene folders).
-2. **Batching**: ``mvsgeom.collate_scenes`` -> ``mvsgeom.SceneBatch`` (a ``collate_fn``).
-3. **Network inputs**: :func:`network_inputs` (:func:`collate` does 2 and 3) -> :class:`Batch`:
-   images standardised per image (``mvsgeom.synthetic.standardize_images``, as the release),
-   ``D`` planes uniform in disparity over the reference's ``disparity_range``
-   (``mvsgeom.planes_from_range``), the reference depth. H and W must be multiples of
-   ``MULTIPLE`` (:func:`network_size`; resize with ``mvsgeom.resize_scene``).
-
-``scene(index)`` accepts any index: finite datasets cycle over epochs, each in its own seeded
-order, so the sample of any training step is known without replaying the ones before it. A
-transform gets :func:`sample_generator` ``(seed, index)``: fixed per sample for an integer
-``seed``, else drawn from torch's global generator (which ``DataLoader`` seeds per worker).
+Datasets of V-view samples (reference first) over stored or synthetic scenes, :func:`open_source`
+for a ``--data`` spec, :func:`collate` to a :class:`Batch`; ``docs/data.md`` ("Datasets and
+batching") gives the rules (source selection, split seeds, epoch orders, transform randomness).
 """
 
 from __future__ import annotations
@@ -90,25 +75,11 @@ class _Cycling:
 
 
 class SceneDataset(_Cycling, Dataset):
-    """V-view samples from stored scenes.
-
-    Args:
-        scenes: scene paths, or ``(path, reader_options)`` pairs (e.g.
-            ``("test.h5", {"sequence": "seq_1"})``).
-        num_views: V (reference + V - 1 sources).
-        format: reader format name or ``"auto"``.
-        sources: a rule of ``mvsgeom.select_sources``: ``"pair"`` (``pair.txt`` scores, best
-            first), ``"nearest"`` (the scores first, then the nearest views by index),
-            ``"baseline"`` (nearest cameras with a baseline in ``baseline`` and an axis angle
-            below ``max_angle``) or ``"order"`` (the next views in file order).
-        references: ``"all"`` (every view with enough sources is a reference) or ``"first"``.
-        plane_protocol: one of ``mvsgeom.PLANE_PROTOCOLS`` (sets ``disparity_range``), or None.
-        transform: ``(scene, *, generator) -> Scene`` applied last (e.g. ``mvsgeom.Compose``).
-        seed: fixes the transforms' randomness per sample and the epoch orders of ``scene()``.
-        shuffle: ``scene(index)`` draws each epoch in a seeded random order.
-        baseline: ``(min, max)`` baseline for ``sources="baseline"``.
-        max_angle: degrees, for ``sources="baseline"``.
-        reader_options: passed to every ``read_scene`` call (e.g. ``dtype``, ``intrinsics_scale``).
+    """V-view samples from stored scenes: one per (scene, reference view) with ``num_views - 1``
+    sources by the ``mvsgeom.select_sources`` rule ``sources`` (``baseline``, ``max_angle`` for
+    ``"baseline"``). ``scenes``: paths or ``(path, reader_options)`` pairs; ``reader_options`` go
+    to every ``read_scene``; ``plane_protocol`` sets ``disparity_range``; ``transform(scene, *,
+    generator)`` runs last; ``seed`` / ``shuffle`` fix its randomness and the epoch orders.
 
     Example:
         >>> import tempfile
@@ -179,20 +150,10 @@ class SceneDataset(_Cycling, Dataset):
 
 
 class SyntheticDataset(_Cycling, Dataset):
-    """``size`` synthetic scenes of one split (seeds ``synthetic_seed(split, start + i)``);
-    ``size=None``: endless.
-
-    A seed whose scene fails to render is replaced, deterministically, by the scene of index
-    ``i + RETRY_STRIDE`` (and so on).
-
-    Args:
-        split: ``"train"``, ``"val"`` or ``"test"``; splits never share seeds.
-        size: number of scenes, or None.
-        start: first scene index within the split.
-        transform: optional scene transform (e.g. ``mvsgeom.synthetic.PhotometricAugment``).
-        seed: fixes the transform's randomness per sample (default global RNG).
-        **scene_options: passed to ``synthetic_scene`` (``views``, ``height``, ``width``,
-            ``noise``, ...).
+    """``size`` synthetic scenes of one split (seeds ``synthetic_seed(split, start + i)``,
+    ``size=None``: endless); a seed that fails to render is replaced by that of index
+    ``i + RETRY_STRIDE`` (and so on). ``transform`` / ``seed`` as :class:`SceneDataset`;
+    ``scene_options`` go to ``synthetic_scene`` (``views``, ``height``, ``width``, ...).
 
     Example:
         >>> ds = SyntheticDataset("test", 10, views=2, height=16, width=16, natural_textures=0)
@@ -224,7 +185,7 @@ class SyntheticDataset(_Cycling, Dataset):
         return synthetic_seed(self.split, self.start + int(index))
 
     def __getitem__(self, index: int) -> Scene:
-        self.seed_of(index)
+        self.seed_of(index)  # the range check
         if self._textures is None:
             self._textures = TextureBank()
         error = None
@@ -250,10 +211,8 @@ class SyntheticDataset(_Cycling, Dataset):
 
 
 class SyntheticStream(IterableDataset):
-    """Endless synthetic scenes of one split, scene indices ``start, start + 1, ...``.
-
-    With ``DataLoader(num_workers=n)`` worker w renders indices ``start + w, start + w + n, ...``
-    so no scene repeats. Arguments as for :class:`SyntheticDataset`.
+    """Endless synthetic scenes of one split, indices ``start, start + 1, ...``; with ``n``
+    ``DataLoader`` workers worker w takes ``start + w, start + w + n, ...`` (none repeats).
 
     Example:
         >>> it = iter(SyntheticStream("train", views=2, height=16, width=16, natural_textures=0))
@@ -278,19 +237,10 @@ class SyntheticStream(IterableDataset):
 def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, seed: int = 0,
                 start: int = 0, shuffle: bool = True, synthetic_options: dict[str, Any] | None = None,
                 read_options: dict[str, Any] | None = None) -> SceneDataset | SyntheticDataset:
-    """The dataset of a ``--data`` spec (see the module docstring); sample any index with ``scene(i)``.
-
-    Args:
-        spec: ``synthetic[:SPLIT]``, ``FORMAT:PATH`` or ``PATH``.
-        views: V per sample.
-        size: ``(H, W)`` for synthetic scenes (required for them).
-        seed: folders: the epoch order seed.
-        start: synthetic: the first scene index in the split.
-        shuffle: folders: seeded random epoch order.
-
-    Raises:
-        ValueError: an unknown format, a missing path, or a folder without scenes.
-    """
+    """The dataset of a ``--data`` spec: ``synthetic[:SPLIT]`` (default train; ``size`` needed,
+    from scene ``start``), ``FORMAT:PATH`` (``mvsgeom.io.FORMATS`` or ``auto``) or ``PATH`` (a
+    scene or a folder of scenes; ``seed`` / ``shuffle`` for the epoch orders). ValueError for an
+    unknown format, a missing path or a folder without scenes."""
     if spec == "synthetic" or spec.startswith("synthetic:"):
         split = spec.partition(":")[2] or "train"
         if split not in SPLITS:
@@ -314,16 +264,9 @@ def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, s
 
 @dataclasses.dataclass
 class Batch:
-    """Network inputs and targets of B samples (view 0 the reference): :func:`network_inputs`.
-
-    Attributes:
-        images: ``(B, V, 3, H, W)`` standardised images.
-        K: ``(B, V, 3, 3)``.
-        cam_T_world: ``(B, V, 4, 4)``.
-        planes: ``(B, D)``.
-        depth: ``(B, 1, H, W)`` reference ground-truth depth (0 = unknown), or None.
-        sources: where each sample came from.
-    """
+    """Network inputs of B samples (view 0 the reference): ``images (B, V, 3, H, W)``
+    standardised, ``K (B, V, 3, 3)``, ``cam_T_world (B, V, 4, 4)``, ``planes (B, D)``, ``depth
+    (B, 1, H, W)`` the reference's (0 = unknown) or None, ``sources`` where each came from."""
 
     images: torch.Tensor
     K: torch.Tensor
@@ -344,12 +287,9 @@ class Batch:
 
 
 def network_inputs(batch: SceneBatch, num_planes: int) -> Batch:
-    """What the network takes from a :class:`~mvsgeom.SceneBatch`: standardised float images,
-    ``num_planes`` planes over the reference's range (computed in float64), the reference depth.
-
-    Raises:
-        ValueError: the batch has no ``disparity_range``.
-    """
+    """What the network takes from a :class:`~mvsgeom.SceneBatch`: images standardised per
+    image, ``num_planes`` planes uniform in disparity over the reference's ``disparity_range``
+    (computed in float64; ValueError without one), the reference depth."""
     if batch.disparity_range is None:
         raise ValueError("collate: a scene has no disparity_range (pick a plane protocol)")
     return Batch(
@@ -363,19 +303,12 @@ def network_inputs(batch: SceneBatch, num_planes: int) -> Batch:
 
 
 def collate(scenes: Sequence[Scene], num_planes: int) -> Batch:
-    """``mvsgeom.collate_scenes`` then :func:`network_inputs` (images standardised).
-
-    Raises:
-        ValueError: sizes or view counts differ, or a scene has no ``disparity_range``.
-    """
+    """``mvsgeom.collate_scenes`` (equal sizes and view counts) then :func:`network_inputs`."""
     return network_inputs(collate_scenes(scenes), num_planes)
 
 
 def parse_size(text: str | None) -> tuple[int, int] | None:
-    """``"64x96"`` -> ``(64, 96)`` (H x W); None stays None.
-
-    Raises:
-        ValueError: not ``HxW`` with positive integers.
+    """``"64x96"`` -> ``(64, 96)`` (H x W; ValueError unless positive integers); None stays None.
 
     Example:
         >>> parse_size("64x96")
@@ -394,14 +327,9 @@ def parse_size(text: str | None) -> tuple[int, int] | None:
 
 def network_size(size: tuple[int, int], requested: tuple[int, int] | None = None,
                  *, max_side: int | None = None) -> tuple[int, int]:
-    """The input size the network runs at for an image of ``size = (H, W)``.
-
-    ``requested`` (each side a multiple of 32) wins; otherwise each side is rounded to the
-    nearest multiple of 32 (at least 32), after scaling the image down so that its longer side
-    is at most ``max_side`` (keeping the aspect ratio).
-
-    Raises:
-        ValueError: a requested side is not a positive multiple of 32.
+    """The input size the network runs at for an image of ``size = (H, W)``: ``requested``
+    (ValueError unless both sides are positive multiples of 32), else each side rounded to the
+    nearest multiple of 32 (at least 32) after scaling the longer side down to ``max_side``.
 
     Example:
         >>> network_size((480, 640)), network_size((480, 640), max_side=320)
