@@ -1,28 +1,14 @@
 """Evaluation: ``mvsgeom.depth_metrics`` per reference view and averaged, with the protocol.
 
-``atvsnet evaluate --checkpoint CKPT --data SPEC --views V [--out FILE.json]`` runs the network on
-every sample of SPEC (``atvsnet.data.open_source``; ``synthetic`` here means the *test* split's seeds,
-``atvsnet.data.synthetic_seed("test", i)``, which training never draws) and reports the paper's
-Table 1 metrics. The protocol, printed and stored with the numbers:
-
-* **resolution**: the network runs at each side's nearest multiple of 32 (or ``--size``); its
-  disparity is resized back to the input size (bilinear) and compared there, against the
-  ground truth at the input size (synthetic scenes are rendered at the size asked for);
-* **planes**: ``D`` planes uniform in disparity over the plane protocol's range
-  (``mvsgeom.ranges``: ``camera`` = the scene's own range, for synthetic scenes the exact
-  GT min..max; ``demon_gt`` = GT 10th percentile / 1.3 .. 90th x 1.3; ...);
-* **mask**: pixels with valid ground truth (finite, ``0 < gt < 1e10``) and a valid prediction
-  (``0 < pred < 1e10``), as the release; images without a valid pixel are left out of the means.
-
-Baselines (``--baseline``): ``median``, a constant depth equal to the median of the image's
-valid GT (an oracle that knows the scale), and ``untrained``, the checkpoint's network with fresh
-weights (seeded).
+``atvsnet evaluate`` (``docs/cli.md``: the protocol of resolution, planes and mask) runs the
+network on every sample of an ``atvsnet.data.open_source`` source (``synthetic`` = the test
+split, which training never draws) or a baseline: ``median`` (a constant depth at the median of
+the valid GT, an oracle of the scale) or ``untrained`` (fresh weights, seeded).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -30,6 +16,7 @@ from typing import Any
 import torch
 
 import mvsgeom
+from atvsnet import rundir
 from atvsnet.model import ATVSNet
 from atvsnet.predict import predict_scene
 
@@ -66,19 +53,10 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
              num_planes: int | None = None, size: tuple[int, int] | None = None, protocol: str = "camera",
              device: torch.device | str = "cpu", progress: bool = True,
              describe: dict[str, Any] | None = None) -> EvalResult:
-    """Evaluate ``model`` (or a baseline) on the first ``count`` samples of ``source``.
-
-    Args:
-        model: the network in eval mode on ``device`` (unused for ``baseline="median"``).
-        source: an ``atvsnet.data.open_source`` source (``scene(i)`` with the reference first).
-        count: samples to evaluate (default: all of a finite source; required for synthetic).
-        baseline: ``"model"`` (or ``"untrained"``, which is a model too) or ``"median"``.
-        num_planes, size, protocol, device: as :func:`atvsnet.predict.predict_scene`.
-        describe: more protocol entries to record (checkpoint, data spec, ...).
-
-    Returns:
-        :class:`EvalResult`.
-    """
+    """:class:`EvalResult` of ``model`` (eval mode, on ``device``; unused for ``"median"``) or a
+    baseline on the first ``count`` samples of ``source`` (default all; an endless source needs
+    it). ``num_planes``, ``size``, ``protocol``, ``device`` as ``atvsnet.predict.predict_scene``;
+    ``describe``: more protocol entries to record (checkpoint, data spec, ...)."""
     if baseline not in BASELINES:
         raise ValueError(f"--baseline must be one of {BASELINES}, got {baseline!r}")
     if count is None:
@@ -89,29 +67,26 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
     from tqdm.auto import tqdm
 
     rows: list[dict[str, Any]] = []
-    net_sizes = set()
+    net_sizes, names = set(), list(TABLE)
     for i in tqdm(range(count), desc=f"evaluate ({baseline})", unit="view", disable=not progress):
         scene = source.scene(i)
         if scene.depth is None:
             raise ValueError(f"evaluate: sample {i} ({scene.source}) has no ground-truth depth")
         gt = scene.depth[:1].float()  # (1, 1, H, W)
         if baseline == "median":
-            pred = median_depth(gt)
-            from mvsgeom import with_plane_range
-
-            rng = with_plane_range(scene, protocol).disparity_range[0].tolist()
+            pred, rng = median_depth(gt), mvsgeom.with_plane_range(scene, protocol).disparity_range[0].tolist()
         else:
             p = predict_scene(model, scene, num_planes=num_planes, size=size, protocol=protocol, device=device)
             pred, rng = p.depth, list(p.disparity_range)
             net_sizes.add(p.network_size)
         mask = torch.isfinite(gt) & (gt > 0)
         m = mvsgeom.depth_metrics(pred, gt, mask)
+        names = list(m)
         row = {"index": i, "source": str(scene.source), "reference": scene.names[0],
                "input_size": list(scene.size), "disparity_range": [float(rng[0]), float(rng[1])]}
         row.update({k: float(v[0]) for k, v in m.items()})
         rows.append(row)
     valid = [r for r in rows if r["valid_pixels"] > 0]
-    names = [k for k in rows[0] if k in _metric_keys()] if rows else list(TABLE)
     mean = {k: (sum(r[k] for r in valid) / len(valid) if valid else math.nan) for k in names}
     sizes = sorted({tuple(r["input_size"]) for r in rows})
     proto = {
@@ -127,10 +102,6 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
         **(describe or {}),
     }
     return EvalResult(mean, rows, proto)
-
-
-def _metric_keys() -> set[str]:
-    return set(TABLE) | {"rmse", "rmse_inv", "log_mae", "log_rmse", "sq_rel", "valid_pixels"}
 
 
 def format_table(result: EvalResult, *, per_image: bool = True, title: str | None = None) -> str:
@@ -159,7 +130,5 @@ def format_table(result: EvalResult, *, per_image: bool = True, title: str | Non
 
 
 def write_json(result: EvalResult, path: str | Path) -> None:
-    """Write :meth:`EvalResult.to_json` to ``path`` (folders created)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result.to_json(), indent=2) + "\n")
+    """Write :meth:`EvalResult.to_json` to ``path`` atomically (folders created)."""
+    rundir.write_json(result.to_json(), path)
