@@ -50,8 +50,9 @@ class AttentionalAggregation(nn.Module):
         super().__init__()
         check_choice("kind", kind, AGGREGATIONS)
         self.kind = kind
-        self.w_self = _attention_conv(channels) if kind in ("aam", "attsets") else None
-        self.w_others = _attention_conv(channels) if kind == "aam" else None
+        conv = lambda: nn.Conv3d(channels, channels, 3, padding=1, bias=False)  # noqa: E731 - W of f(C, W)
+        self.w_self = conv() if kind in ("aam", "attsets") else None
+        self.w_others = conv() if kind == "aam" else None
 
     def forward(self, volumes: Sequence[torch.Tensor] | torch.Tensor) -> torch.Tensor:
         volumes = list(volumes.unbind(1)) if isinstance(volumes, torch.Tensor) else list(volumes)
@@ -65,23 +66,16 @@ class AttentionalAggregation(nn.Module):
             )
         if len(volumes) == 1:
             return volumes[0]
-        if self.kind == "mean":
-            return torch.stack(volumes).mean(0)
         stacked = torch.stack(volumes)  # (N, B, C, D, H, W)
+        if self.kind == "mean":
+            return stacked.mean(0)
         flat = stacked.flatten(0, 1)  # (N B, C, D, H, W)
-        scores = F.relu(self.w_self(flat))
+        scores = F.relu(self.w_self(flat)).unflatten(0, stacked.shape[:2])  # (N, B, C, D, H, W)
         if self.kind == "aam":
-            others = F.relu(self.w_others(flat)).unflatten(0, stacked.shape[:2])  # (N, B, C, D, H, W)
-            scores = scores.unflatten(0, stacked.shape[:2]) - others + others.sum(0, keepdim=True)
-        else:
-            scores = scores.unflatten(0, stacked.shape[:2])  # (N, B, C, D, H, W)
-        weights = torch.softmax(scores, dim=0)  # over the views
-        return (weights * stacked).sum(0)  # (B, C, D, H, W)
+            others = F.relu(self.w_others(flat)).unflatten(0, stacked.shape[:2])
+            scores = scores - others + others.sum(0, keepdim=True)
+        return (torch.softmax(scores, dim=0) * stacked).sum(0)  # softmax over the views; (B, C, D, H, W)
 
     def extra_repr(self) -> str:
         return f"kind={self.kind!r}"
 
-
-def _attention_conv(channels: int) -> nn.Conv3d:
-    """The weights W of ``f(C, W) = relu(conv3d_3x3x3(C, W))``: C -> C, no bias."""
-    return nn.Conv3d(channels, channels, 3, padding=1, bias=False)

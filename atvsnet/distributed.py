@@ -1,10 +1,7 @@
-"""Data-parallel training on PyTorch's own engine: ``torchrun`` + DDP.
+"""Data-parallel training on PyTorch's own engine: ``torchrun`` + DDP (``docs/training.md``).
 
-``torchrun --nproc_per_node N -m atvsnet train ...`` sets ``RANK``, ``WORLD_SIZE`` and
-``LOCAL_RANK``; :func:`setup` reads them, starts the process group (``nccl`` on CUDA, ``gloo``
-on the CPU) and picks this process's device. Without those variables it is a single process and
-nothing is initialised. Each rank draws different samples (``rank`` offsets the sample index),
-gradients are averaged by DDP, and only rank 0 writes logs and checkpoints.
+:func:`setup` reads ``torchrun``'s ``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK`` and starts the process
+group (``nccl`` on CUDA, ``gloo`` on the CPU); without them it is one process and starts nothing.
 """
 
 from __future__ import annotations
@@ -54,10 +51,8 @@ class DistContext:
 
 
 def select_device(name: str = "auto", local_rank: int = 0) -> torch.device:
-    """``"auto"``: CUDA device ``local_rank`` if available, else the CPU; or an explicit name.
-
-    Raises:
-        ValueError: not a device name, or a CUDA device that this machine does not have.
+    """``"auto"``: CUDA device ``local_rank`` if available, else the CPU; or an explicit name
+    (ValueError naming ``--device`` if it is none or a CUDA device this machine lacks).
 
     Example:
         >>> select_device("cpu")

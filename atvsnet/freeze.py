@@ -1,10 +1,7 @@
-"""Stage-2 training helpers: freeze the two-view network, train only the aggregation modules.
+"""Stage 2 (paper Sec. 6.2, ``docs/training.md``): train AAM1 and AAM2 only, the rest frozen.
 
-Paper Sec. 6.2: stage 1 trains the two-view network (V = 2, where both aggregations are the
-identity); stage 2 trains AAM1 and AAM2 with N = 3 views, the rest frozen, intermediate losses
-off (``atvsnet_loss(..., intermediate=False)``). No norm layer keeps running statistics
-(``atvsnet._blocks``), so freezing is ``requires_grad = False`` and nothing else; autograd then
-skips the frozen parts that no trainable parameter depends on.
+No norm layer keeps running statistics (``atvsnet._blocks``), so freezing is
+``requires_grad = False`` and nothing else.
 """
 
 from __future__ import annotations
@@ -12,11 +9,6 @@ from __future__ import annotations
 from torch import nn
 
 from atvsnet.model import ATVSNet
-
-
-def aggregation_modules(model: ATVSNet) -> list[nn.Module]:
-    """AAM1 (if built) and AAM2 of ``model``."""
-    return [m for m in (model.aam1, model.aam2) if m is not None]
 
 
 def aggregation_parameters(model: ATVSNet) -> list[nn.Parameter]:
@@ -27,7 +19,7 @@ def aggregation_parameters(model: ATVSNet) -> list[nn.Parameter]:
         >>> [tuple(p.shape) for p in aggregation_parameters(ATVSNet(ATVSNetConfig.tiny()))]  # W_self, W_others x 2
         [(4, 4, 3, 3, 3), (4, 4, 3, 3, 3), (4, 4, 3, 3, 3), (4, 4, 3, 3, 3)]
     """
-    return [p for m in aggregation_modules(model) for p in m.parameters()]
+    return [p for m in (model.aam1, model.aam2) if m is not None for p in m.parameters()]
 
 
 def freeze_two_view(model: ATVSNet) -> list[nn.Parameter]:

@@ -26,14 +26,8 @@ def masked_l1(
     and ``mask`` is true. Invalid pixels pass no value and no gradient, NaN included; with no
     valid pixel the loss is 0 with zero gradients.
 
-    Args:
-        prediction: ``(B, 1, H, W)``, or ``(B, N, 1, H, W)`` (one map per pair, all compared
-            with the same target).
-        target: ``(B, 1, H, W)`` ground-truth disparity.
-        mask: optional ``(B, 1, H, W)`` bool, extra pixels to ignore where False.
-
-    Returns:
-        A scalar tensor.
+    Shapes: ``prediction (B, 1, H, W)`` or ``(B, N, 1, H, W)`` (one map per pair, each against
+    the target), ``target (B, 1, H, W)``, optional ``mask (B, 1, H, W)`` bool -> a scalar.
 
     Example:
         >>> target = torch.tensor([[[[1.0, 0.0], [float("nan"), 2.0]]]])
@@ -63,17 +57,10 @@ def atvsnet_loss(
 ) -> torch.Tensor:
     """``lambda * l(d^R) + sum_k w_k * l(d^k)`` (paper Eq. 8); stage 2: ``intermediate=False``.
 
-    Args:
-        output: the model's output; with ``intermediate`` it must hold the stack disparities
-            (run the model in training mode or with ``intermediates=True``).
-        target: ``(B, 1, H, W)`` ground-truth disparity at the input resolution.
-        mask: optional ``(B, 1, H, W)`` bool of pixels to use.
-        refined_weight: lambda.
-        stack_weights: ``w_k``, one per CRM stack.
-        intermediate: include the stack terms (stage 1) or not (stage 2).
-
-    Returns:
-        A scalar tensor.
+    ``target``: ``(B, 1, H, W)`` ground-truth disparity at the input resolution, ``mask`` as
+    :func:`masked_l1`; ``refined_weight`` is lambda, ``stack_weights`` one ``w_k`` per CRM stack,
+    whose disparities ``output`` must hold with ``intermediate`` (training mode or
+    ``intermediates=True``). Returns a scalar tensor.
 
     Example:
         >>> d = torch.ones(1, 1, 2, 2)

@@ -10,18 +10,18 @@ from collections.abc import Iterable
 
 import torch
 
+from mvsgeom import check_choice
+
 LR = 1e-3
 DECAY = 0.9
 DECAY_EVERY = 10_000
 
 __all__ = ["LR", "DECAY", "DECAY_EVERY", "make_optimizer", "make_scheduler"]
+_OPTIMIZERS = {"rmsprop": torch.optim.RMSprop, "adam": torch.optim.Adam}
 
 
 def make_optimizer(params: Iterable[torch.nn.Parameter], *, lr: float = LR, name: str = "rmsprop") -> torch.optim.Optimizer:
-    """The training optimizer: ``"rmsprop"`` (paper) or ``"adam"``.
-
-    Raises:
-        ValueError: empty parameter list or unknown name.
+    """The training optimizer over the trainable ``params``: ``"rmsprop"`` (paper) or ``"adam"``.
 
     Example:
         >>> opt = make_optimizer([torch.nn.Parameter(torch.zeros(2))])
@@ -31,11 +31,8 @@ def make_optimizer(params: Iterable[torch.nn.Parameter], *, lr: float = LR, name
     params = [p for p in params if p.requires_grad]
     if not params:
         raise ValueError("make_optimizer: no trainable parameters (is everything frozen?)")
-    if name == "rmsprop":
-        return torch.optim.RMSprop(params, lr=lr)
-    if name == "adam":
-        return torch.optim.Adam(params, lr=lr)
-    raise ValueError(f"optimizer must be 'rmsprop' or 'adam', got {name!r}")
+    check_choice("optimizer", name, tuple(_OPTIMIZERS))
+    return _OPTIMIZERS[name](params, lr=lr)
 
 
 def make_scheduler(
