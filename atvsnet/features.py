@@ -1,8 +1,7 @@
 """Feature extraction: the FEM with spatial pyramid pooling and the shallow low-level net.
 
-Both run on one image at a time and give 1/4-resolution maps (stride 4). The matching
-intrinsics are ``mvsgeom.scale_intrinsics(K, 0.25)``; like every resize in atvsnet, they use the
-area pixel-centre rule (``x' = s (x + 0.5) - 0.5``, i.e. ``F.interpolate(align_corners=False)``).
+Both give 1/4-resolution maps of one image; the matching intrinsics are
+``mvsgeom.scale_intrinsics(K, 0.25)`` (the pixel-centre rule of ``align_corners=False``).
 """
 
 from __future__ import annotations
@@ -16,10 +15,8 @@ from atvsnet.config import ATVSNetConfig
 
 
 class SpatialPyramidPooling(nn.Module):
-    """Average pools of several sizes, each -> 3x3 conv-norm-ReLU -> bilinear upsampling back.
-
-    A pool is ``stride = kernel``; a pool larger than half the map is clamped to half of it
-    per axis (every branch keeps at least 2 cells, so batch statistics stay defined at batch 1).
+    """Average pools (``stride = kernel``, clamped to half the map per axis so that every branch
+    keeps 2 cells at batch 1), each -> 3x3 conv-norm-ReLU -> bilinear upsampling back.
 
     Shapes:
         ``(B, C, h, w) -> (B, len(pools) * c_out, h, w)``.
@@ -33,18 +30,14 @@ class SpatialPyramidPooling(nn.Module):
     def __init__(self, c_in: int, c_out: int, *, pools: tuple[int, ...], norm: str, groups: int = 8):
         super().__init__()
         self.pools = tuple(pools)
-        self.branches = nn.ModuleList(
-            ConvNormReLU2d(c_in, c_out, norm=norm, groups=groups) for _ in self.pools
-        )
+        self.branches = nn.ModuleList(ConvNormReLU2d(c_in, c_out, norm=norm, groups=groups) for _ in self.pools)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h, w = x.shape[-2:]
         outs = []
         for pool, branch in zip(self.pools, self.branches):
-            kernel = (min(pool, max(h // 2, 1)), min(pool, max(w // 2, 1)))
-            y = F.avg_pool2d(x, kernel, ceil_mode=True)  # (B, C, ceil(h / kh), ceil(w / kw))
-            y = branch(y)
-            outs.append(F.interpolate(y, size=(h, w), mode="bilinear", align_corners=False))
+            y = F.avg_pool2d(x, (min(pool, max(h // 2, 1)), min(pool, max(w // 2, 1))), ceil_mode=True)
+            outs.append(F.interpolate(branch(y), size=(h, w), mode="bilinear", align_corners=False))
         return torch.cat(outs, dim=1)  # (B, len(pools) * c_out, h, w)
 
 
@@ -68,26 +61,19 @@ class FEM(nn.Module):
         super().__init__()
         w, units = config.fem_width, config.fem_units
         kw = dict(norm=config.norm, groups=config.norm_groups)
-        self.stem = nn.Sequential(
-            ConvNormReLU2d(3, w, stride=2, **kw),
-            ConvNormReLU2d(w, w, **kw),
-            ConvNormReLU2d(w, w, **kw),
-        )
+        self.stem = nn.Sequential(ConvNormReLU2d(3, w, stride=2, **kw), ConvNormReLU2d(w, w, **kw),
+                                  ConvNormReLU2d(w, w, **kw))
         self.stage1 = residual_stage(w, w, units[0], **kw)
         self.stage2 = residual_stage(w, 2 * w, units[1], stride=2, **kw)
         self.stage3 = residual_stage(2 * w, 4 * w, units[2], dilation=2, **kw)
         self.stage4 = residual_stage(4 * w, 4 * w, units[3], dilation=4, **kw)
         self.spp = SpatialPyramidPooling(4 * w, w, pools=config.spp_pools, **kw)
-        fused = 2 * w + 4 * w + len(config.spp_pools) * w
-        self.fuse = nn.Sequential(
-            ConvNormReLU2d(fused, 4 * w, **kw),
-            nn.Conv2d(4 * w, config.feature_channels, 1, bias=False),
-        )
+        fused = 2 * w + 4 * w + len(config.spp_pools) * w  # concat [stage 2, stage 4, SPP]
+        self.fuse = nn.Sequential(ConvNormReLU2d(fused, 4 * w, **kw), nn.Conv2d(4 * w, config.feature_channels, 1,
+                                                                             bias=False))
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        x = self.stem(image)  # (B, w, H/2, W/2)
-        x = self.stage1(x)
-        quarter = self.stage2(x)  # (B, 2w, H/4, W/4)
+        quarter = self.stage2(self.stage1(self.stem(image)))  # (B, 2w, H/4, W/4); the stem halves
         x = self.stage4(self.stage3(quarter))  # (B, 4w, H/4, W/4)
         x = torch.cat([quarter, x, self.spp(x)], dim=1)  # (B, 6w + len(pools) w, H/4, W/4)
         return self.fuse(x)  # (B, F, H/4, W/4)
@@ -108,9 +94,7 @@ class LowLevelFeatures(nn.Module):
     def __init__(self, config: ATVSNetConfig):
         super().__init__()
         c = config.low_level_channels
-        self.units = residual_stage(
-            3, c, config.low_level_units, stride=4, norm=config.norm, groups=config.norm_groups
-        )
+        self.units = residual_stage(3, c, config.low_level_units, stride=4, norm=config.norm, groups=config.norm_groups)
         self.out = nn.Conv2d(c, c, 1, bias=False)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
@@ -118,12 +102,8 @@ class LowLevelFeatures(nn.Module):
 
 
 class FeatureExtractor(nn.Module):
-    """Per-view features: the FEM's F^h and, when the refinement uses it, the low-level F^l.
-
-    Weights are shared by all views; call it once per view.
-
-    Args:
-        config: the network config; F^l is built only if the photometric stem is used.
+    """Per-view features (weights shared by all views): the FEM's F^h and, when the refinement's
+    photometric stem uses it, the low-level F^l.
 
     Shapes:
         ``(B, 3, H, W) -> (F^h (B, F, H/4, W/4), F^l (B, F_l, H/4, W/4) or None)``.
