@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import inspect
+import itertools
 import math
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
@@ -38,8 +39,7 @@ def synthetic_seed(split: str, index: int) -> int:
         >>> [synthetic_seed("train", i) for i in range(3)], synthetic_seed("test", 0)
         ([0, 3, 6], 2)
     """
-    if split not in SPLITS:
-        raise ValueError(f"split must be one of {SPLITS}, got {split!r}")
+    check_choice("split", split, SPLITS)
     if index < 0:
         raise ValueError(f"index must be >= 0, got {index}")
     return len(SPLITS) * int(index) + SPLITS.index(split)
@@ -107,10 +107,9 @@ class SceneDataset(_Cycling, Dataset):
         self.samples: list[tuple[Path, str, dict[str, Any], list[str]]] = []
         for entry in scenes:
             path, opts = (entry if isinstance(entry, tuple) else (entry, {}))
-            path = Path(path)
+            path, opts = Path(path), {**self.reader_options, **dict(opts)}
             self.paths.append(path)
             fmt = detect_format(path) if format == "auto" else format
-            opts = {**self.reader_options, **dict(opts)}
             names, pair_scores, cam_T_world = self._index(path, fmt, opts)
             for r in range(len(names)) if references == "all" else range(1):
                 try:
@@ -228,10 +227,7 @@ class SyntheticStream(IterableDataset):
     def __iter__(self) -> Iterator[Scene]:
         info = get_worker_info()
         worker, step = (0, 1) if info is None else (info.id, info.num_workers)
-        i = self.start + worker
-        while True:
-            yield self.scenes[i]
-            i += step
+        yield from map(self.scenes.__getitem__, itertools.count(self.start + worker, step))
 
 
 def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, seed: int = 0,
