@@ -6,7 +6,7 @@ writes:
 
 * ``DIR/panel.png``: one row per scene: reference image, ground-truth inverse depth, predicted
   inverse depth (same colour scale, Kornia ``turbo``), relative depth error ``|pred - gt| / gt``
-  (``hot``, 0 .. 30 %);
+  (``hot``, 0 .. 30 %: white = 30 % or more, grey = no estimate), with colour bars and a legend;
 * ``DIR/metrics.json``: ``mvsgeom.depth_metrics`` per scene and averaged, for the model and for
   the oracle-constant baseline (every pixel at the GT median depth), with the protocol.
 

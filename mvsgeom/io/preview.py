@@ -106,15 +106,26 @@ def depth_panel(rows: list[dict[str, torch.Tensor]], path: str | Path, *, zoom: 
         lo, hi = float(torch.quantile(v, 0.01)), float(torch.quantile(v, 0.99))
         tiles.append([to_uint8(t, zoom) for t in (r["image"], colorize(gt_disp, lo, hi), colorize(pred_disp, lo, hi),
                                                    error_map(r["pred"], r["gt"]))])
-    gap, head = 4, 18
+    gap, head, foot, bar = 4, 18, 40, 10
     grid = tile_grid(tiles, gap=gap)
-    panel = np.full((head + grid.shape[0] + gap, grid.shape[1], 3), 255, np.uint8)
+    panel = np.full((head + grid.shape[0] + gap + foot, grid.shape[1], 3), 255, np.uint8)
     panel[head : head + grid.shape[0]] = grid
+    # colour bars under the depth columns (one scale per row: far .. near) and the error column
+    w = tiles[0][0].shape[1]
+    yb = head + grid.shape[0] + gap + 2
+    ramp = torch.linspace(0, 1, 2 * w + gap)[None].expand(bar, -1)
+    panel[yb : yb + bar, w + gap : 3 * w + 2 * gap] = to_uint8(colorize(ramp + 1, 1.0, 2.0), 1)
+    err_ramp = torch.linspace(0, 1, w)[None].expand(bar, -1)
+    panel[yb : yb + bar, 3 * (w + gap) :] = to_uint8(error_map(1 + 0.3 * err_ramp, torch.ones(bar, w)), 1)
     img = Image.fromarray(panel)
     draw = ImageDraw.Draw(img)
-    w = tiles[0][0].shape[1]
     for j, t in enumerate(titles):
         draw.text((j * (w + gap) + 2, 3), t, fill=(0, 0, 0))
+    legend = [(w + gap, "far (per-row 1st pct)"), (3 * w + gap - 110, "near (99th pct)"), (3 * (w + gap), "0%"),
+              (4 * w + 3 * gap - 42, ">=30%")]
+    for x, t in legend:
+        draw.text((x + 2, yb + bar + 2), t, fill=(0, 0, 0))
+    draw.text((2, yb + 2), "error: grey = no estimate", fill=(0, 0, 0))
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     img.save(path)
     return np.asarray(img)
