@@ -93,18 +93,13 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
     valid = [r for r in rows if r["valid_pixels"] > 0]
     mean = {k: (sum(r[k] for r in valid) / len(valid) if valid else math.nan) for k in names}
     sizes = sorted({tuple(r["input_size"]) for r in rows})
-    proto = {
-        "baseline": baseline,
-        "input_sizes": [list(s) for s in sizes],
-        "network_sizes": [list(s) for s in sorted(net_sizes)],
-        "compared_at": "input size (network disparity resized back bilinearly)",
-        "num_planes": None if baseline == "median" else int(num_planes or model.config.num_planes),
-        "plane_protocol": protocol,
-        "mask": "finite 0 < gt < 1e10 and 0 < pred < 1e10; images without valid pixels left out of the means",
-        "images": len(rows),
-        "images_with_valid_pixels": len(valid),
-        **(describe or {}),
-    }
+    proto = {"baseline": baseline, "input_sizes": [list(s) for s in sizes],
+             "network_sizes": [list(s) for s in sorted(net_sizes)],
+             "compared_at": "input size (network disparity resized back bilinearly)",
+             "num_planes": None if baseline == "median" else int(num_planes or model.config.num_planes),
+             "plane_protocol": protocol,
+             "mask": "finite 0 < gt < 1e10 and 0 < pred < 1e10; images without valid pixels left out of the means",
+             "images": len(rows), "images_with_valid_pixels": len(valid), **(describe or {})}
     return EvalResult(mean, rows, proto)
 
 

@@ -7,6 +7,7 @@ A field's metadata holds its ``help``, optionally its ``flag``, ``choices`` and 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import inspect
 import json
@@ -114,6 +115,9 @@ class TrainOptions:
 
 # -- values ----------------------------------------------------------------------------------------
 
+_WORDS = {"true": True, "yes": True, "on": True, "false": False, "no": False, "off": False, "none": None, "null": None}
+
+
 def parse_value(text: str) -> Any:
     """A ``KEY=VALUE`` value: ``true/false``, ``none``, ints, floats, comma-separated tuples, else
     the string.
@@ -123,19 +127,13 @@ def parse_value(text: str) -> Any:
         ((2, 5), False, 0.5, 'nearest')
     """
     low = text.strip().lower()
-    if low in ("true", "yes", "on"):
-        return True
-    if low in ("false", "no", "off"):
-        return False
-    if low in ("none", "null"):
-        return None
+    if low in _WORDS:
+        return _WORDS[low]
     if "," in text:
         return tuple(parse_value(t) for t in text.split(",") if t.strip())
     for cast in (int, float):
-        try:
+        with contextlib.suppress(ValueError):
             return cast(text)
-        except ValueError:
-            pass
     return text.strip()
 
 
