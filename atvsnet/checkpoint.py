@@ -166,7 +166,8 @@ def load_model(name_or_path: str | os.PathLike, *, overrides: dict[str, Any] | N
 
 
 def load_pretrained(name: str = "tiny-synthetic", *, map_location: Any = "cpu") -> ATVSNet:
-    """The shipped model ``name`` (``atvsnet.weights.available()``) in eval mode, config in ``model.config``.
+    """The shipped model ``name`` (``atvsnet.weights.available()``), in eval mode, on the CPU (or
+    ``map_location``); its config is ``model.config``.
 
     Example:
         >>> model = load_pretrained("tiny-synthetic")

@@ -75,8 +75,9 @@ class _Cycling:
 
 
 class SceneDataset(_Cycling, Dataset):
-    """V-view samples from stored scenes: one per (scene, reference view) with ``num_views - 1``
-    sources by the ``mvsgeom.select_sources`` rule ``sources`` (``baseline``, ``max_angle`` for
+    """V-view samples from stored scenes, one per (scene, reference view) with enough sources.
+
+    Sources by the ``mvsgeom.select_sources`` rule ``sources`` (``baseline``, ``max_angle`` for
     ``"baseline"``). ``scenes``: paths or ``(path, reader_options)`` pairs; ``reader_options`` go
     to every ``read_scene``; ``plane_protocol`` sets ``disparity_range``; ``transform(scene, *,
     generator)`` runs last; ``seed`` / ``shuffle`` fix its randomness and the epoch orders.
@@ -149,10 +150,11 @@ class SceneDataset(_Cycling, Dataset):
 
 
 class SyntheticDataset(_Cycling, Dataset):
-    """``size`` synthetic scenes of one split (seeds ``synthetic_seed(split, start + i)``,
-    ``size=None``: endless); a seed that fails to render is replaced by that of index
-    ``i + RETRY_STRIDE`` (and so on). ``transform`` / ``seed`` as :class:`SceneDataset`;
-    ``scene_options`` go to ``synthetic_scene`` (``views``, ``height``, ``width``, ...).
+    """``size`` synthetic scenes of one split (seeds ``synthetic_seed(split, start + i)``);
+    ``size=None``: endless.
+
+    A seed that fails to render is replaced by that of index ``i + RETRY_STRIDE`` (and so on).
+    ``transform`` / ``seed`` as :class:`SceneDataset`; ``scene_options`` go to ``synthetic_scene``.
 
     Example:
         >>> ds = SyntheticDataset("test", 10, views=2, height=16, width=16, natural_textures=0)
@@ -210,8 +212,9 @@ class SyntheticDataset(_Cycling, Dataset):
 
 
 class SyntheticStream(IterableDataset):
-    """Endless synthetic scenes of one split, indices ``start, start + 1, ...``; with ``n``
-    ``DataLoader`` workers worker w takes ``start + w, start + w + n, ...`` (none repeats).
+    """Endless synthetic scenes of one split, scene indices ``start, start + 1, ...``.
+
+    With ``n`` ``DataLoader`` workers, worker w takes ``start + w, start + w + n, ...``.
 
     Example:
         >>> it = iter(SyntheticStream("train", views=2, height=16, width=16, natural_textures=0))
@@ -233,10 +236,13 @@ class SyntheticStream(IterableDataset):
 def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, seed: int = 0,
                 start: int = 0, shuffle: bool = True, synthetic_options: dict[str, Any] | None = None,
                 read_options: dict[str, Any] | None = None) -> SceneDataset | SyntheticDataset:
-    """The dataset of a ``--data`` spec: ``synthetic[:SPLIT]`` (default train; ``size`` needed,
-    from scene ``start``), ``FORMAT:PATH`` (``mvsgeom.io.FORMATS`` or ``auto``) or ``PATH`` (a
-    scene or a folder of scenes; ``seed`` / ``shuffle`` for the epoch orders). ValueError for an
-    unknown format, a missing path or a folder without scenes."""
+    """The dataset of a ``--data`` spec; sample any index with ``scene(i)``.
+
+    ``synthetic[:SPLIT]`` (default train; ``size`` needed, from scene ``start``), ``FORMAT:PATH``
+    (``mvsgeom.io.FORMATS`` or ``auto``) or ``PATH`` (a scene or a folder of scenes; ``seed`` /
+    ``shuffle`` for the epoch orders). ValueError for an unknown format, a missing path or a
+    folder without scenes.
+    """
     if spec == "synthetic" or spec.startswith("synthetic:"):
         split = spec.partition(":")[2] or "train"
         if split not in SPLITS:
@@ -260,9 +266,11 @@ def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, s
 
 @dataclasses.dataclass
 class Batch:
-    """Network inputs of B samples (view 0 the reference): ``images (B, V, 3, H, W)``
-    standardised, ``K (B, V, 3, 3)``, ``cam_T_world (B, V, 4, 4)``, ``planes (B, D)``, ``depth
-    (B, 1, H, W)`` the reference's (0 = unknown) or None, ``sources`` where each came from."""
+    """Network inputs and targets of B samples (view 0 the reference): :func:`network_inputs`.
+
+    ``images (B, V, 3, H, W)`` standardised, ``K (B, V, 3, 3)``, ``cam_T_world (B, V, 4, 4)``,
+    ``planes (B, D)``, ``depth (B, 1, H, W)`` the reference's (0 = unknown) or None, ``sources``.
+    """
 
     images: torch.Tensor
     K: torch.Tensor

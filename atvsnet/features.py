@@ -102,8 +102,9 @@ class LowLevelFeatures(nn.Module):
 
 
 class FeatureExtractor(nn.Module):
-    """Per-view features (weights shared by all views): the FEM's F^h and, when the refinement's
-    photometric stem uses it, the low-level F^l.
+    """Per-view features: the FEM's F^h and, when the refinement uses it, the low-level F^l.
+
+    Weights are shared by all views; F^l is built only if the photometric stem is used.
 
     Shapes:
         ``(B, 3, H, W) -> (F^h (B, F, H/4, W/4), F^l (B, F_l, H/4, W/4) or None)``.
