@@ -6,6 +6,7 @@ The lock, the stale temporaries, ``metrics.jsonl`` and ``options.json`` are desc
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
@@ -30,7 +31,7 @@ class MetricsError(ValueError):
     """A ``metrics.jsonl`` line that is not a JSON record (names the file and the line)."""
 
 
-class RunLock:
+class RunLock(contextlib.AbstractContextManager):
     """An exclusive lock on a run folder; a context manager. See :func:`lock_run`."""
 
     def __init__(self, folder: Path, fd: int):
@@ -42,9 +43,6 @@ class RunLock:
             Path(self.path).unlink(missing_ok=True)
             os.close(self._fd)  # closing the descriptor releases the flock
             self._fd = None
-
-    def __enter__(self) -> RunLock:
-        return self
 
     def __exit__(self, *exc) -> None:
         self.release()
