@@ -60,10 +60,8 @@ class AttentionalAggregation(nn.Module):
             raise ValueError("AttentionalAggregation needs at least one volume, got none")
         shape = volumes[0].shape
         if len(shape) != 5 or any(v.shape != shape for v in volumes):
-            raise ValueError(
-                "volumes must all be (B, C, D, H, W) of one shape, got "
-                f"{[tuple(v.shape) for v in volumes]}"
-            )
+            raise ValueError(f"volumes must all be (B, C, D, H, W) of one shape, got "
+                             f"{[tuple(v.shape) for v in volumes]}")
         if len(volumes) == 1:
             return volumes[0]
         stacked = torch.stack(volumes)  # (N, B, C, D, H, W)

@@ -192,8 +192,8 @@ class SyntheticDataset(_Cycling, Dataset):
         error = None
         for attempt in range(5):
             try:
-                scene = synthetic_scene(synthetic_seed(self.split, self.start + int(index) + attempt * self.RETRY_STRIDE),
-                                        textures=self._textures, **self.scene_options)
+                seed = synthetic_seed(self.split, self.start + int(index) + attempt * self.RETRY_STRIDE)
+                scene = synthetic_scene(seed, textures=self._textures, **self.scene_options)
                 break
             except RuntimeError as e:  # a degenerate layout: take the next deterministic seed
                 error = e

@@ -17,9 +17,7 @@ REFINED_WEIGHT = 0.8
 STACK_WEIGHTS = (0.2, 0.3, 0.5)
 
 
-def masked_l1(
-    prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None
-) -> torch.Tensor:
+def masked_l1(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
     """Mean ``|prediction - target|`` over the valid ground-truth pixels of the whole batch.
 
     Ground truth is valid where it is finite and positive (a disparity <= 0 is "no estimate")
@@ -46,15 +44,9 @@ def masked_l1(
     return diff.abs().sum() / valid.sum().clamp_min(1)
 
 
-def atvsnet_loss(
-    output: ATVSNetOutput,
-    target: torch.Tensor,
-    *,
-    mask: torch.Tensor | None = None,
-    refined_weight: float = REFINED_WEIGHT,
-    stack_weights: tuple[float, ...] = STACK_WEIGHTS,
-    intermediate: bool = True,
-) -> torch.Tensor:
+def atvsnet_loss(output: ATVSNetOutput, target: torch.Tensor, *, mask: torch.Tensor | None = None,
+                 refined_weight: float = REFINED_WEIGHT, stack_weights: tuple[float, ...] = STACK_WEIGHTS,
+                 intermediate: bool = True) -> torch.Tensor:
     """``lambda * l(d^R) + sum_k w_k * l(d^k)`` (paper Eq. 8); stage 2: ``intermediate=False``.
 
     ``target``: ``(B, 1, H, W)`` ground-truth disparity at the input resolution, ``mask`` as
@@ -73,11 +65,9 @@ def atvsnet_loss(
         return loss
     stacks = output.stack_disparities
     if len(stacks) != len(stack_weights):
-        raise ValueError(
-            f"stack_weights has {len(stack_weights)} weights but the output has {len(stacks)} stack "
-            "disparities; run the model with intermediates=True (the default in training mode) "
-            "or pass intermediate=False"
-        )
+        raise ValueError(f"stack_weights has {len(stack_weights)} weights but the output has {len(stacks)} stack "
+                         "disparities; run the model with intermediates=True (the default in training mode) "
+                         "or pass intermediate=False")
     for weight, disparity in zip(stack_weights, stacks):
         loss = loss + weight * masked_l1(disparity, target, mask)
     return loss

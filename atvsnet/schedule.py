@@ -20,7 +20,8 @@ __all__ = ["LR", "DECAY", "DECAY_EVERY", "make_optimizer", "make_scheduler"]
 _OPTIMIZERS = {"rmsprop": torch.optim.RMSprop, "adam": torch.optim.Adam}
 
 
-def make_optimizer(params: Iterable[torch.nn.Parameter], *, lr: float = LR, name: str = "rmsprop") -> torch.optim.Optimizer:
+def make_optimizer(params: Iterable[torch.nn.Parameter], *, lr: float = LR,
+                   name: str = "rmsprop") -> torch.optim.Optimizer:
     """The training optimizer over the trainable ``params``: ``"rmsprop"`` (paper) or ``"adam"``.
 
     Example:
@@ -35,9 +36,8 @@ def make_optimizer(params: Iterable[torch.nn.Parameter], *, lr: float = LR, name
     return _OPTIMIZERS[name](params, lr=lr)
 
 
-def make_scheduler(
-    optimizer: torch.optim.Optimizer, *, decay: float = DECAY, every: int = DECAY_EVERY
-) -> torch.optim.lr_scheduler.StepLR:
+def make_scheduler(optimizer: torch.optim.Optimizer, *, decay: float = DECAY,
+                   every: int = DECAY_EVERY) -> torch.optim.lr_scheduler.StepLR:
     """``lr * decay ** (step // every)``, stepped once per optimizer step.
 
     Example:
