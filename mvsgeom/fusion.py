@@ -44,7 +44,7 @@ import torch
 from kornia.geometry.camera import unproject_points
 from kornia.geometry.linalg import inverse_transformation, transform_points
 
-from .checks import check_choice, check_floating, check_shapes
+from .checks import check_choice, check_floating, check_intrinsics, check_rigid, check_shapes
 from ._sampling import in_bounds, sample_map
 from .camera import relative_pose
 from .disparity import depth_to_disparity
@@ -136,7 +136,8 @@ def fuse_depth_maps(
 
     Raises:
         ShapeError: for inconsistent shapes, dtypes or devices.
-        ValueError: for out-of-range thresholds.
+        ValueError: for out-of-range thresholds, NaN/inf, singular or non-pinhole ``K``
+            and non-rigid ``cam_T_world`` (naming the argument and the view).
 
     Example:
         >>> K = torch.tensor([[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]]).expand(2, 3, 3)
@@ -152,6 +153,8 @@ def fuse_depth_maps(
         specs["images"] = (images, "V C H W")
     check_shapes(specs)
     check_floating(depths=depths, K=K, cam_T_world=cam_T_world)
+    check_intrinsics(K=K)
+    check_rigid(cam_T_world=cam_T_world)
     check_choice("mode", mode, ("nearest", "bilinear"))
     _check_thresholds(conf_threshold, reproj_px, rel_depth, min_consistent)
     V, _, H, W = depths.shape

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from .checks import check_choice, check_floating, check_shapes, full_precision
+from .checks import check_choice, check_floating, check_intrinsics, check_rigid, check_shapes, full_precision
 from ._sampling import valid_disparity
 from .camera import relative_pose
 from .projection import project, ray_terms
@@ -51,7 +51,12 @@ def visual_hull(
         mode: sampling of the views' maps, ``"nearest"`` or ``"bilinear"``.
 
     Returns:
-        ``(B, 1, D, H, W)`` in ``[0, 1]``.
+        ``(B, 1, D, H, W)`` in ``[0, 1]``; 0 on every negative or non-finite plane (no
+        hypothesis there), as :func:`mvsgeom.plane_sweep` masks them.
+
+    Raises:
+        ValueError: for NaN/inf, singular or non-pinhole ``K`` and non-rigid
+            ``cam_T_world`` (naming the argument and the ``(b, v)`` of the first bad matrix).
 
     Example:
         >>> K = torch.tensor([[[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]]]).expand(1, 2, 3, 3)
@@ -70,6 +75,8 @@ def visual_hull(
         }
     )
     check_floating(planes=planes, disparities=disparities, K=K, cam_T_world=cam_T_world)
+    check_intrinsics(K=K)
+    check_rigid(cam_T_world=cam_T_world)
     check_choice("invalid", invalid, ("ignore", "carve"))
     check_choice("mode", mode, ("nearest", "bilinear"))
     if temperature is not None and not temperature > 0:
