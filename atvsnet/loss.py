@@ -17,23 +17,15 @@ REFINED_WEIGHT = 0.8
 STACK_WEIGHTS = (0.2, 0.3, 0.5)
 
 
-def masked_l1(
-    prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None
-) -> torch.Tensor:
+def masked_l1(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
     """Mean ``|prediction - target|`` over the valid ground-truth pixels of the whole batch.
 
     Ground truth is valid where it is finite and positive (a disparity <= 0 is "no estimate")
     and ``mask`` is true. Invalid pixels pass no value and no gradient, NaN included; with no
     valid pixel the loss is 0 with zero gradients.
 
-    Args:
-        prediction: ``(B, 1, H, W)``, or ``(B, N, 1, H, W)`` (one map per pair, all compared
-            with the same target).
-        target: ``(B, 1, H, W)`` ground-truth disparity.
-        mask: optional ``(B, 1, H, W)`` bool, extra pixels to ignore where False.
-
-    Returns:
-        A scalar tensor.
+    Shapes: ``prediction (B, 1, H, W)`` or ``(B, N, 1, H, W)`` (one map per pair, each against
+    the target), ``target (B, 1, H, W)``, optional ``mask (B, 1, H, W)`` bool -> a scalar.
 
     Example:
         >>> target = torch.tensor([[[[1.0, 0.0], [float("nan"), 2.0]]]])
@@ -52,28 +44,15 @@ def masked_l1(
     return diff.abs().sum() / valid.sum().clamp_min(1)
 
 
-def atvsnet_loss(
-    output: ATVSNetOutput,
-    target: torch.Tensor,
-    *,
-    mask: torch.Tensor | None = None,
-    refined_weight: float = REFINED_WEIGHT,
-    stack_weights: tuple[float, ...] = STACK_WEIGHTS,
-    intermediate: bool = True,
-) -> torch.Tensor:
+def atvsnet_loss(output: ATVSNetOutput, target: torch.Tensor, *, mask: torch.Tensor | None = None,
+                 refined_weight: float = REFINED_WEIGHT, stack_weights: tuple[float, ...] = STACK_WEIGHTS,
+                 intermediate: bool = True) -> torch.Tensor:
     """``lambda * l(d^R) + sum_k w_k * l(d^k)`` (paper Eq. 8); stage 2: ``intermediate=False``.
 
-    Args:
-        output: the model's output; with ``intermediate`` it must hold the stack disparities
-            (run the model in training mode or with ``intermediates=True``).
-        target: ``(B, 1, H, W)`` ground-truth disparity at the input resolution.
-        mask: optional ``(B, 1, H, W)`` bool of pixels to use.
-        refined_weight: lambda.
-        stack_weights: ``w_k``, one per CRM stack.
-        intermediate: include the stack terms (stage 1) or not (stage 2).
-
-    Returns:
-        A scalar tensor.
+    ``target``: ``(B, 1, H, W)`` ground-truth disparity at the input resolution, ``mask`` as
+    :func:`masked_l1`; ``refined_weight`` is lambda, ``stack_weights`` one ``w_k`` per CRM stack,
+    whose disparities ``output`` must hold with ``intermediate`` (training mode or
+    ``intermediates=True``). Returns a scalar tensor.
 
     Example:
         >>> d = torch.ones(1, 1, 2, 2)
@@ -86,11 +65,9 @@ def atvsnet_loss(
         return loss
     stacks = output.stack_disparities
     if len(stacks) != len(stack_weights):
-        raise ValueError(
-            f"stack_weights has {len(stack_weights)} weights but the output has {len(stacks)} stack "
-            "disparities; run the model with intermediates=True (the default in training mode) "
-            "or pass intermediate=False"
-        )
+        raise ValueError(f"stack_weights has {len(stack_weights)} weights but the output has {len(stacks)} stack "
+                         "disparities; run the model with intermediates=True (the default in training mode) "
+                         "or pass intermediate=False")
     for weight, disparity in zip(stack_weights, stacks):
         loss = loss + weight * masked_l1(disparity, target, mask)
     return loss
