@@ -1,6 +1,6 @@
 """plane_sweep against Kornia's batched warp_perspective, an output copy, and memory with chunking.
 
-Run:  .venv/bin/python benchmarks/bench_sweep.py [--rounds 9]
+Run:  .venv/bin/python benchmarks/bench_sweep.py [--rounds 9] [--threads 1]
 
 Setting (issue 2): B=1, C=32, D=64, reference and source 96x128, float32, CPU.
 Kornia's path is the usual way to build a sweep volume with it: expand the source D times,
@@ -64,8 +64,9 @@ def memory(chunk: str) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=9)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (fixed, so runs compare)")
     args = ap.parse_args()
-    torch.set_num_threads(max(1, torch.get_num_threads()))
+    torch.set_num_threads(args.threads)
     src, planes, K, T = setup()
     ours, _ = mvsgeom.plane_sweep(src, planes, K, K, T)
     theirs = kornia_sweep(src, planes, K, T)
@@ -88,12 +89,13 @@ def main() -> None:
     print("\ntime (median of interleaved rounds), ratio to plane_sweep:")
     for k, v in t.items():
         print(f"  {k:26s} {v * 1e3:8.2f} ms   x{v / base:5.2f}")
-    print(f"\n  kornia / plane_sweep       = {t['kornia warp_perspective'] / base:5.2f}  (>= 1 required)")
-    print(f"  plane_sweep / output copy  = {base / t['copy of the output']:5.2f}  (<= 10 required)")
+    print(f"\n  kornia / plane_sweep       = {t['kornia warp_perspective'] / base:5.2f}  (>= 1.5 required)")
+    print(f"  plane_sweep / output copy  = {base / t['copy of the output']:5.2f}  (<= 2.5 required)")
     print("\npeak extra resident memory during the call (fresh process each), ratio to the output size:")
     for chunk in ("none", "8"):
         r = _util.run_isolated("bench_sweep", "memory", chunk)
         print(f"  chunk={chunk:5s} {r['peak_extra'] / 2**20:7.1f} MiB  x{r['peak_extra'] / r['output']:.2f} of {r['output'] / 2**20:.1f} MiB")
+    print("  (chunk=8: <= 1.2 required)")
 
 
 if __name__ == "__main__":

@@ -8,10 +8,9 @@ any window size and is exact up to float rounding.
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 
-from .projection import _front_eps, ray_terms
-from .sweep import _normalizing
+from ._sampling import sample
+from .projection import project_planes, ray_terms
 
 
 def _window_diff(c: torch.Tensor, radius: int, dim: int) -> torch.Tensor:
@@ -43,46 +42,28 @@ def box_sum(x: torch.Tensor, radius: int) -> torch.Tensor:
 
 
 class GreySweep:
-    """:func:`mvsgeom.plane_sweep` specialised to a no-gradient sweep of a few channels.
+    """:func:`mvsgeom.plane_sweep` of one source image, with ``A u`` and ``b`` computed once.
 
-    The geometry is the core's: ``A u`` and ``b`` come from
-    :func:`mvsgeom.projection.ray_terms` with the grid normalisation folded into ``K_src``
-    (as :func:`mvsgeom.plane_sweep` does), and each plane's grid is ``(A u + d b)_xy /
-    (A u + d b)_z``, written straight into the ``grid_sample`` buffer. The bounds test rides
-    along as an extra all-ones channel: a bilinear sample is in bounds exactly when its
-    weights sum to one (up to ``1e3 eps``, so samples within ~1e-3 px of the border may be
-    judged differently). About 2.5x faster than :func:`mvsgeom.plane_sweep` for one channel
-    (whose time is dominated by the projection there); the tests pin it to
-    :func:`mvsgeom.plane_sweep`.
+    The geometry and the sampling are the core's (:func:`mvsgeom.projection.ray_terms`,
+    :func:`mvsgeom.projection.project_planes`, :func:`mvsgeom._sampling.sample`), so masks
+    and values equal :func:`mvsgeom.plane_sweep`'s; the tests pin it to it.
     """
 
     def __init__(self, src: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, size: tuple[int, int]):
         # src (C, Hs, Ws); K_ref, K_src (1, 3, 3); src_T_ref (1, 4, 4)
-        C, Hs, Ws = src.shape
         self.size = size
-        Au, b = ray_terms(K_ref, _normalizing(Hs, Ws, K_src) @ K_src, src_T_ref, *size)
-        self.Au, self.b = Au[0].to(src.dtype), b[0].to(src.dtype)  # (3, P), (3,)
-        self.src = torch.cat([src, torch.ones_like(src[:1])])[:, None]  # (C + 1, 1, Hs, Ws)
-        self.eps = _front_eps(src.dtype)
+        self.Au, self.b = ray_terms(K_ref, K_src, src_T_ref, *size)  # (1, 3, P), (1, 3)
+        self.src = src[None]  # (1, C, Hs, Ws)
 
     def __call__(self, planes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``planes (d,)`` -> ``warped (C, d, H, W)`` and ``valid (d, H, W)``, as plane_sweep: 0 where invalid."""
         H, W = self.size
-        d = planes.to(self.Au.dtype)[:, None]  # (d, 1)
-        Au, b = self.Au, self.b
-        hz = Au[2] + d * b[2]  # (d, P)
-        front = hz > self.eps
-        inv = hz.reciprocal_()
-        grid = torch.empty(d.shape[0], Au.shape[1], 2, dtype=hz.dtype, device=hz.device)
-        torch.mul(Au[0] + d * b[0], inv, out=grid[..., 0])
-        torch.mul(Au[1] + d * b[1], inv, out=grid[..., 1])
-        grid.masked_fill_(~front[..., None], -8.0)  # far outside: zeros, no NaN
-        grid = grid.view(1, d.shape[0] * H, W, 2).expand(self.src.shape[0], -1, -1, -1)
-        out = F.grid_sample(self.src, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
-        out = out.view(self.src.shape[0], d.shape[0], H, W)  # (C + 1, d, H, W)
-        tol = 1e3 * torch.finfo(out.dtype).eps
-        valid = out[-1] > 1 - tol
-        return out[:-1].masked_fill_(~valid, 0), valid
+        d = planes.shape[0]
+        planes = planes.to(self.Au.dtype)[None]
+        usable = torch.isfinite(planes) & (planes >= 0)
+        xy, front = project_planes(self.Au, self.b, planes, usable)
+        out, valid = sample(self.src, xy.view(1, d * H, W, 2), front.view(1, d * H, W), mode="bilinear", overwrite=True)
+        return out.view(-1, d, H, W), valid.view(d, H, W)
 
 
 class ZNCC:

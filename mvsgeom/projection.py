@@ -69,6 +69,29 @@ def project(
     return xy, d * inv_z, in_front
 
 
+def project_planes(
+    Au: torch.Tensor, b: torch.Tensor, planes: torch.Tensor, usable: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`project` of fronto-parallel planes ``(B, d)``: ``xy (B, d, P, 2)`` and ``in_front (B, d, P)``.
+
+    Without gradients the same formula is evaluated straight into the ``xy`` buffer (a
+    third of the passes); entries not in front then hold anything (NaN included) and must
+    be masked by ``in_front``. With gradients it is :func:`project` itself.
+    """
+    if torch.is_grad_enabled() and (Au.requires_grad or b.requires_grad or planes.requires_grad):
+        xy, _, front = project(Au, b, planes[..., None], usable[..., None])
+        return xy, front
+    d = torch.where(usable, planes, torch.zeros_like(planes))[..., None]  # (B, d, 1)
+    hz = torch.addcmul(Au[:, 2:3], d, b[:, 2, None, None])  # (B, d, P)
+    front = hz > _front_eps(hz.dtype)
+    front &= usable[..., None]
+    inv_z = hz.reciprocal_()
+    xy = torch.empty(*hz.shape, 2, dtype=hz.dtype, device=hz.device)
+    for i in range(2):
+        torch.mul(torch.addcmul(Au[:, i : i + 1], d, b[:, i, None, None]), inv_z, out=xy[..., i])
+    return xy, front
+
+
 def check_two_view(
     K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, dims: dict[str, int] | None = None
 ) -> dict[str, int]:

@@ -3,12 +3,10 @@
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
-from einops import rearrange
 
 from ._checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
-from ._sampling import _OUTSIDE, bounds_tolerance
-from .projection import check_two_view, project, ray_terms
+from ._sampling import sample
+from .projection import check_two_view, project_planes, ray_terms
 
 __all__ = ["plane_sweep"]
 
@@ -29,8 +27,9 @@ def plane_sweep(
 
     For every reference pixel ``u`` and plane ``d_i`` the output holds
     ``src(pi_src(u, d_i))`` (see :mod:`mvsgeom.projection`), sampled bilinearly with
-    integer pixel centres. One ``grid_sample`` call per chunk writes straight into the
-    ``(B, C, D, H, W)`` layout, so nothing is permuted or copied afterwards.
+    integer pixel centres (the bounds and sampling rules of :mod:`mvsgeom.warp`). One
+    ``grid_sample`` call per chunk writes straight into the ``(B, C, D, H, W)`` layout, so
+    nothing is permuted or copied afterwards.
 
     Convention:
         ``K_ref`` describes the reference grid of size ``ref_size`` and ``K_src`` the grid of
@@ -74,9 +73,7 @@ def plane_sweep(
     D = planes.shape[1]
     if chunk is not None and (not isinstance(chunk, int) or chunk < 1):
         raise ValueError(f"chunk: expected a positive int or None, got {chunk!r}")
-    Hs, Ws = src.shape[-2:]
-    # fold the pixel -> grid_sample normalisation into K_src, so h / h_z is the grid itself
-    Au, b = ray_terms(K_ref, _normalizing(Hs, Ws, K_src) @ K_src, src_T_ref, H, W)
+    Au, b = ray_terms(K_ref, K_src, src_T_ref, H, W)
     usable = torch.isfinite(planes) & (planes >= 0)
     if chunk is None or chunk >= D:
         return _sweep(src, planes, usable, Au, b, H, W, mode)
@@ -88,27 +85,6 @@ def plane_sweep(
     return warped, mask
 
 
-def _affine(size: int) -> tuple[float, float]:
-    """Scale and offset from pixels to ``grid_sample``'s ``[-1, 1]`` (``align_corners=True``)."""
-    return (2.0 / (size - 1), -1.0) if size > 1 else (1.0, 0.0)
-
-
-def _normalizing(height: int, width: int, like: torch.Tensor) -> torch.Tensor:
-    """``(3, 3)`` map from pixel coordinates to normalised grid coordinates."""
-    (sx, ox), (sy, oy) = _affine(width), _affine(height)
-    return torch.tensor([[sx, 0.0, ox], [0.0, sy, oy], [0.0, 0.0, 1.0]], dtype=like.dtype, device=like.device)
-
-
-def _inside(g: torch.Tensor, size: int, mode: str) -> torch.Tensor:
-    """Bounds test in grid units: pixels ``[0, size - 1]`` (bilinear, with a rounding tolerance
-    of :func:`mvsgeom._sampling.bounds_tolerance` pixels), ``[-0.5, size - 0.5)`` (nearest)."""
-    s, o = _affine(size)
-    if mode == "nearest":
-        return (g >= o - 0.5 * s) & (g < s * (size - 0.5) + o)
-    tol = bounds_tolerance(g.dtype) * s
-    return (g >= o - tol) & (g <= s * (size - 1) + o + tol)
-
-
 def _size(ref_size: tuple[int, int] | None, src: torch.Tensor) -> tuple[int, int]:
     if ref_size is None:
         return tuple(src.shape[-2:])
@@ -117,49 +93,14 @@ def _size(ref_size: tuple[int, int] | None, src: torch.Tensor) -> tuple[int, int
     return tuple(ref_size)
 
 
-def _clamp(g: torch.Tensor, size: int) -> torch.Tensor:
-    s, o = _affine(size)
-    return g.clamp(o, s * (size - 1) + o)
-
-
 def _sweep(src, planes, usable, Au, b, H, W, mode):
     """Warp one chunk of planes: ``(B, C, d, H, W)`` and ``(B, d, H, W)``.
 
-    ``Au`` and ``b`` carry the normalisation, so the projection yields grid coordinates;
-    the bounds test is done on them (``|g| <= 1`` for bilinear, half a pixel more for nearest).
+    The ``(B, d, H*W, 2)`` pixel coordinates are viewed as one ``(B, d*H, W)`` grid, so one
+    sampling call writes straight into the output layout.
     """
-    B, C, Hs, Ws = src.shape
+    B, C = src.shape[:2]
     d = planes.shape[1]
-    grid, _, front = project(Au, b, planes[..., None], usable[..., None])  # (B, d, H*W, 2)
-    gx, gy = grid.unbind(-1)
-    inside = _inside(gx, Ws, mode) & _inside(gy, Hs, mode)
-    mask = front & inside
-    if mode == "bilinear":  # samples within the rounding tolerance of the border land on it
-        grid = torch.stack([_clamp(gx, Ws), _clamp(gy, Hs)], -1)
-    # half-precision features are sampled in float32: a float16 grid would misplace samples by
-    # up to ~0.1 pixel on a 1000-pixel-wide image
-    work = src if src.dtype in (torch.float32, torch.float64) else src.float()
-    grid = torch.where(mask[..., None], grid, torch.full_like(grid, _OUTSIDE)).to(work.dtype)
-    grid = rearrange(grid, "b d (h w) two -> b (d h) w two", h=H, w=W)
-    out = _grid_sample(work, grid, mode).to(src.dtype)  # (B, C, d*H, W)
-    if min(Hs, Ws) == 1:  # a 1-pixel axis maps every grid value to pixel 0: mask explicitly
-        out = out * mask.view(B, 1, d * H, W).to(out.dtype)
+    xy, front = project_planes(Au, b, planes, usable)  # (B, d, H*W, 2), (B, d, H*W)
+    out, mask = sample(src, xy.view(B, d * H, W, 2), front.view(B, d * H, W), mode=mode, overwrite=True)
     return out.view(B, C, d, H, W), mask.view(B, d, H, W)
-
-
-def _grid_sample(src: torch.Tensor, grid: torch.Tensor, mode: str) -> torch.Tensor:
-    """``grid_sample`` of ``(B, C, Hs, Ws)`` at ``(B, N, M, 2)``, zero padding, corner aligned.
-
-    CPU ``grid_sample`` parallelises over the batch axis only. On the CPU, when the grid
-    needs no gradient, the channels are folded into the batch axis and the grid broadcast (a
-    view, not a copy): every core works and the output is already ``(B, C, N, M)``. With a
-    grid gradient this would materialise ``C`` grid gradients, and GPUs parallelise over every
-    output anyway, so there the plain call is used.
-    """
-    kw = dict(mode=mode, padding_mode="zeros", align_corners=True)
-    if grid.requires_grad or src.device.type != "cpu":
-        return F.grid_sample(src, grid, **kw)
-    B, C, Hs, Ws = src.shape
-    N, M = grid.shape[1:3]
-    outs = [F.grid_sample(src[i].reshape(C, 1, Hs, Ws), grid[i : i + 1].expand(C, N, M, 2), **kw) for i in range(B)]
-    return outs[0].view(1, C, N, M) if B == 1 else torch.stack(outs).view(B, C, N, M)

@@ -140,3 +140,43 @@ def _same_plane_footprint(xy, ok, src_index, ref_index):
                 rows = [r for r in (y0, y0 + 1) if 0 <= r < Hs]
                 out[b, y, x] = all(int(src_index[b, 0, r, c]) == int(ref_index[b, y, x]) for r in rows for c in cols)
     return out
+
+
+@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
+def test_half_src_is_sampled_with_a_float32_grid_at_1024_wide(dtype):
+    """A half-precision source is sampled exactly as its float32 copy (rounded to the dtype),
+    by both warp_by_disparity and plane_sweep: a half grid at W=1024 would misplace samples."""
+    g = torch.Generator().manual_seed(0)
+    H, W = 64, 1024
+    src = torch.rand(1, 2, H, W, generator=g)
+    K = torch.tensor([[[800.0, 0, (W - 1) / 2], [0, 800.0, (H - 1) / 2], [0, 0, 1]]])
+    T = torch.eye(4)[None].clone()
+    T[0, 0, 3] = 0.1
+    disp = torch.full((1, 1, H, W), 0.37)
+    want, want_m = warp_by_disparity(src.to(dtype).float(), disp, K, K, T)
+    got, m = warp_by_disparity(src.to(dtype), disp, K, K, T)
+    assert got.dtype == dtype and torch.equal(m, want_m) and want_m.float().mean() > 0.5
+    assert torch.isfinite(got).all() and torch.equal(got, want.to(dtype))
+    planes = torch.tensor([[0.0, 0.37, 1.0]])
+    sw, sm = plane_sweep(src.to(dtype), planes, K, K, T)
+    sw32, sm32 = plane_sweep(src.to(dtype).float(), planes, K, K, T)
+    assert torch.equal(sm, sm32) and torch.equal(sw, sw32.to(dtype))
+    assert torch.equal(sw[:, :, 1], got)
+
+
+@pytest.mark.parametrize("x", [-0.5, -0.25, 0.5, 2.5, 3.4999, 3.5])
+def test_nearest_border_is_half_open_and_mask_agrees_with_value(x):
+    """Nearest samples: in bounds iff -0.5 <= x < W - 0.5, rounded half to even; a sample
+    the mask keeps is the pixel it rounds to (never a zero from outside), in both warps."""
+    W = 4
+    src = torch.arange(1.0, W + 1, dtype=F64).expand(1, 1, 3, W).contiguous()  # no zero pixel
+    K = torch.tensor([[[10.0, 0, 0], [0, 10.0, 1.0], [0, 0, 1]]], dtype=F64)
+    T = torch.eye(4, dtype=F64)[None].clone()
+    T[0, 0, 3] = x / 10.0  # with d = 1 the reference pixel x=0 lands at source x
+    disp = torch.ones(1, 1, 3, 1, dtype=F64)
+    w, m = warp_by_disparity(src, disp, K, K, T, mode="nearest")
+    s, sm = plane_sweep(src, torch.ones(1, 1, dtype=F64), K, K, T, ref_size=(3, 1), mode="nearest")
+    inside = -0.5 <= x < W - 0.5
+    assert bool(m.all()) == inside and bool(sm.all()) == inside
+    want = float(round(x)) + 1 if inside else 0.0  # Python's round is half to even too
+    assert torch.equal(w, torch.full_like(w, want)) and torch.equal(s[:, :, 0], w)
