@@ -5,7 +5,7 @@ modules, the paper's loss, stage-2 freezing helpers, and ``atvsnet.data`` (scene
 synthetic data, datasets).
 """
 
-from atvsnet import data
+from atvsnet import data, precision, threads
 from atvsnet.aggregation import AttentionalAggregation
 from atvsnet.config import ATVSNetConfig
 from atvsnet.data import Scene, SceneBatch, collate_scenes, read_scene, synthetic_scene
@@ -39,4 +39,6 @@ __all__ = [
     "synthetic_scene",
     "data",
     "load_pretrained",
+    "precision",
+    "threads",
 ]

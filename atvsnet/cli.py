@@ -27,6 +27,15 @@ def _add_model_args(p: argparse.ArgumentParser) -> None:
                    help="override an ATVSNetConfig field (repeatable), e.g. --set aggregation=mean "
                         "--set refine=false --set aggregation_points=aam2")
     p.add_argument("--device", default="auto", help="auto (CUDA if present), cpu, cuda, cuda:1 ... (default auto)")
+    _add_speed_args(p)
+
+
+def _add_speed_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--precision", choices=["auto", "fp32", "bf16", "fp16"], default="auto",
+                   help="auto (default: bf16 autocast on CUDA and on CPUs with bf16 units, else fp32), fp32, bf16, "
+                        "fp16 (CUDA only); geometry, soft-argmax, losses and metrics stay float32")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads (default: the cores available to the process / its xdist or DDP siblings)")
 
 
 def _add_train(sub) -> None:
@@ -89,7 +98,7 @@ def _cmd_train(args) -> int:
         batch_size=args.batch_size, height=h, width=w, num_planes=args.num_planes, planes=args.planes, lr=args.lr,
         lr_decay=args.lr_decay, lr_decay_every=args.lr_decay_every, optimizer=args.optimizer, seed=args.seed,
         augment=args.augment, synthetic=synth, read=_kv_options(args.read, "--read"), log_every=args.log_every, checkpoint_every=args.checkpoint_every,
-        workers=args.workers, device=args.device, amp=args.amp, progress=args.progress,
+        workers=args.workers, device=args.device, amp=args.amp, progress=args.progress, precision=args.precision,
     )
     summary = train(opts)
     if summary.get("world_size", 1) == 1 or _rank() == 0:
@@ -215,7 +224,8 @@ def _cmd_evaluate(args) -> int:
     if args.baseline == "median" and num_planes is None:
         num_planes = 0
     result = evaluate(model, source, count=count, baseline=args.baseline, num_planes=num_planes, size=size,
-                      protocol=args.planes, device=device, progress=args.progress, describe=describe)
+                      protocol=args.planes, device=device, progress=args.progress, describe=describe,
+                      precision=args.precision)
     print(format_table(result, per_image=args.per_image))
     if args.out:
         write_json(result, args.out)
@@ -247,7 +257,8 @@ def _cmd_predict(args) -> int:
     num_planes = args.num_planes or _train_info(ckpt).get("num_planes") or config.num_planes
     summary = predict_folder(model, args.scene, args.out, views=args.views, num_planes=num_planes,
                              size=parse_size(args.size), protocol=args.planes, format=args.format,
-                             device=device, progress=args.progress, read_options=_kv_options(args.read, "--read"))
+                             device=device, progress=args.progress, read_options=_kv_options(args.read, "--read"),
+                             precision=args.precision)
     print(f"wrote {len(summary['predictions'])} depth maps to {args.out}")
     return 0
 
@@ -268,6 +279,7 @@ def _add_fuse(sub) -> None:
     p.add_argument("--rel-depth", type=float, default=None, help="override the preset's relative depth threshold")
     p.add_argument("--reproj-px", type=float, default=None, help="override the preset's reprojection threshold")
     p.add_argument("--ascii", action="store_true", help="ASCII PLY (default binary)")
+    _add_speed_args(p)  # fusion runs no network: its geometry is float64 whatever --precision says
     p.set_defaults(func=_cmd_fuse)
 
 
@@ -317,6 +329,7 @@ def _add_demo(sub) -> None:
     p.add_argument("--scenes", type=int, default=4, help="number of scenes (default 4)")
     p.add_argument("--start", type=int, default=0, help="first test-split scene index (default 0)")
     p.add_argument("--device", default="cpu", help="cpu (default), cuda, auto")
+    _add_speed_args(p)
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.set_defaults(func=_cmd_demo)
 
@@ -326,7 +339,7 @@ def _cmd_demo(args) -> int:
     from atvsnet.distributed import select_device
 
     result = run_demo(args.out, checkpoint=args.checkpoint, scenes=args.scenes, start=args.start,
-                      device=str(select_device(args.device)), progress=args.progress)
+                      device=str(select_device(args.device)), progress=args.progress, precision=args.precision)
     keys = ("L1", "L1_rel", "sc_inv", "inlier_3")
     print(f"{'':<18}" + "".join(f"{k:>10}" for k in keys))
     for name, label in (("model", args.checkpoint), ("median_baseline", "GT-median const")):
@@ -361,6 +374,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        from atvsnet.threads import set_threads
+
+        set_threads(getattr(args, "threads", None))
         return int(args.func(args) or 0)
     except (ValueError, FileNotFoundError, FileExistsError, ImportError) as e:
         if os.environ.get("ATVSNET_DEBUG"):

@@ -84,7 +84,7 @@ def make_panel(rows: list[dict[str, torch.Tensor]], path: str | Path, *, zoom: i
 
 
 def run_demo(out: str | Path, *, checkpoint: str = "tiny-synthetic", scenes: int = 4, start: int = 0,
-             views: int = 2, device: str = "cpu", progress: bool = True) -> dict[str, Any]:
+             views: int = 2, device: str = "cpu", progress: bool = True, precision: str = "auto") -> dict[str, Any]:
     """Write ``panel.png`` and ``metrics.json`` under ``out`` (see the module docstring)."""
     from tqdm.auto import tqdm
 
@@ -103,7 +103,7 @@ def run_demo(out: str | Path, *, checkpoint: str = "tiny-synthetic", scenes: int
     for i in tqdm(range(scenes), desc="demo", unit="scene", disable=not progress):
         scene = source.scene(i)
         gt = scene.depth[:1].float()
-        pred = predict_scene(model, scene, num_planes=num_planes, device=device)
+        pred = predict_scene(model, scene, num_planes=num_planes, device=device, precision=precision)
         mask = gt > 0
         m_model = mvsgeom.depth_metrics(pred.depth, gt, mask)
         m_const = mvsgeom.depth_metrics(median_depth(gt), gt, mask)
@@ -124,7 +124,7 @@ def run_demo(out: str | Path, *, checkpoint: str = "tiny-synthetic", scenes: int
             "checkpoint": str(checkpoint), "data": f"synthetic test split, scene indices {start}..{start + scenes - 1}",
             "synthetic_options": synth, "views": views, "size": list(size), "num_planes": num_planes,
             "plane_range": "exact GT inverse-depth min..max of the reference (the scene's disparity_range)",
-            "mask": "valid GT and prediction", "compared_at": "the rendered size",
+            "mask": "valid GT and prediction", "compared_at": "the rendered size", "precision": precision,
             "median_baseline": "constant depth = median of the valid GT (knows the scale)",
         },
         "per_scene": per_scene,

@@ -65,7 +65,7 @@ def median_depth(gt_depth: torch.Tensor) -> torch.Tensor:
 def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baseline: str = "model",
              num_planes: int | None = None, size: tuple[int, int] | None = None, protocol: str = "camera",
              device: torch.device | str = "cpu", progress: bool = True,
-             describe: dict[str, Any] | None = None) -> EvalResult:
+             describe: dict[str, Any] | None = None, precision: str = "auto") -> EvalResult:
     """Evaluate ``model`` (or a baseline) on the first ``count`` samples of ``source``.
 
     Args:
@@ -73,7 +73,7 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
         source: an ``atvsnet.sources`` source (``scene(i)`` with the reference first).
         count: samples to evaluate (default: all of a finite source; required for synthetic).
         baseline: ``"model"`` (or ``"untrained"``, which is a model too) or ``"median"``.
-        num_planes, size, protocol, device: as :func:`atvsnet.predict.predict_scene`.
+        num_planes, size, protocol, device, precision: as :func:`atvsnet.predict.predict_scene`.
         describe: more protocol entries to record (checkpoint, data spec, ...).
 
     Returns:
@@ -101,7 +101,8 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
 
             rng = with_plane_range(scene, protocol).disparity_range[0].tolist()
         else:
-            p = predict_scene(model, scene, num_planes=num_planes, size=size, protocol=protocol, device=device)
+            p = predict_scene(model, scene, num_planes=num_planes, size=size, protocol=protocol, device=device,
+                              precision=precision)
             pred, rng = p.depth, list(p.disparity_range)
             net_sizes.add(p.network_size)
         mask = torch.isfinite(gt) & (gt > 0)
@@ -121,6 +122,7 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
         "compared_at": "input size (network disparity resized back bilinearly)",
         "num_planes": None if baseline == "median" else int(num_planes or model.config.num_planes),
         "plane_protocol": protocol,
+        "precision": precision,
         "mask": "finite 0 < gt < 1e10 and 0 < pred < 1e10; images without valid pixels left out of the means",
         "images": len(rows),
         "images_with_valid_pixels": len(valid),

@@ -113,6 +113,23 @@ class ATVSNet(nn.Module):
         self.refinement = Refinement(config) if config.refine else None
         # the last aggregation always exists: N volumes must become one (mean if not learned)
         self.aam2 = AttentionalAggregation(c, kind=config.aggregation if "aam2" in points else "mean")
+        self.set_volume_format(torch.channels_last_3d)
+
+    def set_volume_format(self, memory_format: torch.memory_format = torch.channels_last_3d) -> ATVSNet:
+        """Memory format of the 3-D networks: their weights and the cost volumes fed to them.
+
+        ``torch.channels_last_3d`` (the default) runs the U-Nets, hourglasses, heads and
+        aggregations channels-last; ``torch.contiguous_format`` is the plain layout. Set once
+        here (weights) and on each cost volume as it is built; the convolutions keep the
+        layout from there on, so nothing converts per layer. Values agree to rounding.
+        """
+        if memory_format not in (torch.channels_last_3d, torch.contiguous_format):
+            raise ValueError(f"memory_format: expected torch.channels_last_3d or torch.contiguous_format, got {memory_format}")
+        for m in self.modules():
+            if isinstance(m, (nn.Conv3d, nn.ConvTranspose3d)):
+                m.weight.data = m.weight.data.contiguous(memory_format=memory_format)
+        self.volume_format = memory_format
+        return self
 
     def forward(
         self,
@@ -200,7 +217,7 @@ class ATVSNet(nn.Module):
             src, planes, K_ref, K_src, src_T_ref,
             ref_size=tuple(ref.shape[-2:]), chunk=self.config.sweep_chunk,
         )  # (B, F, D, h, w); invalid samples are 0
-        cost = mvsgeom.concat_volume(ref, warped)  # (B, 2F, D, h, w)
+        cost = mvsgeom.concat_volume(ref, warped).contiguous(memory_format=self.volume_format)  # (B, 2F, D, h, w)
         del warped
         return self.regularization(cost, all_logits=all_logits)
 
@@ -243,7 +260,7 @@ class ATVSNet(nn.Module):
 
         Returns the disparity ``(B, 1, H, W)`` and the probability ``(B, D, H, W)``.
         """
-        logits = F.interpolate(logits, size=size, mode="bilinear", align_corners=False)  # (B, D, H, W)
+        logits = F.interpolate(logits.float(), size=size, mode="bilinear", align_corners=False)  # (B, D, H, W), float32
         return mvsgeom.expected_disparity(logits, planes, return_probability=True)
 
 

@@ -30,6 +30,7 @@ from atvsnet.data.planes import with_plane_range
 from atvsnet.data.scene import Scene
 from atvsnet.inputs import collate, network_size, resize_scene
 from atvsnet.model import ATVSNet
+from atvsnet.precision import autocast
 
 __all__ = ["Prediction", "predict_scene", "colorize", "predict_folder"]
 
@@ -55,7 +56,7 @@ class Prediction:
 
 def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None,
                   size: tuple[int, int] | None = None, protocol: str = "camera",
-                  device: torch.device | str = "cpu") -> Prediction:
+                  device: torch.device | str = "cpu", precision: str = "auto") -> Prediction:
     """Run the network on one sample (view 0 the reference, the others its sources).
 
     Args:
@@ -65,6 +66,7 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
         size: network input size ``(h, w)``, multiples of 32 (default: the nearest multiples).
         protocol: plane protocol (``atvsnet.data.planes.PLANE_PROTOCOLS``).
         device: where to run.
+        precision: ``atvsnet.precision`` (auto: bf16 autocast where the hardware has bf16 units).
 
     Returns:
         :class:`Prediction` at the scene's size.
@@ -76,7 +78,7 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
     net_hw = network_size((H, W), size)
     scene = with_plane_range(scene, protocol)
     batch = collate([resize_scene(scene, net_hw)], D).to(device)
-    with torch.no_grad():
+    with torch.no_grad(), autocast(precision, device):
         out = model(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=False)
     disparity, conf = out.disparity.float(), out.confidence.float()  # (1, 1, h, w)
     if net_hw != (H, W):
@@ -115,7 +117,7 @@ def colorize(disparity: torch.Tensor, lo: float | None = None, hi: float | None 
 
 def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, views: int, num_planes: int | None = None,
                    size: tuple[int, int] | None = None, protocol: str = "camera", format: str = "auto",
-                   device: torch.device | str = "cpu", progress: bool = True,
+                   device: torch.device | str = "cpu", progress: bool = True, precision: str = "auto",
                    read_options: dict[str, Any] | None = None) -> dict[str, Any]:
     """Predict every reference view of a stored scene and write PFMs and PNGs under ``out``.
 
@@ -136,7 +138,8 @@ def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, v
     for i in tqdm(range(len(source)), desc="predict", unit="view", disable=not progress):
         scene = source.scene(i)
         name = scene.names[0]
-        pred = predict_scene(model, scene, num_planes=num_planes, size=size, protocol=protocol, device=device)
+        pred = predict_scene(model, scene, num_planes=num_planes, size=size, protocol=protocol, device=device,
+                             precision=precision)
         write_pfm(out / "depth" / f"{name}.pfm", pred.depth[0, 0].numpy())
         write_pfm(out / "confidence" / f"{name}.pfm", pred.confidence[0, 0].numpy())
         write_png(out / "vis" / f"{name}.png", colorize(pred.disparity[0, 0]))

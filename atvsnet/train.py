@@ -85,7 +85,10 @@ class TrainOptions:
         log_every, checkpoint_every: in steps.
         workers: DataLoader worker processes (0: load in the training process).
         device: ``"auto"`` (CUDA if present), ``"cpu"``, ``"cuda"``...
-        amp: mixed precision; None = on for CUDA, off on the CPU.
+        amp: mixed precision; None = as ``precision`` says, True = on (bf16, fp16 on CUDA
+            without bf16), False = float32.
+        precision: ``atvsnet.precision``: auto (bf16 on CUDA and on CPUs with bf16 units),
+            fp32, bf16, fp16 (CUDA); used when ``amp`` is None.
         progress: show a tqdm bar (rank 0).
     """
 
@@ -117,6 +120,7 @@ class TrainOptions:
     device: str = "auto"
     amp: bool | None = None
     progress: bool = True
+    precision: str = "auto"
 
     def __post_init__(self) -> None:
         if self.config not in CONFIGS:
@@ -268,19 +272,24 @@ def _seed_everything(seed: int) -> None:
     random.seed(seed)
 
 
-def _amp(device: torch.device, enabled: bool | None):
+def _amp(device: torch.device, enabled: bool | None, precision: str = "auto"):
     """(autocast context factory or None, GradScaler) for the device.
 
-    On CUDA (default on): bfloat16 where supported, else float16 with a gradient scaler. On the
-    CPU only when asked (``enabled=True``): bfloat16 autocast, no scaler.
+    ``enabled=None``: as :func:`atvsnet.precision.resolve` says for ``precision`` (auto:
+    bfloat16 on CUDA and on CPUs with bfloat16 units, float16 on CUDA without bfloat16).
+    ``True``: bfloat16 (CUDA without bfloat16: float16). ``False``: float32. float16 gets a
+    gradient scaler.
     """
-    on = device.type == "cuda" if enabled is None else bool(enabled)
-    if not on:
-        return None, torch.amp.GradScaler(device.type, enabled=False)
-    if device.type == "cuda":
-        dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+    from atvsnet.precision import resolve
+
+    if enabled is None:
+        dtype = resolve(precision, device)
+    elif enabled:
+        dtype = torch.bfloat16 if device.type != "cuda" or torch.cuda.is_bf16_supported() else torch.float16
     else:
-        dtype = torch.bfloat16
+        dtype = None
+    if dtype is None:
+        return None, torch.amp.GradScaler(device.type, enabled=False)
     scaler = torch.amp.GradScaler(device.type, enabled=dtype == torch.float16)
     return (lambda: torch.autocast(device.type, dtype=dtype)), scaler
 
@@ -351,7 +360,7 @@ def _train(opts: TrainOptions, ctx: DistContext) -> dict[str, Any]:
     params = [p for p in model.parameters() if p.requires_grad]
     optimizer = make_optimizer(params, lr=opts.lr, name=opts.optimizer)
     scheduler = make_scheduler(optimizer, decay=opts.lr_decay, every=opts.lr_decay_every)
-    autocast, scaler = _amp(device, opts.amp)
+    autocast, scaler = _amp(device, opts.amp, opts.precision)
     amp_used = autocast is not None
 
     step = 0

@@ -33,6 +33,7 @@ import mvsgeom  # noqa: E402
 from atvsnet.config import ATVSNetConfig  # noqa: E402
 from atvsnet.loss import atvsnet_loss  # noqa: E402
 from atvsnet.model import ATVSNet  # noqa: E402
+from atvsnet.precision import autocast  # noqa: E402
 
 GiB = 1024**3
 MMAP_THRESHOLD = str(256 * 1024)
@@ -149,12 +150,106 @@ def full_size() -> str:
     return line + "\n"
 
 
+def _variant(model: ATVSNet, precision: str, channels_last: bool, fp32_volume: bool = False):
+    """``model`` set to the layout, and a callable running ``fn`` under ``precision``."""
+    model.set_volume_format(torch.channels_last_3d if channels_last else torch.contiguous_format)
+
+    def wrap(fn):
+        def run():
+            orig = mvsgeom.concat_volume
+            if fp32_volume:  # the cost volume kept in float32 (the convolution casts it to bf16)
+                mvsgeom.concat_volume = lambda ref, warped: orig(ref.float(), warped.float())
+            try:
+                model.set_volume_format(torch.channels_last_3d if channels_last else torch.contiguous_format)
+                with autocast(precision, "cpu"):
+                    return fn()
+            finally:
+                mvsgeom.concat_volume = orig
+
+        return run
+
+    return wrap
+
+
+VARIANTS = {  # name: (precision, channels_last, fp32 cost volume)
+    "fp32, contiguous": ("fp32", False, False),
+    "fp32, channels-last": ("fp32", True, False),
+    "bf16, contiguous": ("bf16", False, False),
+    "bf16, channels-last (default here)": ("bf16", True, False),
+    "bf16, channels-last, fp32 cost volume": ("bf16", True, True),
+}
+
+
+def precision_rows(config_name: str, setting: tuple[int, int, int, int], rounds: int, *, train: bool) -> str:
+    """fp32 vs bf16 and contiguous vs channels-last, interleaved, on one model and input.
+
+    Inference: ``torch.inference_mode`` forward; training: forward + backward of the loss.
+    Accuracy: max and median |disparity - fp32 contiguous disparity| / disparity.
+    """
+    V, H, W, D = setting
+    torch.manual_seed(0)
+    model = ATVSNet(getattr(ATVSNetConfig, config_name)())
+    model.train(train)
+    inputs = make_inputs(V, H, W, D)
+    target = torch.full((1, 1, H, W), 0.3)
+
+    def forward():
+        if train:
+            model.zero_grad(set_to_none=True)
+            atvsnet_loss(model(**inputs), target).backward()
+            return None
+        with torch.inference_mode():
+            return model(**inputs).disparity.float()
+
+    runs = {name: _variant(model, *v)(forward) for name, v in VARIANTS.items()}
+    times = _util.interleaved(runs, rounds=rounds, warmup=1)
+    ref = None if train else runs["fp32, contiguous"]()
+    base = times["fp32, contiguous"]
+    what = "training step (forward + backward)" if train else "inference"
+    rows = [f"**{config_name}, {what}, V = {V}, {W} x {H}, D = {D}** (median of {rounds} interleaved rounds)", "",
+            "| variant | time (s) | speed-up vs fp32 contiguous | median / max rel. disparity diff |", "|---|---|---|---|"]
+    for name in VARIANTS:
+        diff = "-"
+        if ref is not None:
+            rel = ((runs[name]() - ref).abs() / ref.abs().clamp_min(1e-6)).flatten()
+            diff = f"{rel.median():.2e} / {rel.max():.2e}"
+        rows.append(f"| {name} | {times[name]:.3f} | {base / times[name]:.2f} | {diff} |")
+    print("\n".join(rows), "\n", flush=True)
+    return "\n".join(rows) + "\n"
+
+
+def full_precision_pair() -> str:
+    """The paper config at 960x640, D = 128, V = 5: one forward in fp32 contiguous, one in bf16 channels-last."""
+    torch.manual_seed(0)
+    model = ATVSNet(ATVSNetConfig.paper()).eval()
+    inputs = make_inputs(5, 640, 960, 128)
+    out, t = {}, {}
+    for name in ("bf16, channels-last (default here)", "fp32, contiguous"):
+        run = _variant(model, *VARIANTS[name])(_inference(model, inputs))
+        t0 = time.perf_counter()
+        out[name] = run().float()
+        t[name] = time.perf_counter() - t0
+        print(f"  {name}: {t[name]:.1f} s", flush=True)
+    a, b = out["bf16, channels-last (default here)"], out["fp32, contiguous"]
+    rel = ((a - b).abs() / b.abs().clamp_min(1e-6)).flatten()
+    line = (f"Paper config, 960 x 640, D = 128, V = 5, one forward each (bf16 first, then fp32): fp32 contiguous "
+            f"{t['fp32, contiguous']:.0f} s, bf16 channels-last {t['bf16, channels-last (default here)']:.0f} s, "
+            f"ratio {t['fp32, contiguous'] / t['bf16, channels-last (default here)']:.2f}; relative disparity "
+            f"difference median {rel.median():.2e}, max {rel.max():.2e} (random weights).")
+    print(line, flush=True)
+    return line + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--full", action="store_true", help="add the 960x640, D=128, V=5 paper-config run")
-    parser.add_argument("--only", choices=["tiny", "paper", "full"], default=None,
+    parser.add_argument("--precision", action="store_true",
+                        help="fp32 vs bf16 and channels-last rows (tiny and paper config, a training step)")
+    parser.add_argument("--precision-full", action="store_true",
+                        help="fp32 vs bf16 at 960x640, D=128, V=5 (one forward each; minutes)")
+    parser.add_argument("--only", choices=["tiny", "paper", "full", "none"], default=None,
                         help="one config's sweeps only, or only the --full runs")
     parser.add_argument("--out", default=None, help="write the markdown results here")
     parser.add_argument("--peaks", nargs=2, metavar=("CONFIG", "SETTINGS"), help=argparse.SUPPRESS)
@@ -165,7 +260,7 @@ def main() -> None:
 
     parts = [
         f"`{' '.join(['python', *sys.argv])}` on {platform.processor() or platform.machine()}, "
-        f"{args.threads} threads, torch {torch.__version__}, float32, batch 1, inference mode.\n"
+        f"{args.threads} threads, torch {torch.__version__}, batch 1; float32 and inference mode unless a row says otherwise.\n"
     ]
     tiny, paper = "tiny", "paper"
     if args.only in (None, "tiny"):
@@ -181,6 +276,12 @@ def main() -> None:
         parts.append(sweep("paper, versus resolution", paper, [(3, 128, 192, 32), (3, 256, 384, 32)], args.rounds))
     if args.full or args.only == "full":
         parts.append(full_size())
+    if args.precision:
+        parts.append(precision_rows("tiny", (3, 128, 192, 32), args.rounds, train=False))
+        parts.append(precision_rows("paper", (3, 128, 192, 32), args.rounds, train=False))
+        parts.append(precision_rows("tiny", (3, 64, 96, 32), args.rounds, train=True))
+    if args.precision_full:
+        parts.append(full_precision_pair())
     if args.out:
         with open(args.out, "w") as f:
             f.write("\n".join(parts))

@@ -36,6 +36,11 @@ settings.register_profile(
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.get("CI") else "default"))
 
+# torch threads: the cores available to this process divided among the xdist workers (atvsnet.threads)
+from atvsnet.threads import set_threads  # noqa: E402
+
+set_threads()
+
 # ../shared next to the repository root (the repository is <root>/main, data in <root>/shared)
 SHARED = Path(os.environ.get("MVSGEOM_SHARED", TESTS.parents[1] / "shared"))
 DEMON_PAIRS = SHARED / "data" / "demon-pairs"

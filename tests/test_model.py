@@ -356,3 +356,29 @@ def test_depth_is_a_safe_inverse():
     assert depth[:3].tolist() == [2.0, 0.0, 0.0] and math.isfinite(depth[3].item())
     assert torch.isfinite(d.grad).all()
 
+
+
+# -- memory format -------------------------------------------------------------------------------
+
+
+def test_channels_last_is_the_default_and_matches_contiguous_to_rounding():
+    """The 3-D networks run channels_last_3d (weights set once, volumes converted as they are
+    built) and give the contiguous layout's outputs and gradients to float32 rounding."""
+    inputs = make_inputs(3, H=32, W=64, D=16, seed=5)
+    cl = build(seed=1)
+    plain = build(seed=1).set_volume_format(torch.contiguous_format)
+    w = next(m.weight for m in cl.modules() if isinstance(m, torch.nn.Conv3d))
+    assert w.is_contiguous(memory_format=torch.channels_last_3d) and not w.is_contiguous()
+    assert all(m.weight.is_contiguous() for m in plain.modules() if isinstance(m, torch.nn.Conv3d))
+    a, b = cl.train()(**inputs), plain.train()(**inputs)
+    for name in ("disparity", "confidence", "initial_disparity", "logits"):
+        torch.testing.assert_close(getattr(a, name), getattr(b, name), rtol=1e-4, atol=1e-5)
+    atvsnet_loss(a, inputs["planes"][:, :1, None, None].expand(1, 1, 32, 64), intermediate=True).backward()
+    atvsnet_loss(b, inputs["planes"][:, :1, None, None].expand(1, 1, 32, 64), intermediate=True).backward()
+    for (n, p), q in zip(cl.named_parameters(), plain.parameters()):
+        torch.testing.assert_close(p.grad, q.grad, rtol=1e-3, atol=1e-5, msg=n)
+
+
+def test_volume_format_rejects_others():
+    with pytest.raises(ValueError, match="memory_format"):
+        build().set_volume_format(torch.channels_last)
