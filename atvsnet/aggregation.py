@@ -75,7 +75,7 @@ class AttentionalAggregation(nn.Module):
             scores = scores.unflatten(0, stacked.shape[:2]) - others + others.sum(0, keepdim=True)
         else:
             scores = scores.unflatten(0, stacked.shape[:2])  # (N, B, C, D, H, W)
-        weights = torch.softmax(scores, dim=0, dtype=torch.float32)  # over the views, float32 under autocast too
+        weights = torch.softmax(scores, dim=0, dtype=torch.promote_types(scores.dtype, torch.float32))  # views; >= float32
         return (weights * stacked).sum(0)  # (B, C, D, H, W)
 
     def extra_repr(self) -> str:
