@@ -299,7 +299,8 @@ def test_refinement_rejects_inputs_it_was_not_built_for():
 
 
 def test_inference_streams_over_pairs(monkeypatch):
-    """At most one pair's concatenation volume is alive when the CRM starts on the next one."""
+    """At most one pair's concatenation volume is alive when the CRM starts on the next one
+    (the one it reads: mvsgeom's volume, or its channels-last copy, which replaces it)."""
     alive: list[weakref.ref] = []
     concat, crm_forward = mvsgeom.concat_volume, CostRegularization.forward
 
@@ -310,14 +311,15 @@ def test_inference_streams_over_pairs(monkeypatch):
 
     def checking_forward(self, cost, **kwargs):
         living = [r for r in alive if r() is not None]
-        assert len(living) == 1, f"{len(living)} cost volumes alive"
+        assert len(living) <= 1 and all(r() is cost for r in living), f"{len(living)} cost volumes alive"
+        alive.append(weakref.ref(cost))
         return crm_forward(self, cost, **kwargs)
 
     monkeypatch.setattr(mvsgeom, "concat_volume", counting_concat)
     monkeypatch.setattr(CostRegularization, "forward", checking_forward)
     with torch.inference_mode():
         build().eval()(**make_inputs(4, H=32, W=64, D=16))
-    assert len(alive) == 6  # 3 pairs, both directions
+    assert len(alive) == 12  # 3 pairs, both directions: mvsgeom's volume and what the CRM read
 
 
 def test_atvsnet_does_no_geometry_itself():
