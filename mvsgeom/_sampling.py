@@ -78,7 +78,8 @@ def to_grid(
     if inplace:
         x.clamp_(0, width - 1)  # a no-op inside the bounds; NaN and the outside are masked below
         y.clamp_(0, height - 1)
-        grid = xy.mul_(scale).add_(offset).masked_fill_(~mask[..., None], _OUTSIDE)
+        grid = xy.mul_(scale).add_(offset)
+        grid[..., 0].masked_fill_(~mask, _OUTSIDE)  # x alone far outside puts the whole footprint outside
     else:
         xy = torch.stack([x.clamp(0, width - 1), y.clamp(0, height - 1)], -1)
         grid = torch.where(mask[..., None], xy * scale + offset, torch.full_like(xy, _OUTSIDE))
