@@ -136,6 +136,10 @@ class TrainOptions:
             raise ValueError(f"--planes must be one of {PLANE_PROTOCOLS}, got {self.planes!r}")
         if self.views < 2:
             raise ValueError(f"--views must be >= 2, got {self.views}")
+        from atvsnet.precision import PRECISIONS
+
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"--precision must be one of {PRECISIONS}, got {self.precision!r}")
         network_size((self.height, self.width), (self.height, self.width))  # checks multiples of 32
 
 
