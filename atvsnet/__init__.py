@@ -5,6 +5,7 @@ modules, the paper's loss, stage-2 freezing helpers, and ``atvsnet.data`` (the d
 ``mvsgeom.Scene``, batching, network inputs).
 """
 
+from atvsnet import precision, threads
 from atvsnet.aggregation import AttentionalAggregation
 from atvsnet.config import ATVSNetConfig
 from atvsnet.features import FeatureExtractor
@@ -31,4 +32,6 @@ __all__ = [
     "unfreeze",
     "aggregation_parameters",
     "load_pretrained",
+    "precision",
+    "threads",
 ]

@@ -72,7 +72,8 @@ class AttentionalAggregation(nn.Module):
         if self.kind == "aam":
             others = F.relu(self.w_others(flat)).unflatten(0, stacked.shape[:2])
             scores = scores - others + others.sum(0, keepdim=True)
-        return (torch.softmax(scores, dim=0) * stacked).sum(0)  # softmax over the views; (B, C, D, H, W)
+        weights = torch.softmax(scores, dim=0, dtype=torch.promote_types(scores.dtype, torch.float32))  # views; >= float32
+        return (weights * stacked).sum(0)  # (B, C, D, H, W)
 
     def extra_repr(self) -> str:
         return f"kind={self.kind!r}"

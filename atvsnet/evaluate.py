@@ -52,10 +52,10 @@ def median_depth(gt_depth: torch.Tensor) -> torch.Tensor:
 def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baseline: str = "model",
              num_planes: int | None = None, size: tuple[int, int] | None = None, protocol: str = "camera",
              device: torch.device | str = "cpu", progress: bool = True,
-             describe: dict[str, Any] | None = None) -> EvalResult:
+             describe: dict[str, Any] | None = None, precision: str = "auto") -> EvalResult:
     """:class:`EvalResult` of ``model`` (eval mode, on ``device``; unused for ``"median"``) or a
     baseline on the first ``count`` samples of ``source`` (default all; an endless source needs
-    it). ``num_planes``, ``size``, ``protocol``, ``device`` as ``atvsnet.predict.predict_scene``;
+    it). ``num_planes``, ``size``, ``protocol``, ``device``, ``precision`` as ``atvsnet.predict.predict_scene``;
     ``describe``: more protocol entries to record (checkpoint, data spec, ...)."""
     if baseline not in BASELINES:
         raise ValueError(f"--baseline must be one of {BASELINES}, got {baseline!r}")
@@ -80,7 +80,8 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
         if baseline == "median":
             pred, rng = median_depth(gt), mvsgeom.with_plane_range(scene, protocol).disparity_range[0].tolist()
         else:
-            p = predict_scene(model, scene, num_planes=num_planes, size=size, protocol=protocol, device=device)
+            p = predict_scene(model, scene, num_planes=num_planes, size=size, protocol=protocol, device=device,
+                              precision=precision)
             pred, rng = p.depth, list(p.disparity_range)
             net_sizes.add(p.network_size)
         mask = torch.isfinite(gt) & (gt > 0)
@@ -97,7 +98,7 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
              "network_sizes": [list(s) for s in sorted(net_sizes)],
              "compared_at": "input size (network disparity resized back bilinearly)",
              "num_planes": None if baseline == "median" else int(num_planes or model.config.num_planes),
-             "plane_protocol": protocol,
+             "plane_protocol": protocol, "precision": precision,
              "mask": "finite 0 < gt < 1e10 and 0 < pred < 1e10; images without valid pixels left out of the means",
              "images": len(rows), "images_with_valid_pixels": len(valid), **(describe or {})}
     return EvalResult(mean, rows, proto)

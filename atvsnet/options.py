@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from atvsnet.config import ATVSNetConfig
+from atvsnet.precision import PRECISIONS
 from mvsgeom import PLANE_PROTOCOLS
 
 CONFIGS = {"tiny": ATVSNetConfig.tiny, "small": ATVSNetConfig.small, "paper": ATVSNetConfig.paper}
@@ -86,7 +87,11 @@ class TrainOptions:
     checkpoint_every: int = _opt(200, "steps per checkpoint (always one at the end)")
     workers: int = _opt(0, "DataLoader worker processes (0: load in the training process)")
     device: str = _opt("auto", "auto (CUDA if present), cpu, cuda, cuda:1 ...")
-    amp: bool | None = _opt(None, "mixed precision (default: on for CUDA, off on the CPU)")
+    amp: bool | None = _opt(None, "mixed precision: on (bf16; fp16 on CUDA without bf16) or off (float32); "
+                                  "default: as --precision says")
+    precision: str = _opt("auto", "auto (bf16 autocast on CUDA and on CPUs with bf16 units, else fp32), fp32, bf16, "
+                                  "fp16 (CUDA only); used when --amp/--no-amp is not given",
+                          choices=list(PRECISIONS))
     progress: bool = _opt(True, "no progress bar")
 
     def __post_init__(self) -> None:

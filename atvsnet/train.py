@@ -144,19 +144,24 @@ def _seed_everything(seed: int) -> None:
     random.seed(seed)
 
 
-def _amp(device: torch.device, enabled: bool | None):
+def _amp(device: torch.device, enabled: bool | None, precision: str = "auto"):
     """(autocast context factory or None, GradScaler) for the device.
 
-    On CUDA (default on): bfloat16 where supported, else float16 with a gradient scaler. On the
-    CPU only when asked (``enabled=True``): bfloat16 autocast, no scaler.
+    ``enabled=None``: as :func:`atvsnet.precision.resolve` says for ``precision`` (auto:
+    bfloat16 on CUDA and on CPUs with bfloat16 units, float16 on CUDA without bfloat16).
+    ``True``: bfloat16 (CUDA without bfloat16: float16). ``False``: float32. float16 gets a
+    gradient scaler.
     """
-    on = device.type == "cuda" if enabled is None else bool(enabled)
-    if not on:
-        return None, torch.amp.GradScaler(device.type, enabled=False)
-    if device.type == "cuda":
-        dtype = torch.bfloat16 if torch.cuda.is_bf16_supported() else torch.float16
+    from atvsnet.precision import resolve
+
+    if enabled is None:
+        dtype = resolve(precision, device)
+    elif enabled:
+        dtype = torch.bfloat16 if device.type != "cuda" or torch.cuda.is_bf16_supported() else torch.float16
     else:
-        dtype = torch.bfloat16
+        dtype = None
+    if dtype is None:
+        return None, torch.amp.GradScaler(device.type, enabled=False)
     scaler = torch.amp.GradScaler(device.type, enabled=dtype == torch.float16)
     return (lambda: torch.autocast(device.type, dtype=dtype)), scaler
 
@@ -238,7 +243,7 @@ class Trainer:
         params = [p for p in self.model.parameters() if p.requires_grad]
         self.optimizer = make_optimizer(params, lr=opts.lr, name=opts.optimizer)
         self.scheduler = make_scheduler(self.optimizer, decay=opts.lr_decay, every=opts.lr_decay_every)
-        self.autocast, self.scaler = _amp(self.device, opts.amp)
+        self.autocast, self.scaler = _amp(self.device, opts.amp, opts.precision)
 
     def restore(self, state: dict[str, Any]) -> None:
         """Model, optimizer, scheduler, scaler, step and this rank's RNG states of a checkpoint."""

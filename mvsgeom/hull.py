@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from .checks import check_choice, check_floating, check_intrinsics, check_rigid, check_shapes, full_precision
-from ._sampling import valid_disparity
+from .disparity import usable as valid_disparity
 from .camera import relative_pose
 from .projection import project, ray_terms
 from .warp import sample_rescaled

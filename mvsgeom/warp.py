@@ -6,7 +6,8 @@ import torch
 from kornia.geometry.linalg import inverse_transformation
 
 from .checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
-from ._sampling import sample, sample_map, valid_disparity
+from ._sampling import sample, sample_map
+from .disparity import usable as valid_disparity
 from .projection import check_two_view, project, ray_terms
 
 __all__ = ["warp_by_disparity", "rescale_disparity"]
