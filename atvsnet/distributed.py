@@ -5,18 +5,25 @@
 on the CPU) and picks this process's device. Without those variables it is a single process and
 nothing is initialised. Each rank draws different samples (``rank`` offsets the sample index),
 gradients are averaged by DDP, and only rank 0 writes logs and checkpoints.
+
+Before wrapping in DDP, :func:`match_grad_strides` makes every gradient arrive in its
+parameter's own strides: the CPU (oneDNN) weight gradient of a 1x1 convolution can come back
+with other strides on its size-1 kernel dimensions (autograd's layout rule ignores size-1
+dimensions, DDP's gradient buckets compare every stride), which made DDP warn "Grad strides do
+not match bucket view strides" on every rank and take its slower copy path.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 from datetime import timedelta
 
 import torch
 import torch.distributed as dist
 
-__all__ = ["DistContext", "setup", "teardown", "select_device"]
+__all__ = ["DistContext", "setup", "teardown", "select_device", "match_grad_strides"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,3 +111,29 @@ def teardown(ctx: DistContext) -> None:
     """Destroy the process group started by :func:`setup` (if any)."""
     if ctx.distributed and dist.is_initialized():
         dist.destroy_process_group()
+
+
+def match_grad_strides(module: torch.nn.Module) -> torch.nn.Module:
+    """Make each parameter's gradient arrive with the parameter's own strides (for DDP's buckets).
+
+    A hook per parameter copies a gradient whose strides differ (it happens on size-1
+    dimensions, e.g. the weight of a 1x1 convolution) into the parameter's layout; gradients
+    that match pass untouched. Returns ``module`` (hooks added in place).
+
+    Example:
+        >>> conv = match_grad_strides(torch.nn.Conv2d(4, 8, 1, bias=False))
+        >>> g = torch.randn(8, 1, 1, 4).permute(0, 3, 1, 2)  # shape (8, 4, 1, 1), strides (4, 1, 4, 4)
+        >>> (conv.weight * 1).backward(g)
+        >>> conv.weight.grad.stride() == conv.weight.stride() == (4, 1, 1, 1), torch.equal(conv.weight.grad, g)
+        (True, True)
+    """
+    for p in module.parameters():
+        if p.requires_grad:
+            p.register_hook(functools.partial(_to_param_strides, p))
+    return module
+
+
+def _to_param_strides(param: torch.Tensor, grad: torch.Tensor) -> torch.Tensor | None:
+    if grad.layout != torch.strided or grad.shape != param.shape or grad.stride() == param.stride():
+        return None
+    return torch.empty_strided(grad.shape, param.stride(), dtype=grad.dtype, device=grad.device).copy_(grad)

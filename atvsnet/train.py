@@ -47,7 +47,7 @@ from torch.utils.data import DataLoader, Dataset, Sampler
 
 import mvsgeom
 from atvsnet import checkpoint as ckpt_io
-from atvsnet.distributed import DistContext, setup, teardown
+from atvsnet.distributed import DistContext, match_grad_strides, setup, teardown
 from atvsnet.freeze import freeze_two_view
 from atvsnet.data import Batch, collate, open_source, sample_generator
 from atvsnet.loss import atvsnet_loss, masked_l1
@@ -347,7 +347,7 @@ class Trainer:
         net = self.model
         if ctx.distributed:  # with V = 2 the aggregation modules get no gradient: let DDP know
             net = torch.nn.parallel.DistributedDataParallel(
-                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None,
+                match_grad_strides(self.model), device_ids=[self.device.index] if self.device.type == "cuda" else None,
                 find_unused_parameters=True)
         net.train()
         self._prepare_folder()

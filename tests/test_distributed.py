@@ -43,3 +43,46 @@ def test_torchrun_resume_two_processes(tmp_path):
         proc = subprocess.run(base + ["--steps", str(steps), *extra], capture_output=True, text=True, timeout=240, env=env)
         assert proc.returncode == 0, proc.stderr[-3000:]
     assert ckpt_io.load_checkpoint(out)["step"] == 2
+
+
+def test_ddp_gets_gradients_in_the_parameters_strides(tmp_path):
+    """No "Grad strides do not match bucket view strides" warning: the CPU weight gradient of a 1x1
+    convolution can come back with other strides on its size-1 dimensions (seen at B = 2, V = 2);
+    match_grad_strides puts every gradient into its parameter's strides, values unchanged."""
+    import warnings
+
+    import torch
+    import torch.distributed as dist
+
+    from atvsnet.config import ATVSNetConfig
+    from atvsnet.data import collate
+    from atvsnet.distributed import match_grad_strides
+    from atvsnet.loss import atvsnet_loss
+    from atvsnet.model import ATVSNet
+    from mvsgeom.synthetic import synthetic_scene
+
+    batch = collate([synthetic_scene(i, views=2, height=64, width=96, natural_textures=0) for i in range(2)], 32)
+
+    def grads(model):
+        out = model(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=True)
+        atvsnet_loss(out, batch.disparity, intermediate=True).backward()
+
+    torch.manual_seed(0)
+    plain = ATVSNet(ATVSNetConfig.tiny()).train()
+    torch.manual_seed(0)
+    model = ATVSNet(ATVSNetConfig.tiny()).train()
+    grads(plain)
+    dist.init_process_group("gloo", init_method=f"file://{tmp_path / 'store'}", rank=0, world_size=1)
+    try:
+        net = torch.nn.parallel.DistributedDataParallel(match_grad_strides(model), find_unused_parameters=True)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            grads(net)
+    finally:
+        dist.destroy_process_group()
+    assert not [w for w in caught if "strides" in str(w.message)], [str(w.message)[:200] for w in caught]
+    for (name, p), q in zip(model.named_parameters(), plain.parameters()):
+        if q.grad is None:
+            continue
+        assert p.grad.stride() == p.stride(), name
+        torch.testing.assert_close(p.grad, q.grad, rtol=1e-5, atol=1e-7, msg=name)
