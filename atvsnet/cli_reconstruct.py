@@ -24,7 +24,8 @@ def add_reconstruct(sub) -> None:
                                    "depth ranges from the sparse points (MVSNet's view selection); depth maps by "
                                    "--method; fusion. Writes DIR/scene (MVSNet layout, for predict / fuse), "
                                    "DIR/depth, DIR/confidence, DIR/fused.ply, DIR/preview.png, DIR/reconstruct.json. "
-                                   "Re-running resumes: finished stages and views are skipped.",
+                                   "Re-running resumes: finished stages and views are skipped. Under torchrun the ranks "
+                                   "split the reference views.",
                        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("photos", metavar="PHOTOS", help="folder of photos (jpg, png, tif)")
     p.add_argument("--out", required=True, help="output folder")
@@ -46,15 +47,21 @@ def add_reconstruct(sub) -> None:
 
 
 def _cmd_reconstruct(args) -> int:
-    from atvsnet.distributed import select_device
+    from atvsnet.distributed import setup, teardown
     from atvsnet.reconstruct import ReconstructOptions, reconstruct
 
+    ctx = setup(args.device)  # under torchrun: a process group; the ranks split the reference views
     opts = ReconstructOptions(cameras=args.cameras, method=args.method, checkpoint=args.checkpoint,
                               max_size=args.max_size, num_sources=args.num_sources, num_planes=args.num_planes,
                               scale=args.scale, preset=args.preset, conf_threshold=args.conf_threshold,
-                              min_consistent=args.min_consistent, device=str(select_device(args.device)),
-                              progress=args.progress)
-    s = reconstruct(args.photos, args.out, opts)
+                              min_consistent=args.min_consistent, device=str(ctx.device),
+                              progress=args.progress and ctx.is_main)
+    try:
+        s = reconstruct(args.photos, args.out, opts)
+    finally:
+        teardown(ctx)
+    if not ctx.is_main:
+        return 0
     print(f"registered {s['registered']} of {s['photos']} photos; depth maps: {s['depth_maps']['computed']} computed, "
           f"{s['depth_maps']['skipped']} kept; fused {s['fused']['points']} points -> {s['ply']} "
           f"(preview {s['preview']}, scene {s['scene']})")
@@ -79,7 +86,7 @@ def _cmd_sample(args) -> int:
     h, sep, w = args.size.lower().partition("x")
     if not sep or not h.isdigit() or not w.isdigit():
         raise ValueError(f"--size must be HxW, e.g. 240x320, got {args.size!r}")
-    from atvsnet.sample import write_sample
+    from mvsgeom.synthetic import write_sample
 
     info = write_sample(args.out, seed=args.seed, views=args.views, height=int(h), width=int(w))
     print(json.dumps(info))

@@ -166,6 +166,30 @@ def test_cameras_from_an_mvsnet_scene_give_a_cloud_in_the_world_frame(small, tmp
                                read_mvsnet_cameras(root / "scene", dtype=torch.float64).cam_T_world, atol=1e-6, rtol=0)
 
 
+@needs_textures
+def test_torchrun_ranks_split_the_reference_views(small, tmp_path, monkeypatch):
+    """WORLD_SIZE=2 without a process group (two sequential calls, rank 1 then rank 0): rank r
+    computes views r, r + 2, ...; rank 0 fuses; every map is written once and none twice."""
+    from atvsnet.reconstruct import ReconstructOptions, reconstruct
+
+    out = tmp_path / "out"
+    opts = ReconstructOptions(cameras=str(small / "scene"), num_planes=16, max_size=80, progress=False)
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "1")
+    s1 = reconstruct(small / "scene" / "images", out, opts)
+    ids = list(read_mvsnet_cameras(out / "scene").names)
+    assert len(ids) == 6 and sorted(p.stem for p in (out / "depth").glob("*.pfm")) == ids[1::2]
+    assert s1["depth_maps"]["computed"] == 3 and "fused" not in s1 and not (out / "fused.ply").exists()
+    stamps = {p.name: p.stat().st_mtime_ns for p in (out / "depth").glob("*.pfm")}
+    monkeypatch.setenv("RANK", "0")
+    s0 = reconstruct(small / "scene" / "images", out, opts)
+    assert s0["depth_maps"]["computed"] == 3 and s0["depth_maps"]["skipped"] == 0
+    assert sorted(p.stem for p in (out / "depth").glob("*.pfm")) == ids
+    assert sorted(p.stem for p in (out / "confidence").glob("*.pfm")) == ids
+    assert {n: (out / "depth" / n).stat().st_mtime_ns for n in stamps} == stamps  # rank 1's maps kept
+    assert s0["fused"]["points"] > 0 and (out / "fused.ply").is_file()
+
+
 def test_missing_pycolmap_names_the_extra(tmp_path, monkeypatch):
     photos = tmp_path / "photos"
     photos.mkdir()

@@ -14,7 +14,9 @@ h5py, lz4, webp) are imported when a format needs them and fail with a
 | ``demon_h5``   | DeMoN ``.h5`` (webp, lz4 float16 depth)                         | ``demon_h5``  |
 
 Also: PFM (``read_pfm`` / ``write_pfm``), PLY point clouds (``read_ply`` / ``write_ply``), PNG
-images (``write_png``), scene contact sheets (``preview_panel``) and ``atomic_write``.
+images (``write_png``), scene contact sheets (``preview_panel``) and ``atomic_write``. Cameras
+from plain photos (structure from motion with pycolmap, the ``[sfm]`` extra) or a stored model,
+and the MVSNet ``scene/`` folder built from them: ``sfm`` (``photo_cameras``, ``write_photo_scene``).
 """
 
 from __future__ import annotations
@@ -47,6 +49,7 @@ from .pfm import read_pfm, write_pfm
 from .ply import PLYError, read_ply, write_ply
 from .preview import colorize, depth_panel, error_map, preview_panel, tile_grid, to_uint8
 from .release import is_release, read_release, read_release_cameras, write_release
+from .sfm import PhotoCameras, list_photos, photo_cameras, sfm_cameras, write_photo_scene
 
 __all__ = [
     "FORMATS", "SceneFormatError", "MissingExtraError", "SceneCameras", "detect_format", "find_scenes", "read_scene",
@@ -59,6 +62,7 @@ __all__ = [
     "read_ply", "write_ply", "PLYError", "read_image", "write_png", "colorize", "error_map", "to_uint8", "tile_grid",
     "depth_panel", "preview_panel",
     "atomic_write",
+    "PhotoCameras", "list_photos", "sfm_cameras", "photo_cameras", "write_photo_scene",
 ]
 
 # name -> (detector, scene reader, cameras reader or None); detection tries them in this order

@@ -4,16 +4,19 @@ One renderer (``render.cast_rays``: exact ray-primitive intersection of planes, 
 boxes) is behind everything here: ``synthetic_scene`` (textured, lit rooms for training and the
 examples), ``patches`` (piecewise-planar patch scenes for tests and benchmarks) and the scene
 strategies of ``mvsgeom.testing``. ``augment`` holds the training-time photometric augmentation
-and the per-image standardisation the network expects.
+and the per-image standardisation the network expects; ``sample`` writes a rendered sample (an
+MVSNet scene, plain JPEG photos, the exact surface points) to start from.
 """
 
 from .augment import PhotometricAugment, photometric_augment, standardize_images
 from .render import Box, Hits, Plane, Sphere, cast_rays, footprint_covariance
+from .sample import write_sample
 from .scenes import synthetic_scene
 from .textures import ImageTexture, TextureBank, WaveTexture
 
 __all__ = [
     "synthetic_scene",
+    "write_sample",
     "TextureBank",
     "WaveTexture",
     "ImageTexture",

@@ -1,4 +1,4 @@
-"""A sample to start from: ``atvsnet sample --out DIR`` renders one synthetic scene and writes
+"""A sample to start from (``atvsnet sample --out DIR``): :func:`write_sample` renders one synthetic scene and writes
 
 * ``DIR/scene/``: the scene in MVSNet layout (PNG images, cam files with the exact depth range,
   ``pair.txt``, exact depth maps), for ``atvsnet predict`` / ``fuse`` / ``evaluate``;
@@ -19,11 +19,9 @@ from typing import Any
 import numpy as np
 import torch
 
-import mvsgeom
-import mvsgeom.io
-# the only imports from the data package, in one place
-from mvsgeom.io import write_mvsnet
-from mvsgeom.synthetic import synthetic_scene
+from ..fusion import fuse_depth_maps
+from ..io import write_mvsnet, write_ply
+from .scenes import synthetic_scene
 
 __all__ = ["write_sample", "SAMPLE_OPTIONS"]
 
@@ -60,8 +58,8 @@ def write_sample(out: str | Path, *, seed: int = 3, views: int = 12, height: int
         Image.fromarray(rgb).save(photos / f"view_{i:03d}.jpg", quality=jpeg_quality)
     # every pixel at its exact depth, in world coordinates (one view at a time: fusion that keeps
     # every estimate and has no other view to test against)
-    parts = [mvsgeom.fuse_depth_maps(scene.depth[i:i + 1], scene.K[i:i + 1], scene.cam_T_world[i:i + 1],
+    parts = [fuse_depth_maps(scene.depth[i:i + 1], scene.K[i:i + 1], scene.cam_T_world[i:i + 1],
                                      images=scene.images[i:i + 1], min_consistent=0) for i in range(views)]
-    mvsgeom.io.write_ply(out / "gt_points.ply", torch.cat([p.points for p in parts]), torch.cat([p.colors for p in parts]))
+    write_ply(out / "gt_points.ply", torch.cat([p.points for p in parts]), torch.cat([p.colors for p in parts]))
     return {"scene": str(out / "scene"), "photos": str(photos), "gt_points": str(out / "gt_points.ply"),
             "views": views, "size": [height, width], "seed": seed}
