@@ -62,8 +62,10 @@ def _cmd_reconstruct(args) -> int:
         teardown(ctx)
     if not ctx.is_main:
         return 0
-    print(f"registered {s['registered']} of {s['photos']} photos; depth maps: {s['depth_maps']['computed']} computed, "
-          f"{s['depth_maps']['skipped']} kept; fused {s['fused']['points']} points -> {s['ply']} "
+    d = s["depth_maps"]
+    ranks = f" by rank 0 of {d['world_size']}" if d["world_size"] > 1 else ""
+    print(f"registered {s['registered']} of {s['photos']} photos; depth maps: {d['computed']} computed, "
+          f"{d['skipped']} kept{ranks}; fused {s['fused']['points']} points -> {s['ply']} "
           f"(preview {s['preview']}, scene {s['scene']})")
     return 0
 

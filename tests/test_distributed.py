@@ -86,3 +86,25 @@ def test_ddp_gets_gradients_in_the_parameters_strides(tmp_path):
             continue
         assert p.grad.stride() == p.stride(), name
         torch.testing.assert_close(p.grad, q.grad, rtol=1e-5, atol=1e-7, msg=name)
+
+
+def test_torchrun_reconstruct_splits_views_and_fuses_once(tmp_path):
+    """Two gloo ranks: every depth map is written, rank 0 fuses, and the cloud is byte for byte
+    the one a single process makes."""
+    from mvsgeom.io import write_mvsnet
+    from mvsgeom.synthetic import synthetic_scene
+
+    scene = tmp_path / "scene"
+    write_mvsnet(scene, synthetic_scene(2, views=5, height=64, width=96, natural_textures=0))
+    args = ["-m", "atvsnet", "reconstruct", str(scene / "images"), "--cameras", str(scene), "--num-planes", "16",
+            "--device", "cpu", "--no-progress", "--out"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    runs = {"ddp": [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", *args],
+            "one": [sys.executable, *args]}
+    for name, cmd in runs.items():
+        proc = subprocess.run(cmd + [str(tmp_path / name)], capture_output=True, text=True, timeout=240, env=env)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads((tmp_path / "ddp" / "reconstruct.json").read_text())
+    assert summary["depth_maps"]["world_size"] == 2 and summary["depth_maps"]["computed"] == 3  # views 0, 2, 4
+    assert sorted(p.name for p in (tmp_path / "ddp" / "depth").glob("*.pfm")) == [f"{i:08d}.pfm" for i in range(5)]
+    assert (tmp_path / "ddp" / "fused.ply").read_bytes() == (tmp_path / "one" / "fused.ply").read_bytes()
