@@ -20,9 +20,11 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import torch
+import torch.nn.functional as F
 from kornia.geometry.transform import warp_affine
 
-__all__ = ["SKIMAGE_PHOTOS", "EXCLUDED", "PHOTO_SUFFIXES", "PhotoBank", "photo_patch", "random_photo_patch"]
+__all__ = ["SKIMAGE_PHOTOS", "EXCLUDED", "PHOTO_SUFFIXES", "PhotoBank", "photo_patch", "random_photo_patch",
+           "image_pyramid", "load_photo"]
 
 #: scikit-image's bundled photographs of real things (no charts, masks or renderings).
 SKIMAGE_PHOTOS = (
@@ -80,9 +82,21 @@ class PhotoBank:
                              f"files ending in {', '.join(PHOTO_SUFFIXES)})")
         self.paths: tuple[Path, ...] = tuple(paths)
         self._cache: dict[int, torch.Tensor] = {}
+        self._pyramids: dict[int, tuple[torch.Tensor, ...]] = {}
+
+    @property
+    def available(self) -> bool:
+        """Whether the bank has photos to read (always true for a constructed ``PhotoBank``)."""
+        return len(self.paths) > 0
 
     def __len__(self) -> int:
         return len(self.paths)
+
+    def pyramid(self, index: int) -> tuple[torch.Tensor, ...]:
+        """:func:`image_pyramid` of photo ``index`` (cached; what ``ImageTexture`` samples)."""
+        if index not in self._pyramids:
+            self._pyramids[index] = image_pyramid(self.image(index))
+        return self._pyramids[index]
 
     def image(self, index: int) -> torch.Tensor:
         """``(3, H, W)`` float32 in ``[0, 1]`` of photo ``index``.
@@ -94,24 +108,54 @@ class PhotoBank:
         if not 0 <= index < len(self.paths):
             raise IndexError(f"index: expected 0 <= index < {len(self.paths)}, got {index}")
         if index not in self._cache:
-            self._cache[index] = _load(self.paths[index], self.max_size)
+            self._cache[index] = load_photo(self.paths[index], self.max_size)
         return self._cache[index]
 
 
-def _load(path: Path, max_size: int) -> torch.Tensor:
+def load_photo(path: str | Path, max_size: int = 512) -> torch.Tensor:
+    """Read one photo file as float32 ``(3, H, W)`` in ``[0, 1]`` (Pillow; grey repeated to 3
+    channels), reduced with Lanczos so its longest side is at most ``max_size``.
+
+    The one image loader of the renderer: :class:`PhotoBank` and ``textures.TextureBank`` use it.
+
+    Raises:
+        ValueError: the file is not a readable image (the message names it).
+
+    Example:
+        >>> import tempfile, numpy as np
+        >>> from PIL import Image
+        >>> p = Path(tempfile.mkdtemp()) / "a.png"
+        >>> Image.fromarray(np.full((20, 40, 3), 255, np.uint8)).save(p)
+        >>> img = load_photo(p, 10)
+        >>> tuple(img.shape), float(img.max())
+        ((3, 5, 10), 1.0)
+    """
     from PIL import Image, UnidentifiedImageError
 
     try:
         with Image.open(path) as im:
             im = im.convert("RGB")
-            if max(im.size) > max_size:
-                s = max_size / max(im.size)
-                im = im.resize((max(1, round(im.width * s)), max(1, round(im.height * s))), Image.BILINEAR)
+            im.thumbnail((max_size, max_size), Image.Resampling.LANCZOS)
             data = torch.frombuffer(bytearray(im.tobytes()), dtype=torch.uint8)
             img = data.reshape(im.height, im.width, 3).permute(2, 0, 1)
     except (OSError, UnidentifiedImageError, ValueError) as exc:
         raise ValueError(f"photo {str(path)!r}: not a readable image ({exc})") from None
     return img.float() / 255.0
+
+
+def image_pyramid(image: torch.Tensor, *, min_size: int = 8) -> tuple[torch.Tensor, ...]:
+    """``image (3, h, w)`` and its successive antialiased halvings, down to ``min_size`` pixels.
+
+    Example:
+        >>> [tuple(t.shape[-2:]) for t in image_pyramid(torch.rand(3, 32, 48))]
+        [(32, 48), (16, 24), (8, 12)]
+    """
+    levels = [image]
+    while min(levels[-1].shape[-2:]) >= 2 * min_size:
+        h, w = levels[-1].shape[-2:]
+        levels.append(F.interpolate(levels[-1][None], size=(h // 2, w // 2), mode="bilinear",
+                                    align_corners=False, antialias=True)[0])
+    return tuple(levels)
 
 
 def photo_patch(image: torch.Tensor, size: tuple[int, int], *, center: Sequence[float], scale: float = 1.0,

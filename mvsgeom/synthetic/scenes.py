@@ -33,9 +33,16 @@ from ..camera import look_at
 
 from .render import Box, Sphere, cast_rays, footprint_covariance
 from ..scene import Scene
+from .photo_style import (PLANE_CHOICES, RIG_P, RIGS, PhotoSceneOptions, lambert_shading, photo_texture, protocol_ranges, rig_poses, rig_reach,
+                          thin_structures)
+from .photos import PhotoBank
+from .sensor import apply_sensor
 from .textures import ImageTexture, TextureBank, WaveTexture, random_wave_texture
 
-__all__ = ["synthetic_scene"]
+__all__ = ["synthetic_scene", "STYLES"]
+
+STYLES = ("default", "photo")
+
 
 FOOTPRINT_QUANTILE = 0.9  # band limits cover this share of a surface's pixels (all views)
 FOOTPRINT_SAMPLES = 512  # pixels per surface used to estimate them
@@ -60,9 +67,13 @@ def _look_at(center: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
 
 
 def _layout(rng: np.random.Generator, tan_half: float, aspect: float, num_objects: tuple[int, int],
-            max_baseline: float, natural: float, bank: TextureBank | None):
-    """Primitives, their materials (per face) and the look-at target, in the rig frame."""
-    scale = float(np.exp(rng.uniform(np.log(0.5), np.log(10.0))))
+            max_baseline: float, natural: float, bank: PhotoBank | None, *,
+            scale_range: tuple[float, float] = (0.5, 10.0), surface_texture=None):
+    """Primitives, their materials (per face), the look-at target and the room, in the rig frame.
+
+    ``surface_texture`` (``size -> texture``) replaces the default texture draws (which use ``rng``).
+    """
+    scale = float(np.exp(rng.uniform(np.log(scale_range[0]), np.log(scale_range[1]))))
     floor = rng.uniform(0.8, 2.0)
     ceil = -rng.uniform(1.5, 4.0)
     back = rng.uniform(6.0, 14.0)
@@ -83,6 +94,8 @@ def _layout(rng: np.random.Generator, tan_half: float, aspect: float, num_object
     prims: list[tuple[str, dict]] = []
 
     def texture(size: float) -> object:
+        if surface_texture is not None:
+            return surface_texture(size)
         if bank is not None and rng.uniform() < natural:
             idx = int(rng.integers(len(bank)))
             tint = tuple(float(v) for v in np.clip(rng.normal(1.0, 0.12, 3), 0.6, 1.3))
@@ -136,7 +149,9 @@ def _layout(rng: np.random.Generator, tan_half: float, aspect: float, num_object
             materials.append([texture(2 * extent) for _ in range(6)])
         else:
             materials.append([tex] * (1 if kind == "sphere" else 6))
-    return scale, prims, materials, target
+    room = dict(centre=centre, rotation=room_R, half=half, back=back, tan_half=tan_half, aspect=aspect,
+                cam_radius=cam_radius)
+    return scale, prims, materials, target, room
 
 
 def _rig(rng: np.random.Generator, hfov: float, views: int, target: np.ndarray, baseline: tuple[float, float],
@@ -191,7 +206,9 @@ def synthetic_scene(
     photometric: float = 0.0,
     noise: float = 0.0,
     band_limit: float = 1.0,
-    textures: TextureBank | None = None,
+    textures: PhotoBank | None = None,
+    style: str = "default",
+    photo: PhotoSceneOptions | None = None,
     dtype: torch.dtype = torch.float32,
     device: torch.device | str | None = None,
 ) -> Scene:
@@ -211,7 +228,14 @@ def synthetic_scene(
             1 = about 20 % gain, 5 % white balance, 10 % gamma spread).
         noise: standard deviation of additive Gaussian pixel noise.
         band_limit: texture low-pass, in pixels of the worst view (Gaussian sigma).
-        textures: a :class:`TextureBank` to reuse (datasets pass one); default a fresh one.
+        textures: a :class:`TextureBank` (or any ``PhotoBank``) to reuse (datasets pass one);
+            default a fresh one.
+        style: ``"default"`` (this renderer as it always was) or ``"photo"``: shorthand for
+            ``photo=PhotoSceneOptions()`` (photo textures, lights, a camera pipeline, thin
+            structures, real-use rigs and depth scales, protocol plane ranges; see
+            ``photo_style``).
+        photo: explicit :class:`~mvsgeom.synthetic.photo_style.PhotoSceneOptions` (overrides
+            ``style``); ``PhotoSceneOptions.off()`` renders the default scene bit for bit.
         dtype, device: of the returned tensors (rendering runs in float64 on ``device``).
 
     Returns:
@@ -221,6 +245,10 @@ def synthetic_scene(
         object face: colour may jump across a change of id even where depth is continuous),
         ``planar`` (bool, the pixel sees a plane, not a sphere) and, when ``photometric`` or
         ``noise`` is set, ``images_clean (V, 3, H, W)`` (the noise-free, unvaried render).
+        With ``photo.planes`` set, ``disparity_range`` is the protocol's padded range of every
+        view (not GT-tight) and, for ``"eth3d_sparse"``, ``points`` / ``point_visibility`` hold
+        the sparse points it came from; ``images_clean`` is then also the render before the
+        camera pipeline.
 
     Example:
         >>> s = synthetic_scene(0, views=2, height=24, width=32, natural_textures=0)
@@ -233,18 +261,52 @@ def synthetic_scene(
         raise ValueError(f"seed must be >= 0, got {seed}")
     if views < 1:
         raise ValueError(f"views must be >= 1, got {views}")
-    streams = np.random.SeedSequence(int(seed)).spawn(4)
-    rng_layout, rng_rig, rng_photo, rng_noise = (np.random.default_rng(s) for s in streams)
+    if style not in STYLES:
+        raise ValueError(f"style must be one of {STYLES}, got {style!r}")
+    if photo is None and style == "photo":
+        photo = PhotoSceneOptions()
+    if photo is not None and not isinstance(photo, PhotoSceneOptions):
+        raise ValueError(f"photo must be a PhotoSceneOptions or None, got {type(photo).__name__}")
+    # children 0..3 are the default streams whatever the count, so extra streams change nothing of them
+    streams = np.random.SeedSequence(int(seed)).spawn(4 if photo is None else 9)
+    rng_layout, rng_rig, rng_photo, rng_noise = (np.random.default_rng(s) for s in streams[:4])
+    if photo is not None:
+        rng_style, rng_tex, rng_light, rng_sensor, rng_planes = (np.random.default_rng(s) for s in streams[4:])
+    else:
+        photo = PhotoSceneOptions.off()
     bank = None
-    if natural_textures > 0:
+    surface_texture = None
+    if photo.photo_textures is not None:
+        pbank = photo.photos if photo.photos is not None else (textures if isinstance(textures, PhotoBank)
+                                                               and textures.available else PhotoBank())
+        share = photo.photo_textures
+
+        def surface_texture(size: float) -> object:
+            if rng_tex.uniform() < share:
+                return photo_texture(rng_tex, pbank, size, photo)
+            return random_wave_texture(rng_tex, dim=3)
+    elif natural_textures > 0:
         bank = textures if textures is not None else TextureBank()
         if not bank.available:
             raise ImportError("synthetic_scene(natural_textures > 0) needs scikit-image's sample images: "
                               "pip install mvsgeom-atvsnet[data], or pass natural_textures=0")
+    rig = None
+    if photo.rig is not None:
+        rig = str(rng_style.choice(RIGS, p=RIG_P)) if photo.rig == "mixed" else photo.rig
+        rig = None if rig == "default" else rig
+    reach = baseline[1] if rig is None else rig_reach(rig, views, baseline)
     hfov = math.radians(rng_rig.uniform(*fov))  # the layout fills the reference's frustum
-    scale, prims, materials, target = _layout(rng_layout, math.tan(hfov / 2), width / height, num_objects,
-                                              baseline[1], natural_textures, bank)
+    scale, prims, materials, target, room = _layout(
+        rng_layout, math.tan(hfov / 2), width / height, num_objects, reach, natural_textures, bank,
+        scale_range=photo.scale or (0.5, 10.0), surface_texture=surface_texture)
+    if photo.thin_structures is not None:
+        texture = surface_texture or (lambda size: random_wave_texture(rng_style, dim=3))
+        for kind, params, faces in thin_structures(rng_style, room, photo.thin_structures, texture):
+            prims.append((kind, params))
+            materials.append(faces)
     Kn, poses = _rig(rng_rig, hfov, views, target, baseline, height, width)
+    if rig is not None:  # same intrinsics, the rig's poses
+        poses = rig_poses(rng_rig, rig, views, target, room)
 
     f64 = torch.float64
     dev = torch.device(device) if device is not None else torch.device("cpu")
@@ -298,8 +360,10 @@ def synthetic_scene(
     ambient = rng_layout.uniform(0.35, 0.6)
     lt = torch.tensor(light, dtype=f64, device=dev)
     diffuse = (-(hits.normal @ lt)).clamp(min=0)
-    shade = ambient + (1 - ambient) * diffuse * 1.15
-    clean = (albedo.clamp(0, 1) * shade[..., None]).clamp(0, 1).permute(0, 3, 1, 2)  # (V, 3, H, W)
+    shade = (ambient + (1 - ambient) * diffuse * 1.15)[..., None]
+    if photo.lights is not None:
+        shade = lambert_shading(rng_light, hits, cam_T_rig, photo, room, scale)
+    clean = (albedo.clamp(0, 1) * shade).clamp(0, 1).permute(0, 3, 1, 2)  # (V, 3, H, W)
 
     images = clean
     if photometric > 0:
@@ -310,6 +374,8 @@ def synthetic_scene(
     if noise > 0:
         n = rng_noise.standard_normal(size=tuple(images.shape))
         images = (images + noise * torch.tensor(n, dtype=f64, device=dev)).clamp(0, 1)
+    if photo.sensor.enabled:
+        images = apply_sensor(images, photo.sensor, rng_sensor)
 
     depth = hits.depth[:, None]
     world_T_rig = np.vstack([np.hstack([_random_rotation(rng_layout), rng_layout.normal(0, 3.0 * scale, (3, 1))]),
@@ -321,8 +387,13 @@ def synthetic_scene(
     planar = torch.tensor([kind != "sphere" for kind, _ in prims], device=dev)[hits.obj]
     extras = {"object_id": hits.obj[:, None].clone(), "surface_id": (hits.obj * 6 + hits.face)[:, None],
               "planar": planar[:, None]}
-    if photometric > 0 or noise > 0:
+    if photometric > 0 or noise > 0 or photo.sensor.enabled:
         extras["images_clean"] = clean.to(dtype)
+    points = visibility = None
+    if photo.planes is not None:
+        protocol = str(rng_planes.choice(PLANE_CHOICES)) if photo.planes == "mixed" else photo.planes
+        rng_d, points, visibility = protocol_ranges(rng_planes, protocol, depth, K, cam_T_world, photo.sparse_points)
+        points = None if points is None else points.to(dtype)
     return Scene(images=images.to(dtype), K=K.to(dtype), cam_T_world=cam_T_world.to(dtype), depth=depth.to(dtype),
                  disparity_range=rng_d.to(dtype), names=tuple(str(i) for i in range(views)), extras=extras,
-                 source=f"synthetic:{seed}")
+                 points=points, point_visibility=visibility, source=f"synthetic:{seed}")

@@ -11,9 +11,10 @@ another reproduces it (what the ground-truth consistency checks need).
   ``"fractal"`` (band-limited noise, equal energy per octave), ``"mixed"`` (large colour
   blobs with fine grain), ``"stripes"`` (square-wave harmonics) and ``"checker"`` (products of
   two square waves), the last two with a little grain.
-* :class:`ImageTexture`: a natural photograph (the sample images scikit-image ships, read from
-  its data folder with Pillow, no scikit-image import), resampled so one texel is ``sigma``,
-  blurred by one texel and sampled bilinearly with mirrored tiling.
+* :class:`ImageTexture`: a photograph (of a :class:`~mvsgeom.synthetic.photos.PhotoBank`: the
+  sample images scikit-image ships, or the user's own folders), resampled so one texel is
+  ``sigma``, blurred by one texel and sampled bilinearly with mirrored tiling, then tinted. It is
+  the one way photographs reach surfaces; :class:`TextureBank` is the default renderer's bank.
 """
 
 from __future__ import annotations
@@ -27,6 +28,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from kornia.geometry.transform import remap
+
+from .photos import PhotoBank, image_pyramid
 
 __all__ = ["WaveTexture", "ImageTexture", "TextureBank", "random_wave_texture", "image_pyramid", "NATURAL_IMAGES"]
 
@@ -186,7 +189,10 @@ class ImageTexture:
         offset: ``(2,)`` uv offset, world units.
         angle: in-plane rotation, radians.
         tint: ``(3,)`` colour multiplier.
-        pyramid_levels: precomputed :func:`image_pyramid` of ``image`` (``TextureBank`` caches it).
+        pyramid_levels: precomputed :func:`image_pyramid` of ``image`` (``PhotoBank`` caches it).
+        saturation: colour saturation after the tint (0 grey, 1 unchanged).
+        gamma: ``colour ** gamma`` last (1 unchanged); both are per-point colour maps, so the
+            texture stays a function of the surface point only.
     """
 
     image: torch.Tensor
@@ -195,6 +201,8 @@ class ImageTexture:
     angle: float = 0.0
     tint: tuple[float, float, float] = (1.0, 1.0, 1.0)
     pyramid_levels: tuple[torch.Tensor, ...] | None = None
+    saturation: float = 1.0
+    gamma: float = 1.0
 
     def prepared(self, sigma_u: float, sigma_v: float | None = None) -> tuple[torch.Tensor, float]:
         """The image at a texel ``<= min(sigma_u, sigma_v)``, Gaussian blurred by ``sigma_u`` along
@@ -245,17 +253,13 @@ class ImageTexture:
         u, v = _mirror(u, w), _mirror(v, h)
         # texel lookup at pixel coordinates (Kornia's remap: integer texel centres, corners aligned)
         out = remap(img[None], u.to(img.dtype)[None, None], v.to(img.dtype)[None, None], align_corners=True)[0, :, 0].T
-        return out.to(uv.dtype) * torch.tensor(self.tint, dtype=uv.dtype, device=uv.device)
-
-
-def image_pyramid(image: torch.Tensor, *, min_size: int = 8) -> tuple[torch.Tensor, ...]:
-    """``image (3, h, w)`` and its successive antialiased halvings, down to ``min_size`` pixels."""
-    levels = [image]
-    while min(levels[-1].shape[-2:]) >= 2 * min_size:
-        h, w = levels[-1].shape[-2:]
-        levels.append(F.interpolate(levels[-1][None], size=(h // 2, w // 2), mode="bilinear",
-                                    align_corners=False, antialias=True)[0])
-    return tuple(levels)
+        out = out.to(uv.dtype) * torch.tensor(self.tint, dtype=uv.dtype, device=uv.device)
+        if self.saturation != 1.0:
+            grey = out @ torch.tensor([0.299, 0.587, 0.114], dtype=out.dtype, device=out.device)
+            out = grey[:, None] + self.saturation * (out - grey[:, None])
+        if self.gamma != 1.0:
+            out = out.clamp(0, 1) ** self.gamma
+        return out
 
 
 def _mirror(x: torch.Tensor, n: int) -> torch.Tensor:
@@ -292,11 +296,14 @@ def _blur(img: torch.Tensor, sigma_x: float, sigma_y: float | None = None) -> to
     return out[0].contiguous()
 
 
-class TextureBank:
-    """Natural images for :class:`ImageTexture`, loaded on first use and kept (per bank).
+class TextureBank(PhotoBank):
+    """The default renderer's photo bank: :class:`~mvsgeom.synthetic.photos.PhotoBank` over the
+    fixed list ``NATURAL_IMAGES`` of scikit-image's data folder (kept so that the default
+    ``synthetic_scene`` draws the same photos as before), which may be missing.
 
-    Reads the PNG / JPEG files of scikit-image's data folder with Pillow (scikit-image is
-    located, not imported). Images are reduced to at most ``max_size`` pixels per side.
+    Unlike ``PhotoBank`` it can be built without scikit-image (``available`` is then False and
+    :meth:`image` raises ImportError naming the extra). Loading, caching and pyramids are
+    ``PhotoBank``'s (``photos.load_photo``).
 
     Args:
         names: file names (default ``NATURAL_IMAGES``).
@@ -320,6 +327,7 @@ class TextureBank:
             locs = list(spec.submodule_search_locations or []) if spec is not None else []
             folder = Path(locs[0]) / "data" if locs else None
         self.folder = None if folder is None else Path(folder)
+        self.paths = tuple(self.folder / n for n in self.names) if self.folder is not None else ()
         self._cache: dict[int, torch.Tensor] = {}
         self._pyramids: dict[int, tuple[torch.Tensor, ...]] = {}
 
@@ -328,26 +336,9 @@ class TextureBank:
         """Whether the image folder exists (scikit-image installed)."""
         return self.folder is not None and self.folder.is_dir() and len(self.names) > 0
 
-    def __len__(self) -> int:
-        return len(self.names)
-
     def image(self, index: int) -> torch.Tensor:
         """Image ``index`` as float32 ``(3, h, w)`` in [0, 1]."""
         if not self.available:
             raise ImportError("natural textures need scikit-image's sample images: "
                               "pip install mvsgeom-atvsnet[data] (or pass natural_textures=0)")
-        if index not in self._cache:
-            from PIL import Image
-
-            with Image.open(self.folder / self.names[index]) as im:
-                im = im.convert("RGB")
-                im.thumbnail((self.max_size, self.max_size), Image.Resampling.LANCZOS)
-                a = np.asarray(im, dtype=np.float32) / 255.0
-            self._cache[index] = torch.from_numpy(np.ascontiguousarray(a.transpose(2, 0, 1)))
-        return self._cache[index]
-
-    def pyramid(self, index: int) -> tuple[torch.Tensor, ...]:
-        """:func:`image_pyramid` of image ``index`` (cached)."""
-        if index not in self._pyramids:
-            self._pyramids[index] = image_pyramid(self.image(index))
-        return self._pyramids[index]
+        return super().image(index)

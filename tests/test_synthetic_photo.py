@@ -1,0 +1,176 @@
+"""Photo-like synthetic scenes (``synthetic_scene(style="photo")``): the ground truth stays exact
+(GT-disparity warps reproduce the reference before the camera pipeline, lit or not), the camera
+pipeline touches images only, all options off is the default scene bit for bit, plane ranges are the
+test-time protocols' (recomputed with ``mvsgeom.ranges``), rigs and thin structures are what they say."""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+
+import numpy as np
+import pytest
+import torch
+
+import mvsgeom
+from mvsgeom.ranges import plane_range, range_from_gt_minmax, range_from_gt_percentiles
+from mvsgeom.synthetic import PhotoSceneOptions, SensorEffects, synthetic_scene
+from mvsgeom.synthetic.photo_style import rig_poses
+
+pytestmark = pytest.mark.skipif(importlib.util.find_spec("skimage") is None,
+                                reason="scikit-image (the 'data' extra) ships the photos these scenes use")
+
+SIZE = dict(height=64, width=80)
+SEEDS = (0, 1, 2, 3)
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return {s: synthetic_scene(s, style="photo", views=3, dtype=torch.float64, **SIZE) for s in SEEDS}
+
+
+def _interior(surface_id):
+    s = surface_id.double()
+    return torch.nn.functional.max_pool2d(s, 3, 1, 1) == -torch.nn.functional.max_pool2d(-s, 3, 1, 1)
+
+
+def _warp_errors(s, images, disp_scale=1.0):
+    """Per-pixel |warped source - reference| on co-visible interior pixels, both sources."""
+    disp = s.disparity * disp_scale
+    sid = s.extras["surface_id"].double()
+    interior = _interior(s.extras["surface_id"]).double()
+    errs, share = [], []
+    for src in (1, 2):
+        Kr, Ks = s.K[:1], s.K[src : src + 1]
+        T = mvsgeom.relative_pose(s.cam_T_world[:1], s.cam_T_world[src : src + 1])
+        warped, m = mvsgeom.warp_by_disparity(images[src : src + 1], disp[:1], Kr, Ks, T)
+        w_int, _ = mvsgeom.warp_by_disparity(interior[src : src + 1], s.disparity[:1], Kr, Ks, T)
+        w_sid, _ = mvsgeom.warp_by_disparity(sid[src : src + 1], s.disparity[:1], Kr, Ks, T, mode="nearest")
+        covis = m & (w_int > 1 - 1e-9) & (w_sid == sid[:1]) & (interior[:1] > 0)
+        share.append(covis.float().mean())
+        errs.append((warped - images[:1]).abs().mean(1, keepdim=True)[covis])
+    return torch.cat(errs), min(share)
+
+
+@pytest.mark.parametrize("seed", SEEDS)
+def test_gt_warp_reproduces_the_lit_clean_reference(scenes, seed):
+    """Photo textures under several lights: the clean render of a source, warped at the GT
+    disparity, is the reference (Lambertian shading is a function of the surface point only)."""
+    s = scenes[seed]
+    err, share = _warp_errors(s, s.extras["images_clean"])
+    assert share > 0.1
+    assert err.median() < 0.004, err.median()
+    assert err.quantile(0.95) < 0.03, err.quantile(0.95)
+    bad, _ = _warp_errors(s, s.extras["images_clean"], disp_scale=1.15)  # the check has teeth
+    assert bad.median() > 2 * err.median()
+
+
+def test_view_dependent_shading_would_fail_the_check(scenes):
+    """Shading each view from its own light (what a view-dependent model does) breaks the warp check."""
+    s = scenes[0]
+    g = torch.tensor([1.0, 0.8, 1.25], dtype=torch.float64).view(3, 1, 1, 1)
+    err, _ = _warp_errors(s, s.extras["images_clean"])
+    err_vd, _ = _warp_errors(s, s.extras["images_clean"] * g)
+    assert err_vd.median() > 5 * err.median()
+
+
+def test_lights_and_camera_pipeline_change_images_only():
+    full = PhotoSceneOptions()
+    variants = [dataclasses.replace(full, sensor=SensorEffects()), dataclasses.replace(full, lights=None)]
+    a = synthetic_scene(5, photo=full, views=2, **SIZE)
+    for opts in variants:
+        b = synthetic_scene(5, photo=opts, views=2, **SIZE)
+        for f in ("depth", "K", "cam_T_world", "disparity_range"):
+            assert torch.equal(getattr(a, f), getattr(b, f)), f
+        assert torch.equal(a.extras["surface_id"], b.extras["surface_id"])
+        assert not torch.equal(a.images, b.images)
+    no_sensor = synthetic_scene(5, photo=variants[0], views=2, **SIZE)
+    assert torch.equal(a.extras["images_clean"], no_sensor.images)  # the pipeline acts after the clean render
+    assert (a.images - no_sensor.images).abs().mean() > 0.005
+
+
+def test_every_option_off_is_the_default_scene_bit_for_bit():
+    for seed, kw in [(0, {}), (3, dict(natural_textures=1.0, photometric=1.0, noise=0.01, views=2))]:
+        a = synthetic_scene(seed, **SIZE, **kw)
+        b = synthetic_scene(seed, photo=PhotoSceneOptions.off(), **SIZE, **kw)
+        for f in ("images", "depth", "K", "cam_T_world", "disparity_range"):
+            assert torch.equal(getattr(a, f), getattr(b, f)), f
+        assert a.extras.keys() == b.extras.keys()
+        assert all(torch.equal(a.extras[k], b.extras[k]) for k in a.extras)
+        assert b.points is None
+    assert not PhotoSceneOptions.off().enabled
+
+
+def test_deterministic_per_seed(scenes):
+    again = synthetic_scene(1, style="photo", views=3, dtype=torch.float64, **SIZE)
+    s = scenes[1]
+    for f in ("images", "depth", "K", "cam_T_world", "disparity_range"):
+        assert torch.equal(getattr(s, f), getattr(again, f)), f
+    assert not torch.equal(scenes[1].images, scenes[2].images)
+    assert not torch.equal(scenes[1].depth, scenes[2].depth)
+
+
+@pytest.mark.parametrize("protocol", ["eth3d_sparse", "demon_gt"])
+def test_plane_ranges_are_the_test_time_protocols(protocol):
+    opts = dataclasses.replace(PhotoSceneOptions(), planes=protocol, sensor=SensorEffects())
+    s = synthetic_scene(4, photo=opts, views=3, dtype=torch.float64, **SIZE)
+    for v in range(3):
+        if protocol == "eth3d_sparse":
+            expected = plane_range(s, "eth3d_sparse", view=v)
+            # the sparse points lie on the surfaces: their depth in the views that see them is the GT's
+            Xc = s.cam_T_world[v, :3, :3] @ s.points.T + s.cam_T_world[v, :3, 3:]
+            uv = (s.K[v] @ Xc)[:2] / Xc[2]
+            seen = s.point_visibility[v]
+            assert seen.sum() > 50
+            gt = s.depth[v, 0][uv[1, seen].round().long(), uv[0, seen].round().long()]
+            assert ((Xc[2, seen] - gt).abs() <= 0.01 * gt).all()
+        else:
+            expected = range_from_gt_percentiles(s.depth[v])
+        torch.testing.assert_close(s.disparity_range[v], expected)
+        exact = range_from_gt_minmax(s.depth[v])
+        assert not torch.allclose(s.disparity_range[v], exact)  # padded percentiles, never GT-tight
+        assert s.disparity_range[v, 0] < exact[1] and s.disparity_range[v, 1] > exact[0]
+
+
+def test_rigs_short_forward_and_wide():
+    rng = np.random.default_rng(0)
+    room = dict(centre=np.array([0.0, 0.0, 5.0]), rotation=np.eye(3), half=np.array([6.0, 3.0, 8.0]))
+    target = np.array([0.0, 0.0, 5.0])
+    for _ in range(20):
+        demon = rig_poses(rng, "demon", 3, target, room)
+        eth3d = rig_poses(rng, "eth3d", 3, target, room)
+        c_d = -np.einsum("vji,vj->vi", demon[:, :3, :3], demon[:, :3, 3])  # camera centres
+        c_e = -np.einsum("vji,vj->vi", eth3d[:, :3, :3], eth3d[:, :3, 3])
+        b_d, b_e = np.linalg.norm(c_d[1], axis=-1) / 5.0, np.linalg.norm(c_e[1:], axis=-1) / 5.0
+        assert 0.02 < b_d < 0.16 and ((b_e > 0.15 * 0.7**2) & (b_e < 0.46)).all()
+        assert abs(c_d[1, 2]) > 0.5 * np.linalg.norm(c_d[1])  # mostly along the optical axis
+        assert np.linalg.norm(c_d[2]) > np.linalg.norm(c_d[1])  # one motion: view 2 farther along it
+        assert (np.abs(c_e - room["centre"]) < room["half"]).all()
+
+
+def test_depth_scales_and_thin_structures():
+    depths, thin = [], 0
+    for seed in range(6):
+        s = synthetic_scene(seed, style="photo", views=2, height=48, width=60)
+        depths.append((float(s.depth.min()), float(s.depth.max())))
+        obj = s.extras["object_id"][0, 0]
+        for o in obj.unique():
+            cols = (obj == o).any(0).sum()
+            rows = (obj == o).any(1).sum()
+            thin += int(min(cols, rows) <= 4 and max(cols, rows) >= 12)  # a few pixels wide, long
+    lo, hi = min(d[0] for d in depths), max(d[1] for d in depths)
+    assert lo < 4 and hi > 40, (lo, hi)
+    assert thin >= 2
+
+
+def test_bad_options():
+    with pytest.raises(ValueError, match="style"):
+        synthetic_scene(0, style="painting")
+    with pytest.raises(ValueError, match="rig"):
+        PhotoSceneOptions(rig="drone")
+    with pytest.raises(ValueError, match="planes"):
+        PhotoSceneOptions(planes="gt")
+    with pytest.raises(ValueError, match="blur"):
+        SensorEffects(blur=-1.0)
+    with pytest.raises(ValueError, match="jpeg"):
+        SensorEffects(jpeg=(90, 10))
