@@ -43,7 +43,7 @@ from .sensor import SensorEffects
 from .textures import ImageTexture
 
 __all__ = ["PhotoSceneOptions", "RIGS", "PLANE_CHOICES", "photo_texture", "lambert_shading", "thin_structures",
-           "rig_poses", "rig_reach", "protocol_ranges"]
+           "rig_poses", "rig_reach", "protocol_ranges", "point_band_limit"]
 
 RIGS = ("default", "demon", "eth3d")
 PLANE_CHOICES = ("eth3d_sparse", "demon_gt")
@@ -82,6 +82,9 @@ class PhotoSceneOptions:
         sensor: per-view camera effects (``SensorEffects()`` = none).
         planes: ``"eth3d_sparse"``, ``"demon_gt"``, ``"mixed"``, or None: the exact GT range.
         sparse_points: number of sparse points drawn for ``"eth3d_sparse"``.
+        per_point_band_limit: band-limit photo textures per surface point
+            (:func:`point_band_limit`: sharp where every view sees the surface closely) instead of
+            per surface (its worst pixel footprint everywhere, which blurs a whole floor).
 
     Example:
         >>> PhotoSceneOptions.off().enabled, PhotoSceneOptions().enabled
@@ -104,6 +107,7 @@ class PhotoSceneOptions:
                                           noise=(0.002, 0.02), jpeg=(40, 95), jpeg_probability=0.5)
     planes: str | None = "mixed"
     sparse_points: int = 600
+    per_point_band_limit: bool = True
 
     def __post_init__(self) -> None:
         if self.photo_textures is not None and not 0 <= self.photo_textures <= 1:
@@ -127,7 +131,7 @@ class PhotoSceneOptions:
     def off(cls) -> PhotoSceneOptions:
         """Every option off: ``synthetic_scene(seed, photo=PhotoSceneOptions.off())`` is the default scene."""
         return cls(photo_textures=None, lights=None, thin_structures=None, rig=None, scale=None,
-                   sensor=SensorEffects(), planes=None)
+                   sensor=SensorEffects(), planes=None, per_point_band_limit=False)
 
     @property
     def enabled(self) -> bool:
@@ -162,6 +166,26 @@ def photo_texture(rng: np.random.Generator, bank: PhotoBank, size: float, opts: 
     gamma = float(np.exp(rng.normal(0, opts.texture_gamma)))
     return ImageTexture(bank.image(idx), size=width, offset=offset, angle=angle, tint=tint,
                         pyramid_levels=bank.pyramid(idx), saturation=saturation, gamma=gamma)
+
+
+def point_band_limit(hits: Hits, sel: torch.Tensor, cam_T_rig: torch.Tensor, K: torch.Tensor, prim,
+                     *, min_cosine: float = 0.1) -> torch.Tensor:
+    """``(N,)`` worst pixel footprint over all views of the surface points hit at ``sel``.
+
+    For a point ``X`` with normal ``n`` and every camera ``u`` (centre ``C_u``, focal ``f_u``):
+    ``|X - C_u| / f_u / max(cos_u, min_cosine)`` with ``cos_u = |<n, X - C_u>| / |X - C_u|``,
+    maximised over ``u`` (whether ``u`` sees ``X`` or not), so it is a function of the point alone
+    and a texture filtered by it is the same in every view.
+    """
+    R = cam_T_rig[:, :3, :3]
+    C = -(R.transpose(1, 2) @ cam_T_rig[:, :3, 3:])[..., 0]  # (V, 3)
+    X = (C[:, None, None, :] + hits.depth[..., None] * hits.ray)[sel]  # (N, 3)
+    n = hits.normal[sel]
+    d = X[:, None, :] - C[None]  # (N, V, 3)
+    dist = d.norm(dim=-1).clamp(min=1e-12)
+    cos = ((n[:, None, :] * d).sum(-1).abs() / dist).clamp(min=min_cosine)
+    f = torch.sqrt(K[:, 0, 0] * K[:, 1, 1])
+    return (dist / f / cos).amax(1)
 
 
 def lambert_shading(rng: np.random.Generator, hits: Hits, cam_T_rig: torch.Tensor, opts: PhotoSceneOptions,

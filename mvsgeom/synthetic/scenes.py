@@ -33,8 +33,8 @@ from ..camera import look_at
 
 from .render import Box, Sphere, cast_rays, footprint_covariance
 from ..scene import Scene
-from .photo_style import (PLANE_CHOICES, RIG_P, RIGS, PhotoSceneOptions, lambert_shading, photo_texture, protocol_ranges, rig_poses, rig_reach,
-                          thin_structures)
+from .photo_style import (PLANE_CHOICES, RIG_P, RIGS, PhotoSceneOptions, lambert_shading, photo_texture,
+                          point_band_limit, protocol_ranges, rig_poses, rig_reach, thin_structures)
 from .photos import PhotoBank
 from .sensor import apply_sensor
 from .textures import ImageTexture, TextureBank, WaveTexture, random_wave_texture
@@ -349,6 +349,10 @@ def synthetic_scene(
         loc = hits.local[sel] / scale
         if isinstance(tex, WaveTexture):
             albedo[sel] = tex.evaluate(loc, sigma0, c_loc, FOOTPRINT_QUANTILE)
+        elif photo.per_point_band_limit:
+            keep = keep_dims[hits.face[sel] // 2]
+            albedo[sel] = tex.evaluate_per_point(loc.gather(1, keep), point_band_limit(
+                hits, sel, cam_T_rig, K, prim_objs[mat_obj[m]]) * band_limit / scale)
         else:
             keep = keep_dims[hits.face[sel] // 2]  # the two in-face axes (spheres: y, z)
             ks = keep[take]

@@ -244,7 +244,38 @@ class ImageTexture:
             ct = self.texture_frame(footprints)
             su = float(torch.quantile(ct[:, 0, 0], quantile).clamp(min=0).sqrt())
             sv = float(torch.quantile(ct[:, 1, 1], quantile).clamp(min=0).sqrt())
-        img, texel = self.prepared(max(su, 1e-12), max(sv, 1e-12))
+        return self._colour(self._sample(uv, max(su, 1e-12), max(sv, 1e-12)))
+
+    def evaluate_per_point(self, uv: torch.Tensor, sigma: torch.Tensor) -> torch.Tensor:
+        """Colours ``(N, 3)`` at ``uv (N, 2)`` with an isotropic band limit ``sigma (N,)`` per point
+        (world units): the image blurred at ``sigma_min * 2^k`` for the octaves covering the
+        range, interpolated linearly in ``log2 sigma`` (trilinear mip-mapping). A function of the
+        point whenever ``sigma`` is.
+
+        Example:
+            >>> t = ImageTexture(torch.rand(3, 64, 64), size=1.0)
+            >>> uv = torch.rand(5, 2, dtype=torch.float64)
+            >>> a = t.evaluate_per_point(uv, torch.full((5,), 0.05, dtype=torch.float64))
+            >>> torch.allclose(a, t.evaluate(uv, 0.05))
+            True
+        """
+        sigma = sigma.clamp(min=1e-12)
+        lo = float(sigma.min())
+        t = torch.log2(sigma / lo)
+        n = int(math.ceil(float(t.max()))) if float(t.max()) > 0 else 0
+        n = min(n, 10)
+        t = t.clamp(max=n)
+        samples = [self._sample(uv, lo * 2.0**k, lo * 2.0**k) for k in range(n + 1)]
+        if n == 0:
+            return self._colour(samples[0])
+        S = torch.stack(samples)  # (n + 1, N, 3)
+        k0 = t.floor().long().clamp(max=n - 1)
+        a = (t - k0.to(t.dtype))[:, None]
+        ar = torch.arange(uv.shape[0], device=uv.device)
+        return self._colour((1 - a) * S[k0, ar] + a * S[k0 + 1, ar])
+
+    def _sample(self, uv: torch.Tensor, su: float, sv: float) -> torch.Tensor:
+        img, texel = self.prepared(su, sv)
         img = img.to(uv.device)
         h, w = img.shape[-2:]
         c, s = math.cos(self.angle), math.sin(self.angle)
@@ -253,7 +284,10 @@ class ImageTexture:
         u, v = _mirror(u, w), _mirror(v, h)
         # texel lookup at pixel coordinates (Kornia's remap: integer texel centres, corners aligned)
         out = remap(img[None], u.to(img.dtype)[None, None], v.to(img.dtype)[None, None], align_corners=True)[0, :, 0].T
-        out = out.to(uv.dtype) * torch.tensor(self.tint, dtype=uv.dtype, device=uv.device)
+        return out.to(uv.dtype)
+
+    def _colour(self, out: torch.Tensor) -> torch.Tensor:
+        out = out * torch.tensor(self.tint, dtype=out.dtype, device=out.device)
         if self.saturation != 1.0:
             grey = out @ torch.tensor([0.299, 0.587, 0.114], dtype=out.dtype, device=out.device)
             out = grey[:, None] + self.saturation * (out - grey[:, None])
