@@ -59,8 +59,9 @@ def test_gt_warp_reproduces_the_lit_clean_reference(scenes, seed):
     s = scenes[seed]
     err, share = _warp_errors(s, s.extras["images_clean"])
     assert share > 0.1
-    assert err.median() < 0.004, err.median()
-    assert err.quantile(0.95) < 0.03, err.quantile(0.95)
+    assert err.median() < 0.0015, err.median()
+    assert err.quantile(0.95) < 0.01, err.quantile(0.95)
+    assert err.quantile(0.99) < 0.02, err.quantile(0.99)
     bad, _ = _warp_errors(s, s.extras["images_clean"], disp_scale=1.15)  # the check has teeth
     assert bad.median() > 2 * err.median()
 
