@@ -77,7 +77,8 @@ def test_view_dependent_shading_would_fail_the_check(scenes):
 
 def test_lights_and_camera_pipeline_change_images_only():
     full = PhotoSceneOptions()
-    variants = [dataclasses.replace(full, sensor=SensorEffects()), dataclasses.replace(full, lights=None)]
+    variants = [dataclasses.replace(full, sensor=SensorEffects()), dataclasses.replace(full, lights=None),
+                dataclasses.replace(full, shadows=True)]
     a = synthetic_scene(5, photo=full, views=2, **SIZE)
     for opts in variants:
         b = synthetic_scene(5, photo=opts, views=2, **SIZE)
@@ -175,3 +176,62 @@ def test_bad_options():
         SensorEffects(blur=-1.0)
     with pytest.raises(ValueError, match="jpeg"):
         SensorEffects(jpeg=(90, 10))
+
+
+def test_shadow_rays_against_an_independent_sampling():
+    """``occluded`` agrees with marching each segment in small steps and testing inside-ness."""
+    from mvsgeom.synthetic.render import Box, Sphere, occluded
+
+    f64 = torch.float64
+    g = torch.Generator().manual_seed(0)
+    R = torch.linalg.qr(torch.randn(3, 3, generator=g, dtype=f64))[0]
+    prims = [Sphere(torch.tensor([0.0, 0, 4], dtype=f64), 1.0, torch.eye(3, dtype=f64)),
+             Box(torch.tensor([1.5, 0.5, 6], dtype=f64), R, torch.tensor([0.8, 0.3, 0.5], dtype=f64))]
+    N = 400
+    pts = torch.randn(N, 3, generator=g, dtype=f64) * torch.tensor([1.0, 1.0, 0.5], dtype=f64)
+    d = torch.randn(N, 3, generator=g, dtype=f64) * 0.4 + torch.tensor([0.0, 0.0, 1.0], dtype=f64)
+    d = d / d.norm(dim=-1, keepdim=True)
+    tmax = torch.rand(N, generator=g, dtype=f64) * 10
+    got = occluded(prims, pts, d, tmax)
+    t = torch.linspace(1e-3, 1, 4000, dtype=f64)[None, :] * tmax[:, None]  # (N, S)
+    X = pts[:, None, :] + t[..., None] * d[:, None, :]
+    inside = ((X - prims[0].center).norm(dim=-1) < 1.0) | \
+        (((X - prims[1].center) @ R).abs() < prims[1].half).all(-1)
+    ref = inside.any(1)
+    start_inside = ((pts - prims[0].center).norm(dim=-1) < 1.0) | (((pts - prims[1].center) @ R).abs() < prims[1].half).all(-1)
+    keep = ~start_inside
+    assert 0.1 < ref[keep].float().mean() < 0.9
+    assert (got[keep] == ref[keep]).float().mean() > 0.99  # grazing hits shorter than a step may differ
+
+
+def test_shading_with_shadows_is_a_function_of_the_point():
+    """The same surface points reached through two cameras get the same shading (lights, point
+    lights, soft shadows), exactly; and the shadows do darken some of them."""
+    from mvsgeom.camera import look_at
+    from mvsgeom.synthetic.photo_style import lambert_shading
+    from mvsgeom.synthetic.render import Box, Hits, Sphere, cast_rays
+
+    f64 = torch.float64
+    eye = torch.eye(3, dtype=f64)
+    prims = [Box(torch.tensor([0.0, 0, 4], dtype=f64), eye, torch.tensor([4.0, 2.0, 6.0], dtype=f64), inside=True),
+             Sphere(torch.tensor([0.3, 0.6, 5], dtype=f64), 0.8, eye),
+             Box(torch.tensor([-1.2, 1.0, 6], dtype=f64), eye, torch.tensor([0.5, 1.0, 0.5], dtype=f64))]
+    cams = torch.stack([look_at(torch.zeros(3, dtype=f64), torch.tensor([0.0, 0.5, 5], dtype=f64)),
+                        look_at(torch.tensor([1.0, -0.3, 0.5], dtype=f64), torch.tensor([0.0, 0.5, 5], dtype=f64))])
+    K = torch.tensor([[40.0, 0, 31.5], [0, 40, 23.5], [0, 0, 1]], dtype=f64).expand(2, 3, 3)
+    h = cast_rays(prims, K, cams, 48, 64)
+    room = dict(centre=np.array([0.0, 0, 4]), rotation=np.eye(3), half=np.array([4.0, 2.0, 6.0]))
+    opts = dataclasses.replace(PhotoSceneOptions(), lights=(3, 3), point_lights=0.5, shadows=True)
+    # camera 1 looking at camera 0's points exactly
+    C = -(cams[:, :3, :3].transpose(1, 2) @ cams[:, :3, 3:])[..., 0]
+    X0 = C[0] + h.depth[0][..., None] * h.ray[0]
+    z1 = (X0 @ cams[1, 2, :3]) + cams[1, 2, 3]
+    ray1 = (X0 - C[1]) / z1[..., None]
+    two = Hits(torch.stack([h.depth[0], z1]), h.obj[[0, 0]], h.face[[0, 0]], h.local[[0, 0]], h.normal[[0, 0]],
+               h.cosine[[0, 0]], torch.stack([h.ray[0], ray1]))
+    for seed in range(3):
+        shade = lambert_shading(np.random.default_rng(seed), two, cams, opts, room, 1.0, prims)
+        torch.testing.assert_close(shade[1], shade[0], atol=1e-12, rtol=0)
+        lit = lambert_shading(np.random.default_rng(seed), two, cams, dataclasses.replace(opts, shadows=False),
+                              room, 1.0, prims)
+        assert (shade <= lit + 1e-12).all() and ((lit - shade).amax(-1) > 0.05).float().mean() > 0.01

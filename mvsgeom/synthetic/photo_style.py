@@ -38,7 +38,7 @@ from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 from ..camera import look_at, pixel_rays
 from ..ranges import range_from_gt_percentiles, range_from_sparse_points
 from .photos import PhotoBank
-from .render import Hits
+from .render import Hits, occluded
 from .sensor import SensorEffects
 from .textures import ImageTexture
 
@@ -46,6 +46,8 @@ __all__ = ["PhotoSceneOptions", "RIGS", "PLANE_CHOICES", "photo_texture", "lambe
            "rig_poses", "rig_reach", "protocol_ranges", "point_band_limit"]
 
 RIGS = ("default", "demon", "eth3d")
+SHADOW_SAMPLES = 6  # shadow rays per light and point (an area light)
+SHADOW_SPREAD = 0.1  # its angular radius (directional, radians) / radius as a share of d0 (point)
 PLANE_CHOICES = ("eth3d_sparse", "demon_gt")
 RIG_P = (0.2, 0.4, 0.4)  # "mixed": default, demon, eth3d
 
@@ -85,6 +87,11 @@ class PhotoSceneOptions:
         per_point_band_limit: band-limit photo textures per surface point
             (:func:`point_band_limit`: sharp where every view sees the surface closely) instead of
             per surface (its worst pixel footprint everywhere, which blurs a whole floor).
+        shadows: the objects cast soft shadows (``SHADOW_SAMPLES`` shadow rays per light towards
+            a small area light, ``render.occluded``). Off by default: the shading stays an exact
+            function of the point, but shadow edges are not band-limited, so on surfaces seen at
+            grazing angles they alias (the GT warp check's 95th percentile rises to 0.046 on
+            some seeds, from 0.006).
 
     Example:
         >>> PhotoSceneOptions.off().enabled, PhotoSceneOptions().enabled
@@ -108,6 +115,7 @@ class PhotoSceneOptions:
     planes: str | None = "mixed"
     sparse_points: int = 600
     per_point_band_limit: bool = True
+    shadows: bool = False
 
     def __post_init__(self) -> None:
         if self.photo_textures is not None and not 0 <= self.photo_textures <= 1:
@@ -131,7 +139,8 @@ class PhotoSceneOptions:
     def off(cls) -> PhotoSceneOptions:
         """Every option off: ``synthetic_scene(seed, photo=PhotoSceneOptions.off())`` is the default scene."""
         return cls(photo_textures=None, lights=None, thin_structures=None, rig=None, scale=None,
-                   sensor=SensorEffects(), planes=None, per_point_band_limit=False)
+                   sensor=SensorEffects(), planes=None, per_point_band_limit=False,
+                   shadows=False)
 
     @property
     def enabled(self) -> bool:
@@ -189,12 +198,13 @@ def point_band_limit(hits: Hits, sel: torch.Tensor, cam_T_rig: torch.Tensor, K: 
 
 
 def lambert_shading(rng: np.random.Generator, hits: Hits, cam_T_rig: torch.Tensor, opts: PhotoSceneOptions,
-                    room: dict, scale: float) -> torch.Tensor:
+                    room: dict, scale: float, primitives: list | None = None) -> torch.Tensor:
     """``(V, H, W, 3)`` shading: ambient plus ``opts.lights`` Lambertian lights, coloured.
 
     ``shade(X) = a c_a + sum_k w_k c_k f_k(X) max(0, <n(X), l_k(X)>)`` with ``l_k`` the unit
     direction to light k (fixed for a directional light; towards its position for a point light,
-    whose falloff is ``f = 2 / (1 + (d / d0)^2)``, ``d0`` half the room's size). Every term is a
+    whose falloff is ``f = 2 / (1 + (d / d0)^2)``, ``d0`` half the room's size), times 0 where
+    ``primitives`` (given and ``opts.shadows``) block the way to the light. Every term is a
     function of the surface point ``X`` and its normal only, never of the view.
     """
     dtype, dev = hits.depth.dtype, hits.depth.device
@@ -222,6 +232,21 @@ def lambert_shading(rng: np.random.Generator, hits: Hits, cam_T_rig: torch.Tenso
         else:
             lt = torch.tensor(direction / np.linalg.norm(direction), dtype=dtype, device=dev)
             cos = (n @ lt).clamp(min=0)
+        jitter = rng.normal(size=(SHADOW_SAMPLES, 3))  # drawn whatever the options (fixed stream use)
+        if primitives is not None and opts.shadows:
+            lit = cos > 0
+            Xl, vis = X[lit], torch.zeros(int(lit.sum()), dtype=dtype, device=dev)
+            own = hits.obj[lit]  # convex primitives do not shadow their own lit side
+            for j in range(SHADOW_SAMPLES):  # an area light: soft shadows
+                if point:
+                    Lj = pos + torch.tensor(jitter[j] * SHADOW_SPREAD * d0, dtype=dtype, device=dev) - Xl
+                    reach_j = Lj.norm(dim=-1).clamp(min=1e-9)
+                    dj = Lj / reach_j[:, None]
+                else:
+                    dj = lt + torch.tensor(jitter[j] * SHADOW_SPREAD, dtype=dtype, device=dev)
+                    dj, reach_j = (dj / dj.norm()).expand_as(Xl), None
+                vis += (~occluded(primitives, Xl, dj, reach_j, ignore=own, eps=1e-6 * scale)).to(dtype)
+            cos = cos.masked_scatter(lit, cos[lit] * vis / SHADOW_SAMPLES)
         shade = shade + float(weights[k]) * cos[..., None] * col
     return shade
 

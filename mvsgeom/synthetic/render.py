@@ -18,7 +18,7 @@ import torch
 
 from ..camera import pixel_rays
 
-__all__ = ["Sphere", "Box", "Plane", "Hits", "cast_rays", "footprint_covariance"]
+__all__ = ["Sphere", "Box", "Plane", "Hits", "cast_rays", "occluded", "footprint_covariance"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -206,6 +206,64 @@ def cast_rays(primitives: list[Sphere | Box | Plane], K: torch.Tensor, cam_T_wor
     shape = (V, height, width)
     return Hits(best_t.reshape(shape), best_obj.reshape(shape), best_face.reshape(shape),
                 local.reshape(*shape, 3), normal.reshape(*shape, 3), cosine.reshape(shape), dirs.reshape(*shape, 3))
+
+
+def occluded(primitives: list[Sphere | Box | Plane], points: torch.Tensor, directions: torch.Tensor,
+             max_t: torch.Tensor | None = None, *, ignore: torch.Tensor | None = None,
+             eps: float = 1e-6) -> torch.Tensor:
+    """Whether the segment ``points + t directions``, ``eps < t < max_t``, hits a sphere or an
+    outside box (shadow rays; ``inside`` boxes and planes are ignored: lights are in the room).
+
+    Args:
+        primitives: as for :func:`cast_rays`.
+        points: ``(N, 3)`` ray origins (surface points).
+        directions: ``(N, 3)`` unit directions towards the light.
+        max_t: ``(N,)`` distance to the light (default infinite: a directional light).
+        ignore: optional ``(N,)`` index of a primitive each ray skips (the convex primitive its
+            point lies on, which cannot shadow it where it faces the light).
+        eps: smallest accepted hit parameter (world units): a point on a surface is blocked by
+            its own primitive exactly when the ray enters it (the chord beyond ``eps``).
+
+    Returns:
+        ``(N,)`` bool.
+
+    Example:
+        >>> s = Sphere(torch.tensor([0.0, 0, 5], dtype=torch.float64), 1.0, torch.eye(3, dtype=torch.float64))
+        >>> o = torch.zeros(2, 3, dtype=torch.float64)
+        >>> d = torch.tensor([[0.0, 0, 1], [1.0, 0, 0]], dtype=torch.float64)
+        >>> occluded([s], o, d).tolist(), occluded([s], o, d, torch.tensor([3.0, 3.0], dtype=torch.float64)).tolist()
+        ([True, False], [False, False])
+    """
+    N = points.shape[0]
+    dtype, device = points.dtype, points.device
+    tmax = torch.full((N,), math.inf, dtype=dtype, device=device) if max_t is None else max_t
+    tiny = torch.finfo(dtype).tiny
+    blocked = torch.zeros(N, dtype=torch.bool, device=device)
+    for i, p in enumerate(primitives):
+        hit = None
+        if isinstance(p, Sphere):
+            oc = points - p.center.to(device, dtype)
+            b = (directions * oc).sum(-1)
+            cc = (oc * oc).sum(-1) - p.radius**2
+            disc = b * b - (directions * directions).sum(-1) * cc
+            root = torch.sqrt(disc.clamp(min=0))
+            t1 = -b - root
+            t2 = -b + root
+            # the chord (t1, t2) meets (eps, max_t); a point on the surface is blocked iff the ray goes in
+            hit = (disc > 0) & (t2 > eps) & (t1.clamp(min=eps) < tmax)
+        elif isinstance(p, Box) and not p.inside:
+            Rb = p.rotation.to(device, dtype)
+            h = p.half.to(device, dtype)
+            ol = (points - p.center.to(device, dtype)) @ Rb
+            dl = directions @ Rb
+            inv = 1.0 / torch.where(dl.abs() < tiny, torch.full_like(dl, tiny), dl)
+            lo_b, hi_b = (-h - ol) * inv, (h - ol) * inv
+            tnear = torch.minimum(lo_b, hi_b).amax(-1)
+            tfar = torch.maximum(lo_b, hi_b).amin(-1)
+            hit = (tnear <= tfar) & (tfar > eps) & (tnear.clamp(min=eps) < tmax)
+        if hit is not None:
+            blocked |= hit if ignore is None else hit & (ignore != i)
+    return blocked
 
 
 def footprint_covariance(hits: Hits, K: torch.Tensor, index: torch.Tensor | None = None, *,

@@ -366,7 +366,7 @@ def synthetic_scene(
     diffuse = (-(hits.normal @ lt)).clamp(min=0)
     shade = (ambient + (1 - ambient) * diffuse * 1.15)[..., None]
     if photo.lights is not None:
-        shade = lambert_shading(rng_light, hits, cam_T_rig, photo, room, scale)
+        shade = lambert_shading(rng_light, hits, cam_T_rig, photo, room, scale, prim_objs)
     clean = (albedo.clamp(0, 1) * shade).clamp(0, 1).permute(0, 3, 1, 2)  # (V, 3, H, W)
 
     images = clean
