@@ -65,8 +65,9 @@ class PhotoSceneOptions:
     """Photo-like rendering options of ``synthetic_scene`` (``photo=...``; ``style="photo"`` = the defaults).
 
     Args:
-        photos: the photo bank (default: ``PhotoBank()``, scikit-image's photos; pass
-            ``PhotoBank(["my/photos"])`` to add your own).
+        photos: the photo bank (default: the ``textures`` bank given to ``synthetic_scene``,
+            else a fresh ``PhotoBank()`` of scikit-image's photos, loaded per call); pass
+            ``PhotoBank(["my/photos"])`` to add your own.
         photo_textures: share of surfaces with a photograph (the rest get procedural waves), or
             None: the default textures (``natural_textures`` and the default bank).
         texture_scale: log-uniform range of a photo's world width relative to its surface.

@@ -18,6 +18,10 @@ baselines of ``baseline`` x the target distance in random directions and look at
 so views overlap. The rig is then moved by a random rigid transform, so ``cam_T_world`` of
 the reference is not the identity. Intrinsics: horizontal field of view in ``fov`` degrees,
 ``fy = fx (1 +- 2 %)``, principal point within 3 % of the image centre.
+
+``style="photo"`` / ``photo=PhotoSceneOptions(...)`` (``photo_style``) adds photo textures,
+lights, a camera pipeline, thin structures, real-use rigs and depth scales, and protocol plane
+ranges, from extra random streams; with every option off the scene is the default one, bit for bit.
 """
 
 from __future__ import annotations
