@@ -68,12 +68,23 @@ def list_photos(folder: PathLike) -> list[str]:
     return names
 
 
-def sfm_cameras(photos: PathLike, work: PathLike, *, progress: bool = True) -> Path:
+def sfm_cameras(photos: PathLike, work: PathLike, *, progress: bool = True, num_threads: int = 1,
+                seed: int = 0) -> Path:
     """Structure from motion on a folder of photos; returns the undistorted model folder.
 
     Writes ``work/database.db``, ``work/sparse/`` (every model), ``work/best/`` (binary, the
     model with most registered images) and ``work/dense/`` (``images/`` undistorted to pinhole,
     ``sparse/`` binary). Skips what exists. ``progress=False`` keeps COLMAP's INFO log quiet.
+
+    Deterministic by default: ``seed`` seeds COLMAP's random generator (``pycolmap.set_random_seed``,
+    RANSAC in matching and mapping) and the mapper (``IncrementalPipelineOptions.random_seed``), and
+    ``num_threads=1`` runs feature extraction, matching and mapping (bundle adjustment) on one
+    thread each, so the same photos give a byte-identical model. ``num_threads`` > 1 (or -1: every
+    core) is faster on many photos but not reproducible between runs (threads finish in any order).
+
+    Raises:
+        FileNotFoundError: not a folder. ValueError: fewer than 2 photos, ``num_threads`` 0 or
+        below -1, or no image registered.
 
     Example:
         >>> sfm_cameras("no/such/folder", "work")  # doctest: +ELLIPSIS
@@ -82,6 +93,8 @@ def sfm_cameras(photos: PathLike, work: PathLike, *, progress: bool = True) -> P
     """
     photos, work = Path(photos), Path(work)
     names = list_photos(photos)
+    if num_threads == 0 or num_threads < -1:
+        raise ValueError(f"num_threads must be >= 1 or -1 (every core), got {num_threads}")
     dense = work / "dense"
     if (dense / "sparse" / "images.bin").is_file():
         return dense
@@ -92,16 +105,22 @@ def sfm_cameras(photos: PathLike, work: PathLike, *, progress: bool = True) -> P
     db = work / "database.db"
     if db.exists():
         db.unlink()  # a half-made database from an interrupted run
+    pycolmap.set_random_seed(seed)
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "PINHOLE"
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.num_threads = num_threads
     pycolmap.extract_features(db, photos, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
-                              reader_options=reader, device=pycolmap.Device.cpu)
+                              reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu)
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.num_threads = num_threads
     if len(names) <= EXHAUSTIVE_MAX:
-        pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+        pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
     else:
-        pycolmap.match_sequential(db, device=pycolmap.Device.cpu)
+        pycolmap.match_sequential(db, matching_options=matching, device=pycolmap.Device.cpu)
     opts = pycolmap.IncrementalPipelineOptions()
-    opts.random_seed = 0
+    opts.random_seed = seed
+    opts.num_threads = num_threads
     opts.mapper.init_min_tri_angle = 4.0  # photo sets with short baselines still initialise
     sparse = work / "sparse"
     if sparse.exists():
@@ -205,9 +224,10 @@ def _mvsnet_cameras(root: Path, photos: Path) -> PhotoCameras:
 
 
 def photo_cameras(photos: PathLike, work: PathLike, *, cameras: PathLike | None = None,
-                  progress: bool = True) -> PhotoCameras:
-    """The cameras of the photos in ``photos``: by :func:`sfm_cameras` in ``work`` (``cameras=None``),
-    from a COLMAP model folder (undistorted into ``work/dense``) or from an MVSNet folder (``cams/``).
+                  progress: bool = True, num_threads: int = 1, seed: int = 0) -> PhotoCameras:
+    """The cameras of the photos in ``photos``: by :func:`sfm_cameras` in ``work`` (``cameras=None``;
+    ``num_threads`` and ``seed`` are its), from a COLMAP model folder (undistorted into
+    ``work/dense``) or from an MVSNet folder (``cams/``).
 
     Example:
         >>> import tempfile
@@ -221,7 +241,7 @@ def photo_cameras(photos: PathLike, work: PathLike, *, cameras: PathLike | None 
     """
     photos, work = Path(photos), Path(work)
     if cameras is None:
-        dense = sfm_cameras(photos, work, progress=progress)
+        dense = sfm_cameras(photos, work, progress=progress, num_threads=num_threads, seed=seed)
         return _colmap_cameras(dense / "sparse", dense / "images")
     cam_path = Path(cameras)
     if (cam_path / "cams").is_dir():
