@@ -100,6 +100,17 @@ def test_photos_to_dense_cloud_acceptance(sample, sfm_run):
 
 @needs_pycolmap
 @needs_textures
+def test_structure_from_motion_is_deterministic(sample, sfm_run, tmp_path):
+    """Same photos, default seed and one thread: a second run writes a byte-identical model."""
+    mvsgeom.io.sfm_cameras(sample[0] / "photos", tmp_path / "sfm", progress=False)
+    for f in ("cameras.bin", "images.bin", "points3D.bin"):
+        assert (tmp_path / "sfm" / "best" / f).read_bytes() == (sfm_run / "sfm" / "best" / f).read_bytes(), f
+    with pytest.raises(ValueError, match="num_threads"):
+        mvsgeom.io.sfm_cameras(sample[0] / "photos", tmp_path / "other", num_threads=0)
+
+
+@needs_pycolmap
+@needs_textures
 def test_rerun_resumes_and_recomputes_only_what_is_missing(sample, sfm_run):
     (sfm_run / "depth" / "00000003.pfm").unlink()
     assert main(["reconstruct", str(sample[0] / "photos"), "--out", str(sfm_run), *FAST]) == 0
