@@ -45,6 +45,9 @@ from mvsgeom.io import (
 
 __all__ = ["ReconstructOptions", "reconstruct"]
 
+#: fusion's least number of agreeing views when the cameras come from structure from motion
+SFM_MIN_CONSISTENT = 3
+
 
 @dataclasses.dataclass(frozen=True)
 class ReconstructOptions:
@@ -61,7 +64,11 @@ class ReconstructOptions:
         scale: ``classical_mvs`` processing scale.
         preset: fusion thresholds (``mvsgeom.FUSION_PRESETS``); ``conf_threshold`` and
             ``min_consistent`` override it (``None``: the preset's; classical confidences are
-            peak ratios, so ``classical`` defaults to ``conf_threshold=0``).
+            peak ratios, so ``classical`` defaults to ``conf_threshold=0``; with cameras from
+            structure from motion and 4+ views ``min_consistent`` defaults to at least
+            ``SFM_MIN_CONSISTENT`` = 3: on small photos SfM's focal length is a few % off, which
+            bends every depth map slightly differently, and a third agreeing view drops the points
+            that two bent maps happen to share).
         device: where the depth maps are computed.
         progress: show progress bars.
     """
@@ -155,6 +162,8 @@ def _fuse(scene: Path, out: Path, opts: ReconstructOptions) -> dict[str, Any]:
     th = dict(mvsgeom.FUSION_PRESETS[opts.preset])
     if opts.method == "classical":
         th["conf_threshold"] = 0.0
+    if opts.cameras is None and len(ids) >= 4:  # cameras from structure from motion: one more agreeing view
+        th["min_consistent"] = max(th["min_consistent"], SFM_MIN_CONSISTENT)
     if opts.conf_threshold is not None:
         th["conf_threshold"] = opts.conf_threshold
     if opts.min_consistent is not None:

@@ -92,6 +92,8 @@ def test_photos_to_dense_cloud_acceptance(sample, sfm_run):
     pts = sim.apply(torch.as_tensor(pts, dtype=torch.float64))
     tau = 0.01 * extent
     m = mvsgeom.pointcloud_metrics(pts, gt, (tau,))[tau]
+    print(f"registered {summary['registered']}/{VIEWS}, centre error {float(err.max()) / extent:.4%} of the extent, "
+          f"accuracy {m['accuracy']:.3f}, completeness {m['completeness']:.3f} at 1 %")  # pytest -rP shows it
     assert m["accuracy"] >= 0.9 and m["completeness"] >= 0.5, m
     # the outputs the other subcommands take
     assert (sfm_run / "preview.png").is_file() and (sfm_run / "scene" / "pair.txt").is_file()
