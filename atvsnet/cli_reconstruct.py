@@ -40,7 +40,8 @@ def add_reconstruct(sub) -> None:
     p.add_argument("--scale", type=float, default=d.scale, help="classical: processing scale of classical_mvs")
     p.add_argument("--preset", default=d.preset, help="fusion thresholds: default, release, mvsnet")
     p.add_argument("--conf-threshold", type=float, default=None, help="override the preset's (classical: 0)")
-    p.add_argument("--min-consistent", type=int, default=None, help="override the preset's view count")
+    p.add_argument("--min-consistent", type=int, default=None, help="override the preset's view count "
+                   "(default: the preset's; at least 3 with SfM cameras and 4+ views)")
     p.add_argument("--device", default=d.device, help="cpu, cuda, auto")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
     p.set_defaults(func=_cmd_reconstruct)
