@@ -92,10 +92,23 @@ def test_photos_to_dense_cloud_acceptance(sample, sfm_run):
     pts = sim.apply(torch.as_tensor(pts, dtype=torch.float64))
     tau = 0.01 * extent
     m = mvsgeom.pointcloud_metrics(pts, gt, (tau,))[tau]
+    print(f"registered {summary['registered']}/{VIEWS}, centre error {float(err.max()) / extent:.4%} of the extent, "
+          f"accuracy {m['accuracy']:.3f}, completeness {m['completeness']:.3f} at 1 %")  # pytest -rP shows it
     assert m["accuracy"] >= 0.9 and m["completeness"] >= 0.5, m
     # the outputs the other subcommands take
     assert (sfm_run / "preview.png").is_file() and (sfm_run / "scene" / "pair.txt").is_file()
     assert len(list((sfm_run / "depth").glob("*.pfm"))) == summary["registered"]
+
+
+@needs_pycolmap
+@needs_textures
+def test_structure_from_motion_is_deterministic(sample, sfm_run, tmp_path):
+    """Same photos, default seed and one thread: a second run writes a byte-identical model."""
+    mvsgeom.io.sfm_cameras(sample[0] / "photos", tmp_path / "sfm", progress=False)
+    for f in ("cameras.bin", "images.bin", "points3D.bin"):
+        assert (tmp_path / "sfm" / "best" / f).read_bytes() == (sfm_run / "sfm" / "best" / f).read_bytes(), f
+    with pytest.raises(ValueError, match="num_threads"):
+        mvsgeom.io.sfm_cameras(sample[0] / "photos", tmp_path / "other", num_threads=0)
 
 
 @needs_pycolmap
