@@ -34,6 +34,8 @@ def add_reconstruct(sub) -> None:
     p.add_argument("--method", choices=["classical", "atvsnet"], default=d.method,
                    help="depth maps: classical (mvsgeom.classical_mvs, training-free) or atvsnet (--checkpoint)")
     p.add_argument("--checkpoint", default=None, help="weights for --method atvsnet (file, run folder, shipped name)")
+    p.add_argument("--adapt", type=int, default=0, metavar="STEPS",
+                   help="--method atvsnet: first adapt the network to the scene (self-supervised, atvsnet adapt)")
     p.add_argument("--max-size", type=int, default=d.max_size, help="longest image side of the processing size")
     p.add_argument("--num-sources", type=int, default=d.num_sources, help="source views per reference")
     p.add_argument("--num-planes", type=int, default=d.num_planes, help="depth hypotheses D")
@@ -52,7 +54,7 @@ def _cmd_reconstruct(args) -> int:
     from atvsnet.reconstruct import ReconstructOptions, reconstruct
 
     ctx = setup(args.device)  # under torchrun: a process group; the ranks split the reference views
-    opts = ReconstructOptions(cameras=args.cameras, method=args.method, checkpoint=args.checkpoint,
+    opts = ReconstructOptions(cameras=args.cameras, method=args.method, checkpoint=args.checkpoint, adapt=args.adapt,
                               max_size=args.max_size, num_sources=args.num_sources, num_planes=args.num_planes,
                               scale=args.scale, preset=args.preset, conf_threshold=args.conf_threshold,
                               min_consistent=args.min_consistent, device=str(ctx.device),

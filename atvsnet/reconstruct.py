@@ -58,6 +58,9 @@ class ReconstructOptions:
             MVSNet folder with ``cams/``.
         method: ``"classical"`` or ``"atvsnet"`` (needs ``checkpoint``).
         checkpoint: weights for ``method="atvsnet"`` (file, run folder or shipped name).
+        adapt: ``method="atvsnet"``: first adapt the network to the scene for this many
+            self-supervised steps (:func:`atvsnet.adapt.adapt_scene`, every view in turn the
+            reference; rerun when views are left to compute, on every rank alike).
         max_size: longest image side of the processing size (photos are downscaled to it).
         num_sources: source views per reference.
         num_planes: depth hypotheses D.
@@ -76,6 +79,7 @@ class ReconstructOptions:
     cameras: str | None = None
     method: str = "classical"
     checkpoint: str | None = None
+    adapt: int = 0
     max_size: int = 640
     num_sources: int = 4
     num_planes: int = 96
@@ -117,6 +121,13 @@ def _depth_maps(scene: Path, out: Path, opts: ReconstructOptions) -> dict[str, A
             raise ValueError("--method atvsnet needs --checkpoint (a file, a run folder or a shipped name)")
         model, _ = model_from_checkpoint(load_checkpoint(opts.checkpoint))
         model = model.to(opts.device).eval()
+        todo = [v for v in ids[rank::world] if not (out / "depth" / f"{v}.pfm").is_file()]
+        if opts.adapt and todo:
+            from atvsnet.adapt import adapt_scene
+
+            whole = read_mvsnet(scene, load_depth=False)
+            model = adapt_scene(model, whole, steps=opts.adapt, num_planes=opts.num_planes, device=opts.device,
+                                progress=opts.progress).model
     for sub in ("depth", "confidence"):
         (out / sub).mkdir(parents=True, exist_ok=True)
     done = skipped = 0
@@ -191,6 +202,8 @@ def reconstruct(photos: str | Path, out: str | Path, options: ReconstructOptions
     opts = options or ReconstructOptions()
     if opts.method not in ("classical", "atvsnet"):
         raise ValueError(f"--method must be classical or atvsnet, got {opts.method!r}")
+    if opts.adapt < 0 or (opts.adapt and opts.method != "atvsnet"):
+        raise ValueError(f"--adapt must be >= 0 and needs --method atvsnet, got {opts.adapt} with {opts.method}")
     if opts.preset not in mvsgeom.FUSION_PRESETS:
         raise ValueError(f"--preset must be one of {sorted(mvsgeom.FUSION_PRESETS)}, got {opts.preset!r}")
     if opts.max_size < 32 or opts.num_sources < 1 or opts.num_planes < 2:

@@ -232,3 +232,31 @@ def test_cli_defaults_are_the_options_defaults():
 
     d = {f.name: f.default for f in dataclasses.fields(ReconstructOptions)}
     assert {k: d[k] for k in DEFAULTS} == DEFAULTS
+
+
+@needs_textures
+def test_adapt_fine_tunes_on_the_whole_scene_before_the_depth_maps(small, tmp_path, monkeypatch):
+    """``--adapt STEPS`` adapts once on every view of the scene, and the maps come from the adapted copy."""
+    import atvsnet.adapt
+    from mvsgeom.io import read_pfm
+
+    seen = []
+    original = atvsnet.adapt.adapt_scene
+
+    def spy(model, scene, **kw):
+        seen.append((scene.num_views, kw["steps"]))
+        return original(model, scene, **kw)
+
+    monkeypatch.setattr(atvsnet.adapt, "adapt_scene", spy)
+    args = ["--cameras", str(small / "scene"), "--method", "atvsnet", "--checkpoint", "tiny-synthetic",
+            "--num-planes", "32", "--no-progress"]
+    plain, adapted = tmp_path / "plain", tmp_path / "adapted"
+    assert main(["reconstruct", str(small / "scene" / "images"), "--out", str(plain), *args]) == 0
+    assert seen == []
+    assert main(["reconstruct", str(small / "scene" / "images"), "--out", str(adapted), *args, "--adapt", "2"]) == 0
+    views = len(read_mvsnet_cameras(small / "scene").names)
+    assert seen == [(views, 2)]
+    name = read_mvsnet_cameras(small / "scene").names[0]
+    assert not (read_pfm(plain / "depth" / f"{name}.pfm") == read_pfm(adapted / "depth" / f"{name}.pfm")).all()
+    assert main(["reconstruct", str(small / "scene" / "images"), "--out", str(tmp_path / "c"),
+                 "--cameras", str(small / "scene"), "--adapt", "2", "--no-progress"]) == 2  # classical: refused
