@@ -114,34 +114,28 @@ def check_intrinsics(K: np.ndarray, path: PathLike, what: str = "intrinsic") -> 
 
 def read_image(path: PathLike, *, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """An image file as ``(3, H, W)`` in [0, 1] (grey is repeated; alpha dropped; 16 bit kept)."""
-    from PIL import Image, UnidentifiedImageError
-
     p = require_file(path, "image")
-    try:
-        with Image.open(p) as img:
-            img.load()
-            arr = _pil_to_array(img)
-    except Image.DecompressionBombError as exc:  # declared size above PIL's limit: refused before decoding
-        raise SceneFormatError(p, f"image too large to decode safely ({exc})") from None
-    except (UnidentifiedImageError, OSError, SyntaxError) as exc:
-        raise SceneFormatError(p, f"unreadable or truncated image ({exc})") from None
-    return torch.from_numpy(arr).to(dtype)
+    return _decode(p, p, "unreadable or truncated image", dtype)
 
 
 def decode_image_bytes(data: bytes, path: PathLike, *, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """An encoded image (png / jpeg / webp bytes) as ``(3, H, W)`` in [0, 1]."""
     import io
 
+    return _decode(io.BytesIO(data), path, "undecodable image bytes", dtype)
+
+
+def _decode(source, path: PathLike, problem: str, dtype: torch.dtype) -> torch.Tensor:
     from PIL import Image, UnidentifiedImageError
 
     try:
-        with Image.open(io.BytesIO(data)) as img:
+        with Image.open(source) as img:
             img.load()
             arr = _pil_to_array(img)
     except Image.DecompressionBombError as exc:  # declared size above PIL's limit: refused before decoding
         raise SceneFormatError(path, f"image too large to decode safely ({exc})") from None
     except (UnidentifiedImageError, OSError, SyntaxError) as exc:
-        raise SceneFormatError(path, f"undecodable image bytes ({exc})") from None
+        raise SceneFormatError(path, f"{problem} ({exc})") from None
     return torch.from_numpy(arr).to(dtype)
 
 
