@@ -269,7 +269,9 @@ class Batch:
     """Network inputs and targets of B samples (view 0 the reference): :func:`network_inputs`.
 
     ``images (B, V, 3, H, W)`` standardised, ``K (B, V, 3, 3)``, ``cam_T_world (B, V, 4, 4)``,
-    ``planes (B, D)``, ``depth (B, 1, H, W)`` the reference's (0 = unknown) or None, ``sources``.
+    ``planes (B, D)``, ``depth (B, 1, H, W)`` the reference's (0 = unknown) or None, ``sources``,
+    ``rgb (B, V, 3, H, W)`` the images before standardisation (in [0, 1]; what a photometric loss
+    compares) or None.
     """
 
     images: torch.Tensor
@@ -278,11 +280,13 @@ class Batch:
     planes: torch.Tensor
     depth: torch.Tensor | None
     sources: list[str]
+    rgb: torch.Tensor | None = None
 
     def to(self, device: torch.device | str) -> Batch:
         """Every tensor moved to ``device`` (non-blocking where possible)."""
         mv = lambda t: None if t is None else t.to(device, non_blocking=True)  # noqa: E731
-        return Batch(mv(self.images), mv(self.K), mv(self.cam_T_world), mv(self.planes), mv(self.depth), self.sources)
+        return Batch(mv(self.images), mv(self.K), mv(self.cam_T_world), mv(self.planes), mv(self.depth), self.sources,
+                     mv(self.rgb))
 
     @property
     def disparity(self) -> torch.Tensor | None:
@@ -303,6 +307,7 @@ def network_inputs(batch: SceneBatch, num_planes: int) -> Batch:
         planes=planes_from_range(batch.disparity_range[:, 0].double(), num_planes).float(),  # (B, D)
         depth=None if batch.depth is None else batch.depth[:, 0].float(),
         sources=[str(s) for s in batch.sources],
+        rgb=batch.images.float(),
     )
 
 

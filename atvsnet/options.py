@@ -20,10 +20,11 @@ from atvsnet.config import ATVSNetConfig
 from atvsnet.precision import PRECISIONS
 from mvsgeom import PLANE_PROTOCOLS
 
+LOSSES = ("supervised", "self-supervised", "mixed")
 CONFIGS = {"tiny": ATVSNetConfig.tiny, "small": ATVSNetConfig.small, "paper": ATVSNetConfig.paper}
 MAX_LR = 1.0
 
-__all__ = ["CONFIGS", "TrainOptions", "parse_value", "parse_overrides", "parse_key_values", "build_config",
+__all__ = ["LOSSES", "CONFIGS", "TrainOptions", "parse_value", "parse_overrides", "parse_key_values", "build_config",
            "check_out_path", "check_source_options", "resume_changes"]
 
 
@@ -69,6 +70,13 @@ class TrainOptions:
     planes: str = _opt("camera", "plane protocol: camera (the scene's range; synthetic: exact GT min..max), "
                                  "demon_gt, eth3d_sparse, gt_minmax", choices=list(PLANE_PROTOCOLS),
                        metavar="PROTOCOL", resume="fixed")
+    loss: str = _opt("supervised", "training objective: supervised (the paper's disparity L1 against the ground "
+                                   "truth), self-supervised (mvsgeom.self_supervised_loss on the final disparity: "
+                                   "calibrated images only, no depth needed), mixed (supervised + "
+                                   "--self-supervised-weight x self-supervised)", choices=list(LOSSES),
+                     resume="fixed")
+    self_supervised_weight: float = _opt(1.0, "--loss mixed: weight of the self-supervised term (>= 0)",
+                                         resume="fixed")
     lr: float = _opt(1e-3, f"learning rate, 0 < lr <= {MAX_LR}", resume="fixed")
     lr_decay: float = _opt(0.9, "learning-rate decay factor, 0 < f <= 1", resume="fixed")
     lr_decay_every: int = _opt(10_000, "steps per learning-rate decay", resume="fixed")
@@ -104,6 +112,8 @@ class TrainOptions:
                 raise ValueError(f"{flag} must be >= 1, got {value}")
             if f.name in bounds and not (math.isfinite(value) and 0 < value <= bounds[f.name]):
                 raise ValueError(f"{flag} must be in (0, {bounds[f.name]}], got {value}")
+        if not (math.isfinite(self.self_supervised_weight) and self.self_supervised_weight >= 0):
+            raise ValueError(f"--self-supervised-weight must be finite and >= 0, got {self.self_supervised_weight}")
         if self.workers < 0:
             raise ValueError(f"--workers must be >= 0, got {self.workers}")
         if self.views is None:

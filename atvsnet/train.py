@@ -200,6 +200,7 @@ class Trainer:
         self.last = self.out / ckpt_io.LAST
         self.step_count = 0
         self.log_file = None
+        self.last_parts: dict[str, float] = {}
 
     def _resume_state(self) -> dict[str, Any] | None:
         if not self.last.exists():
@@ -277,14 +278,41 @@ class Trainer:
                 self.scaler = torch.amp.GradScaler(self.device.type, enabled=False)
         return net(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=intermediates)
 
-    def step(self, batch: Batch, net) -> tuple[float, float]:
-        """One optimizer step on ``batch``; returns ``(loss, l1 of the final disparity)``."""
+    def objective(self, batch: Batch, output) -> tuple[torch.Tensor, dict[str, float]]:
+        """The training loss of ``opts.loss`` on a network output, and its parts for the log.
+
+        ``supervised``: :func:`atvsnet.loss.atvsnet_loss` (paper Eq. 8) against the reference's
+        ground-truth disparity. ``self-supervised``: ``mvsgeom.self_supervised_loss`` of the final
+        disparity (the reference's only, so the geometric term is 0: photometric reconstruction
+        from the sources + smoothness) on the un-standardised images; no depth is read.
+        ``mixed``: supervised + ``self_supervised_weight`` x self-supervised.
+        """
+        kind, parts, total = self.opts.loss, {}, None
+        if kind in ("supervised", "mixed"):
+            target = batch.disparity  # (B, 1, H, W)
+            if target is None:
+                raise ValueError(f"--loss {kind}: the samples of --data {self.opts.data} have no ground-truth depth; "
+                                 "train with --loss self-supervised")
+            total = atvsnet_loss(output, target, intermediate=self.opts.stage == 1)
+            parts["loss_supervised"] = float(total.detach())
+        if kind in ("self-supervised", "mixed"):
+            if batch.rgb is None:
+                raise ValueError(f"--loss {kind}: the batch has no un-standardised images (Batch.rgb)")
+            selfsup = mvsgeom.self_supervised_loss(batch.rgb, output.disparity[:, None], batch.K,
+                                                   batch.cam_T_world).total
+            parts["loss_self_supervised"] = float(selfsup.detach())
+            total = selfsup if total is None else total + self.opts.self_supervised_weight * selfsup
+        return total, parts
+
+    def step(self, batch: Batch, net) -> tuple[float, float | None]:
+        """One optimizer step on ``batch``; returns ``(loss, l1 of the final disparity)`` (the l1
+        None when the samples have no ground truth). The loss parts are in ``self.last_parts``."""
         batch = batch.to(self.device)
-        target = batch.disparity  # (B, 1, H, W)
+        target = batch.disparity  # (B, 1, H, W) or None
         output = self._forward(batch, net)
         output.disparity = output.disparity.float()
         output.stack_disparities = tuple(d.float() for d in output.stack_disparities)
-        loss = atvsnet_loss(output, target, intermediate=self.opts.stage == 1)
+        loss, self.last_parts = self.objective(batch, output)
         self.optimizer.zero_grad(set_to_none=True)
         self.scaler.scale(loss).backward()
         self.scaler.step(self.optimizer)
@@ -294,12 +322,13 @@ class Trainer:
         value = float(loss.detach())
         if not math.isfinite(value):
             raise FloatingPointError(f"step {self.step_count}: the loss is {value}; lower --lr or check the data")
-        return value, float(masked_l1(output.disparity.detach(), target))
+        return value, None if target is None else float(masked_l1(output.disparity.detach(), target))
 
     def log(self, record: dict[str, Any]) -> None:
         """Append one metrics line (rank 0), flushed; the values are averaged over the ranks."""
         ctx = self.ctx
-        record = {"step": record["step"], **{k: ctx.mean(v) if k in ("loss", "loss_avg", "l1_disparity") else v
+        averaged = ("loss", "loss_avg", "l1_disparity", "loss_supervised", "loss_self_supervised")
+        record = {"step": record["step"], **{k: ctx.mean(v) if k in averaged and v is not None else v
                                              for k, v in record.items() if k != "step"}}
         if self.log_file is not None:
             self.log_file.write(json.dumps(record) + "\n")
@@ -372,7 +401,7 @@ class Trainer:
                 if self.step_count % opts.log_every == 0 or self.step_count == opts.steps:
                     now = time.perf_counter()
                     self.log({"step": self.step_count, "loss": loss, "loss_avg": loss_sum / since,
-                              "l1_disparity": l1, "lr": self.optimizer.param_groups[0]["lr"],
+                              "l1_disparity": l1, **self.last_parts, "lr": self.optimizer.param_groups[0]["lr"],
                               "seconds_per_step": (now - t_log) / since, "elapsed_s": now - t_start})
                     t_log, since, loss_sum = now, 0, 0.0
                 if bar is not None:
