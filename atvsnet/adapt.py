@@ -31,13 +31,14 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import torch
 from torch import nn
 
 from atvsnet.data import collate, network_size
 from atvsnet.model import ATVSNet
+from atvsnet.precision import autocast
 from mvsgeom import Scene, resize_scene, select_nearest, self_supervised_loss, with_plane_range
 
 __all__ = ["TRAINABLE", "AdaptResult", "adaptable_parameters", "adapt_scene", "adapt_folder"]
@@ -119,6 +120,7 @@ def adapt_scene(
     bf16: bool = False,
     device: torch.device | str = "cpu",
     progress: bool = True,
+    on_step: Callable[[dict[str, float], ATVSNet], None] | None = None,
 ) -> AdaptResult:
     """Fine-tune a copy of ``model`` on ``scene`` with the self-supervised multi-view loss.
 
@@ -137,6 +139,9 @@ def adapt_scene(
         bf16: run the network under ``torch.autocast(dtype=torch.bfloat16)`` (the loss stays fp32).
         device: where to run.
         progress: show a tqdm bar with the loss.
+        on_step: called after every step with that step's history record and the model being
+            adapted (in eval mode; e.g. to evaluate it, under ``torch.no_grad()``); its time is
+            not counted in the budget.
 
     Returns:
         :class:`AdaptResult`.
@@ -181,7 +186,7 @@ def adapt_scene(
         disparities = []
         for one in samples:  # one forward per reference, batch of 1 as predict (batch norms see one sample)
             batch = collate([one], D).to(device)
-            with torch.autocast(torch.device(device).type, dtype=torch.bfloat16, enabled=bf16):
+            with autocast("bf16" if bf16 else "fp32", torch.device(device).type):
                 out = adapted(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=False)
             disparities.append(out.disparity.float())  # (1, 1, h, w)
         first = samples[0]
@@ -199,6 +204,10 @@ def adapt_scene(
         history.append(rec)
         bar.set_postfix(loss=f"{rec['loss']:.4f}")
         bar.update(1)
+        if on_step is not None:
+            paused = time.perf_counter()
+            on_step(rec, adapted)
+            start += time.perf_counter() - paused  # the callback's time is not the adaptation's
         if max_seconds is not None and seconds >= max_seconds:
             break
     bar.close()

@@ -9,6 +9,16 @@ with the given budget (the loss never sees the ground truth), then the adapted m
 the time taken and the self-supervised loss at the first / last step. Scenes: the demon pairs
 (``--planes demon_gt``, network at 96x128) and the Middlebury Motorcycle pair (its camera range:
 pixel disparities 0..64, network at 128x192).
+
+``--synthetic N`` runs the same protocol on the first N synthetic test scenes instead
+(``atvsnet.data.open_source("synthetic:test")``, the shipped model's training options:
+``natural_textures=0``, 64x96 = the network size, ``--synthetic-views`` views, planes ``camera``)
+and prints the worst relative L1_rel change. ``--curve SCENE`` records, after every step of
+that one scene's adaptation, the current model's metrics (the loss still never sees them) and
+writes the per-step records to ``--out``; ``--plot PNG`` draws them (matplotlib, the ``plot``
+extra).
+
+    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/bench_adapt.py --synthetic 20 --steps 6 --bf16
 """
 
 from __future__ import annotations
@@ -27,6 +37,7 @@ from mvsgeom.io import read_middlebury_motorcycle, read_scene
 from atvsnet.predict import predict_scene
 from mvsgeom import select_nearest
 from atvsnet.checkpoint import load_pretrained
+from atvsnet.data import open_source
 
 ROOT = Path(__file__).resolve().parents[1]
 KEYS = ("L1_rel", "inlier_3", "inlier_10")
@@ -45,6 +56,35 @@ def metrics(model, scene, *, size, protocol, num_planes):
     return {k: sum(r[k] for r in rows) / len(rows) for k in KEYS}
 
 
+def plot_curve(rec, path: Path) -> None:
+    """Self-supervised loss (and its photometric part) and L1_rel against the step, step 0 = before."""
+    try:
+        import matplotlib
+    except ImportError:
+        raise SystemExit("--plot needs matplotlib: pip install 'mvsgeom-atvsnet[plot]'") from None
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    steps = [c["step"] for c in rec["curve"]]
+    fig, ax = plt.subplots(figsize=(6.4, 3.8), dpi=120)
+    ax.plot(steps, [c["loss"] for c in rec["curve"]], "o-", color="tab:blue", label="self-supervised loss")
+    ax.plot(steps, [c["photometric"] for c in rec["curve"]], "s--", color="tab:cyan", label="photometric term")
+    ax.set_xlabel("adaptation step (loss: at that step's input, before its update)")
+    ax.set_ylabel("loss (no ground truth)")
+    ax2 = ax.twinx()
+    ax2.plot([0] + steps, [rec["before"]["L1_rel"]] + [c["L1_rel"] for c in rec["curve"]], "^-", color="tab:red",
+             label="L1_rel (after the step's update)")
+    ax2.set_ylabel("L1_rel vs ground truth", color="tab:red")
+    lines = ax.get_lines() + ax2.get_lines()
+    ax.legend(lines, [l.get_label() for l in lines], loc="upper right", fontsize=8)
+    ax.set_title(f"test-time adaptation on {rec['scene']} ({rec['size'][0]}x{rec['size'][1]}, lr {rec['lr']:g})",
+                 fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    print(f"wrote {path}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=40)
@@ -55,37 +95,73 @@ def main() -> None:
     ap.add_argument("--scenes", default="mvs_test_00000,sun3d_train_00000,motorcycle")
     ap.add_argument("--demon-pairs", type=Path,
                     default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared")) / "data" / "demon-pairs")
+    ap.add_argument("--synthetic", type=int, default=0, metavar="N",
+                    help="run on the first N synthetic test scenes instead of --scenes")
+    ap.add_argument("--synthetic-views", type=int, default=2, help="views of each synthetic scene")
+    ap.add_argument("--views", type=int, default=2, help="views per adaptation sample V")
+    ap.add_argument("--curve", default=None, metavar="SCENE",
+                    help="one scene of --scenes (or 'synthetic:I'): record the metrics after every step")
+    ap.add_argument("--plot", type=Path, default=None, help="with --curve: draw loss and L1_rel per step here")
     ap.add_argument("--out", default=None, help="write the records as JSON here")
     args = ap.parse_args()
     model = load_pretrained()
     D = model.config.num_planes
     DEMON = args.demon_pairs
     records = []
-    for name in args.scenes.split(","):
-        if name == "motorcycle":
-            scene, size, protocol = read_middlebury_motorcycle(), (128, 192), "camera"
-        else:
-            if not (DEMON / name).is_dir():
+    if args.synthetic:
+        h, w = model_size = (64, 96)
+        data = open_source("synthetic:test", views=args.synthetic_views, size=model_size,
+                           synthetic_options={"natural_textures": 0})
+        jobs = [(f"synthetic:{i}", lambda i=i: data.scene(i), model_size, "camera") for i in range(args.synthetic)]
+    else:
+        jobs = []
+        for name in args.scenes.split(","):
+            if name == "motorcycle":
+                jobs.append((name, read_middlebury_motorcycle, (128, 192), "camera"))
+            elif (DEMON / name).is_dir():
+                jobs.append((name, lambda name=name: read_scene(DEMON / name), (96, 128), "demon_gt"))
+            else:
                 print(f"{name}: skipped (no {DEMON / name})")
-                continue
-            scene, size, protocol = read_scene(DEMON / name), (96, 128), "demon_gt"
+    if args.curve:
+        jobs = [j for j in jobs if j[0] == args.curve]
+        if not jobs:
+            raise SystemExit(f"--curve {args.curve}: not among the scenes of this run")
+    for name, load, size, protocol in jobs:
+        scene = load()
         before = metrics(model, scene, size=size, protocol=protocol, num_planes=D)
+        curve = []
+
+        def record(rec, adapted, scene=scene, size=size, protocol=protocol):
+            with torch.no_grad():
+                curve.append({**rec, **metrics(adapted, scene, size=size, protocol=protocol, num_planes=D)})
+            print(f"  step {rec['step']:3d} loss {rec['loss']:.4f} photometric {rec['photometric']:.4f} "
+                  f"L1_rel {curve[-1]['L1_rel']:.4f}", flush=True)
+
         t0 = time.perf_counter()
-        r = adapt_scene(model, scene, steps=args.steps, max_seconds=args.max_seconds, views=2, size=size,
+        r = adapt_scene(model, scene, steps=args.steps, max_seconds=args.max_seconds, views=args.views, size=size,
                         protocol=protocol, trainable=args.trainable, lr=args.lr, bf16=args.bf16,
-                        progress=False)
-        seconds = time.perf_counter() - t0
+                        progress=False, on_step=record if args.curve else None)
+        seconds = r.seconds
         after = metrics(r.model, scene, size=size, protocol=protocol, num_planes=D)
-        rec = {"scene": name, "size": list(size), "steps": r.steps, "bf16": args.bf16, "seconds": round(seconds, 1),
+        rec = {"scene": name, "size": list(size), "lr": args.lr, "steps": r.steps, "bf16": args.bf16, "seconds": round(seconds, 1),
                "loss_first": r.history[0]["loss"] if r.history else None,
                "loss_last": r.history[-1]["loss"] if r.history else None,
-               "before": before, "after": after,
+               "before": before, "after": after, "curve": curve,
                "L1_rel_change_pct": 100 * (after["L1_rel"] - before["L1_rel"]) / before["L1_rel"]}
         records.append(rec)
         print(f"{name:18s} {size[0]}x{size[1]} steps {r.steps:3d} {seconds:6.1f} s  loss {rec['loss_first']:.4f} -> "
               f"{rec['loss_last']:.4f}  L1_rel {before['L1_rel']:.4f} -> {after['L1_rel']:.4f} "
               f"({rec['L1_rel_change_pct']:+.1f} %)  inlier_3 {before['inlier_3']:.2f} -> {after['inlier_3']:.2f}",
               flush=True)
+    if records and args.synthetic:
+        worst = max(records, key=lambda r: r["L1_rel_change_pct"])
+        better = sum(r["L1_rel_change_pct"] < 0 for r in records)
+        mean_b = sum(r["before"]["L1_rel"] for r in records) / len(records)
+        mean_a = sum(r["after"]["L1_rel"] for r in records) / len(records)
+        print(f"{len(records)} synthetic test scenes: mean L1_rel {mean_b:.4f} -> {mean_a:.4f}; {better} improved; "
+              f"worst change {worst['L1_rel_change_pct']:+.1f} % ({worst['scene']})", flush=True)
+    if args.curve and args.plot and records:
+        plot_curve(records[0], args.plot)
     if args.out:
         Path(args.out).write_text(json.dumps({"options": vars(args), "records": records}, indent=2, default=str) + "\n")
 
