@@ -16,7 +16,7 @@ pixel disparities 0..64, network at 128x192).
 and prints the worst relative L1_rel change. ``--curve SCENE`` records, after every step of
 that one scene's adaptation, the current model's metrics (the loss still never sees them) and
 writes the per-step records to ``--out``; ``--plot PNG`` draws them (matplotlib, the ``plot``
-extra).
+extra); ``--replot JSON --plot PNG`` redraws a recorded curve.
 
     OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/bench_adapt.py --synthetic 20 --steps 6 --bf16
 """
@@ -64,6 +64,7 @@ def plot_curve(rec, path: Path) -> None:
         raise SystemExit("--plot needs matplotlib: pip install 'mvsgeom-atvsnet[plot]'") from None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     steps = [c["step"] for c in rec["curve"]]
     fig, ax = plt.subplots(figsize=(6.4, 3.8), dpi=120)
@@ -75,11 +76,12 @@ def plot_curve(rec, path: Path) -> None:
     ax2.plot([0] + steps, [rec["before"]["L1_rel"]] + [c["L1_rel"] for c in rec["curve"]], "^-", color="tab:red",
              label="L1_rel (after the step's update)")
     ax2.set_ylabel("L1_rel vs ground truth", color="tab:red")
+    ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
     lines = ax.get_lines() + ax2.get_lines()
-    ax.legend(lines, [l.get_label() for l in lines], loc="upper right", fontsize=8)
+    fig.legend(lines, [l.get_label() for l in lines], loc="lower center", ncol=3, fontsize=8, frameon=False)
     ax.set_title(f"test-time adaptation on {rec['scene']} ({rec['size'][0]}x{rec['size'][1]}, lr {rec['lr']:g})",
                  fontsize=9)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.07, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     print(f"wrote {path}")
@@ -103,7 +105,12 @@ def main() -> None:
                     help="one scene of --scenes (or 'synthetic:I'): record the metrics after every step")
     ap.add_argument("--plot", type=Path, default=None, help="with --curve: draw loss and L1_rel per step here")
     ap.add_argument("--out", default=None, help="write the records as JSON here")
+    ap.add_argument("--replot", type=Path, default=None, metavar="JSON",
+                    help="only draw --plot from a --curve run's --out JSON (no adaptation)")
     args = ap.parse_args()
+    if args.replot:
+        plot_curve(json.loads(args.replot.read_text())["records"][0], args.plot)
+        return
     model = load_pretrained()
     D = model.config.num_planes
     DEMON = args.demon_pairs
