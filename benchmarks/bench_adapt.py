@@ -105,6 +105,8 @@ def main() -> None:
                     help="one scene of --scenes (or 'synthetic:I'): record the metrics after every step")
     ap.add_argument("--plot", type=Path, default=None, help="with --curve: draw loss and L1_rel per step here")
     ap.add_argument("--out", default=None, help="write the records as JSON here")
+    ap.add_argument("--loss-options", type=json.loads, default=None, metavar="JSON",
+                    help='mvsgeom.self_supervised_loss options, e.g. \'{"geometric_weight": 2}\'')
     ap.add_argument("--replot", type=Path, default=None, metavar="JSON",
                     help="only draw --plot from a --curve run's --out JSON (no adaptation)")
     args = ap.parse_args()
@@ -147,7 +149,7 @@ def main() -> None:
         t0 = time.perf_counter()
         r = adapt_scene(model, scene, steps=args.steps, max_seconds=args.max_seconds, views=args.views, size=size,
                         protocol=protocol, trainable=args.trainable, lr=args.lr, bf16=args.bf16,
-                        progress=False, on_step=record if args.curve else None)
+                        loss_options=args.loss_options, progress=False, on_step=record if args.curve else None)
         seconds = r.seconds
         after = metrics(r.model, scene, size=size, protocol=protocol, num_planes=D)
         rec = {"scene": name, "size": list(size), "lr": args.lr, "steps": r.steps, "bf16": args.bf16, "seconds": round(seconds, 1),
