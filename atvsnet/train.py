@@ -265,7 +265,8 @@ class Trainer:
                                           f"{str(e).splitlines()[0][:200]})") from None
 
     def _forward(self, batch: Batch, net):
-        intermediates = self.opts.stage == 1
+        # the intermediate maps only when a loss reads them (DDP: every output must reach the loss)
+        intermediates = self.opts.stage == 1 and self.opts.loss != "self-supervised"
         if self.autocast is not None:
             try:
                 with self.autocast():

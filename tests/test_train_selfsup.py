@@ -112,3 +112,24 @@ def test_a_loss_that_needs_depth_refuses_data_without_it(tmp_path, loss):
     data = str(_scenes_without_depth(tmp_path / "scenes"))
     with pytest.raises(ValueError, match=f"--loss {loss}: .* no ground-truth depth; train with --loss self-supervised"):
         train(TrainOptions(**FAST, data=data, loss=loss, steps=1, out=str(tmp_path / "run")))
+
+
+def test_torchrun_two_processes_self_supervised_without_depth(tmp_path):
+    """DDP (gloo, two CPU ranks) on depth-less folders: the stage-1 intermediate maps, which the
+    self-supervised loss does not read, are not computed (DDP would wait for their gradients)."""
+    import os
+    import subprocess
+    import sys
+
+    data = _scenes_without_depth(tmp_path / "scenes")
+    out = tmp_path / "ddp"
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           "-m", "atvsnet", "train", "--data", str(data), "--loss", "self-supervised", "--steps", "2",
+           "--size", "32x64", "--num-planes", "8", "--batch-size", "1", "--log-every", "1", "--device", "cpu",
+           "--no-progress", "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    ckpt = ckpt_io.load_checkpoint(out)
+    assert ckpt["step"] == 2 and ckpt["train"]["world_size"] == 2 and ckpt["train"]["loss"] == "self-supervised"
+    rows = _rows(out)
+    assert [r["step"] for r in rows] == [1, 2] and all(r["l1_disparity"] is None for r in rows)
