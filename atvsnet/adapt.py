@@ -117,6 +117,8 @@ def adapt_scene(
     trainable: str = "all",
     lr: float = 3e-4,
     loss_options: dict[str, Any] | None = None,
+    outlier_percentile: float | None = None,
+    prior_weight: float = 0.0,
     bf16: bool = False,
     device: torch.device | str = "cpu",
     progress: bool = True,
@@ -136,6 +138,13 @@ def adapt_scene(
         trainable: ``"all"``, ``"norm"`` or ``"heads"`` (:func:`adaptable_parameters`).
         lr: Adam learning rate.
         loss_options: keyword options of ``mvsgeom.self_supervised_loss`` (weights, ...).
+        outlier_percentile: robust residual mask: drop from the photometric term the pixels
+            whose error at the *starting* prediction (the model before adaptation, run once
+            per sample) is above this percentile (``self_supervised_loss``'s option of that
+            name). None: off.
+        prior_weight: weight of a prior keeping the adapted disparity near the starting one
+            where the starting model is unsure: ``mean((1 - c0) |d - d0|) / mean(d0)`` with
+            ``d0``, ``c0`` the starting disparity and confidence (0: off).
         bf16: run the network under ``torch.autocast(dtype=torch.bfloat16)`` (the loss stays fp32).
         device: where to run.
         progress: show a tqdm bar with the loss.
@@ -161,6 +170,10 @@ def adapt_scene(
         raise ValueError(f"steps: expected a non-negative step budget, got {steps}")
     if max_seconds is not None and not max_seconds > 0:
         raise ValueError(f"max_seconds: expected a positive time budget, got {max_seconds}")
+    if outlier_percentile is not None and not 0.0 < outlier_percentile <= 100.0:
+        raise ValueError(f"outlier_percentile: expected a percentile in (0, 100], got {outlier_percentile}")
+    if not prior_weight >= 0:
+        raise ValueError(f"prior_weight: expected a non-negative weight, got {prior_weight}")
     V = min(scene.num_views, 3) if views is None else int(views)
     if not 2 <= V <= scene.num_views:
         raise ValueError(f"views: expected 2 .. {scene.num_views} (the scene's views), got {views}")
@@ -180,26 +193,49 @@ def adapt_scene(
     start = time.perf_counter()
     bar = tqdm(total=steps, desc="adapt", unit="step", disable=not progress)
     step = 0
-    while step < steps:
-        ref = step % small.num_views
-        samples = _sample(small, ref, V, protocol)
-        disparities = []
+    initial: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # ref -> starting (disparity, confidence)
+    anchored = outlier_percentile is not None or prior_weight > 0
+
+    def forward(samples):
+        disp, conf = [], []
         for one in samples:  # one forward per reference, batch of 1 as predict (batch norms see one sample)
             batch = collate([one], D).to(device)
             with autocast("bf16" if bf16 else "fp32", torch.device(device).type):
                 out = adapted(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=False)
-            disparities.append(out.disparity.float())  # (1, 1, h, w)
+            disp.append(out.disparity.float())  # (1, 1, h, w)
+            conf.append(out.confidence.float())
+        return torch.stack(disp, 1), torch.stack(conf, 1)  # (1, V, 1, h, w): view v's, v the reference
+
+    while step < steps:
+        ref = step % small.num_views
+        samples = _sample(small, ref, V, protocol)
+        if anchored and ref not in initial:
+            if step > 0:  # first visit after updates: the starting model is the one passed in
+                keep_model, was_training, adapted = adapted, model.training, model.to(device).eval()
+            with torch.no_grad():
+                initial[ref] = tuple(t.detach() for t in forward(samples))
+            if step > 0:
+                model.train(was_training)
+                adapted = keep_model
+        disparity, _ = forward(samples)
         first = samples[0]
         images = first.images[None].float().to(device)  # (1, V, 3, h, w) in [0, 1], sample order
-        disparity = torch.stack(disparities, 1)  # (1, V, 1, h, w): view v's prediction with v the reference
+        extra = {}
+        if outlier_percentile is not None:
+            extra = {"initial_disparities": initial[ref][0], "outlier_percentile": outlier_percentile}
         loss = self_supervised_loss(images, disparity, first.K[None].float().to(device),
-                                    first.cam_T_world[None].float().to(device), **(loss_options or {}))
+                                    first.cam_T_world[None].float().to(device), **{**(loss_options or {}), **extra})
+        total = loss.total
+        if prior_weight > 0:
+            d0, c0 = initial[ref]
+            total = total + prior_weight * ((1 - c0) * (disparity - d0).abs()).mean() / d0.mean().clamp_min(1e-6)
         opt.zero_grad(set_to_none=True)
-        loss.total.backward()
+        total.backward()
         opt.step()
         step += 1
         seconds = time.perf_counter() - start
-        parts = {k: float(getattr(loss, k).detach()) for k in ("total", "photometric", "geometric", "smoothness")}
+        parts = {k: float(getattr(loss, k).detach()) for k in ("photometric", "geometric", "smoothness")}
+        parts = {"total": float(total.detach()), **parts}
         rec = {"step": step, "reference": ref, "loss": parts.pop("total"), **parts, "seconds": seconds}
         history.append(rec)
         bar.set_postfix(loss=f"{rec['loss']:.4f}")

@@ -107,6 +107,10 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="write the records as JSON here")
     ap.add_argument("--loss-options", type=json.loads, default=None, metavar="JSON",
                     help='mvsgeom.self_supervised_loss options, e.g. \'{"geometric_weight": 2}\'')
+    ap.add_argument("--adapt-options", type=json.loads, default=None, metavar="JSON",
+                    help='atvsnet.adapt.adapt_scene options, e.g. \'{"outlier_percentile": 90}\'')
+    ap.add_argument("--synthetic-ids", default=None, metavar="I,J,...",
+                    help="with --synthetic N: only these scene indices (< N)")
     ap.add_argument("--replot", type=Path, default=None, metavar="JSON",
                     help="only draw --plot from a --curve run's --out JSON (no adaptation)")
     args = ap.parse_args()
@@ -122,6 +126,9 @@ def main() -> None:
         data = open_source("synthetic:test", views=args.synthetic_views, size=model_size,
                            synthetic_options={"natural_textures": 0})
         jobs = [(f"synthetic:{i}", lambda i=i: data.scene(i), model_size, "camera") for i in range(args.synthetic)]
+        if args.synthetic_ids:
+            wanted = {f"synthetic:{int(i)}" for i in args.synthetic_ids.split(",")}
+            jobs = [j for j in jobs if j[0] in wanted]
     else:
         jobs = []
         for name in args.scenes.split(","):
@@ -149,7 +156,7 @@ def main() -> None:
         t0 = time.perf_counter()
         r = adapt_scene(model, scene, steps=args.steps, max_seconds=args.max_seconds, views=args.views, size=size,
                         protocol=protocol, trainable=args.trainable, lr=args.lr, bf16=args.bf16,
-                        loss_options=args.loss_options, progress=False, on_step=record if args.curve else None)
+                        loss_options=args.loss_options, **(args.adapt_options or {}), progress=False, on_step=record if args.curve else None)
         seconds = r.seconds
         after = metrics(r.model, scene, size=size, protocol=protocol, num_planes=D)
         rec = {"scene": name, "size": list(size), "lr": args.lr, "steps": r.steps, "bf16": args.bf16, "seconds": round(seconds, 1),

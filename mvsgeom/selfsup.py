@@ -226,6 +226,20 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return torch.where(mask, x, torch.zeros_like(x)).sum() / mask.sum().clamp_min(1)
 
 
+def _below_percentile(ref, sources, disparity, K_ref, K_src, src_T_ref, q, alpha, window_size) -> torch.Tensor:
+    """``(B, 1, H, W)`` bool: pixels whose photometric error at ``disparity`` is at or below the
+    ``q``-th percentile of that image's valid errors (invalid ones count as kept: masked anyway)."""
+    with torch.no_grad():
+        err, valid = photometric_reconstruction(ref, sources, disparity.detach(), K_ref, K_src, src_T_ref,
+                                                alpha=alpha, window_size=window_size)
+        keep = torch.ones_like(valid)
+        for b in range(err.shape[0]):
+            e = err[b][valid[b]]
+            if e.numel():
+                keep[b] = ~valid[b] | (err[b] <= torch.quantile(e.float(), q / 100.0).to(err.dtype))
+    return keep
+
+
 def self_supervised_loss(
     images: torch.Tensor,
     disparities: torch.Tensor,
@@ -238,6 +252,9 @@ def self_supervised_loss(
     alpha: float = 0.85,
     window_size: int = 3,
     auto_mask: bool = True,
+    initial_disparities: torch.Tensor | None = None,
+    outlier_percentile: float | None = None,
+    outlier_prior_weight: float = 0.0,
 ) -> SelfSupervisedLoss:
     """The self-supervised multi-view objective over V views, every predicted view the reference.
 
@@ -250,6 +267,18 @@ def self_supervised_loss(
       predicted view's map (needs P >= 2; 0 otherwise), masked mean;
     * smoothness: :func:`disparity_smoothness` of view ``p``'s map guided by its image, mean.
 
+    Robust residual mask (``outlier_percentile``, needs ``initial_disparities``, the starting
+    prediction, e.g. of the frozen pre-adaptation model): the photometric error of view ``p``
+    is computed once more at its initial disparity (no gradient), and the pixels whose error
+    there is above that view's ``outlier_percentile``-th percentile (over its valid pixels) are
+    dropped from the photometric term: pixels the sources do not show truthfully (occluded,
+    untextured, specular) are those that fit badly even at a good starting depth, and
+    minimising their error mostly drags them to a wrong depth. ``outlier_prior_weight`` then
+    adds (to ``total`` only) ``w * mean(dropped * |d - d0|) / mean(d0)`` per view (mean over
+    all pixels), holding the dropped pixels at their starting disparity ``d0``, since the
+    photometric term no longer constrains them and the SSIM window, smoothness and
+    geometric terms still move them.
+
     ``total = photometric_weight * photometric + geometric_weight * geometric +
     smoothness_weight * smoothness``. The defaults follow Monodepth2 (``alpha = 0.85``, 3x3
     SSIM, auto-mask, smoothness ``1e-3``) and SC-SfMLearner (geometric ``0.5``).
@@ -260,6 +289,10 @@ def self_supervised_loss(
         K: ``(B, V, 3, 3)``; cam_T_world: ``(B, V, 4, 4)`` world to camera.
         photometric_weight, geometric_weight, smoothness_weight: non-negative weights.
         alpha, window_size, auto_mask: see :func:`photometric_reconstruction`.
+        initial_disparities: ``(B, P, 1, H, W)`` starting disparities (only read with
+            ``outlier_percentile``).
+        outlier_percentile: in ``(0, 100]``; None: no robust mask.
+        outlier_prior_weight: non-negative weight of the prior on the dropped pixels.
 
     Returns:
         :class:`SelfSupervisedLoss` (scalars; ``total`` is what to minimise).
@@ -286,10 +319,18 @@ def self_supervised_loss(
     if P > V:
         raise ShapeError(f"disparities: {P} predicted views for {V} images")
     for name, w in (("photometric_weight", photometric_weight), ("geometric_weight", geometric_weight),
-                    ("smoothness_weight", smoothness_weight)):
+                    ("smoothness_weight", smoothness_weight), ("outlier_prior_weight", outlier_prior_weight)):
         if not w >= 0:
             raise ValueError(f"{name}: expected a non-negative weight, got {w}")
-    photo, photo_mask, geo, geo_mask, smooth = [], [], [], [], []
+    if outlier_percentile is not None:
+        if not 0.0 < outlier_percentile <= 100.0:
+            raise ValueError(f"outlier_percentile: expected a percentile in (0, 100], got {outlier_percentile}")
+        if initial_disparities is None:
+            raise ValueError("initial_disparities: needed with outlier_percentile (the starting prediction)")
+        if tuple(initial_disparities.shape) != tuple(disparities.shape):
+            raise ShapeError(f"initial_disparities: expected the shape of disparities {tuple(disparities.shape)}, "
+                             f"got {tuple(initial_disparities.shape)}")
+    photo, photo_mask, geo, geo_mask, smooth, prior = [], [], [], [], [], []
     for p in range(P):
         others = [n for n in range(V) if n != p]
         src_T_ref = torch.stack([relative_pose(cam_T_world[:, p], cam_T_world[:, n]) for n in others], 1)
@@ -297,6 +338,16 @@ def self_supervised_loss(
             images[:, p], images[:, others], disparities[:, p], K[:, p], K[:, others], src_T_ref,
             alpha=alpha, window_size=window_size, auto_mask=auto_mask,
         )  # fmt: skip
+        if outlier_percentile is not None:
+            below = _below_percentile(images[:, p], images[:, others], initial_disparities[:, p], K[:, p],
+                                      K[:, others], src_T_ref, outlier_percentile, alpha, window_size)
+            if outlier_prior_weight > 0:
+                d0 = initial_disparities[:, p].detach()
+                scale = _masked_mean(d0, d0 > 0).clamp_min(1e-12)
+                drop = mask & ~below
+                prior.append(torch.where(drop, (disparities[:, p] - d0).abs(), torch.zeros_like(d0)).mean() / scale)
+            mask = mask & below
+            loss = torch.where(mask, loss, torch.zeros_like(loss))
         photo.append(loss)
         photo_mask.append(mask)
         for j, n in enumerate(others):
@@ -310,5 +361,7 @@ def self_supervised_loss(
     geometric = _masked_mean(torch.cat(geo, 1), torch.cat(geo_mask, 1)) if geo else zero
     smoothness = torch.stack(smooth).mean()
     total = photometric_weight * photometric + geometric_weight * geometric + smoothness_weight * smoothness
+    if prior:
+        total = total + outlier_prior_weight * torch.stack(prior).mean()
     valid = torch.cat(photo_mask, 1).to(photometric.dtype).mean()
     return SelfSupervisedLoss(total, photometric, geometric, smoothness, valid)

@@ -96,8 +96,32 @@ def test_bad_options_are_named(model, scene):
         adapt_scene(model, scene, views=4, progress=False)
     with pytest.raises(ValueError, match="trainable"):
         adapt_scene(model, scene, trainable="decoder", progress=False)
+    with pytest.raises(ValueError, match="outlier_percentile"):
+        adapt_scene(model, scene, outlier_percentile=120.0, progress=False)
+    with pytest.raises(ValueError, match="prior_weight"):
+        adapt_scene(model, scene, prior_weight=-1.0, progress=False)
     with pytest.raises(ValueError, match="at least 2"):
         adapt_scene(model, scene.select([0]), progress=False)
+
+
+def _disparities(model, scene, D=8):
+    orders = [[0, 1, 2], [1, 0, 2], [2, 0, 1]]
+    batch = collate([scene.select(o) for o in orders], D)
+    with torch.no_grad():
+        return model(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=False).disparity
+
+
+def test_prior_keeps_the_disparity_near_the_start_and_robust_mask_runs(model, scene):
+    start = _disparities(model, scene)
+    free = adapt_scene(model, scene, steps=6, num_planes=8, lr=1e-2, progress=False)
+    held = adapt_scene(model, scene, steps=6, num_planes=8, lr=1e-2, prior_weight=100.0, progress=False)
+    move = lambda r: float((_disparities(r.model, scene) - start).abs().mean())
+    assert move(held) < 0.5 * move(free), (move(held), move(free))
+    before = _params(model)
+    robust = adapt_scene(model, scene, steps=4, num_planes=8, lr=1e-2, outlier_percentile=80.0,
+                         loss_options={"outlier_prior_weight": 1.0}, progress=False)
+    assert all(np.isfinite(h["loss"]) for h in robust.history) and move(robust) > 0
+    assert all(torch.equal(before[k], v) for k, v in _params(model).items()) and not model.training
 
 
 @pytest.fixture(scope="module")

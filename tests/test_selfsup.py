@@ -233,3 +233,76 @@ def test_errors_name_the_argument():
         photometric_reconstruction(ref, sources[..., :8], disp[:, 0], K_ref, K_src, src_T_ref, auto_mask=True)
     with pytest.raises(ShapeError, match="K_src"):
         photometric_reconstruction(ref, sources, disp[:, 0], K_ref, K_src[:, 0], src_T_ref)
+
+
+# ----------------------------------------------------------------------------------------------
+# robust residual mask (outlier_percentile at the initial disparities)
+
+
+def test_outlier_percentile_drops_the_pixels_worst_at_the_initial_disparity(scene):
+    images, disp, K, T = scene
+    g = torch.Generator().manual_seed(3)
+    initial = disp * (1 + 0.1 * torch.randn(disp.shape, generator=g, dtype=F64))  # a rough start
+    current = disp * 1.02
+    ref, sources, K_ref, K_src, src_T_ref = _pair_args(images, K, T, 0)
+    # slow reference, view 0 only (P = 1, no auto-mask, no geometric term)
+    e0, m0 = photometric_reconstruction(ref, sources, initial[:, 0], K_ref, K_src, src_T_ref)
+    threshold = torch.quantile(e0[m0], 0.8)
+    e, m = photometric_reconstruction(ref, sources, current[:, 0], K_ref, K_src, src_T_ref)
+    keep = m & (~m0 | (e0 <= threshold))
+    want = e[keep].sum() / keep.sum()
+    got = self_supervised_loss(images, current[:, :1], K, T, auto_mask=False,
+                               initial_disparities=initial[:, :1], outlier_percentile=80.0)
+    assert torch.allclose(got.photometric, want, rtol=1e-10)
+    assert 0.15 < float(1 - keep.double().sum() / m.double().sum()) < 0.25  # about a fifth dropped
+    everything = self_supervised_loss(images, current[:, :1], K, T, auto_mask=False,
+                                      initial_disparities=initial[:, :1], outlier_percentile=100.0)
+    plain = self_supervised_loss(images, current[:, :1], K, T, auto_mask=False)
+    assert torch.allclose(everything.photometric, plain.photometric, rtol=1e-12)
+
+
+def test_outlier_pixels_pass_no_gradient():
+    images, disp, K, T = _small()
+    initial = disp.clone()
+    initial[..., :, :4] *= 1.5  # a bad start on the left: those pixels fit worst there
+    d = disp[:, :1].clone().requires_grad_()
+    # alpha = 0 (L1 only): a pixel's error depends on its own disparity alone (no SSIM window)
+    loss = self_supervised_loss(images, d, K, T, auto_mask=False, geometric_weight=0.0, smoothness_weight=0.0,
+                                alpha=0.0, initial_disparities=initial[:, :1], outlier_percentile=50.0)
+    loss.total.backward()
+    ref, sources, K_ref, K_src, src_T_ref = _pair_args(images, K, T, 0)
+    e0, m0 = photometric_reconstruction(ref, sources, initial[:, 0], K_ref, K_src, src_T_ref, alpha=0.0)
+    dropped = m0 & (e0 > torch.quantile(e0[m0], 0.5))
+    assert bool(dropped.any()) and bool((d.grad[:, 0][dropped] == 0).all())
+    assert bool(torch.isfinite(d.grad).all()) and bool((d.grad[:, 0][~dropped] != 0).any())
+
+
+def test_outlier_percentile_errors_name_the_argument():
+    images, disp, K, T = _small()
+    with pytest.raises(ValueError, match="outlier_percentile"):
+        self_supervised_loss(images, disp, K, T, initial_disparities=disp, outlier_percentile=0.0)
+    with pytest.raises(ValueError, match="initial_disparities"):
+        self_supervised_loss(images, disp, K, T, outlier_percentile=90.0)
+    with pytest.raises(ShapeError, match="initial_disparities"):
+        self_supervised_loss(images, disp, K, T, initial_disparities=disp[:, :1], outlier_percentile=90.0)
+    with pytest.raises(ValueError, match="outlier_prior_weight"):
+        self_supervised_loss(images, disp, K, T, initial_disparities=disp, outlier_percentile=90.0,
+                             outlier_prior_weight=-1.0)
+
+
+def test_outlier_prior_pulls_only_the_dropped_pixels_to_the_start():
+    images, disp, K, T = _small()
+    initial = disp.clone()
+    initial[..., :, :4] *= 1.5
+    d = (disp[:, :1] * 1.1).requires_grad_()
+    opts = dict(auto_mask=False, photometric_weight=0.0, geometric_weight=0.0, smoothness_weight=0.0,
+                initial_disparities=initial[:, :1], outlier_percentile=50.0)
+    (g,) = torch.autograd.grad(self_supervised_loss(images, d, K, T, outlier_prior_weight=1.0, **opts).total, d)
+    ref, sources, K_ref, K_src, src_T_ref = _pair_args(images, K, T, 0)
+    e0, m0 = photometric_reconstruction(ref, sources, initial[:, 0], K_ref, K_src, src_T_ref)
+    e, m = photometric_reconstruction(ref, sources, d[:, 0].detach(), K_ref, K_src, src_T_ref)
+    dropped = m & m0 & (e0 > torch.quantile(e0[m0], 0.5))
+    assert bool(dropped.any()) and bool((g[:, 0][~dropped] == 0).all())
+    # d > d0 or d < d0 on each dropped pixel: the gradient of |d - d0| has that sign
+    want = torch.sign(d[:, 0] - initial[:, 0]).detach() / (initial[:, 0].numel() * initial[:, 0][initial[:, 0] > 0].mean())
+    assert torch.allclose(g[:, 0][dropped], want[dropped], rtol=1e-9)
