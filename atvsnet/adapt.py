@@ -12,8 +12,9 @@ does). Step ``i`` takes reference ``r = i mod V_scene`` (every view in turn) and
 sources (``pair.txt`` scores, else nearest by index); the network runs once per view of that
 sample with that view as the reference (batches of one, as ``predict``), and the loss is
 ``mvsgeom.self_supervised_loss`` over the sample: photometric reconstruction (SSIM + L1, min
-over sources, auto-mask), geometric consistency between the ``V`` predictions, edge-aware
-smoothness. Images in the loss are the resized RGB in [0, 1]; the network sees them
+over sources, auto-mask; optionally minus the pixels worst at the starting prediction),
+geometric consistency between the ``V`` predictions, edge-aware smoothness (optionally plus a
+confidence-weighted prior towards the starting prediction). Images in the loss are the resized RGB in [0, 1]; the network sees them
 standardised. Adam, a fixed learning rate, a step and / or a time budget. No ground truth is
 read (the plane protocol may use it, as ``predict``'s does).
 
@@ -141,7 +142,9 @@ def adapt_scene(
         outlier_percentile: robust residual mask: drop from the photometric term the pixels
             whose error at the *starting* prediction (the model before adaptation, run once
             per sample) is above this percentile (``self_supervised_loss``'s option of that
-            name). None: off.
+            name). None: off. 90 with ``prior_weight`` 0.3 keeps every scene of the synthetic
+            test split within +1 % of its starting L1_rel but halves the gain on the real
+            demon pairs (docs/training.md), so it is not the default.
         prior_weight: weight of a prior keeping the adapted disparity near the starting one
             where the starting model is unsure: ``mean((1 - c0) |d - d0|) / mean(d0)`` with
             ``d0``, ``c0`` the starting disparity and confidence (0: off).

@@ -108,7 +108,7 @@ def main() -> None:
     ap.add_argument("--loss-options", type=json.loads, default=None, metavar="JSON",
                     help='mvsgeom.self_supervised_loss options, e.g. \'{"geometric_weight": 2}\'')
     ap.add_argument("--adapt-options", type=json.loads, default=None, metavar="JSON",
-                    help='atvsnet.adapt.adapt_scene options, e.g. \'{"outlier_percentile": 90}\'')
+                    help='atvsnet.adapt.adapt_scene options, e.g. \'{"outlier_percentile": 90, "prior_weight": 0.3}\'')
     ap.add_argument("--synthetic-ids", default=None, metavar="I,J,...",
                     help="with --synthetic N: only these scene indices (< N)")
     ap.add_argument("--replot", type=Path, default=None, metavar="JSON",
