@@ -1,14 +1,5 @@
-"""Data-parallel training on PyTorch's own engine: ``torchrun`` + DDP (``docs/training.md``).
-
-:func:`setup` reads ``torchrun``'s ``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK`` and starts the process
-group (``nccl`` on CUDA, ``gloo`` on the CPU); without them it is one process and starts nothing.
-
-Before wrapping in DDP, :func:`match_grad_strides` makes every gradient arrive in its
-parameter's own strides: the CPU (oneDNN) weight gradient of a 1x1 convolution can come back
-with other strides on its size-1 kernel dimensions (autograd's layout rule ignores size-1
-dimensions, DDP's gradient buckets compare every stride), which made DDP warn "Grad strides do
-not match bucket view strides" on every rank and take its slower copy path.
-"""
+"""Data-parallel training on PyTorch's own engine, ``torchrun`` + DDP (``docs/training.md``): one
+process group (``nccl`` on CUDA, ``gloo`` on the CPU) when ``torchrun`` runs this process."""
 
 from __future__ import annotations
 
@@ -34,22 +25,18 @@ class DistContext:
     backend: str | None = None
 
     @property
-    def distributed(self) -> bool:
-        """More than one process (a process group is initialised)."""
+    def distributed(self) -> bool:  # more than one process: a process group is initialised
         return self.world_size > 1
 
     @property
-    def is_main(self) -> bool:
-        """Rank 0: the one that logs and writes checkpoints."""
+    def is_main(self) -> bool:  # rank 0, the one that logs and writes checkpoints
         return self.rank == 0
 
-    def barrier(self) -> None:
-        """Wait for every rank (no-op in a single process)."""
+    def barrier(self) -> None:  # wait for every rank (no-op in a single process)
         if self.distributed:
             dist.barrier()
 
-    def mean(self, value: float) -> float:
-        """The mean of a scalar over all ranks (itself in a single process)."""
+    def mean(self, value: float) -> float:  # of a scalar over all ranks (itself in a single process)
         if not self.distributed:
             return float(value)
         t = torch.tensor([float(value)], dtype=torch.float64, device=self.device if self.backend == "nccl" else "cpu")
@@ -79,18 +66,15 @@ def select_device(name: str = "auto", local_rank: int = 0) -> torch.device:
     if device.type == "cuda":
         if not torch.cuda.is_available():
             raise ValueError(f"--device {name}: CUDA is not available on this machine")
-        if device.index is None:
-            device = torch.device("cuda", local_rank)
+        device = torch.device("cuda", local_rank if device.index is None else device.index)
         if device.index >= torch.cuda.device_count():
             raise ValueError(f"--device {name}: this machine has {torch.cuda.device_count()} CUDA device(s)")
     return device
 
 
 def setup(device: str = "auto", *, timeout_s: float = 600.0) -> DistContext:
-    """Read the ``torchrun`` environment and initialise the process group if there is one."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    rank = int(os.environ.get("RANK", "0"))
-    local = int(os.environ.get("LOCAL_RANK", "0"))
+    """This process's :class:`DistContext`, the process group started if ``torchrun`` runs it."""
+    world, rank, local = (int(os.environ.get(k, d)) for k, d in (("WORLD_SIZE", 1), ("RANK", 0), ("LOCAL_RANK", 0)))
     dev = select_device(device, local)
     if world <= 1:
         return DistContext(0, 1, 0, dev, None)
@@ -109,11 +93,9 @@ def teardown(ctx: DistContext) -> None:
 
 
 def match_grad_strides(module: torch.nn.Module) -> torch.nn.Module:
-    """Make each parameter's gradient arrive with the parameter's own strides (for DDP's buckets).
-
-    A hook per parameter copies a gradient whose strides differ (it happens on size-1
-    dimensions, e.g. the weight of a 1x1 convolution) into the parameter's layout; gradients
-    that match pass untouched. Returns ``module`` (hooks added in place).
+    """Make each parameter's gradient arrive in the parameter's own strides, as DDP's buckets want
+    (the CPU weight gradient of a 1x1 convolution can come back with other strides on its size-1
+    dimensions; ``docs/training.md``). Returns ``module``, a hook added to each parameter.
 
     Example:
         >>> conv = match_grad_strides(torch.nn.Conv2d(4, 8, 1, bias=False))

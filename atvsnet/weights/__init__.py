@@ -1,11 +1,9 @@
-"""Weights shipped inside the package, loadable by name (``--checkpoint tiny-synthetic``).
-
-A data-only package: it lists and finds the files, ``atvsnet.checkpoint.load_pretrained`` loads
-them. ``tiny-synthetic``: ``ATVSNetConfig.tiny()`` trained on synthetic scenes (``docs/training.md``).
+"""Weights shipped inside the package, found by name (``--checkpoint tiny-synthetic``): a data-only
+leaf package, ``atvsnet.checkpoint.load_pretrained`` loads them (``docs/training.md``).
 
 Example:
-    >>> "tiny-synthetic" in available() and path("tiny-synthetic").name
-    'tiny-synthetic.pt'
+    >>> path("tiny-synthetic").name, all(path(n).is_file() for n in available())
+    ('tiny-synthetic.pt', True)
 """
 
 from __future__ import annotations
@@ -18,12 +16,7 @@ _HERE = Path(__file__).resolve().parent
 
 
 def available() -> list[str]:
-    """Names of the shipped weights (``<name>.pt`` files next to this module).
-
-    Example:
-        >>> all(path(n).is_file() for n in available())
-        True
-    """
+    """Names of the shipped weights (the ``<name>.pt`` files next to this module)."""
     return sorted(p.stem for p in _HERE.glob("*.pt"))
 
 
