@@ -1,11 +1,6 @@
-"""Checkpoints as plain data (the format: ``docs/training.md``, "Checkpoints are data").
-
-One ``torch.save`` file of dicts, lists, strings, numbers, None and tensors, read with
-``torch.load(weights_only=True)`` (a pickled ``__reduce__`` payload is refused before it runs),
-then checked: format, config keys, weight shapes and finiteness against the config. Every
-failure is a :class:`CheckpointError` naming the file. Writes are atomic
-(``mvsgeom.io.atomic_write``). Shipped weights (``atvsnet.weights``) load by name.
-"""
+"""Checkpoints as plain data, read with ``torch.load(weights_only=True)`` and checked against
+their config; every failure is a :class:`CheckpointError` naming the file (the format:
+``docs/training.md``, "Checkpoints are data"). Shipped weights (``atvsnet.weights``) load by name."""
 
 from __future__ import annotations
 
@@ -26,8 +21,8 @@ FORMAT = "atvsnet-checkpoint/2"
 LAST = "checkpoint-last.pt"
 
 __all__ = ["FORMAT", "LAST", "CheckpointError", "save_atomic", "load_checkpoint", "config_to_dict", "config_from_dict",
-           "check_weights", "model_from_checkpoint", "load_model", "resolve_checkpoint", "load_pretrained",
-           "export_weights", "plain"]
+           "check_weights", "model_from_checkpoint", "load_model", "load_pretrained",
+           "save_weights", "export_weights", "plain"]
 
 
 class CheckpointError(ValueError):
@@ -59,12 +54,12 @@ def save_atomic(obj: Any, path: str | os.PathLike) -> Path:
 
 
 def config_to_dict(config: ATVSNetConfig) -> dict[str, Any]:
-    """``ATVSNetConfig`` -> plain dict (tuples become lists)."""
+    """``ATVSNetConfig`` -> plain dict (tuples become lists); :func:`config_from_dict` inverts it."""
     return plain(dataclasses.asdict(config))
 
 
 def config_from_dict(d: dict[str, Any]) -> ATVSNetConfig:
-    """Inverse of :func:`config_to_dict`; unknown keys are an error naming them.
+    """The config of a plain dict; unknown keys are an error naming them.
 
     Example:
         >>> config_from_dict(config_to_dict(ATVSNetConfig.tiny())) == ATVSNetConfig.tiny()
@@ -74,18 +69,6 @@ def config_from_dict(d: dict[str, Any]) -> ATVSNetConfig:
     if unknown := sorted(set(d) - fields):
         raise CheckpointError(f"model config has unknown keys {unknown}; known: {sorted(fields)}")
     return ATVSNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
-
-
-def resolve_checkpoint(name_or_path: str | os.PathLike) -> Path:
-    """An existing file, a training folder (its ``checkpoint-last.pt``) or shipped weights' name."""
-    p = Path(name_or_path)
-    p = p / LAST if p.is_dir() else p
-    if p.is_file():
-        return p
-    if str(name_or_path) in weights.available():
-        return weights.path(str(name_or_path))
-    raise CheckpointError(f"checkpoint {str(name_or_path)!r}: no such file or training folder, and not the name of "
-                          f"shipped weights (available: {weights.available()})")
 
 
 def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | os.PathLike = "?") -> None:
@@ -117,8 +100,15 @@ def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | o
 
 
 def load_checkpoint(name_or_path: str | os.PathLike, *, map_location: Any = "cpu") -> dict[str, Any]:
-    """Load and check the checkpoint dictionary of a file, folder or name (:func:`resolve_checkpoint`)."""
-    path = resolve_checkpoint(name_or_path)
+    """Load and check the checkpoint dictionary of a file, a training folder (its
+    ``checkpoint-last.pt``) or the name of shipped weights."""
+    path = Path(name_or_path)
+    path = path / LAST if path.is_dir() else path
+    if not path.is_file():
+        if str(name_or_path) not in weights.available():
+            raise CheckpointError(f"checkpoint {str(name_or_path)!r}: no such file or training folder, and not the "
+                                  f"name of shipped weights (available: {weights.available()})")
+        path = weights.path(str(name_or_path))
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as e:  # noqa: BLE001 - re-raised with the file name
@@ -145,8 +135,7 @@ def model_from_checkpoint(ckpt: dict[str, Any], *, overrides: dict[str, Any] | N
                           ) -> tuple[ATVSNet, ATVSNetConfig]:
     """``(model, config)`` of a checkpoint (CPU, eval mode), with optional config overrides;
     weights an override leaves unused are fine, missing or reshaped ones an error naming them."""
-    path = ckpt.get("path", "?")
-    config = config_from_dict(ckpt["config"])
+    path, config = ckpt.get("path", "?"), config_from_dict(ckpt["config"])
     if overrides:
         config = dataclasses.replace(config, **overrides)
         check_weights(ckpt["model"], config, path=path)
@@ -177,21 +166,26 @@ def load_pretrained(name: str = "tiny-synthetic", *, map_location: Any = "cpu") 
     return load_model(weights.path(name), map_location=map_location)[0]
 
 
-def export_weights(src: str | os.PathLike, dst: str | os.PathLike, *, note: str | None = None) -> Path:
-    """Write the inference part of a training checkpoint (config, model, step, train options)
-    to ``dst`` atomically: what ``atvsnet/weights/*.pt`` ship.
+def save_weights(config: ATVSNetConfig, state: dict[str, torch.Tensor], dst: str | os.PathLike, *, step: int = 0,
+                 train: Any = None, note: str | None = None) -> Path:
+    """Write a model's inference part (config, weights on the CPU, step, training options, note) to
+    ``dst`` atomically; :func:`export_weights` of a training checkpoint is what the package ships.
 
     Example:
         >>> import tempfile, os
-        >>> d = tempfile.mkdtemp()
         >>> m = ATVSNet(ATVSNetConfig.tiny())
-        >>> _ = save_atomic({"format": FORMAT, "config": config_to_dict(m.config), "model": m.state_dict(),
-        ...                  "step": 0, "optimizer": {}}, os.path.join(d, "last.pt"))
-        >>> p = export_weights(os.path.join(d, "last.pt"), os.path.join(d, "w.pt"))
-        >>> sorted(load_checkpoint(p))
+        >>> last = save_atomic({"format": FORMAT, "config": config_to_dict(m.config), "model": m.state_dict(),
+        ...                     "step": 0, "optimizer": {}}, os.path.join(tempfile.mkdtemp(), "last.pt"))
+        >>> sorted(load_checkpoint(export_weights(last, last.parent / "w.pt")))
         ['config', 'format', 'model', 'note', 'path', 'step', 'train']
     """
+    return save_atomic({"format": FORMAT, "config": config_to_dict(config),
+                        "model": {k: v.detach().cpu().clone() for k, v in state.items()},
+                        "step": int(step), "train": plain(train), "note": note}, dst)
+
+
+def export_weights(src: str | os.PathLike, dst: str | os.PathLike, *, note: str | None = None) -> Path:
+    """:func:`save_weights` of the training checkpoint ``src`` (its example)."""
     ckpt = load_checkpoint(src)
-    return save_atomic({"format": FORMAT, "config": ckpt["config"],
-                        "model": {k: v.detach().clone() for k, v in ckpt["model"].items()},
-                        "step": int(ckpt.get("step", 0)), "train": plain(ckpt.get("train")), "note": note}, dst)
+    return save_weights(config_from_dict(ckpt["config"]), ckpt["model"], dst, step=ckpt.get("step", 0),
+                        train=ckpt.get("train"), note=note)

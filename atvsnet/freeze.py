@@ -1,10 +1,9 @@
-"""Stage 2 (paper Sec. 6.2, ``docs/training.md``): train AAM1 and AAM2 only, the rest frozen.
-
-No norm layer keeps running statistics (``atvsnet._blocks``), so freezing is
-``requires_grad = False`` and nothing else.
-"""
+"""Which parameters train: stage 2 (paper Sec. 6.2) trains AAM1 and AAM2 only. No norm layer
+keeps running statistics (``atvsnet._blocks``), so freezing is ``requires_grad = False``."""
 
 from __future__ import annotations
+
+from collections.abc import Iterable
 
 from torch import nn
 
@@ -22,8 +21,16 @@ def aggregation_parameters(model: ATVSNet) -> list[nn.Parameter]:
     return [p for m in (model.aam1, model.aam2) if m is not None for p in m.parameters()]
 
 
+def train_only(model: nn.Module, params: Iterable[nn.Parameter]) -> list[nn.Parameter]:
+    """Freeze every parameter of ``model`` but ``params``; return those left trainable (model order)."""
+    keep = {id(p) for p in params}
+    for p in model.parameters():
+        p.requires_grad_(id(p) in keep)
+    return [p for p in model.parameters() if p.requires_grad]
+
+
 def freeze_two_view(model: ATVSNet) -> list[nn.Parameter]:
-    """Freeze everything but the aggregation modules; return the parameters left trainable.
+    """Freeze everything but the aggregation modules (stage 2); return the parameters left trainable.
 
     Example:
         >>> from atvsnet.config import ATVSNetConfig
@@ -32,21 +39,15 @@ def freeze_two_view(model: ATVSNet) -> list[nn.Parameter]:
         >>> len(trainable), sum(p.requires_grad for p in model.parameters())
         (4, 4)
     """
-    trainable = {id(p) for p in aggregation_parameters(model)}
-    for p in model.parameters():
-        p.requires_grad_(id(p) in trainable)
-    return [p for p in model.parameters() if p.requires_grad]
+    return train_only(model, aggregation_parameters(model))
 
 
-def unfreeze(model: ATVSNet) -> None:
+def unfreeze(model: nn.Module) -> None:
     """Make every parameter trainable again (stage 1).
 
     Example:
-        >>> from atvsnet.config import ATVSNetConfig
-        >>> model = ATVSNet(ATVSNetConfig.tiny())
-        >>> _ = freeze_two_view(model); unfreeze(model)
-        >>> all(p.requires_grad for p in model.parameters())
-        True
+        >>> net = nn.Linear(2, 1)
+        >>> train_only(net, []), unfreeze(net), all(p.requires_grad for p in net.parameters())
+        ([], None, True)
     """
-    for p in model.parameters():
-        p.requires_grad_(True)
+    train_only(model, model.parameters())
