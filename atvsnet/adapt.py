@@ -1,27 +1,10 @@
-"""Test-time adaptation: fine-tune the network on the very scene it is to predict, without labels.
+"""Test-time adaptation: fine-tune the network on the very scene it is to predict, without labels
+(``atvsnet adapt``, ``atvsnet predict --adapt STEPS``; ``docs/cli.md``).
 
-``atvsnet adapt --checkpoint CKPT --scene DIR --out OUT`` (or ``atvsnet predict ... --adapt STEPS``)
-runs :func:`adapt_scene` and then ``predict``'s protocol with the adapted weights, writing
-
-* ``OUT/adapted.pt``: the adapted weights (a slim checkpoint ``load_model`` reads);
-* ``OUT/depth/``, ``OUT/confidence/``, ``OUT/vis/``, ``OUT/predictions.json``: as ``predict``;
-* ``OUT/adapt.json``: the options, the loss per step and the time taken.
-
-Protocol (:func:`adapt_scene`): the scene is resized once to the network size (as ``predict``
-does). Step ``i`` takes reference ``r = i mod V_scene`` (every view in turn) and its ``V - 1``
-sources (``pair.txt`` scores, else nearest by index); the network runs once per view of that
-sample with that view as the reference (batches of one, as ``predict``), and the loss is
-``mvsgeom.self_supervised_loss`` over the sample: photometric reconstruction (SSIM + L1, min
-over sources, auto-mask; optionally minus the pixels worst at the starting prediction),
-geometric consistency between the ``V`` predictions, edge-aware smoothness (optionally plus a
-confidence-weighted prior towards the starting prediction). Images in the loss are the resized RGB in [0, 1]; the network sees them
-standardised. Adam, a fixed learning rate, a step and / or a time budget. No ground truth is
-read (the plane protocol may use it, as ``predict``'s does).
-
-What adapts (``trainable``): ``"all"`` weights, ``"norm"`` the affine parameters of the
-normalisation layers (none when the config's norms have no affine part: an error then), or
-``"heads"`` the 3-D output heads (the CRM heads and the refined head). This module does no
-geometry: the warps are mvsgeom's.
+Step ``i`` of :func:`adapt_scene` takes reference ``r = i mod V_scene`` of the scene (resized
+once to the network size) and its ``V - 1`` sources (``pair.txt`` scores, else nearest by
+index); the network runs once per view of that sample, that view the reference, in batches of
+one (as ``predict``); the loss is ``mvsgeom.self_supervised_loss`` over the sample.
 """
 
 from __future__ import annotations
@@ -36,11 +19,16 @@ from typing import Any, Callable
 
 import torch
 from torch import nn
+from tqdm.auto import tqdm
 
+from atvsnet.checkpoint import save_weights
 from atvsnet.data import collate, network_size
+from atvsnet.freeze import train_only, unfreeze
 from atvsnet.model import ATVSNet
 from atvsnet.precision import autocast
+from atvsnet.predict import predict_folder
 from mvsgeom import Scene, resize_scene, select_nearest, self_supervised_loss, with_plane_range
+from mvsgeom.io import read_scene
 
 __all__ = ["TRAINABLE", "AdaptResult", "adaptable_parameters", "adapt_scene", "adapt_folder"]
 
@@ -49,15 +37,13 @@ _NORMS = (nn.modules.batchnorm._NormBase, nn.GroupNorm, nn.LayerNorm)
 
 
 def adaptable_parameters(model: ATVSNet, trainable: str = "all") -> list[nn.Parameter]:
-    """The parameters test-time adaptation updates (``trainable`` in :data:`TRAINABLE`).
-
-    Raises:
-        ValueError: unknown ``trainable``, or it selects no parameter in this model.
+    """The parameters adaptation updates: ``"all"``, ``"norm"`` (the affine parameters of the
+    normalisation layers) or ``"heads"`` (the CRM heads and the refined head); ValueError for
+    another ``trainable`` or one that selects no parameter of this model.
 
     Example:
         >>> from atvsnet.config import ATVSNetConfig
-        >>> model = ATVSNet(ATVSNetConfig.tiny())
-        >>> len(adaptable_parameters(model, "heads"))  # three CRM heads and the refined head
+        >>> len(adaptable_parameters(ATVSNet(ATVSNetConfig.tiny()), "heads"))  # three CRM heads, the refined head
         4
     """
     if trainable not in TRAINABLE:
@@ -76,16 +62,9 @@ def adaptable_parameters(model: ATVSNet, trainable: str = "all") -> list[nn.Para
 
 @dataclasses.dataclass
 class AdaptResult:
-    """What :func:`adapt_scene` returns.
-
-    Attributes:
-        model: the adapted network (a copy; eval mode).
-        history: one record per step: ``step``, ``reference``, ``loss``, ``photometric``,
-            ``geometric``, ``smoothness``, ``seconds`` (since the start).
-        steps: steps taken.
-        seconds: wall time of the adaptation.
-        network_size: ``(h, w)`` it ran at.
-    """
+    """What :func:`adapt_scene` returns: the adapted network (a copy, eval mode), one record per
+    step (``step``, ``reference``, ``loss``, ``photometric``, ``geometric``, ``smoothness``,
+    ``seconds`` since the start), the steps taken, the wall time and the network size ``(h, w)``."""
 
     model: ATVSNet
     history: list[dict[str, float]]
@@ -96,67 +75,33 @@ class AdaptResult:
 
 def _sample(scene: Scene, ref: int, views: int, protocol: str) -> list[Scene]:
     """The ``views`` views around reference ``ref``, once with each of them first."""
-    chosen = [ref] + select_nearest(scene.num_views, ref, views - 1, scene.pair_scores)
-    sample = scene.select(chosen)
-    out = []
-    for v in range(views):
-        order = [v] + [j for j in range(views) if j != v]
-        out.append(with_plane_range(sample.select(order), protocol))
-    return out
+    sample = scene.select([ref] + select_nearest(scene.num_views, ref, views - 1, scene.pair_scores))
+    return [with_plane_range(sample.select([v] + [j for j in range(views) if j != v]), protocol) for v in range(views)]
 
 
 def adapt_scene(
-    model: ATVSNet,
-    scene: Scene,
-    *,
-    steps: int = 50,
-    max_seconds: float | None = None,
-    views: int | None = None,
-    size: tuple[int, int] | None = None,
-    num_planes: int | None = None,
-    protocol: str = "camera",
-    trainable: str = "all",
-    lr: float = 3e-4,
-    loss_options: dict[str, Any] | None = None,
-    outlier_percentile: float | None = None,
-    prior_weight: float = 0.0,
-    bf16: bool = False,
-    device: torch.device | str = "cpu",
-    progress: bool = True,
+    model: ATVSNet, scene: Scene, *, steps: int = 50, max_seconds: float | None = None, views: int | None = None,
+    size: tuple[int, int] | None = None, num_planes: int | None = None, protocol: str = "camera",
+    trainable: str = "all", lr: float = 3e-4, loss_options: dict[str, Any] | None = None,
+    outlier_percentile: float | None = None, prior_weight: float = 0.0, bf16: bool = False,
+    device: torch.device | str = "cpu", progress: bool = True,
     on_step: Callable[[dict[str, float], ATVSNet], None] | None = None,
 ) -> AdaptResult:
-    """Fine-tune a copy of ``model`` on ``scene`` with the self-supervised multi-view loss.
+    """Fine-tune a copy of ``model`` (left untouched) on ``scene`` (V_scene >= 2 views) by Adam
+    at ``lr`` on the self-supervised loss (``loss_options``: its keyword options).
 
     Args:
-        model: the network (left untouched; a copy adapts).
-        scene: the scene to be predicted, V_scene >= 2 views (ground truth is not used).
-        steps: step budget (>= 0).
-        max_seconds: time budget; stops after the step that crosses it (None: steps only).
-        views: views per sample V (default ``min(V_scene, 3)``).
-        size: network size ``(h, w)`` (multiples of 32; default ``predict``'s nearest multiples).
-        num_planes: D (default ``model.config.num_planes``).
-        protocol: plane protocol (``mvsgeom.PLANE_PROTOCOLS``).
-        trainable: ``"all"``, ``"norm"`` or ``"heads"`` (:func:`adaptable_parameters`).
-        lr: Adam learning rate.
-        loss_options: keyword options of ``mvsgeom.self_supervised_loss`` (weights, ...).
-        outlier_percentile: robust residual mask: drop from the photometric term the pixels
-            whose error at the *starting* prediction (the model before adaptation, run once
-            per sample) is above this percentile (``self_supervised_loss``'s option of that
-            name). None: off. 90 with ``prior_weight`` 0.3 keeps every scene of the synthetic
-            test split within +1 % of its starting L1_rel but halves the gain on the real
-            demon pairs (docs/training.md), so it is not the default.
-        prior_weight: weight of a prior keeping the adapted disparity near the starting one
-            where the starting model is unsure: ``mean((1 - c0) |d - d0|) / mean(d0)`` with
-            ``d0``, ``c0`` the starting disparity and confidence (0: off).
-        bf16: run the network under ``torch.autocast(dtype=torch.bfloat16)`` (the loss stays fp32).
-        device: where to run.
-        progress: show a tqdm bar with the loss.
-        on_step: called after every step with that step's history record and the model being
-            adapted (in eval mode; e.g. to evaluate it, under ``torch.no_grad()``); its time is
-            not counted in the budget.
-
-    Returns:
-        :class:`AdaptResult`.
+        steps, max_seconds: the budgets (None: no time budget; the step that crosses it finishes).
+        views, size, num_planes: V per sample (default ``min(V_scene, 3)``), network size ``(h, w)``
+            (default ``predict``'s), D (default the config's); protocol: the plane protocol.
+        trainable: what adapts (:func:`adaptable_parameters`).
+        outlier_percentile: drop from the photometric term the pixels whose error at the
+            *starting* prediction is above this percentile (None: off).
+        prior_weight: weight of ``mean((1 - c0) |d - d0|) / mean(d0)``, ``d0``, ``c0`` the
+            starting disparity and confidence (0: off).
+        bf16, device, progress: bfloat16 autocast for the network, where to run, a tqdm bar.
+        on_step: called after every step with its history record and the model being adapted
+            (eval mode); its time is not counted in the budget.
 
     Example:
         >>> from atvsnet.config import ATVSNetConfig
@@ -180,54 +125,39 @@ def adapt_scene(
     V = min(scene.num_views, 3) if views is None else int(views)
     if not 2 <= V <= scene.num_views:
         raise ValueError(f"views: expected 2 .. {scene.num_views} (the scene's views), got {views}")
-    D = int(num_planes or model.config.num_planes)
-    net_hw = network_size(scene.size, size)
+    D, net_hw = int(num_planes or model.config.num_planes), network_size(scene.size, size)
     small = resize_scene(scene, net_hw)
-    adapted = copy.deepcopy(model).to(device)
-    params = adaptable_parameters(adapted, trainable)
-    keep = {id(p) for p in params}
-    for p in adapted.parameters():
-        p.requires_grad_(id(p) in keep)
-    opt = torch.optim.Adam(params, lr=lr)
-    adapted.eval()  # the network as predict runs it (norms use the sample's statistics; no dropout)
-    from tqdm.auto import tqdm
-
-    history: list[dict[str, float]] = []
-    start = time.perf_counter()
-    bar = tqdm(total=steps, desc="adapt", unit="step", disable=not progress)
-    step = 0
-    initial: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # ref -> starting (disparity, confidence)
+    adapted = copy.deepcopy(model).to(device).eval()  # eval: as predict runs it (no dropout)
+    opt = torch.optim.Adam(train_only(adapted, adaptable_parameters(adapted, trainable)), lr=lr)
     anchored = outlier_percentile is not None or prior_weight > 0
+    start_net = copy.deepcopy(adapted) if anchored else None  # the starting model, for d0 and c0
+    initial: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # ref -> starting (disparity, confidence)
 
-    def forward(samples):
-        disp, conf = [], []
+    def forward(net: ATVSNet, samples: list[Scene]) -> tuple[torch.Tensor, torch.Tensor]:
+        outs = []
         for one in samples:  # one forward per reference, batch of 1 as predict (batch norms see one sample)
             batch = collate([one], D).to(device)
-            with autocast("bf16" if bf16 else "fp32", torch.device(device).type):
-                out = adapted(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=False)
-            disp.append(out.disparity.float())  # (1, 1, h, w)
-            conf.append(out.confidence.float())
-        return torch.stack(disp, 1), torch.stack(conf, 1)  # (1, V, 1, h, w): view v's, v the reference
+            with autocast("bf16" if bf16 else "fp32", device):
+                outs.append(net(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=False))
+        # (1, V, 1, h, w) disparities and confidences: view v's, v the reference
+        return tuple(torch.stack([getattr(o, k).float() for o in outs], 1) for k in ("disparity", "confidence"))
 
-    while step < steps:
+    history: list[dict[str, float]] = []
+    bar = tqdm(total=steps, desc="adapt", unit="step", disable=not progress)
+    start = time.perf_counter()
+    for step in range(steps):
         ref = step % small.num_views
         samples = _sample(small, ref, V, protocol)
         if anchored and ref not in initial:
-            if step > 0:  # first visit after updates: the starting model is the one passed in
-                keep_model, was_training, adapted = adapted, model.training, model.to(device).eval()
             with torch.no_grad():
-                initial[ref] = tuple(t.detach() for t in forward(samples))
-            if step > 0:
-                model.train(was_training)
-                adapted = keep_model
-        disparity, _ = forward(samples)
+                initial[ref] = forward(start_net, samples)
+        disparity, _ = forward(adapted, samples)
         first = samples[0]
-        images = first.images[None].float().to(device)  # (1, V, 3, h, w) in [0, 1], sample order
-        extra = {}
-        if outlier_percentile is not None:
-            extra = {"initial_disparities": initial[ref][0], "outlier_percentile": outlier_percentile}
-        loss = self_supervised_loss(images, disparity, first.K[None].float().to(device),
-                                    first.cam_T_world[None].float().to(device), **{**(loss_options or {}), **extra})
+        extra = {} if outlier_percentile is None else {"initial_disparities": initial[ref][0],
+                                                       "outlier_percentile": outlier_percentile}
+        loss = self_supervised_loss(first.images[None].float().to(device), disparity,  # (1, V, 3, h, w) in [0, 1]
+                                    first.K[None].float().to(device), first.cam_T_world[None].float().to(device),
+                                    **{**(loss_options or {}), **extra})
         total = loss.total
         if prior_weight > 0:
             d0, c0 = initial[ref]
@@ -235,11 +165,10 @@ def adapt_scene(
         opt.zero_grad(set_to_none=True)
         total.backward()
         opt.step()
-        step += 1
         seconds = time.perf_counter() - start
-        parts = {k: float(getattr(loss, k).detach()) for k in ("photometric", "geometric", "smoothness")}
-        parts = {"total": float(total.detach()), **parts}
-        rec = {"step": step, "reference": ref, "loss": parts.pop("total"), **parts, "seconds": seconds}
+        rec = {"step": step + 1, "reference": ref, "loss": float(total.detach()),
+               **{k: float(getattr(loss, k).detach()) for k in ("photometric", "geometric", "smoothness")},
+               "seconds": seconds}
         history.append(rec)
         bar.set_postfix(loss=f"{rec['loss']:.4f}")
         bar.update(1)
@@ -250,50 +179,26 @@ def adapt_scene(
         if max_seconds is not None and seconds >= max_seconds:
             break
     bar.close()
-    adapted.eval()
-    for p in adapted.parameters():
-        p.requires_grad_(True)
-    return AdaptResult(adapted, history, step, time.perf_counter() - start, net_hw)
+    unfreeze(adapted)
+    return AdaptResult(adapted.eval(), history, len(history), time.perf_counter() - start, net_hw)
 
 
 def adapt_folder(
-    model: ATVSNet,
-    scene_path: str | Path,
-    out: str | Path,
-    *,
-    views: int,
-    steps: int = 50,
-    max_seconds: float | None = None,
-    size: tuple[int, int] | None = None,
-    num_planes: int | None = None,
-    protocol: str = "camera",
-    format: str = "auto",
-    trainable: str = "all",
-    lr: float = 3e-4,
-    bf16: bool = False,
-    device: torch.device | str = "cpu",
-    progress: bool = True,
-    read_options: dict[str, Any] | None = None,
+    model: ATVSNet, scene_path: str | Path, out: str | Path, *, views: int, steps: int = 50,
+    max_seconds: float | None = None, size: tuple[int, int] | None = None, num_planes: int | None = None,
+    protocol: str = "camera", format: str = "auto", trainable: str = "all", lr: float = 3e-4, bf16: bool = False,
+    device: torch.device | str = "cpu", progress: bool = True, read_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Adapt on a stored scene (all its views), save the weights, predict with ``predict``'s layout.
-
-    Returns:
-        The ``adapt.json`` content (options, per-step losses, seconds, the predictions summary).
-    """
-    from atvsnet.checkpoint import FORMAT, config_to_dict, save_atomic
-    from mvsgeom.io import read_scene
-    from atvsnet.predict import predict_folder
-
+    """Adapt on a stored scene (all its views), then predict it as ``predict`` does, plus
+    ``OUT/adapted.pt`` (the adapted weights) and ``OUT/adapt.json``, whose content it returns
+    (options, per-step losses, seconds, the predictions summary)."""
     scene = read_scene(Path(scene_path), format=format, load_depth=protocol != "camera", **dict(read_options or {}))
     result = adapt_scene(model, scene, steps=steps, max_seconds=max_seconds, views=views, size=size,
                          num_planes=num_planes, protocol=protocol, trainable=trainable, lr=lr, bf16=bf16,
                          device=device, progress=progress)
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    save_atomic({"format": FORMAT, "config": config_to_dict(result.model.config),
-                 "model": {k: v.detach().cpu().clone() for k, v in result.model.state_dict().items()},
-                 "step": result.steps, "train": None, "note": f"test-time adapted on {scene_path}"},
-                out / "adapted.pt")
+    save_weights(result.model.config, result.model.state_dict(), out / "adapted.pt", step=result.steps,
+                 note=f"test-time adapted on {scene_path}")
     summary = predict_folder(result.model, scene_path, out, views=views, num_planes=num_planes, size=size,
                              protocol=protocol, format=format, device=device, progress=progress,
                              read_options=read_options)

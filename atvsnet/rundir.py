@@ -1,8 +1,4 @@
-"""The run folder of ``atvsnet train``: one run at a time, files that survive a kill -9.
-
-The lock, the stale temporaries, ``metrics.jsonl`` and ``options.json`` are described in
-``docs/training.md`` ("The run folder").
-"""
+"""The run folder of ``atvsnet train``: one run at a time (``docs/training.md``, "The run folder")."""
 
 from __future__ import annotations
 
@@ -11,24 +7,18 @@ import fcntl
 import json
 import os
 import socket
-import warnings
 from pathlib import Path
 from typing import Any
 
-from mvsgeom.io import atomic_write, remove_stale_temporaries
+from mvsgeom.io import atomic_write
 
 LOCK = ".lock"
 
-__all__ = ["LOCK", "RunLockedError", "MetricsError", "RunLock", "lock_run", "remove_stale_temporaries",
-           "read_metrics", "keep_metrics", "write_json"]
+__all__ = ["LOCK", "RunLockedError", "RunLock", "lock_run", "write_json"]
 
 
 class RunLockedError(RuntimeError):
     """Another process holds the run folder (the message names its pid and host)."""
-
-
-class MetricsError(ValueError):
-    """A ``metrics.jsonl`` line that is not a JSON record (names the file and the line)."""
 
 
 class RunLock(contextlib.AbstractContextManager):
@@ -73,79 +63,18 @@ def lock_run(folder: str | os.PathLike) -> RunLock:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
             os.close(fd)
-            try:
-                holder = path.read_text().strip() or "an unknown process"
-            except OSError:
-                holder = "an unknown process"
+            holder = "an unknown process"
+            with contextlib.suppress(OSError):
+                holder = path.read_text().strip() or holder
             raise RunLockedError(f"--out {folder} is in use by {holder} (lock {path}); wait for it or pick "
                                  "another --out") from None
-        try:  # the file we locked may have been unlinked by a releasing holder meanwhile: retry
+        with contextlib.suppress(FileNotFoundError):  # a releasing holder may have unlinked it: retry
             if os.fstat(fd).st_ino == os.stat(path).st_ino:
                 break
-        except FileNotFoundError:
-            pass
         os.close(fd)
     os.ftruncate(fd, 0)
     os.write(fd, f"pid {os.getpid()} on host {socket.gethostname()}\n".encode())
     return RunLock(folder, fd)
-
-
-def _parse(path: Path, text: str) -> list[tuple[dict[str, Any], str]]:
-    """``(record, line)`` per non-empty line; a torn last line is dropped with a warning."""
-    lines, out = text.splitlines(), []
-    for i, line in enumerate(lines):
-        if not line.strip():
-            continue
-        try:
-            record = json.loads(line)
-            if not isinstance(record, dict) or not isinstance(record.get("step"), int):
-                raise ValueError("not a record with an integer 'step'")
-        except ValueError as e:
-            if i == len(lines) - 1 and not text.endswith("\n"):
-                warnings.warn(f"{path} line {i + 1}: a torn last line (an interrupted write), dropped")
-                continue
-            raise MetricsError(f"{path} line {i + 1}: not a metrics record ({e}); repair or delete that "
-                               "line") from None
-        out.append((record, line))
-    return out
-
-
-def read_metrics(path: str | os.PathLike) -> list[dict[str, Any]]:
-    """The records of a ``metrics.jsonl`` (none if it does not exist); a torn last line is
-    dropped with a warning, any other unparsable line is a :class:`MetricsError`.
-
-    Example:
-        >>> import tempfile, warnings
-        >>> p = Path(tempfile.mkdtemp()) / "metrics.jsonl"
-        >>> _ = p.write_text('{"step": 1, "loss": 0.5}\\n{"step": 2, "lo')
-        >>> with warnings.catch_warnings(record=True):
-        ...     [r["step"] for r in read_metrics(p)]
-        [1]
-    """
-    path = Path(path)
-    return [r for r, _ in _parse(path, path.read_text())] if path.exists() else []
-
-
-def keep_metrics(path: str | os.PathLike, step: int) -> int:
-    """Keep the lines of steps ``<= step``, replacing the file atomically and only if a line
-    must go; returns the lines kept.
-
-    Example:
-        >>> import tempfile
-        >>> p = Path(tempfile.mkdtemp()) / "metrics.jsonl"
-        >>> _ = p.write_text("".join(f'{{"step": {s}}}\\n' for s in (1, 2, 3)))
-        >>> keep_metrics(p, 2), p.read_text().splitlines()
-        (2, ['{"step": 1}', '{"step": 2}'])
-    """
-    path = Path(path)
-    if not path.exists():
-        return 0
-    text = path.read_text()
-    keep = "".join(line + "\n" for r, line in _parse(path, text) if r["step"] <= step)
-    if keep != text:
-        with atomic_write(path) as f:
-            f.write(keep.encode())
-    return keep.count("\n")
 
 
 def write_json(obj: Any, path: str | os.PathLike) -> Path:

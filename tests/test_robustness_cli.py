@@ -19,7 +19,8 @@ import torch
 
 from atvsnet import checkpoint as ckpt_io
 from atvsnet.cli import main
-from atvsnet.rundir import LOCK, MetricsError, RunLockedError, keep_metrics, lock_run, read_metrics
+from atvsnet.rundir import LOCK, RunLockedError, lock_run
+from mvsgeom.io import MetricsError, keep_metrics, read_metrics
 from atvsnet.train import TrainOptions, train
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -292,7 +293,7 @@ def test_kill_during_the_metrics_rewrite_never_loses_lines(tmp_path):
     path = tmp_path / "metrics.jsonl"
     _write_metrics(path, range(1, 100_001))
     original = path.read_bytes()
-    script = f"from atvsnet.rundir import keep_metrics; keep_metrics({str(path)!r}, 50_000)"
+    script = f"from mvsgeom.io import keep_metrics; keep_metrics({str(path)!r}, 50_000)"
     caught = 0
     for _ in range(2):
         caught += _kill_when_rewriting([sys.executable, "-c", script], tmp_path)

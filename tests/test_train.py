@@ -142,17 +142,11 @@ def test_train_on_demon_pairs_with_a_gt_plane_protocol(tmp_path):
     assert ckpt_io.load_checkpoint(out)["step"] == 1
 
 
-def test_amp_runs_or_falls_back_with_a_warning(tmp_path):
-    """--amp (bfloat16 autocast; here on the CPU): trains, or warns and trains in float32 when the
-    model's geometry is not autocast-safe."""
-    import warnings
-
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        summary = train(TrainOptions(**FAST, steps=2, amp=True, out=str(tmp_path)))
-    assert summary["steps"] == 2 and all(v == v for _, v in _losses(tmp_path))
-    if not summary["amp"]:
-        assert any("AMP disabled" in str(w.message) for w in caught)
+def test_amp_trains_under_autocast(tmp_path):
+    """--amp (bfloat16 autocast; here on the CPU): the model is autocast-safe, so it trains under
+    autocast with finite losses."""
+    summary = train(TrainOptions(**FAST, steps=2, amp=True, out=str(tmp_path)))
+    assert summary["steps"] == 2 and summary["amp"] and all(v == v for _, v in _losses(tmp_path))
 
 
 def test_stage1_init_fine_tunes_every_weight_from_the_checkpoint(tmp_path):

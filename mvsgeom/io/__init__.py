@@ -16,7 +16,7 @@ h5py, lz4, webp) are imported when a format needs them and fail with a
 
 Also: PFM (``read_pfm`` / ``write_pfm``), PLY point clouds (``read_ply`` / ``write_ply``), PNG
 images (``write_png``), scene contact sheets (``preview_panel``), ``atomic_write`` and
-``remove_stale_temporaries``. Cameras from plain photos (structure from motion with pycolmap,
+``remove_stale_temporaries``, JSON-lines step logs (``read_metrics`` / ``keep_metrics``). Cameras from plain photos (structure from motion with pycolmap,
 the ``[sfm]`` extra) or a stored model, and the MVSNet ``scene/`` folder built from them: ``sfm``
 (``photo_cameras``, ``write_photo_scene``).
 """
@@ -36,6 +36,7 @@ from .colmap import is_colmap, read_colmap, read_colmap_cameras
 from .deepmvs import is_deepmvs, list_deepmvs_sequences, read_deepmvs, read_deepmvs_cameras, read_exr, write_exr
 from .demon_h5 import is_demon_h5, list_demon_h5_sequences, read_demon_h5, write_demon_h5_view
 from .demon_pairs import is_demon_pairs, read_demon_pairs, read_demon_pairs_cameras
+from .jsonl import MetricsError, keep_metrics, read_metrics
 from .mvsnet import (
     MVSNetCam,
     is_mvsnet,
@@ -64,7 +65,7 @@ __all__ = [
     "read_demon_h5", "list_demon_h5_sequences", "write_demon_h5_view", "read_middlebury_motorcycle",
     "read_ply", "write_ply", "PLYError", "read_image", "write_png", "colorize", "error_map", "to_uint8", "tile_grid",
     "depth_panel", "preview_panel",
-    "atomic_write", "remove_stale_temporaries",
+    "atomic_write", "remove_stale_temporaries", "MetricsError", "read_metrics", "keep_metrics",
     "PhotoCameras", "list_photos", "sfm_cameras", "photo_cameras", "write_photo_scene",
 ]
 
