@@ -1,22 +1,10 @@
 """Convolution blocks shared by the A-TVSNet modules.
 
-Every convolution here is bias-free: each one is either followed by a normalisation (which
-removes a bias anyway) or ends a residual branch or an output head, where the release and the
-paper have none either. ``docs/model.md`` counts parameters with the same rule.
-
-Normalisation is one of three kinds, chosen by ``ATVSNetConfig.norm``:
-
-- ``"batch"``: batch statistics in training (``track_running_stats=False``, no running
-  averages); in evaluation (``model.eval()``) each item is normalised by its own statistics.
-  The authors' release runs every BatchNorm in training mode at test time with batch 1, so it
-  normalises each image by its own statistics: evaluation here gives exactly that for every
-  item of any batch, and no item of a batch influences another's output (one NaN pixel in
-  one item cannot spread to the others).
-- ``"instance"``: per-item statistics, always; equal to ``"batch"`` at batch size 1.
-- ``"group"``: ``GroupNorm`` with ``gcd(groups, channels)`` groups.
-
-2-D normalisations (feature extraction) have affine parameters; 3-D ones (cost regularization,
-refinement) have none, as in the release.
+Every convolution is bias-free (each is followed by a norm, ends a residual branch or is an
+output head, as in the release). The norm is ``ATVSNetConfig.norm``: ``"batch"`` (batch
+statistics in training and, in ``eval()``, each item's own statistics: the release's test-time
+computation at batch 1, for every item), ``"instance"`` or ``"group"`` (``docs/model.md``,
+"Normalisation"). 2-D norms have affine parameters; 3-D ones have none, as in the release.
 """
 
 from __future__ import annotations
@@ -31,11 +19,7 @@ NORMS = ("batch", "instance", "group")
 
 
 class _PerItemAtEval:
-    """Batch statistics in training; per-item statistics (``instance_norm``) in evaluation.
-
-    At batch size 1 the two are the same computation, so evaluation of a batch equals the
-    evaluation of each item alone: what the release does at test time (batch 1).
-    """
+    """Batch statistics in training; per-item statistics (``instance_norm``) in evaluation."""
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.training:
@@ -73,65 +57,34 @@ class ConvNormReLU2d(nn.Sequential):
     """3x3 (or ``kernel``) conv -> norm (affine) -> ReLU on ``(B, C, H, W)``.
 
     Example:
-        >>> block = ConvNormReLU2d(3, 8, stride=2, norm="batch")
-        >>> block(torch.rand(2, 3, 16, 16)).shape
+        >>> ConvNormReLU2d(3, 8, stride=2, norm="batch")(torch.rand(2, 3, 16, 16)).shape
         torch.Size([2, 8, 8, 8])
     """
 
-    def __init__(
-        self, c_in: int, c_out: int, *, kernel: int = 3, stride: int = 1, norm: str, groups: int = 8
-    ):
-        super().__init__(
-            nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=kernel // 2, bias=False),
-            make_norm(norm, c_out, dims=2, affine=True, groups=groups),
-            nn.ReLU(inplace=True),
-        )
+    def __init__(self, c_in: int, c_out: int, *, kernel: int = 3, stride: int = 1, norm: str, groups: int = 8):
+        super().__init__(nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=kernel // 2, bias=False),
+                         make_norm(norm, c_out, dims=2, affine=True, groups=groups), nn.ReLU(inplace=True))
 
 
 class PreActBottleneck(nn.Module):
     """Pre-activation bottleneck unit without channel reduction (the release's FEM unit).
 
-    ``y = shortcut(x) + conv1x1(relu(norm(conv3x3(relu(norm(conv1x1(p)))))))`` with
-    ``p = relu(norm(x))``; the shortcut is ``x`` when shape is kept, else a strided 1x1 conv of
-    ``p``. The stride and dilation sit on the 3x3 conv.
-
-    Args:
-        c_in: input channels.
-        c_out: output (and inner) channels.
-        stride: stride of the 3x3 conv and of the shortcut.
-        dilation: dilation of the 3x3 conv.
-        norm: normalisation kind (see the module docstring).
-
-    Shapes:
-        ``(B, c_in, H, W) -> (B, c_out, ceil(H / stride), ceil(W / stride))``.
+    ``y = shortcut(x) + conv1x1(relu(norm(conv3x3(relu(norm(conv1x1(p)))))))``, ``p = relu(norm(x))``;
+    the shortcut is ``x`` when the shape is kept, else a strided 1x1 conv of ``p``. ``stride`` and
+    ``dilation`` sit on the 3x3 conv: ``(B, c_in, H, W) -> (B, c_out, ceil(H / s), ceil(W / s))``.
 
     Example:
-        >>> unit = PreActBottleneck(4, 8, stride=2, norm="batch")
-        >>> unit(torch.rand(2, 4, 16, 12)).shape
+        >>> PreActBottleneck(4, 8, stride=2, norm="batch")(torch.rand(2, 4, 16, 12)).shape
         torch.Size([2, 8, 8, 6])
     """
 
-    def __init__(
-        self,
-        c_in: int,
-        c_out: int,
-        *,
-        stride: int = 1,
-        dilation: int = 1,
-        norm: str,
-        groups: int = 8,
-    ):
+    def __init__(self, c_in: int, c_out: int, *, stride: int = 1, dilation: int = 1, norm: str, groups: int = 8):
         super().__init__()
+        norm_relu = lambda c: (make_norm(norm, c, dims=2, affine=True, groups=groups), nn.ReLU(inplace=True))  # noqa: E731
         self.pre = nn.Sequential(make_norm(norm, c_in, dims=2, affine=True, groups=groups), nn.ReLU())
         self.branch = nn.Sequential(
-            nn.Conv2d(c_in, c_out, 1, bias=False),
-            make_norm(norm, c_out, dims=2, affine=True, groups=groups),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(
-                c_out, c_out, 3, stride=stride, padding=dilation, dilation=dilation, bias=False
-            ),
-            make_norm(norm, c_out, dims=2, affine=True, groups=groups),
-            nn.ReLU(inplace=True),
+            nn.Conv2d(c_in, c_out, 1, bias=False), *norm_relu(c_out),
+            nn.Conv2d(c_out, c_out, 3, stride=stride, padding=dilation, dilation=dilation, bias=False), *norm_relu(c_out),
             nn.Conv2d(c_out, c_out, 1, bias=False),
         )
         keeps_shape = c_in == c_out and stride == 1
@@ -143,35 +96,21 @@ class PreActBottleneck(nn.Module):
         return shortcut + self.branch(p)
 
 
-def residual_stage(
-    c_in: int, c_out: int, units: int, *, stride: int = 1, dilation: int = 1, norm: str, groups: int = 8
-) -> nn.Sequential:
+def residual_stage(c_in: int, c_out: int, units: int, *, stride: int = 1, dilation: int = 1, norm: str,
+                   groups: int = 8) -> nn.Sequential:
     """``units`` pre-activation units; the first one changes width and applies ``stride``.
 
     Example:
         >>> residual_stage(4, 8, 2, stride=2, norm="batch")(torch.rand(1, 4, 8, 8)).shape
         torch.Size([1, 8, 4, 4])
     """
-    return nn.Sequential(
-        *(
-            PreActBottleneck(
-                c_in if i == 0 else c_out,
-                c_out,
-                stride=stride if i == 0 else 1,
-                dilation=dilation,
-                norm=norm,
-                groups=groups,
-            )
-            for i in range(units)
-        )
-    )
+    return nn.Sequential(*(PreActBottleneck(c_out if i else c_in, c_out, stride=1 if i else stride, dilation=dilation,
+                                            norm=norm, groups=groups) for i in range(units)))
 
 
 class ConvBlock3d(nn.Sequential):
-    """``cb(x, c, s)`` of the release (``docs/model.md``): Conv3d 3x3x3 (stride ``s``) -> norm (no affine) -> ReLU.
-
-    Shapes:
-        ``(B, c_in, D, H, W) -> (B, c_out, ceil(D / s), ceil(H / s), ceil(W / s))``.
+    """The release's ``cb(x, c, s)``: Conv3d 3x3x3 stride ``s`` -> norm -> ReLU, ``(B, c_in, D, H, W) ->
+    (B, c_out, ceil(D / s), ceil(H / s), ceil(W / s))``.
 
     Example:
         >>> ConvBlock3d(4, 8, stride=2, norm="batch")(torch.rand(1, 4, 8, 8, 8)).shape
@@ -179,18 +118,12 @@ class ConvBlock3d(nn.Sequential):
     """
 
     def __init__(self, c_in: int, c_out: int, *, stride: int = 1, norm: str, groups: int = 8):
-        super().__init__(
-            nn.Conv3d(c_in, c_out, 3, stride=stride, padding=1, bias=False),
-            make_norm(norm, c_out, dims=3, affine=False, groups=groups),
-            nn.ReLU(inplace=True),
-        )
+        super().__init__(nn.Conv3d(c_in, c_out, 3, stride=stride, padding=1, bias=False),
+                         make_norm(norm, c_out, dims=3, affine=False, groups=groups), nn.ReLU(inplace=True))
 
 
 class DeconvBlock3d(nn.Sequential):
-    """``db(x, c)`` of the release (``docs/model.md``): ConvTranspose3d 3x3x3 stride 2 -> norm (no affine) -> ReLU.
-
-    Shapes:
-        ``(B, c_in, D, H, W) -> (B, c_out, 2D, 2H, 2W)``.
+    """The release's ``db(x, c)``: ConvTranspose3d 3x3x3 stride 2 -> norm -> ReLU, doubling D, H, W.
 
     Example:
         >>> DeconvBlock3d(8, 4, norm="batch")(torch.rand(1, 8, 2, 3, 4)).shape
@@ -198,11 +131,8 @@ class DeconvBlock3d(nn.Sequential):
     """
 
     def __init__(self, c_in: int, c_out: int, *, norm: str, groups: int = 8):
-        super().__init__(
-            nn.ConvTranspose3d(c_in, c_out, 3, stride=2, padding=1, output_padding=1, bias=False),
-            make_norm(norm, c_out, dims=3, affine=False, groups=groups),
-            nn.ReLU(inplace=True),
-        )
+        super().__init__(nn.ConvTranspose3d(c_in, c_out, 3, stride=2, padding=1, output_padding=1, bias=False),
+                         make_norm(norm, c_out, dims=3, affine=False, groups=groups), nn.ReLU(inplace=True))
 
 
 def head3d(c_in: int) -> nn.Conv3d:

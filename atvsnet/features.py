@@ -1,7 +1,7 @@
 """Feature extraction: the FEM with spatial pyramid pooling and the shallow low-level net.
 
 Both give 1/4-resolution maps of one image; the matching intrinsics are
-``mvsgeom.scale_intrinsics(K, 0.25)`` (the pixel-centre rule of ``align_corners=False``).
+``mvsgeom.scale_intrinsics(K, 0.25)``. Layer sizes: ``docs/model.md`` ("Modules").
 """
 
 from __future__ import annotations
@@ -16,10 +16,8 @@ from atvsnet.config import ATVSNetConfig
 
 class SpatialPyramidPooling(nn.Module):
     """Average pools (``stride = kernel``, clamped to half the map per axis so that every branch
-    keeps 2 cells at batch 1), each -> 3x3 conv-norm-ReLU -> bilinear upsampling back.
-
-    Shapes:
-        ``(B, C, h, w) -> (B, len(pools) * c_out, h, w)``.
+    keeps 2 cells at batch 1), each -> 3x3 conv-norm-ReLU -> bilinear upsampling back:
+    ``(B, C, h, w) -> (B, len(pools) * c_out, h, w)``.
 
     Example:
         >>> spp = SpatialPyramidPooling(16, 4, pools=(8, 4), norm="batch")
@@ -42,18 +40,14 @@ class SpatialPyramidPooling(nn.Module):
 
 
 class FEM(nn.Module):
-    """The release's feature extraction module: 1/4-resolution features for the cost volume.
+    """The release's feature extraction module: ``(B, 3, H, W) -> (B, F, H / 4, W / 4)``.
 
-    Stem (3x3 conv stride 2, two 3x3 convs), four pre-activation residual stages of widths
-    w, 2w (stride 2), 4w (dilation 2), 4w (dilation 4), SPP on the last stage, then
-    concat [stage 2, stage 4, SPP] -> 3x3 conv-norm-ReLU 4w -> 1x1 conv to F channels.
-
-    Shapes:
-        ``(B, 3, H, W) -> (B, F, H / 4, W / 4)`` for H, W divisible by 4.
+    Stem (3x3 conv stride 2, two 3x3 convs), residual stages of widths w, 2w (stride 2),
+    4w (dilation 2), 4w (dilation 4), SPP on the last, then concat [stage 2, stage 4, SPP] ->
+    3x3 conv-norm-ReLU 4w -> 1x1 conv to F channels. H, W divisible by 4.
 
     Example:
-        >>> fem = FEM(ATVSNetConfig.tiny())
-        >>> fem(torch.rand(1, 3, 64, 96)).shape
+        >>> FEM(ATVSNetConfig.tiny())(torch.rand(1, 3, 64, 96)).shape
         torch.Size([1, 8, 16, 24])
     """
 
@@ -69,8 +63,8 @@ class FEM(nn.Module):
         self.stage4 = residual_stage(4 * w, 4 * w, units[3], dilation=4, **kw)
         self.spp = SpatialPyramidPooling(4 * w, w, pools=config.spp_pools, **kw)
         fused = 2 * w + 4 * w + len(config.spp_pools) * w  # concat [stage 2, stage 4, SPP]
-        self.fuse = nn.Sequential(ConvNormReLU2d(fused, 4 * w, **kw), nn.Conv2d(4 * w, config.feature_channels, 1,
-                                                                             bias=False))
+        self.fuse = nn.Sequential(ConvNormReLU2d(fused, 4 * w, **kw),
+                                  nn.Conv2d(4 * w, config.feature_channels, 1, bias=False))
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         quarter = self.stage2(self.stage1(self.stem(image)))  # (B, 2w, H/4, W/4); the stem halves
@@ -80,14 +74,11 @@ class FEM(nn.Module):
 
 
 class LowLevelFeatures(nn.Module):
-    """The shallow net for the refinement's F^l: residual units (first at stride 4) + 1x1 conv.
-
-    Shapes:
-        ``(B, 3, H, W) -> (B, F_l, H / 4, W / 4)`` for H, W divisible by 4.
+    """The refinement's F^l: residual units (the first at stride 4) + 1x1 conv,
+    ``(B, 3, H, W) -> (B, F_l, H / 4, W / 4)``.
 
     Example:
-        >>> net = LowLevelFeatures(ATVSNetConfig.tiny())
-        >>> net(torch.rand(1, 3, 64, 96)).shape
+        >>> LowLevelFeatures(ATVSNetConfig.tiny())(torch.rand(1, 3, 64, 96)).shape
         torch.Size([1, 4, 16, 24])
     """
 
@@ -102,16 +93,11 @@ class LowLevelFeatures(nn.Module):
 
 
 class FeatureExtractor(nn.Module):
-    """Per-view features: the FEM's F^h and, when the refinement uses it, the low-level F^l.
-
-    Weights are shared by all views; F^l is built only if the photometric stem is used.
-
-    Shapes:
-        ``(B, 3, H, W) -> (F^h (B, F, H/4, W/4), F^l (B, F_l, H/4, W/4) or None)``.
+    """Per-view features (weights shared by all views): the FEM's F^h and, when the photometric
+    stem is used, the low-level F^l: ``(B, 3, H, W) -> ((B, F, H/4, W/4), (B, F_l, H/4, W/4) or None)``.
 
     Example:
-        >>> fx = FeatureExtractor(ATVSNetConfig.tiny())
-        >>> high, low = fx(torch.rand(1, 3, 64, 96))
+        >>> high, low = FeatureExtractor(ATVSNetConfig.tiny())(torch.rand(1, 3, 64, 96))
         >>> high.shape, low.shape
         (torch.Size([1, 8, 16, 24]), torch.Size([1, 4, 16, 24]))
     """

@@ -1,14 +1,12 @@
 """ATVSNet: the aggregated two-view stereo network, for any number of views V >= 2.
 
-Data flow (the table in ``docs/model.md``), view 0 the reference, N = V - 1 pairs, maps at 1/4:
-features per view; per pair a concatenation volume -> CRM -> filtered ``C~_n`` (the same weights
-run source -> reference give ``d~_src_n``); AAM1 -> ``d~_ref``; per pair refinement from
-``V_p, e_p, V_g, e_g, H`` (mvsgeom) -> ``C^R_n``; AAM2 -> head -> x4 -> softmax -> disparity.
-
-Pairs run one after another (one 64-channel cost volume alive at a time). Only the
-aggregations (permutation invariant) and the visual hull (a mean over views) mix pairs, so the
-output does not depend on the order of the source views; with V = 2 the aggregations are the
-identity. Every resize uses the area pixel-centre rule of ``mvsgeom.scale_intrinsics``.
+Data flow (``docs/model.md``), view 0 the reference, N = V - 1 pairs, maps at 1/4: features
+per view; per pair a concatenation volume -> CRM -> filtered ``C~_n`` (the same weights run
+source -> reference give ``d~_src_n``); AAM1 -> ``d~_ref``; per pair refinement from ``V_p, e_p,
+V_g, e_g, H`` (mvsgeom) -> ``C^R_n``; AAM2 -> head -> x4 -> softmax -> disparity. Pairs run one
+after another (one 2F-channel cost volume alive at a time); only the aggregations (permutation
+invariant) and the visual hull (a mean over views) mix them, so the output does not depend on
+the order of the sources, and with V = 2 the aggregations are the identity.
 """
 
 from __future__ import annotations
@@ -35,8 +33,7 @@ class ATVSNetOutput:
     """What ``ATVSNet.forward`` returns; maps at full resolution ``(H, W)``.
 
     Attributes:
-        disparity: ``(B, 1, H, W)`` the final estimate (the refined ``d^R`` when
-            ``config.refine``).
+        disparity: ``(B, 1, H, W)`` the final estimate (the refined ``d^R`` when ``config.refine``).
         depth: ``(B, 1, H, W)`` ``1 / disparity``, 0 where the disparity is not positive.
         confidence: ``(B, 1, H, W)`` probability mass of the 4 planes around the estimate.
         initial_disparity: ``(B, 1, H, W)`` the initial reference estimate ``d~_ref`` (the
@@ -67,30 +64,20 @@ class _Pair:
 class ATVSNet(nn.Module):
     """A-TVSNet (paper Sec. 3-5): one network for two and for many views.
 
-    Args:
-        config: sizes and switches; ``ATVSNetConfig.paper()`` by default.
+    ``forward(images (B, V, 3, H, W), K (B, V, 3, 3), cam_T_world (B, V, 4, 4), planes (B, D), *,
+    intermediates=None)`` -> :class:`ATVSNetOutput`. B >= 1, V >= 2, H and W positive multiples
+    of 32 (with ``norm="batch"`` or ``"instance"`` at least 32x64 or 64x32), D a positive multiple
+    of 8. ``K`` are full-resolution pixel intrinsics, ``cam_T_world`` world-to-camera, ``planes``
+    reference-camera disparities (every pair's sweep, both directions). ``intermediates``
+    (default: ``self.training``) also computes the per-stack disparities for the loss.
 
-    Shapes:
-        ``forward(images (B, V, 3, H, W), K (B, V, 3, 3), cam_T_world (B, V, 4, 4),
-        planes (B, D), *, intermediates=None)`` -> :class:`ATVSNetOutput`. B >= 1, V >= 2,
-        H and W positive multiples of 32 (with ``norm="batch"`` or ``"instance"`` at least
-        32x64 or 64x32), D a positive multiple of 8. ``K`` are full-resolution pixel intrinsics,
-        ``cam_T_world`` world-to-camera, ``planes`` reference-camera disparities (used for
-        every pair's sweep, both directions). ``intermediates`` (default: ``self.training``)
-        also computes the per-stack disparities for the loss.
-
-    Invalid inputs:
-        Refused with ``ShapeError`` / ``ValueError`` naming the argument: empty ``B``, ``H``,
-        ``W`` or ``D``; sizes below the minimum above; integer (e.g. uint8) images (the
-        network takes standardised floats, a silent cast would get the range wrong);
-        non-floating or mixed-dtype ``K``, ``cam_T_world``, ``planes``; NaN, inf or negative
-        planes; non-finite or non-pinhole ``K``; non-rigid poses (see
-        :func:`mvsgeom.check_intrinsics`, :func:`mvsgeom.check_rigid`). Floating images of
-        another dtype (float64 into a float32 model) are cast to the parameters' dtype. In
-        ``eval()`` every item is computed independently of the others in its batch.
+    Inputs the network cannot use are refused with ``ShapeError`` / ``ValueError`` naming the
+    argument (empty or too small sizes, integer images, non-floating or mixed-dtype cameras and
+    planes, non-finite or negative planes, non-pinhole ``K``, non-rigid poses); floating images
+    of another dtype are cast to the parameters'. In ``eval()`` every item of a batch is
+    computed independently of the others.
 
     Example:
-        >>> import mvsgeom
         >>> model = ATVSNet(ATVSNetConfig.tiny())
         >>> B, V, H, W = 1, 3, 64, 96
         >>> K = torch.tensor([[60.0, 0, 47.5], [0, 60.0, 31.5], [0, 0, 1]]).expand(B, V, 3, 3)
@@ -105,10 +92,9 @@ class ATVSNet(nn.Module):
     def __init__(self, config: ATVSNetConfig | None = None):
         super().__init__()
         self.config = config = ATVSNetConfig.paper() if config is None else config
-        c = config.crm_channels
+        c, points = config.crm_channels, config.aggregation_points
         self.features = FeatureExtractor(config)
         self.regularization = CostRegularization(config)
-        points = config.aggregation_points
         self.aam1 = AttentionalAggregation(c, kind=config.aggregation) if "aam1" in points else None
         self.refinement = Refinement(config) if config.refine else None
         # the last aggregation always exists: N volumes must become one (mean if not learned)
@@ -116,12 +102,10 @@ class ATVSNet(nn.Module):
         self.set_volume_format(torch.channels_last_3d)
 
     def set_volume_format(self, memory_format: torch.memory_format = torch.channels_last_3d) -> ATVSNet:
-        """Memory format of the 3-D networks: their weights and the cost volumes fed to them.
+        """Memory format of the 3-D networks' weights and of the cost volumes fed to them.
 
-        ``torch.channels_last_3d`` (the default) runs the U-Nets, hourglasses, heads and
-        aggregations channels-last; ``torch.contiguous_format`` is the plain layout. Set once
-        here (weights) and on each cost volume as it is built; the convolutions keep the
-        layout from there on, so nothing converts per layer. Values agree to rounding.
+        ``torch.channels_last_3d`` (the default) or ``torch.contiguous_format``; the convolutions
+        keep the layout from there on, so nothing converts per layer. Values agree to rounding.
         """
         if memory_format not in (torch.channels_last_3d, torch.contiguous_format):
             raise ValueError(f"memory_format: expected torch.channels_last_3d or torch.contiguous_format, got {memory_format}")
@@ -131,15 +115,8 @@ class ATVSNet(nn.Module):
         self.volume_format = memory_format
         return self
 
-    def forward(
-        self,
-        images: torch.Tensor,
-        K: torch.Tensor,
-        cam_T_world: torch.Tensor,
-        planes: torch.Tensor,
-        *,
-        intermediates: bool | None = None,
-    ) -> ATVSNetOutput:
+    def forward(self, images: torch.Tensor, K: torch.Tensor, cam_T_world: torch.Tensor, planes: torch.Tensor, *,
+                intermediates: bool | None = None) -> ATVSNetOutput:
         cfg = self.config
         B, V, H, W = _check_inputs(images, K, cam_T_world, planes, cfg.norm)
         param = next(self.parameters(), None)
@@ -163,9 +140,7 @@ class ATVSNet(nn.Module):
             stack_logits.append(logits)
             if cfg.needs_source_disparity:
                 volume, _ = self._regularize(high[p.n], high[0], planes, p.K_src, p.K_ref, p.ref_T_src)
-                disparity_src.append(
-                    mvsgeom.expected_disparity(self.regularization.logits(volume), planes)
-                )  # (B, 1, h, w)
+                disparity_src.append(mvsgeom.expected_disparity(self.regularization.logits(volume), planes))
             del volume
 
         # 3. AAM1: one volume shared by all pairs; without it each pair keeps its own
@@ -200,48 +175,28 @@ class ATVSNet(nn.Module):
                 torch.stack([self._regress(logits[k], planes, size)[0] for logits in stack_logits], dim=1)
                 for k in range(len(stack_logits[0]))
             )  # 3 x (B, N, 1, H, W)
-        return ATVSNetOutput(
-            disparity=disparity,
-            depth=mvsgeom.depth_to_disparity(disparity)[0],
-            confidence=confidence,
-            initial_disparity=initial,
-            stack_disparities=stacks,
-            logits=final_logits,
-        )
+        return ATVSNetOutput(disparity, mvsgeom.depth_to_disparity(disparity)[0], confidence, initial, stacks,
+                             final_logits)
 
     # -- steps ----------------------------------------------------------------------------
 
-    def _regularize(
-        self, ref: torch.Tensor, src: torch.Tensor, planes: torch.Tensor, K_ref: torch.Tensor,
-        K_src: torch.Tensor, src_T_ref: torch.Tensor, *, all_logits: bool = False,
-    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+    def _regularize(self, ref, src, planes, K_ref, K_src, src_T_ref, *, all_logits=False):
         """Concatenation volume of one ordered pair -> CRM; the 2F-channel volume dies here."""
-        warped, _ = mvsgeom.plane_sweep(
-            src, planes, K_ref, K_src, src_T_ref,
-            ref_size=tuple(ref.shape[-2:]), chunk=self.config.sweep_chunk,
-        )  # (B, F, D, h, w); invalid samples are 0
+        warped, _ = mvsgeom.plane_sweep(src, planes, K_ref, K_src, src_T_ref, ref_size=tuple(ref.shape[-2:]),
+                                        chunk=self.config.sweep_chunk)  # (B, F, D, h, w); invalid samples are 0
         cost = mvsgeom.concat_volume(ref, warped).contiguous(memory_format=self.volume_format)  # (B, 2F, D, h, w)
         del warped
         return self.regularization(cost, all_logits=all_logits)
 
-    def _hull(
-        self, disparity_ref: torch.Tensor, disparity_src: list[torch.Tensor], planes: torch.Tensor,
-        K4: torch.Tensor, cam_T_world: torch.Tensor,
-    ) -> torch.Tensor | None:
+    def _hull(self, disparity_ref, disparity_src, planes, K4, cam_T_world) -> torch.Tensor | None:
         """The visual hull over all V views (paper Eq. 7), ``(B, 1, D, h, w)``, if used."""
         if not self.config.uses_hull:
             return None
         views = torch.stack([disparity_ref, *disparity_src], dim=1)  # (B, V, 1, h, w)
-        return mvsgeom.visual_hull(
-            planes, views, K4, cam_T_world,
-            invalid=self.config.hull_invalid, temperature=self.config.hull_temperature,
-        )
+        return mvsgeom.visual_hull(planes, views, K4, cam_T_world, invalid=self.config.hull_invalid,
+                                   temperature=self.config.hull_temperature)
 
-    def _refine(
-        self, pair: _Pair, volume: torch.Tensor, logits: torch.Tensor, disparity_ref: torch.Tensor,
-        disparity_src: torch.Tensor | None, hull: torch.Tensor | None,
-        low: tuple[torch.Tensor | None, ...], planes: torch.Tensor,
-    ) -> torch.Tensor:
+    def _refine(self, pair, volume, logits, disparity_ref, disparity_src, hull, low, planes) -> torch.Tensor:
         """Refinement of one pair: build its inputs (mvsgeom), return ``C^R (B, b, D, h, w)``."""
         cfg, inputs = self.config, self.config.refine_inputs
         photometric = geometric = None
@@ -259,11 +214,9 @@ class ATVSNet(nn.Module):
 
     @staticmethod
     def _regress(logits: torch.Tensor, planes: torch.Tensor, size: tuple[int, int]):
-        """Logits ``(B, D, h, w)`` -> upsampled to ``size`` -> softmax over D -> expectation.
-
-        Returns the disparity ``(B, 1, H, W)`` and the probability ``(B, D, H, W)``.
-        """
-        logits = F.interpolate(logits.float(), size=size, mode="bilinear", align_corners=False)  # (B, D, H, W), float32
+        """Logits ``(B, D, h, w)`` -> upsampled to ``size`` (float32) -> softmax over D -> expectation:
+        the disparity ``(B, 1, H, W)`` and the probability ``(B, D, H, W)``."""
+        logits = F.interpolate(logits.float(), size=size, mode="bilinear", align_corners=False)
         return mvsgeom.expected_disparity(logits, planes, return_probability=True)
 
 
@@ -271,40 +224,34 @@ def _check_inputs(images, K, cam_T_world, planes, norm: str) -> tuple[int, int, 
     """Refuse every input the network cannot use, naming the argument (see ``ATVSNet``)."""
     dims = mvsgeom.check_shapes({"images": (images, "B V 3 H W")})
     B, V, H, W = (dims[k] for k in "BVHW")
+    fail = mvsgeom.ShapeError
     if B < 1:
-        raise mvsgeom.ShapeError(f"images: batch size B must be >= 1, got {tuple(images.shape)}")
+        raise fail(f"images: batch size B must be >= 1, got {tuple(images.shape)}")
     if V < 2:
-        raise mvsgeom.ShapeError(f"images: need V >= 2 views (a reference and a source), got V = {V}")
-    if H < MULTIPLE or W < MULTIPLE or H % MULTIPLE or W % MULTIPLE:
-        raise mvsgeom.ShapeError(
-            f"images: H and W must be positive and divisible by {MULTIPLE} (at least {MULTIPLE}), got {H}x{W}"
-        )
-    if norm in ("batch", "instance") and H * W < 2 * MULTIPLE * MULTIPLE:
-        raise mvsgeom.ShapeError(
-            f"images: {H}x{W} is below the minimum size {MULTIPLE}x{2 * MULTIPLE} (or {2 * MULTIPLE}x{MULTIPLE}) "
-            f"for norm={norm!r}: the deepest 3-D level would hold one cell per channel, which "
-            f"{norm} normalisation cannot normalise (norm='group' allows {MULTIPLE}x{MULTIPLE})"
-        )
+        raise fail(f"images: need V >= 2 views (a reference and a source), got V = {V}")
+    M = MULTIPLE
+    if H < M or W < M or H % M or W % M:
+        raise fail(f"images: H and W must be positive and divisible by {M} (at least {M}), got {H}x{W}")
+    if norm in ("batch", "instance") and H * W < 2 * M * M:
+        raise fail(f"images: {H}x{W} is below the minimum size {M}x{2 * M} (or {2 * M}x{M}) for norm={norm!r}: the "
+                   f"deepest 3-D level would hold one cell per channel, which {norm} normalisation cannot normalise "
+                   f"(norm='group' allows {M}x{M})")
     if not images.is_floating_point():
-        raise mvsgeom.ShapeError(
-            f"images: expected floating-point images (standardised per image, see "
-            f"mvsgeom.synthetic.standardize_images), got dtype {images.dtype}; convert first, e.g. images.float() / 255"
-        )
+        raise fail(f"images: expected floating-point images (standardised per image, see "
+                   f"mvsgeom.synthetic.standardize_images), got dtype {images.dtype}; convert first, e.g. images.float() / 255")
     mvsgeom.check_shapes({"K": (K, "B V 3 3"), "cam_T_world": (cam_T_world, "B V 4 4"), "planes": (planes, "B D")},
                          dims=dims)
     if dims["D"] < 1 or dims["D"] % 8:
-        raise mvsgeom.ShapeError(f"planes: expected (B, D) with D a positive multiple of 8, got {tuple(planes.shape)}")
+        raise fail(f"planes: expected (B, D) with D a positive multiple of 8, got {tuple(planes.shape)}")
     for name, x in (("K", K), ("cam_T_world", cam_T_world), ("planes", planes)):
         if not x.is_floating_point():
-            raise mvsgeom.ShapeError(f"{name}: expected a floating-point tensor, got dtype {x.dtype}")
+            raise fail(f"{name}: expected a floating-point tensor, got dtype {x.dtype}")
         if x.dtype != K.dtype:
-            raise mvsgeom.ShapeError(f"{name}: dtype {x.dtype} differs from K's dtype {K.dtype}")
+            raise fail(f"{name}: dtype {x.dtype} differs from K's dtype {K.dtype}")
     bad = ~(torch.isfinite(planes) & (planes >= 0))
     if bool(bad.any()):
-        raise ValueError(
-            f"planes: expected finite disparities >= 0, got {int(bad.sum())} other entries "
-            f"(e.g. {float(planes[bad][0])})"
-        )
+        raise ValueError(f"planes: expected finite disparities >= 0, got {int(bad.sum())} other entries "
+                         f"(e.g. {float(planes[bad][0])})")
     mvsgeom.check_intrinsics(K=K)
     mvsgeom.check_rigid(cam_T_world=cam_T_world)
     return B, V, H, W

@@ -14,34 +14,25 @@ from torch import nn
 from atvsnet._blocks import ConvBlock3d, DeconvBlock3d, head3d
 from atvsnet.config import ATVSNetConfig
 
+Maps = tuple[torch.Tensor, torch.Tensor]
+
 
 class Hourglass(nn.Module):
-    """One 3-D encoder-decoder of the CRM (three stride-2 levels, so D, H, W divisible by 8).
+    """One 3-D encoder-decoder (base width b: encoder 2b, 4b, 8b; three stride-2 levels, so D, H,
+    W divisible by 8), ``(B, c_in, D, H, W) -> (B, out_channels (default b), D, H, W)``.
 
-    ``forward(x, previous=None, skips=None)``: ``previous`` are the decoder maps ``(u1, u2)`` of
-    the hourglass before (added to this encoder's ``e1, e2``), ``skips`` hourglass 0's
-    ``(s1, s2)`` (added in this decoder). Hourglass 0 takes neither.
-
-    Args:
-        c_in: input channels.
-        base: base width b (encoder 2b, 4b, 8b).
-        out_channels: channels of the output (default b).
-        norm: normalisation kind.
-
-    Shapes:
-        ``x (B, c_in, D, H, W) -> out (B, out_channels, D, H, W)``, ``(u1 (B, 2b, D/2, H/2, W/2),
-        u2 (B, 4b, D/4, H/4, W/4))`` and this hourglass's own ``(t1, t2)`` of the same shapes.
+    ``forward(x, previous=None, skips=None)`` returns ``(out, (u1, u2), (t1, t2))``: its decoder
+    maps (``(B, 2b, D/2, H/2, W/2)``, ``(B, 4b, D/4, H/4, W/4)``) and its own skips of the same
+    shapes. ``previous`` are the decoder maps of the hourglass before (added to this encoder's
+    ``e1, e2``), ``skips`` hourglass 0's (added in this decoder).
 
     Example:
-        >>> hg = Hourglass(8, 4, norm="batch")
-        >>> out, ups, skips = hg(torch.rand(1, 8, 8, 8, 16))
+        >>> out, ups, skips = Hourglass(8, 4, norm="batch")(torch.rand(1, 8, 8, 8, 16))
         >>> out.shape, ups[0].shape, skips[1].shape
         (torch.Size([1, 4, 8, 8, 16]), torch.Size([1, 8, 4, 4, 8]), torch.Size([1, 16, 2, 2, 4]))
     """
 
-    def __init__(
-        self, c_in: int, base: int, *, out_channels: int | None = None, norm: str, groups: int = 8
-    ):
+    def __init__(self, c_in: int, base: int, *, out_channels: int | None = None, norm: str, groups: int = 8):
         super().__init__()
         out_channels = base if out_channels is None else out_channels
         kw = dict(norm=norm, groups=groups)
@@ -56,12 +47,8 @@ class Hourglass(nn.Module):
         self.up1 = DeconvBlock3d(4 * base, 2 * base, **kw)
         self.up0 = DeconvBlock3d(2 * base, out_channels, **kw)
 
-    def forward(
-        self,
-        x: torch.Tensor,
-        previous: tuple[torch.Tensor, torch.Tensor] | None = None,
-        skips: tuple[torch.Tensor, torch.Tensor] | None = None,
-    ) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor], tuple[torch.Tensor, torch.Tensor]]:
+    def forward(self, x: torch.Tensor, previous: Maps | None = None,
+                skips: Maps | None = None) -> tuple[torch.Tensor, Maps, Maps]:
         e1 = self.enc1(x)  # (B, 2b, D/2, H/2, W/2)
         e2 = self.enc2(e1)  # (B, 4b, D/4, H/4, W/4)
         e3 = self.enc3(e2)  # (B, 8b, D/8, H/8, W/8)
@@ -78,15 +65,10 @@ class Hourglass(nn.Module):
 class CostRegularization(nn.Module):
     """The CRM: three stacked hourglasses on the concatenation volume, one head per stack.
 
-    Args:
-        config: uses ``feature_channels`` (input has 2F channels), ``crm_channels`` (b),
-            ``norm``.
-
-    Shapes:
-        ``forward(cost (B, 2F, D, h, w), *, all_logits=False)`` returns the filtered volume
-        ``(B, b, D, h, w)`` and, with ``all_logits``, the three stacks' logits, each
-        ``(B, D, h, w)`` (else an empty tuple). ``logits(volume (B, b, D, h, w))`` is the output
-        module (the last stack's head): ``(B, D, h, w)``. D, h, w must be divisible by 8.
+    ``forward(cost (B, 2F, D, h, w), *, all_logits=False)`` returns the filtered volume
+    ``(B, b, D, h, w)`` (``b = config.crm_channels``) and, with ``all_logits``, the three stacks'
+    logits ``(B, D, h, w)`` (else ``()``); ``logits(volume)`` is the output module (the last
+    stack's head), ``(B, b, D, h, w) -> (B, D, h, w)``. D, h, w divisible by 8.
 
     Example:
         >>> crm = CostRegularization(ATVSNetConfig.tiny())
@@ -106,9 +88,7 @@ class CostRegularization(nn.Module):
         )
         self.heads = nn.ModuleList(head3d(b) for _ in self.hourglasses)
 
-    def forward(
-        self, cost: torch.Tensor, *, all_logits: bool = False
-    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+    def forward(self, cost: torch.Tensor, *, all_logits: bool = False) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
         x, previous, skips = self.hourglasses[0](cost)  # x: (B, b, D, h, w)
         stacks = [x]
         for hourglass in self.hourglasses[1:]:
@@ -116,8 +96,7 @@ class CostRegularization(nn.Module):
             stacks.append(x)
         if not all_logits:
             return x, ()
-        logits = tuple(head(v).squeeze(1) for head, v in zip(self.heads, stacks))  # (B, D, h, w)
-        return x, logits
+        return x, tuple(head(v).squeeze(1) for head, v in zip(self.heads, stacks))  # 3 x (B, D, h, w)
 
     def logits(self, volume: torch.Tensor) -> torch.Tensor:
         """The output module on a filtered volume: ``(B, b, D, h, w) -> (B, D, h, w)``."""

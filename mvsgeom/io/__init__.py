@@ -18,7 +18,8 @@ Also: PFM (``read_pfm`` / ``write_pfm``), PLY point clouds (``read_ply`` / ``wri
 images (``write_png``), scene contact sheets (``preview_panel``), ``atomic_write`` and
 ``remove_stale_temporaries``. Cameras from plain photos (structure from motion with pycolmap,
 the ``[sfm]`` extra) or a stored model, and the MVSNet ``scene/`` folder built from them: ``sfm``
-(``photo_cameras``, ``write_photo_scene``).
+(``photo_cameras``, ``write_photo_scene``). Per-view depth predictions (``DIR/depth/NAME.pfm``,
+``DIR/confidence/NAME.pfm``) and their fusion into a PLY: ``predictions``.
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from .mvsnet import (
 from .middlebury import is_middlebury_motorcycle, read_middlebury_motorcycle
 from .pfm import read_pfm, write_pfm
 from .ply import PLYError, read_ply, write_ply
+from .predictions import fuse_predictions, has_prediction, read_predictions, write_prediction
 from .preview import colorize, depth_panel, error_map, preview_panel, tile_grid, to_uint8
 from .release import is_release, read_release, read_release_cameras, write_release
 from .sfm import PhotoCameras, list_photos, photo_cameras, sfm_cameras, write_photo_scene
@@ -66,6 +68,7 @@ __all__ = [
     "depth_panel", "preview_panel",
     "atomic_write", "remove_stale_temporaries",
     "PhotoCameras", "list_photos", "sfm_cameras", "photo_cameras", "write_photo_scene",
+    "write_prediction", "has_prediction", "read_predictions", "fuse_predictions",
 ]
 
 # name -> (detector, scene reader, cameras reader or None); detection tries them in this order
