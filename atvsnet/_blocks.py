@@ -1,10 +1,9 @@
 """Convolution blocks shared by the A-TVSNet modules.
 
-Every convolution is bias-free (each is followed by a norm, ends a residual branch or is an
-output head, as in the release). The norm is ``ATVSNetConfig.norm``: ``"batch"`` (batch
-statistics in training and, in ``eval()``, each item's own statistics: the release's test-time
-computation at batch 1, for every item), ``"instance"`` or ``"group"`` (``docs/model.md``,
-"Normalisation"). 2-D norms have affine parameters; 3-D ones have none, as in the release.
+Every convolution is bias-free (followed by a norm, ending a residual branch or a head, as in the
+release). Norms (``docs/model.md``, "Normalisation"): ``"batch"`` uses batch statistics in training
+and each item's own in ``eval()`` (the release's test-time computation at batch 1), ``"instance"``,
+``"group"``; 2-D ones have affine parameters, 3-D ones none.
 """
 
 from __future__ import annotations
@@ -14,6 +13,8 @@ import math
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from mvsgeom import check_choice
 
 NORMS = ("batch", "instance", "group")
 
@@ -42,24 +43,15 @@ def make_norm(kind: str, channels: int, *, dims: int, affine: bool, groups: int 
         >>> make_norm("group", 12, dims=3, affine=False, groups=8).num_groups
         4
     """
-    if kind == "batch":
-        cls = BatchNorm2d if dims == 2 else BatchNorm3d
-        return cls(channels, affine=affine, track_running_stats=False)
-    if kind == "instance":
-        cls = nn.InstanceNorm2d if dims == 2 else nn.InstanceNorm3d
-        return cls(channels, affine=affine, track_running_stats=False)
+    check_choice("norm", kind, NORMS)
     if kind == "group":
         return nn.GroupNorm(math.gcd(groups, channels), channels, affine=affine)
-    raise ValueError(f"norm must be one of {NORMS}, got {kind!r}")
+    cls = {"batch": (BatchNorm2d, BatchNorm3d), "instance": (nn.InstanceNorm2d, nn.InstanceNorm3d)}[kind][dims - 2]
+    return cls(channels, affine=affine, track_running_stats=False)
 
 
 class ConvNormReLU2d(nn.Sequential):
-    """3x3 (or ``kernel``) conv -> norm (affine) -> ReLU on ``(B, C, H, W)``.
-
-    Example:
-        >>> ConvNormReLU2d(3, 8, stride=2, norm="batch")(torch.rand(2, 3, 16, 16)).shape
-        torch.Size([2, 8, 8, 8])
-    """
+    """3x3 (or ``kernel``) conv (``stride``) -> norm (affine) -> ReLU on ``(B, C, H, W)``."""
 
     def __init__(self, c_in: int, c_out: int, *, kernel: int = 3, stride: int = 1, norm: str, groups: int = 8):
         super().__init__(nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=kernel // 2, bias=False),
@@ -72,21 +64,16 @@ class PreActBottleneck(nn.Module):
     ``y = shortcut(x) + conv1x1(relu(norm(conv3x3(relu(norm(conv1x1(p)))))))``, ``p = relu(norm(x))``;
     the shortcut is ``x`` when the shape is kept, else a strided 1x1 conv of ``p``. ``stride`` and
     ``dilation`` sit on the 3x3 conv: ``(B, c_in, H, W) -> (B, c_out, ceil(H / s), ceil(W / s))``.
-
-    Example:
-        >>> PreActBottleneck(4, 8, stride=2, norm="batch")(torch.rand(2, 4, 16, 12)).shape
-        torch.Size([2, 8, 8, 6])
     """
 
     def __init__(self, c_in: int, c_out: int, *, stride: int = 1, dilation: int = 1, norm: str, groups: int = 8):
         super().__init__()
         norm_relu = lambda c: (make_norm(norm, c, dims=2, affine=True, groups=groups), nn.ReLU(inplace=True))  # noqa: E731
         self.pre = nn.Sequential(make_norm(norm, c_in, dims=2, affine=True, groups=groups), nn.ReLU())
-        self.branch = nn.Sequential(
+        self.branch = nn.Sequential(  # created in layer order (the seeded initialisation follows it)
             nn.Conv2d(c_in, c_out, 1, bias=False), *norm_relu(c_out),
             nn.Conv2d(c_out, c_out, 3, stride=stride, padding=dilation, dilation=dilation, bias=False), *norm_relu(c_out),
-            nn.Conv2d(c_out, c_out, 1, bias=False),
-        )
+            nn.Conv2d(c_out, c_out, 1, bias=False))
         keeps_shape = c_in == c_out and stride == 1
         self.project = None if keeps_shape else nn.Conv2d(c_in, c_out, 1, stride=stride, bias=False)
 
@@ -98,24 +85,14 @@ class PreActBottleneck(nn.Module):
 
 def residual_stage(c_in: int, c_out: int, units: int, *, stride: int = 1, dilation: int = 1, norm: str,
                    groups: int = 8) -> nn.Sequential:
-    """``units`` pre-activation units; the first one changes width and applies ``stride``.
-
-    Example:
-        >>> residual_stage(4, 8, 2, stride=2, norm="batch")(torch.rand(1, 4, 8, 8)).shape
-        torch.Size([1, 8, 4, 4])
-    """
+    """``units`` pre-activation units; the first one changes width and applies ``stride``."""
     return nn.Sequential(*(PreActBottleneck(c_out if i else c_in, c_out, stride=1 if i else stride, dilation=dilation,
                                             norm=norm, groups=groups) for i in range(units)))
 
 
 class ConvBlock3d(nn.Sequential):
     """The release's ``cb(x, c, s)``: Conv3d 3x3x3 stride ``s`` -> norm -> ReLU, ``(B, c_in, D, H, W) ->
-    (B, c_out, ceil(D / s), ceil(H / s), ceil(W / s))``.
-
-    Example:
-        >>> ConvBlock3d(4, 8, stride=2, norm="batch")(torch.rand(1, 4, 8, 8, 8)).shape
-        torch.Size([1, 8, 4, 4, 4])
-    """
+    (B, c_out, ceil(D / s), ceil(H / s), ceil(W / s))``."""
 
     def __init__(self, c_in: int, c_out: int, *, stride: int = 1, norm: str, groups: int = 8):
         super().__init__(nn.Conv3d(c_in, c_out, 3, stride=stride, padding=1, bias=False),
@@ -123,12 +100,7 @@ class ConvBlock3d(nn.Sequential):
 
 
 class DeconvBlock3d(nn.Sequential):
-    """The release's ``db(x, c)``: ConvTranspose3d 3x3x3 stride 2 -> norm -> ReLU, doubling D, H, W.
-
-    Example:
-        >>> DeconvBlock3d(8, 4, norm="batch")(torch.rand(1, 8, 2, 3, 4)).shape
-        torch.Size([1, 4, 4, 6, 8])
-    """
+    """The release's ``db(x, c)``: ConvTranspose3d 3x3x3 stride 2 -> norm -> ReLU, doubling D, H, W."""
 
     def __init__(self, c_in: int, c_out: int, *, norm: str, groups: int = 8):
         super().__init__(nn.ConvTranspose3d(c_in, c_out, 3, stride=2, padding=1, output_padding=1, bias=False),
@@ -136,10 +108,5 @@ class DeconvBlock3d(nn.Sequential):
 
 
 def head3d(c_in: int) -> nn.Conv3d:
-    """Output head: Conv3d 3x3x3 ``c_in -> 1``, no bias, no norm: volume -> logits.
-
-    Example:
-        >>> head3d(8)(torch.rand(1, 8, 4, 4, 4)).shape
-        torch.Size([1, 1, 4, 4, 4])
-    """
+    """Output head: Conv3d 3x3x3 ``c_in -> 1``, no bias, no norm: volume ``(B, c_in, D, H, W)`` -> logits."""
     return nn.Conv3d(c_in, 1, 3, padding=1, bias=False)

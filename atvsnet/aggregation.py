@@ -19,23 +19,12 @@ from mvsgeom import check_choice
 class AttentionalAggregation(nn.Module):
     """Aggregate N volumes ``{C_n}`` into one: ``sum_n softmax_n(A_n) * C_n``.
 
-    The activation ``A_n`` per kind, with ``f(C, W) = relu(conv3d_3x3x3(C, W))`` (no bias):
-
-    - ``"aam"``: ``f(C_n, W_self) + sum_{m != n} f(C_m, W_others)`` (paper Eq. 9), computed
-      as ``f(C_n, W_self) - f(C_n, W_others) + sum_m f(C_m, W_others)`` in one pass.
-    - ``"attsets"``: ``f(C_n, W_self)`` (Yang et al. 2018).
-    - ``"mean"``: no parameters, ``mean_n C_n``.
-
-    The softmax runs over the view axis, per voxel and per channel. One view is returned as is
-    (its parameters then get no gradient, by design).
-
-    Args:
-        channels: C, the channels of every volume.
-        kind: one of "aam", "attsets", "mean".
-
-    Shapes:
-        ``volumes``: a sequence of N tensors ``(B, C, D, H, W)`` or one ``(B, N, C, D, H, W)``
-        tensor -> ``(B, C, D, H, W)``.
+    With ``f(C, W) = relu(conv3d_3x3x3(C, W))`` (no bias), ``A_n`` is for ``kind="aam"``
+    ``f(C_n, W_self) + sum_{m != n} f(C_m, W_others)`` (paper Eq. 9, computed as
+    ``f(C_n, W_self) - f(C_n, W_others) + sum_m f(C_m, W_others)`` in one pass), for ``"attsets"``
+    ``f(C_n, W_self)`` (Yang et al. 2018); ``"mean"`` has no parameters (``mean_n C_n``). The
+    softmax runs over the views, per voxel and channel; one view is returned as is. N volumes
+    ``(B, C, D, H, W)`` (a sequence, or one ``(B, N, C, D, H, W)`` tensor) -> ``(B, C, D, H, W)``.
 
     Example:
         >>> aam = AttentionalAggregation(4, kind="aam")
@@ -77,4 +66,3 @@ class AttentionalAggregation(nn.Module):
 
     def extra_repr(self) -> str:
         return f"kind={self.kind!r}"
-

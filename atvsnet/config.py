@@ -1,9 +1,7 @@
 """ATVSNetConfig: every size and switch of the network, in one frozen dataclass.
 
-``ATVSNetConfig.paper()`` gives the paper's network (widths of the authors' release),
-``tiny()`` a narrow one for tests, ``small()`` one in between, and ``ablations()`` the variants
-of the paper's Tables 3 and 4, each one ``dataclasses.replace`` away from the base config. The
-fields and presets are tabled in ``docs/model.md`` ("Configuration").
+Presets ``paper()`` (the release's widths), ``small()`` and ``tiny()`` (for tests), and the
+paper's ablations (Tables 3 and 4) as ``dataclasses.replace`` variants: ``docs/model.md``.
 """
 
 from __future__ import annotations
@@ -27,26 +25,15 @@ _POSITIVE = ("feature_channels", "fem_width", "low_level_channels", "low_level_u
 class ATVSNetConfig:
     """Sizes and switches of A-TVSNet. Defaults are the paper's network.
 
-    Attributes:
-        feature_channels: FEM output channels F (the cost volume has 2F).
-        fem_width, fem_units: FEM base width w (stages w, 2w, 4w, 4w; SPP branches w; fusion
-            4w) and residual units per stage.
-        spp_pools: SPP average-pool sizes at 1/4 resolution (clamped to half the feature map).
-        low_level_channels, low_level_units: channels and residual units of F^l.
-        crm_channels: CRM base width b (encoder 2b, 4b, 8b; filtered volume b channels).
-        refine_channels: refinement stem width (U-Net 2x, 4x, 8x; residual ``crm_channels``).
-        num_planes: D for data pipelines; the model has no D-sized weight (any D divisible by 8).
-        norm, norm_groups: "batch", "instance" or "group" (``gcd(norm_groups, channels)`` groups).
-        aggregation: "aam" (paper), "attsets" or "mean": the module at each aggregation point.
-        aggregation_points: "aam1" after the CRM (without it every pair refines its own
-            volume), "aam2" before the last head (without it the refined volumes are mean-pooled).
-        refine: run the refinement module (paper Table 3, "without refinement" if False).
-        refine_inputs: from "V_p", "e_p" (photometric stem), "V_g", "e_g" (geometric stem) and
-            "H" (hull stem); the logits stem is always there.
-        sample_at: ``mvsgeom.geometric_cost_volume``: "estimate" (paper Eq. 2) or "plane" (release).
-        hull_invalid: ``mvsgeom.visual_hull``: "ignore" (paper) or "carve" (release).
-        hull_temperature: None for the step of Eq. 7, or a sigmoid temperature.
-        sweep_chunk: planes per ``mvsgeom.plane_sweep`` call (None: all); memory only.
+    Widths: ``feature_channels`` F (FEM output; the cost volume has 2F), ``fem_width`` w (stages w,
+    2w, 4w, 4w) with ``fem_units`` per stage and ``spp_pools``, ``low_level_channels`` /
+    ``low_level_units`` (F^l), ``crm_channels`` b (CRM base and filtered volume),
+    ``refine_channels`` (stems). ``num_planes``: D for data pipelines (the model takes any D
+    divisible by 8). Switches: ``norm`` ("batch", "instance", "group" with ``norm_groups``),
+    ``aggregation`` ("aam", "attsets", "mean") at ``aggregation_points`` ("aam1", "aam2"),
+    ``refine`` with ``refine_inputs`` (from "V_p", "e_p", "V_g", "e_g", "H"), ``sample_at`` /
+    ``hull_invalid`` / ``hull_temperature`` (the paper's or the release's geometry), ``sweep_chunk``
+    (planes per ``mvsgeom.plane_sweep`` call; memory only). Table: ``docs/model.md``.
 
     Example:
         >>> import dataclasses
@@ -103,8 +90,6 @@ class ATVSNetConfig:
         if not isinstance(self.refine, bool):
             raise ValueError(f"refine must be a bool, got {self.refine!r}")
 
-    # Derived switches --------------------------------------------------------------------
-
     @property
     def uses_photometric(self) -> bool:
         """The photometric stem (and so the low-level features) is built."""
@@ -124,8 +109,6 @@ class ATVSNetConfig:
     def needs_source_disparity(self) -> bool:
         """Each pair is also run source -> reference (for V_g, e_g or H)."""
         return self.uses_geometric or self.uses_hull
-
-    # Constructors ------------------------------------------------------------------------
 
     @classmethod
     def paper(cls) -> ATVSNetConfig:

@@ -46,8 +46,8 @@ def synthetic_seed(split: str, index: int) -> int:
 
 
 def sample_generator(seed: int | None, index: int) -> torch.Generator:
-    """The transform generator of sample ``index``: a pure function of ``(seed, index)``, or a
-    draw from torch's global generator when ``seed`` is None.
+    """The transform generator of sample ``index``: a pure function of ``(seed, index)``, or (``seed``
+    None) a draw from torch's global generator.
 
     Example:
         >>> a, b = (torch.rand(2, generator=sample_generator(7, 3)) for _ in range(2))
@@ -61,10 +61,10 @@ def sample_generator(seed: int | None, index: int) -> torch.Generator:
 
 
 class _Cycling:
-    """``scene(index)`` for any index: epoch ``index // len`` in a seeded order (or in order)."""
+    """``scene(index)`` for any index: epoch ``index // len`` in a seeded order (or in order);
+    ``transform`` applied last with the generator of ``(seed, index)``."""
 
-    seed: int | None = None
-    shuffle: bool = False
+    seed, shuffle, transform = None, False, None
 
     def scene(self, index: int) -> Scene:
         n = len(self)
@@ -73,14 +73,14 @@ class _Cycling:
             pos = int(np.random.default_rng([self.seed or 0, epoch]).permutation(n)[pos])
         return self[pos]
 
+    def _transformed(self, scene: Scene, index: int) -> Scene:
+        return scene if self.transform is None else self.transform(scene, generator=sample_generator(self.seed, index))
+
 
 class SceneDataset(_Cycling, Dataset):
-    """V-view samples from stored scenes, one per (scene, reference view) with enough sources.
-
-    Sources by the ``mvsgeom.select_sources`` rule ``sources`` (``baseline``, ``max_angle`` for
-    ``"baseline"``). ``scenes``: paths or ``(path, reader_options)`` pairs; ``reader_options`` go
-    to every ``read_scene``; ``plane_protocol`` sets ``disparity_range``; ``transform(scene, *,
-    generator)`` runs last; ``seed`` / ``shuffle`` fix its randomness and the epoch orders.
+    """V-view samples from stored scenes (paths or ``(path, reader_options)`` pairs), one per (scene,
+    reference view) with ``num_views - 1`` sources by the ``mvsgeom.select_sources`` rule ``sources``;
+    ``plane_protocol`` sets ``disparity_range``, ``transform(scene, *, generator)`` runs last.
 
     Example:
         >>> import tempfile
@@ -111,25 +111,23 @@ class SceneDataset(_Cycling, Dataset):
             path, opts = Path(path), {**self.reader_options, **dict(opts)}
             self.paths.append(path)
             fmt = detect_format(path) if format == "auto" else format
-            names, pair_scores, cam_T_world = self._index(path, fmt, opts)
-            for r in range(len(names)) if references == "all" else range(1):
+            cams = self._cameras(path, fmt, opts)
+            for r in range(len(cams.names)) if references == "all" else range(1):
                 try:
-                    src = select_sources(sources, r, num_views - 1, cam_T_world=cam_T_world, pair_scores=pair_scores,
-                                         baseline=baseline, max_angle=max_angle)
+                    src = select_sources(sources, r, num_views - 1, cam_T_world=cams.cam_T_world,
+                                         pair_scores=cams.pair_scores, baseline=baseline, max_angle=max_angle)
                 except ValueError as e:
                     raise ValueError(f"{path}: {e}") from None
                 if len(src) == num_views - 1:
-                    self.samples.append((path, fmt, opts, [names[r]] + [names[j] for j in src]))
+                    self.samples.append((path, fmt, opts, [cams.names[r]] + [cams.names[j] for j in src]))
 
     @staticmethod
-    def _index(path: Path, fmt: str, opts: dict[str, Any]):
-        cameras_reader = FORMATS[fmt][2]
-        if cameras_reader is not None:
-            accepted = inspect.signature(cameras_reader).parameters
-            cams = read_cameras(path, format=fmt, **{k: v for k, v in opts.items() if k in accepted})
-            return list(cams.names), cams.pair_scores, cams.cam_T_world
-        scene = read_scene(path, format=fmt, **{**opts, "load_depth": False})
-        return list(scene.names), scene.pair_scores, scene.cam_T_world
+    def _cameras(path: Path, fmt: str, opts: dict[str, Any]):
+        """Names, poses, pair scores: by the format's camera reader (with the options it takes) if any."""
+        if (reader := FORMATS[fmt][2]) is None:
+            return read_scene(path, format=fmt, **{**opts, "load_depth": False})
+        accepted = inspect.signature(reader).parameters
+        return read_cameras(path, format=fmt, **{k: v for k, v in opts.items() if k in accepted})
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -141,20 +139,16 @@ class SceneDataset(_Cycling, Dataset):
         scene = read_scene(path, format=fmt, views=views, **opts)
         if self.plane_protocol is not None:
             scene = with_plane_range(scene, self.plane_protocol)
-        if self.transform is not None:
-            scene = self.transform(scene, generator=sample_generator(self.seed, index))
-        return scene
+        return self._transformed(scene, index)
 
     def describe(self) -> str:
         return f"{len(self.samples)} reference views from {len(self.paths)} scene(s)"
 
 
 class SyntheticDataset(_Cycling, Dataset):
-    """``size`` synthetic scenes of one split (seeds ``synthetic_seed(split, start + i)``);
-    ``size=None``: endless.
-
-    A seed that fails to render is replaced by that of index ``i + RETRY_STRIDE`` (and so on).
-    ``transform`` / ``seed`` as :class:`SceneDataset`; ``scene_options`` go to ``synthetic_scene``.
+    """``size`` (None: endless) scenes ``synthetic_scene(synthetic_seed(split, start + i), **scene_options)``;
+    a seed that fails to render is replaced by that of index ``i + RETRY_STRIDE`` (and so on).
+    ``transform`` / ``seed`` as :class:`SceneDataset`.
 
     Example:
         >>> ds = SyntheticDataset("test", 10, views=2, height=16, width=16, natural_textures=0)
@@ -199,9 +193,7 @@ class SyntheticDataset(_Cycling, Dataset):
                 error = e
         else:
             raise RuntimeError(f"synthetic sample {index}: 5 seeds in a row failed to render") from error
-        if self.transform is not None:
-            scene = self.transform(scene, generator=sample_generator(self.seed, index))
-        return scene
+        return self._transformed(scene, index)
 
     def scene(self, index: int) -> Scene:
         return self[index] if self.size is None else super().scene(index)
@@ -212,9 +204,8 @@ class SyntheticDataset(_Cycling, Dataset):
 
 
 class SyntheticStream(IterableDataset):
-    """Endless synthetic scenes of one split, scene indices ``start, start + 1, ...``.
-
-    With ``n`` ``DataLoader`` workers, worker w takes ``start + w, start + w + n, ...``.
+    """Endless synthetic scenes of one split, scene indices ``start, start + 1, ...``; with ``n``
+    ``DataLoader`` workers, worker w takes ``start + w, start + w + n, ...``.
 
     Example:
         >>> it = iter(SyntheticStream("train", views=2, height=16, width=16, natural_textures=0))
@@ -224,8 +215,7 @@ class SyntheticStream(IterableDataset):
 
     def __init__(self, split: str = "train", *, start: int = 0, transform: Transform | None = None,
                  seed: int | None = None, **scene_options: Any) -> None:
-        self.scenes = SyntheticDataset(split, None, transform=transform, seed=seed, **scene_options)
-        self.start = int(start)
+        self.scenes, self.start = SyntheticDataset(split, None, transform=transform, seed=seed, **scene_options), int(start)
 
     def __iter__(self) -> Iterator[Scene]:
         info = get_worker_info()
@@ -236,13 +226,10 @@ class SyntheticStream(IterableDataset):
 def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, seed: int = 0,
                 start: int = 0, shuffle: bool = True, synthetic_options: dict[str, Any] | None = None,
                 read_options: dict[str, Any] | None = None) -> SceneDataset | SyntheticDataset:
-    """The dataset of a ``--data`` spec; sample any index with ``scene(i)``.
-
-    ``synthetic[:SPLIT]`` (default train; ``size`` needed, from scene ``start``), ``FORMAT:PATH``
-    (``mvsgeom.io.FORMATS`` or ``auto``) or ``PATH`` (a scene or a folder of scenes; ``seed`` /
-    ``shuffle`` for the epoch orders). ValueError for an unknown format, a missing path or a
-    folder without scenes.
-    """
+    """The dataset of a ``--data`` spec (sample any index with ``scene(i)``): ``synthetic[:SPLIT]``
+    (default train; ``size`` needed, from scene ``start``), ``FORMAT:PATH`` (``mvsgeom.io.FORMATS``
+    or ``auto``) or ``PATH`` (a scene or a folder of scenes; ``seed`` / ``shuffle`` for the epoch
+    orders). ValueError for an unknown format, a missing path or a folder without scenes."""
     if spec == "synthetic" or spec.startswith("synthetic:"):
         split = spec.partition(":")[2] or "train"
         if split not in SPLITS:
@@ -266,12 +253,10 @@ def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, s
 
 @dataclasses.dataclass
 class Batch:
-    """Network inputs and targets of B samples (view 0 the reference): :func:`network_inputs`.
-
-    ``images (B, V, 3, H, W)`` standardised, ``K (B, V, 3, 3)``, ``cam_T_world (B, V, 4, 4)``,
-    ``planes (B, D)``, ``depth (B, 1, H, W)`` the reference's (0 = unknown) or None, ``sources``,
-    ``rgb (B, V, 3, H, W)`` the images before standardisation (in [0, 1]; what a photometric loss
-    compares) or None.
+    """Network inputs and targets of B samples (:func:`network_inputs`): ``images (B, V, 3, H, W)``
+    standardised, ``K (B, V, 3, 3)``, ``cam_T_world (B, V, 4, 4)``, ``planes (B, D)``, the
+    reference's ``depth (B, 1, H, W)`` (0 = unknown) or None, ``sources``, and ``rgb`` the images
+    before standardisation (in [0, 1]; what a photometric loss compares) or None.
     """
 
     images: torch.Tensor
@@ -284,9 +269,8 @@ class Batch:
 
     def to(self, device: torch.device | str) -> Batch:
         """Every tensor moved to ``device`` (non-blocking where possible)."""
-        mv = lambda t: None if t is None else t.to(device, non_blocking=True)  # noqa: E731
-        return Batch(mv(self.images), mv(self.K), mv(self.cam_T_world), mv(self.planes), mv(self.depth), self.sources,
-                     mv(self.rgb))
+        return dataclasses.replace(self, **{k: v.to(device, non_blocking=True) for k, v in vars(self).items()
+                                            if isinstance(v, torch.Tensor)})
 
     @property
     def disparity(self) -> torch.Tensor | None:
@@ -300,15 +284,11 @@ def network_inputs(batch: SceneBatch, num_planes: int) -> Batch:
     (computed in float64; ValueError without one), the reference depth."""
     if batch.disparity_range is None:
         raise ValueError("collate: a scene has no disparity_range (pick a plane protocol)")
-    return Batch(
-        images=standardize_images(batch.images.float()),
-        K=batch.K.float(),
-        cam_T_world=batch.cam_T_world.float(),
-        planes=planes_from_range(batch.disparity_range[:, 0].double(), num_planes).float(),  # (B, D)
-        depth=None if batch.depth is None else batch.depth[:, 0].float(),
-        sources=[str(s) for s in batch.sources],
-        rgb=batch.images.float(),
-    )
+    rgb = batch.images.float()
+    planes = planes_from_range(batch.disparity_range[:, 0].double(), num_planes).float()  # (B, D)
+    depth = None if batch.depth is None else batch.depth[:, 0].float()
+    return Batch(standardize_images(rgb), batch.K.float(), batch.cam_T_world.float(), planes, depth,
+                 [str(s) for s in batch.sources], rgb)
 
 
 def collate(scenes: Sequence[Scene], num_planes: int) -> Batch:
@@ -336,9 +316,9 @@ def parse_size(text: str | None) -> tuple[int, int] | None:
 
 def network_size(size: tuple[int, int], requested: tuple[int, int] | None = None,
                  *, max_side: int | None = None) -> tuple[int, int]:
-    """The input size the network runs at for an image of ``size = (H, W)``: ``requested``
-    (ValueError unless both sides are positive multiples of 32), else each side rounded to the
-    nearest multiple of 32 (at least 32) after scaling the longer side down to ``max_side``.
+    """The network's input size for an image of ``size = (H, W)``: ``requested`` (ValueError unless
+    positive multiples of 32), else each side rounded to a multiple of 32 (at least 32) after
+    scaling the longer side down to ``max_side``.
 
     Example:
         >>> network_size((480, 640)), network_size((480, 640), max_side=320)

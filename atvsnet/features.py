@@ -18,11 +18,6 @@ class SpatialPyramidPooling(nn.Module):
     """Average pools (``stride = kernel``, clamped to half the map per axis so that every branch
     keeps 2 cells at batch 1), each -> 3x3 conv-norm-ReLU -> bilinear upsampling back:
     ``(B, C, h, w) -> (B, len(pools) * c_out, h, w)``.
-
-    Example:
-        >>> spp = SpatialPyramidPooling(16, 4, pools=(8, 4), norm="batch")
-        >>> spp(torch.rand(1, 16, 16, 24)).shape
-        torch.Size([1, 8, 16, 24])
     """
 
     def __init__(self, c_in: int, c_out: int, *, pools: tuple[int, ...], norm: str, groups: int = 8):
@@ -45,10 +40,6 @@ class FEM(nn.Module):
     Stem (3x3 conv stride 2, two 3x3 convs), residual stages of widths w, 2w (stride 2),
     4w (dilation 2), 4w (dilation 4), SPP on the last, then concat [stage 2, stage 4, SPP] ->
     3x3 conv-norm-ReLU 4w -> 1x1 conv to F channels. H, W divisible by 4.
-
-    Example:
-        >>> FEM(ATVSNetConfig.tiny())(torch.rand(1, 3, 64, 96)).shape
-        torch.Size([1, 8, 16, 24])
     """
 
     def __init__(self, config: ATVSNetConfig):
@@ -75,12 +66,7 @@ class FEM(nn.Module):
 
 class LowLevelFeatures(nn.Module):
     """The refinement's F^l: residual units (the first at stride 4) + 1x1 conv,
-    ``(B, 3, H, W) -> (B, F_l, H / 4, W / 4)``.
-
-    Example:
-        >>> LowLevelFeatures(ATVSNetConfig.tiny())(torch.rand(1, 3, 64, 96)).shape
-        torch.Size([1, 4, 16, 24])
-    """
+    ``(B, 3, H, W) -> (B, F_l, H / 4, W / 4)``."""
 
     def __init__(self, config: ATVSNetConfig):
         super().__init__()
@@ -93,8 +79,8 @@ class LowLevelFeatures(nn.Module):
 
 
 class FeatureExtractor(nn.Module):
-    """Per-view features (weights shared by all views): the FEM's F^h and, when the photometric
-    stem is used, the low-level F^l: ``(B, 3, H, W) -> ((B, F, H/4, W/4), (B, F_l, H/4, W/4) or None)``.
+    """Per-view features: the FEM's F^h and (for the photometric stem) the low-level F^l,
+    ``(B, 3, H, W) -> ((B, F, H/4, W/4), (B, F_l, H/4, W/4) or None)``.
 
     Example:
         >>> high, low = FeatureExtractor(ATVSNetConfig.tiny())(torch.rand(1, 3, 64, 96))

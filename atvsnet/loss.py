@@ -1,9 +1,8 @@
 """The training loss (paper Eq. 8): masked L1 on disparity, with intermediate supervision.
 
-``L = lambda * l(d^R) + sum_k w_k * l(d^k)``, ``l`` the mean absolute disparity error over the
-pixels with valid ground truth, ``d^R`` the final (refined) disparity and ``d^k`` the k-th CRM
-stack's. Paper weights: ``lambda = 0.8``, ``w = (0.2, 0.3, 0.5)``. Stage 2 (aggregation modules
-only) turns the intermediate terms off: ``L = lambda * l(d^R)``.
+``L = lambda * l(d^R) + sum_k w_k * l(d^k)`` (``lambda = 0.8``, ``w = (0.2, 0.3, 0.5)``), ``l``
+the mean absolute disparity error over the valid ground truth; stage 2 (aggregation modules
+only) keeps ``lambda * l(d^R)``.
 """
 
 from __future__ import annotations
@@ -18,14 +17,11 @@ STACK_WEIGHTS = (0.2, 0.3, 0.5)
 
 
 def masked_l1(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-    """Mean ``|prediction - target|`` over the valid ground-truth pixels of the whole batch.
+    """Mean ``|prediction - target|`` over the valid ground truth of the whole batch -> a scalar.
 
-    Ground truth is valid where it is finite and positive (a disparity <= 0 is "no estimate")
-    and ``mask`` is true. Invalid pixels pass no value and no gradient, NaN included; with no
-    valid pixel the loss is 0 with zero gradients.
-
-    Shapes: ``prediction (B, 1, H, W)`` or ``(B, N, 1, H, W)`` (one map per pair, each against
-    the target), ``target (B, 1, H, W)``, optional ``mask (B, 1, H, W)`` bool -> a scalar.
+    ``prediction (B, 1, H, W)`` or ``(B, N, 1, H, W)`` (one map per pair), ``target (B, 1, H, W)``
+    valid where finite and positive and ``mask (B, 1, H, W)`` (optional) is true. Invalid pixels
+    pass no value and no gradient (NaN included); with none valid the loss is 0, as its gradients.
 
     Example:
         >>> target = torch.tensor([[[[1.0, 0.0], [float("nan"), 2.0]]]])
@@ -47,12 +43,11 @@ def masked_l1(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
 def atvsnet_loss(output: ATVSNetOutput, target: torch.Tensor, *, mask: torch.Tensor | None = None,
                  refined_weight: float = REFINED_WEIGHT, stack_weights: tuple[float, ...] = STACK_WEIGHTS,
                  intermediate: bool = True) -> torch.Tensor:
-    """``lambda * l(d^R) + sum_k w_k * l(d^k)`` (paper Eq. 8); stage 2: ``intermediate=False``.
+    """``lambda * l(d^R) + sum_k w_k * l(d^k)`` (paper Eq. 8) -> a scalar; stage 2: ``intermediate=False``.
 
-    ``target``: ``(B, 1, H, W)`` ground-truth disparity at the input resolution, ``mask`` as
-    :func:`masked_l1`; ``refined_weight`` is lambda, ``stack_weights`` one ``w_k`` per CRM stack,
-    whose disparities ``output`` must hold with ``intermediate`` (training mode or
-    ``intermediates=True``). Returns a scalar tensor.
+    ``target``: ``(B, 1, H, W)`` ground-truth disparity, ``mask`` as :func:`masked_l1`;
+    ``refined_weight`` is lambda, ``stack_weights`` one ``w_k`` per CRM stack (``output`` holds
+    their disparities when the model ran with intermediates).
 
     Example:
         >>> d = torch.ones(1, 1, 2, 2)

@@ -1,12 +1,9 @@
 """ATVSNet: the aggregated two-view stereo network, for any number of views V >= 2.
 
-Data flow (``docs/model.md``), view 0 the reference, N = V - 1 pairs, maps at 1/4: features
-per view; per pair a concatenation volume -> CRM -> filtered ``C~_n`` (the same weights run
-source -> reference give ``d~_src_n``); AAM1 -> ``d~_ref``; per pair refinement from ``V_p, e_p,
-V_g, e_g, H`` (mvsgeom) -> ``C^R_n``; AAM2 -> head -> x4 -> softmax -> disparity. Pairs run one
-after another (one 2F-channel cost volume alive at a time); only the aggregations (permutation
-invariant) and the visual hull (a mean over views) mix them, so the output does not depend on
-the order of the sources, and with V = 2 the aggregations are the identity.
+Data flow (``docs/model.md``), view 0 the reference, N = V - 1 pairs, maps at 1/4: features per
+view; per pair a concatenation volume -> CRM -> ``C~_n`` (run source -> reference too, for
+``d~_src_n``); AAM1 -> ``d~_ref``; per pair refinement -> ``C^R_n``; AAM2 -> head -> x4 -> softmax
+-> disparity. Only the aggregations and the hull mix pairs: the order of the sources does not matter.
 """
 
 from __future__ import annotations
@@ -18,6 +15,7 @@ import torch.nn.functional as F
 from torch import nn
 
 import mvsgeom
+from mvsgeom.checks import check_floating
 from atvsnet.aggregation import AttentionalAggregation
 from atvsnet.config import ATVSNetConfig
 from atvsnet.features import FeatureExtractor
@@ -30,16 +28,16 @@ MULTIPLE = 32  # H and W: 1/4 resolution, then three stride-2 levels in the 3-D 
 
 @dataclass
 class ATVSNetOutput:
-    """What ``ATVSNet.forward`` returns; maps at full resolution ``(H, W)``.
+    """What ``ATVSNet.forward`` returns; maps ``(B, 1, H, W)`` at full resolution.
 
     Attributes:
-        disparity: ``(B, 1, H, W)`` the final estimate (the refined ``d^R`` when ``config.refine``).
-        depth: ``(B, 1, H, W)`` ``1 / disparity``, 0 where the disparity is not positive.
-        confidence: ``(B, 1, H, W)`` probability mass of the 4 planes around the estimate.
-        initial_disparity: ``(B, 1, H, W)`` the initial reference estimate ``d~_ref`` (the
-            AAM1 volume's; without AAM1 the mean of the pairs' own estimates).
-        stack_disparities: the three CRM stacks' estimates ``d^1, d^2, d^3``, each
-            ``(B, N, 1, H, W)`` (one per pair), or ``()`` when run without intermediates.
+        disparity: the final estimate (the refined ``d^R`` when ``config.refine``).
+        depth: ``1 / disparity``, 0 where the disparity is not positive.
+        confidence: probability mass of the 4 planes around the estimate.
+        initial_disparity: the initial reference estimate ``d~_ref`` (the AAM1 volume's;
+            without AAM1 the mean of the pairs' own estimates).
+        stack_disparities: the CRM stacks' estimates ``d^1, d^2, d^3``, each ``(B, N, 1, H, W)``
+            (one per pair), or ``()`` when run without intermediates.
         logits: ``(B, D, H/4, W/4)`` the final output head's logits.
     """
 
@@ -65,17 +63,11 @@ class ATVSNet(nn.Module):
     """A-TVSNet (paper Sec. 3-5): one network for two and for many views.
 
     ``forward(images (B, V, 3, H, W), K (B, V, 3, 3), cam_T_world (B, V, 4, 4), planes (B, D), *,
-    intermediates=None)`` -> :class:`ATVSNetOutput`. B >= 1, V >= 2, H and W positive multiples
-    of 32 (with ``norm="batch"`` or ``"instance"`` at least 32x64 or 64x32), D a positive multiple
-    of 8. ``K`` are full-resolution pixel intrinsics, ``cam_T_world`` world-to-camera, ``planes``
-    reference-camera disparities (every pair's sweep, both directions). ``intermediates``
-    (default: ``self.training``) also computes the per-stack disparities for the loss.
-
-    Inputs the network cannot use are refused with ``ShapeError`` / ``ValueError`` naming the
-    argument (empty or too small sizes, integer images, non-floating or mixed-dtype cameras and
-    planes, non-finite or negative planes, non-pinhole ``K``, non-rigid poses); floating images
-    of another dtype are cast to the parameters'. In ``eval()`` every item of a batch is
-    computed independently of the others.
+    intermediates=None)`` -> :class:`ATVSNetOutput`; V >= 2, H and W multiples of 32 (with
+    ``norm="batch"`` or ``"instance"`` at least 32x64 or 64x32), D a multiple of 8, ``planes``
+    reference-camera disparities. ``intermediates`` (default ``self.training``) adds the stacks'
+    disparities. Unusable inputs raise ``ShapeError`` / ``ValueError`` naming the argument; in
+    ``eval()`` each item of a batch is computed independently.
 
     Example:
         >>> model = ATVSNet(ATVSNetConfig.tiny())
@@ -102,11 +94,8 @@ class ATVSNet(nn.Module):
         self.set_volume_format(torch.channels_last_3d)
 
     def set_volume_format(self, memory_format: torch.memory_format = torch.channels_last_3d) -> ATVSNet:
-        """Memory format of the 3-D networks' weights and of the cost volumes fed to them.
-
-        ``torch.channels_last_3d`` (the default) or ``torch.contiguous_format``; the convolutions
-        keep the layout from there on, so nothing converts per layer. Values agree to rounding.
-        """
+        """Memory format (``torch.channels_last_3d`` or ``contiguous_format``) of the 3-D networks'
+        weights and of the cost volumes fed to them; the layers keep it. Values agree to rounding."""
         if memory_format not in (torch.channels_last_3d, torch.contiguous_format):
             raise ValueError(f"memory_format: expected torch.channels_last_3d or torch.contiguous_format, got {memory_format}")
         for m in self.modules():
@@ -159,10 +148,8 @@ class ATVSNet(nn.Module):
             refined = []
             for i, p in enumerate(pairs):
                 j = 0 if shared else i
-                refined.append(self._refine(
-                    p, volumes[j], base_logits[j], disparity_ref[j],
-                    disparity_src[i] if disparity_src else None, hulls[j], low, planes,
-                ))  # (B, b, D, h, w)
+                refined.append(self._refine(p, volumes[j], base_logits[j], disparity_ref[j],
+                                            disparity_src[i] if disparity_src else None, hulls[j], low, planes))
             del volumes
             final_logits = self.refinement.logits(self.aam2(refined))  # (B, D, h, w)
 
@@ -171,10 +158,8 @@ class ATVSNet(nn.Module):
         del probability
         stacks = ()
         if intermediates:
-            stacks = tuple(
-                torch.stack([self._regress(logits[k], planes, size)[0] for logits in stack_logits], dim=1)
-                for k in range(len(stack_logits[0]))
-            )  # 3 x (B, N, 1, H, W)
+            stacks = tuple(torch.stack([self._regress(logits[k], planes, size)[0] for logits in stack_logits], dim=1)
+                           for k in range(len(stack_logits[0])))  # 3 x (B, N, 1, H, W)
         return ATVSNetOutput(disparity, mvsgeom.depth_to_disparity(disparity)[0], confidence, initial, stacks,
                              final_logits)
 
@@ -224,30 +209,24 @@ def _check_inputs(images, K, cam_T_world, planes, norm: str) -> tuple[int, int, 
     """Refuse every input the network cannot use, naming the argument (see ``ATVSNet``)."""
     dims = mvsgeom.check_shapes({"images": (images, "B V 3 H W")})
     B, V, H, W = (dims[k] for k in "BVHW")
-    fail = mvsgeom.ShapeError
-    if B < 1:
-        raise fail(f"images: batch size B must be >= 1, got {tuple(images.shape)}")
-    if V < 2:
-        raise fail(f"images: need V >= 2 views (a reference and a source), got V = {V}")
     M = MULTIPLE
-    if H < M or W < M or H % M or W % M:
-        raise fail(f"images: H and W must be positive and divisible by {M} (at least {M}), got {H}x{W}")
-    if norm in ("batch", "instance") and H * W < 2 * M * M:
-        raise fail(f"images: {H}x{W} is below the minimum size {M}x{2 * M} (or {2 * M}x{M}) for norm={norm!r}: the "
-                   f"deepest 3-D level would hold one cell per channel, which {norm} normalisation cannot normalise "
-                   f"(norm='group' allows {M}x{M})")
-    if not images.is_floating_point():
-        raise fail(f"images: expected floating-point images (standardised per image, see "
-                   f"mvsgeom.synthetic.standardize_images), got dtype {images.dtype}; convert first, e.g. images.float() / 255")
+    for bad, message in (
+        (B < 1, f"batch size B must be >= 1, got {tuple(images.shape)}"),
+        (V < 2, f"need V >= 2 views (a reference and a source), got V = {V}"),
+        (H < M or W < M or H % M or W % M, f"H and W must be positive and divisible by {M} (at least {M}), got {H}x{W}"),
+        (norm in ("batch", "instance") and H * W < 2 * M * M,
+         f"{H}x{W} is below the minimum size {M}x{2 * M} (or {2 * M}x{M}) for norm={norm!r}: the deepest 3-D level "
+         f"would hold one cell per channel, which {norm} normalisation cannot normalise (norm='group' allows {M}x{M})"),
+        (not images.is_floating_point(), f"expected floating-point images (standardised per image, see mvsgeom."
+         f"synthetic.standardize_images), got dtype {images.dtype}; convert first, e.g. images.float() / 255"),
+    ):
+        if bad:
+            raise mvsgeom.ShapeError(f"images: {message}")
     mvsgeom.check_shapes({"K": (K, "B V 3 3"), "cam_T_world": (cam_T_world, "B V 4 4"), "planes": (planes, "B D")},
                          dims=dims)
     if dims["D"] < 1 or dims["D"] % 8:
-        raise fail(f"planes: expected (B, D) with D a positive multiple of 8, got {tuple(planes.shape)}")
-    for name, x in (("K", K), ("cam_T_world", cam_T_world), ("planes", planes)):
-        if not x.is_floating_point():
-            raise fail(f"{name}: expected a floating-point tensor, got dtype {x.dtype}")
-        if x.dtype != K.dtype:
-            raise fail(f"{name}: dtype {x.dtype} differs from K's dtype {K.dtype}")
+        raise mvsgeom.ShapeError(f"planes: expected (B, D) with D a positive multiple of 8, got {tuple(planes.shape)}")
+    check_floating(K=K, cam_T_world=cam_T_world, planes=planes)
     bad = ~(torch.isfinite(planes) & (planes >= 0))
     if bool(bad.any()):
         raise ValueError(f"planes: expected finite disparities >= 0, got {int(bad.sum())} other entries "

@@ -1,14 +1,11 @@
 """From a folder of photos to a dense point cloud, on a CPU: ``atvsnet reconstruct PHOTOS --out DIR``.
 
-Stages, each resuming from what is on disk (``docs/reconstruct.md``): the cameras
-(``mvsgeom.io.photo_cameras``: structure from motion in ``DIR/sfm``, or ``cameras=`` a COLMAP
-model or an MVSNet folder) and the scene ``DIR/scene`` at the processing size
-(``mvsgeom.io.write_photo_scene``); per reference view and its best sources, a depth and a
-confidence map (``mvsgeom.io.write_prediction``, views with both maps are skipped) by
-``mvsgeom.classical_mvs`` or the network (``atvsnet.predict.predict_scene``); their fusion into
-``DIR/fused.ply`` and ``DIR/preview.png`` (``mvsgeom.io.fuse_predictions``). Under ``torchrun``
-(``WORLD_SIZE`` > 1) rank r takes views r, r + W, ...; rank 0 writes the scene first and fuses
-after every rank is done (barriers only where a process group is initialised).
+Stages, each resuming from what is on disk (``docs/reconstruct.md``): cameras and the scene
+``DIR/scene`` (``mvsgeom.io.photo_cameras``, ``write_photo_scene``); per reference view a depth
+and a confidence map (``mvsgeom.io.write_prediction``) by ``mvsgeom.classical_mvs`` or the network
+(``atvsnet.predict.predict_scene``); their fusion into ``DIR/fused.ply`` and ``DIR/preview.png``
+(``mvsgeom.io.fuse_predictions``). Under ``torchrun`` rank r of W takes views r, r + W, ...;
+rank 0 writes the scene first and fuses last (barriers only where a process group is initialised).
 """
 
 from __future__ import annotations
@@ -36,22 +33,12 @@ SFM_MIN_CONSISTENT = 3
 class ReconstructOptions:
     """Options of :func:`reconstruct` (the ``atvsnet reconstruct`` flags).
 
-    Attributes:
-        cameras: ``None`` (structure from motion), a COLMAP model folder (text or binary) or an
-            MVSNet folder with ``cams/``.
-        method: ``"classical"`` or ``"atvsnet"`` (needs ``checkpoint``: a file, run folder or
-            shipped name).
-        adapt: ``method="atvsnet"``: first adapt the network to the whole scene for this many
-            self-supervised steps (:func:`atvsnet.adapt.adapt_scene`; when views are left to compute).
-        max_size: longest image side of the processing size; num_sources: sources per reference;
-            num_planes: depth hypotheses D; scale: ``classical_mvs`` processing scale.
-        preset: fusion thresholds (``mvsgeom.FUSION_PRESETS``), overridden by ``conf_threshold``
-            and ``min_consistent`` when given. ``classical`` defaults to ``conf_threshold=0``
-            (its confidences are peak ratios); cameras from structure from motion with 4+ views
-            to ``min_consistent >= SFM_MIN_CONSISTENT`` (SfM's focal length is a few % off on
-            small photos, which bends every depth map slightly differently: a third agreeing
-            view drops the points that two bent maps happen to share).
-        device: where the depth maps are computed; progress: show progress bars.
+    ``cameras``: ``None`` (structure from motion), a COLMAP model or an MVSNet folder. ``method``:
+    ``"classical"`` or ``"atvsnet"`` (``checkpoint``, first adapted to the scene for ``adapt``
+    steps). ``preset``: fusion thresholds (``mvsgeom.FUSION_PRESETS``), overridden by
+    ``conf_threshold`` / ``min_consistent``; defaults: ``conf_threshold=0`` for ``classical``
+    (peak-ratio confidences), ``min_consistent >= SFM_MIN_CONSISTENT`` for SfM cameras and 4+
+    views (``docs/reconstruct.md``, "Why 3 agreeing views").
     """
 
     cameras: str | None = None
@@ -80,23 +67,11 @@ def _barrier() -> None:
         dist.barrier()
 
 
-def _classical(opts: ReconstructOptions):
-    """``view -> (depth (H, W), confidence (H, W))`` by ``mvsgeom.classical_mvs`` over the view's range."""
-
-    def estimate(view: mvsgeom.Scene) -> tuple[torch.Tensor, torch.Tensor]:
-        lo, hi = view.disparity_range[0].tolist()
-        near, far = torch.tensor([[1 / hi], [1 / lo]], dtype=torch.float64)
-        planes = mvsgeom.disparity_planes_from_depth(near, far, opts.num_planes)[0]
-        disparity, confidence = mvsgeom.classical_mvs(view.images, view.K, view.cam_T_world, planes, scale=opts.scale)
-        return mvsgeom.depth_to_disparity(disparity)[0][0, 0], confidence[0, 0]
-
-    return estimate
-
-
-def _network(scene: Path, opts: ReconstructOptions, adapt: bool):
-    """``view -> (depth, confidence)`` by the checkpoint's network, first adapted to the scene if asked."""
+def _model(scene: Path, opts: ReconstructOptions, adapt: bool):
+    """The checkpoint's network (``method="atvsnet"``), first adapted to the whole scene if asked; else None."""
+    if opts.method != "atvsnet":
+        return None
     from atvsnet.checkpoint import load_checkpoint, model_from_checkpoint
-    from atvsnet.predict import predict_scene
 
     if opts.checkpoint is None:
         raise ValueError("--method atvsnet needs --checkpoint (a file, a run folder or a shipped name)")
@@ -106,12 +81,21 @@ def _network(scene: Path, opts: ReconstructOptions, adapt: bool):
 
         model = adapt_scene(model, read_mvsnet(scene, load_depth=False), steps=opts.adapt, num_planes=opts.num_planes,
                             device=opts.device, progress=opts.progress).model
+    return model
 
-    def estimate(view: mvsgeom.Scene) -> tuple[torch.Tensor, torch.Tensor]:
+
+def _estimate(view: mvsgeom.Scene, model, opts: ReconstructOptions) -> tuple[torch.Tensor, torch.Tensor]:
+    """Depth and confidence ``(H, W)`` of view 0: the network's, or ``classical_mvs``'s over its range."""
+    if model is not None:
+        from atvsnet.predict import predict_scene
+
         pred = predict_scene(model, view.to(dtype=torch.float32), num_planes=opts.num_planes, device=opts.device)
         return pred.depth[0, 0], pred.confidence[0, 0]
-
-    return estimate
+    lo, hi = view.disparity_range[0].tolist()
+    near, far = torch.tensor([[1 / hi], [1 / lo]], dtype=torch.float64)
+    planes = mvsgeom.disparity_planes_from_depth(near, far, opts.num_planes)[0]
+    disparity, confidence = mvsgeom.classical_mvs(view.images, view.K, view.cam_T_world, planes, scale=opts.scale)
+    return mvsgeom.depth_to_disparity(disparity)[0][0, 0], confidence[0, 0]
 
 
 def _depth_maps(scene: Path, out: Path, opts: ReconstructOptions) -> dict[str, Any]:
@@ -122,12 +106,12 @@ def _depth_maps(scene: Path, out: Path, opts: ReconstructOptions) -> dict[str, A
     rank, world = _rank()
     mine = ids[rank::world]
     todo = [v for v in mine if not has_prediction(out, v)]
-    estimate = _network(scene, opts, bool(todo)) if opts.method == "atvsnet" else _classical(opts)
+    model = _model(scene, opts, bool(todo))
     desc = "depth maps" if world == 1 else f"depth maps (rank {rank} of {world})"
     for vid in tqdm(todo, desc=desc, unit="view", disable=not opts.progress):
         sources = [ids[s] for s, _ in pairs.get(ids.index(vid), [])[:opts.num_sources]]
         view = read_mvsnet(scene, views=[vid, *sources], load_depth=False, dtype=torch.float64)
-        depth, conf = estimate(view) if view.num_views >= 2 else (torch.zeros(view.size),) * 2
+        depth, conf = _estimate(view, model, opts) if view.num_views >= 2 else (torch.zeros(view.size),) * 2
         write_prediction(out, vid, depth, conf)
     return {"views": len(mine), "computed": len(todo), "skipped": len(mine) - len(todo), "rank": rank,
             "world_size": world}
@@ -146,10 +130,8 @@ def _fuse(scene: Path, out: Path, opts: ReconstructOptions) -> dict[str, Any]:
 
 
 def reconstruct(photos: str | Path, out: str | Path, options: ReconstructOptions | None = None) -> dict[str, Any]:
-    """Photos to ``out/fused.ply`` (stages in the module docstring); returns a summary dict.
-
-    The summary (also ``out/reconstruct.json``) holds the number of photos, of registered
-    views, the depth-map counts (computed / skipped on resume) and the fused point count.
+    """Photos to ``out/fused.ply`` (stages in the module docstring); returns the summary (also
+    ``out/reconstruct.json``): photos, registered views, depth maps computed / skipped, fused points.
 
     Example:
         >>> reconstruct("no/such/folder", "out")  # doctest: +ELLIPSIS

@@ -1,11 +1,9 @@
 """Refinement (paper Sec. 4.3): a 3-D U-Net infers a residual for the filtered cost volume.
 
-Per pair, at 1/4 resolution: up to four stems (photometric, geometric, logits, hull; the table
-in ``docs/model.md``), each a ``cb(., b, 1)`` block, concatenated and passed through the U-Net
-(the CRM's hourglass without dense skips); ``C^R = C + C^delta``. A stem exists when one of its
-config names is in ``refine_inputs``. Disparities are in units of the plane range
-``interval * D``, so the refinement does not see the scene's scale. All geometry comes from
-mvsgeom (:func:`photometric_inputs`, :func:`geometric_inputs`).
+Per pair, at 1/4 resolution: up to four stems (photometric, geometric, logits, hull; tabled in
+``docs/model.md``), each a ``cb(., b, 1)`` block, concatenated into the U-Net (the CRM's
+hourglass without dense skips); ``C^R = C + C^delta``. Disparity inputs are in units of the plane
+range ``interval * D``; their geometry is mvsgeom's (:func:`photometric_inputs`, :func:`geometric_inputs`).
 """
 
 from __future__ import annotations
@@ -22,10 +20,9 @@ from atvsnet.regularization import Hourglass
 class Refinement(nn.Module):
     """Stems + 3-D U-Net: the refined volume ``C + C^delta``, and the refined output head.
 
-    ``forward(volume (B, C, D, h, w), logits (B, D, h, w), *, photometric (B, Cp, D, h, w),
-    geometric (B, Cg, D, h, w), hull (B, 1, D, h, w))`` -> ``(B, C, D, h, w)``, ``C =
-    config.crm_channels``; a stem the config does not build takes ``None``. ``logits(volume)``:
-    ``(B, C, D, h, w) -> (B, D, h, w)``. Stem width ``config.refine_channels``; D, h, w divisible by 8.
+    ``forward(volume (B, C, D, h, w), logits (B, D, h, w), *, photometric, geometric, hull)`` (the
+    stems' inputs ``(B, Cs, D, h, w)``, None for a stem not built) -> ``(B, C, D, h, w)``;
+    ``logits(volume) -> (B, D, h, w)``. D, h, w divisible by 8.
 
     Example:
         >>> ref = Refinement(ATVSNetConfig.tiny())
@@ -45,8 +42,7 @@ class Refinement(nn.Module):
             "photometric": config.low_level_channels * (1 + ("V_p" in inputs) + ("e_p" in inputs))
             if config.uses_photometric else 0,
             "geometric": 1 + 2 * ("V_g" in inputs) + ("e_g" in inputs) if config.uses_geometric else 0,
-            "logits": 1,
-            "hull": 1 if config.uses_hull else 0,
+            "logits": 1, "hull": 1 if config.uses_hull else 0,
         }
         self.stems = nn.ModuleDict({name: ConvBlock3d(c, b, **kw) for name, c in stem_inputs.items() if c > 0})
         self.unet = Hourglass(len(self.stems) * b, b, out_channels=config.crm_channels, **kw)
@@ -95,12 +91,11 @@ def plane_range(planes: Tensor) -> Tensor:
 def photometric_inputs(low_ref: Tensor, low_src: Tensor, planes: Tensor, disparity_ref: Tensor, K_ref: Tensor,
                        K_src: Tensor, src_T_ref: Tensor, *, volume: bool = True, error: bool = True,
                        chunk: int | None = None) -> Tensor:
-    """The photometric stem's input ``[V_p, e_p tiled, F^l_ref tiled]``, ``(B, F_l * (volume + error + 1), D, h, w)``.
+    """The photometric stem's input ``[V_p, e_p tiled, F^l_ref tiled]``, ``(B, F_l * (volume + error + 1), D, h, w)``,
+    from ``F^l (B, F_l, h, w)``, ``planes (B, D)``, ``disparity_ref (B, 1, h, w)`` and cameras at 1/4.
 
     ``V_p(u, d_i) = |F^l_src(pi_src(u, d_i)) - F^l_ref(u)|`` (``mvsgeom.plane_sweep``, ``chunk``
-    planes at a time; 0 where the source does not see it) and ``e_p`` from
-    ``mvsgeom.photometric_error`` at ``disparity_ref`` (paper Eq. 5). ``low_ref``, ``low_src``:
-    ``(B, F_l, h, w)``; ``planes (B, D)``; ``disparity_ref (B, 1, h, w)``; cameras at the feature resolution.
+    planes at a time; 0 where unseen); ``e_p``: ``mvsgeom.photometric_error`` (paper Eq. 5).
 
     Example:
         >>> K = torch.tensor([[[20.0, 0, 7.5], [0, 20.0, 3.5], [0, 0, 1]]])
@@ -127,13 +122,10 @@ def photometric_inputs(low_ref: Tensor, low_src: Tensor, planes: Tensor, dispari
 def geometric_inputs(disparity_ref: Tensor, disparity_src: Tensor, planes: Tensor, K_ref: Tensor, K_src: Tensor,
                      src_T_ref: Tensor, *, volume: bool = True, error: bool = True,
                      sample_at: str = "estimate") -> Tensor:
-    """The geometric stem's input ``[V_g^ref, V_g^src, e_g tiled, d_ref tiled] / plane range``,
-    ``(B, 2 * volume + error + 1, D, h, w)``.
-
-    ``V_g`` from ``mvsgeom.geometric_cost_volume`` (paper Eq. 2, 4; ``sample_at`` is its), ``e_g``
-    from ``mvsgeom.geometric_error`` (Eq. 6), ``d_ref`` as ``d_ref - d_0``; all divided by
-    ``interval * D`` (:func:`plane_range`). ``disparity_ref``, ``disparity_src``: ``(B, 1, h, w)``
-    (the source's from the source -> reference run); ``planes (B, D)``; cameras at the map resolution.
+    """The geometric stem's input ``[V_g^ref, V_g^src, e_g tiled, d_ref - d_0 tiled] / (interval * D)``,
+    ``(B, 2 * volume + error + 1, D, h, w)``, from ``(B, 1, h, w)`` disparities, ``planes (B, D)``
+    and cameras at 1/4. ``V_g``: ``mvsgeom.geometric_cost_volume`` (paper Eq. 2, 4; ``sample_at``
+    is its), ``e_g``: ``mvsgeom.geometric_error`` (Eq. 6), the unit :func:`plane_range`.
 
     Example:
         >>> K = torch.tensor([[[20.0, 0, 7.5], [0, 20.0, 3.5], [0, 0, 1]]])

@@ -18,13 +18,10 @@ Maps = tuple[torch.Tensor, torch.Tensor]
 
 
 class Hourglass(nn.Module):
-    """One 3-D encoder-decoder (base width b: encoder 2b, 4b, 8b; three stride-2 levels, so D, H,
-    W divisible by 8), ``(B, c_in, D, H, W) -> (B, out_channels (default b), D, H, W)``.
-
-    ``forward(x, previous=None, skips=None)`` returns ``(out, (u1, u2), (t1, t2))``: its decoder
-    maps (``(B, 2b, D/2, H/2, W/2)``, ``(B, 4b, D/4, H/4, W/4)``) and its own skips of the same
-    shapes. ``previous`` are the decoder maps of the hourglass before (added to this encoder's
-    ``e1, e2``), ``skips`` hourglass 0's (added in this decoder).
+    """One 3-D encoder-decoder (encoder 2b, 4b, 8b at stride 2), ``(B, c_in, D, H, W) -> (B,
+    out_channels (default b), D, H, W)``, also returning its decoder maps ``(u1, u2)`` (the next
+    hourglass's ``previous``, added to its encoder) and skips ``(t1, t2)`` (hourglass 0's are every
+    decoder's ``skips``), ``(B, 2b, D/2, H/2, W/2)`` and ``(B, 4b, D/4, H/4, W/4)``.
 
     Example:
         >>> out, ups, skips = Hourglass(8, 4, norm="batch")(torch.rand(1, 8, 8, 8, 16))
@@ -65,10 +62,9 @@ class Hourglass(nn.Module):
 class CostRegularization(nn.Module):
     """The CRM: three stacked hourglasses on the concatenation volume, one head per stack.
 
-    ``forward(cost (B, 2F, D, h, w), *, all_logits=False)`` returns the filtered volume
-    ``(B, b, D, h, w)`` (``b = config.crm_channels``) and, with ``all_logits``, the three stacks'
-    logits ``(B, D, h, w)`` (else ``()``); ``logits(volume)`` is the output module (the last
-    stack's head), ``(B, b, D, h, w) -> (B, D, h, w)``. D, h, w divisible by 8.
+    ``forward(cost (B, 2F, D, h, w), *, all_logits=False)`` -> the filtered volume ``(B, b, D, h, w)``
+    and the three stacks' logits ``(B, D, h, w)`` (``()`` without ``all_logits``); ``logits(volume)``
+    is the output module (the last stack's head). D, h, w divisible by 8.
 
     Example:
         >>> crm = CostRegularization(ATVSNetConfig.tiny())
