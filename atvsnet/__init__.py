@@ -1,8 +1,7 @@
 """atvsnet: A-TVSNet (attentional aggregation of two-view stereo networks) on mvsgeom.
 
-One model for two and for many views (``ATVSNet``, configured by ``ATVSNetConfig``), its
-modules, the paper's loss, stage-2 freezing helpers, and ``atvsnet.data`` (the datasets over
-``mvsgeom.Scene``, batching, network inputs).
+One model for two and for many views (``ATVSNet``, configured by ``ATVSNetConfig``), its modules,
+the paper's loss, stage-2 freezing helpers, and ``atvsnet.data`` (datasets over ``mvsgeom.Scene``).
 """
 
 from atvsnet import precision, threads

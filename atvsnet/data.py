@@ -54,10 +54,8 @@ def sample_generator(seed: int | None, index: int) -> torch.Generator:
         >>> torch.equal(a, b)
         True
     """
-    g = torch.Generator()
-    if seed is None:
-        return g.manual_seed(int(torch.randint(0, 2**62, (1,))))
-    return g.manual_seed((int(seed) * 1_000_003 + int(index)) % (2**63))
+    draw = int(torch.randint(0, 2**62, (1,))) if seed is None else (int(seed) * 1_000_003 + int(index)) % (2**63)
+    return torch.Generator().manual_seed(draw)
 
 
 class _Cycling:
@@ -78,9 +76,10 @@ class _Cycling:
 
 
 class SceneDataset(_Cycling, Dataset):
-    """V-view samples from stored scenes (paths or ``(path, reader_options)`` pairs), one per (scene,
-    reference view) with ``num_views - 1`` sources by the ``mvsgeom.select_sources`` rule ``sources``;
-    ``plane_protocol`` sets ``disparity_range``, ``transform(scene, *, generator)`` runs last.
+    """V-view samples from stored scenes, one per (scene, reference view) with enough sources.
+
+    ``scenes``: paths or ``(path, reader_options)`` pairs; sources by the ``mvsgeom.select_sources``
+    rule ``sources``; ``plane_protocol`` sets ``disparity_range``; ``transform(scene, *, generator)`` runs last.
 
     Example:
         >>> import tempfile
@@ -103,8 +102,7 @@ class SceneDataset(_Cycling, Dataset):
         if num_views < 1:
             raise ValueError(f"num_views must be >= 1, got {num_views}")
         self.num_views, self.plane_protocol, self.transform = num_views, plane_protocol, transform
-        self.seed, self.shuffle, self.paths = seed, shuffle, []
-        self.reader_options = dict(reader_options or {})
+        self.seed, self.shuffle, self.paths, self.reader_options = seed, shuffle, [], dict(reader_options or {})
         self.samples: list[tuple[Path, str, dict[str, Any], list[str]]] = []
         for entry in scenes:
             path, opts = (entry if isinstance(entry, tuple) else (entry, {}))
@@ -122,8 +120,7 @@ class SceneDataset(_Cycling, Dataset):
                     self.samples.append((path, fmt, opts, [cams.names[r]] + [cams.names[j] for j in src]))
 
     @staticmethod
-    def _cameras(path: Path, fmt: str, opts: dict[str, Any]):
-        """Names, poses, pair scores: by the format's camera reader (with the options it takes) if any."""
+    def _cameras(path: Path, fmt: str, opts: dict[str, Any]):  # by the camera reader (its options) if any
         if (reader := FORMATS[fmt][2]) is None:
             return read_scene(path, format=fmt, **{**opts, "load_depth": False})
         accepted = inspect.signature(reader).parameters
@@ -146,9 +143,10 @@ class SceneDataset(_Cycling, Dataset):
 
 
 class SyntheticDataset(_Cycling, Dataset):
-    """``size`` (None: endless) scenes ``synthetic_scene(synthetic_seed(split, start + i), **scene_options)``;
-    a seed that fails to render is replaced by that of index ``i + RETRY_STRIDE`` (and so on).
-    ``transform`` / ``seed`` as :class:`SceneDataset`.
+    """``size`` synthetic scenes of one split (``size=None``: endless).
+
+    Scene i is ``synthetic_scene(synthetic_seed(split, start + i), **scene_options)``; a seed that fails
+    to render is replaced by that of index ``i + RETRY_STRIDE`` (and so on).
 
     Example:
         >>> ds = SyntheticDataset("test", 10, views=2, height=16, width=16, natural_textures=0)
@@ -164,8 +162,7 @@ class SyntheticDataset(_Cycling, Dataset):
         if size is not None and size < 0:
             raise ValueError(f"size must be >= 0, got {size}")
         self.split, self.size, self.start = split, None if size is None else int(size), int(start)
-        self.transform, self.seed = transform, seed
-        self._textures = scene_options.pop("textures", None)
+        self.transform, self.seed, self._textures = transform, seed, scene_options.pop("textures", None)
         self.scene_options = scene_options
 
     def __len__(self) -> int:
@@ -204,8 +201,7 @@ class SyntheticDataset(_Cycling, Dataset):
 
 
 class SyntheticStream(IterableDataset):
-    """Endless synthetic scenes of one split, scene indices ``start, start + 1, ...``; with ``n``
-    ``DataLoader`` workers, worker w takes ``start + w, start + w + n, ...``.
+    """Endless synthetic scenes of one split, indices ``start, start + 1, ...`` (worker w of n takes ``start + w + k n``).
 
     Example:
         >>> it = iter(SyntheticStream("train", views=2, height=16, width=16, natural_textures=0))
@@ -226,10 +222,13 @@ class SyntheticStream(IterableDataset):
 def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, seed: int = 0,
                 start: int = 0, shuffle: bool = True, synthetic_options: dict[str, Any] | None = None,
                 read_options: dict[str, Any] | None = None) -> SceneDataset | SyntheticDataset:
-    """The dataset of a ``--data`` spec (sample any index with ``scene(i)``): ``synthetic[:SPLIT]``
-    (default train; ``size`` needed, from scene ``start``), ``FORMAT:PATH`` (``mvsgeom.io.FORMATS``
-    or ``auto``) or ``PATH`` (a scene or a folder of scenes; ``seed`` / ``shuffle`` for the epoch
-    orders). ValueError for an unknown format, a missing path or a folder without scenes."""
+    """The dataset of a ``--data`` spec; sample any index with ``scene(i)``.
+
+    ``synthetic[:SPLIT]`` (default train; ``size`` needed, from scene ``start``), ``FORMAT:PATH``
+    (``mvsgeom.io.FORMATS`` or ``auto``) or ``PATH`` (a scene or a folder of scenes; ``seed`` /
+    ``shuffle`` for the epoch orders). ValueError for an unknown format, a missing path or a
+    folder without scenes.
+    """
     if spec == "synthetic" or spec.startswith("synthetic:"):
         split = spec.partition(":")[2] or "train"
         if split not in SPLITS:
@@ -249,14 +248,13 @@ def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, s
                         plane_protocol=None, seed=seed, shuffle=shuffle, reader_options=read_options)
 
 
-# -- batches -------------------------------------------------------------------------------------
-
 @dataclasses.dataclass
 class Batch:
-    """Network inputs and targets of B samples (:func:`network_inputs`): ``images (B, V, 3, H, W)``
-    standardised, ``K (B, V, 3, 3)``, ``cam_T_world (B, V, 4, 4)``, ``planes (B, D)``, the
-    reference's ``depth (B, 1, H, W)`` (0 = unknown) or None, ``sources``, and ``rgb`` the images
-    before standardisation (in [0, 1]; what a photometric loss compares) or None.
+    """Network inputs and targets of B samples (view 0 the reference): :func:`network_inputs`.
+
+    ``images (B, V, 3, H, W)`` standardised, ``K (B, V, 3, 3)``, ``cam_T_world (B, V, 4, 4)``,
+    ``planes (B, D)``, the reference's ``depth (B, 1, H, W)`` (0 = unknown) or None, ``sources``,
+    ``rgb`` the images before standardisation (in [0, 1]; a photometric loss compares them) or None.
     """
 
     images: torch.Tensor

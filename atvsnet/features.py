@@ -1,7 +1,6 @@
 """Feature extraction: the FEM with spatial pyramid pooling and the shallow low-level net.
 
-Both give 1/4-resolution maps of one image; the matching intrinsics are
-``mvsgeom.scale_intrinsics(K, 0.25)``. Layer sizes: ``docs/model.md`` ("Modules").
+Both give 1/4-resolution maps (intrinsics ``mvsgeom.scale_intrinsics(K, 0.25)``); sizes: ``docs/model.md``.
 """
 
 from __future__ import annotations
@@ -15,10 +14,8 @@ from atvsnet.config import ATVSNetConfig
 
 
 class SpatialPyramidPooling(nn.Module):
-    """Average pools (``stride = kernel``, clamped to half the map per axis so that every branch
-    keeps 2 cells at batch 1), each -> 3x3 conv-norm-ReLU -> bilinear upsampling back:
-    ``(B, C, h, w) -> (B, len(pools) * c_out, h, w)``.
-    """
+    """Average pools (``stride = kernel``, clamped to half the map per axis: every branch keeps 2 cells),
+    each -> 3x3 conv-norm-ReLU -> bilinear upsampling back: ``(B, C, h, w) -> (B, len(pools) c_out, h, w)``."""
 
     def __init__(self, c_in: int, c_out: int, *, pools: tuple[int, ...], norm: str, groups: int = 8):
         super().__init__()
@@ -35,12 +32,8 @@ class SpatialPyramidPooling(nn.Module):
 
 
 class FEM(nn.Module):
-    """The release's feature extraction module: ``(B, 3, H, W) -> (B, F, H / 4, W / 4)``.
-
-    Stem (3x3 conv stride 2, two 3x3 convs), residual stages of widths w, 2w (stride 2),
-    4w (dilation 2), 4w (dilation 4), SPP on the last, then concat [stage 2, stage 4, SPP] ->
-    3x3 conv-norm-ReLU 4w -> 1x1 conv to F channels. H, W divisible by 4.
-    """
+    """The release's feature extraction module, ``(B, 3, H, W) -> (B, F, H / 4, W / 4)``: stem, residual
+    stages w, 2w (stride 2), 4w (dilation 2), 4w (dilation 4), SPP, fusion (``docs/model.md``)."""
 
     def __init__(self, config: ATVSNetConfig):
         super().__init__()
@@ -79,7 +72,8 @@ class LowLevelFeatures(nn.Module):
 
 
 class FeatureExtractor(nn.Module):
-    """Per-view features: the FEM's F^h and (for the photometric stem) the low-level F^l,
+    """Per-view features: the FEM's F^h and, when the refinement uses it, the low-level F^l.
+
     ``(B, 3, H, W) -> ((B, F, H/4, W/4), (B, F_l, H/4, W/4) or None)``.
 
     Example:

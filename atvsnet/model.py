@@ -163,8 +163,6 @@ class ATVSNet(nn.Module):
         return ATVSNetOutput(disparity, mvsgeom.depth_to_disparity(disparity)[0], confidence, initial, stacks,
                              final_logits)
 
-    # -- steps ----------------------------------------------------------------------------
-
     def _regularize(self, ref, src, planes, K_ref, K_src, src_T_ref, *, all_logits=False):
         """Concatenation volume of one ordered pair -> CRM; the 2F-channel volume dies here."""
         warped, _ = mvsgeom.plane_sweep(src, planes, K_ref, K_src, src_T_ref, ref_size=tuple(ref.shape[-2:]),

@@ -34,11 +34,9 @@ class ReconstructOptions:
     """Options of :func:`reconstruct` (the ``atvsnet reconstruct`` flags).
 
     ``cameras``: ``None`` (structure from motion), a COLMAP model or an MVSNet folder. ``method``:
-    ``"classical"`` or ``"atvsnet"`` (``checkpoint``, first adapted to the scene for ``adapt``
-    steps). ``preset``: fusion thresholds (``mvsgeom.FUSION_PRESETS``), overridden by
-    ``conf_threshold`` / ``min_consistent``; defaults: ``conf_threshold=0`` for ``classical``
-    (peak-ratio confidences), ``min_consistent >= SFM_MIN_CONSISTENT`` for SfM cameras and 4+
-    views (``docs/reconstruct.md``, "Why 3 agreeing views").
+    ``"classical"`` or ``"atvsnet"`` (``checkpoint``, first adapted to the scene for ``adapt`` steps).
+    ``preset``: fusion thresholds, overridden by ``conf_threshold`` / ``min_consistent``; defaults 0
+    for ``classical`` and ``>= SFM_MIN_CONSISTENT`` for SfM cameras and 4+ views (``docs/reconstruct.md``).
     """
 
     cameras: str | None = None
@@ -49,9 +47,9 @@ class ReconstructOptions:
     num_sources: int = 4
     num_planes: int = 96
     scale: float = 0.5
-    preset: str = "default"
-    conf_threshold: float | None = None
+    conf_threshold: float | None = None  # None: the preset's (see above)
     min_consistent: int | None = None
+    preset: str = "default"
     device: str = "cpu"
     progress: bool = True
 
@@ -62,7 +60,7 @@ def _rank() -> tuple[int, int]:
     return (int(os.environ.get("RANK", "0")) if world > 1 else 0), max(world, 1)
 
 
-def _barrier() -> None:
+def _barrier() -> None:  # only where a process group is initialised
     if dist.is_available() and dist.is_initialized():
         dist.barrier()
 

@@ -150,9 +150,25 @@ def _tolerance(dtype: torch.dtype, floor: float) -> float:
     return max(floor, float(torch.finfo(dtype).eps) ** 0.5)
 
 
-def _first_bad(bad: torch.Tensor) -> tuple[int, ...]:
-    """Index (over the leading dimensions) of the first ``True`` of ``bad``."""
-    return tuple(int(i) for i in torch.nonzero(bad)[0])
+def _matrices(tensors: Mapping[str, torch.Tensor], n: int):
+    """``(name, M, m, finite)`` per non-empty ``(*, n, n)`` tensor ``M``: ``m`` detached in at least
+    float32 with its non-finite matrices replaced by the identity, ``finite (*)`` bool."""
+    for name, M in tensors.items():
+        if M.numel() == 0:
+            continue
+        m = M.detach()
+        m = m.to(torch.promote_types(m.dtype, torch.float32))
+        finite = torch.isfinite(m).all(-1).all(-1)
+        yield name, M, torch.where(finite[..., None, None], m, torch.eye(n, dtype=m.dtype, device=m.device)), finite
+
+
+def _refuse(name: str, M: torch.Tensor, flags: torch.Tensor, what: tuple[str, ...], kind: str) -> None:
+    """Raise for the first failed test ``i`` (``flags (tests, *)``), naming its first matrix."""
+    any_bad = flags.flatten(1).any(1).tolist()
+    if any(any_bad):
+        i = any_bad.index(True)
+        idx = tuple(int(j) for j in torch.nonzero(flags[i])[0])
+        raise ValueError(f"{name}: matrix {idx} is not {kind}: {what[i]}; got {M[idx].tolist()}")
 
 
 @full_precision
@@ -162,41 +178,25 @@ def check_intrinsics(**tensors: torch.Tensor) -> None:
     A pinhole ``K`` is finite, has the last row ``(0, 0, 1)`` (to ``max(1e-5, 8 eps)``), positive focal
     lengths ``K[0, 0], K[1, 1]`` and an invertible upper ``2 x 2`` block (``det`` above
     ``sqrt(eps)`` times its squared Frobenius norm): so ``K^-1`` exists and is accurate.
-    One host synchronisation per call.
-
-    Raises:
-        ValueError: naming the argument, the first offending matrix and what is wrong.
+    One host synchronisation per call; the ``ValueError`` names the argument, the first offending
+    matrix and what is wrong.
 
     Example:
         >>> check_intrinsics(K=torch.eye(3)[None])
-        >>> try:
-        ...     check_intrinsics(K=torch.zeros(1, 3, 3))
-        ... except ValueError as e:
-        ...     print(str(e)[:40])
-        K: matrix (0,) is not a pinhole intrinsi
+        >>> check_intrinsics(K=torch.zeros(1, 3, 3))
+        Traceback (most recent call last):
+        ValueError: K: matrix (0,) is not a pinhole intrinsic matrix: last row must be (0, 0, 1); ...
     """
-    for name, K in tensors.items():
-        if K.numel() == 0:
-            continue
-        k = K.detach()
-        k = k.to(torch.promote_types(k.dtype, torch.float32))
-        finite = torch.isfinite(k).all(-1).all(-1)
-        k = torch.where(finite[..., None, None], k, torch.eye(3, dtype=k.dtype, device=k.device))
+    for name, K, k, finite in _matrices(tensors, 3):
         row_tol = max(1e-5, 8 * float(torch.finfo(K.dtype).eps))
         row = (k[..., 2, :] - k.new_tensor([0.0, 0.0, 1.0])).abs().amax(-1) > row_tol
         focal = (k[..., 0, 0] <= 0) | (k[..., 1, 1] <= 0)
         a, b, c, d = k[..., 0, 0], k[..., 0, 1], k[..., 1, 0], k[..., 1, 1]
         det = a * d - b * c
         singular = det <= _tolerance(K.dtype, 0.0) * (a * a + b * b + c * c + d * d)
-        flags = torch.stack([~finite, row, focal, singular])  # (4, *)
-        any_bad = flags.flatten(1).any(1).tolist()
-        if not any(any_bad):
-            continue
         what = ("contains NaN or inf", "last row must be (0, 0, 1)", "focal lengths K[0, 0], K[1, 1] must be > 0",
                 "is singular (det of its upper 2 x 2 block ~ 0)")
-        i = any_bad.index(True)
-        idx = _first_bad(flags[i])
-        raise ValueError(f"{name}: matrix {idx} is not a pinhole intrinsic matrix: {what[i]}; got {K[idx].tolist()}")
+        _refuse(name, K, torch.stack([~finite, row, focal, singular]), what, "a pinhole intrinsic matrix")
 
 
 @full_precision
@@ -206,41 +206,25 @@ def check_rigid(**tensors: torch.Tensor) -> None:
     A rigid ``T = [[R, t], [0, 1]]`` is finite, has the bottom row ``(0, 0, 0, 1)`` and a
     rotation block with ``|R^T R - I| <= tol`` and ``det R > 0``; ``tol = max(1e-3,
     sqrt(eps))`` (poses stored with a few decimals pass; a scaled or sheared ``R`` does not).
-    One host synchronisation per call.
-
-    Raises:
-        ValueError: naming the argument, the first offending matrix and what is wrong.
+    One host synchronisation per call; the ``ValueError`` names the argument, the first offending
+    matrix and what is wrong.
 
     Example:
         >>> check_rigid(T=torch.eye(4)[None])
-        >>> try:
-        ...     check_rigid(T=2 * torch.eye(4)[None])
-        ... except ValueError as e:
-        ...     print(str(e)[:45])
-        T: matrix (0,) is not a rigid transform: bott
+        >>> check_rigid(T=2 * torch.eye(4)[None])
+        Traceback (most recent call last):
+        ValueError: T: matrix (0,) is not a rigid transform: bottom row must be (0, 0, 0, 1); ...
     """
-    for name, T in tensors.items():
-        if T.numel() == 0:
-            continue
-        t = T.detach()
-        t = t.to(torch.promote_types(t.dtype, torch.float32))
+    for name, T, t, finite in _matrices(tensors, 4):
         tol = _tolerance(T.dtype, 1e-3)
-        finite = torch.isfinite(t).all(-1).all(-1)
-        t = torch.where(finite[..., None, None], t, torch.eye(4, dtype=t.dtype, device=t.device))
         bottom = (t[..., 3, :] - t.new_tensor([0.0, 0.0, 0.0, 1.0])).abs().amax(-1) > tol
         R = t[..., :3, :3]
         eye = torch.eye(3, dtype=t.dtype, device=t.device)
         ortho = (R.transpose(-1, -2) @ R - eye).abs().amax((-2, -1)) > tol
         det = (R[..., 0, :] * torch.linalg.cross(R[..., 1, :], R[..., 2, :])).sum(-1)
-        flags = torch.stack([~finite, bottom, ortho, det <= 0])
-        any_bad = flags.flatten(1).any(1).tolist()
-        if not any(any_bad):
-            continue
         what = ("contains NaN or inf", "bottom row must be (0, 0, 0, 1)",
                 f"rotation block is not orthonormal (|R^T R - I| > {tol:.3g})", "rotation block has det <= 0 (a reflection)")
-        i = any_bad.index(True)
-        idx = _first_bad(flags[i])
-        raise ValueError(f"{name}: matrix {idx} is not a rigid transform: {what[i]}; got {T[idx].tolist()}")
+        _refuse(name, T, torch.stack([~finite, bottom, ortho, det <= 0]), what, "a rigid transform")
 
 
 def check_nonempty(**sizes: int) -> None:

@@ -54,27 +54,11 @@ NAIVE_ZNCC = MappingProxyType(
 _INVALID_COST = 1.0  # cost of a voxel that no source sees: that of an uncorrelated match
 
 
-def classical_mvs(
-    images: torch.Tensor,
-    K: torch.Tensor,
-    cam_T_world: torch.Tensor,
-    planes: torch.Tensor,
-    *,
-    scale: float = 0.5,
-    window: int = 5,
-    best_k: int | str | None = None,
-    aggregation: str = "sgm",
-    p1: float = 0.05,
-    p2: float = 3.0,
-    edge_gamma: float | None = None,
-    paths: int = 8,
-    box_radius: int = 2,
-    subpixel: bool = True,
-    median: int = 3,
-    consistency: bool = False,
-    consistency_tol: float = 2.0,
-    chunk: int = 32,
-) -> tuple[torch.Tensor, torch.Tensor]:
+def classical_mvs(images: torch.Tensor, K: torch.Tensor, cam_T_world: torch.Tensor, planes: torch.Tensor, *,
+                  scale: float = 0.5, window: int = 5, best_k: int | str | None = None, aggregation: str = "sgm",
+                  p1: float = 0.05, p2: float = 3.0, edge_gamma: float | None = None, paths: int = 8,
+                  box_radius: int = 2, subpixel: bool = True, median: int = 3, consistency: bool = False,
+                  consistency_tol: float = 2.0, chunk: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
     """Disparity and confidence of view 0 by a classical (training-free) plane sweep.
 
     See the module docstring for the pipeline. Costs grow with ``D * H * W * scale^2`` per

@@ -20,17 +20,9 @@ def _check_maps(disparity_ref, disparity_src, K_ref, K_src, src_T_ref, mode):
 
 
 @full_precision
-def geometric_cost_volume(
-    disparity_ref: torch.Tensor,
-    disparity_src: torch.Tensor,
-    planes: torch.Tensor,
-    K_ref: torch.Tensor,
-    K_src: torch.Tensor,
-    src_T_ref: torch.Tensor,
-    *,
-    sample_at: str = "estimate",
-    mode: str = "nearest",
-) -> tuple[torch.Tensor, torch.Tensor]:
+def geometric_cost_volume(disparity_ref: torch.Tensor, disparity_src: torch.Tensor, planes: torch.Tensor,
+                          K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, *,
+                          sample_at: str = "estimate", mode: str = "nearest") -> tuple[torch.Tensor, torch.Tensor]:
     """The geometric cost volume ``V_g = [V_g^ref, V_g^src]`` (paper Eq. 2 and 4).
 
     ``V_g^ref(u, d_i) = |d_ref(u) - d_i|`` and ``V_g^src(u, d_i) = |d*_src(p) - d_i|`` where
@@ -96,16 +88,9 @@ def geometric_cost_volume(
 
 
 @full_precision
-def photometric_error(
-    ref: torch.Tensor,
-    src: torch.Tensor,
-    disparity_ref: torch.Tensor,
-    K_ref: torch.Tensor,
-    K_src: torch.Tensor,
-    src_T_ref: torch.Tensor,
-    *,
-    mode: str = "bilinear",
-) -> tuple[torch.Tensor, torch.Tensor]:
+def photometric_error(ref: torch.Tensor, src: torch.Tensor, disparity_ref: torch.Tensor, K_ref: torch.Tensor,
+                      K_src: torch.Tensor, src_T_ref: torch.Tensor, *,
+                      mode: str = "bilinear") -> tuple[torch.Tensor, torch.Tensor]:
     """Photometric reconstruction error ``e_p = |src(pi_src(u, d_ref(u))) - ref(u)|`` (Eq. 5).
 
     Args:
@@ -138,15 +123,9 @@ def photometric_error(
 
 
 @full_precision
-def geometric_error(
-    disparity_ref: torch.Tensor,
-    disparity_src: torch.Tensor,
-    K_ref: torch.Tensor,
-    K_src: torch.Tensor,
-    src_T_ref: torch.Tensor,
-    *,
-    mode: str = "nearest",
-) -> tuple[torch.Tensor, torch.Tensor]:
+def geometric_error(disparity_ref: torch.Tensor, disparity_src: torch.Tensor, K_ref: torch.Tensor,
+                    K_src: torch.Tensor, src_T_ref: torch.Tensor, *,
+                    mode: str = "nearest") -> tuple[torch.Tensor, torch.Tensor]:
     """Geometric reconstruction error ``e_g = |d*_src(pi_src(u, d_ref(u))) - d_ref(u)|`` (Eq. 6).
 
     Args:

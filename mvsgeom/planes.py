@@ -24,8 +24,13 @@ def _as_batch(x: float | torch.Tensor, name: str, like: torch.Tensor | None) -> 
     return t.reshape(-1)
 
 
-def _tensor_ref(*xs) -> torch.Tensor | None:
-    return next((x for x in xs if isinstance(x, torch.Tensor)), None)
+def _as_batches(a: float | torch.Tensor, b: float | torch.Tensor, names: tuple[str, str], num: int,
+                least: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """``num`` checked (an int >= ``least``); ``a``, ``b`` as ``(B,)`` tensors of the first tensor's dtype and device."""
+    if not isinstance(num, int) or num < least:
+        raise ValueError(f"num: expected {'a positive int' if least == 1 else f'an int >= {least}'}, got {num!r}")
+    like = next((x for x in (a, b) if isinstance(x, torch.Tensor)), None)
+    return _as_batch(a, names[0], like), _as_batch(b, names[1], like)
 
 
 def disparity_planes(
@@ -45,11 +50,7 @@ def disparity_planes(
         >>> disparity_planes(0.1, 0.05, 4)
         tensor([[0.1000, 0.1500, 0.2000, 0.2500]])
     """
-    if not isinstance(num, int) or num < 1:
-        raise ValueError(f"num: expected a positive int, got {num!r}")
-    like = _tensor_ref(d_min, interval)
-    lo = _as_batch(d_min, "d_min", like)
-    step = _as_batch(interval, "interval", like)
+    lo, step = _as_batches(d_min, interval, ("d_min", "interval"), num, 1)
     if lo.numel() != step.numel() and 1 not in (lo.numel(), step.numel()):
         raise ValueError(f"d_min, interval: batch sizes differ ({lo.numel()} vs {step.numel()})")
     i = torch.arange(num, dtype=lo.dtype, device=lo.device)
@@ -73,11 +74,7 @@ def disparity_planes_from_depth(
         >>> disparity_planes_from_depth(1.0, 4.0, 4)
         tensor([[0.2500, 0.5000, 0.7500, 1.0000]])
     """
-    if not isinstance(num, int) or num < 2:
-        raise ValueError(f"num: expected an int >= 2, got {num!r}")
-    like = _tensor_ref(depth_min, depth_max)
-    near = _as_batch(depth_min, "depth_min", like)
-    far = _as_batch(depth_max, "depth_max", like)
+    near, far = _as_batches(depth_min, depth_max, ("depth_min", "depth_max"), num, 2)
     if not (near > 0).all():
         raise ValueError(f"depth_min: must be > 0, got {near.tolist()}")
     if not (far > near).all():

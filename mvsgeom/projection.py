@@ -18,7 +18,7 @@ from __future__ import annotations
 import torch
 from kornia.geometry import create_meshgrid
 
-from .checks import ShapeError, check_floating, check_intrinsics, check_rigid, check_shapes, full_precision
+from .checks import ShapeError, check_choice, check_floating, check_intrinsics, check_rigid, check_shapes, full_precision
 
 __all__ = ["project_disparity"]
 
@@ -100,6 +100,18 @@ def check_two_view(
     check_floating(K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
     check_intrinsics(K_ref=K_ref, K_src=K_src)
     check_rigid(src_T_ref=src_T_ref)
+    return dims
+
+
+def check_warp(src: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, mode: str,
+               **by: tuple[torch.Tensor, str]) -> dict[str, int]:
+    """Validate a warp of ``src (B, C, Hs, Ws)`` by ``by`` (name: (tensor, pattern)), e.g. the planes of a sweep."""
+    dims = check_shapes({"src": (src, "B C Hs Ws"), **by})
+    check_two_view(K_ref, K_src, src_T_ref, dims)
+    check_floating(**{name: x for name, (x, _) in by.items()}, K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
+    if not src.is_floating_point():
+        raise ShapeError(f"src: expected a floating-point tensor, got dtype {src.dtype}")
+    check_choice("mode", mode, ("bilinear", "nearest"))
     return dims
 
 

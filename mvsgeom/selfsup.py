@@ -65,19 +65,10 @@ def _masked_min(err: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, to
     return torch.where(any_ok, best, torch.zeros_like(best)), any_ok
 
 
-def photometric_reconstruction(
-    ref: torch.Tensor,
-    sources: torch.Tensor,
-    disparity_ref: torch.Tensor,
-    K_ref: torch.Tensor,
-    K_src: torch.Tensor,
-    src_T_ref: torch.Tensor,
-    *,
-    alpha: float = 0.85,
-    window_size: int = 3,
-    auto_mask: bool = False,
-    mode: str = "bilinear",
-) -> tuple[torch.Tensor, torch.Tensor]:
+def photometric_reconstruction(ref: torch.Tensor, sources: torch.Tensor, disparity_ref: torch.Tensor,
+                               K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, *,
+                               alpha: float = 0.85, window_size: int = 3, auto_mask: bool = False,
+                               mode: str = "bilinear") -> tuple[torch.Tensor, torch.Tensor]:
     """Per-pixel photometric loss of the reference rebuilt from N sources by its disparity.
 
     For each source ``n``: ``w_n = src_n(pi_n(u, d_ref(u)))`` (:func:`mvsgeom.warp_by_disparity`)
@@ -133,15 +124,9 @@ def photometric_reconstruction(
     return torch.where(mask, loss, torch.zeros_like(loss)), mask
 
 
-def geometric_consistency(
-    disparity_ref: torch.Tensor,
-    disparity_src: torch.Tensor,
-    K_ref: torch.Tensor,
-    K_src: torch.Tensor,
-    src_T_ref: torch.Tensor,
-    *,
-    mode: str = "nearest",
-) -> tuple[torch.Tensor, torch.Tensor]:
+def geometric_consistency(disparity_ref: torch.Tensor, disparity_src: torch.Tensor, K_ref: torch.Tensor,
+                          K_src: torch.Tensor, src_T_ref: torch.Tensor, *,
+                          mode: str = "nearest") -> tuple[torch.Tensor, torch.Tensor]:
     """Relative, bounded disagreement of two views' disparity maps, on the reference grid.
 
     ``r = e_g / (2 d_ref + e_g)`` with ``e_g = |d*_src(pi_src(u, d_ref(u))) - d_ref(u)|``
@@ -240,22 +225,12 @@ def _below_percentile(ref, sources, disparity, K_ref, K_src, src_T_ref, q, alpha
     return keep
 
 
-def self_supervised_loss(
-    images: torch.Tensor,
-    disparities: torch.Tensor,
-    K: torch.Tensor,
-    cam_T_world: torch.Tensor,
-    *,
-    photometric_weight: float = 1.0,
-    geometric_weight: float = 0.5,
-    smoothness_weight: float = 1e-3,
-    alpha: float = 0.85,
-    window_size: int = 3,
-    auto_mask: bool = True,
-    initial_disparities: torch.Tensor | None = None,
-    outlier_percentile: float | None = None,
-    outlier_prior_weight: float = 0.0,
-) -> SelfSupervisedLoss:
+def self_supervised_loss(images: torch.Tensor, disparities: torch.Tensor, K: torch.Tensor, cam_T_world: torch.Tensor,
+                         *, photometric_weight: float = 1.0, geometric_weight: float = 0.5,
+                         smoothness_weight: float = 1e-3, alpha: float = 0.85, window_size: int = 3,
+                         auto_mask: bool = True, initial_disparities: torch.Tensor | None = None,
+                         outlier_percentile: float | None = None,
+                         outlier_prior_weight: float = 0.0) -> SelfSupervisedLoss:
     """The self-supervised multi-view objective over V views, every predicted view the reference.
 
     For each of the first P views ``p`` (those with a predicted map in ``disparities``) with the

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import torch
 
-from .checks import ShapeError, check_choice, check_floating, check_shapes, full_precision, is_empty
+from .checks import full_precision, is_empty
 from ._sampling import sample
-from .projection import check_two_view, project_planes, ray_terms
+from .projection import check_warp, project_planes, ray_terms
 
 __all__ = ["plane_sweep"]
 
@@ -62,12 +62,7 @@ def plane_sweep(
         >>> warped.shape, torch.allclose(warped[:, :, 5], src, atol=1e-5)
         (torch.Size([1, 8, 16, 24, 32]), True)
     """
-    dims = check_shapes({"src": (src, "B C Hs Ws"), "planes": (planes, "B D")})
-    check_two_view(K_ref, K_src, src_T_ref, dims)
-    check_floating(planes=planes, K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
-    if not src.is_floating_point():
-        raise ShapeError(f"src: expected a floating-point tensor, got dtype {src.dtype}")
-    check_choice("mode", mode, ("bilinear", "nearest"))
+    check_warp(src, K_ref, K_src, src_T_ref, mode, planes=(planes, "B D"))
     H, W = _size(ref_size, src)
     B, C = src.shape[:2]
     D = planes.shape[1]

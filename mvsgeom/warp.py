@@ -5,17 +5,16 @@ from __future__ import annotations
 import torch
 from kornia.geometry.linalg import inverse_transformation
 
-from .checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
+from .checks import check_floating, check_shapes, full_precision
 from ._sampling import sample, sample_map
 from .disparity import usable as valid_disparity
-from .projection import check_two_view, project, ray_terms
+from .projection import check_two_view, check_warp, project, ray_terms
 
 __all__ = ["warp_by_disparity", "rescale_disparity"]
 
 
-def project_map(
-    disparity_ref: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def project_map(disparity_ref: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor,
+                src_T_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``pi_src(u, d_ref(u))`` for a ``(B, 1, H, W)`` map.
 
     Returns:
@@ -30,15 +29,8 @@ def project_map(
 
 
 @full_precision
-def warp_by_disparity(
-    src: torch.Tensor,
-    disparity_ref: torch.Tensor,
-    K_ref: torch.Tensor,
-    K_src: torch.Tensor,
-    src_T_ref: torch.Tensor,
-    *,
-    mode: str = "bilinear",
-) -> tuple[torch.Tensor, torch.Tensor]:
+def warp_by_disparity(src: torch.Tensor, disparity_ref: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor,
+                      src_T_ref: torch.Tensor, *, mode: str = "bilinear") -> tuple[torch.Tensor, torch.Tensor]:
     """Sample ``src`` at ``pi_src(u, d_ref(u))`` for every reference pixel ``u``.
 
     Convention:
@@ -65,21 +57,15 @@ def warp_by_disparity(
         >>> torch.allclose(warped, src, atol=1e-5), bool(mask.all())
         (True, True)
     """
-    dims = check_shapes({"src": (src, "B C Hs Ws"), "disparity_ref": (disparity_ref, "B 1 H W")})
-    check_two_view(K_ref, K_src, src_T_ref, dims)
-    check_floating(disparity_ref=disparity_ref, K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
-    if not src.is_floating_point():
-        raise ShapeError(f"src: expected a floating-point tensor, got dtype {src.dtype}")
-    check_choice("mode", mode, ("bilinear", "nearest"))
+    check_warp(src, K_ref, K_src, src_T_ref, mode, disparity_ref=(disparity_ref, "B 1 H W"))
     xy, _, ok = project_map(disparity_ref, K_ref, K_src, src_T_ref)
     warped, mask = sample(src, xy, ok, mode=mode)  # (B, C, H, W), (B, H, W)
     return warped, mask[:, None]
 
 
 @full_precision
-def rescale_disparity(
-    disparity_src: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor]:
+def rescale_disparity(disparity_src: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor,
+                      src_T_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Express a source disparity map as reference-camera disparity, on the source grid (Eq. 3).
 
     For a source pixel ``u_s`` with disparity ``d_s``, the 3-D point it sees has reference
@@ -116,16 +102,8 @@ def rescale_disparity(
     return d_ref, ok[:, None]
 
 
-def sample_rescaled(
-    disparity_src: torch.Tensor,
-    xy: torch.Tensor,
-    ok: torch.Tensor,
-    K_ref: torch.Tensor,
-    K_src: torch.Tensor,
-    src_T_ref: torch.Tensor,
-    *,
-    mode: str,
-) -> tuple[torch.Tensor, torch.Tensor]:
+def sample_rescaled(disparity_src: torch.Tensor, xy: torch.Tensor, ok: torch.Tensor, K_ref: torch.Tensor,
+                    K_src: torch.Tensor, src_T_ref: torch.Tensor, *, mode: str) -> tuple[torch.Tensor, torch.Tensor]:
     """``d*_src`` sampled at source pixels ``xy (B, N, M, 2)``: ``(B, 1, N, M)`` and mask ``(B, N, M)``."""
     d_star, d_ok = rescale_disparity(disparity_src, K_ref, K_src, src_T_ref)
     return sample_map(d_star, d_ok, xy, ok, mode=mode)

@@ -279,16 +279,21 @@ def write_photo_scene(cams: PhotoCameras, scene: PathLike, *, max_size: int = 64
 
     Example:
         >>> import tempfile
-        >>> from mvsgeom.io import write_mvsnet
-        >>> from mvsgeom.synthetic import synthetic_scene
-        >>> d = Path(tempfile.mkdtemp())
-        >>> write_mvsnet(d / "s", synthetic_scene(1, views=3, height=16, width=24, natural_textures=0))
-        >>> write_photo_scene(photo_cameras(d / "s" / "images", d, cameras=d / "s"), d / "out", max_size=12)
         >>> from PIL import Image
+        >>> d = Path(tempfile.mkdtemp())
+        >>> photos = [d / f"photo{i}.png" for i in range(3)]
+        >>> for p in photos:
+        ...     Image.new("RGB", (24, 16)).save(p)
+        >>> poses = torch.eye(4, dtype=torch.float64).repeat(3, 1, 1)
+        >>> poses[:, 0, 3] = torch.tensor([0.0, -0.1, -0.2])  # a row of cameras, 0.1 apart
+        >>> K = torch.tensor([[20.0, 0, 11.5], [0, 20.0, 7.5], [0, 0, 1]], dtype=torch.float64).expand(3, 3, 3)
+        >>> ranges = torch.tensor([[1.0, 5.0]], dtype=torch.float64).expand(3, 2)
+        >>> write_photo_scene(PhotoCameras([p.name for p in photos], photos, K, poses, depth_range=ranges), d / "out",
+        ...                   max_size=12)
         >>> read_mvsnet_cameras(d / "out").names, Image.open(d / "out" / "images" / "00000002.png").size
         (('00000000', '00000001', '00000002'), (12, 8))
         >>> json.loads((d / "out" / "names.json").read_text())["00000002"]  # the view's name in the input
-        '00000002'
+        'photo2.png'
     """
     from PIL import Image
 
