@@ -1,8 +1,7 @@
 """atvsnet: A-TVSNet (attentional aggregation of two-view stereo networks) on mvsgeom.
 
-One model for two and for many views (``ATVSNet``, configured by ``ATVSNetConfig``), its
-modules, the paper's loss, stage-2 freezing helpers, and ``atvsnet.data`` (the datasets over
-``mvsgeom.Scene``, batching, network inputs).
+One model for two and for many views (``ATVSNet``, configured by ``ATVSNetConfig``), its modules,
+the paper's loss, stage-2 freezing helpers, and ``atvsnet.data`` (datasets over ``mvsgeom.Scene``).
 """
 
 from atvsnet import precision, threads
@@ -18,20 +17,6 @@ from atvsnet.checkpoint import load_pretrained
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "ATVSNetConfig",
-    "ATVSNet",
-    "ATVSNetOutput",
-    "FeatureExtractor",
-    "CostRegularization",
-    "Refinement",
-    "AttentionalAggregation",
-    "atvsnet_loss",
-    "masked_l1",
-    "freeze_two_view",
-    "unfreeze",
-    "aggregation_parameters",
-    "load_pretrained",
-    "precision",
-    "threads",
-]
+__all__ = ["ATVSNetConfig", "ATVSNet", "ATVSNetOutput", "FeatureExtractor", "CostRegularization", "Refinement",
+           "AttentionalAggregation", "atvsnet_loss", "masked_l1", "freeze_two_view", "unfreeze",
+           "aggregation_parameters", "load_pretrained", "precision", "threads"]
