@@ -1,8 +1,7 @@
 """Evaluation: ``mvsgeom.depth_metrics`` per reference view and averaged, with the protocol.
 
 ``atvsnet evaluate`` (``docs/cli.md``: the protocol of resolution, planes and mask) runs the
-network on every sample of an ``atvsnet.data.open_source`` source (``synthetic`` = the test
-split, which training never draws) or a baseline: ``median`` (a constant depth at the median of
+network or a baseline on every sample of a source: ``median`` (a constant depth at the median of
 the valid GT, an oracle of the scale) or ``untrained`` (fresh weights, seeded).
 """
 
@@ -17,13 +16,14 @@ import torch
 
 import mvsgeom
 from atvsnet import rundir
+from atvsnet.data import network_size, open_source
 from atvsnet.model import ATVSNet
 from atvsnet.predict import predict_scene
 
 TABLE = mvsgeom.METRIC_NAMES  # L1, L1_inv, L1_rel, sc_inv, inlier_1, inlier_3, inlier_5, inlier_10
 BASELINES = ("model", "median", "untrained")
 
-__all__ = ["TABLE", "BASELINES", "EvalResult", "evaluate", "median_depth", "format_table"]
+__all__ = ["TABLE", "BASELINES", "EvalResult", "eval_source", "evaluate", "median_depth", "format_table", "write_json"]
 
 
 @dataclasses.dataclass
@@ -49,14 +49,35 @@ def median_depth(gt_depth: torch.Tensor) -> torch.Tensor:
     return torch.full_like(gt_depth, float(gt_depth[ok].median()))
 
 
+def eval_source(spec: str, ckpt: dict[str, Any] | None = None, *, views: int, size: tuple[int, int] | None = None,
+                start: int = 0, synthetic: dict[str, Any] | None = None, read: dict[str, Any] | None = None):
+    """``(source, size, synthetic options)``: ``atvsnet.data.open_source(spec)`` in a fixed order,
+    ``synthetic`` the test split, rendered (unless ``size``) at the training size of ``ckpt``
+    with its training options, natural textures off, updated by ``synthetic``.
+
+    Example:
+        >>> source, size, options = eval_source("synthetic", views=2)
+        >>> size, options, source.scene(0).images.shape
+        ((64, 96), {'natural_textures': 0.0}, torch.Size([2, 3, 64, 96]))
+    """
+    info = dict((ckpt or {}).get("train") or {})
+    spec = "synthetic:test" if spec == "synthetic" else spec
+    synthetic = {"natural_textures": 0.0, **dict(info.get("synthetic") or {}), **(synthetic or {})}
+    if size is None and spec.startswith("synthetic"):
+        size = (int(info.get("height", 64)), int(info.get("width", 96)))
+    return open_source(spec, views=views, size=size, start=start, shuffle=False, synthetic_options=synthetic,
+                       read_options=read), size, synthetic
+
+
 def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baseline: str = "model",
              num_planes: int | None = None, size: tuple[int, int] | None = None, protocol: str = "camera",
-             device: torch.device | str = "cpu", progress: bool = True,
-             describe: dict[str, Any] | None = None, precision: str = "auto") -> EvalResult:
+             device: torch.device | str = "cpu", progress: bool = True, describe: dict[str, Any] | None = None,
+             precision: str = "auto", keep: list | None = None) -> EvalResult:
     """:class:`EvalResult` of ``model`` (eval mode, on ``device``; unused for ``"median"``) or a
     baseline on the first ``count`` samples of ``source`` (default all; an endless source needs
     it). ``num_planes``, ``size``, ``protocol``, ``device``, ``precision`` as ``atvsnet.predict.predict_scene``;
-    ``describe``: more protocol entries to record (checkpoint, data spec, ...)."""
+    ``describe``: more protocol entries to record (checkpoint, data spec, ...); ``keep``: a list
+    that receives ``{"image", "gt", "pred"}`` (reference image, GT and predicted depth) per sample."""
     if baseline not in BASELINES:
         raise ValueError(f"--baseline must be one of {BASELINES}, got {baseline!r}")
     if count is None:
@@ -65,8 +86,6 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
         except TypeError:
             raise ValueError("evaluate: an endless (synthetic) source needs a --count") from None
     if size is not None and baseline != "median":
-        from atvsnet.data import network_size
-
         network_size(size, size)  # a bad --size fails here, before any progress bar
     from tqdm.auto import tqdm
 
@@ -84,17 +103,16 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
                               precision=precision)
             pred, rng = p.depth, list(p.disparity_range)
             net_sizes.add(p.network_size)
-        mask = torch.isfinite(gt) & (gt > 0)
-        m = mvsgeom.depth_metrics(pred, gt, mask)
+        if keep is not None:
+            keep.append({"image": scene.images[0].float(), "gt": gt[0, 0], "pred": pred[0, 0]})
+        m = mvsgeom.depth_metrics(pred, gt, torch.isfinite(gt) & (gt > 0))
         names = list(m)
-        row = {"index": i, "source": str(scene.source), "reference": scene.names[0],
-               "input_size": list(scene.size), "disparity_range": [float(rng[0]), float(rng[1])]}
-        row.update({k: float(v[0]) for k, v in m.items()})
-        rows.append(row)
+        rows.append({"index": i, "source": str(scene.source), "reference": scene.names[0],
+                     "input_size": list(scene.size), "disparity_range": [float(rng[0]), float(rng[1])],
+                     **{k: float(v[0]) for k, v in m.items()}})
     valid = [r for r in rows if r["valid_pixels"] > 0]
     mean = {k: (sum(r[k] for r in valid) / len(valid) if valid else math.nan) for k in names}
-    sizes = sorted({tuple(r["input_size"]) for r in rows})
-    proto = {"baseline": baseline, "input_sizes": [list(s) for s in sizes],
+    proto = {"baseline": baseline, "input_sizes": [list(s) for s in sorted({tuple(r["input_size"]) for r in rows})],
              "network_sizes": [list(s) for s in sorted(net_sizes)],
              "compared_at": "input size (network disparity resized back bilinearly)",
              "num_planes": None if baseline == "median" else int(num_planes or model.config.num_planes),
@@ -107,28 +125,21 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
 def format_table(result: EvalResult, *, per_image: bool = True, title: str | None = None) -> str:
     """The metrics as a text table (one row per image, then the mean) with the protocol above."""
     p = result.protocol
-    lines = []
-    if title:
-        lines.append(title)
+
     def sizes(hw: list) -> str:  # [[64, 96], [32, 48]] -> "64x96, 32x48"
         return ", ".join(f"{h}x{w}" for h, w in hw[:3]) + (", ..." if len(hw) > 3 else "") if hw else "-"
 
-    lines.append(f"protocol: {p.get('baseline')} | data {p.get('data', '?')} | views {p.get('views', '?')} | "
-                 f"input {sizes(p['input_sizes'])} -> network "
-                 f"{sizes(p['network_sizes'])} | compared at the input size | D = {p['num_planes']} | "
-                 f"planes '{p['plane_protocol']}' | mask: valid GT and prediction | "
-                 f"{p['images_with_valid_pixels']}/{p['images']} images")
     header = f"{'image':<28}" + "".join(f"{k:>10}" for k in TABLE)
-    lines += [header, "-" * len(header)]
-    if per_image:
-        for r in result.per_image:
-            name = f"{Path(str(r['source'])).name}:{r['reference']}"[:27]
-            if r["valid_pixels"] == 0:
-                lines.append(f"{name:<28}  (no valid pixel)")
-                continue
-            lines.append(f"{name:<28}" + "".join(f"{r[k]:>10.4f}" for k in TABLE))
-        lines.append("-" * len(header))
-    lines.append(f"{'mean':<28}" + "".join(f"{result.mean[k]:>10.4f}" for k in TABLE))
+    lines = [title] if title else []
+    lines += [f"protocol: {p.get('baseline')} | data {p.get('data', '?')} | views {p.get('views', '?')} | input "
+              f"{sizes(p['input_sizes'])} -> network {sizes(p['network_sizes'])} | compared at the input size | "
+              f"D = {p['num_planes']} | planes '{p['plane_protocol']}' | mask: valid GT and prediction | "
+              f"{p['images_with_valid_pixels']}/{p['images']} images", header, "-" * len(header)]
+    for r in result.per_image if per_image else []:
+        name = f"{Path(str(r['source'])).name}:{r['reference']}"[:27]
+        lines.append(f"{name:<28}" + ("  (no valid pixel)" if r["valid_pixels"] == 0 else
+                                      "".join(f"{r[k]:>10.4f}" for k in TABLE)))
+    lines += ["-" * len(header)] * per_image + [f"{'mean':<28}" + "".join(f"{result.mean[k]:>10.4f}" for k in TABLE)]
     return "\n".join(lines)
 
 

@@ -1,8 +1,12 @@
-"""The options of ``atvsnet train`` (:class:`TrainOptions`), their checks, and the parsers of
+"""The options of every ``atvsnet`` command (:class:`TrainOptions`, :class:`EvaluateOptions`,
+...; a class's docstring is its command's description), their checks, and the parsers of
 ``--set`` / ``--synthetic`` / ``--read`` values.
 
-A field's metadata holds its ``help``, optionally its ``flag``, ``choices`` and ``resume="fixed"``
-(a resumed run must keep it): ``atvsnet.cli`` builds the flags, :func:`resume_changes` compares.
+A field's metadata holds its ``help`` and optionally its ``flag`` (``None``: none), ``choices``,
+``metavar``, ``required``, the checks ``least`` (a minimum), ``multiple`` (a positive multiple),
+``bound`` (in ``(0, bound]``), ``kind`` (an output ``"dir"`` or ``"file"``), and
+``resume="fixed"`` (a resumed run must keep it): ``atvsnet.cli`` builds the flags,
+:class:`Options` checks the values, :func:`resume_changes` compares.
 """
 
 from __future__ import annotations
@@ -17,15 +21,17 @@ from pathlib import Path
 from typing import Any
 
 from atvsnet.config import ATVSNetConfig
+from atvsnet.data import network_size
 from atvsnet.precision import PRECISIONS
-from mvsgeom import PLANE_PROTOCOLS
+from mvsgeom import FUSION_PRESETS, PLANE_PROTOCOLS
 
 LOSSES = ("supervised", "self-supervised", "mixed")
 CONFIGS = {"tiny": ATVSNetConfig.tiny, "small": ATVSNetConfig.small, "paper": ATVSNetConfig.paper}
 MAX_LR = 1.0
 
-__all__ = ["LOSSES", "CONFIGS", "TrainOptions", "parse_value", "parse_overrides", "parse_key_values", "build_config",
-           "check_out_path", "check_source_options", "resume_changes"]
+__all__ = ["LOSSES", "CONFIGS", "Options", "TrainOptions", "EvaluateOptions", "PredictOptions", "AdaptOptions",
+           "FuseOptions", "DemoOptions", "SampleOptions", "flag_of", "parse_value", "parse_overrides",
+           "parse_key_values", "build_config", "check_out_path", "check_source_options", "resume_changes"]
 
 
 def _opt(default: Any = None, help: str = "", *, factory: Any = None, **meta: Any) -> Any:
@@ -35,10 +41,59 @@ def _opt(default: Any = None, help: str = "", *, factory: Any = None, **meta: An
     return dataclasses.field(default=default, metadata=meta)
 
 
+def flag_of(field: dataclasses.Field) -> str | None:
+    """The command-line flag of an option field: ``metadata["flag"]``, else ``--the-name``."""
+    return field.metadata.get("flag", "--" + field.name.replace("_", "-"))
+
+
 @dataclasses.dataclass
-class TrainOptions:
-    """Everything ``atvsnet train`` takes (the CLI flags of the same names; the help of each is
-    in its field's metadata, ``dataclasses.fields(TrainOptions)``).
+class Options:
+    """The base of the option classes: checks every field against its metadata (see the module).
+
+    Example:
+        >>> try:
+        ...     DemoOptions(out="out/demo", scenes=0)
+        ... except ValueError as e:
+        ...     print(e)
+        --scenes must be >= 1, got 0
+    """
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            m, value, flag = f.metadata, getattr(self, f.name), flag_of(f)
+            if value is None:
+                continue
+            if "choices" in m and value not in m["choices"]:
+                raise ValueError(f"{flag} must be one of {m['choices']}, got {value!r}")
+            if "least" in m and not (math.isfinite(value) and value >= m["least"]):
+                finite = "finite and " if isinstance(value, float) else ""
+                raise ValueError(f"{flag} must be {finite}>= {m['least']}, got {value}")
+            if "multiple" in m and (value < m["multiple"] or value % m["multiple"]):
+                raise ValueError(f"{flag} must be a positive multiple of {m['multiple']}, got {value}")
+            if "bound" in m and not (math.isfinite(value) and 0 < value <= m["bound"]):
+                raise ValueError(f"{flag} must be in (0, {m['bound']}], got {value}")
+            if "kind" in m:
+                check_out_path(value, kind=m["kind"], flag=flag)
+
+
+_PRECISION = "auto (bf16 autocast on CUDA and on CPUs with bf16 units, else fp32), fp32, bf16, fp16 (CUDA only)"
+_NET_PRECISION = _PRECISION + "; geometry, soft-argmax, losses and metrics stay float32"
+_PLANES = ("plane protocol: camera (the scene's range; synthetic: exact GT min..max), demon_gt, eth3d_sparse, "
+           "gt_minmax")
+_SET = ("override an ATVSNetConfig field (repeatable), e.g. --set aggregation=mean --set refine=false "
+        "--set aggregation_points=aam2")
+_READ = ("scene reader (read_scene) option (repeatable), e.g. --read intrinsics_scale=4 for DTU training cams, "
+         "--read depth_resample=nearest")
+_DEVICE = "auto (CUDA if present), cpu, cuda, cuda:1 ..."
+_CHECKPOINT = "checkpoint file, run folder or shipped name (tiny-synthetic)"
+
+
+@dataclasses.dataclass
+class TrainOptions(Options):
+    """Train A-TVSNet. Stage 1: the two-view network from scratch (V = 2, loss 0.8 l(d^R) + sum_k w_k
+    l(d^k)). Stage 2: only AAM1/AAM2, the rest frozen, V = 3, loss 0.8 l(d^R). RMSProp, lr 1e-3 x 0.9
+    every 10K steps. Checkpoints go to OUT/checkpoint-last.pt (atomic), metrics to OUT/metrics.jsonl;
+    OUT is locked while the run lives. Under torchrun it trains with DDP.
 
     Example:
         >>> TrainOptions(stage=2).views, TrainOptions().views
@@ -46,40 +101,36 @@ class TrainOptions:
     """
 
     config: str = _opt("tiny", "base model config", choices=sorted(CONFIGS), resume="fixed")
-    overrides: dict[str, Any] = _opt(help="override an ATVSNetConfig field (repeatable), e.g. --set aggregation=mean "
-                                          "--set refine=false --set aggregation_points=aam2", factory=dict,
-                                     flag="--set", metavar="KEY=VALUE", resume="fixed")
+    overrides: dict[str, Any] = _opt(help=_SET, factory=dict, flag="--set", metavar="KEY=VALUE", resume="fixed")
     data: str = _opt("synthetic", "synthetic | FORMAT:PATH (mvsnet, colmap, deepmvs, demon_pairs, release, "
                                   "demon_h5) | PATH (format detected); PATH a scene or a folder of scenes",
                      resume="fixed")
     stage: int = _opt(1, "training stage: 1 (two-view from scratch) or 2 (aggregation modules only, rest frozen)",
                       choices=[1, 2], resume="fixed")
-    steps: int = _opt(1000, "total optimizer steps (a resumed run continues up to this count)")
+    steps: int = _opt(1000, "total optimizer steps (a resumed run continues up to this count)", least=1)
     out: str = _opt("runs/atvsnet", "run folder (checkpoint-last.pt, metrics.jsonl, options.json; locked while "
-                                    "the run lives)", required=True)
+                                    "the run lives)", required=True, kind="dir")
     resume: bool = _opt(False, "continue from OUT/checkpoint-last.pt if present (every setting that shapes the "
                                "model, optimizer or data must be as before)")
     init: str | None = _opt(None, "stage 2: the stage-1 checkpoint (file, run folder or shipped name); stage 1: "
                                    "weights to fine-tune (every weight trained; the checkpoint's config, --config unused)")
-    views: int | None = _opt(None, "views per sample (default 2 in stage 1, 3 in stage 2)", resume="fixed")
-    batch_size: int = _opt(4, "samples per step and process", resume="fixed")
+    views: int | None = _opt(None, "views per sample (default 2 in stage 1, 3 in stage 2)", least=2, resume="fixed")
+    batch_size: int = _opt(4, "samples per step and process", least=1, resume="fixed")
     height: int = _opt(64, "training size HxW, multiples of 32", flag="--size", resume="fixed")
     width: int = _opt(96, "", flag=None, resume="fixed")
-    num_planes: int | None = _opt(None, "D, a positive multiple of 8 (default: the config's num_planes)",
+    num_planes: int | None = _opt(None, "D, a positive multiple of 8 (default: the config's num_planes)", multiple=8,
                                   resume="fixed")
-    planes: str = _opt("camera", "plane protocol: camera (the scene's range; synthetic: exact GT min..max), "
-                                 "demon_gt, eth3d_sparse, gt_minmax", choices=list(PLANE_PROTOCOLS),
-                       metavar="PROTOCOL", resume="fixed")
+    planes: str = _opt("camera", _PLANES, choices=list(PLANE_PROTOCOLS), metavar="PROTOCOL", resume="fixed")
     loss: str = _opt("supervised", "training objective: supervised (the paper's disparity L1 against the ground "
                                    "truth), self-supervised (mvsgeom.self_supervised_loss on the final disparity: "
                                    "calibrated images only, no depth needed), mixed (supervised + "
                                    "--self-supervised-weight x self-supervised)", choices=list(LOSSES),
                      resume="fixed")
-    self_supervised_weight: float = _opt(1.0, "--loss mixed: weight of the self-supervised term (>= 0)",
+    self_supervised_weight: float = _opt(1.0, "--loss mixed: weight of the self-supervised term (>= 0)", least=0,
                                          resume="fixed")
-    lr: float = _opt(1e-3, f"learning rate, 0 < lr <= {MAX_LR}", resume="fixed")
-    lr_decay: float = _opt(0.9, "learning-rate decay factor, 0 < f <= 1", resume="fixed")
-    lr_decay_every: int = _opt(10_000, "steps per learning-rate decay", resume="fixed")
+    lr: float = _opt(1e-3, f"learning rate, 0 < lr <= {MAX_LR}", bound=MAX_LR, resume="fixed")
+    lr_decay: float = _opt(0.9, "learning-rate decay factor, 0 < f <= 1", bound=1, resume="fixed")
+    lr_decay_every: int = _opt(10_000, "steps per learning-rate decay", least=1, resume="fixed")
     optimizer: str = _opt("rmsprop", "optimizer (rmsprop: the paper's)", choices=["rmsprop", "adam"],
                           resume="fixed")
     seed: int = _opt(0, "seeds the model initialisation, the sample order and the augmentation", resume="fixed")
@@ -88,45 +139,142 @@ class TrainOptions:
     synthetic: dict[str, Any] = _opt(help="synthetic_scene option for --data synthetic (repeatable), e.g. "
                                           "--synthetic num_objects=2,5", factory=dict, metavar="KEY=VALUE",
                                      resume="fixed")
-    read: dict[str, Any] = _opt(help="scene reader (read_scene) option (repeatable), e.g. --read intrinsics_scale=4 "
-                                     "for DTU training cams, --read depth_resample=nearest", factory=dict,
-                                metavar="KEY=VALUE", resume="fixed")
-    log_every: int = _opt(10, "steps per metrics line")
-    checkpoint_every: int = _opt(200, "steps per checkpoint (always one at the end)")
-    workers: int = _opt(0, "DataLoader worker processes (0: load in the training process)")
-    device: str = _opt("auto", "auto (CUDA if present), cpu, cuda, cuda:1 ...")
+    read: dict[str, Any] = _opt(help=_READ, factory=dict, metavar="KEY=VALUE", resume="fixed")
+    log_every: int = _opt(10, "steps per metrics line", least=1)
+    checkpoint_every: int = _opt(200, "steps per checkpoint (always one at the end)", least=1)
+    workers: int = _opt(0, "DataLoader worker processes (0: load in the training process)", least=0)
+    device: str = _opt("auto", _DEVICE)
     amp: bool | None = _opt(None, "mixed precision: on (bf16; fp16 on CUDA without bf16) or off (float32); "
                                   "default: as --precision says")
-    precision: str = _opt("auto", "auto (bf16 autocast on CUDA and on CPUs with bf16 units, else fp32), fp32, bf16, "
-                                  "fp16 (CUDA only); used when --amp/--no-amp is not given",
-                          choices=list(PRECISIONS))
+    precision: str = _opt("auto", _PRECISION + "; used when --amp/--no-amp is not given", choices=list(PRECISIONS))
     progress: bool = _opt(True, "no progress bar")
 
     def __post_init__(self) -> None:
-        bounds = {"lr": MAX_LR, "lr_decay": 1}
-        for f in dataclasses.fields(self):
-            flag, value = f.metadata.get("flag") or "--" + f.name.replace("_", "-"), getattr(self, f.name)
-            if "choices" in f.metadata and value not in f.metadata["choices"]:
-                raise ValueError(f"{flag} must be one of {f.metadata['choices']}, got {value!r}")
-            if f.name in ("steps", "batch_size", "log_every", "checkpoint_every", "lr_decay_every") and int(value) < 1:
-                raise ValueError(f"{flag} must be >= 1, got {value}")
-            if f.name in bounds and not (math.isfinite(value) and 0 < value <= bounds[f.name]):
-                raise ValueError(f"{flag} must be in (0, {bounds[f.name]}], got {value}")
-        if not (math.isfinite(self.self_supervised_weight) and self.self_supervised_weight >= 0):
-            raise ValueError(f"--self-supervised-weight must be finite and >= 0, got {self.self_supervised_weight}")
-        if self.workers < 0:
-            raise ValueError(f"--workers must be >= 0, got {self.workers}")
         if self.views is None:
             self.views = 2 if self.stage == 1 else 3
-        if self.views < 2:
-            raise ValueError(f"--views must be >= 2, got {self.views}")
-        if self.num_planes is not None and (self.num_planes < 8 or self.num_planes % 8):
-            raise ValueError(f"--num-planes must be a positive multiple of 8, got {self.num_planes}")
-        from atvsnet.data import network_size
-
+        super().__post_init__()
         network_size((self.height, self.width), (self.height, self.width))  # checks multiples of 32
-        check_out_path(self.out, kind="dir", flag="--out")
         check_source_options(self.data, self.synthetic, self.read)
+
+
+@dataclasses.dataclass
+class _Network(Options):
+    """The checkpoint, the planes and the speed: shared by evaluate, predict and adapt."""
+
+    checkpoint: str | None = _opt(None, _CHECKPOINT)
+    views: int = _opt(2, "views per sample, the reference included", least=2)
+    size: tuple[int, int] | None = _opt(None, "network input size HxW, multiples of 32 (default: the nearest "
+                                              "multiples of the input size; synthetic: the training size)")
+    num_planes: int | None = _opt(None, "D (default: the checkpoint's training D)", multiple=8)
+    planes: str = _opt("camera", _PLANES, choices=list(PLANE_PROTOCOLS), metavar="PROTOCOL")
+    read: dict[str, Any] = _opt(help=_READ, factory=dict, metavar="KEY=VALUE")
+    overrides: list[str] = _opt(help=_SET, factory=list, flag="--set", metavar="KEY=VALUE")
+    device: str = _opt("auto", _DEVICE)
+    precision: str = _opt("auto", _NET_PRECISION, choices=list(PRECISIONS))
+    progress: bool = _opt(True, "no progress bar")
+
+
+@dataclasses.dataclass
+class EvaluateOptions(_Network):
+    """Evaluate with mvsgeom.depth_metrics per image and averaged (paper Table 1: L1, L1_inv, L1_rel,
+    sc_inv, inlier_1/3/5/10). Prints a table with the protocol; --out writes JSON. --data synthetic
+    evaluates fresh test seeds (never drawn in training)."""
+
+    data: str = _opt("synthetic", "synthetic (the test split) | synthetic:val | synthetic:train | FORMAT:PATH | PATH")
+    out: str | None = _opt(None, "write the metrics JSON here", kind="file")
+    count: int | None = _opt(None, "samples (default: all; synthetic: 20)", least=1)
+    baseline: str = _opt("model", "model, median (constant depth = GT median, an oracle for the scale), untrained "
+                                  "(the checkpoint's config with fresh weights)", choices=["model", "median", "untrained"])
+    start: int = _opt(0, "synthetic: first scene index of the split", least=0)
+    seed: int = _opt(0, "init seed of --baseline untrained")
+    synthetic: dict[str, Any] = _opt(help="synthetic_scene option (default: the checkpoint's training options)",
+                                     factory=dict, metavar="KEY=VALUE")
+    per_image: bool = _opt(True, "print only the mean row")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_source_options(self.data, self.synthetic, self.read)
+
+
+@dataclasses.dataclass
+class PredictOptions(_Network):
+    """Predict OUT/depth/NAME.pfm, OUT/confidence/NAME.pfm and OUT/vis/NAME.png for every reference view
+    of a scene (MVSNet format, or any detected format); sources from pair.txt; images resized to
+    multiples of 32 and the depth brought back to the input size."""
+
+    checkpoint: str | None = _opt(None, _CHECKPOINT, required=True)
+    scene: str = _opt(None, "scene folder (MVSNet: images/, cams/, pair.txt; or any format read_scene detects)",
+                      required=True)
+    format: str = _opt("auto", "scene format (default: detected)")
+    out: str = _opt(None, "output folder", required=True, kind="dir")
+    adapt: int = _opt(0, "first adapt the network to the scene for STEPS self-supervised steps (atvsnet adapt)",
+                      metavar="STEPS", least=0)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_source_options(f"{self.format}:{self.scene}", {}, self.read)
+
+
+@dataclasses.dataclass
+class AdaptOptions(PredictOptions):
+    """Test-time adaptation (atvsnet.adapt): self-supervised fine-tuning on the scene itself (every view
+    in turn the reference; photometric + geometric + smoothness loss of mvsgeom), then predict's
+    outputs with the adapted weights, plus OUT/adapted.pt and OUT/adapt.json (loss per step, time)."""
+
+    adapt: int = _opt(0, flag=None)
+    steps: int = _opt(50, "step budget", least=0)
+    max_seconds: float | None = _opt(None, "time budget in seconds (default none)")
+    trainable: str = _opt("all", "what adapts", choices=["all", "norm", "heads"])
+    lr: float = _opt(3e-4, "Adam learning rate")
+    bf16: bool = _opt(False, "run the network under bfloat16 autocast")
+
+
+@dataclasses.dataclass
+class FuseOptions(Options):
+    """Fuse the depth maps written by `atvsnet predict` (PRED/depth/NAME.pfm, PRED/confidence/NAME.pfm)
+    into one world point cloud with mvsgeom.fuse_depth_maps (geometric consistency filter), coloured
+    by the scene's images, and write it as PLY."""
+
+    pred: str = _opt(None, "output folder of atvsnet predict", required=True)
+    scene: str = _opt(None, "the scene folder predict ran on (cameras and images)", required=True)
+    format: str = _opt("auto", "scene format (default: detected)")
+    out: str = _opt(None, "the .ply file to write", required=True, kind="file")
+    preset: str = _opt("default", "fusion thresholds", choices=list(FUSION_PRESETS))
+    conf_threshold: float | None = _opt(None, "override the preset's confidence threshold")
+    min_consistent: int | None = _opt(None, "override the preset's view count")
+    rel_depth: float | None = _opt(None, "override the preset's relative depth threshold")
+    reproj_px: float | None = _opt(None, "override the preset's reprojection threshold")
+    ascii: bool = _opt(False, "ASCII PLY (default binary)")
+    precision: str = _opt("auto", _PRECISION + "; fuse runs no network: its geometry is float64",
+                          choices=list(PRECISIONS))
+
+
+@dataclasses.dataclass
+class DemoOptions(Options):
+    """Render synthetic test scenes (never seen in training), predict their depth with the shipped
+    tiny-synthetic weights, and write DIR/panel.png (reference, GT, prediction, error) and
+    DIR/metrics.json (model vs the GT-median constant)."""
+
+    out: str = _opt(None, "output folder", required=True, kind="dir")
+    checkpoint: str = _opt("tiny-synthetic", "weights (tiny-synthetic: shipped)")
+    scenes: int = _opt(4, "number of scenes", least=1)
+    start: int = _opt(0, "first test-split scene index", least=0)
+    device: str = _opt("cpu", "cpu, cuda, auto")
+    precision: str = _opt("auto", _NET_PRECISION, choices=list(PRECISIONS))
+    progress: bool = _opt(True, "no progress bar")
+
+
+@dataclasses.dataclass
+class SampleOptions(Options):
+    """Render one photo-textured synthetic scene and write DIR/scene (MVSNet layout with exact depth,
+    for predict / fuse / evaluate), DIR/photos (plain JPEGs, no cameras, for reconstruct) and
+    DIR/gt_points.ply (the exact surface points)."""
+
+    out: str = _opt(None, "output folder", required=True, kind="dir")
+    views: int = _opt(12, "number of views")
+    height: int = _opt(240, "image size HxW", flag="--size")
+    width: int = _opt(320, "", flag=None)
+    seed: int = _opt(3, "scene seed")
 
 
 # -- values ----------------------------------------------------------------------------------------

@@ -1,19 +1,11 @@
 """Prediction: depth and confidence maps of a trained network, per reference view of a scene.
 
-``atvsnet predict --checkpoint CKPT --scene DIR --views V --out OUT`` writes, for every reference
-view ``XXXXXXXX`` of the scene (an MVSNet folder, or any format ``read_scene`` detects):
-
-* ``OUT/depth/XXXXXXXX.pfm``: float32 depth (z) at the input image size, 0 = no estimate;
-* ``OUT/confidence/XXXXXXXX.pfm``: float32 probability mass of the 4 planes around the estimate;
-* ``OUT/vis/XXXXXXXX.png``: the inverse depth through a Kornia colour map (``turbo``);
-* ``OUT/predictions.json``: per view its sources, the network size and the plane range.
-
-Protocol (:func:`predict_scene`): sources are the ``V - 1`` best views by ``pair.txt`` scores
-(nearest by index without scores); the views are resized to what the network accepts (each
-side the nearest multiple of 32, or ``--size``), the intrinsics with ``mvsgeom.scale_intrinsics``;
-the planes span the plane protocol's range (default the camera file's depth range); the
-network's disparity and confidence are resized back to the input size (bilinear,
-``align_corners=False``) and the depth is ``1 / disparity``.
+``atvsnet predict`` (:func:`predict_folder`; the files in ``docs/cli.md``) runs
+:func:`predict_scene` on every reference view: the ``V - 1`` sources by ``pair.txt`` scores
+(nearest by index without scores), the views resized to what the network accepts (each side
+the nearest multiple of 32, or ``size``; intrinsics by ``mvsgeom.scale_intrinsics``), the planes
+over the plane protocol's range, the disparity and confidence resized back to the input size
+(bilinear, ``align_corners=False``) and the depth ``1 / disparity``.
 """
 
 from __future__ import annotations

@@ -227,11 +227,12 @@ def test_bad_input_is_reported_before_any_work(tmp_path, capsys):
 
 
 def test_cli_defaults_are_the_options_defaults():
-    from atvsnet.cli_reconstruct import DEFAULTS
+    from atvsnet.cli import build_parser
     from atvsnet.reconstruct import ReconstructOptions
 
+    args = vars(build_parser().parse_args(["reconstruct", "photos", "--out", "out"]))
     d = {f.name: f.default for f in dataclasses.fields(ReconstructOptions)}
-    assert {k: d[k] for k in DEFAULTS} == DEFAULTS
+    assert {k: args[k] for k in d} == d
 
 
 @needs_textures
