@@ -116,6 +116,11 @@ def _load_for_inference(args, *, need_model: bool = True):
     return model.to(device), config, ckpt, device
 
 
+def _num_planes(o, ckpt, config) -> int | None:
+    """D: ``--num-planes``, else the checkpoint's training D, else its config's."""
+    return o.num_planes or ((ckpt or {}).get("train") or {}).get("num_planes") or (config and config.num_planes)
+
+
 def _evaluate(o: EvaluateOptions, args) -> None:
     model, config, ckpt, device = _load_for_inference(o, need_model=o.baseline != "median")
     source, size, _ = eval_source(o.data, ckpt, views=o.views, size=o.size, start=o.start, synthetic=o.synthetic,
@@ -123,9 +128,8 @@ def _evaluate(o: EvaluateOptions, args) -> None:
     synthetic = o.data.startswith("synthetic")
     describe = {"data": o.data, "views": o.views, "checkpoint": ckpt and ckpt["path"], "overrides": o.overrides,
                 "source": source.describe()}
-    planes = o.num_planes or dict((ckpt or {}).get("train") or {}).get("num_planes") or (config and config.num_planes)
     result = evaluate(model, source, count=o.count if o.count is not None else (20 if synthetic else None),
-                      baseline=o.baseline, num_planes=planes, size=size, protocol=o.planes, device=device,
+                      baseline=o.baseline, num_planes=_num_planes(o, ckpt, config), size=size, protocol=o.planes, device=device,
                       progress=o.progress, describe=describe, precision=o.precision)
     print(format_table(result, per_image=o.per_image))
     if o.out:
@@ -136,9 +140,8 @@ def _evaluate(o: EvaluateOptions, args) -> None:
 def _predict(o: PredictOptions, args) -> None:
     """``predict``, and ``adapt`` (``predict --adapt STEPS`` as ``adapt --steps STEPS``)."""
     model, config, ckpt, device = _load_for_inference(o)
-    common = dict(views=o.views, num_planes=o.num_planes or (ckpt.get("train") or {}).get("num_planes")
-                  or config.num_planes, size=o.size, protocol=o.planes, format=o.format, device=device,
-                  progress=o.progress, read_options=o.read)
+    common = dict(views=o.views, num_planes=_num_planes(o, ckpt, config), size=o.size, protocol=o.planes,
+                  format=o.format, device=device, progress=o.progress, read_options=o.read)
     if not isinstance(o, AdaptOptions) and not o.adapt:
         summary = predict_folder(model, o.scene, o.out, precision=o.precision, **common)
         print(f"wrote {len(summary['predictions'])} depth maps to {o.out}")

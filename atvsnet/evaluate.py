@@ -135,12 +135,13 @@ def format_table(result: EvalResult, *, per_image: bool = True, title: str | Non
               f"{sizes(p['input_sizes'])} -> network {sizes(p['network_sizes'])} | compared at the input size | "
               f"D = {p['num_planes']} | planes '{p['plane_protocol']}' | mask: valid GT and prediction | "
               f"{p['images_with_valid_pixels']}/{p['images']} images", header, "-" * len(header)]
-    for r in result.per_image if per_image else []:
-        name = f"{Path(str(r['source'])).name}:{r['reference']}"[:27]
-        lines.append(f"{name:<28}" + ("  (no valid pixel)" if r["valid_pixels"] == 0 else
-                                      "".join(f"{r[k]:>10.4f}" for k in TABLE)))
-    lines += ["-" * len(header)] * per_image + [f"{'mean':<28}" + "".join(f"{result.mean[k]:>10.4f}" for k in TABLE)]
-    return "\n".join(lines)
+    if per_image:
+        for r in result.per_image:
+            name = f"{Path(str(r['source'])).name}:{r['reference']}"[:27]
+            lines.append(f"{name:<28}" + ("  (no valid pixel)" if r["valid_pixels"] == 0 else
+                                          "".join(f"{r[k]:>10.4f}" for k in TABLE)))
+        lines.append("-" * len(header))
+    return "\n".join([*lines, f"{'mean':<28}" + "".join(f"{result.mean[k]:>10.4f}" for k in TABLE)])
 
 
 def write_json(result: EvalResult, path: str | Path) -> None:
