@@ -83,7 +83,8 @@ def _options(cls, args: argparse.Namespace):
     values = {name: getattr(args, name) for name in fields if hasattr(args, name)}
     for name, value in values.items():
         if fields[name].type.startswith("dict"):
-            values[name] = parse_overrides(value) if name == "overrides" else parse_key_values(value, flag_of(fields[name]))
+            values[name] = parse_overrides(value) if name == "overrides" else parse_key_values(value,
+                                                                                            flag_of(fields[name]))
     if hasattr(args, "size"):
         try:
             size = parse_size(args.size)
@@ -129,8 +130,8 @@ def _evaluate(o: EvaluateOptions, args) -> None:
     describe = {"data": o.data, "views": o.views, "checkpoint": ckpt and ckpt["path"], "overrides": o.overrides,
                 "source": source.describe()}
     result = evaluate(model, source, count=o.count if o.count is not None else (20 if synthetic else None),
-                      baseline=o.baseline, num_planes=_num_planes(o, ckpt, config), size=size, protocol=o.planes, device=device,
-                      progress=o.progress, describe=describe, precision=o.precision)
+                      baseline=o.baseline, num_planes=_num_planes(o, ckpt, config), size=size, protocol=o.planes,
+                      device=device, progress=o.progress, describe=describe, precision=o.precision)
     print(format_table(result, per_image=o.per_image))
     if o.out:
         write_json(result, o.out)

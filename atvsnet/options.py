@@ -20,8 +20,10 @@ import os
 from pathlib import Path
 from typing import Any
 
+from atvsnet.adapt import TRAINABLE
 from atvsnet.config import ATVSNetConfig
 from atvsnet.data import network_size
+from atvsnet.evaluate import BASELINES
 from atvsnet.precision import PRECISIONS
 from mvsgeom import FUSION_PRESETS, PLANE_PROTOCOLS
 
@@ -184,7 +186,7 @@ class EvaluateOptions(_Network):
     out: str | None = _opt(None, "write the metrics JSON here", kind="file")
     count: int | None = _opt(None, "samples (default: all; synthetic: 20)", least=1)
     baseline: str = _opt("model", "model, median (constant depth = GT median, an oracle for the scale), untrained "
-                                  "(the checkpoint's config with fresh weights)", choices=["model", "median", "untrained"])
+                                  "(the checkpoint's config with fresh weights)", choices=list(BASELINES))
     start: int = _opt(0, "synthetic: first scene index of the split", least=0)
     seed: int = _opt(0, "init seed of --baseline untrained")
     synthetic: dict[str, Any] = _opt(help="synthetic_scene option (default: the checkpoint's training options)",
@@ -224,7 +226,7 @@ class AdaptOptions(PredictOptions):
     adapt: int = _opt(0, flag=None)
     steps: int = _opt(50, "step budget", least=0)
     max_seconds: float | None = _opt(None, "time budget in seconds (default none)")
-    trainable: str = _opt("all", "what adapts", choices=["all", "norm", "heads"])
+    trainable: str = _opt("all", "what adapts", choices=list(TRAINABLE))
     lr: float = _opt(3e-4, "Adam learning rate")
     bf16: bool = _opt(False, "run the network under bfloat16 autocast")
 
