@@ -88,5 +88,9 @@ class FeatureExtractor(nn.Module):
         self.low_level = LowLevelFeatures(config) if config.uses_photometric else None
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        # NCHW whatever the caller's strides (scenes store images channels-last): oneDNN's
+        # channels-last backward of a strided 1x1 convolution with 3-4 input channels corrupts
+        # memory on AVX2-only CPUs (torch 2.13 CPU build, one thread).
+        image = image.contiguous()
         low = None if self.low_level is None else self.low_level(image)
         return self.fem(image), low

@@ -384,3 +384,25 @@ def test_channels_last_is_the_default_and_matches_contiguous_to_rounding():
 def test_volume_format_rejects_others():
     with pytest.raises(ValueError, match="memory_format"):
         build().set_volume_format(torch.channels_last)
+
+
+def test_2d_features_run_nchw_whatever_the_image_strides():
+    """Scenes store images channels-last; the 2-D feature networks must still see NCHW tensors.
+    oneDNN's channels-last backward of a strided 1x1 convolution with 3 or 4 input channels
+    (the low-level unit's and the tiny FEM's projections) corrupts memory on AVX2-only CPUs with
+    torch 2.13's CPU build, so a channels-last input there crashed training on such machines."""
+    model = build(seed=2)
+    inputs = make_inputs(2, H=32, W=64, D=8, seed=3)
+    images = inputs["images"]
+    inputs["images"] = images.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)  # same values, NHWC strides
+    assert not inputs["images"].is_contiguous()
+    seen = []
+    hooks = [m.register_forward_pre_hook(lambda m, args: seen.append(args[0].is_contiguous()))
+             for m in model.modules() if isinstance(m, torch.nn.Conv2d)]
+    out = model.train()(**inputs)
+    for h in hooks:
+        h.remove()
+    assert seen and all(seen)
+    out.disparity.mean().backward()  # the path that crashed
+    reference = build(seed=2).train()(**{**inputs, "images": images})
+    torch.testing.assert_close(out.disparity, reference.disparity)
