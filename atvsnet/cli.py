@@ -42,8 +42,8 @@ from atvsnet.reconstruct import ReconstructOptions, reconstruct
 from atvsnet.rundir import RunLockedError
 from atvsnet.threads import set_threads
 from atvsnet.train import train
-from mvsgeom import FUSION_PRESETS, fuse_depth_maps
-from mvsgeom.io import read_pfm, read_scene, write_ply
+from mvsgeom import FUSION_PRESETS
+from mvsgeom.io import fuse_predictions, read_scene
 from mvsgeom.synthetic import write_sample
 
 __all__ = ["main", "build_parser"]
@@ -162,21 +162,9 @@ def _fuse(o: FuseOptions, args) -> None:
     if not names:
         raise FileNotFoundError(f"--pred {pred}: no depth/*.pfm (run atvsnet predict first)")
     scene = read_scene(o.scene, format=o.format, views=names, load_depth=False)
-    depths, confs = [], []
-    for n in names:
-        d = torch.from_numpy(read_pfm(pred / "depth" / f"{n}.pfm").copy())[None]
-        if tuple(d.shape[1:]) != scene.size:
-            raise ValueError(f"{pred / 'depth' / (n + '.pfm')}: {tuple(d.shape[1:])} but the scene's images are "
-                             f"{scene.size}")
-        c = pred / "confidence" / f"{n}.pfm"
-        depths.append(d)
-        confs.append(torch.from_numpy(read_pfm(c).copy())[None] if c.exists() else torch.ones_like(d))
     th = {**FUSION_PRESETS[o.preset], **{k: getattr(o, k) for k in ("conf_threshold", "min_consistent", "rel_depth",
                                                                     "reproj_px") if getattr(o, k) is not None}}
-    cloud = fuse_depth_maps(torch.stack(depths).double(), scene.K.double(), scene.cam_T_world.double(),
-                            confidence=torch.stack(confs).double(), images=scene.images.double(), **th)
-    Path(o.out).parent.mkdir(parents=True, exist_ok=True)
-    write_ply(o.out, cloud.points, cloud.colors, binary=not o.ascii)
+    cloud = fuse_predictions(scene, pred, o.out, binary=not o.ascii, **th)
     print(f"fused {len(names)} depth maps into {len(cloud)} points ({o.preset}: {th}) -> {o.out}\n"
           f"rejections: {dict(cloud.report)}")
 
