@@ -22,7 +22,7 @@ from typing import Any
 
 from atvsnet.adapt import TRAINABLE
 from atvsnet.config import ATVSNetConfig
-from atvsnet.data import network_size
+from atvsnet.data import network_size, parse_size
 from atvsnet.evaluate import BASELINES
 from atvsnet.precision import PRECISIONS
 from mvsgeom import FUSION_PRESETS, PLANE_PROTOCOLS
@@ -120,6 +120,8 @@ class TrainOptions(Options):
     batch_size: int = _opt(4, "samples per step and process", least=1, resume="fixed")
     height: int = _opt(64, "training size HxW, multiples of 32", flag="--size", resume="fixed")
     width: int = _opt(96, "", flag=None, resume="fixed")
+    also_sizes: list[str] = _opt(help="another training size HxW (repeatable): the batches cycle through --size "
+                                      "and these", factory=list, flag="--also-size", metavar="HxW", resume="fixed")
     num_planes: int | None = _opt(None, "D, a positive multiple of 8 (default: the config's num_planes)", multiple=8,
                                   resume="fixed")
     planes: str = _opt("camera", _PLANES, choices=list(PLANE_PROTOCOLS), metavar="PROTOCOL", resume="fixed")
@@ -155,8 +157,20 @@ class TrainOptions(Options):
         if self.views is None:
             self.views = 2 if self.stage == 1 else 3
         super().__post_init__()
-        network_size((self.height, self.width), (self.height, self.width))  # checks multiples of 32
+        for flag, size in zip(["--size", *["--also-size"] * len(self.also_sizes)], self.sizes):
+            try:
+                network_size(size, size)  # checks multiples of 32
+            except ValueError as e:
+                raise ValueError(f"{flag} {size[0]}x{size[1]}: {e}") from None
         check_source_options(self.data, self.synthetic, self.read)
+
+    @property
+    def sizes(self) -> list[tuple[int, int]]:
+        """The training sizes: ``--size``, then every ``--also-size``."""
+        try:
+            return [(self.height, self.width), *(parse_size(text) for text in self.also_sizes)]
+        except ValueError as e:
+            raise ValueError(f"--also-size: {e}") from None
 
 
 @dataclasses.dataclass

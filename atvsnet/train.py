@@ -1,7 +1,8 @@
 """Training, paper Sec. 6.2: stage 1 (the two-view network from scratch), stage 2 (the aggregation
 modules); the loop, its bit-exact resume and its run folder are in ``docs/training.md``. Step ``s``
 of rank ``r`` trains on the samples ``(s * world_size + r) * batch + j``, each augmented by a
-generator seeded by ``(seed, index)``, so the sampler's position is the step count."""
+generator seeded by ``(seed, index)``, so the sampler's position is the step count; with
+``--also-size`` those samples are at training size ``(s * world_size + r) mod n`` of the n sizes."""
 
 from __future__ import annotations
 
@@ -41,16 +42,17 @@ __all__ = ["TrainOptions", "Trainer", "train", "build_config", "parse_overrides"
 
 
 class _Samples(Dataset):
-    """Index -> a training scene at the training size, augmented with its own seeded generator."""
+    """Index -> a training scene at its batch's training size, augmented with its own seeded generator."""
 
     def __init__(self, opts: TrainOptions):
-        self.opts, self.size = opts, (opts.height, opts.width)
-        self.source = open_source(opts.data, views=int(opts.views), size=self.size, seed=opts.seed, start=0,
-                                  shuffle=True, synthetic_options={"natural_textures": 0.0, **opts.synthetic},
-                                  read_options=opts.read)
+        self.opts, self.sizes = opts, opts.sizes
+        self.sources = [open_source(opts.data, views=int(opts.views), size=size, seed=opts.seed, start=0,
+                                    shuffle=True, synthetic_options={"natural_textures": 0.0, **opts.synthetic},
+                                    read_options=opts.read) for size in self.sizes]
 
     def __getitem__(self, index: int):
-        scene = resize_scene(with_plane_range(self.source.scene(index), self.opts.planes), self.size)
+        k = index // self.opts.batch_size % len(self.sizes)  # one size per batch
+        scene = resize_scene(with_plane_range(self.sources[k].scene(index), self.opts.planes), self.sizes[k])
         if self.opts.augment:  # the release's: per view gamma, brightness, colour gains
             scene = scene.replace(images=photometric_augment(scene.images,
                                                              generator=sample_generator(self.opts.seed, index)))

@@ -165,6 +165,17 @@ def test_depth_scales_and_thin_structures():
     assert thin >= 2
 
 
+def test_mixed_style_is_the_default_or_the_photo_scene_of_each_seed():
+    picked = []
+    for seed in range(16):
+        mixed = synthetic_scene(seed, style="mixed", views=2, height=24, width=32, natural_textures=0).images
+        default = synthetic_scene(seed, views=2, height=24, width=32, natural_textures=0).images
+        photo = synthetic_scene(seed, style="photo", views=2, height=24, width=32, natural_textures=0).images
+        assert torch.equal(mixed, default) != torch.equal(mixed, photo), seed  # exactly one of the two
+        picked.append(torch.equal(mixed, photo))
+    assert 4 <= sum(picked) <= 12, picked  # about MIXED_PHOTO_SHARE = 0.5 of 16 seeds
+
+
 def test_bad_options():
     with pytest.raises(ValueError, match="style"):
         synthetic_scene(0, style="painting")

@@ -167,3 +167,24 @@ def test_stage1_init_fine_tunes_every_weight_from_the_checkpoint(tmp_path):
     changed = {k for k in before if not torch.equal(before[k], after["model"][k])}
     assert any(k.startswith("features.") for k in changed), sorted(changed)[:5]
     assert after["train"]["width"] == 96
+
+
+def test_also_size_cycles_the_batches_through_the_training_sizes(tmp_path, monkeypatch):
+    """--also-size: step s trains on one batch at size s mod n of [--size, --also-size ...]; a resume
+    must keep the sizes; a size that is no multiple of 32 is refused naming the flag."""
+    from atvsnet.model import ATVSNet
+
+    seen, forward = [], ATVSNet.forward
+
+    def recording(self, images, *args, **kwargs):
+        seen.append(tuple(images.shape[-2:]))
+        return forward(self, images, *args, **kwargs)
+
+    monkeypatch.setattr(ATVSNet, "forward", recording)
+    out = tmp_path / "run"
+    train(TrainOptions(**FAST, also_sizes=["64x32"], steps=4, out=str(out)))
+    assert seen == [(32, 64), (64, 32), (32, 64), (64, 32)]
+    with pytest.raises(ValueError, match="--also-size"):
+        train(TrainOptions(**FAST, steps=5, out=str(out), resume=True))
+    with pytest.raises(ValueError, match="--also-size.*32"):
+        TrainOptions(also_sizes=["64x50"])

@@ -45,7 +45,8 @@ from .textures import ImageTexture, TextureBank, WaveTexture, random_wave_textur
 
 __all__ = ["synthetic_scene", "STYLES"]
 
-STYLES = ("default", "photo")
+STYLES = ("default", "photo", "mixed")
+MIXED_PHOTO_SHARE = 0.5  # style="mixed": the share of seeds rendered photo-style
 
 
 FOOTPRINT_QUANTILE = 0.9  # band limits cover this share of a surface's pixels (all views)
@@ -237,7 +238,9 @@ def synthetic_scene(
         style: ``"default"`` (this renderer as it always was) or ``"photo"``: shorthand for
             ``photo=PhotoSceneOptions()`` (photo textures, lights, a camera pipeline, thin
             structures, real-use rigs and depth scales, protocol plane ranges; see
-            ``photo_style``).
+            ``photo_style``), or ``"mixed"``: per seed one of the two, photo-style for a share
+            ``MIXED_PHOTO_SHARE`` of the seeds (drawn from the seed alone, so the scene is bit for
+            bit the default or the photo scene of that seed).
         photo: explicit :class:`~mvsgeom.synthetic.photo_style.PhotoSceneOptions` (overrides
             ``style``); ``PhotoSceneOptions.off()`` renders the default scene bit for bit.
         dtype, device: of the returned tensors (rendering runs in float64 on ``device``).
@@ -267,6 +270,9 @@ def synthetic_scene(
         raise ValueError(f"views must be >= 1, got {views}")
     if style not in STYLES:
         raise ValueError(f"style must be one of {STYLES}, got {style!r}")
+    if style == "mixed":  # an own stream of the seed: the other streams stay those of the chosen style
+        photo_seed = np.random.default_rng([int(seed), 0x5717E]).uniform() < MIXED_PHOTO_SHARE
+        style = "photo" if photo_seed else "default"
     if photo is None and style == "photo":
         photo = PhotoSceneOptions()
     if photo is not None and not isinstance(photo, PhotoSceneOptions):
