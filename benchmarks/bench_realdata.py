@@ -16,7 +16,8 @@ Rows (methods), each on exactly the same samples, planes and resolution:
 Data sets (columns of the run; one table each):
 
 * the synthetic **test** split (``synthetic_seed("test", i)``, i < ``--count``), rendered at
-  ``--synthetic-size`` with the shipped checkpoint's training renderer options, V = 2;
+  ``--synthetic-size`` in the default style without natural textures (``SYNTHETIC_SPLIT``, the
+  split ``tiny-synthetic`` was trained and measured on, whatever the checkpoint trained on), V = 2;
 * the shared DeMoN pairs (``--demon-pairs``), every view with GT once the reference, V = 2;
 * the Middlebury 2014 *Motorcycle* pair scikit-image ships, if a reader is importable (left view
   the reference; the right one has no GT), else the row is skipped with the reason.
@@ -61,6 +62,7 @@ from mvsgeom.io import read_middlebury_motorcycle, read_scene
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_WEIGHTS = inspect.signature(load_pretrained).parameters["name"].default
 METHODS = ("shipped", "untrained", "median", "classical", "classical+check")
+SYNTHETIC_SPLIT = {"natural_textures": 0.0}  # the synthetic test split's renderer options (default style)
 def choose_protocol(scene, requested: str) -> str:
     """The plane protocol of one sample under ``--planes requested`` (see the module docstring)."""
     if requested != "auto":
@@ -114,13 +116,38 @@ def evaluate_set(name: str, samples, models, *, D: int, net_hw, planes: str, met
             met = mvsgeom.depth_metrics(pred, gt, valid)
             r = {k: float(v[0]) for k, v in met.items()}
             r["density"] = 100 * r["valid_pixels"] / max(int(valid.sum()), 1)
+            r["image"] = f"{Path(str(scene.source)).name} view {scene.names[0] if scene.names else 0}"
             rows[m].append(r)
     out = {}
     for m, rs in rows.items():
         ok = [r for r in rs if r["valid_pixels"] > 0]
         mean = {k: sum(r[k] for r in ok) / len(ok) if ok else float("nan") for k in (*TABLE, "density")}
         out[m] = {**mean, "images": len(rs), "scored": len(ok), "seconds": seconds[m]}
-    return {"name": name, "methods": out, "protocols": sorted(protocols), "images": len(samples)}
+    return {"name": name, "methods": out, "protocols": sorted(protocols), "images": len(samples), "per_image": rows}
+
+
+def per_image_table(results: list[dict], labels: dict, methods=("shipped", "untrained", "median", "classical")) -> str:
+    """One row per real reference image: L1_rel / inlier_3 of each method, and whether the shipped
+    model beats both the GT-median constant and the untrained network on both metrics."""
+    lines = ["| image | " + " | ".join(f"{labels[m].split(' (')[0]} L1_rel / inlier_3" for m in methods)
+             + " | shipped beats constant and untrained on both |", "|---" * (len(methods) + 2) + "|"]
+    for r in results:
+        for i in range(r["images"]):
+            row = {m: r["per_image"][m][i] for m in methods}
+            beats = all(row["shipped"]["L1_rel"] < row[b]["L1_rel"] and row["shipped"]["inlier_3"] > row[b]["inlier_3"]
+                        for b in ("median", "untrained"))
+            lines.append(f"| {r['name'].split(' (')[0]}: {row['shipped']['image']} | " + " | ".join(
+                f"{row[m]['L1_rel']:.4f} / {row[m]['inlier_3']:.2f}" for m in methods) + f" | {'yes' if beats else 'NO'} |")
+    return "\n".join(lines)
+
+
+def pooled(results: list[dict], methods) -> dict:
+    """Mean L1_rel and inlier_3 per method over every image of ``results`` (each image once)."""
+    out = {}
+    for m in methods:
+        rs = [x for r in results for x in r["per_image"][m] if x["valid_pixels"] > 0]
+        out[m] = {k: sum(x[k] for x in rs) / len(rs) for k in ("L1_rel", "inlier_3")} if rs else None
+    return out
 
 
 def markdown(result: dict, labels: dict) -> str:
@@ -136,7 +163,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", default=None, help="checkpoint for the 'shipped' row (default load_pretrained())")
     ap.add_argument("--count", type=int, default=20, help="synthetic test scenes (default 20)")
-    ap.add_argument("--size", default="96x128", help="network size HxW for the real scenes (default 96x128)")
+    ap.add_argument("--size", default="96x128", help="network size HxW for the real scenes (default 96x128); 'input': "
+                                                     "the CLI's default, the nearest multiples of 32 of each image")
     ap.add_argument("--synthetic-size", default="64x96", help="render (and network) size of the synthetic scenes")
     ap.add_argument("--num-planes", type=int, default=None, help="D (default: the shipped model's)")
     ap.add_argument("--planes", default="auto", help="plane protocol: auto (default; see the docstring), camera, "
@@ -152,7 +180,7 @@ def main(argv=None) -> int:
     if args.planes == "gt_minmax":
         ap.error("--planes gt_minmax is GT-tight; this benchmark does not offer it")
     torch.set_num_threads(args.threads)
-    size, synth_size = parse_size(args.size), parse_size(args.synthetic_size)
+    size, synth_size = None if args.size == "input" else parse_size(args.size), parse_size(args.synthetic_size)
 
     if args.checkpoint:
         shipped, _, ckpt = load_model(args.checkpoint)
@@ -170,17 +198,15 @@ def main(argv=None) -> int:
               "median": "constant depth = GT median", "classical": "classical_mvs",
               "classical+check": "classical_mvs + geometric check"}
     print(f"torch threads {torch.get_num_threads()} | D = {D} | planes {args.planes} | real scenes: network at "
-          f"{size[0]}x{size[1]} | synthetic: {args.count} test scenes at {synth_size[0]}x{synth_size[1]}, V = 2",
-          flush=True)
+          f"{'the input size (multiples of 32)' if size is None else f'{size[0]}x{size[1]}'} | synthetic: "
+          f"{args.count} test scenes at {synth_size[0]}x{synth_size[1]}, V = 2", flush=True)
 
     results = []
     sets = args.sets.split(",")
     t0 = time.perf_counter()
     if "synthetic" in sets and args.count:
-        train = dict(ckpt.get("train") or {})
-        synth_opts = {"natural_textures": 0.0, **dict(train.get("synthetic") or {})}
         src = open_source("synthetic:test", views=2, size=synth_size, start=0, shuffle=False,
-                          synthetic_options=synth_opts)
+                          synthetic_options=SYNTHETIC_SPLIT)
         samples = [src.scene(i) for i in range(args.count)]
         results.append(evaluate_set(f"synthetic test ({args.count})", samples, models, D=D, net_hw=synth_size,
                                     planes=args.planes))
@@ -202,6 +228,15 @@ def main(argv=None) -> int:
             samples = list(samples_of_scene(scene))
             results.append(evaluate_set("Middlebury Motorcycle (left ref)", samples, models, D=D, net_hw=size,
                                         planes=args.planes))
+    real = [r for r in results if not r["name"].startswith("synthetic")]
+    if real:
+        print("\nPer real image (same runs):")
+        print(per_image_table(real, labels))
+        mean = pooled(real, METHODS)
+        n = sum(r["images"] for r in real)
+        print(f"\nMean over the {n} real images: " + ", ".join(
+            f"{m} L1_rel {v['L1_rel']:.4f} inlier_3 {v['inlier_3']:.2f}" for m, v in mean.items() if v)
+            + f" | shipped / classical L1_rel = {mean['shipped']['L1_rel'] / mean['classical']['L1_rel']:.2f}x")
     for r in results:
         print()
         print(f"{r['name']}: plane protocol(s) {', '.join(r['protocols'])}; seconds per method: "
