@@ -1,11 +1,5 @@
 """Test-time adaptation: fine-tune the network on the very scene it is to predict, without labels
-(``atvsnet adapt``, ``atvsnet predict --adapt STEPS``; ``docs/cli.md``).
-
-Step ``i`` of :func:`adapt_scene` takes reference ``r = i mod V_scene`` of the scene (resized
-once to the network size) and its ``V - 1`` sources (``pair.txt`` scores, else nearest by
-index); the network runs once per view of that sample, that view the reference, in batches of
-one (as ``predict``); the loss is ``mvsgeom.self_supervised_loss`` over the sample.
-"""
+(``atvsnet adapt``, ``atvsnet predict --adapt STEPS``; ``docs/cli.md``)."""
 
 from __future__ import annotations
 
@@ -88,7 +82,10 @@ def adapt_scene(
     on_step: Callable[[dict[str, float], ATVSNet], None] | None = None,
 ) -> AdaptResult:
     """Fine-tune a copy of ``model`` (left untouched) on ``scene`` (V_scene >= 2 views) by Adam
-    at ``lr`` on the self-supervised loss (``loss_options``: its keyword options).
+    at ``lr`` on ``mvsgeom.self_supervised_loss`` (``loss_options``: its keyword options). Step ``i``
+    takes reference ``i mod V_scene`` and its ``V - 1`` sources (``pair.txt`` scores, else nearest by
+    index) of the scene resized once; the network runs once per view of that sample, that view the
+    reference, in batches of one (as ``predict``).
 
     Args:
         steps, max_seconds: the budgets (None: no time budget; the step that crosses it finishes).
@@ -112,19 +109,19 @@ def adapt_scene(
         >>> r.steps, len(r.history), r.model is not model, all(math.isfinite(h["loss"]) for h in r.history)
         (2, 2, True, True)
     """
-    if scene.num_views < 2:
-        raise ValueError(f"adapt: scene {scene.source!r} has {scene.num_views} view(s); need at least 2")
-    if steps < 0:
-        raise ValueError(f"steps: expected a non-negative step budget, got {steps}")
-    if max_seconds is not None and not max_seconds > 0:
-        raise ValueError(f"max_seconds: expected a positive time budget, got {max_seconds}")
-    if outlier_percentile is not None and not 0.0 < outlier_percentile <= 100.0:
-        raise ValueError(f"outlier_percentile: expected a percentile in (0, 100], got {outlier_percentile}")
-    if not prior_weight >= 0:
-        raise ValueError(f"prior_weight: expected a non-negative weight, got {prior_weight}")
     V = min(scene.num_views, 3) if views is None else int(views)
-    if not 2 <= V <= scene.num_views:
-        raise ValueError(f"views: expected 2 .. {scene.num_views} (the scene's views), got {views}")
+    for bad, message in (
+        (scene.num_views < 2, f"adapt: scene {scene.source!r} has {scene.num_views} view(s); need at least 2"),
+        (steps < 0, f"steps: expected a non-negative step budget, got {steps}"),
+        (max_seconds is not None and not max_seconds > 0, f"max_seconds: expected a positive time budget, got "
+                                                          f"{max_seconds}"),
+        (outlier_percentile is not None and not 0.0 < outlier_percentile <= 100.0,
+         f"outlier_percentile: expected a percentile in (0, 100], got {outlier_percentile}"),
+        (not prior_weight >= 0, f"prior_weight: expected a non-negative weight, got {prior_weight}"),
+        (not 2 <= V <= scene.num_views, f"views: expected 2 .. {scene.num_views} (the scene's views), got {views}"),
+    ):
+        if bad:
+            raise ValueError(message)
     D, net_hw = int(num_planes or model.config.num_planes), network_size(scene.size, size)
     small = resize_scene(scene, net_hw)
     adapted = copy.deepcopy(model).to(device).eval()  # eval: as predict runs it (no dropout)

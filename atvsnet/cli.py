@@ -1,8 +1,8 @@
 """The ``atvsnet`` command line: ``train``, ``evaluate``, ``predict``, ``adapt``, ``fuse``, ``demo``,
 ``reconstruct``, ``sample``.
 
-Every subcommand has ``--help``; its flags are the fields of its option class (``atvsnet.options``;
-``reconstruct``: ``atvsnet.reconstruct.ReconstructOptions``). ``python -m atvsnet`` is the same program.
+Every subcommand has ``--help``; its flags are the fields of its option class (``atvsnet.options``).
+``python -m atvsnet`` is the same program.
 
 Examples::
 
@@ -35,10 +35,10 @@ from atvsnet.demo import run_demo
 from atvsnet.distributed import select_device, setup, teardown
 from atvsnet.evaluate import eval_source, evaluate, format_table, write_json
 from atvsnet.model import ATVSNet
-from atvsnet.options import (AdaptOptions, DemoOptions, EvaluateOptions, FuseOptions, PredictOptions, SampleOptions,
-                             TrainOptions, flag_of, parse_key_values, parse_overrides)
+from atvsnet.options import (AdaptOptions, DemoOptions, EvaluateOptions, FuseOptions, PredictOptions,
+                             ReconstructOptions, SampleOptions, TrainOptions, flag_of, parse_key_values, parse_overrides)
 from atvsnet.predict import predict_folder
-from atvsnet.reconstruct import ReconstructOptions, reconstruct
+from atvsnet.reconstruct import reconstruct
 from atvsnet.rundir import RunLockedError
 from atvsnet.threads import set_threads
 from atvsnet.train import train
@@ -49,13 +49,13 @@ from mvsgeom.synthetic import write_sample
 __all__ = ["main", "build_parser"]
 
 
-def _add_fields(p: argparse.ArgumentParser, cls, meta: dict | None = None) -> None:
-    """One flag per field of the option dataclass ``cls``, from the field's metadata (or ``meta[name]``:
-    ``help``, ``flag``, ``choices``, ``metavar``, ``required``); ``flag=None`` skips a field, ``height``
-    (with ``width``) is ``--size HxW``."""
+def _add_fields(p: argparse.ArgumentParser, cls) -> None:
+    """One flag per field of the option dataclass ``cls``, from the field's metadata (``help``, ``flag``,
+    ``choices``, ``metavar``, ``required``); ``flag=None`` skips a field, ``height`` (with ``width``) is
+    ``--size HxW``."""
     for f in dataclasses.fields(cls):
-        m = (meta or {}).get(f.name, f.metadata)
-        flag, default, text = m.get("flag", flag_of(f)), getattr(cls, f.name, None), m.get("help", "")
+        m, flag, default = f.metadata, flag_of(f), getattr(cls, f.name, None)
+        text = m.get("help", "")
         if flag is None:
             continue
         default = f"{default}x{cls.width}" if f.name == "height" else default
@@ -86,10 +86,7 @@ def _options(cls, args: argparse.Namespace):
             values[name] = parse_overrides(value) if name == "overrides" else parse_key_values(value,
                                                                                             flag_of(fields[name]))
     if hasattr(args, "size"):
-        try:
-            size = parse_size(args.size)
-        except ValueError as e:
-            raise ValueError(f"--size: {e}") from None
+        size = parse_size(args.size, flag="--size")
         values.update(dict(zip(("height", "width"), size)) if "height" in fields else {"size": size})
     return cls(**values)
 
@@ -198,18 +195,6 @@ def _sample(o: SampleOptions, args) -> None:
     print(json.dumps(write_sample(o.out, seed=o.seed, views=o.views, height=o.height, width=o.width)))
 
 
-_RECONSTRUCT = {name: {"help": text} for name, text in dict(  # the help of the ReconstructOptions flags
-    cameras="an existing COLMAP model (text or binary) or MVSNet folder (cams/) instead of structure from motion",
-    method="depth maps: classical (mvsgeom.classical_mvs, training-free) or atvsnet (--checkpoint)",
-    checkpoint="weights for --method atvsnet (file, run folder, shipped name)",
-    adapt="--method atvsnet: first adapt the network to the scene for STEPS steps (self-supervised, atvsnet adapt)",
-    max_size="longest image side of the processing size", num_sources="source views per reference",
-    num_planes="depth hypotheses D", scale="classical: processing scale of classical_mvs",
-    preset="fusion thresholds: default, release, mvsnet", conf_threshold="override the preset's (classical: 0)",
-    min_consistent="override the preset's view count (default: the preset's; at least 3 with SfM cameras and 4+ "
-                   "views)", device="cpu, cuda, auto", progress="no progress bars").items()}
-_RECONSTRUCT["method"]["choices"], _RECONSTRUCT["adapt"]["metavar"] = ["classical", "atvsnet"], "STEPS"
-
 _COMMANDS = {  # name: (options, run, help); the description is the options' docstring
     "train": (TrainOptions, _train, "train stage 1 (two views) or stage 2 (aggregation)"),
     "evaluate": (EvaluateOptions, _evaluate, "depth metrics of a checkpoint (or a baseline) on a data set"),
@@ -221,14 +206,6 @@ _COMMANDS = {  # name: (options, run, help); the description is the options' doc
                     "cloud"),
     "sample": (SampleOptions, _sample, "write a rendered sample: an MVSNet scene and a folder of plain photos"),
 }
-_RECONSTRUCT_DESCRIPTION = (
-    "From a folder of photos to a dense point cloud on the CPU. Cameras by structure from motion (pycolmap, pip "
-    "install mvsgeom-atvsnet[sfm]) or --cameras; sources and depth ranges from the sparse points (MVSNet's view "
-    "selection); depth maps by --method; fusion. Writes DIR/scene (MVSNet layout, for predict / fuse), DIR/depth, "
-    "DIR/confidence, DIR/fused.ply, DIR/preview.png, DIR/reconstruct.json. Re-running resumes: finished stages and "
-    "views are skipped. Under torchrun the ranks split the reference views.")
-
-
 def build_parser() -> argparse.ArgumentParser:
     """The ``atvsnet`` argument parser with every subcommand."""
     parser = argparse.ArgumentParser(
@@ -236,12 +213,11 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("Examples::", 1)[1])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (cls, run, short) in _COMMANDS.items():
-        description = _RECONSTRUCT_DESCRIPTION if cls is ReconstructOptions else inspect.getdoc(cls).split("\n\n")[0]
-        p = sub.add_parser(name, help=short, description=description)
+        p = sub.add_parser(name, help=short, description=inspect.getdoc(cls).split("\n\n")[0])
         if cls is ReconstructOptions:
             p.add_argument("photos", metavar="PHOTOS", help="folder of photos (jpg, png, tif)")
             p.add_argument("--out", required=True, help="output folder")
-        _add_fields(p, cls, _RECONSTRUCT if cls is ReconstructOptions else None)
+        _add_fields(p, cls)
         p.add_argument("--threads", type=int, default=None,
                        help="torch threads (default: the cores available to the process / its xdist or DDP siblings)")
         p.set_defaults(func=run, options=cls)

@@ -294,8 +294,9 @@ def collate(scenes: Sequence[Scene], num_planes: int) -> Batch:
     return network_inputs(collate_scenes(scenes), num_planes)
 
 
-def parse_size(text: str | None) -> tuple[int, int] | None:
-    """``"64x96"`` -> ``(64, 96)`` (H x W; ValueError unless positive integers); None stays None.
+def parse_size(text: str | None, *, flag: str = "size") -> tuple[int, int] | None:
+    """``"64x96"`` -> ``(64, 96)`` (H x W; ValueError naming ``flag`` unless positive integers); None
+    stays None.
 
     Example:
         >>> parse_size("64x96")
@@ -306,9 +307,9 @@ def parse_size(text: str | None) -> tuple[int, int] | None:
     try:
         h, w = (int(v) for v in str(text).lower().split("x"))
     except ValueError:
-        raise ValueError(f"size must be HxW (e.g. 64x96), got {text!r}") from None
+        raise ValueError(f"{flag} must be HxW (e.g. 64x96), got {text!r}") from None
     if h < 1 or w < 1:
-        raise ValueError(f"size must be positive, got {text!r}")
+        raise ValueError(f"{flag} must be positive, got {text!r}")
     return h, w
 
 

@@ -14,13 +14,13 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import inspect
-import json
 import math
 import os
 from pathlib import Path
 from typing import Any
 
 from atvsnet.adapt import TRAINABLE
+from atvsnet.checkpoint import plain
 from atvsnet.config import ATVSNetConfig
 from atvsnet.data import network_size
 from atvsnet.evaluate import BASELINES
@@ -32,8 +32,9 @@ CONFIGS = {"tiny": ATVSNetConfig.tiny, "small": ATVSNetConfig.small, "paper": AT
 MAX_LR = 1.0
 
 __all__ = ["LOSSES", "CONFIGS", "Options", "TrainOptions", "EvaluateOptions", "PredictOptions", "AdaptOptions",
-           "FuseOptions", "DemoOptions", "SampleOptions", "flag_of", "parse_value", "parse_overrides",
-           "parse_key_values", "build_config", "check_out_path", "check_source_options", "resume_changes"]
+           "FuseOptions", "DemoOptions", "SampleOptions", "ReconstructOptions", "flag_of", "parse_value",
+           "parse_overrides", "parse_key_values", "build_config", "check_out_path", "check_source_options",
+           "resume_changes"]
 
 
 def _opt(default: Any = None, help: str = "", *, factory: Any = None, **meta: Any) -> Any:
@@ -279,6 +280,39 @@ class SampleOptions(Options):
     seed: int = _opt(3, "scene seed")
 
 
+@dataclasses.dataclass
+class ReconstructOptions(Options):
+    """From a folder of photos to a dense point cloud on the CPU. Cameras by structure from motion
+    (pycolmap, pip install mvsgeom-atvsnet[sfm]) or --cameras; sources and depth ranges from the sparse
+    points (MVSNet's view selection); depth maps by --method; fusion. Writes DIR/scene (MVSNet layout,
+    for predict / fuse), DIR/depth, DIR/confidence, DIR/fused.ply, DIR/preview.png, DIR/reconstruct.json.
+    Re-running resumes: finished stages and views are skipped. Under torchrun the ranks split the
+    reference views."""
+
+    cameras: str | None = _opt(None, "an existing COLMAP model (text or binary) or MVSNet folder (cams/) instead of "
+                                     "structure from motion")
+    method: str = _opt("classical", "depth maps: classical (mvsgeom.classical_mvs, training-free) or atvsnet "
+                                    "(--checkpoint)", choices=["classical", "atvsnet"])
+    checkpoint: str | None = _opt(None, "weights for --method atvsnet (file, run folder, shipped name)")
+    adapt: int = _opt(0, "--method atvsnet: first adapt the network to the scene for STEPS steps (self-supervised, "
+                         "atvsnet adapt)", metavar="STEPS", least=0)
+    max_size: int = _opt(640, "longest image side of the processing size", least=32)
+    num_sources: int = _opt(4, "source views per reference", least=1)
+    num_planes: int = _opt(96, "depth hypotheses D", least=2)
+    scale: float = _opt(0.5, "classical: processing scale of classical_mvs")
+    conf_threshold: float | None = _opt(None, "override the preset's (classical: 0)")
+    min_consistent: int | None = _opt(None, "override the preset's view count (default: the preset's; at least 3 "
+                                            "with SfM cameras and 4+ views)")
+    preset: str = _opt("default", "fusion thresholds", choices=list(FUSION_PRESETS))
+    device: str = _opt("cpu", "cpu, cuda, auto")
+    progress: bool = _opt(True, "no progress bars")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.adapt and self.method != "atvsnet":
+            raise ValueError(f"--adapt needs --method atvsnet, got {self.adapt} with {self.method}")
+
+
 # -- values ----------------------------------------------------------------------------------------
 
 _WORDS = {"true": True, "yes": True, "on": True, "false": False, "no": False, "off": False, "none": None, "null": None}
@@ -372,13 +406,10 @@ def check_out_path(path: str | Path, *, kind: str, flag: str = "--out") -> Path:
         ...     print("is a file" in str(e))
         True
     """
-    p = Path(path)
-    if p.exists():
-        if kind == "dir" and not p.is_dir():
-            raise ValueError(f"{flag} {p}: is a file, but a folder is needed")
-        if kind == "file" and p.is_dir():
-            raise ValueError(f"{flag} {p}: is a folder, but a file is needed")
-    parent = p.parent if not p.exists() else (p if kind == "dir" else p.parent)
+    p, word = Path(path), {True: "folder", False: "file"}
+    if p.exists() and p.is_dir() != (kind == "dir"):
+        raise ValueError(f"{flag} {p}: is a {word[p.is_dir()]}, but a {word[kind == 'dir']} is needed")
+    parent = p if p.exists() and kind == "dir" else p.parent
     while not parent.exists():
         parent = parent.parent
     if not parent.is_dir():
@@ -433,13 +464,9 @@ def resume_changes(before: dict[str, Any], opts: TrainOptions, **resolved: Any) 
     now.update(resolved)
     out = []
     for key, value in now.items():
-        if key in before and _norm(before[key]) != _norm(value):
+        if key in before and plain(before[key]) != plain(value):
             flag = {"overrides": "--set", "height": "--size (height)", "width": "--size (width)"}.get(
                 key, "--" + key.replace("_", "-"))
-            out.append(f"{flag} {_norm(before[key])!r} (now {_norm(value)!r})")
+            out.append(f"{flag} {plain(before[key])!r} (now {plain(value)!r})")
     return out
-
-
-def _norm(value: Any) -> Any:
-    return json.loads(json.dumps(value, default=str, sort_keys=True))
 

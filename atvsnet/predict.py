@@ -17,12 +17,14 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
+from tqdm.auto import tqdm
 
 import mvsgeom
 from atvsnet.data import SceneDataset, collate, network_size
 from atvsnet.model import ATVSNet
-from mvsgeom import Scene, resize_scene, with_plane_range
 from atvsnet.precision import autocast
+from mvsgeom import Scene, resize_scene, with_plane_range
+from mvsgeom.io import colorize, write_png, write_prediction
 
 __all__ = ["Prediction", "predict_scene", "predict_folder"]
 
@@ -91,25 +93,19 @@ def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, v
     Returns:
         The ``predictions.json`` content: per view name its sources, sizes and plane range.
     """
-    from mvsgeom.io import colorize, write_pfm, write_png
-
     if size is not None:
         network_size(size, size)  # a bad --size fails here, before any progress bar
     source = SceneDataset([Path(scene_path)], num_views=views, format=format, sources="nearest", plane_protocol=None,
                           reader_options=read_options)
     out = Path(out)
-    for sub in ("depth", "confidence", "vis"):
-        (out / sub).mkdir(parents=True, exist_ok=True)
+    (out / "vis").mkdir(parents=True, exist_ok=True)
     records: dict[str, Any] = {}
-    from tqdm.auto import tqdm
-
     for i in tqdm(range(len(source)), desc="predict", unit="view", disable=not progress):
         scene = source.scene(i)
         name = scene.names[0]
         pred = predict_scene(model, scene, num_planes=num_planes, size=size, protocol=protocol, device=device,
                              precision=precision)
-        write_pfm(out / "depth" / f"{name}.pfm", pred.depth[0, 0].numpy())
-        write_pfm(out / "confidence" / f"{name}.pfm", pred.confidence[0, 0].numpy())
+        write_prediction(out, name, pred.depth[0, 0], pred.confidence[0, 0])
         write_png(out / "vis" / f"{name}.png", colorize(pred.disparity[0, 0]))
         records[name] = {"sources": list(scene.names[1:]), "input_size": list(scene.size),
                          "network_size": list(pred.network_size), "disparity_range": list(pred.disparity_range)}

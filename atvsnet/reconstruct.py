@@ -10,7 +10,6 @@ rank 0 writes the scene first and fuses last (barriers only where a process grou
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import os
 from pathlib import Path
@@ -20,6 +19,10 @@ import torch
 import torch.distributed as dist
 
 import mvsgeom
+from atvsnet import adapt
+from atvsnet.checkpoint import load_model
+from atvsnet.options import ReconstructOptions
+from atvsnet.predict import predict_scene
 from mvsgeom.io import (fuse_predictions, has_prediction, list_photos, photo_cameras, read_mvsnet, read_mvsnet_cameras,
                         read_pair, write_photo_scene, write_prediction)
 
@@ -27,31 +30,6 @@ __all__ = ["ReconstructOptions", "reconstruct"]
 
 #: fusion's least number of agreeing views when the cameras come from structure from motion
 SFM_MIN_CONSISTENT = 3
-
-
-@dataclasses.dataclass(frozen=True)
-class ReconstructOptions:
-    """Options of :func:`reconstruct` (the ``atvsnet reconstruct`` flags).
-
-    ``cameras``: ``None`` (structure from motion), a COLMAP model or an MVSNet folder. ``method``:
-    ``"classical"`` or ``"atvsnet"`` (``checkpoint``, first adapted to the scene for ``adapt`` steps).
-    ``preset``: fusion thresholds, overridden by ``conf_threshold`` / ``min_consistent``; defaults 0
-    for ``classical`` and ``>= SFM_MIN_CONSISTENT`` for SfM cameras and 4+ views (``docs/reconstruct.md``).
-    """
-
-    cameras: str | None = None
-    method: str = "classical"
-    checkpoint: str | None = None
-    adapt: int = 0
-    max_size: int = 640
-    num_sources: int = 4
-    num_planes: int = 96
-    scale: float = 0.5
-    conf_threshold: float | None = None  # None: the preset's (see above)
-    min_consistent: int | None = None
-    preset: str = "default"
-    device: str = "cpu"
-    progress: bool = True
 
 
 def _rank() -> tuple[int, int]:
@@ -65,28 +43,22 @@ def _barrier() -> None:  # only where a process group is initialised
         dist.barrier()
 
 
-def _model(scene: Path, opts: ReconstructOptions, adapt: bool):
+def _model(scene: Path, opts: ReconstructOptions, needed: bool):
     """The checkpoint's network (``method="atvsnet"``), first adapted to the whole scene if asked; else None."""
     if opts.method != "atvsnet":
         return None
-    from atvsnet.checkpoint import load_checkpoint, model_from_checkpoint
-
     if opts.checkpoint is None:
         raise ValueError("--method atvsnet needs --checkpoint (a file, a run folder or a shipped name)")
-    model = model_from_checkpoint(load_checkpoint(opts.checkpoint))[0].to(opts.device).eval()
-    if opts.adapt and adapt:
-        from atvsnet.adapt import adapt_scene
-
-        model = adapt_scene(model, read_mvsnet(scene, load_depth=False), steps=opts.adapt, num_planes=opts.num_planes,
-                            device=opts.device, progress=opts.progress).model
+    model = load_model(opts.checkpoint)[0].to(opts.device).eval()
+    if opts.adapt and needed:
+        model = adapt.adapt_scene(model, read_mvsnet(scene, load_depth=False), steps=opts.adapt,
+                                  num_planes=opts.num_planes, device=opts.device, progress=opts.progress).model
     return model
 
 
 def _estimate(view: mvsgeom.Scene, model, opts: ReconstructOptions) -> tuple[torch.Tensor, torch.Tensor]:
     """Depth and confidence ``(H, W)`` of view 0: the network's, or ``classical_mvs``'s over its range."""
     if model is not None:
-        from atvsnet.predict import predict_scene
-
         pred = predict_scene(model, view.to(dtype=torch.float32), num_planes=opts.num_planes, device=opts.device)
         return pred.depth[0, 0], pred.confidence[0, 0]
     lo, hi = view.disparity_range[0].tolist()
@@ -137,15 +109,6 @@ def reconstruct(photos: str | Path, out: str | Path, options: ReconstructOptions
         FileNotFoundError: PHOTOS no/such/folder: not a folder
     """
     opts = options or ReconstructOptions()
-    if opts.method not in ("classical", "atvsnet"):
-        raise ValueError(f"--method must be classical or atvsnet, got {opts.method!r}")
-    if opts.adapt < 0 or (opts.adapt and opts.method != "atvsnet"):
-        raise ValueError(f"--adapt must be >= 0 and needs --method atvsnet, got {opts.adapt} with {opts.method}")
-    if opts.preset not in mvsgeom.FUSION_PRESETS:
-        raise ValueError(f"--preset must be one of {sorted(mvsgeom.FUSION_PRESETS)}, got {opts.preset!r}")
-    if opts.max_size < 32 or opts.num_sources < 1 or opts.num_planes < 2:
-        raise ValueError(f"--max-size >= 32, --num-sources >= 1 and --num-planes >= 2 expected, got "
-                         f"{opts.max_size}, {opts.num_sources}, {opts.num_planes}")
     photos, out = Path(photos), Path(out)
     num_photos = len(list_photos(photos)) if opts.cameras is None or photos.is_dir() else 0
     out.mkdir(parents=True, exist_ok=True)
