@@ -21,7 +21,7 @@ from atvsnet.freeze import train_only, unfreeze
 from atvsnet.model import ATVSNet
 from atvsnet.precision import autocast
 from atvsnet.predict import predict_folder
-from mvsgeom import Scene, resize_scene, select_nearest, self_supervised_loss, with_plane_range
+from mvsgeom import Scene, check_choice, resize_scene, select_nearest, self_supervised_loss, with_plane_range
 from mvsgeom.io import read_scene
 
 __all__ = ["TRAINABLE", "AdaptResult", "adaptable_parameters", "adapt_scene", "adapt_folder"]
@@ -40,8 +40,7 @@ def adaptable_parameters(model: ATVSNet, trainable: str = "all") -> list[nn.Para
         >>> len(adaptable_parameters(ATVSNet(ATVSNetConfig.tiny()), "heads"))  # three CRM heads, the refined head
         4
     """
-    if trainable not in TRAINABLE:
-        raise ValueError(f"trainable: expected one of {TRAINABLE}, got {trainable!r}")
+    check_choice("trainable", trainable, TRAINABLE)
     if trainable == "all":
         params = list(model.parameters())
     elif trainable == "norm":

@@ -78,14 +78,11 @@ def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | o
     Example:
         >>> m = ATVSNet(ATVSNetConfig.tiny())
         >>> check_weights(m.state_dict(), m.config)  # fits: no error
-        >>> key = "features.fem.stem.0.0.weight"
-        >>> for bad in (torch.zeros(1), torch.full_like(m.state_dict()[key], float("nan"))):
-        ...     try:
-        ...         check_weights({**m.state_dict(), key: bad}, m.config, path="w.pt")
-        ...     except CheckpointError as e:
-        ...         print(str(e).split(", ")[0].split(" has ")[1])
-        shape (1,)
-        non-finite entries (NaN or inf)
+        >>> try:
+        ...     check_weights({"features.fem.stem.0.0.weight": torch.zeros(1)}, m.config, path="w.pt")
+        ... except CheckpointError as e:
+        ...     print(str(e)[:57])
+        checkpoint w.pt: tensor 'features.fem.stem.0.0.weight' has
     """
     with torch.device("meta"):  # shapes only, nothing allocated
         expected = {k: tuple(v.shape) for k, v in ATVSNet(config).state_dict().items()}

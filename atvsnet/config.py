@@ -1,8 +1,5 @@
-"""ATVSNetConfig: every size and switch of the network, in one frozen dataclass.
-
-Presets ``paper()`` (the release's widths), ``small()`` and ``tiny()`` (for tests), and the
-paper's ablations (Tables 3 and 4) as ``dataclasses.replace`` variants: ``docs/model.md``.
-"""
+"""ATVSNetConfig: every size and switch of the network, in one frozen dataclass, with presets and
+the paper's ablations (``docs/model.md``)."""
 
 from __future__ import annotations
 

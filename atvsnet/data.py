@@ -177,16 +177,15 @@ class SyntheticDataset(_Cycling, Dataset):
         return synthetic_seed(self.split, self.start + int(index))
 
     def __getitem__(self, index: int) -> Scene:
-        self.seed_of(index)  # the range check
+        seed, error = self.seed_of(index), None
         if self._textures is None:
             self._textures = TextureBank()
-        error = None
-        for attempt in range(5):
+        for attempt in range(5):  # a degenerate layout: take the seed of index + RETRY_STRIDE
             try:
-                seed = synthetic_seed(self.split, self.start + int(index) + attempt * self.RETRY_STRIDE)
-                scene = synthetic_scene(seed, textures=self._textures, **self.scene_options)
+                scene = synthetic_scene(seed + attempt * len(SPLITS) * self.RETRY_STRIDE, textures=self._textures,
+                                        **self.scene_options)
                 break
-            except RuntimeError as e:  # a degenerate layout: take the next deterministic seed
+            except RuntimeError as e:
                 error = e
         else:
             raise RuntimeError(f"synthetic sample {index}: 5 seeds in a row failed to render") from error
@@ -222,17 +221,13 @@ class SyntheticStream(IterableDataset):
 def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, seed: int = 0,
                 start: int = 0, shuffle: bool = True, synthetic_options: dict[str, Any] | None = None,
                 read_options: dict[str, Any] | None = None) -> SceneDataset | SyntheticDataset:
-    """The dataset of a ``--data`` spec; sample any index with ``scene(i)``.
-
-    ``synthetic[:SPLIT]`` (default train; ``size`` needed, from scene ``start``), ``FORMAT:PATH``
-    (``mvsgeom.io.FORMATS`` or ``auto``) or ``PATH`` (a scene or a folder of scenes; ``seed`` /
-    ``shuffle`` for the epoch orders). ValueError for an unknown format, a missing path or a
-    folder without scenes.
-    """
+    """The dataset of a ``--data`` spec (sample any index with ``scene(i)``): ``synthetic[:SPLIT]``
+    (default train; ``size`` needed, from scene ``start``), ``FORMAT:PATH`` (``mvsgeom.io.FORMATS``
+    or ``auto``) or ``PATH`` (a scene or a folder of scenes; ``seed`` / ``shuffle`` for the epoch
+    orders). ValueError for an unknown format, a missing path or a folder without scenes."""
     if spec == "synthetic" or spec.startswith("synthetic:"):
         split = spec.partition(":")[2] or "train"
-        if split not in SPLITS:
-            raise ValueError(f"--data {spec}: the synthetic split must be one of {SPLITS}")
+        check_choice(f"--data {spec}: the synthetic split", split, SPLITS)
         if size is None:
             raise ValueError("--data synthetic needs an image size")
         return SyntheticDataset(split, None, start=start, views=views, height=size[0], width=size[1],

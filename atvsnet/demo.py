@@ -1,11 +1,4 @@
-"""``atvsnet demo --out DIR``: the shipped model on fresh synthetic scenes, as a picture and numbers.
-
-A few scenes of the synthetic *test* split (never seen in training) at the model's training
-size, predicted with the shipped weights (``tiny-synthetic``): ``DIR/panel.png`` (per scene the
-reference, GT and predicted inverse depth, relative depth error; ``mvsgeom.io.depth_panel``) and
-``DIR/metrics.json`` (``atvsnet.evaluate`` of the model and of the oracle-constant baseline, the
-GT median depth, per scene and averaged, with the protocol). Runs in seconds on a CPU.
-"""
+"""``atvsnet demo --out DIR``: the shipped model on fresh synthetic scenes, as a picture and numbers."""
 
 from __future__ import annotations
 
@@ -23,7 +16,10 @@ __all__ = ["run_demo"]
 
 def run_demo(out: str | Path, *, checkpoint: str = "tiny-synthetic", scenes: int = 4, start: int = 0,
              views: int = 2, device: str = "cpu", progress: bool = True, precision: str = "auto") -> dict[str, Any]:
-    """Write ``panel.png`` and ``metrics.json`` under ``out`` (see the module docstring); returns the metrics."""
+    """Predict scenes ``start ..`` of the synthetic *test* split (never seen in training) at the
+    model's training size and write ``out/panel.png`` (per scene the reference, GT and predicted
+    inverse depth, relative depth error) and ``out/metrics.json`` (the model and the GT-median
+    constant per scene and averaged, with the protocol); returns the metrics."""
     t0 = time.perf_counter()
     model, config, ckpt = load_model(checkpoint)
     source, size, synth = eval_source("synthetic", ckpt, views=views, start=start)

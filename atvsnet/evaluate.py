@@ -1,9 +1,5 @@
-"""Evaluation: ``mvsgeom.depth_metrics`` per reference view and averaged, with the protocol.
-
-``atvsnet evaluate`` (``docs/cli.md``: the protocol of resolution, planes and mask) runs the
-network or a baseline on every sample of a source: ``median`` (a constant depth at the median of
-the valid GT, an oracle of the scale) or ``untrained`` (fresh weights, seeded).
-"""
+"""Evaluation (``atvsnet evaluate``; the protocol in ``docs/cli.md``): ``mvsgeom.depth_metrics``
+of the network or a baseline (``median``, ``untrained``) per reference view and averaged."""
 
 from __future__ import annotations
 
@@ -13,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from tqdm.auto import tqdm
 
 import mvsgeom
 from atvsnet import rundir
@@ -43,7 +40,7 @@ class EvalResult:
 
 def median_depth(gt_depth: torch.Tensor) -> torch.Tensor:
     """The oracle-constant baseline: every pixel at the median valid GT depth (0 if none)."""
-    ok = torch.isfinite(gt_depth) & (gt_depth > 0) & (gt_depth < 1e10)
+    ok = mvsgeom.usable(gt_depth) & (gt_depth < 1e10)
     if not bool(ok.any()):
         return torch.zeros_like(gt_depth)
     return torch.full_like(gt_depth, float(gt_depth[ok].median()))
@@ -78,8 +75,7 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
     it). ``num_planes``, ``size``, ``protocol``, ``device``, ``precision`` as ``atvsnet.predict.predict_scene``;
     ``describe``: more protocol entries to record (checkpoint, data spec, ...); ``keep``: a list
     that receives ``{"image", "gt", "pred"}`` (reference image, GT and predicted depth) per sample."""
-    if baseline not in BASELINES:
-        raise ValueError(f"--baseline must be one of {BASELINES}, got {baseline!r}")
+    mvsgeom.check_choice("--baseline", baseline, BASELINES)
     if count is None:
         try:
             count = len(source)
@@ -87,8 +83,6 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
             raise ValueError("evaluate: an endless (synthetic) source needs a --count") from None
     if size is not None and baseline != "median":
         network_size(size, size)  # a bad --size fails here, before any progress bar
-    from tqdm.auto import tqdm
-
     rows: list[dict[str, Any]] = []
     net_sizes, names = set(), list(TABLE)
     for i in tqdm(range(count), desc=f"evaluate ({baseline})", unit="view", disable=not progress):
@@ -105,7 +99,7 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
             net_sizes.add(p.network_size)
         if keep is not None:
             keep.append({"image": scene.images[0].float(), "gt": gt[0, 0], "pred": pred[0, 0]})
-        m = mvsgeom.depth_metrics(pred, gt, torch.isfinite(gt) & (gt > 0))
+        m = mvsgeom.depth_metrics(pred, gt, mvsgeom.usable(gt))
         names = list(m)
         rows.append({"index": i, "source": str(scene.source), "reference": scene.names[0],
                      "input_size": list(scene.size), "disparity_range": [float(rng[0]), float(rng[1])],

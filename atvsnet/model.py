@@ -1,9 +1,5 @@
-"""ATVSNet: the aggregated two-view stereo network, for any number of views V >= 2.
-
-Data flow (``docs/model.md``), view 0 the reference, N = V - 1 pairs, maps at 1/4: features per
-view; per pair a concatenation volume -> CRM -> ``C~_n`` (run source -> reference too, for
-``d~_src_n``); AAM1 -> ``d~_ref``; per pair refinement -> ``C^R_n``; AAM2 -> head -> x4 -> softmax
--> disparity. Only the aggregations and the hull mix pairs: the order of the sources does not matter.
+"""ATVSNet: the aggregated two-view stereo network, for any number of views V >= 2 (the data flow:
+``docs/model.md``). Only the aggregations and the hull mix pairs: the order of the sources does not matter.
 """
 
 from __future__ import annotations
@@ -15,6 +11,7 @@ import torch.nn.functional as F
 from torch import nn
 
 import mvsgeom
+from mvsgeom import check_choice
 from mvsgeom.checks import check_floating
 from atvsnet.aggregation import AttentionalAggregation
 from atvsnet.config import ATVSNetConfig
@@ -96,8 +93,7 @@ class ATVSNet(nn.Module):
     def set_volume_format(self, memory_format: torch.memory_format = torch.channels_last_3d) -> ATVSNet:
         """Memory format (``torch.channels_last_3d`` or ``contiguous_format``) of the 3-D networks'
         weights and of the cost volumes fed to them; the layers keep it. Values agree to rounding."""
-        if memory_format not in (torch.channels_last_3d, torch.contiguous_format):
-            raise ValueError(f"memory_format: expected torch.channels_last_3d or torch.contiguous_format, got {memory_format}")
+        check_choice("memory_format", memory_format, (torch.channels_last_3d, torch.contiguous_format))
         for m in self.modules():
             if isinstance(m, (nn.Conv3d, nn.ConvTranspose3d)):
                 m.weight.data = m.weight.data.contiguous(memory_format=memory_format)

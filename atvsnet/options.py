@@ -25,7 +25,7 @@ from atvsnet.config import ATVSNetConfig
 from atvsnet.data import network_size
 from atvsnet.evaluate import BASELINES
 from atvsnet.precision import PRECISIONS
-from mvsgeom import FUSION_PRESETS, PLANE_PROTOCOLS
+from mvsgeom import FUSION_PRESETS, PLANE_PROTOCOLS, check_choice
 
 LOSSES = ("supervised", "self-supervised", "mixed")
 CONFIGS = {"tiny": ATVSNetConfig.tiny, "small": ATVSNetConfig.small, "paper": ATVSNetConfig.paper}
@@ -38,10 +38,8 @@ __all__ = ["LOSSES", "CONFIGS", "Options", "TrainOptions", "EvaluateOptions", "P
 
 
 def _opt(default: Any = None, help: str = "", *, factory: Any = None, **meta: Any) -> Any:
-    meta = {"help": help, **meta}
-    if factory is not None:
-        return dataclasses.field(default_factory=factory, metadata=meta)
-    return dataclasses.field(default=default, metadata=meta)
+    value = {"default": default} if factory is None else {"default_factory": factory}
+    return dataclasses.field(**value, metadata={"help": help, **meta})
 
 
 def flag_of(field: dataclasses.Field) -> str | None:
@@ -385,8 +383,7 @@ def parse_overrides(items: list[str] | None, base: ATVSNetConfig | None = None) 
 
 def build_config(name: str, overrides: dict[str, Any] | None = None) -> ATVSNetConfig:
     """``ATVSNetConfig.<name>()`` with ``overrides`` replaced (validated by the config)."""
-    if name not in CONFIGS:
-        raise ValueError(f"--config must be one of {sorted(CONFIGS)}, got {name!r}")
+    check_choice("--config", name, tuple(sorted(CONFIGS)))
     return dataclasses.replace(CONFIGS[name](), **(overrides or {}))
 
 
@@ -397,13 +394,10 @@ def check_out_path(path: str | Path, *, kind: str, flag: str = "--out") -> Path:
     made) or a ``"file"``, or whose nearest existing ancestor is no writable folder.
 
     Example:
-        >>> import tempfile, os
-        >>> f = os.path.join(tempfile.mkdtemp(), "a_file")
-        >>> _ = open(f, "w").write("x")
         >>> try:
-        ...     check_out_path(os.path.join(f, "run"), kind="dir")
+        ...     check_out_path(__file__, kind="dir")
         ... except ValueError as e:
-        ...     print("is a file" in str(e))
+        ...     print(str(e).endswith("is a file, but a folder is needed"))
         True
     """
     p, word = Path(path), {True: "folder", False: "file"}

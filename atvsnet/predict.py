@@ -1,12 +1,5 @@
-"""Prediction: depth and confidence maps of a trained network, per reference view of a scene.
-
-``atvsnet predict`` (:func:`predict_folder`; the files in ``docs/cli.md``) runs
-:func:`predict_scene` on every reference view: the ``V - 1`` sources by ``pair.txt`` scores
-(nearest by index without scores), the views resized to what the network accepts (each side
-the nearest multiple of 32, or ``size``; intrinsics by ``mvsgeom.scale_intrinsics``), the planes
-over the plane protocol's range, the disparity and confidence resized back to the input size
-(bilinear, ``align_corners=False``) and the depth ``1 / disparity``.
-"""
+"""Prediction: depth and confidence maps of a trained network per reference view of a scene
+(``atvsnet predict``: :func:`predict_folder`, its files in ``docs/cli.md``)."""
 
 from __future__ import annotations
 
@@ -51,7 +44,10 @@ class Prediction:
 def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None,
                   size: tuple[int, int] | None = None, protocol: str = "camera",
                   device: torch.device | str = "cpu", precision: str = "auto") -> Prediction:
-    """Run the network on one sample (view 0 the reference, the others its sources).
+    """Run the network on one sample (view 0 the reference, the others its sources), resized to
+    the network size (``mvsgeom.resize_scene``), planes over the protocol's range; the disparity and
+    confidence come back to the input size bilinearly (``align_corners=False``), the depth is their
+    ``1 / disparity``.
 
     Args:
         model: the network (used as is: put it in eval mode and on ``device`` first).
@@ -59,8 +55,8 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
         num_planes: D (default ``model.config.num_planes``).
         size: network input size ``(h, w)``, multiples of 32 (default: the nearest multiples).
         protocol: plane protocol (``mvsgeom.PLANE_PROTOCOLS``).
-        device: where to run.
-        precision: ``atvsnet.precision`` (auto: bf16 autocast where the hardware has bf16 units).
+        device, precision: where to run, ``atvsnet.precision`` (auto: bf16 autocast where the
+            hardware has bf16 units).
 
     Returns:
         :class:`Prediction` at the scene's size.
@@ -88,7 +84,8 @@ def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, v
                    size: tuple[int, int] | None = None, protocol: str = "camera", format: str = "auto",
                    device: torch.device | str = "cpu", progress: bool = True, precision: str = "auto",
                    read_options: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Predict every reference view of a stored scene and write PFMs and PNGs under ``out``.
+    """Predict every reference view of a stored scene (its ``V - 1`` sources by ``pair.txt`` scores,
+    else nearest by index) and write PFMs and PNGs under ``out``.
 
     Returns:
         The ``predictions.json`` content: per view name its sources, sizes and plane range.

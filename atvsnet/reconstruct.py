@@ -1,11 +1,9 @@
 """From a folder of photos to a dense point cloud, on a CPU: ``atvsnet reconstruct PHOTOS --out DIR``.
 
 Stages, each resuming from what is on disk (``docs/reconstruct.md``): cameras and the scene
-``DIR/scene`` (``mvsgeom.io.photo_cameras``, ``write_photo_scene``); per reference view a depth
-and a confidence map (``mvsgeom.io.write_prediction``) by ``mvsgeom.classical_mvs`` or the network
-(``atvsnet.predict.predict_scene``); their fusion into ``DIR/fused.ply`` and ``DIR/preview.png``
-(``mvsgeom.io.fuse_predictions``). Under ``torchrun`` rank r of W takes views r, r + W, ...;
-rank 0 writes the scene first and fuses last (barriers only where a process group is initialised).
+``DIR/scene``; per reference view a depth and a confidence map (``mvsgeom.classical_mvs`` or the
+network); their fusion into ``DIR/fused.ply``. Under ``torchrun`` rank r of W takes views r, r + W,
+...; rank 0 writes the scene first and fuses last (barriers only where a process group is initialised).
 """
 
 from __future__ import annotations
@@ -32,8 +30,7 @@ __all__ = ["ReconstructOptions", "reconstruct"]
 SFM_MIN_CONSISTENT = 3
 
 
-def _rank() -> tuple[int, int]:
-    """This process's ``(rank, world_size)`` under ``torchrun``; ``(0, 1)`` without it."""
+def _rank() -> tuple[int, int]:  # under torchrun; (0, 1) without it
     world = int(os.environ.get("WORLD_SIZE", "1"))
     return (int(os.environ.get("RANK", "0")) if world > 1 else 0), max(world, 1)
 

@@ -1,9 +1,7 @@
 """Refinement (paper Sec. 4.3): a 3-D U-Net infers a residual for the filtered cost volume.
 
-Per pair, at 1/4 resolution: up to four stems (photometric, geometric, logits, hull; tabled in
-``docs/model.md``), each a ``cb(., b, 1)`` block, concatenated into the U-Net (the CRM's
-hourglass without dense skips); ``C^R = C + C^delta``. Disparity inputs are in units of the plane
-range ``interval * D``; their geometry is mvsgeom's (:func:`photometric_inputs`, :func:`geometric_inputs`).
+Per pair, at 1/4 resolution: up to four stems (tabled in ``docs/model.md``) into the U-Net (the CRM's
+hourglass without dense skips); ``C^R = C + C^delta``. The stems' inputs' geometry is mvsgeom's.
 """
 
 from __future__ import annotations

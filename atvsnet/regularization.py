@@ -1,9 +1,5 @@
-"""Cost regularization (CRM): three stacked 3-D encoder-decoders with dense skips.
-
-The wiring is the release's (``docs/model.md``, "CRM wiring"): hourglass 0 reads the
-concatenation volume, hourglasses 1 and 2 the previous output plus its decoder maps, and every
-decoder adds hourglass 0's skips. Each stack has an output head (paper Eq. 8); the last one is
-the output module for every filtered (and aggregated) volume.
+"""Cost regularization (CRM): three stacked 3-D encoder-decoders with dense skips, wired as the
+release (``docs/model.md``, "CRM wiring"); the last stack's head is the output module of every volume.
 """
 
 from __future__ import annotations
