@@ -148,11 +148,10 @@ def adapt_scene(
             with torch.no_grad():
                 initial[ref] = forward(start_net, samples)
         disparity, _ = forward(adapted, samples)
-        first = samples[0]
+        first = collate(samples[:1], D).to(device)  # rgb: (1, V, 3, h, w) in [0, 1]
         extra = {} if outlier_percentile is None else {"initial_disparities": initial[ref][0],
                                                        "outlier_percentile": outlier_percentile}
-        loss = self_supervised_loss(first.images[None].float().to(device), disparity,  # (1, V, 3, h, w) in [0, 1]
-                                    first.K[None].float().to(device), first.cam_T_world[None].float().to(device),
+        loss = self_supervised_loss(first.rgb, disparity, first.K, first.cam_T_world,
                                     **{**(loss_options or {}), **extra})
         total = loss.total
         if prior_weight > 0:

@@ -35,8 +35,8 @@ from atvsnet.demo import run_demo
 from atvsnet.distributed import select_device, setup, teardown
 from atvsnet.evaluate import eval_source, evaluate, format_table, write_json
 from atvsnet.model import ATVSNet
-from atvsnet.options import (AdaptOptions, DemoOptions, EvaluateOptions, FuseOptions, PredictOptions,
-                             ReconstructOptions, SampleOptions, TrainOptions, flag_of, parse_key_values, parse_overrides)
+from atvsnet.options import (AdaptOptions, DemoOptions, EvaluateOptions, FuseOptions, PredictOptions, ReconstructOptions,
+                             SampleOptions, TrainOptions, flag_of, parse_key_values, parse_overrides)
 from atvsnet.predict import predict_folder
 from atvsnet.reconstruct import reconstruct
 from atvsnet.rundir import RunLockedError

@@ -15,6 +15,7 @@ from typing import Any
 
 import torch
 import torch.distributed as dist
+from tqdm.auto import tqdm
 
 import mvsgeom
 from atvsnet import adapt
@@ -66,8 +67,6 @@ def _estimate(view: mvsgeom.Scene, model, opts: ReconstructOptions) -> tuple[tor
 
 
 def _depth_maps(scene: Path, out: Path, opts: ReconstructOptions) -> dict[str, Any]:
-    from tqdm.auto import tqdm
-
     ids = list(read_mvsnet_cameras(scene).names)
     pairs = read_pair(scene / "pair.txt")
     rank, world = _rank()
