@@ -35,8 +35,9 @@ from atvsnet.demo import run_demo
 from atvsnet.distributed import select_device, setup, teardown
 from atvsnet.evaluate import eval_source, evaluate, format_table, write_json
 from atvsnet.model import ATVSNet
-from atvsnet.options import (AdaptOptions, DemoOptions, EvaluateOptions, FuseOptions, PredictOptions, ReconstructOptions,
-                             SampleOptions, TrainOptions, flag_of, parse_key_values, parse_overrides)
+from atvsnet.options import (AdaptOptions, DemoOptions, EvaluateOptions, FuseOptions, PredictOptions,
+                             ReconstructOptions, SampleOptions, TrainOptions, flag_of, parse_key_values,
+                             parse_overrides)
 from atvsnet.predict import predict_folder
 from atvsnet.reconstruct import reconstruct
 from atvsnet.rundir import RunLockedError
@@ -123,12 +124,12 @@ def _evaluate(o: EvaluateOptions, args) -> None:
     model, config, ckpt, device = _load_for_inference(o, need_model=o.baseline != "median")
     source, size, _ = eval_source(o.data, ckpt, views=o.views, size=o.size, start=o.start, synthetic=o.synthetic,
                                   read=o.read)
-    synthetic = o.data.startswith("synthetic")
     describe = {"data": o.data, "views": o.views, "checkpoint": ckpt and ckpt["path"], "overrides": o.overrides,
                 "source": source.describe()}
-    result = evaluate(model, source, count=o.count if o.count is not None else (20 if synthetic else None),
-                      baseline=o.baseline, num_planes=_num_planes(o, ckpt, config), size=size, protocol=o.planes,
-                      device=device, progress=o.progress, describe=describe, precision=o.precision)
+    count = o.count if o.count is not None else (20 if o.data.startswith("synthetic") else None)
+    result = evaluate(model, source, count=count, baseline=o.baseline, num_planes=_num_planes(o, ckpt, config),
+                      size=size, protocol=o.planes, device=device, progress=o.progress, describe=describe,
+                      precision=o.precision)
     print(format_table(result, per_image=o.per_image))
     if o.out:
         write_json(result, o.out)

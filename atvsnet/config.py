@@ -70,8 +70,6 @@ class ATVSNetConfig:
             raise ValueError(f"fem_units must be 4 positive ints, got {self.fem_units!r}")
         if not self.spp_pools or any(not isinstance(p, int) or p < 1 for p in self.spp_pools):
             raise ValueError(f"spp_pools must be a non-empty tuple of positive ints, got {self.spp_pools!r}")
-        check_choice("norm", self.norm, NORMS)
-        check_choice("aggregation", self.aggregation, AGGREGATIONS)
         for name, choices in (("aggregation_points", AGGREGATION_POINTS), ("refine_inputs", REFINE_INPUTS)):
             value = getattr(self, name)
             if not isinstance(value, tuple):
@@ -80,8 +78,9 @@ class ATVSNetConfig:
                 raise ValueError(f"{name} must be drawn from {choices}, got unknown {unknown!r}")
             if len(set(value)) != len(value):
                 raise ValueError(f"{name} has duplicates: {value!r}")
-        check_choice("sample_at", self.sample_at, SAMPLE_AT)
-        check_choice("hull_invalid", self.hull_invalid, HULL_INVALID)
+        for name, choices in (("norm", NORMS), ("aggregation", AGGREGATIONS), ("sample_at", SAMPLE_AT),
+                              ("hull_invalid", HULL_INVALID)):
+            check_choice(name, getattr(self, name), choices)
         if self.hull_temperature is not None and not self.hull_temperature > 0:
             raise ValueError(f"hull_temperature must be None or > 0, got {self.hull_temperature!r}")
         if not isinstance(self.refine, bool):

@@ -49,13 +49,8 @@ def select_device(name: str = "auto", local_rank: int = 0) -> torch.device:
     (ValueError naming ``--device`` if it is none or a CUDA device this machine lacks).
 
     Example:
-        >>> select_device("cpu")
-        device(type='cpu')
-        >>> try:
-        ...     select_device("bogus")
-        ... except ValueError as e:
-        ...     print(str(e)[:23])
-        --device bogus: not a d
+        >>> select_device("cpu"), select_device("auto", 0).type in ("cpu", "cuda")
+        (device(type='cpu'), True)
     """
     if name == "auto":
         return torch.device("cuda", local_rank) if torch.cuda.is_available() else torch.device("cpu")

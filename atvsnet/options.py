@@ -26,6 +26,8 @@ from atvsnet.data import network_size
 from atvsnet.evaluate import BASELINES
 from atvsnet.precision import PRECISIONS
 from mvsgeom import FUSION_PRESETS, PLANE_PROTOCOLS, check_choice
+from mvsgeom.io import FORMATS
+from mvsgeom.synthetic import synthetic_scene
 
 LOSSES = ("supervised", "self-supervised", "mixed")
 CONFIGS = {"tiny": ATVSNetConfig.tiny, "small": ATVSNetConfig.small, "paper": ATVSNetConfig.paper}
@@ -431,9 +433,6 @@ def check_source_options(data: str, synthetic: dict[str, Any], read: dict[str, A
         ...     print(str(e)[:33])
         --synthetic foo=1: unknown option
     """
-    from mvsgeom.io import FORMATS
-    from mvsgeom.synthetic import synthetic_scene
-
     fmt = data.partition(":")[0] if ":" in data else "auto"
     readers = [FORMATS[fmt][1]] if fmt in FORMATS else [r for _, r, _ in FORMATS.values()]
     sets = [_keywords(r, ("path", "views")) for r in readers]

@@ -24,15 +24,9 @@ __all__ = ["Prediction", "predict_scene", "predict_folder"]
 
 @dataclasses.dataclass
 class Prediction:
-    """One reference view's result at the input size ``(H, W)``.
-
-    Attributes:
-        depth: ``(1, 1, H, W)``, 0 where there is no estimate.
-        disparity: ``(1, 1, H, W)``.
-        confidence: ``(1, 1, H, W)`` in [0, 1].
-        network_size: ``(h, w)`` the network ran at.
-        disparity_range: ``(d_min, d_max)`` of the planes.
-    """
+    """One reference view's result at the input size ``(H, W)``: ``depth`` (0 where there is no
+    estimate), ``disparity`` and ``confidence`` (in [0, 1]), each ``(1, 1, H, W)``; the
+    ``network_size`` ``(h, w)`` the network ran at; the ``disparity_range`` ``(d_min, d_max)`` of the planes."""
 
     depth: torch.Tensor
     disparity: torch.Tensor

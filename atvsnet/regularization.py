@@ -65,10 +65,8 @@ class CostRegularization(nn.Module):
     Example:
         >>> crm = CostRegularization(ATVSNetConfig.tiny())
         >>> filtered, stack_logits = crm(torch.rand(1, 16, 8, 8, 16), all_logits=True)
-        >>> filtered.shape, len(stack_logits), stack_logits[0].shape
-        (torch.Size([1, 4, 8, 8, 16]), 3, torch.Size([1, 8, 8, 16]))
-        >>> crm.logits(filtered).shape
-        torch.Size([1, 8, 8, 16])
+        >>> filtered.shape, len(stack_logits), stack_logits[0].shape == crm.logits(filtered).shape
+        (torch.Size([1, 4, 8, 8, 16]), 3, True)
     """
 
     def __init__(self, config: ATVSNetConfig):

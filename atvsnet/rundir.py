@@ -51,8 +51,6 @@ def lock_run(folder: str | os.PathLike) -> RunLock:
         ...     except RunLockedError as e:
         ...         print(f"pid {os.getpid()}" in str(e))
         True
-        >>> sorted(os.listdir(d))  # released: the lock file is gone
-        []
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)

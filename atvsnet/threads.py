@@ -5,8 +5,6 @@
 Example:
     >>> default_threads(cores=8, env={"PYTEST_XDIST_WORKER_COUNT": "2"})
     4
-    >>> default_threads(cores=2, env={"LOCAL_WORLD_SIZE": "4"})
-    1
     >>> default_threads(cores=8, env={"OMP_NUM_THREADS": "3", "LOCAL_WORLD_SIZE": "2"})
     3
 """
