@@ -81,8 +81,8 @@ def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | o
         >>> try:
         ...     check_weights({"features.fem.stem.0.0.weight": torch.zeros(1)}, m.config, path="w.pt")
         ... except CheckpointError as e:
-        ...     print(str(e)[:57])
-        checkpoint w.pt: tensor 'features.fem.stem.0.0.weight' has
+        ...     print(str(e).split(" has ")[1].split(", ")[0])
+        shape (1,)
     """
     with torch.device("meta"):  # shapes only, nothing allocated
         expected = {k: tuple(v.shape) for k, v in ATVSNet(config).state_dict().items()}
