@@ -1,12 +1,5 @@
-"""Prediction: depth and confidence maps of a trained network, per reference view of a scene.
-
-``atvsnet predict`` (:func:`predict_folder`; the files in ``docs/cli.md``) runs
-:func:`predict_scene` on every reference view: the ``V - 1`` sources by ``pair.txt`` scores
-(nearest by index without scores), the views resized to what the network accepts (each side
-the nearest multiple of 32, or ``size``; intrinsics by ``mvsgeom.scale_intrinsics``), the planes
-over the plane protocol's range, the disparity and confidence resized back to the input size
-(bilinear, ``align_corners=False``) and the depth ``1 / disparity``.
-"""
+"""Prediction: depth and confidence maps of a trained network per reference view of a scene
+(``atvsnet predict``: :func:`predict_folder`, its files in ``docs/cli.md``)."""
 
 from __future__ import annotations
 
@@ -17,27 +10,23 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
+from tqdm.auto import tqdm
 
 import mvsgeom
 from atvsnet.data import SceneDataset, collate, network_size
 from atvsnet.model import ATVSNet
-from mvsgeom import Scene, resize_scene, with_plane_range
 from atvsnet.precision import autocast
+from mvsgeom import Scene, resize_scene, with_plane_range
+from mvsgeom.io import colorize, write_png, write_prediction
 
 __all__ = ["Prediction", "predict_scene", "predict_folder"]
 
 
 @dataclasses.dataclass
 class Prediction:
-    """One reference view's result at the input size ``(H, W)``.
-
-    Attributes:
-        depth: ``(1, 1, H, W)``, 0 where there is no estimate.
-        disparity: ``(1, 1, H, W)``.
-        confidence: ``(1, 1, H, W)`` in [0, 1].
-        network_size: ``(h, w)`` the network ran at.
-        disparity_range: ``(d_min, d_max)`` of the planes.
-    """
+    """One reference view's result at the input size ``(H, W)``: ``depth`` (0 where there is no
+    estimate), ``disparity`` and ``confidence`` (in [0, 1]), each ``(1, 1, H, W)``; the
+    ``network_size`` ``(h, w)`` the network ran at; the ``disparity_range`` ``(d_min, d_max)`` of the planes."""
 
     depth: torch.Tensor
     disparity: torch.Tensor
@@ -49,7 +38,10 @@ class Prediction:
 def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None,
                   size: tuple[int, int] | None = None, protocol: str = "camera",
                   device: torch.device | str = "cpu", precision: str = "auto") -> Prediction:
-    """Run the network on one sample (view 0 the reference, the others its sources).
+    """Run the network on one sample (view 0 the reference, the others its sources), resized to
+    the network size (``mvsgeom.resize_scene``), planes over the protocol's range; the disparity and
+    confidence come back to the input size bilinearly (``align_corners=False``), the depth is their
+    ``1 / disparity``.
 
     Args:
         model: the network (used as is: put it in eval mode and on ``device`` first).
@@ -57,8 +49,8 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
         num_planes: D (default ``model.config.num_planes``).
         size: network input size ``(h, w)``, multiples of 32 (default: the nearest multiples).
         protocol: plane protocol (``mvsgeom.PLANE_PROTOCOLS``).
-        device: where to run.
-        precision: ``atvsnet.precision`` (auto: bf16 autocast where the hardware has bf16 units).
+        device, precision: where to run, ``atvsnet.precision`` (auto: bf16 autocast where the
+            hardware has bf16 units).
 
     Returns:
         :class:`Prediction` at the scene's size.
@@ -86,30 +78,25 @@ def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, v
                    size: tuple[int, int] | None = None, protocol: str = "camera", format: str = "auto",
                    device: torch.device | str = "cpu", progress: bool = True, precision: str = "auto",
                    read_options: dict[str, Any] | None = None) -> dict[str, Any]:
-    """Predict every reference view of a stored scene and write PFMs and PNGs under ``out``.
+    """Predict every reference view of a stored scene (its ``V - 1`` sources by ``pair.txt`` scores,
+    else nearest by index) and write PFMs and PNGs under ``out``.
 
     Returns:
         The ``predictions.json`` content: per view name its sources, sizes and plane range.
     """
-    from mvsgeom.io import colorize, write_pfm, write_png
-
     if size is not None:
         network_size(size, size)  # a bad --size fails here, before any progress bar
     source = SceneDataset([Path(scene_path)], num_views=views, format=format, sources="nearest", plane_protocol=None,
                           reader_options=read_options)
     out = Path(out)
-    for sub in ("depth", "confidence", "vis"):
-        (out / sub).mkdir(parents=True, exist_ok=True)
+    (out / "vis").mkdir(parents=True, exist_ok=True)
     records: dict[str, Any] = {}
-    from tqdm.auto import tqdm
-
     for i in tqdm(range(len(source)), desc="predict", unit="view", disable=not progress):
         scene = source.scene(i)
         name = scene.names[0]
         pred = predict_scene(model, scene, num_planes=num_planes, size=size, protocol=protocol, device=device,
                              precision=precision)
-        write_pfm(out / "depth" / f"{name}.pfm", pred.depth[0, 0].numpy())
-        write_pfm(out / "confidence" / f"{name}.pfm", pred.confidence[0, 0].numpy())
+        write_prediction(out, name, pred.depth[0, 0], pred.confidence[0, 0])
         write_png(out / "vis" / f"{name}.png", colorize(pred.disparity[0, 0]))
         records[name] = {"sources": list(scene.names[1:]), "input_size": list(scene.size),
                          "network_size": list(pred.network_size), "disparity_range": list(pred.disparity_range)}

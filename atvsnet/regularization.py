@@ -1,9 +1,5 @@
-"""Cost regularization (CRM): three stacked 3-D encoder-decoders with dense skips.
-
-The wiring is the release's (``docs/model.md``, "CRM wiring"): hourglass 0 reads the
-concatenation volume, hourglasses 1 and 2 the previous output plus its decoder maps, and every
-decoder adds hourglass 0's skips. Each stack has an output head (paper Eq. 8); the last one is
-the output module for every filtered (and aggregated) volume.
+"""Cost regularization (CRM): three stacked 3-D encoder-decoders with dense skips, wired as the
+release (``docs/model.md``, "CRM wiring"); the last stack's head is the output module of every volume.
 """
 
 from __future__ import annotations
@@ -69,10 +65,8 @@ class CostRegularization(nn.Module):
     Example:
         >>> crm = CostRegularization(ATVSNetConfig.tiny())
         >>> filtered, stack_logits = crm(torch.rand(1, 16, 8, 8, 16), all_logits=True)
-        >>> filtered.shape, len(stack_logits), stack_logits[0].shape
-        (torch.Size([1, 4, 8, 8, 16]), 3, torch.Size([1, 8, 8, 16]))
-        >>> crm.logits(filtered).shape
-        torch.Size([1, 8, 8, 16])
+        >>> filtered.shape, len(stack_logits), stack_logits[0].shape == crm.logits(filtered).shape
+        (torch.Size([1, 4, 8, 8, 16]), 3, True)
     """
 
     def __init__(self, config: ATVSNetConfig):
