@@ -72,20 +72,6 @@ def _tile(x: Tensor, num_planes: int) -> Tensor:
     return x.unsqueeze(2).expand(-1, -1, num_planes, -1, -1)
 
 
-def plane_range(planes: Tensor) -> Tensor:
-    """``interval * D`` per batch item, ``(B, D) -> (B,)``: the unit of the geometric inputs.
-
-    For uniform planes ``interval = (d_last - d_first) / (D - 1)``.
-
-    Example:
-        >>> plane_range(torch.tensor([[0.0, 0.5, 1.0, 1.5]])).tolist()  # 0.5 * 4, not 1.5
-        [2.0]
-    """
-    D = planes.shape[1]
-    span = (planes[:, -1] - planes[:, 0]).abs() * D / max(D - 1, 1)
-    return span.clamp_min(torch.finfo(planes.dtype).tiny)
-
-
 def photometric_inputs(low_ref: Tensor, low_src: Tensor, planes: Tensor, disparity_ref: Tensor, K_ref: Tensor,
                        K_src: Tensor, src_T_ref: Tensor, *, volume: bool = True, error: bool = True,
                        chunk: int | None = None) -> Tensor:
@@ -123,7 +109,7 @@ def geometric_inputs(disparity_ref: Tensor, disparity_src: Tensor, planes: Tenso
     """The geometric stem's input ``[V_g^ref, V_g^src, e_g tiled, d_ref - d_0 tiled] / (interval * D)``,
     ``(B, 2 * volume + error + 1, D, h, w)``, from ``(B, 1, h, w)`` disparities, ``planes (B, D)``
     and cameras at 1/4. ``V_g``: ``mvsgeom.geometric_cost_volume`` (paper Eq. 2, 4; ``sample_at``
-    is its), ``e_g``: ``mvsgeom.geometric_error`` (Eq. 6), the unit :func:`plane_range`.
+    is its), ``e_g``: ``mvsgeom.geometric_error`` (Eq. 6), the unit ``mvsgeom.plane_span``.
 
     Example:
         >>> K = torch.tensor([[[20.0, 0, 7.5], [0, 20.0, 3.5], [0, 0, 1]]])
@@ -132,7 +118,7 @@ def geometric_inputs(disparity_ref: Tensor, disparity_src: Tensor, planes: Tenso
         torch.Size([1, 4, 8, 8, 16])
     """
     D = planes.shape[1]
-    unit = plane_range(planes)[:, None, None, None]  # (B, 1, 1, 1)
+    unit = mvsgeom.plane_span(planes)[:, None, None, None]  # (B, 1, 1, 1)
     parts = []
     if volume:
         v_g, _ = mvsgeom.geometric_cost_volume(

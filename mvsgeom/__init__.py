@@ -19,7 +19,7 @@ from .disparity import depth_to_disparity, usable
 from .fusion import FUSION_PRESETS, FusedCloud, fuse_depth_maps
 from .hull import visual_hull
 from .metrics import METRIC_NAMES, depth_metrics
-from .planes import disparity_planes, disparity_planes_from_depth
+from .planes import disparity_planes, disparity_planes_from_depth, plane_span
 from .pointcloud import nearest_distances, pointcloud_metrics
 from .projection import project_disparity
 from .ranges import PLANE_PROTOCOLS, plane_range, planes_from_range, with_plane_range
@@ -59,6 +59,7 @@ __all__ = [
     "pixel_rays",
     "disparity_planes",
     "disparity_planes_from_depth",
+    "plane_span",
     "project_disparity",
     "plane_sweep",
     "warp_by_disparity",

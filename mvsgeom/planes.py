@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["disparity_planes", "disparity_planes_from_depth"]
+__all__ = ["disparity_planes", "disparity_planes_from_depth", "plane_span"]
 
 
 def _as_batch(x: float | torch.Tensor, name: str, like: torch.Tensor | None) -> torch.Tensor:
@@ -81,3 +81,21 @@ def disparity_planes_from_depth(
         raise ValueError(f"depth_max: must exceed depth_min, got {far.tolist()} vs {near.tolist()}")
     lo, hi = 1.0 / far, 1.0 / near
     return disparity_planes(lo, (hi - lo) / (num - 1), num)
+
+
+def plane_span(planes: torch.Tensor) -> torch.Tensor:
+    """The planes' ``interval * D`` per batch item (for uniform planes ``interval = (d_last - d_first) / (D - 1)``).
+
+    Args:
+        planes: ``(B, D)`` uniform disparities, ascending or descending.
+
+    Returns:
+        ``(B,)`` spans, clamped to the dtype's smallest positive normal.
+
+    Example:
+        >>> plane_span(torch.tensor([[0.0, 0.5, 1.0, 1.5]])).tolist()  # 0.5 * 4, not 1.5
+        [2.0]
+    """
+    D = planes.shape[1]
+    span = (planes[:, -1] - planes[:, 0]).abs() * D / max(D - 1, 1)
+    return span.clamp_min(torch.finfo(planes.dtype).tiny)

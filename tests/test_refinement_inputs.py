@@ -5,14 +5,15 @@ from __future__ import annotations
 import pytest
 import torch
 
-from atvsnet.refinement import geometric_inputs, plane_range
+from atvsnet.refinement import geometric_inputs
+from mvsgeom import plane_span
 
 
 @pytest.mark.parametrize("D", [2, 3, 8, 32])
 @pytest.mark.parametrize("interval", [0.01, 0.25, -0.05])
-def test_plane_range_is_interval_times_D(D, interval):
+def test_plane_span_is_interval_times_D(D, interval):
     planes = (0.7 + interval * torch.arange(D, dtype=torch.float64))[None]
-    assert torch.allclose(plane_range(planes), torch.tensor([abs(interval) * D], dtype=torch.float64))
+    assert torch.allclose(plane_span(planes), torch.tensor([abs(interval) * D], dtype=torch.float64))
 
 
 def test_geometric_inputs_are_in_units_of_the_span():
