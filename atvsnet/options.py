@@ -176,7 +176,8 @@ class TrainOptions(Options):
 
 @dataclasses.dataclass
 class _Network(Options):
-    """The checkpoint, the planes and the speed: shared by evaluate, predict and adapt."""
+    """The checkpoint, the planes and the speed: shared by evaluate, predict and adapt; the data
+    (evaluate's ``--data``, else ``FORMAT:SCENE``) must take the ``--read`` / ``--synthetic`` keys."""
 
     checkpoint: str | None = _opt(None, _CHECKPOINT)
     views: int = _opt(2, "views per sample, the reference included", least=2)
@@ -189,6 +190,11 @@ class _Network(Options):
     device: str = _opt("auto", _DEVICE)
     precision: str = _opt("auto", _NET_PRECISION, choices=list(PRECISIONS))
     progress: bool = _opt(True, "no progress bar")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        data = getattr(self, "data", None) or f"{self.format}:{self.scene}"
+        check_source_options(data, getattr(self, "synthetic", {}), self.read)
 
 
 @dataclasses.dataclass
@@ -208,10 +214,6 @@ class EvaluateOptions(_Network):
                                      factory=dict, metavar="KEY=VALUE")
     per_image: bool = _opt(True, "print only the mean row")
 
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_source_options(self.data, self.synthetic, self.read)
-
 
 @dataclasses.dataclass
 class PredictOptions(_Network):
@@ -226,10 +228,6 @@ class PredictOptions(_Network):
     out: str = _opt(None, "output folder", required=True, kind="dir")
     adapt: int = _opt(0, "first adapt the network to the scene for STEPS self-supervised steps (atvsnet adapt)",
                       metavar="STEPS", least=0)
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        check_source_options(f"{self.format}:{self.scene}", {}, self.read)
 
 
 @dataclasses.dataclass
