@@ -80,21 +80,18 @@ def adapt_scene(
     device: torch.device | str = "cpu", progress: bool = True,
     on_step: Callable[[dict[str, float], ATVSNet], None] | None = None,
 ) -> AdaptResult:
-    """Fine-tune a copy of ``model`` (left untouched) on ``scene`` (V_scene >= 2 views) by Adam
-    at ``lr`` on ``mvsgeom.self_supervised_loss`` (``loss_options``: its keyword options). Step ``i``
-    takes reference ``i mod V_scene`` and its ``V - 1`` sources (``pair.txt`` scores, else nearest by
-    index) of the scene resized once; the network runs once per view of that sample, that view the
-    reference, in batches of one (as ``predict``).
+    """Fine-tune a copy of ``model`` (left untouched) on ``scene`` (V_scene >= 2 views) by Adam on
+    ``mvsgeom.self_supervised_loss`` (``docs/cli.md``, "adapt"). Step ``i`` takes reference ``i mod V_scene``
+    and its ``V - 1`` sources (``pair.txt`` scores, else nearest) of the scene resized once, and runs the
+    network once per view of that sample as the reference, in batches of one (as ``predict``).
 
     Args:
         steps, max_seconds: the budgets (None: no time budget; the step that crosses it finishes).
-        views, size, num_planes: V per sample (default ``min(V_scene, 3)``), network size ``(h, w)``
-            (default ``predict``'s), D (default the config's); protocol: the plane protocol.
-        trainable: what adapts (:func:`adaptable_parameters`).
-        outlier_percentile: drop from the photometric term the pixels whose error at the
-            *starting* prediction is above this percentile (None: off).
-        prior_weight: weight of ``mean((1 - c0) |d - d0|) / mean(d0)``, ``d0``, ``c0`` the
-            starting disparity and confidence (0: off).
+        views, size, num_planes, protocol: V per sample (default ``min(V_scene, 3)``), the network size
+            (default ``predict``'s), D (default the config's), the plane protocol.
+        trainable, lr, loss_options: what adapts (:func:`adaptable_parameters`), Adam's rate, the loss's keywords.
+        outlier_percentile, prior_weight: the mask and the prior from the starting prediction
+            (``docs/training.md``, "Robust residual mask and priors"; None and 0: off).
         bf16, device, progress: bfloat16 autocast for the network, where to run, a tqdm bar.
         on_step: called after every step with its history record and the model being adapted
             (eval mode); its time is not counted in the budget.

@@ -171,9 +171,8 @@ def save_weights(config: ATVSNetConfig, state: dict[str, torch.Tensor], dst: str
     Example:
         >>> import tempfile, os
         >>> m = ATVSNet(ATVSNetConfig.tiny())
-        >>> last = save_atomic({"format": FORMAT, "config": config_to_dict(m.config), "model": m.state_dict(),
-        ...                     "step": 0, "optimizer": {}}, os.path.join(tempfile.mkdtemp(), "last.pt"))
-        >>> sorted(load_checkpoint(export_weights(last, last.parent / "w.pt")))
+        >>> p = save_weights(m.config, m.state_dict(), os.path.join(tempfile.mkdtemp(), "w.pt"), step=3)
+        >>> sorted(load_checkpoint(export_weights(p, p.parent / "copy.pt")))
         ['config', 'format', 'model', 'note', 'path', 'step', 'train']
     """
     return save_atomic({"format": FORMAT, "config": config_to_dict(config),

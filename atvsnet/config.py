@@ -20,17 +20,8 @@ _POSITIVE = ("feature_channels", "fem_width", "low_level_channels", "low_level_u
 
 @dataclass(frozen=True)
 class ATVSNetConfig:
-    """Sizes and switches of A-TVSNet. Defaults are the paper's network.
-
-    Widths: ``feature_channels`` F (FEM output; the cost volume has 2F), ``fem_width`` w (stages w,
-    2w, 4w, 4w) with ``fem_units`` per stage and ``spp_pools``, ``low_level_channels`` /
-    ``low_level_units`` (F^l), ``crm_channels`` b (CRM base and filtered volume),
-    ``refine_channels`` (stems). ``num_planes``: D for data pipelines (the model takes any D
-    divisible by 8). Switches: ``norm`` ("batch", "instance", "group" with ``norm_groups``),
-    ``aggregation`` ("aam", "attsets", "mean") at ``aggregation_points`` ("aam1", "aam2"),
-    ``refine`` with ``refine_inputs`` (from "V_p", "e_p", "V_g", "e_g", "H"), ``sample_at`` /
-    ``hull_invalid`` / ``hull_temperature`` (the paper's or the release's geometry), ``sweep_chunk``
-    (planes per ``mvsgeom.plane_sweep`` call; memory only). Table: ``docs/model.md``.
+    """Sizes and switches of A-TVSNet; the defaults are the paper's network. Every field, its
+    presets and its meaning are tabled in ``docs/model.md`` ("Configuration").
 
     Example:
         >>> import dataclasses

@@ -84,8 +84,7 @@ class SceneDataset(_Cycling, Dataset):
     Example:
         >>> import tempfile
         >>> from mvsgeom.io import write_mvsnet
-        >>> d = tempfile.mkdtemp()
-        >>> write_mvsnet(d, synthetic_scene(0, views=4, height=32, width=40, natural_textures=0))
+        >>> write_mvsnet(d := tempfile.mkdtemp(), synthetic_scene(0, views=4, height=32, width=40, natural_textures=0))
         >>> ds = SceneDataset([d], num_views=3)
         >>> len(ds), ds[0].num_views
         (4, 3)

@@ -88,16 +88,15 @@ def teardown(ctx: DistContext) -> None:
 
 
 def match_grad_strides(module: torch.nn.Module) -> torch.nn.Module:
-    """Make each parameter's gradient arrive in the parameter's own strides, as DDP's buckets want
-    (the CPU weight gradient of a 1x1 convolution can come back with other strides on its size-1
-    dimensions; ``docs/training.md``). Returns ``module``, a hook added to each parameter.
+    """Make each parameter's gradient arrive in its own strides, as DDP's buckets want (``docs/training.md``,
+    "Distributed"). Returns ``module``, a hook added to each parameter.
 
     Example:
         >>> conv = match_grad_strides(torch.nn.Conv2d(4, 8, 1, bias=False))
         >>> g = torch.randn(8, 1, 1, 4).permute(0, 3, 1, 2)  # shape (8, 4, 1, 1), strides (4, 1, 4, 4)
         >>> (conv.weight * 1).backward(g)
-        >>> conv.weight.grad.stride() == conv.weight.stride() == (4, 1, 1, 1), torch.equal(conv.weight.grad, g)
-        (True, True)
+        >>> conv.weight.grad.stride(), torch.equal(conv.weight.grad, g)
+        ((4, 1, 1, 1), True)
     """
     for p in module.parameters():
         if p.requires_grad:

@@ -57,23 +57,18 @@ class _Pair:
 
 
 class ATVSNet(nn.Module):
-    """A-TVSNet (paper Sec. 3-5): one network for two and for many views.
+    """A-TVSNet (paper Sec. 3-5): one network for two and for many views (the inputs' rules: ``docs/model.md``).
 
     ``forward(images (B, V, 3, H, W), K (B, V, 3, 3), cam_T_world (B, V, 4, 4), planes (B, D), *,
-    intermediates=None)`` -> :class:`ATVSNetOutput`; V >= 2, H and W multiples of 32 (with
-    ``norm="batch"`` or ``"instance"`` at least 32x64 or 64x32), D a multiple of 8, ``planes``
-    reference-camera disparities. ``intermediates`` (default ``self.training``) adds the stacks'
-    disparities. Unusable inputs raise ``ShapeError`` / ``ValueError`` naming the argument; in
-    ``eval()`` each item of a batch is computed independently.
+    intermediates=None)`` -> :class:`ATVSNetOutput`; ``intermediates`` (default ``self.training``)
+    adds the stacks' disparities. Unusable inputs raise ``ShapeError`` / ``ValueError`` naming the argument.
 
     Example:
         >>> model = ATVSNet(ATVSNetConfig.tiny())
-        >>> B, V, H, W = 1, 3, 64, 96
-        >>> K = torch.tensor([[60.0, 0, 47.5], [0, 60.0, 31.5], [0, 0, 1]]).expand(B, V, 3, 3)
-        >>> cam_T_world = torch.eye(4).repeat(B, V, 1, 1)
+        >>> K = torch.tensor([[60.0, 0, 47.5], [0, 60.0, 31.5], [0, 0, 1]]).expand(1, 3, 3, 3)
+        >>> cam_T_world = torch.eye(4).repeat(1, 3, 1, 1)
         >>> cam_T_world[:, 1:, 0, 3] = torch.tensor([-0.1, 0.1])
-        >>> planes = mvsgeom.disparity_planes(0.1, 0.02, 32).expand(B, -1)
-        >>> out = model(torch.rand(B, V, 3, H, W), K, cam_T_world, planes)
+        >>> out = model(torch.rand(1, 3, 3, 64, 96), K, cam_T_world, mvsgeom.disparity_planes(0.1, 0.02, 32))
         >>> out.disparity.shape, len(out.stack_disparities), out.stack_disparities[0].shape
         (torch.Size([1, 1, 64, 96]), 3, torch.Size([1, 2, 1, 64, 96]))
     """

@@ -44,8 +44,7 @@ def lock_run(folder: str | os.PathLike) -> RunLock:
 
     Example:
         >>> import tempfile
-        >>> d = tempfile.mkdtemp()
-        >>> with lock_run(d):
+        >>> with lock_run(d := tempfile.mkdtemp()):
         ...     try:
         ...         lock_run(d)
         ...     except RunLockedError as e:
