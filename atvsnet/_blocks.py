@@ -1,9 +1,7 @@
 """Convolution blocks shared by the A-TVSNet modules.
 
 Every convolution is bias-free (followed by a norm, ending a residual branch or a head, as in the
-release). Norms (``docs/model.md``, "Normalisation"): ``"batch"`` uses batch statistics in training
-and each item's own in ``eval()`` (the release's test-time computation at batch 1), ``"instance"``,
-``"group"``; 2-D ones have affine parameters, 3-D ones none.
+release); the norms are ``docs/model.md``'s ("Normalisation").
 """
 
 from __future__ import annotations
@@ -59,12 +57,8 @@ class ConvNormReLU2d(nn.Sequential):
 
 
 class PreActBottleneck(nn.Module):
-    """Pre-activation bottleneck unit without channel reduction (the release's FEM unit).
-
-    ``y = shortcut(x) + conv1x1(relu(norm(conv3x3(relu(norm(conv1x1(p)))))))``, ``p = relu(norm(x))``;
-    the shortcut is ``x`` when the shape is kept, else a strided 1x1 conv of ``p``. ``stride`` and
-    ``dilation`` sit on the 3x3 conv: ``(B, c_in, H, W) -> (B, c_out, ceil(H / s), ceil(W / s))``.
-    """
+    """Pre-activation bottleneck unit without channel reduction (the release's FEM unit, ``docs/model.md``),
+    ``stride`` and ``dilation`` on its 3x3 conv: ``(B, c_in, H, W) -> (B, c_out, ceil(H / s), ceil(W / s))``."""
 
     def __init__(self, c_in: int, c_out: int, *, stride: int = 1, dilation: int = 1, norm: str, groups: int = 8):
         super().__init__()

@@ -17,14 +17,10 @@ from mvsgeom import check_choice
 
 
 class AttentionalAggregation(nn.Module):
-    """Aggregate N volumes ``{C_n}`` into one: ``sum_n softmax_n(A_n) * C_n``.
-
-    With ``f(C, W) = relu(conv3d_3x3x3(C, W))`` (no bias), ``A_n`` is for ``kind="aam"``
-    ``f(C_n, W_self) + sum_{m != n} f(C_m, W_others)`` (paper Eq. 9, computed as
-    ``f(C_n, W_self) - f(C_n, W_others) + sum_m f(C_m, W_others)`` in one pass), for ``"attsets"``
-    ``f(C_n, W_self)`` (Yang et al. 2018); ``"mean"`` has no parameters (``mean_n C_n``). The
-    softmax runs over the views, per voxel and channel; one view is returned as is. N volumes
-    ``(B, C, D, H, W)`` (a sequence, or one ``(B, N, C, D, H, W)`` tensor) -> ``(B, C, D, H, W)``.
+    """Aggregate N volumes ``{C_n}`` into one, ``sum_n softmax_n(A_n) * C_n`` (softmax over the views per
+    voxel and channel; ``A_n`` of ``kind`` "aam" (paper Eq. 9) or "attsets" (Yang et al. 2018), "mean"
+    without parameters: ``docs/model.md``, "Modules"). N volumes ``(B, C, D, H, W)`` (a sequence, or one
+    ``(B, N, C, D, H, W)`` tensor) -> ``(B, C, D, H, W)``; one view is returned as is.
 
     Example:
         >>> aam = AttentionalAggregation(4, kind="aam")

@@ -78,11 +78,9 @@ def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | o
     Example:
         >>> m = ATVSNet(ATVSNetConfig.tiny())
         >>> check_weights(m.state_dict(), m.config)  # fits: no error
-        >>> try:
-        ...     check_weights({"features.fem.stem.0.0.weight": torch.zeros(1)}, m.config, path="w.pt")
-        ... except CheckpointError as e:
-        ...     print(str(e).split(" has ")[1].split(", ")[0])
-        shape (1,)
+        >>> check_weights({"features.fem.stem.0.0.weight": torch.zeros(1)}, m.config, path="w.pt")
+        Traceback (most recent call last):
+        atvsnet.checkpoint.CheckpointError: checkpoint w.pt: tensor 'features.fem.stem.0.0.weight' has shape (1,), ...
     """
     with torch.device("meta"):  # shapes only, nothing allocated
         expected = {k: tuple(v.shape) for k, v in ATVSNet(config).state_dict().items()}

@@ -51,9 +51,8 @@ __all__ = ["main", "build_parser"]
 
 
 def _add_fields(p: argparse.ArgumentParser, cls) -> None:
-    """One flag per field of the option dataclass ``cls``, from the field's metadata (``help``, ``flag``,
-    ``choices``, ``metavar``, ``required``); ``flag=None`` skips a field, ``height`` (with ``width``) is
-    ``--size HxW``."""
+    """One flag per field of the option dataclass ``cls``, from its metadata (``atvsnet.options``);
+    ``height`` (with ``width``) is ``--size HxW``."""
     for f in dataclasses.fields(cls):
         m, flag, default = f.metadata, flag_of(f), getattr(cls, f.name, None)
         text = m.get("help", "")

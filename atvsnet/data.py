@@ -1,8 +1,6 @@
-"""The one data pipeline: ``mvsgeom.Scene`` samples -> ``(B, V, ...)`` batches -> network inputs.
-
-Datasets of V-view samples (reference first) over stored or synthetic scenes, :func:`open_source`
-for a ``--data`` spec, :func:`collate` to a :class:`Batch`; ``docs/data.md`` ("Datasets and
-batching") gives the rules (source selection, split seeds, epoch orders, transform randomness).
+"""The one data pipeline: ``mvsgeom.Scene`` samples -> ``(B, V, ...)`` batches -> network inputs: datasets of
+V-view samples (reference first), :func:`open_source` for a ``--data`` spec, :func:`collate` to a :class:`Batch`;
+the rules (sources, split seeds, epoch orders, transform randomness): ``docs/data.md``, "Datasets and batching".
 """
 
 from __future__ import annotations
@@ -289,8 +287,7 @@ def collate(scenes: Sequence[Scene], num_planes: int) -> Batch:
 
 
 def parse_size(text: str | None, *, flag: str = "size") -> tuple[int, int] | None:
-    """``"64x96"`` -> ``(64, 96)`` (H x W; ValueError naming ``flag`` unless positive integers); None
-    stays None.
+    """``"64x96"`` -> ``(64, 96)`` (H x W; ValueError naming ``flag`` unless positive integers); None -> None.
 
     Example:
         >>> parse_size("64x96")

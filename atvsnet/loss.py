@@ -38,12 +38,9 @@ def masked_l1(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
 def atvsnet_loss(output: ATVSNetOutput, target: torch.Tensor, *, mask: torch.Tensor | None = None,
                  refined_weight: float = REFINED_WEIGHT, stack_weights: tuple[float, ...] = STACK_WEIGHTS,
                  intermediate: bool = True) -> torch.Tensor:
-    """``lambda * l(d^R) + sum_k w_k * l(d^k)`` (paper Eq. 8) -> a scalar, ``l`` :func:`masked_l1`;
-    stage 2 (aggregation modules only): ``intermediate=False``, ``lambda * l(d^R)``.
-
-    ``target``: ``(B, 1, H, W)`` ground-truth disparity, ``mask`` as :func:`masked_l1`;
-    ``refined_weight`` is lambda (0.8), ``stack_weights`` one ``w_k`` per CRM stack (0.2, 0.3, 0.5;
-    ``output`` holds their disparities when the model ran with intermediates).
+    """``lambda * l(d^R) + sum_k w_k * l(d^k)`` (paper Eq. 8) -> a scalar, ``l`` :func:`masked_l1` against the
+    ``(B, 1, H, W)`` GT disparity ``target`` (and ``mask``); ``refined_weight`` is lambda, ``stack_weights`` one
+    ``w_k`` per CRM stack (the model ran with intermediates). Stage 2: ``intermediate=False``, ``lambda * l(d^R)``.
 
     Example:
         >>> d = torch.ones(1, 1, 2, 2)

@@ -54,11 +54,9 @@ class Options:
     """The base of the option classes: checks every field against its metadata (see the module).
 
     Example:
-        >>> try:
-        ...     DemoOptions(out="out/demo", scenes=0)
-        ... except ValueError as e:
-        ...     print(e)
-        --scenes must be >= 1, got 0
+        >>> DemoOptions(out="out/demo", scenes=0)
+        Traceback (most recent call last):
+        ValueError: --scenes must be >= 1, got 0
     """
 
     def __post_init__(self) -> None:
@@ -408,11 +406,9 @@ def check_out_path(path: str | Path, *, kind: str, flag: str = "--out") -> Path:
     made) or a ``"file"``, or whose nearest existing ancestor is no writable folder.
 
     Example:
-        >>> try:
-        ...     check_out_path(__file__, kind="dir")
-        ... except ValueError as e:
-        ...     print(str(e).endswith("is a file, but a folder is needed"))
-        True
+        >>> check_out_path(__file__, kind="dir")
+        Traceback (most recent call last):
+        ValueError: --out ...options.py: is a file, but a folder is needed
     """
     p, word = Path(path), {True: "folder", False: "file"}
     if p.exists() and p.is_dir() != (kind == "dir"):
@@ -439,11 +435,9 @@ def check_source_options(data: str, synthetic: dict[str, Any], read: dict[str, A
     (ValueError naming the flag, the key and the keys known).
 
     Example:
-        >>> try:
-        ...     check_source_options("synthetic", {"foo": 1}, {})
-        ... except ValueError as e:
-        ...     print(str(e)[:33])
-        --synthetic foo=1: unknown option
+        >>> check_source_options("synthetic", {"foo": 1}, {})
+        Traceback (most recent call last):
+        ValueError: --synthetic foo=1: unknown option; known: [...]
     """
     fmt = data.partition(":")[0] if ":" in data else "auto"
     readers = [FORMATS[fmt][1]] if fmt in FORMATS else [r for _, r, _ in FORMATS.values()]

@@ -49,8 +49,7 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
         num_planes: D (default ``model.config.num_planes``).
         size: network input size ``(h, w)``, multiples of 32 (default: the nearest multiples).
         protocol: plane protocol (``mvsgeom.PLANE_PROTOCOLS``).
-        device, precision: where to run, ``atvsnet.precision`` (auto: bf16 autocast where the
-            hardware has bf16 units).
+        device, precision: where to run, the ``atvsnet.precision`` mode.
 
     Returns:
         :class:`Prediction` at the scene's size.

@@ -59,9 +59,7 @@ def _estimate(view: mvsgeom.Scene, model, opts: ReconstructOptions) -> tuple[tor
     if model is not None:
         pred = predict_scene(model, view.to(dtype=torch.float32), num_planes=opts.num_planes, device=opts.device)
         return pred.depth[0, 0], pred.confidence[0, 0]
-    lo, hi = view.disparity_range[0].tolist()
-    near, far = torch.tensor([[1 / hi], [1 / lo]], dtype=torch.float64)
-    planes = mvsgeom.disparity_planes_from_depth(near, far, opts.num_planes)[0]
+    planes = mvsgeom.planes_from_range(view.disparity_range[0].double(), opts.num_planes)[0]
     disparity, confidence = mvsgeom.classical_mvs(view.images, view.K, view.cam_T_world, planes, scale=opts.scale)
     return mvsgeom.depth_to_disparity(disparity)[0][0, 0], confidence[0, 0]
 

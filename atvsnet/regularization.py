@@ -14,10 +14,9 @@ Maps = tuple[torch.Tensor, torch.Tensor]
 
 
 class Hourglass(nn.Module):
-    """One 3-D encoder-decoder (encoder 2b, 4b, 8b at stride 2), ``(B, c_in, D, H, W) -> (B,
-    out_channels (default b), D, H, W)``, also returning its decoder maps ``(u1, u2)`` (the next
-    hourglass's ``previous``, added to its encoder) and skips ``(t1, t2)`` (hourglass 0's are every
-    decoder's ``skips``), ``(B, 2b, D/2, H/2, W/2)`` and ``(B, 4b, D/4, H/4, W/4)``.
+    """One 3-D encoder-decoder (encoder 2b, 4b, 8b at stride 2), ``(B, c_in, D, H, W) -> (B, out_channels
+    (default b), D, H, W)``, also returning its decoder maps ``(u1, u2)`` (the next one's ``previous``) and skips
+    ``(t1, t2)`` (hourglass 0's are every decoder's ``skips``; ``docs/model.md``, "CRM wiring"): 2b at 1/2, 4b at 1/4.
 
     Example:
         >>> out, ups, skips = Hourglass(8, 4, norm="batch")(torch.rand(1, 8, 8, 8, 16))
