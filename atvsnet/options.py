@@ -19,6 +19,8 @@ import os
 from pathlib import Path
 from typing import Any
 
+import torch
+
 from atvsnet.adapt import TRAINABLE
 from atvsnet.checkpoint import plain
 from atvsnet.config import ATVSNetConfig
@@ -365,8 +367,6 @@ def parse_key_values(items: list[str] | None, flag: str) -> dict[str, Any]:
     """
     out = {key: value for _, key, value in _pairs(items, flag)}
     if isinstance(out.get("dtype"), str):
-        import torch
-
         if not isinstance(getattr(torch, out["dtype"], None), torch.dtype):
             raise ValueError(f"{flag} dtype={out['dtype']}: not a torch dtype")
         out["dtype"] = getattr(torch, out["dtype"])

@@ -1,9 +1,7 @@
 """From a folder of photos to a dense point cloud, on a CPU: ``atvsnet reconstruct PHOTOS --out DIR``.
 
-Stages, each resuming from what is on disk (``docs/reconstruct.md``): cameras and the scene
-``DIR/scene``; per reference view a depth and a confidence map (``mvsgeom.classical_mvs`` or the
-network); their fusion into ``DIR/fused.ply``. Under ``torchrun`` rank r of W takes views r, r + W,
-...; rank 0 writes the scene first and fuses last (barriers only where a process group is initialised).
+Stages (cameras and ``DIR/scene``; a depth and a confidence map per reference view; their fusion into
+``DIR/fused.ply``), resuming and ranks under ``torchrun``: ``docs/reconstruct.md``.
 """
 
 from __future__ import annotations

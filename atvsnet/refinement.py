@@ -53,18 +53,14 @@ class Refinement(nn.Module):
             if (x is not None) != (name in self.stems):
                 need = "needs" if name in self.stems else "was built without"
                 raise ValueError(f"Refinement {need} the {name!r} input (refine_inputs of the config)")
-        r = torch.cat([stem(_as_volume(given[name])) for name, stem in self.stems.items()], dim=1)  # (B, n b_r, D, h, w)
+        given["logits"] = logits.unsqueeze(1)  # (B, 1, D, h, w), like the other inputs
+        r = torch.cat([stem(given[name]) for name, stem in self.stems.items()], dim=1)  # (B, n b_r, D, h, w)
         residual, _, _ = self.unet(r)  # (B, C, D, h, w)
         return volume + residual
 
     def logits(self, volume: Tensor) -> Tensor:
         """The refined output head: ``(B, C, D, h, w) -> (B, D, h, w)``."""
         return self.head(volume).squeeze(1)
-
-
-def _as_volume(x: Tensor) -> Tensor:
-    """``(B, D, h, w)`` logits -> ``(B, 1, D, h, w)``; volumes pass through."""
-    return x.unsqueeze(1) if x.dim() == 4 else x
 
 
 def _tile(x: Tensor, num_planes: int) -> Tensor:
