@@ -24,9 +24,12 @@ from atvsnet.predict import predict_folder
 from mvsgeom import Scene, check_choice, resize_scene, select_nearest, self_supervised_loss, with_plane_range
 from mvsgeom.io import read_scene
 
-__all__ = ["TRAINABLE", "AdaptResult", "adaptable_parameters", "adapt_scene", "adapt_folder"]
+__all__ = ["TRAINABLE", "ADAPT_LOSS", "AdaptResult", "adaptable_parameters", "adapt_scene", "adapt_folder"]
 
 TRAINABLE = ("all", "norm", "heads")
+# the loss options adaptation starts from (``loss_options`` updates them): no geometric-consistency
+# term; with it, scenes the starting model gets right drift away (docs/training.md, "geometric term")
+ADAPT_LOSS = {"geometric_weight": 0.0}
 _NORMS = (nn.modules.batchnorm._NormBase, nn.GroupNorm, nn.LayerNorm)
 
 
@@ -89,7 +92,8 @@ def adapt_scene(
         steps, max_seconds: the budgets (None: no time budget; the step that crosses it finishes).
         views, size, num_planes, protocol: V per sample (default ``min(V_scene, 3)``), the network size
             (default ``predict``'s), D (default the config's), the plane protocol.
-        trainable, lr, loss_options: what adapts (:func:`adaptable_parameters`), Adam's rate, the loss's keywords.
+        trainable, lr, loss_options: what adapts (:func:`adaptable_parameters`), Adam's rate, the loss's
+            keywords (updating :data:`ADAPT_LOSS`: the geometric term off).
         outlier_percentile, prior_weight: the mask and the prior from the starting prediction
             (``docs/training.md``, "Robust residual mask and priors"; None and 0: off).
         bf16, device, progress: bfloat16 autocast for the network, where to run, a tqdm bar.
@@ -149,7 +153,7 @@ def adapt_scene(
         extra = {} if outlier_percentile is None else {"initial_disparities": initial[ref][0],
                                                        "outlier_percentile": outlier_percentile}
         loss = self_supervised_loss(first.rgb, disparity, first.K, first.cam_T_world,
-                                    **{**(loss_options or {}), **extra})
+                                    **{**ADAPT_LOSS, **(loss_options or {}), **extra})
         total = loss.total
         if prior_weight > 0:
             d0, c0 = initial[ref]

@@ -19,6 +19,8 @@ writes the per-step records to ``--out``; ``--plot PNG`` draws them (matplotlib,
 extra); ``--replot JSON --plot PNG`` redraws a recorded curve.
 
     OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/bench_adapt.py --synthetic 20 --steps 6 --bf16
+
+``--size HxW`` sets the network size of the real scenes, ``--checkpoint`` the model to adapt.
 """
 
 from __future__ import annotations
@@ -36,8 +38,8 @@ from atvsnet.adapt import adapt_scene
 from mvsgeom.io import read_middlebury_motorcycle, read_scene
 from atvsnet.predict import predict_scene
 from mvsgeom import select_nearest
-from atvsnet.checkpoint import load_pretrained
-from atvsnet.data import open_source
+from atvsnet.checkpoint import load_model, load_pretrained
+from atvsnet.data import open_source, parse_size
 
 ROOT = Path(__file__).resolve().parents[1]
 KEYS = ("L1_rel", "inlier_3", "inlier_10")
@@ -111,13 +113,17 @@ def main() -> None:
                     help='atvsnet.adapt.adapt_scene options, e.g. \'{"outlier_percentile": 90, "prior_weight": 0.3}\'')
     ap.add_argument("--synthetic-ids", default=None, metavar="I,J,...",
                     help="with --synthetic N: only these scene indices (< N)")
+    ap.add_argument("--size", default=None, metavar="HxW",
+                    help="network size of the real scenes (default: 96x128 for the demon pairs, 128x192 Motorcycle)")
+    ap.add_argument("--checkpoint", default=None, help="the model to adapt (default load_pretrained())")
     ap.add_argument("--replot", type=Path, default=None, metavar="JSON",
                     help="only draw --plot from a --curve run's --out JSON (no adaptation)")
     args = ap.parse_args()
     if args.replot:
         plot_curve(json.loads(args.replot.read_text())["records"][0], args.plot)
         return
-    model = load_pretrained()
+    model = load_pretrained() if args.checkpoint is None else load_model(args.checkpoint)[0].eval()
+    real_size = None if args.size is None else parse_size(args.size)
     D = model.config.num_planes
     DEMON = args.demon_pairs
     records = []
@@ -133,9 +139,9 @@ def main() -> None:
         jobs = []
         for name in args.scenes.split(","):
             if name == "motorcycle":
-                jobs.append((name, read_middlebury_motorcycle, (128, 192), "camera"))
+                jobs.append((name, read_middlebury_motorcycle, real_size or (128, 192), "camera"))
             elif (DEMON / name).is_dir():
-                jobs.append((name, lambda name=name: read_scene(DEMON / name), (96, 128), "demon_gt"))
+                jobs.append((name, lambda name=name: read_scene(DEMON / name), real_size or (96, 128), "demon_gt"))
             else:
                 print(f"{name}: skipped (no {DEMON / name})")
     if args.curve:

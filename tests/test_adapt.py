@@ -164,3 +164,31 @@ def test_cli_predict_adapt_shortcut(checkpoint, scene_dir, tmp_path):
                  "--out", str(out), "--no-progress"]) == 0
     assert (out / "adapted.pt").is_file() and json.loads((out / "adapt.json").read_text())["steps"] == 1
     assert len(list((out / "depth").glob("*.pfm"))) == 3
+
+
+def test_default_adaptation_keeps_a_synthetic_scene_the_model_gets_right():
+    """Synthetic test scene 2 with the shipped model (docs/training.md, "geometric term"): with the
+    loss's geometric-consistency term on (weight 0.5) 20 steps made its L1_rel 16 % worse; the
+    default (``ADAPT_LOSS``, the term off) must not worsen it by more than 2 %."""
+    import mvsgeom
+    from atvsnet.adapt import ADAPT_LOSS
+    from atvsnet.checkpoint import load_pretrained
+    from atvsnet.data import open_source
+    from atvsnet.predict import predict_scene
+
+    shipped = load_pretrained()
+    scene = open_source("synthetic:test", views=2, size=(64, 96), synthetic_options={"natural_textures": 0}).scene(2)
+
+    def l1_rel(net):  # each view once the reference, as benchmarks/bench_adapt.py
+        values = []
+        for ref in (0, 1):
+            sample = scene.select([ref, 1 - ref])
+            pred = predict_scene(net, sample, num_planes=32, size=(64, 96), protocol="camera", precision="fp32")
+            gt = sample.depth[:1]
+            values.append(float(mvsgeom.depth_metrics(pred.depth, gt, gt > 0)["L1_rel"][0]))
+        return sum(values) / 2
+
+    assert ADAPT_LOSS["geometric_weight"] == 0
+    before = l1_rel(shipped)
+    after = l1_rel(adapt_scene(shipped, scene, steps=20, views=2, size=(64, 96), progress=False).model)
+    assert after <= 1.02 * before, (before, after)
