@@ -8,6 +8,7 @@ import dataclasses
 import json
 import math
 import time
+import types
 from pathlib import Path
 from typing import Any, Callable
 
@@ -29,7 +30,7 @@ __all__ = ["TRAINABLE", "ADAPT_LOSS", "AdaptResult", "adaptable_parameters", "ad
 TRAINABLE = ("all", "norm", "heads")
 # the loss options adaptation starts from (``loss_options`` updates them): no geometric-consistency
 # term; with it, scenes the starting model gets right drift away (docs/training.md, "geometric term")
-ADAPT_LOSS = {"geometric_weight": 0.0}
+ADAPT_LOSS = types.MappingProxyType({"geometric_weight": 0.0})
 _NORMS = (nn.modules.batchnorm._NormBase, nn.GroupNorm, nn.LayerNorm)
 
 
