@@ -158,20 +158,17 @@ class TrainOptions(Options):
         if self.views is None:
             self.views = 2 if self.stage == 1 else 3
         super().__post_init__()
-        for flag, size in zip(["--size", *["--also-size"] * len(self.also_sizes)], self.sizes):
+        for flag, (h, w) in zip(["--size"] + ["--also-size"] * len(self.also_sizes), self.sizes):
             try:
-                network_size(size, size)  # checks multiples of 32
+                network_size((h, w), (h, w))  # checks multiples of 32
             except ValueError as e:
-                raise ValueError(f"{flag} {size[0]}x{size[1]}: {e}") from None
+                raise ValueError(f"{flag} {h}x{w}: {e}") from None
         check_source_options(self.data, self.synthetic, self.read)
 
     @property
     def sizes(self) -> list[tuple[int, int]]:
         """The training sizes: ``--size``, then every ``--also-size``."""
-        try:
-            return [(self.height, self.width), *(parse_size(text) for text in self.also_sizes)]
-        except ValueError as e:
-            raise ValueError(f"--also-size: {e}") from None
+        return [(self.height, self.width), *(parse_size(text, flag="--also-size") for text in self.also_sizes)]
 
 
 @dataclasses.dataclass
