@@ -123,7 +123,7 @@ def adapt_scene(
     ):
         if bad:
             raise ValueError(message)
-    D, net_hw = int(num_planes or model.config.num_planes), network_size(scene.size, size)
+    D, net_hw = int(num_planes or model.config.num_planes), network_size(scene.size, size, max_side=model.config.max_side)
     small = resize_scene(scene, net_hw)
     adapted = copy.deepcopy(model).to(device).eval()  # eval: as predict runs it (no dropout)
     opt = torch.optim.Adam(train_only(adapted, adaptable_parameters(adapted, trainable)), lr=lr)

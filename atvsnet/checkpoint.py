@@ -149,16 +149,16 @@ def load_model(name_or_path: str | os.PathLike, *, overrides: dict[str, Any] | N
     return (*model_from_checkpoint(ckpt, overrides=overrides), ckpt)
 
 
-def load_pretrained(name: str = "tiny-synthetic", *, map_location: Any = "cpu") -> ATVSNet:
-    """The shipped model ``name`` (``atvsnet.weights.available()``), in eval mode, on the CPU (or
-    ``map_location``); its config is ``model.config``.
+def load_pretrained(name: str | None = None, *, map_location: Any = "cpu") -> ATVSNet:
+    """The shipped model ``name`` (``atvsnet.weights.available()``; default ``weights.DEFAULT``), in
+    eval mode, on the CPU (or ``map_location``); its config is ``model.config``.
 
     Example:
         >>> model = load_pretrained("tiny-synthetic")
         >>> model.config.crm_channels, model.training
         (4, False)
     """
-    return load_model(weights.path(name), map_location=map_location)[0]
+    return load_model(weights.path(weights.DEFAULT if name is None else name), map_location=map_location)[0]
 
 
 def save_weights(config: ATVSNetConfig, state: dict[str, torch.Tensor], dst: str | os.PathLike, *, step: int = 0,
@@ -178,8 +178,12 @@ def save_weights(config: ATVSNetConfig, state: dict[str, torch.Tensor], dst: str
                         "step": int(step), "train": plain(train), "note": note}, dst)
 
 
-def export_weights(src: str | os.PathLike, dst: str | os.PathLike, *, note: str | None = None) -> Path:
-    """:func:`save_weights` of the training checkpoint ``src`` (its example)."""
+def export_weights(src: str | os.PathLike, dst: str | os.PathLike, *, note: str | None = None,
+                   max_side: int | None = None) -> Path:
+    """:func:`save_weights` of the training checkpoint ``src`` (its example); ``max_side`` sets the
+    exported config's ``max_side``, the network input size the weights run at by default."""
     ckpt = load_checkpoint(src)
-    return save_weights(config_from_dict(ckpt["config"]), ckpt["model"], dst, step=ckpt.get("step", 0),
-                        train=ckpt.get("train"), note=note)
+    config = config_from_dict(ckpt["config"])
+    if max_side is not None:
+        config = dataclasses.replace(config, max_side=max_side)
+    return save_weights(config, ckpt["model"], dst, step=ckpt.get("step", 0), train=ckpt.get("train"), note=note)

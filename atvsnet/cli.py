@@ -28,6 +28,7 @@ from pathlib import Path
 
 import torch
 
+from atvsnet import weights
 from atvsnet.adapt import adapt_folder
 from atvsnet.checkpoint import config_from_dict, load_checkpoint, model_from_checkpoint
 from atvsnet.data import parse_size
@@ -101,11 +102,9 @@ def _train(o: TrainOptions, args) -> None:
 def _load_for_inference(args, *, need_model: bool = True):
     """(model or None, config or None, checkpoint dict or None, device) for evaluate / predict / adapt."""
     device = select_device(args.device)
-    if args.checkpoint is None:
-        if need_model:
-            raise ValueError("--checkpoint is required (a file, a run folder or a shipped name: tiny-synthetic)")
+    if args.checkpoint is None and not need_model:
         return None, None, None, device
-    ckpt = load_checkpoint(args.checkpoint)
+    ckpt = load_checkpoint(weights.DEFAULT if args.checkpoint is None else args.checkpoint)
     model, config = model_from_checkpoint(ckpt, overrides=parse_overrides(args.overrides,
                                                                           config_from_dict(ckpt["config"])))
     if getattr(args, "baseline", "model") == "untrained":
@@ -121,7 +120,7 @@ def _num_planes(o, ckpt, config) -> int | None:
 
 def _evaluate(o: EvaluateOptions, args) -> None:
     model, config, ckpt, device = _load_for_inference(o, need_model=o.baseline != "median")
-    source, size, _ = eval_source(o.data, ckpt, views=o.views, size=o.size, start=o.start, synthetic=o.synthetic,
+    source, size, _ = eval_source(o.data, views=o.views, size=o.size, start=o.start, synthetic=o.synthetic,
                                   read=o.read)
     describe = {"data": o.data, "views": o.views, "checkpoint": ckpt and ckpt["path"], "overrides": o.overrides,
                 "source": source.describe()}

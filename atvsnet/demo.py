@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from atvsnet import weights
 from atvsnet.checkpoint import load_model
 from atvsnet.evaluate import TABLE, eval_source, evaluate
 from mvsgeom.io import depth_panel
@@ -14,7 +15,7 @@ from mvsgeom.io import depth_panel
 __all__ = ["run_demo"]
 
 
-def run_demo(out: str | Path, *, checkpoint: str = "tiny-synthetic", scenes: int = 4, start: int = 0,
+def run_demo(out: str | Path, *, checkpoint: str = weights.DEFAULT, scenes: int = 4, start: int = 0,
              views: int = 2, device: str = "cpu", progress: bool = True, precision: str = "auto") -> dict[str, Any]:
     """Predict scenes ``start ..`` of the synthetic *test* split (never seen in training) at the
     model's training size and write ``out/panel.png`` (per scene the reference, GT and predicted
@@ -22,8 +23,10 @@ def run_demo(out: str | Path, *, checkpoint: str = "tiny-synthetic", scenes: int
     constant per scene and averaged, with the protocol); returns the metrics."""
     t0 = time.perf_counter()
     model, config, ckpt = load_model(checkpoint)
-    source, size, synth = eval_source("synthetic", ckpt, views=views, start=start)
-    num_planes = int((ckpt.get("train") or {}).get("num_planes") or config.num_planes)
+    train = ckpt.get("train") or {}
+    size = (int(train.get("height", 64)), int(train.get("width", 96)))  # the model's training size
+    source, size, synth = eval_source("synthetic", views=views, size=size, start=start)
+    num_planes = int(train.get("num_planes") or config.num_planes)
     rows: list[dict[str, Any]] = []
     res = evaluate(model.to(device), source, count=scenes, num_planes=num_planes, device=device, progress=progress,
                    precision=precision, keep=rows)

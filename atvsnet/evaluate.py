@@ -46,22 +46,25 @@ def median_depth(gt_depth: torch.Tensor) -> torch.Tensor:
     return torch.full_like(gt_depth, float(gt_depth[ok].median()))
 
 
-def eval_source(spec: str, ckpt: dict[str, Any] | None = None, *, views: int, size: tuple[int, int] | None = None,
-                start: int = 0, synthetic: dict[str, Any] | None = None, read: dict[str, Any] | None = None):
-    """``(source, size, synthetic options)``: ``atvsnet.data.open_source(spec)`` in a fixed order,
-    ``synthetic`` the test split, rendered (unless ``size``) at the training size of ``ckpt``
-    with its training options, natural textures off, updated by ``synthetic``.
+SYNTHETIC_SPLIT_SIZE = (64, 96)  # the synthetic test split's render size, unless --size
+
+
+def eval_source(spec: str, *, views: int, size: tuple[int, int] | None = None, start: int = 0,
+                synthetic: dict[str, Any] | None = None, read: dict[str, Any] | None = None):
+    """``(source, size, synthetic options)``: ``atvsnet.data.open_source(spec)`` in a fixed order;
+    ``synthetic`` is the test split, one fixed set of scenes whatever model is measured: the
+    default style with natural textures off, at ``SYNTHETIC_SPLIT_SIZE`` (unless ``size``),
+    updated by ``synthetic``.
 
     Example:
         >>> source, size, options = eval_source("synthetic", views=2)
         >>> size, options, source.scene(0).images.shape
         ((64, 96), {'natural_textures': 0.0}, torch.Size([2, 3, 64, 96]))
     """
-    info = dict((ckpt or {}).get("train") or {})
     spec = "synthetic:test" if spec == "synthetic" else spec
-    synthetic = {"natural_textures": 0.0, **dict(info.get("synthetic") or {}), **(synthetic or {})}
+    synthetic = {"natural_textures": 0.0, **(synthetic or {})}
     if size is None and spec.startswith("synthetic"):
-        size = (int(info.get("height", 64)), int(info.get("width", 96)))
+        size = SYNTHETIC_SPLIT_SIZE
     return open_source(spec, views=views, size=size, start=start, shuffle=False, synthetic_options=synthetic,
                        read_options=read), size, synthetic
 

@@ -21,6 +21,7 @@ from typing import Any
 
 import torch
 
+from atvsnet import weights
 from atvsnet.adapt import TRAINABLE
 from atvsnet.checkpoint import plain
 from atvsnet.config import ATVSNetConfig
@@ -29,7 +30,7 @@ from atvsnet.evaluate import BASELINES
 from atvsnet.precision import PRECISIONS
 from mvsgeom import FUSION_PRESETS, PLANE_PROTOCOLS, check_choice
 from mvsgeom.io import FORMATS
-from mvsgeom.synthetic import synthetic_scene
+from mvsgeom.synthetic import PhotoSceneOptions, synthetic_scene
 
 LOSSES = ("supervised", "self-supervised", "mixed")
 CONFIGS = {"tiny": ATVSNetConfig.tiny, "small": ATVSNetConfig.small, "paper": ATVSNetConfig.paper}
@@ -88,7 +89,7 @@ _SET = ("override an ATVSNetConfig field (repeatable), e.g. --set aggregation=me
 _READ = ("scene reader (read_scene) option (repeatable), e.g. --read intrinsics_scale=4 for DTU training cams, "
          "--read depth_resample=nearest")
 _DEVICE = "auto (CUDA if present), cpu, cuda, cuda:1 ..."
-_CHECKPOINT = "checkpoint file, run folder or shipped name (tiny-synthetic)"
+_CHECKPOINT = f"checkpoint file, run folder or shipped name (default: the shipped {weights.DEFAULT})"
 
 
 @dataclasses.dataclass
@@ -179,7 +180,7 @@ class _Network(Options):
     checkpoint: str | None = _opt(None, _CHECKPOINT)
     views: int = _opt(2, "views per sample, the reference included", least=2)
     size: tuple[int, int] | None = _opt(None, "network input size HxW, multiples of 32 (default: the nearest "
-                                              "multiples of the input size; synthetic: the training size)")
+                                              "multiples of the input size; synthetic: 64x96)")
     num_planes: int | None = _opt(None, "D (default: the checkpoint's training D)", multiple=8)
     planes: str = _opt("camera", _PLANES, choices=list(PLANE_PROTOCOLS), metavar="PROTOCOL")
     read: dict[str, Any] = _opt(help=_READ, factory=dict, metavar="KEY=VALUE")
@@ -207,7 +208,7 @@ class EvaluateOptions(_Network):
                                   "(the checkpoint's config with fresh weights)", choices=list(BASELINES))
     start: int = _opt(0, "synthetic: first scene index of the split", least=0)
     seed: int = _opt(0, "init seed of --baseline untrained")
-    synthetic: dict[str, Any] = _opt(help="synthetic_scene option (default: the checkpoint's training options)",
+    synthetic: dict[str, Any] = _opt(help="synthetic_scene option changing the test split (the default style at 64x96)",
                                      factory=dict, metavar="KEY=VALUE")
     per_image: bool = _opt(True, "print only the mean row")
 
@@ -218,7 +219,7 @@ class PredictOptions(_Network):
     of a scene (MVSNet format, or any detected format); sources from pair.txt; images resized to
     multiples of 32 and the depth brought back to the input size."""
 
-    checkpoint: str | None = _opt(None, _CHECKPOINT, required=True)
+    checkpoint: str | None = _opt(None, _CHECKPOINT)
     scene: str = _opt(None, "scene folder (MVSNet: images/, cams/, pair.txt; or any format read_scene detects)",
                       required=True)
     format: str = _opt("auto", "scene format (default: detected)")
@@ -268,7 +269,7 @@ class DemoOptions(Options):
     DIR/metrics.json (model vs the GT-median constant)."""
 
     out: str = _opt(None, "output folder", required=True, kind="dir")
-    checkpoint: str = _opt("tiny-synthetic", "weights (tiny-synthetic: shipped)")
+    checkpoint: str = _opt(weights.DEFAULT, "weights (default: the shipped ones)")
     scenes: int = _opt(4, "number of scenes", least=1)
     start: int = _opt(0, "first test-split scene index", least=0)
     device: str = _opt("cpu", "cpu, cuda, auto")
@@ -302,7 +303,8 @@ class ReconstructOptions(Options):
                                      "structure from motion")
     method: str = _opt("classical", "depth maps: classical (mvsgeom.classical_mvs, training-free) or atvsnet "
                                     "(--checkpoint)", choices=["classical", "atvsnet"])
-    checkpoint: str | None = _opt(None, "weights for --method atvsnet (file, run folder, shipped name)")
+    checkpoint: str | None = _opt(None, "weights for --method atvsnet (file, run folder, shipped name; default: "
+                                        f"the shipped {weights.DEFAULT})")
     adapt: int = _opt(0, "--method atvsnet: first adapt the network to the scene for STEPS steps (self-supervised, "
                          "atvsnet adapt)", metavar="STEPS", least=0)
     max_size: int = _opt(640, "longest image side of the processing size", least=32)
@@ -356,13 +358,24 @@ def _pairs(items: list[str] | None, flag: str):
 
 def parse_key_values(items: list[str] | None, flag: str) -> dict[str, Any]:
     """``["a=1", "b=x,y"]`` -> ``{"a": 1, "b": ("x", "y")}`` (``--synthetic`` / ``--read``);
-    ``dtype=float64`` becomes the torch dtype. ValueError naming ``flag`` for a bad item or dtype.
+    ``dtype=float64`` becomes the torch dtype; ``photo.lights=none`` goes into ``out["photo"]``
+    (the renderer's photo-style fields). ValueError naming ``flag`` for a bad item or dtype.
 
     Example:
         >>> parse_key_values(["num_objects=1,2", "dtype=float64"], "--read")
         {'num_objects': (1, 2), 'dtype': torch.float64}
+        >>> parse_key_values(["style=mixed", "photo.lights=none", "photo.planes=demon_gt"], "--synthetic")
+        {'style': 'mixed', 'photo': {'lights': None, 'planes': 'demon_gt'}}
     """
-    out = {key: value for _, key, value in _pairs(items, flag)}
+    out: dict[str, Any] = {}
+    for item, key, value in _pairs(items, flag):
+        group, dot, field = key.partition(".")
+        if not dot:
+            out[key] = value
+        elif group == "photo" and field and isinstance(out.setdefault("photo", {}), dict):
+            out["photo"][field] = value
+        else:
+            raise ValueError(f"{flag} {item!r}: only photo.FIELD keys may have a dot")
     if isinstance(out.get("dtype"), str):
         if not isinstance(getattr(torch, out["dtype"], None), torch.dtype):
             raise ValueError(f"{flag} dtype={out['dtype']}: not a torch dtype")
@@ -445,6 +458,11 @@ def check_source_options(data: str, synthetic: dict[str, Any], read: dict[str, A
         for key, value in options.items():
             if known is not None and key not in known:
                 raise ValueError(f"{flag} {key}={value}: unknown option; known: {sorted(known)}")
+    if isinstance(synthetic.get("photo"), dict):
+        try:
+            PhotoSceneOptions.from_mapping(synthetic["photo"])
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"--synthetic photo.*: {e}") from None
 
 
 def resume_changes(before: dict[str, Any], opts: TrainOptions, **resolved: Any) -> list[str]:

@@ -47,7 +47,8 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
         model: the network (used as is: put it in eval mode and on ``device`` first).
         scene: V >= 2 views at any size.
         num_planes: D (default ``model.config.num_planes``).
-        size: network input size ``(h, w)``, multiples of 32 (default: the nearest multiples).
+        size: network input size ``(h, w)``, multiples of 32 (default: the nearest multiples of the
+            scene's size, its longer side first scaled down to ``model.config.max_side`` if set).
         protocol: plane protocol (``mvsgeom.PLANE_PROTOCOLS``).
         device, precision: where to run, the ``atvsnet.precision`` mode.
 
@@ -58,7 +59,7 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
         raise ValueError(f"predict: scene {scene.source!r} has {scene.num_views} view(s); need a reference and a source")
     D = int(num_planes or model.config.num_planes)
     H, W = scene.size
-    net_hw = network_size((H, W), size)
+    net_hw = network_size((H, W), size, max_side=model.config.max_side)
     scene = with_plane_range(scene, protocol)
     batch = collate([resize_scene(scene, net_hw)], D).to(device)
     with torch.no_grad(), autocast(precision, device):

@@ -16,7 +16,7 @@ import torch.distributed as dist
 from tqdm.auto import tqdm
 
 import mvsgeom
-from atvsnet import adapt
+from atvsnet import adapt, weights
 from atvsnet.checkpoint import load_model
 from atvsnet.options import ReconstructOptions
 from atvsnet.predict import predict_scene
@@ -43,9 +43,7 @@ def _model(scene: Path, opts: ReconstructOptions, needed: bool):
     """The checkpoint's network (``method="atvsnet"``), first adapted to the whole scene if asked; else None."""
     if opts.method != "atvsnet":
         return None
-    if opts.checkpoint is None:
-        raise ValueError("--method atvsnet needs --checkpoint (a file, a run folder or a shipped name)")
-    model = load_model(opts.checkpoint)[0].to(opts.device).eval()
+    model = load_model(weights.DEFAULT if opts.checkpoint is None else opts.checkpoint)[0].to(opts.device).eval()
     if opts.adapt and needed:
         model = adapt.adapt_scene(model, read_mvsnet(scene, load_depth=False), steps=opts.adapt,
                                   num_planes=opts.num_planes, device=opts.device, progress=opts.progress).model

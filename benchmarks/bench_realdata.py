@@ -1,7 +1,8 @@
 """Real-data evaluation: every method under ONE protocol, paper Table 1 metrics (docs/training.md).
 
 Run:  OMP_NUM_THREADS=1 PYTHONPATH=. .venv/bin/python benchmarks/bench_realdata.py \
-          [--count 20] [--size 96x128] [--synthetic-size 64x96] [--threads 1] [--checkpoint NAME]
+          [--count 20] [--size default|input|HxW] [--max-side N] [--synthetic-size 64x96] [--threads 1]
+          [--checkpoint NAME] [--methods shipped,untrained,median,classical,classical+check]
 
 Rows (methods), each on exactly the same samples, planes and resolution:
 
@@ -30,8 +31,11 @@ Protocol (the same for every row):
   (Motorcycle: a 0..64 px stereo search range), and otherwise ``demon_gt`` (GT inverse-depth 10th
   percentile / 1.3 .. 90th x 1.3, the DeMoN test protocol): never GT-tight. (The synthetic
   scenes' own ``camera`` range *is* the exact GT min..max, and the DeMoN pairs have none.)
-* **resolution**: the networks run at ``--size`` (multiples of 32) for the real scenes and at the
-  render size for synthetic ones; ``classical_mvs`` processes at the same height (``scale = h / H``)
+* **resolution**: the networks run at ``--size`` for the real scenes: by default the CLI's
+  default, each image scaled down to the shipped model's ``config.max_side`` (``--max-side``
+  sets it, e.g. for a training checkpoint, which has none) and rounded to multiples of 32;
+  ``input``: the image's own size rounded to multiples of 32; or a fixed ``HxW``. Synthetic
+  scenes run at their render size; ``classical_mvs`` processes at the same height (``scale = min(1, h / H)``)
   and every estimate is brought back to the input size (bilinear) and compared there against
   the GT at the input size;
 * **metrics**: ``mvsgeom.depth_metrics`` per reference image on pixels with valid GT and a valid
@@ -41,7 +45,7 @@ Protocol (the same for every row):
 from __future__ import annotations
 
 import argparse
-import inspect
+import dataclasses
 import os
 import sys
 import time
@@ -60,7 +64,7 @@ from mvsgeom import planes_from_range, select_nearest, with_plane_range
 from mvsgeom.io import read_middlebury_motorcycle, read_scene
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_WEIGHTS = inspect.signature(load_pretrained).parameters["name"].default
+DEFAULT_WEIGHTS = weights.DEFAULT
 METHODS = ("shipped", "untrained", "median", "classical", "classical+check")
 SYNTHETIC_SPLIT = {"natural_textures": 0.0}  # the synthetic test split's renderer options (default style)
 def choose_protocol(scene, requested: str) -> str:
@@ -84,7 +88,8 @@ def run_method(method: str, models: dict, scene, *, D: int, net_hw, protocol: st
         return p.depth, rng
     H = scene.size[0]
     planes = planes_from_range(rng.double(), D)[0].to(scene.images.dtype)
-    disp, _ = mvsgeom.classical_mvs(ranged.images, ranged.K, ranged.cam_T_world, planes, scale=net_hw[0] / H,
+    scale = min(1.0, net_hw[0] / H)  # classical_mvs does not upsample
+    disp, _ = mvsgeom.classical_mvs(ranged.images, ranged.K, ranged.cam_T_world, planes, scale=scale,
                                     consistency=method == "classical+check")
     ok = disp > 0
     return torch.where(ok, 1 / torch.where(ok, disp, torch.ones_like(disp)), torch.zeros_like(disp)).float(), rng
@@ -108,7 +113,7 @@ def evaluate_set(name: str, samples, models, *, D: int, net_hw, planes: str, met
         valid = torch.isfinite(gt) & (gt > 0) & (gt < 1e10)
         protocol = choose_protocol(scene, planes)
         protocols.add(protocol)
-        hw = net_hw or network_size(scene.size)
+        hw = net_hw or network_size(scene.size, max_side=models["shipped"].config.max_side)
         for m in methods:
             t0 = time.perf_counter()
             pred, _ = run_method(m, models, scene, D=D, net_hw=hw, protocol=protocol)
@@ -150,6 +155,20 @@ def pooled(results: list[dict], methods) -> dict:
     return out
 
 
+def describe_size(size, max_side) -> str:
+    if size is not None:
+        return f"{size[0]}x{size[1]}"
+    return "the input size (multiples of 32)" if max_side is None else f"longer side {max_side} (multiples of 32)"
+
+
+def report(result: dict, labels: dict) -> dict:
+    """Print one data set's table (as soon as it is done) and return it."""
+    print(f"\n{result['name']}: plane protocol(s) {', '.join(result['protocols'])}; seconds per method: "
+          + ", ".join(f"{m} {v['seconds']:.1f}" for m, v in result["methods"].items()))
+    print(markdown(result, labels), flush=True)
+    return result
+
+
 def markdown(result: dict, labels: dict) -> str:
     head = "| " + result["name"] + " | " + " | ".join(TABLE) + " | density % |"
     lines = [head, "|---" * (len(TABLE) + 2) + "|"]
@@ -163,8 +182,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--checkpoint", default=None, help="checkpoint for the 'shipped' row (default load_pretrained())")
     ap.add_argument("--count", type=int, default=20, help="synthetic test scenes (default 20)")
-    ap.add_argument("--size", default="96x128", help="network size HxW for the real scenes (default 96x128); 'input': "
-                                                     "the CLI's default, the nearest multiples of 32 of each image")
+    ap.add_argument("--size", default="default", help="network size HxW for the real scenes; 'default' (the CLI's "
+                    "default): each image scaled down to the shipped model's config.max_side (or --max-side), "
+                    "then rounded to multiples of 32; 'input': each image's own size rounded to multiples of 32")
+    ap.add_argument("--max-side", type=int, default=None, help="set the shipped model's config.max_side (a "
+                    "training checkpoint has none) for --size default")
     ap.add_argument("--synthetic-size", default="64x96", help="render (and network) size of the synthetic scenes")
     ap.add_argument("--num-planes", type=int, default=None, help="D (default: the shipped model's)")
     ap.add_argument("--planes", default="auto", help="plane protocol: auto (default; see the docstring), camera, "
@@ -174,13 +196,19 @@ def main(argv=None) -> int:
     ap.add_argument("--demon-pairs", type=Path,
                     default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared")) / "data" / "demon-pairs")
     ap.add_argument("--sets", default="synthetic,demon,motorcycle", help="comma list of synthetic, demon, motorcycle")
+    ap.add_argument("--methods", default=",".join(METHODS), help=f"comma list of rows to run (default all: "
+                                                                   f"{','.join(METHODS)}); the ablation runs 'shipped'")
     args = ap.parse_args(argv)
+    methods = tuple(args.methods.split(","))
+    if not set(methods) <= set(METHODS):
+        ap.error(f"--methods: unknown {sorted(set(methods) - set(METHODS))}; known: {', '.join(METHODS)}")
     if args.count < 0:
         ap.error(f"--count must be >= 0, got {args.count}")
     if args.planes == "gt_minmax":
         ap.error("--planes gt_minmax is GT-tight; this benchmark does not offer it")
     torch.set_num_threads(args.threads)
-    size, synth_size = None if args.size == "input" else parse_size(args.size), parse_size(args.synthetic_size)
+    size = None if args.size in ("input", "default") else parse_size(args.size)
+    synth_size = parse_size(args.synthetic_size)
 
     if args.checkpoint:
         shipped, _, ckpt = load_model(args.checkpoint)
@@ -189,6 +217,8 @@ def main(argv=None) -> int:
         shipped = load_pretrained()
         ckpt = load_checkpoint(weights.path(DEFAULT_WEIGHTS))
         ckpt_name = f"load_pretrained(), {DEFAULT_WEIGHTS}"
+    if args.size == "input" or args.max_side is not None:
+        shipped.config = dataclasses.replace(shipped.config, max_side=args.max_side)
     shipped.eval()
     torch.manual_seed(args.seed)
     untrained = ATVSNet(shipped.config).eval()
@@ -198,7 +228,7 @@ def main(argv=None) -> int:
               "median": "constant depth = GT median", "classical": "classical_mvs",
               "classical+check": "classical_mvs + geometric check"}
     print(f"torch threads {torch.get_num_threads()} | D = {D} | planes {args.planes} | real scenes: network at "
-          f"{'the input size (multiples of 32)' if size is None else f'{size[0]}x{size[1]}'} | synthetic: "
+          f"{describe_size(size, shipped.config.max_side)} | synthetic: "
           f"{args.count} test scenes at {synth_size[0]}x{synth_size[1]}, V = 2", flush=True)
 
     results = []
@@ -208,8 +238,8 @@ def main(argv=None) -> int:
         src = open_source("synthetic:test", views=2, size=synth_size, start=0, shuffle=False,
                           synthetic_options=SYNTHETIC_SPLIT)
         samples = [src.scene(i) for i in range(args.count)]
-        results.append(evaluate_set(f"synthetic test ({args.count})", samples, models, D=D, net_hw=synth_size,
-                                    planes=args.planes))
+        results.append(report(evaluate_set(f"synthetic test ({args.count})", samples, models, D=D, net_hw=synth_size,
+                                    planes=args.planes, methods=methods), labels))
     if "demon" in sets:
 
         folders = sorted(p for p in args.demon_pairs.glob("*") if p.is_dir()) if args.demon_pairs.is_dir() else []
@@ -217,8 +247,8 @@ def main(argv=None) -> int:
             print(f"DeMoN pairs: skipped (no scene folders in {args.demon_pairs})")
         else:
             samples = [s for f in folders for s in samples_of_scene(read_scene(f))]
-            results.append(evaluate_set(f"DeMoN pairs ({len(samples)} refs)", samples, models, D=D, net_hw=size,
-                                        planes=args.planes))
+            results.append(report(evaluate_set(f"DeMoN pairs ({len(samples)} refs)", samples, models, D=D, net_hw=size,
+                                        planes=args.planes, methods=methods), labels))
     if "motorcycle" in sets:
         try:
             scene = read_middlebury_motorcycle()
@@ -226,22 +256,19 @@ def main(argv=None) -> int:
             print(f"Middlebury Motorcycle: skipped (reader failed: {exc})")
         else:
             samples = list(samples_of_scene(scene))
-            results.append(evaluate_set("Middlebury Motorcycle (left ref)", samples, models, D=D, net_hw=size,
-                                        planes=args.planes))
+            results.append(report(evaluate_set("Middlebury Motorcycle (left ref)", samples, models, D=D, net_hw=size,
+                                        planes=args.planes, methods=methods), labels))
     real = [r for r in results if not r["name"].startswith("synthetic")]
     if real:
-        print("\nPer real image (same runs):")
-        print(per_image_table(real, labels))
-        mean = pooled(real, METHODS)
+        if {"shipped", "untrained", "median", "classical"} <= set(methods):
+            print("\nPer real image (same runs):")
+            print(per_image_table(real, labels))
+        mean = pooled(real, methods)
         n = sum(r["images"] for r in real)
         print(f"\nMean over the {n} real images: " + ", ".join(
             f"{m} L1_rel {v['L1_rel']:.4f} inlier_3 {v['inlier_3']:.2f}" for m, v in mean.items() if v)
-            + f" | shipped / classical L1_rel = {mean['shipped']['L1_rel'] / mean['classical']['L1_rel']:.2f}x")
-    for r in results:
-        print()
-        print(f"{r['name']}: plane protocol(s) {', '.join(r['protocols'])}; seconds per method: "
-              + ", ".join(f"{m} {v['seconds']:.1f}" for m, v in r["methods"].items()))
-        print(markdown(r, labels))
+            + (f" | shipped / classical L1_rel = {mean['shipped']['L1_rel'] / mean['classical']['L1_rel']:.2f}x"
+               if {"shipped", "classical"} <= set(methods) else ""))
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
     return 0
 

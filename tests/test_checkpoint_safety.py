@@ -156,13 +156,26 @@ def test_an_override_that_changes_shapes_is_refused(tmp_path):
         ckpt_io.model_from_checkpoint(ckpt, overrides={"crm_channels": 8})
 
 
-def test_the_shipped_weights_are_plain_data_and_load():
-    path = weights.path("tiny-synthetic")
+@pytest.mark.parametrize("name", weights.available())
+def test_the_shipped_weights_are_plain_data_and_load(name):
+    path = weights.path(name)
     raw = torch.load(path, weights_only=True)  # the restricted unpickler accepts it
     assert raw["format"] == ckpt_io.FORMAT and set(raw) == {"format", "config", "model", "step", "train", "note"}
-    model = ckpt_io.load_pretrained("tiny-synthetic")
+    model = ckpt_io.load_pretrained(name)
     for k, v in model.state_dict().items():
         assert torch.equal(v, raw["model"][k])
+
+
+def test_export_keeps_the_weights_and_sets_max_side(tmp_path):
+    torch.manual_seed(0)
+    model = ATVSNet(ATVSNetConfig.tiny())
+    src = ckpt_io.save_weights(model.config, model.state_dict(), tmp_path / "w.pt", step=7)
+    out = ckpt_io.export_weights(src, tmp_path / "shipped.pt", max_side=320, note="n")
+    loaded, config, raw = ckpt_io.load_model(out)
+    assert config.max_side == 320 and raw["step"] == 7 and raw["note"] == "n"
+    assert ckpt_io.load_model(ckpt_io.export_weights(src, tmp_path / "same.pt"))[1].max_side is None
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, loaded.state_dict()[k])
 
 
 def test_a_training_checkpoint_is_plain_data(tmp_path):

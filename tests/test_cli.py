@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -55,6 +56,20 @@ def test_train_cli_two_steps(tmp_path):
                  "--num-planes", "8", "--batch-size", "1", "--synthetic", "num_objects=1,2", "--no-progress",
                  "--out", str(out)]) == 0
     assert (out / "checkpoint-last.pt").is_file() and len((out / "metrics.jsonl").read_text().splitlines()) == 1
+
+
+def test_train_cli_photo_fields_are_stored_and_resumed(tmp_path):
+    """``--synthetic photo.KEY=VALUE`` reaches the renderer as a mapping, is stored as JSON in
+    options.json, and the run resumes from it (the renderer reads the stored mapping back)."""
+    out = tmp_path / "run"
+    argv = ["train", "--config", "tiny", "--data", "synthetic", "--stage", "1", "--size", "32x64", "--num-planes",
+            "8", "--batch-size", "1", "--synthetic", "style=photo", "--synthetic", "photo.lights=none", "--synthetic",
+            "photo.sensor=none", "--synthetic", "photo.texture_scale=0.5,1", "--no-progress", "--out", str(out)]
+    assert main([*argv, "--steps", "1"]) == 0
+    stored = json.loads((out / "options.json").read_text())["synthetic"]
+    assert stored == {"style": "photo", "photo": {"lights": None, "sensor": None, "texture_scale": [0.5, 1]}}
+    assert main([*argv, "--steps", "2", "--resume"]) == 0
+    assert len((out / "metrics.jsonl").read_text().splitlines()) == 2
 
 
 def test_fuse_ground_truth_depths(tmp_path, capsys):

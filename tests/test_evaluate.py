@@ -47,10 +47,25 @@ def test_json_and_table(checkpoint, tmp_path, capsys):
         assert result[k] == pytest.approx(sum(r[k] for r in result["per_image"]) / 2)
     # the protocol is printed with the numbers and stored with them
     assert "protocol:" in text and "planes 'camera'" in text and "D = 8" in text and "mean" in text
-    assert "input 32x64 -> network 32x64" in text and "[[" not in text  # sizes read as HxW
+    # the split's own size, not the checkpoint's training size (32x64): one split for every model
+    assert "input 64x96 -> network 64x96" in text and "[[" not in text  # sizes read as HxW
     p = result["protocol"]
-    assert p["input_sizes"] == [[32, 64]] and p["num_planes"] == 8 and "mask" in p
+    assert p["input_sizes"] == [[64, 96]] and p["num_planes"] == 8 and "mask" in p
     assert "test" in p["source"]  # synthetic means the test split
+
+
+def test_the_synthetic_split_does_not_depend_on_what_the_checkpoint_trained_on(checkpoint, tmp_path, capsys):
+    """Same weights, but trained (says the checkpoint) photo-style at 128x160: the same scenes, the same numbers."""
+    from atvsnet.checkpoint import load_checkpoint
+
+    ckpt = load_checkpoint(checkpoint)
+    other = tmp_path / "photo.pt"
+    save_atomic({**{k: ckpt[k] for k in ("format", "config", "model", "step")},
+                 "train": {"num_planes": 8, "height": 128, "width": 160, "synthetic": {"style": "photo"}}}, other)
+    args = ["--data", "synthetic", "--views", "2", "--count", "1", *SYNTH]
+    a, _ = _run(capsys, "--checkpoint", str(checkpoint), *args, "--out", str(tmp_path / "a.json"))
+    b, _ = _run(capsys, "--checkpoint", str(other), *args, "--out", str(tmp_path / "b.json"))
+    assert a["per_image"] == b["per_image"] and b["protocol"]["input_sizes"] == [[64, 96]]
 
 
 def test_median_baseline_matches_a_direct_computation(tmp_path, capsys):

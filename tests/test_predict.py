@@ -92,6 +92,29 @@ def test_predict_writes_maps_at_input_size(checkpoint, mvsnet_scene, tmp_path):
     assert info[names[0]]["network_size"] == [32, 64] and len(info[names[0]]["sources"]) == 1
 
 
+def test_the_configs_max_side_is_the_default_size_and_an_explicit_size_wins():
+    """``config.max_side``: the image (here 96x128) is scaled to that longer side and rounded to
+    multiples of 32; the prediction is the one at that explicit size, brought back to 96x128."""
+    import dataclasses
+
+    from atvsnet.predict import predict_scene
+    from mvsgeom.synthetic import synthetic_scene
+
+    scene = synthetic_scene(3, views=2, height=96, width=128, natural_textures=0, num_objects=(1, 2))
+    torch.manual_seed(0)
+    plain = ATVSNet(ATVSNetConfig.tiny()).eval()
+    capped = ATVSNet(dataclasses.replace(plain.config, max_side=64)).eval()
+    capped.load_state_dict(plain.state_dict())
+    by_default = predict_scene(capped, scene, num_planes=8)
+    explicit = predict_scene(plain, scene, num_planes=8, size=(64, 64))  # 96x128 * 64/128 = 48x64 -> 64x64
+    assert by_default.network_size == (64, 64) and predict_scene(plain, scene, num_planes=8).network_size == (96, 128)
+    assert by_default.depth.shape[-2:] == (96, 128) and torch.equal(by_default.depth, explicit.depth)
+    assert predict_scene(capped, scene, num_planes=8, size=(32, 64)).network_size == (32, 64)
+    for bad in (16, 64.0, True):
+        with pytest.raises(ValueError, match="max_side"):
+            ATVSNetConfig.tiny().__class__(**{**dataclasses.asdict(ATVSNetConfig.tiny()), "max_side": bad})
+
+
 def test_sources_follow_pair_txt(checkpoint, mvsnet_scene, tmp_path):
     from mvsgeom.io import read_pair
 

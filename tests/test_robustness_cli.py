@@ -67,6 +67,9 @@ def a_file(tmp_path) -> Path:
 @pytest.mark.parametrize("argv, needles", [
     (["--synthetic", "foo=1"], ["--synthetic foo=1", "unknown option"]),
     (["--read", "foo=1"], ["--read foo=1", "unknown option"]),
+    (["--synthetic", "photo.light=none"], ["--synthetic photo.*", "'light'"]),
+    (["--synthetic", "photo.lights=0,1"], ["--synthetic photo.*", "lights"]),
+    (["--synthetic", "style.photo=1"], ["--synthetic 'style.photo=1'", "photo.FIELD"]),
     (["--device", "bogus"], ["--device bogus"]),
     (["--lr", "1e30"], ["--lr", "1e+30"]),
     (["--lr", "nan"], ["--lr"]),

@@ -176,6 +176,33 @@ def test_mixed_style_is_the_default_or_the_photo_scene_of_each_seed():
     assert 4 <= sum(picked) <= 12, picked  # about MIXED_PHOTO_SHARE = 0.5 of 16 seeds
 
 
+def test_photo_mapping_is_the_options_it_names_and_mixed_uses_it_for_the_photo_seeds():
+    # a plain mapping (what --synthetic photo.KEY=VALUE and options.json give) = the dataclass it names
+    changes = {"lights": None, "sensor": None, "planes": "demon_gt", "texture_scale": [0.5, 1.0]}
+    explicit = PhotoSceneOptions(lights=None, sensor=SensorEffects(), planes="demon_gt", texture_scale=(0.5, 1.0))
+    assert PhotoSceneOptions.from_mapping(changes) == explicit
+    assert PhotoSceneOptions.from_mapping({"sensor": {"blur": 0.0}}).sensor == dataclasses.replace(
+        PhotoSceneOptions().sensor, blur=0.0)
+    small = dict(views=2, height=24, width=32, natural_textures=0)
+    picked = []
+    for seed in range(8):
+        by_map = synthetic_scene(seed, photo=changes, **small)
+        assert torch.equal(by_map.images, synthetic_scene(seed, photo=explicit, **small).images), seed
+        assert torch.equal(by_map.disparity_range, synthetic_scene(seed, photo=explicit, **small).disparity_range)
+        mixed = synthetic_scene(seed, style="mixed", photo=changes, **small).images
+        default = synthetic_scene(seed, **small).images
+        assert torch.equal(mixed, default) != torch.equal(mixed, by_map.images), seed  # exactly one of the two
+        # the photo seeds are the ones plain style="mixed" picks
+        plain = synthetic_scene(seed, style="mixed", **small).images
+        picked.append(torch.equal(mixed, by_map.images))
+        assert picked[-1] == (not torch.equal(plain, default)), seed
+    assert any(picked) and not all(picked), picked
+    with pytest.raises(ValueError, match="'light'"):
+        PhotoSceneOptions.from_mapping({"light": None})
+    with pytest.raises(ValueError, match="photo must be"):
+        synthetic_scene(0, photo=3)
+
+
 def test_bad_options():
     with pytest.raises(ValueError, match="style"):
         synthetic_scene(0, style="painting")

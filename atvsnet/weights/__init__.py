@@ -1,16 +1,20 @@
 """Weights shipped inside the package, found by name (``--checkpoint tiny-synthetic``): a data-only
-leaf package, ``atvsnet.checkpoint.load_pretrained`` loads them (``docs/training.md``).
+leaf package, ``atvsnet.checkpoint.load_pretrained`` loads them (``docs/training.md``). ``DEFAULT``
+names the weights that ``load_pretrained()``, ``predict``, ``evaluate``, ``adapt``, ``demo`` and
+``reconstruct --method atvsnet`` use when no checkpoint is named.
 
 Example:
-    >>> path("tiny-synthetic").name, all(path(n).is_file() for n in available())
-    ('tiny-synthetic.pt', True)
+    >>> path("tiny-synthetic").name, all(path(n).is_file() for n in available()), DEFAULT in available()
+    ('tiny-synthetic.pt', True, True)
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["available", "path"]
+__all__ = ["DEFAULT", "available", "path"]
+
+DEFAULT = "tiny-synthetic"  # the shipped default (docs/training.md, "Real-data evaluation")
 
 _HERE = Path(__file__).resolve().parent
 

@@ -30,6 +30,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -137,6 +139,28 @@ class PhotoSceneOptions:
             raise ValueError(f"sparse_points: expected at least 10, got {self.sparse_points!r}")
 
     @classmethod
+    def from_mapping(cls, changes: Mapping[str, Any]) -> PhotoSceneOptions:
+        """The defaults with ``changes`` replaced: a plain mapping, as a command line or a JSON
+        file gives it (lists become tuples; ``sensor`` None means no sensor effects, a mapping
+        replaces fields of the default ``SensorEffects``). ValueError naming an unknown key.
+
+        Example:
+            >>> o = PhotoSceneOptions.from_mapping({"lights": None, "sensor": None, "texture_scale": [0.5, 1]})
+            >>> o.lights, o.sensor.enabled, o.texture_scale, o.thin_structures
+            (None, False, (0.5, 1), (1, 4))
+        """
+        known = {f.name for f in dataclasses.fields(cls)} - {"photos"}
+        values: dict[str, Any] = {}
+        for key, value in changes.items():
+            if key not in known:
+                raise ValueError(f"unknown PhotoSceneOptions field {key!r}; known: {sorted(known)}")
+            if key == "sensor":
+                value = (SensorEffects() if value is None else value if isinstance(value, SensorEffects)
+                         else dataclasses.replace(cls().sensor, **{k: _tuple(v) for k, v in dict(value).items()}))
+            values[key] = _tuple(value)
+        return dataclasses.replace(cls(), **values)
+
+    @classmethod
     def off(cls) -> PhotoSceneOptions:
         """Every option off: ``synthetic_scene(seed, photo=PhotoSceneOptions.off())`` is the default scene."""
         return cls(photo_textures=None, lights=None, thin_structures=None, rig=None, scale=None,
@@ -147,6 +171,10 @@ class PhotoSceneOptions:
     def enabled(self) -> bool:
         """Whether any option is on."""
         return dataclasses.replace(self, photos=None) != PhotoSceneOptions.off()
+
+
+def _tuple(value: Any) -> Any:
+    return tuple(value) if isinstance(value, list) else value
 
 
 def _rot(axis: np.ndarray, angle: float) -> np.ndarray:

@@ -27,6 +27,8 @@ ranges, from extra random streams; with every option off the scene is the defaul
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -213,7 +215,7 @@ def synthetic_scene(
     band_limit: float = 1.0,
     textures: PhotoBank | None = None,
     style: str = "default",
-    photo: PhotoSceneOptions | None = None,
+    photo: PhotoSceneOptions | Mapping[str, Any] | None = None,
     dtype: torch.dtype = torch.float32,
     device: torch.device | str | None = None,
 ) -> Scene:
@@ -241,8 +243,11 @@ def synthetic_scene(
             ``photo_style``), or ``"mixed"``: per seed one of the two, photo-style for a share
             ``MIXED_PHOTO_SHARE`` of the seeds (drawn from the seed alone, so the scene is bit for
             bit the default or the photo scene of that seed).
-        photo: explicit :class:`~mvsgeom.synthetic.photo_style.PhotoSceneOptions` (overrides
-            ``style``); ``PhotoSceneOptions.off()`` renders the default scene bit for bit.
+        photo: explicit :class:`~mvsgeom.synthetic.photo_style.PhotoSceneOptions`, or a mapping
+            of its fields to change (``PhotoSceneOptions.from_mapping``, e.g. ``{"lights": None}``,
+            what ``--synthetic photo.lights=none`` gives): the photo style used instead of the
+            defaults (for every seed, or with ``style="mixed"`` for the photo seeds only);
+            ``PhotoSceneOptions.off()`` renders the default scene bit for bit.
         dtype, device: of the returned tensors (rendering runs in float64 on ``device``).
 
     Returns:
@@ -270,13 +275,16 @@ def synthetic_scene(
         raise ValueError(f"views must be >= 1, got {views}")
     if style not in STYLES:
         raise ValueError(f"style must be one of {STYLES}, got {style!r}")
+    if isinstance(photo, Mapping):
+        photo = PhotoSceneOptions.from_mapping(photo)
+    if photo is not None and not isinstance(photo, PhotoSceneOptions):
+        raise ValueError(f"photo must be a PhotoSceneOptions, a mapping of its fields or None, "
+                         f"got {type(photo).__name__}")
     if style == "mixed":  # an own stream of the seed: the other streams stay those of the chosen style
         photo_seed = np.random.default_rng([int(seed), 0x5717E]).uniform() < MIXED_PHOTO_SHARE
-        style = "photo" if photo_seed else "default"
+        style, photo = ("photo", photo) if photo_seed else ("default", None)
     if photo is None and style == "photo":
         photo = PhotoSceneOptions()
-    if photo is not None and not isinstance(photo, PhotoSceneOptions):
-        raise ValueError(f"photo must be a PhotoSceneOptions or None, got {type(photo).__name__}")
     # children 0..3 are the default streams whatever the count, so extra streams change nothing of them
     streams = np.random.SeedSequence(int(seed)).spawn(4 if photo is None else 9)
     rng_layout, rng_rig, rng_photo, rng_noise = (np.random.default_rng(s) for s in streams[:4])
