@@ -7,6 +7,8 @@ Run:  OMP_NUM_THREADS=1 PYTHONPATH=. .venv/bin/python benchmarks/bench_realdata.
 Rows (methods), each on exactly the same samples, planes and resolution:
 
 * ``shipped``: ``atvsnet.load_pretrained()`` (or ``--checkpoint``);
+* ``previous``: with ``--previous NAME``, a second checkpoint (the former default), run exactly as
+  the shipped one (same size, D and planes);
 * ``untrained``: the same config with fresh weights (``torch.manual_seed(--seed)``);
 * ``median``: a constant depth equal to the median of the reference's valid GT (an oracle for
   the scale);
@@ -25,8 +27,8 @@ Data sets (columns of the run; one table each):
 
 Protocol (the same for every row):
 
-* **planes**: ``D`` (``--num-planes``, default the shipped model's) planes uniform in disparity
-  over the range of the plane protocol ``--planes``. The default ``auto`` is the CLI's default
+* **planes**: ``D`` (``--num-planes``, default as the CLI: the checkpoint's training D) planes
+  uniform in disparity over the range of the plane protocol ``--planes``. The default ``auto`` is the CLI's default
   (``camera``: the range the scene's files give) where that range does not come from the GT
   (Motorcycle: a 0..64 px stereo search range), and otherwise ``demon_gt`` (GT inverse-depth 10th
   percentile / 1.3 .. 90th x 1.3, the DeMoN test protocol): never GT-tight. (The synthetic
@@ -65,7 +67,7 @@ from mvsgeom.io import read_middlebury_motorcycle, read_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_WEIGHTS = weights.DEFAULT
-METHODS = ("shipped", "untrained", "median", "classical", "classical+check")
+METHODS = ("shipped", "previous", "untrained", "median", "classical", "classical+check")
 SYNTHETIC_SPLIT = {"natural_textures": 0.0}  # the synthetic test split's renderer options (default style)
 def choose_protocol(scene, requested: str) -> str:
     """The plane protocol of one sample under ``--planes requested`` (see the module docstring)."""
@@ -83,7 +85,7 @@ def run_method(method: str, models: dict, scene, *, D: int, net_hw, protocol: st
     rng = ranged.disparity_range[0]
     if method == "median":
         return median_depth(gt), rng
-    if method in ("shipped", "untrained"):
+    if method in ("shipped", "previous", "untrained"):
         p = predict_scene(models[method], scene, num_planes=D, size=net_hw, protocol=protocol)
         return p.depth, rng
     H = scene.size[0]
@@ -131,7 +133,11 @@ def evaluate_set(name: str, samples, models, *, D: int, net_hw, planes: str, met
     return {"name": name, "methods": out, "protocols": sorted(protocols), "images": len(samples), "per_image": rows}
 
 
-def per_image_table(results: list[dict], labels: dict, methods=("shipped", "untrained", "median", "classical")) -> str:
+PER_IMAGE = ("shipped", "previous", "untrained", "median", "classical")
+
+
+def per_image_table(results: list[dict], labels: dict, methods=PER_IMAGE) -> str:
+    methods = [m for m in methods if m in results[0]["per_image"]]
     """One row per real reference image: L1_rel / inlier_3 of each method, and whether the shipped
     model beats both the GT-median constant and the untrained network on both metrics."""
     lines = ["| image | " + " | ".join(f"{labels[m].split(' (')[0]} L1_rel / inlier_3" for m in methods)
@@ -142,7 +148,8 @@ def per_image_table(results: list[dict], labels: dict, methods=("shipped", "untr
             beats = all(row["shipped"]["L1_rel"] < row[b]["L1_rel"] and row["shipped"]["inlier_3"] > row[b]["inlier_3"]
                         for b in ("median", "untrained"))
             lines.append(f"| {r['name'].split(' (')[0]}: {row['shipped']['image']} | " + " | ".join(
-                f"{row[m]['L1_rel']:.4f} / {row[m]['inlier_3']:.2f}" for m in methods) + f" | {'yes' if beats else 'NO'} |")
+                f"{row[m]['L1_rel']:.4f} / {row[m]['inlier_3']:.2f}" for m in methods)
+                + f" | {'yes' if beats else 'NO'} |")
     return "\n".join(lines)
 
 
@@ -196,10 +203,15 @@ def main(argv=None) -> int:
     ap.add_argument("--demon-pairs", type=Path,
                     default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared")) / "data" / "demon-pairs")
     ap.add_argument("--sets", default="synthetic,demon,motorcycle", help="comma list of synthetic, demon, motorcycle")
-    ap.add_argument("--methods", default=",".join(METHODS), help=f"comma list of rows to run (default all: "
-                                                                   f"{','.join(METHODS)}); the ablation runs 'shipped'")
+    ap.add_argument("--previous", default=None, help="a second checkpoint, row 'previous' (e.g. the former default "
+                    "tiny-synthetic), run exactly as the shipped one (same size, D, planes)")
+    ap.add_argument("--methods", default=None, help=f"comma list of rows to run (default all of {','.join(METHODS)}; "
+                    "'previous' only with --previous); the ablation runs 'shipped'")
     args = ap.parse_args(argv)
-    methods = tuple(args.methods.split(","))
+    methods = tuple(args.methods.split(",") if args.methods else
+                    [m for m in METHODS if m != "previous" or args.previous])
+    if "previous" in methods and not args.previous:
+        ap.error("--methods previous needs --previous CHECKPOINT")
     if not set(methods) <= set(METHODS):
         ap.error(f"--methods: unknown {sorted(set(methods) - set(METHODS))}; known: {', '.join(METHODS)}")
     if args.count < 0:
@@ -223,8 +235,11 @@ def main(argv=None) -> int:
     torch.manual_seed(args.seed)
     untrained = ATVSNet(shipped.config).eval()
     models = {"shipped": shipped, "untrained": untrained}
-    D = args.num_planes or shipped.config.num_planes
+    if args.previous:
+        models["previous"] = load_model(args.previous)[0].eval()
+    D = args.num_planes or (ckpt.get("train") or {}).get("num_planes") or shipped.config.num_planes  # as the CLI
     labels = {"shipped": f"shipped model ({ckpt_name})", "untrained": f"same network, untrained (seed {args.seed})",
+              "previous": f"previous default ({args.previous})",
               "median": "constant depth = GT median", "classical": "classical_mvs",
               "classical+check": "classical_mvs + geometric check"}
     print(f"torch threads {torch.get_num_threads()} | D = {D} | planes {args.planes} | real scenes: network at "

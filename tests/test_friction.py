@@ -50,3 +50,17 @@ def test_fuse_on_two_views_is_not_silently_empty(scene_dir, tmp_path, capsys):
         rc = main(["fuse", "--pred", str(tmp_path / "pred"), "--scene", str(scene_dir), "--out", str(tmp_path / "c.ply")])
     out = capsys.readouterr().out
     assert rc == 0 and "into 0 points" not in out and "rejections:" in out and "pair_depth" in out
+
+
+def test_predict_without_checkpoint_uses_the_shipped_default(scene_dir, tmp_path):
+    """``--checkpoint`` left out is ``atvsnet.weights.DEFAULT``: the same depth maps, bit for bit."""
+    from atvsnet import weights
+    from mvsgeom.io import read_pfm
+
+    common = ["--scene", str(scene_dir), "--views", "2", "--no-progress"]
+    assert main(["predict", *common, "--out", str(tmp_path / "default")]) == 0
+    assert main(["predict", *common, "--checkpoint", weights.DEFAULT, "--out", str(tmp_path / "named")]) == 0
+    names = sorted(p.name for p in (tmp_path / "named" / "depth").glob("*.pfm"))
+    assert names and names == sorted(p.name for p in (tmp_path / "default" / "depth").glob("*.pfm"))
+    for n in names:
+        assert (read_pfm(tmp_path / "default" / "depth" / n) == read_pfm(tmp_path / "named" / "depth" / n)).all()
