@@ -155,8 +155,8 @@ def load_pretrained(name: str | None = None, *, map_location: Any = "cpu") -> AT
 
     Example:
         >>> model = load_pretrained("tiny-synthetic")
-        >>> model.config.crm_channels, model.training
-        (4, False)
+        >>> model.config.crm_channels, model.training, load_pretrained().config.max_side
+        (4, False, 320)
     """
     return load_model(weights.path(weights.DEFAULT if name is None else name), map_location=map_location)[0]
 

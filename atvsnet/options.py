@@ -265,7 +265,7 @@ class FuseOptions(Options):
 @dataclasses.dataclass
 class DemoOptions(Options):
     """Render synthetic test scenes (never seen in training), predict their depth with the shipped
-    tiny-synthetic weights, and write DIR/panel.png (reference, GT, prediction, error) and
+    default weights, and write DIR/panel.png (reference, GT, prediction, error) and
     DIR/metrics.json (model vs the GT-median constant)."""
 
     out: str = _opt(None, "output folder", required=True, kind="dir")

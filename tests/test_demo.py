@@ -12,7 +12,7 @@ from atvsnet.checkpoint import load_pretrained
 from atvsnet.cli import main
 
 
-@pytest.mark.skipif("tiny-synthetic" not in weights.available(), reason="shipped weights missing")
+@pytest.mark.skipif(weights.DEFAULT not in weights.available(), reason="shipped weights missing")
 def test_demo_writes_panel_and_metrics(tmp_path, capsys):
     from PIL import Image
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 __all__ = ["DEFAULT", "available", "path"]
 
-DEFAULT = "tiny-synthetic"  # the shipped default (docs/training.md, "Real-data evaluation")
+DEFAULT = "small-photo"  # the shipped default (docs/training.md, "The shipped weights")
 
 _HERE = Path(__file__).resolve().parent
 
