@@ -180,10 +180,7 @@ def save_weights(config: ATVSNetConfig, state: dict[str, torch.Tensor], dst: str
 
 def export_weights(src: str | os.PathLike, dst: str | os.PathLike, *, note: str | None = None,
                    max_side: int | None = None) -> Path:
-    """:func:`save_weights` of the training checkpoint ``src`` (its example); ``max_side`` sets the
-    exported config's ``max_side``, the network input size the weights run at by default."""
+    """:func:`save_weights` of the training checkpoint ``src`` (its example), ``max_side`` set in its config."""
     ckpt = load_checkpoint(src)
-    config = config_from_dict(ckpt["config"])
-    if max_side is not None:
-        config = dataclasses.replace(config, max_side=max_side)
+    config = config_from_dict({**ckpt["config"], **({} if max_side is None else {"max_side": max_side})})
     return save_weights(config, ckpt["model"], dst, step=ckpt.get("step", 0), train=ckpt.get("train"), note=note)

@@ -8,9 +8,9 @@ Examples::
 
     atvsnet train --config tiny --data synthetic --stage 1 --steps 2000 --out runs/tiny
     atvsnet train --config tiny --data synthetic --stage 1 --steps 4000 --out runs/tiny --resume
-    atvsnet evaluate --checkpoint tiny-synthetic --data synthetic:test --views 2 --out eval.json
+    atvsnet evaluate --data synthetic:test --views 2 --out eval.json    # the shipped default weights
     atvsnet predict --checkpoint tiny-synthetic --scene SCENE_DIR --views 2 --out pred/
-    atvsnet adapt --checkpoint tiny-synthetic --scene SCENE_DIR --views 2 --steps 50 --out adapted/
+    atvsnet adapt --scene SCENE_DIR --views 2 --steps 50 --out adapted/
     atvsnet demo --out out/demo
     atvsnet sample --out sample && atvsnet reconstruct sample/photos --out recon
 """

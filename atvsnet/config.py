@@ -75,8 +75,7 @@ class ATVSNetConfig:
             check_choice(name, getattr(self, name), choices)
         if self.hull_temperature is not None and not self.hull_temperature > 0:
             raise ValueError(f"hull_temperature must be None or > 0, got {self.hull_temperature!r}")
-        if self.max_side is not None and (not isinstance(self.max_side, int) or isinstance(self.max_side, bool)
-                                          or self.max_side < 32):
+        if self.max_side is not None and (type(self.max_side) is not int or self.max_side < 32):
             raise ValueError(f"max_side must be None or an int >= 32, got {self.max_side!r}")
         if not isinstance(self.refine, bool):
             raise ValueError(f"refine must be a bool, got {self.refine!r}")

@@ -23,9 +23,9 @@ def run_demo(out: str | Path, *, checkpoint: str = weights.DEFAULT, scenes: int 
     constant per scene and averaged, with the protocol); returns the metrics."""
     t0 = time.perf_counter()
     model, config, ckpt = load_model(checkpoint)
-    train = ckpt.get("train") or {}
-    size = (int(train.get("height", 64)), int(train.get("width", 96)))  # the model's training size
-    source, size, synth = eval_source("synthetic", views=views, size=size, start=start)
+    train = ckpt.get("train") or {}  # the scenes are rendered at the model's training size
+    source, size, synth = eval_source("synthetic", views=views, size=(train.get("height", 64), train.get("width", 96)),
+                                      start=start)
     num_planes = int(train.get("num_planes") or config.num_planes)
     rows: list[dict[str, Any]] = []
     res = evaluate(model.to(device), source, count=scenes, num_planes=num_planes, device=device, progress=progress,

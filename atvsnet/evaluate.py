@@ -19,6 +19,7 @@ from atvsnet.predict import predict_scene
 
 TABLE = mvsgeom.METRIC_NAMES  # L1, L1_inv, L1_rel, sc_inv, inlier_1, inlier_3, inlier_5, inlier_10
 BASELINES = ("model", "median", "untrained")
+SYNTHETIC_SPLIT_SIZE = (64, 96)  # the synthetic test split's render size, unless --size
 
 __all__ = ["TABLE", "BASELINES", "EvalResult", "eval_source", "evaluate", "median_depth", "format_table", "write_json"]
 
@@ -46,15 +47,11 @@ def median_depth(gt_depth: torch.Tensor) -> torch.Tensor:
     return torch.full_like(gt_depth, float(gt_depth[ok].median()))
 
 
-SYNTHETIC_SPLIT_SIZE = (64, 96)  # the synthetic test split's render size, unless --size
-
-
 def eval_source(spec: str, *, views: int, size: tuple[int, int] | None = None, start: int = 0,
                 synthetic: dict[str, Any] | None = None, read: dict[str, Any] | None = None):
-    """``(source, size, synthetic options)``: ``atvsnet.data.open_source(spec)`` in a fixed order;
-    ``synthetic`` is the test split, one fixed set of scenes whatever model is measured: the
-    default style with natural textures off, at ``SYNTHETIC_SPLIT_SIZE`` (unless ``size``),
-    updated by ``synthetic``.
+    """``(source, size, synthetic options)``: ``atvsnet.data.open_source(spec)`` in a fixed order; ``synthetic``
+    is the test split, the same scenes for every model: default style, natural textures off, at
+    ``SYNTHETIC_SPLIT_SIZE`` (unless ``size``), updated by ``synthetic``.
 
     Example:
         >>> source, size, options = eval_source("synthetic", views=2)

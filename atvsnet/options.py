@@ -303,8 +303,7 @@ class ReconstructOptions(Options):
                                      "structure from motion")
     method: str = _opt("classical", "depth maps: classical (mvsgeom.classical_mvs, training-free) or atvsnet "
                                     "(--checkpoint)", choices=["classical", "atvsnet"])
-    checkpoint: str | None = _opt(None, "weights for --method atvsnet (file, run folder, shipped name; default: "
-                                        f"the shipped {weights.DEFAULT})")
+    checkpoint: str | None = _opt(None, "weights for --method atvsnet; " + _CHECKPOINT)
     adapt: int = _opt(0, "--method atvsnet: first adapt the network to the scene for STEPS steps (self-supervised, "
                          "atvsnet adapt)", metavar="STEPS", least=0)
     max_size: int = _opt(640, "longest image side of the processing size", least=32)
@@ -358,8 +357,8 @@ def _pairs(items: list[str] | None, flag: str):
 
 def parse_key_values(items: list[str] | None, flag: str) -> dict[str, Any]:
     """``["a=1", "b=x,y"]`` -> ``{"a": 1, "b": ("x", "y")}`` (``--synthetic`` / ``--read``);
-    ``dtype=float64`` becomes the torch dtype; ``photo.lights=none`` goes into ``out["photo"]``
-    (the renderer's photo-style fields). ValueError naming ``flag`` for a bad item or dtype.
+    ``dtype=float64`` becomes the torch dtype; ``photo.lights=none`` goes into ``out["photo"]``.
+    ValueError naming ``flag`` for a bad item or dtype.
 
     Example:
         >>> parse_key_values(["num_objects=1,2", "dtype=float64"], "--read")
@@ -370,12 +369,9 @@ def parse_key_values(items: list[str] | None, flag: str) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item, key, value in _pairs(items, flag):
         group, dot, field = key.partition(".")
-        if not dot:
-            out[key] = value
-        elif group == "photo" and field and isinstance(out.setdefault("photo", {}), dict):
-            out["photo"][field] = value
-        else:
+        if dot and not (group == "photo" and field and isinstance(out.setdefault("photo", {}), dict)):
             raise ValueError(f"{flag} {item!r}: only photo.FIELD keys may have a dot")
+        (out["photo"] if dot else out)[field if dot else key] = value
     if isinstance(out.get("dtype"), str):
         if not isinstance(getattr(torch, out["dtype"], None), torch.dtype):
             raise ValueError(f"{flag} dtype={out['dtype']}: not a torch dtype")

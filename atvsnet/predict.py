@@ -47,8 +47,7 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
         model: the network (used as is: put it in eval mode and on ``device`` first).
         scene: V >= 2 views at any size.
         num_planes: D (default ``model.config.num_planes``).
-        size: network input size ``(h, w)``, multiples of 32 (default: the nearest multiples of the
-            scene's size, its longer side first scaled down to ``model.config.max_side`` if set).
+        size: network input size ``(h, w)``, multiples of 32 (default: ``network_size`` with ``model.config.max_side``).
         protocol: plane protocol (``mvsgeom.PLANE_PROTOCOLS``).
         device, precision: where to run, the ``atvsnet.precision`` mode.
 

@@ -1,7 +1,6 @@
 """Weights shipped inside the package, found by name (``--checkpoint tiny-synthetic``): a data-only
-leaf package, ``atvsnet.checkpoint.load_pretrained`` loads them (``docs/training.md``). ``DEFAULT``
-names the weights that ``load_pretrained()``, ``predict``, ``evaluate``, ``adapt``, ``demo`` and
-``reconstruct --method atvsnet`` use when no checkpoint is named.
+leaf package, ``atvsnet.checkpoint.load_pretrained`` loads them (``docs/training.md``); ``DEFAULT``
+is used wherever no checkpoint is named.
 
 Example:
     >>> path("tiny-synthetic").name, all(path(n).is_file() for n in available()), DEFAULT in available()
@@ -13,9 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 
 __all__ = ["DEFAULT", "available", "path"]
-
 DEFAULT = "small-photo"  # the shipped default (docs/training.md, "The shipped weights")
-
 _HERE = Path(__file__).resolve().parent
 
 
