@@ -65,6 +65,17 @@ def _float64_default_untouched():
     torch.set_default_dtype(before)
 
 
+def load_benchmark(name: str):
+    """The module ``benchmarks/<name>.py`` (benchmarks are scripts, not a package)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def make_two_view(seed: int, *, batch: int = 1, size=(5, 6), src_size=None, num_planes: int = 3,
                   dtype=torch.float64) -> dict:
     """A seeded, generic two-view setup for gradchecks (hypothesis tests use mvsgeom.testing).

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
 
 import pytest
 import torch
@@ -11,17 +9,12 @@ import torch
 from atvsnet.checkpoint import load_pretrained
 from atvsnet.evaluate import evaluate
 from atvsnet.model import ATVSNet
+from conftest import load_benchmark
 from atvsnet.data import open_source
-
-PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "bench_realdata.py"
-
 
 @pytest.fixture(scope="module")
 def bench():
-    spec = importlib.util.spec_from_file_location("bench_realdata", PATH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("bench_realdata")
 
 
 def test_protocol_is_never_gt_tight(bench):

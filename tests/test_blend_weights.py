@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import importlib.util
-from pathlib import Path
 
 import pytest
 import torch
@@ -12,16 +10,11 @@ import torch
 from atvsnet.checkpoint import load_model, save_weights
 from atvsnet.config import ATVSNetConfig
 from atvsnet.model import ATVSNet
-
-PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "blend_weights.py"
-
+from conftest import load_benchmark
 
 @pytest.fixture(scope="module")
 def tool():
-    spec = importlib.util.spec_from_file_location("blend_weights", PATH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_benchmark("blend_weights")
 
 
 def _weights(tmp_path, seed, name, config=None):
