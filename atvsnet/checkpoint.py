@@ -22,7 +22,7 @@ LAST = "checkpoint-last.pt"
 
 __all__ = ["FORMAT", "LAST", "CheckpointError", "save_atomic", "load_checkpoint", "config_to_dict", "config_from_dict",
            "check_weights", "model_from_checkpoint", "load_model", "load_pretrained",
-           "save_weights", "export_weights", "plain"]
+           "save_weights", "export_weights", "training_planes", "plain"]
 
 
 class CheckpointError(ValueError):
@@ -176,6 +176,11 @@ def save_weights(config: ATVSNetConfig, state: dict[str, torch.Tensor], dst: str
     return save_atomic({"format": FORMAT, "config": config_to_dict(config),
                         "model": {k: v.detach().cpu().clone() for k, v in state.items()},
                         "step": int(step), "train": plain(train), "note": note}, dst)
+
+
+def training_planes(ckpt: dict[str, Any] | None, config: ATVSNetConfig | None) -> int | None:
+    """D a checkpoint runs with by default: its training D, else its config's (None without either)."""
+    return ((ckpt or {}).get("train") or {}).get("num_planes") or (config and config.num_planes)
 
 
 def export_weights(src: str | os.PathLike, dst: str | os.PathLike, *, note: str | None = None,

@@ -30,7 +30,7 @@ import torch
 
 from atvsnet import weights
 from atvsnet.adapt import adapt_folder
-from atvsnet.checkpoint import config_from_dict, load_checkpoint, model_from_checkpoint
+from atvsnet.checkpoint import config_from_dict, load_checkpoint, model_from_checkpoint, training_planes
 from atvsnet.data import parse_size
 from atvsnet.demo import run_demo
 from atvsnet.distributed import select_device, setup, teardown
@@ -113,11 +113,6 @@ def _load_for_inference(args, *, need_model: bool = True):
     return model.to(device), config, ckpt, device
 
 
-def _num_planes(o, ckpt, config) -> int | None:
-    """D: ``--num-planes``, else the checkpoint's training D, else its config's."""
-    return o.num_planes or ((ckpt or {}).get("train") or {}).get("num_planes") or (config and config.num_planes)
-
-
 def _evaluate(o: EvaluateOptions, args) -> None:
     model, config, ckpt, device = _load_for_inference(o, need_model=o.baseline != "median")
     source, size, _ = eval_source(o.data, views=o.views, size=o.size, start=o.start, synthetic=o.synthetic,
@@ -125,9 +120,9 @@ def _evaluate(o: EvaluateOptions, args) -> None:
     describe = {"data": o.data, "views": o.views, "checkpoint": ckpt and ckpt["path"], "overrides": o.overrides,
                 "source": source.describe()}
     count = o.count if o.count is not None else (20 if o.data.startswith("synthetic") else None)
-    result = evaluate(model, source, count=count, baseline=o.baseline, num_planes=_num_planes(o, ckpt, config),
-                      size=size, protocol=o.planes, device=device, progress=o.progress, describe=describe,
-                      precision=o.precision)
+    D = o.num_planes or training_planes(ckpt, config)
+    result = evaluate(model, source, count=count, baseline=o.baseline, num_planes=D, size=size, protocol=o.planes,
+                      device=device, progress=o.progress, describe=describe, precision=o.precision)
     print(format_table(result, per_image=o.per_image))
     if o.out:
         write_json(result, o.out)
@@ -137,8 +132,8 @@ def _evaluate(o: EvaluateOptions, args) -> None:
 def _predict(o: PredictOptions, args) -> None:
     """``predict``, and ``adapt`` (``predict --adapt STEPS`` as ``adapt --steps STEPS``)."""
     model, config, ckpt, device = _load_for_inference(o)
-    common = dict(views=o.views, num_planes=_num_planes(o, ckpt, config), size=o.size, protocol=o.planes,
-                  format=o.format, device=device, progress=o.progress, read_options=o.read)
+    common = dict(views=o.views, num_planes=o.num_planes or training_planes(ckpt, config), size=o.size,
+                  protocol=o.planes, format=o.format, device=device, progress=o.progress, read_options=o.read)
     if not isinstance(o, AdaptOptions) and not o.adapt:
         summary = predict_folder(model, o.scene, o.out, precision=o.precision, **common)
         print(f"wrote {len(summary['predictions'])} depth maps to {o.out}")

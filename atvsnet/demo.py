@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from atvsnet import weights
-from atvsnet.checkpoint import load_model
+from atvsnet.checkpoint import load_model, training_planes
 from atvsnet.evaluate import TABLE, eval_source, evaluate
 from mvsgeom.io import depth_panel
 
@@ -26,7 +26,7 @@ def run_demo(out: str | Path, *, checkpoint: str = weights.DEFAULT, scenes: int 
     train = ckpt.get("train") or {}  # the scenes are rendered at the model's training size
     source, size, synth = eval_source("synthetic", views=views, size=(train.get("height", 64), train.get("width", 96)),
                                       start=start)
-    num_planes = int(train.get("num_planes") or config.num_planes)
+    num_planes = int(training_planes(ckpt, config))
     rows: list[dict[str, Any]] = []
     res = evaluate(model.to(device), source, count=scenes, num_planes=num_planes, device=device, progress=progress,
                    precision=precision, keep=rows)

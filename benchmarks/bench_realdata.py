@@ -57,7 +57,7 @@ import torch
 
 import mvsgeom
 from atvsnet import weights
-from atvsnet.checkpoint import load_checkpoint, load_model, load_pretrained
+from atvsnet.checkpoint import load_checkpoint, load_model, load_pretrained, training_planes
 from atvsnet.evaluate import TABLE, median_depth
 from atvsnet.data import network_size, open_source, parse_size
 from atvsnet.model import ATVSNet
@@ -66,7 +66,6 @@ from mvsgeom import planes_from_range, select_nearest, with_plane_range
 from mvsgeom.io import read_middlebury_motorcycle, read_scene
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_WEIGHTS = weights.DEFAULT
 METHODS = ("shipped", "previous", "untrained", "median", "classical", "classical+check")
 SYNTHETIC_SPLIT = {"natural_textures": 0.0}  # the synthetic test split's renderer options (default style)
 def choose_protocol(scene, requested: str) -> str:
@@ -227,8 +226,8 @@ def main(argv=None) -> int:
         ckpt_name = args.checkpoint
     else:
         shipped = load_pretrained()
-        ckpt = load_checkpoint(weights.path(DEFAULT_WEIGHTS))
-        ckpt_name = f"load_pretrained(), {DEFAULT_WEIGHTS}"
+        ckpt = load_checkpoint(weights.path(weights.DEFAULT))
+        ckpt_name = f"load_pretrained(), {weights.DEFAULT}"
     if args.size == "input" or args.max_side is not None:
         shipped.config = dataclasses.replace(shipped.config, max_side=args.max_side)
     shipped.eval()
@@ -237,7 +236,7 @@ def main(argv=None) -> int:
     models = {"shipped": shipped, "untrained": untrained}
     if args.previous:
         models["previous"] = load_model(args.previous)[0].eval()
-    D = args.num_planes or (ckpt.get("train") or {}).get("num_planes") or shipped.config.num_planes  # as the CLI
+    D = args.num_planes or training_planes(ckpt, shipped.config)  # as the CLI
     labels = {"shipped": f"shipped model ({ckpt_name})", "untrained": f"same network, untrained (seed {args.seed})",
               "previous": f"previous default ({args.previous})",
               "median": "constant depth = GT median", "classical": "classical_mvs",
