@@ -24,7 +24,7 @@ from mvsgeom.io import FORMATS, detect_format, find_scenes, read_cameras, read_s
 from mvsgeom.synthetic import TextureBank, standardize_images, synthetic_scene
 
 __all__ = ["SPLITS", "MULTIPLE", "synthetic_seed", "sample_generator", "SceneDataset", "SyntheticDataset",
-           "SyntheticStream", "open_source", "Batch", "network_inputs", "collate", "network_size", "parse_size"]
+           "SyntheticStream", "open_source", "parse_mixture", "mixture_choice", "Batch", "network_inputs", "collate", "network_size", "parse_size"]
 
 SPLITS = ("train", "val", "test")
 Transform = Callable[..., Scene]
@@ -215,13 +215,62 @@ class SyntheticStream(IterableDataset):
         yield from map(self.scenes.__getitem__, itertools.count(self.start + worker, step))
 
 
+def parse_mixture(text: str) -> list[tuple[str, float]]:
+    """A ``--data`` value -> ``[(spec, weight), ...]``: comma-separated ``SPEC[@WEIGHT]`` (weight
+    default 1; ValueError unless finite and > 0). One spec without a weight is a plain source.
+
+    Example:
+        >>> parse_mixture("synthetic@1,hololens:D?frames=0:260@3")
+        [('synthetic', 1.0), ('hololens:D?frames=0:260', 3.0)]
+    """
+    out = []
+    for part in (p.strip() for p in str(text).split(",")):
+        spec, at, weight = part.rpartition("@") if "@" in part else (part, "", "1")
+        try:
+            w = float(weight)
+        except ValueError:
+            raise ValueError(f"--data {part!r}: the weight after '@' must be a number, got {weight!r}") from None
+        if not spec or not (math.isfinite(w) and w > 0):
+            raise ValueError(f"--data {part!r}: expected SPEC@WEIGHT with a finite weight > 0")
+        out.append((spec, w))
+    return out
+
+
+def mixture_choice(weights: Sequence[float], seed: int, batch: int) -> int:
+    """Which source of a mixture feeds batch ``batch``: a draw with probabilities ``weights / sum``,
+    a pure function of ``(seed, batch)`` (so a resumed run draws the same sources).
+
+    Example:
+        >>> [mixture_choice([1, 3], 0, b) for b in range(8)] == [mixture_choice([1, 3], 0, b) for b in range(8)]
+        True
+    """
+    if len(weights) == 1:
+        return 0
+    p = np.asarray(weights, dtype=np.float64)
+    return int(np.random.default_rng([int(seed) % 2**32, int(batch), 7]).choice(len(p), p=p / p.sum()))
+
+
+def _split_query(spec: str) -> tuple[str, dict[str, Any]]:
+    """``"FORMAT:PATH?key=value&key2=value2"`` -> ``("FORMAT:PATH", {key: value, ...})`` (values as text)."""
+    base, q, query = spec.partition("?")
+    options = {}
+    for item in filter(None, query.split("&")) if q else ():
+        key, eq, value = item.partition("=")
+        if not eq or not key:
+            raise ValueError(f"--data {spec!r}: reader options after '?' must be key=value, got {item!r}")
+        options[key] = value
+    return base, options
+
+
 def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, seed: int = 0,
                 start: int = 0, shuffle: bool = True, synthetic_options: dict[str, Any] | None = None,
                 read_options: dict[str, Any] | None = None) -> SceneDataset | SyntheticDataset:
     """The dataset of a ``--data`` spec (sample any index with ``scene(i)``): ``synthetic[:SPLIT]``
     (default train; ``size`` needed, from scene ``start``), ``FORMAT:PATH`` (``mvsgeom.io.FORMATS``
     or ``auto``) or ``PATH`` (a scene or a folder of scenes; ``seed`` / ``shuffle`` for the epoch
-    orders). ValueError for an unknown format, a missing path or a folder without scenes."""
+    orders); ``?key=value&...`` after the path adds reader options of this source only (e.g.
+    ``hololens:DIR?frames=0:260``). ValueError for an unknown format, a missing path or a folder
+    without scenes."""
     if spec == "synthetic" or spec.startswith("synthetic:"):
         split = spec.partition(":")[2] or "train"
         check_choice(f"--data {spec}: the synthetic split", split, SPLITS)
@@ -229,6 +278,7 @@ def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, s
             raise ValueError("--data synthetic needs an image size")
         return SyntheticDataset(split, None, start=start, views=views, height=size[0], width=size[1],
                                 **dict(synthetic_options or {}))
+    spec, query = _split_query(spec)
     fmt, _, path = spec.partition(":")
     if not path or len(fmt) == 1:  # no prefix (or a Windows drive letter)
         fmt, path = "auto", spec
@@ -236,8 +286,8 @@ def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, s
         paths = find_scenes(path, format=fmt)
     except ValueError as e:
         raise ValueError(f"--data: {e}") from None
-    return SceneDataset(paths, num_views=views, format=fmt, sources="nearest",
-                        plane_protocol=None, seed=seed, shuffle=shuffle, reader_options=read_options)
+    return SceneDataset(paths, num_views=views, format=fmt, sources="nearest", plane_protocol=None, seed=seed,
+                        shuffle=shuffle, reader_options={**dict(read_options or {}), **query})
 
 
 @dataclasses.dataclass

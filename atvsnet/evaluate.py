@@ -20,8 +20,13 @@ from atvsnet.predict import predict_scene
 TABLE = mvsgeom.METRIC_NAMES  # L1, L1_inv, L1_rel, sc_inv, inlier_1, inlier_3, inlier_5, inlier_10
 BASELINES = ("model", "median", "untrained")
 SYNTHETIC_SPLIT_SIZE = (64, 96)  # the synthetic test split's render size, unless --size
+# The real-data protocol (docs/training.md, "Protocol"): the HoloLens walk's frames as ``frames=`` slices
+# (positions in name order). Training reads ``train``; every choice (checkpoint, blend, size, planes,
+# loss weights) is made on ``dev`` (plus the DeMoN pairs); ``test`` (plus Middlebury Motorcycle) is
+# reported once and never chosen on. Contiguous parts, so that they see different places.
+HOLOLENS_SPLITS = {"train": "0:260", "dev": "260:316", "test": "316:373"}
 
-__all__ = ["TABLE", "BASELINES", "EvalResult", "eval_source", "evaluate", "median_depth", "format_table", "write_json"]
+__all__ = ["TABLE", "BASELINES", "HOLOLENS_SPLITS", "EvalResult", "eval_source", "evaluate", "median_depth", "format_table", "write_json"]
 
 
 @dataclasses.dataclass

@@ -25,7 +25,7 @@ from atvsnet import weights
 from atvsnet.adapt import TRAINABLE
 from atvsnet.checkpoint import plain
 from atvsnet.config import ATVSNetConfig
-from atvsnet.data import network_size, parse_size
+from atvsnet.data import network_size, parse_mixture, parse_size
 from atvsnet.evaluate import BASELINES
 from atvsnet.precision import PRECISIONS
 from mvsgeom import FUSION_PRESETS, PLANE_PROTOCOLS, check_choice
@@ -445,8 +445,10 @@ def check_source_options(data: str, synthetic: dict[str, Any], read: dict[str, A
         Traceback (most recent call last):
         ValueError: --synthetic foo=1: unknown option; known: [...]
     """
-    fmt = data.partition(":")[0] if ":" in data else "auto"
-    readers = [FORMATS[fmt][1]] if fmt in FORMATS else [r for _, r, _ in FORMATS.values()]
+    specs = [spec.partition("?")[0] for spec, _ in parse_mixture(data)]
+    fmts = {spec.partition(":")[0] if ":" in spec else "auto" for spec in specs}
+    readers = [FORMATS[f][1] for f in fmts if f in FORMATS] if fmts <= set(FORMATS) | {"synthetic"} else []
+    readers = readers or [r for _, r, _ in FORMATS.values()]
     sets = [_keywords(r, ("path", "views")) for r in readers]
     renderer = _keywords(synthetic_scene, ("seed", "views", "height", "width", "textures"))
     for flag, options, known in (("--synthetic", synthetic, renderer),

@@ -23,7 +23,7 @@ from tqdm.auto import tqdm
 
 import mvsgeom
 from atvsnet import checkpoint as ckpt_io
-from atvsnet.data import Batch, collate, open_source, sample_generator
+from atvsnet.data import Batch, collate, mixture_choice, open_source, parse_mixture, sample_generator
 from atvsnet.distributed import DistContext, match_grad_strides, setup, teardown
 from atvsnet.freeze import freeze_two_view
 from atvsnet.loss import atvsnet_loss, masked_l1
@@ -42,17 +42,22 @@ __all__ = ["TrainOptions", "Trainer", "train", "build_config", "parse_overrides"
 
 
 class _Samples(Dataset):
-    """Index -> a training scene at its batch's training size, augmented with its own seeded generator."""
+    """Index -> a training scene at its batch's training size and from its batch's source (one
+    size and one source of the ``--data`` mixture per batch, see ``atvsnet.data.mixture_choice``),
+    augmented with its own seeded generator."""
 
     def __init__(self, opts: TrainOptions):
         self.opts, self.sizes = opts, opts.sizes
-        self.sources = [open_source(opts.data, views=int(opts.views), size=size, seed=opts.seed, start=0,
-                                    shuffle=True, synthetic_options={"natural_textures": 0.0, **opts.synthetic},
-                                    read_options=opts.read) for size in self.sizes]
+        self.mixture = parse_mixture(opts.data)
+        self.sources = [[open_source(spec, views=int(opts.views), size=size, seed=opts.seed, start=0, shuffle=True,
+                                     synthetic_options={"natural_textures": 0.0, **opts.synthetic},
+                                     read_options=opts.read) for size in self.sizes] for spec, _ in self.mixture]
 
     def __getitem__(self, index: int):
-        k = index // self.opts.batch_size % len(self.sizes)  # one size per batch
-        scene = resize_scene(with_plane_range(self.sources[k].scene(index), self.opts.planes), self.sizes[k])
+        batch = index // self.opts.batch_size
+        k = batch % len(self.sizes)  # one size per batch
+        source = self.sources[mixture_choice([w for _, w in self.mixture], self.opts.seed, batch)][k]
+        scene = resize_scene(with_plane_range(source.scene(index), self.opts.planes), self.sizes[k])
         if self.opts.augment:  # the release's: per view gamma, brightness, colour gains
             scene = scene.replace(images=photometric_augment(scene.images,
                                                              generator=sample_generator(self.opts.seed, index)))

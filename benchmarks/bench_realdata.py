@@ -23,7 +23,15 @@ Data sets (columns of the run; one table each):
   split ``tiny-synthetic`` was trained and measured on, whatever the checkpoint trained on), V = 2;
 * the shared DeMoN pairs (``--demon-pairs``), every view with GT once the reference, V = 2;
 * the Middlebury 2014 *Motorcycle* pair scikit-image ships, if a reader is importable (left view
-  the reference; the right one has no GT), else the row is skipped with the reason.
+  the reference; the right one has no GT), else the row is skipped with the reason;
+* ``hololens-dev`` / ``hololens-test``: the shared HoloLens walk (``--hololens``), the frames of
+  ``atvsnet.evaluate.HOLOLENS_SPLITS``, every ``--every``-th frame the reference, its source the
+  best-scoring frame of the same part (``mvsgeom.view_selection_scores_from_depth``), V = 2, the
+  sensor depth the GT. Its ``camera`` range is the reader's: the frame's sensor-depth 1 % / 99 %
+  quantiles times 0.75 / 1.25.
+
+Which sets are dev and which test (docs/training.md, "Protocol"): DeMoN pairs and hololens-dev are
+the dev split (every choice is made on them); Motorcycle and hololens-test the test split.
 
 Protocol (the same for every row):
 
@@ -47,6 +55,7 @@ Protocol (the same for every row):
 from __future__ import annotations
 
 import argparse
+import json
 import dataclasses
 import os
 import sys
@@ -58,12 +67,12 @@ import torch
 import mvsgeom
 from atvsnet import weights
 from atvsnet.checkpoint import load_checkpoint, load_model, load_pretrained, training_planes
-from atvsnet.evaluate import TABLE, median_depth
+from atvsnet.evaluate import HOLOLENS_SPLITS, TABLE, median_depth
 from atvsnet.data import network_size, open_source, parse_size
 from atvsnet.model import ATVSNet
 from atvsnet.predict import predict_scene
 from mvsgeom import planes_from_range, select_nearest, with_plane_range
-from mvsgeom.io import read_middlebury_motorcycle, read_scene
+from mvsgeom.io import read_hololens_cameras, read_middlebury_motorcycle, read_scene
 
 ROOT = Path(__file__).resolve().parents[1]
 METHODS = ("shipped", "previous", "untrained", "median", "classical", "classical+check")
@@ -102,6 +111,14 @@ def samples_of_scene(scene):
         if scene.depth is None or not bool((scene.depth[ref] > 0).any()):
             continue
         yield scene.select([ref] + select_nearest(scene.num_views, ref, 1, scene.pair_scores))
+
+
+def hololens_samples(path: Path, part: str, every: int):
+    """The 2-view samples of one HoloLens part (module docstring)."""
+    cams = read_hololens_cameras(path, frames=HOLOLENS_SPLITS[part])
+    for ref in range(0, cams.num_views, every):
+        src = select_nearest(cams.num_views, ref, 1, cams.pair_scores)
+        yield read_scene(path, format="hololens", frames=HOLOLENS_SPLITS[part], views=[ref, *src])
 
 
 def evaluate_set(name: str, samples, models, *, D: int, net_hw, planes: str, methods=METHODS) -> dict:
@@ -201,7 +218,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="init seed of the untrained network")
     ap.add_argument("--demon-pairs", type=Path,
                     default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared")) / "data" / "demon-pairs")
-    ap.add_argument("--sets", default="synthetic,demon,motorcycle", help="comma list of synthetic, demon, motorcycle")
+    ap.add_argument("--hololens", type=Path,
+                    default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared")) / "data" / "hololens-000")
+    ap.add_argument("--every", type=int, default=4, help="hololens sets: every N-th frame the reference (default 4)")
+    ap.add_argument("--sets", default="synthetic,demon,motorcycle", help="comma list of synthetic, demon, motorcycle, "
+                    "hololens-dev, hololens-test")
+    ap.add_argument("--json", type=Path, default=None, help="also write every table's numbers here")
     ap.add_argument("--previous", default=None, help="a second checkpoint, row 'previous' (e.g. the former default "
                     "tiny-synthetic), run exactly as the shipped one (same size, D, planes)")
     ap.add_argument("--methods", default=None, help=f"comma list of rows to run (default all of {','.join(METHODS)}; "
@@ -272,6 +294,15 @@ def main(argv=None) -> int:
             samples = list(samples_of_scene(scene))
             results.append(report(evaluate_set("Middlebury Motorcycle (left ref)", samples, models, D=D, net_hw=size,
                                         planes=args.planes, methods=methods), labels))
+    for part in ("dev", "test"):
+        if f"hololens-{part}" not in sets:
+            continue
+        if not args.hololens.is_dir():
+            print(f"HoloLens {part}: skipped (no folder {args.hololens})")
+            continue
+        samples = list(hololens_samples(args.hololens, part, args.every))
+        results.append(report(evaluate_set(f"HoloLens {part} ({len(samples)} refs)", samples, models, D=D,
+                                           net_hw=size, planes=args.planes, methods=methods), labels))
     real = [r for r in results if not r["name"].startswith("synthetic")]
     if real:
         if {"shipped", "untrained", "median", "classical"} <= set(methods):
@@ -284,6 +315,9 @@ def main(argv=None) -> int:
             + (f" | shipped / classical L1_rel = {mean['shipped']['L1_rel'] / mean['classical']['L1_rel']:.2f}x"
                if {"shipped", "classical"} <= set(methods) else ""))
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+    if args.json is not None:
+        args.json.write_text(json.dumps({"checkpoint": ckpt_name, "D": D, "size": args.size, "max_side":
+                                         shipped.config.max_side, "results": results}, indent=1))
     return 0
 
 

@@ -26,7 +26,13 @@ from kornia.geometry.linalg import inverse_transformation, transform_points
 
 from .checks import ShapeError, check_floating, check_shapes
 
-__all__ = ["view_selection_scores", "depth_ranges_from_points"]
+__all__ = ["view_selection_scores", "view_selection_scores_from_depth", "depth_ranges_from_points"]
+
+
+def _angle_weight(theta: torch.Tensor, theta0: float, sigma1: float, sigma2: float) -> torch.Tensor:
+    """``G(theta)`` of the module docstring (degrees in, weights in (0, 1])."""
+    sigma = torch.where(theta <= theta0, theta.new_tensor(sigma1), theta.new_tensor(sigma2))
+    return torch.exp(-((theta - theta0) ** 2) / (2 * sigma**2))
 
 
 def view_selection_scores(
@@ -71,11 +77,86 @@ def view_selection_scores(
     scores = points.new_zeros(V, V)
     for i in range(V):  # O(V^2 P) time, O(V P) memory
         cos = (unit[i : i + 1] * unit).sum(-1).clamp(-1, 1)  # (V, P)
-        theta = torch.rad2deg(torch.arccos(cos))
-        sigma = torch.where(theta <= theta0, theta.new_tensor(sigma1), theta.new_tensor(sigma2))
-        g = torch.exp(-((theta - theta0) ** 2) / (2 * sigma**2))
+        g = _angle_weight(torch.rad2deg(torch.arccos(cos)), theta0, sigma1, sigma2)
         both = ok[i : i + 1] & ok
         scores[i] = torch.where(both, g, torch.zeros_like(g)).sum(-1)
+    scores.fill_diagonal_(0)
+    return scores
+
+
+def view_selection_scores_from_depth(
+    depth: torch.Tensor,
+    K: torch.Tensor,
+    cam_T_world: torch.Tensor,
+    *,
+    stride: int = 16,
+    rel_tol: float = 0.05,
+    theta0: float = 5.0,
+    sigma1: float = 1.0,
+    sigma2: float = 10.0,
+) -> torch.Tensor:
+    """MVSNet's view-selection score with the points taken from each reference's own depth map.
+
+    For reference ``i`` the points are its depth map's valid pixels on a ``stride`` grid,
+    lifted to the world. Point ``p`` counts as seen by view ``j`` when it projects inside
+    view ``j``'s image, in front of it, and, where view ``j`` has a depth there (nearest
+    pixel), within ``rel_tol`` of it (so occluded points do not count). Each seen point adds
+    ``G(theta)`` as in :func:`view_selection_scores`. For sequences with depth (RGB-D walks),
+    where there are no sparse points, this scores baseline and overlap together instead of
+    taking neighbours by index.
+
+    Args:
+        depth: ``(V, 1, H, W)`` depth, 0 = unknown.
+        K: ``(V, 3, 3)`` intrinsics of the depth maps.
+        cam_T_world: ``(V, 4, 4)`` world-to-camera.
+        stride: grid step in pixels of the reference's points.
+        rel_tol: relative depth agreement for a point to count as seen.
+        theta0, sigma1, sigma2: as :func:`view_selection_scores`.
+
+    Returns:
+        ``(V, V)`` scores (row = reference), dtype of ``depth``, zero diagonal; not symmetric.
+
+    Example:
+        >>> T = torch.eye(4).repeat(3, 1, 1); T[1, 0, 3] = -0.05; T[2, 0, 3] = -0.5
+        >>> K = torch.tensor([[20.0, 0, 16], [0, 20, 16], [0, 0, 1]]).repeat(3, 1, 1)
+        >>> s = view_selection_scores_from_depth(torch.ones(3, 1, 32, 32), K, T, stride=4)
+        >>> bool(s[0, 1] > s[0, 2] > 0), float(s[0, 0])  # ~3 degrees beats ~27 (and its smaller overlap)
+        (True, 0.0)
+    """
+    check_shapes({"depth": (depth, "V 1 H W"), "K": (K, "V 3 3"), "cam_T_world": (cam_T_world, "V 4 4")})
+    check_floating(depth=depth, K=K, cam_T_world=cam_T_world)
+    if stride < 1 or not rel_tol > 0:
+        raise ValueError(f"stride must be >= 1 and rel_tol > 0, got {stride}, {rel_tol}")
+    V, _, H, W = depth.shape
+    dt = depth.dtype
+    K, cam_T_world = K.to(dt), cam_T_world.to(dt)
+    world_T_cam = inverse_transformation(cam_T_world)
+    centers = world_T_cam[:, :3, 3]  # (V, 3)
+    ys, xs = torch.meshgrid(torch.arange(stride // 2, H, stride, dtype=dt), torch.arange(stride // 2, W, stride,
+                                                                                          dtype=dt), indexing="ij")
+    pix = torch.stack([xs.reshape(-1), ys.reshape(-1), torch.ones_like(xs).reshape(-1)], -1)  # (P, 3)
+    scores = depth.new_zeros(V, V)
+    for i in range(V):
+        z = depth[i, 0, ys.long().reshape(-1), xs.long().reshape(-1)]
+        keep = torch.isfinite(z) & (z > 0)
+        if not keep.any():
+            continue
+        cam = (torch.linalg.solve(K[i], pix[keep].T) * z[keep]).T  # (P, 3) in camera i
+        points = transform_points(world_T_cam[i : i + 1], cam[None])[0]  # (P, 3) world
+        in_j = transform_points(cam_T_world, points[None].expand(V, -1, -1))  # (V, P, 3)
+        zj = in_j[..., 2]
+        front = zj > 1e-6
+        uv = (K[:, None, :2, :] @ in_j[..., None])[..., 0] / torch.where(front, zj, torch.ones_like(zj))[..., None]
+        u, v = uv[..., 0].round(), uv[..., 1].round()
+        inside = front & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+        ui, vi = u.clamp(0, W - 1).long(), v.clamp(0, H - 1).long()
+        dj = depth[torch.arange(V)[:, None], 0, vi, ui]  # (V, P) view j's own depth there
+        agree = ~(torch.isfinite(dj) & (dj > 0)) | ((zj - dj).abs() <= rel_tol * dj)
+        seen = inside & agree
+        a, b = centers[:, None, :] - points[None], centers[i][None, None, :] - points[None]
+        cos = ((a * b).sum(-1) / (a.norm(dim=-1) * b.norm(dim=-1)).clamp_min(1e-12)).clamp(-1, 1)
+        g = _angle_weight(torch.rad2deg(torch.arccos(cos)), theta0, sigma1, sigma2)
+        scores[i] = torch.where(seen, g, torch.zeros_like(g)).sum(-1)
     scores.fill_diagonal_(0)
     return scores
 

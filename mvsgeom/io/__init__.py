@@ -12,6 +12,7 @@ h5py, lz4, webp) are imported when a format needs them and fail with a
 | ``deepmvs``    | ``images/*.png``, ``depths/*.exr``, ``poses/*.json``             | ``deepmvs``   |
 | ``colmap``     | ``cameras.txt``, ``images.txt``, ``points3D.txt`` (ETH3D)        | ``colmap``    |
 | ``demon_h5``   | DeMoN ``.h5`` (webp, lz4 float16 depth)                         | ``demon_h5``  |
+| ``hololens``   | ``images/``, ``depth/`` (16-bit mm), ``K.txt``, camera-to-world ``poses.txt`` (RGB-D walks) | ``hololens`` |
 | ``middlebury_motorcycle`` | ``motorcycle_{left,right}.png``, ``motorcycle_disp.npz`` (scikit-image's copy) | ``middlebury`` |
 
 Also: PFM (``read_pfm`` / ``write_pfm``), PLY point clouds (``read_ply`` / ``write_ply``), PNG
@@ -37,6 +38,7 @@ from .colmap import is_colmap, read_colmap, read_colmap_cameras
 from .deepmvs import is_deepmvs, list_deepmvs_sequences, read_deepmvs, read_deepmvs_cameras, read_exr, write_exr
 from .demon_h5 import is_demon_h5, list_demon_h5_sequences, read_demon_h5, write_demon_h5_view
 from .demon_pairs import is_demon_pairs, read_demon_pairs, read_demon_pairs_cameras
+from .hololens import is_hololens, parse_frames, read_hololens, read_hololens_cameras
 from .jsonl import MetricsError, keep_metrics, read_metrics
 from .mvsnet import (
     MVSNetCam,
@@ -64,7 +66,7 @@ __all__ = [
     "write_mvsnet", "MVSNetCam", "read_pfm", "write_pfm", "read_release", "read_release_cameras",
     "read_demon_pairs", "read_demon_pairs_cameras", "read_deepmvs", "read_deepmvs_cameras",
     "list_deepmvs_sequences", "read_exr", "write_exr", "read_colmap", "read_colmap_cameras",
-    "read_demon_h5", "list_demon_h5_sequences", "write_demon_h5_view", "read_middlebury_motorcycle",
+    "read_demon_h5", "list_demon_h5_sequences", "read_hololens", "read_hololens_cameras", "parse_frames", "write_demon_h5_view", "read_middlebury_motorcycle",
     "read_ply", "write_ply", "PLYError", "read_image", "write_png", "colorize", "error_map", "to_uint8", "tile_grid",
     "depth_panel", "preview_panel",
     "atomic_write", "remove_stale_temporaries", "MetricsError", "read_metrics", "keep_metrics",
@@ -80,6 +82,7 @@ FORMATS: dict[str, tuple[Any, Any, Any]] = {
     "deepmvs": (is_deepmvs, read_deepmvs, read_deepmvs_cameras),
     "demon_pairs": (is_demon_pairs, read_demon_pairs, read_demon_pairs_cameras),
     "release": (is_release, read_release, read_release_cameras),
+    "hololens": (is_hololens, read_hololens, read_hololens_cameras),
     "middlebury_motorcycle": (is_middlebury_motorcycle, read_middlebury_motorcycle, None),
 }
 
