@@ -178,11 +178,14 @@ def _reconstruct(o: ReconstructOptions, args) -> None:
     finally:
         teardown(ctx)
     if ctx.is_main:
-        d = s["depth_maps"]
+        d, t = s["depth_maps"], s["seconds"]
         ranks = f" by rank 0 of {d['world_size']}" if d["world_size"] > 1 else ""
-        print(f"registered {s['registered']} of {s['photos']} photos; depth maps: {d['computed']} computed, "
-              f"{d['skipped']} kept{ranks}; fused {s['fused']['points']} points -> {s['ply']} "
-              f"(preview {s['preview']}, scene {s['scene']})")
+        skipped = f" ({len(s['skipped_files'])} files skipped, see the warning)" if s["skipped_files"] else ""
+        replaced = f" ({d['replaced']} made otherwise, replaced)" if d["replaced"] else ""
+        print(f"registered {s['registered']} of {s['photos']} photos{skipped}; depth maps: {d['computed']} computed"
+              f"{replaced}, {d['skipped']} kept{ranks}; fused {s['fused']['points']} points -> {s['ply']} "
+              f"(preview {s['preview']}, scene {s['scene']}); {t['total']:.0f} s (cameras {t['cameras']:.0f}, "
+              f"depth {t['depth']:.0f}, fusion {t['fusion']:.0f})")
 
 
 def _sample(o: SampleOptions, args) -> None:

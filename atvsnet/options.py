@@ -293,14 +293,26 @@ class SampleOptions(Options):
 @dataclasses.dataclass
 class ReconstructOptions(Options):
     """From a folder of photos to a dense point cloud on the CPU. Cameras by structure from motion
-    (pycolmap, pip install mvsgeom-atvsnet[sfm]) or --cameras; sources and depth ranges from the sparse
-    points (MVSNet's view selection); depth maps by --method; fusion. Writes DIR/scene (MVSNet layout,
-    for predict / fuse), DIR/depth, DIR/confidence, DIR/fused.ply, DIR/preview.png, DIR/reconstruct.json.
-    Re-running resumes: finished stages and views are skipped. Under torchrun the ranks split the
-    reference views."""
+    (pycolmap, pip install mvsgeom-atvsnet[sfm]; lens distortion estimated, focal prior from EXIF, one
+    camera per physical camera) or --cameras; sources and depth ranges from the sparse points (MVSNet's
+    view selection); depth maps by --method; fusion. Writes DIR/scene (MVSNet layout, for predict /
+    fuse), DIR/depth, DIR/confidence, DIR/fused.ply, DIR/preview.png, DIR/reconstruct.json, and
+    COLMAP's log to DIR/sfm/colmap.log. Re-running resumes: stages and views made from the same inputs
+    and settings are kept, the others made again. Under torchrun the ranks split the reference views."""
 
-    cameras: str | None = _opt(None, "an existing COLMAP model (text or binary) or MVSNet folder (cams/) instead of "
-                                     "structure from motion")
+    from mvsgeom.io.sfm import CAMERA_MODELS
+
+    cameras: str | None = _opt(None, "an existing COLMAP model (text or binary), MVSNet folder (cams/) or Middlebury "
+                                     "*_par.txt instead of structure from motion")
+    camera_model: str = _opt("auto", "SfM lens model (COLMAP's): auto = SIMPLE_RADIAL (one focal length, k1), or "
+                                     "OPENCV for a K file with fx != fy", choices=list(CAMERA_MODELS))
+    intrinsics: str = _opt("auto", "SfM intrinsics: auto (EXIF focal where present, else COLMAP's 1.2 x longer "
+                                   "side; refined), exif (every photo's EXIF focal; refined), a focal length in "
+                                   "pixels or a file with a 3x3 K (held fixed)", metavar="auto|exif|PX|KFILE")
+    refine_intrinsics: bool | None = _opt(None, "let bundle adjustment refine the --intrinsics focal length "
+                                                "(default: refine auto / exif, hold a focal or K file fixed)")
+    depth_range: str | None = _opt(None, "MIN,MAX depth for cameras that carry none (e.g. a Middlebury *_par.txt)",
+                                   metavar="MIN,MAX")
     method: str = _opt("classical", "depth maps: classical (mvsgeom.classical_mvs, training-free) or atvsnet "
                                     "(--checkpoint)", choices=["classical", "atvsnet"])
     checkpoint: str | None = _opt(None, "weights for --method atvsnet; " + _CHECKPOINT)
@@ -308,7 +320,7 @@ class ReconstructOptions(Options):
                          "atvsnet adapt)", metavar="STEPS", least=0)
     max_size: int = _opt(640, "longest image side of the processing size", least=32)
     num_sources: int = _opt(4, "source views per reference", least=1)
-    num_planes: int = _opt(96, "depth hypotheses D", least=2)
+    num_planes: int = _opt(96, "depth hypotheses D (--method atvsnet: a multiple of 8)", least=2)
     scale: float = _opt(0.5, "classical: processing scale of classical_mvs")
     conf_threshold: float | None = _opt(None, "override the preset's (classical: 0)")
     min_consistent: int | None = _opt(None, "override the preset's view count (default: the preset's; at least 3 "
@@ -316,11 +328,31 @@ class ReconstructOptions(Options):
     preset: str = _opt("default", "fusion thresholds", choices=list(FUSION_PRESETS))
     device: str = _opt("cpu", "cpu, cuda, auto")
     progress: bool = _opt(True, "no progress bars")
+    verbose: bool = _opt(False, "print COLMAP's log too (default: only to DIR/sfm/colmap.log)")
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.adapt and self.method != "atvsnet":
             raise ValueError(f"--adapt needs --method atvsnet, got {self.adapt} with {self.method}")
+        if self.method == "atvsnet":  # the network's own rule on D, before any structure from motion
+            try:
+                dataclasses.replace(ATVSNetConfig.tiny(), num_planes=self.num_planes)
+            except ValueError as e:
+                raise ValueError(f"--num-planes with --method atvsnet: {e}") from None
+        _ = self.depth_range_values
+
+    @property
+    def depth_range_values(self) -> tuple[float, float] | None:
+        """``--depth-range`` as ``(min, max)``, checked (0 < min < max, finite)."""
+        if self.depth_range is None:
+            return None
+        try:
+            lo, hi = (float(v) for v in str(self.depth_range).split(","))
+        except ValueError:
+            raise ValueError(f"--depth-range must be MIN,MAX (two numbers), got {self.depth_range!r}") from None
+        if not (math.isfinite(hi) and 0 < lo < hi):
+            raise ValueError(f"--depth-range must have 0 < MIN < MAX, got {self.depth_range!r}")
+        return lo, hi
 
 
 # -- values ----------------------------------------------------------------------------------------

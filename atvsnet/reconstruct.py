@@ -1,13 +1,18 @@
 """From a folder of photos to a dense point cloud, on a CPU: ``atvsnet reconstruct PHOTOS --out DIR``.
 
 Stages (cameras and ``DIR/scene``; a depth and a confidence map per reference view; their fusion into
-``DIR/fused.ply``), resuming and ranks under ``torchrun``: ``docs/reconstruct.md``.
+``DIR/fused.ply``), what each stage records so that a rerun reuses only what was made from the same
+inputs and settings, resuming and ranks under ``torchrun``: ``docs/reconstruct.md``.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
+import shutil
+import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -17,16 +22,19 @@ from tqdm.auto import tqdm
 
 import mvsgeom
 from atvsnet import adapt, weights
-from atvsnet.checkpoint import load_model
+from atvsnet.checkpoint import load_checkpoint, model_from_checkpoint
 from atvsnet.options import ReconstructOptions
 from atvsnet.predict import predict_scene
-from mvsgeom.io import (fuse_predictions, has_prediction, list_photos, photo_cameras, read_mvsnet, read_mvsnet_cameras,
+from mvsgeom.io import (atomic_write, fuse_predictions, has_prediction, photo_cameras, read_mvsnet, read_mvsnet_cameras,
                         read_pair, write_photo_scene, write_prediction)
+from mvsgeom.io.photos import file_digest, scan_photos
 
-__all__ = ["ReconstructOptions", "reconstruct"]
+__all__ = ["ReconstructOptions", "reconstruct", "OUTPUTS"]
 
 #: fusion's least number of agreeing views when the cameras come from structure from motion
 SFM_MIN_CONSISTENT = 3
+#: what reconstruct writes at the top of DIR (never taken for a photo when PHOTOS is DIR)
+OUTPUTS = ("fused.ply", "preview.png", "reconstruct.json", "sfm", "scene", "depth", "confidence")
 
 
 def _rank() -> tuple[int, int]:  # under torchrun; (0, 1) without it
@@ -39,12 +47,25 @@ def _barrier() -> None:  # only where a process group is initialised
         dist.barrier()
 
 
-def _model(scene: Path, opts: ReconstructOptions, needed: bool):
-    """The checkpoint's network (``method="atvsnet"``), first adapted to the whole scene if asked; else None."""
+def _warn(message: str, warnings: list[str]) -> None:
+    """One line on stderr, kept for reconstruct.json."""
+    warnings.append(message)
+    print(f"atvsnet reconstruct: warning: {message}", file=sys.stderr)
+
+
+def _checkpoint(opts: ReconstructOptions) -> dict[str, Any] | None:
+    """``method="atvsnet"``: the checkpoint, loaded and checked before any other work; else None."""
     if opts.method != "atvsnet":
         return None
-    model = load_model(weights.DEFAULT if opts.checkpoint is None else opts.checkpoint)[0].to(opts.device).eval()
-    if opts.adapt and needed:
+    return load_checkpoint(weights.DEFAULT if opts.checkpoint is None else opts.checkpoint)
+
+
+def _model(scene: Path, ckpt: dict[str, Any] | None, opts: ReconstructOptions, needed: bool):
+    """The checkpoint's network, first adapted to the whole scene if asked; None for ``classical``."""
+    if ckpt is None or not needed:
+        return None
+    model = model_from_checkpoint(ckpt)[0].to(opts.device).eval()
+    if opts.adapt:
         model = adapt.adapt_scene(model, read_mvsnet(scene, load_depth=False), steps=opts.adapt,
                                   num_planes=opts.num_planes, device=opts.device, progress=opts.progress).model
     return model
@@ -60,24 +81,74 @@ def _estimate(view: mvsgeom.Scene, model, opts: ReconstructOptions) -> tuple[tor
     return mvsgeom.depth_to_disparity(disparity)[0][0, 0], confidence[0, 0]
 
 
-def _depth_maps(scene: Path, out: Path, opts: ReconstructOptions) -> dict[str, Any]:
+def _folder_digest(folder: Path) -> str:
+    """SHA-256 over the names and contents of every file under ``folder`` (sorted)."""
+    h = hashlib.sha256()
+    for p in sorted(q for q in folder.rglob("*") if q.is_file() and q.name != "made.json"):
+        h.update(str(p.relative_to(folder)).encode() + b"\0" + file_digest(p).encode())
+    return h.hexdigest()
+
+
+def _cameras_digest(cams) -> str:
+    """SHA-256 of everything the scene is made from: names, photos' content, K, poses, sparse points, ranges."""
+    h = hashlib.sha256()
+    for n, p in zip(cams.names, cams.paths):
+        h.update(n.encode() + b"\0" + file_digest(p).encode())
+    for t in (cams.K, cams.cam_T_world, cams.points, cams.visibility, cams.depth_range, cams.pair_scores):
+        h.update(b"-" if t is None else t.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def _scene(cams, out: Path, opts: ReconstructOptions) -> tuple[Path, bool]:
+    """``DIR/scene`` for these cameras and settings: kept when ``scene/made.json`` says it was made
+    from the same, else made again; returns (scene, remade)."""
+    scene = out / "scene"
+    made = {"cameras": _cameras_digest(cams), "max_size": opts.max_size, "num_planes": opts.num_planes,
+            "depth_range": opts.depth_range}
+    stamp = scene / "made.json"
+    if (scene / "pair.txt").is_file() and stamp.is_file() and json.loads(stamp.read_text()) == made:
+        return scene, False
+    if scene.exists():
+        shutil.rmtree(scene)
+    write_photo_scene(cams, scene, max_size=opts.max_size, num_planes=opts.num_planes,
+                      depth_range=opts.depth_range_values)
+    stamp.write_text(json.dumps(made, indent=1) + "\n")
+    return scene, True
+
+
+def map_record(scene: Path, ckpt: dict[str, Any] | None, opts: ReconstructOptions) -> dict[str, Any]:
+    """How this run makes its depth maps (each map's ``DIR/depth/NAME.json``): the method, the
+    checkpoint's content, every setting that changes a map, and the scene's content."""
+    rec: dict[str, Any] = {"method": opts.method, "num_planes": opts.num_planes, "num_sources": opts.num_sources,
+                           "scene": _folder_digest(scene)}
+    if ckpt is None:
+        rec["scale"] = opts.scale
+    else:
+        rec.update(checkpoint=opts.checkpoint or weights.DEFAULT, checkpoint_sha256=file_digest(ckpt["path"]),
+                   adapt=opts.adapt)
+    return rec
+
+
+def _depth_maps(scene: Path, out: Path, ckpt: dict[str, Any] | None, opts: ReconstructOptions) -> dict[str, Any]:
     ids = list(read_mvsnet_cameras(scene).names)
     pairs = read_pair(scene / "pair.txt")
     rank, world = _rank()
     mine = ids[rank::world]
-    todo = [v for v in mine if not has_prediction(out, v)]
-    model = _model(scene, opts, bool(todo))
+    record = map_record(scene, ckpt, opts)
+    todo = [v for v in mine if not has_prediction(out, v, record=record)]
+    stale = [v for v in todo if has_prediction(out, v)]  # maps made otherwise: replaced
+    model = _model(scene, ckpt, opts, bool(todo))
     desc = "depth maps" if world == 1 else f"depth maps (rank {rank} of {world})"
     for vid in tqdm(todo, desc=desc, unit="view", disable=not opts.progress):
         sources = [ids[s] for s, _ in pairs.get(ids.index(vid), [])[:opts.num_sources]]
         view = read_mvsnet(scene, views=[vid, *sources], load_depth=False, dtype=torch.float64)
         depth, conf = _estimate(view, model, opts) if view.num_views >= 2 else (torch.zeros(view.size),) * 2
-        write_prediction(out, vid, depth, conf)
-    return {"views": len(mine), "computed": len(todo), "skipped": len(mine) - len(todo), "rank": rank,
-            "world_size": world}
+        write_prediction(out, vid, depth, conf, record=record)
+    return {"views": len(mine), "computed": len(todo), "skipped": len(mine) - len(todo), "replaced": len(stale),
+            "rank": rank, "world_size": world, "record": record}
 
 
-def _fuse(scene: Path, out: Path, opts: ReconstructOptions) -> dict[str, Any]:
+def _fuse(scene: Path, out: Path, record: dict[str, Any], opts: ReconstructOptions) -> dict[str, Any]:
     full = read_mvsnet(scene, load_depth=False, dtype=torch.float64)
     th = dict(mvsgeom.FUSION_PRESETS[opts.preset])
     if opts.method == "classical":
@@ -85,13 +156,43 @@ def _fuse(scene: Path, out: Path, opts: ReconstructOptions) -> dict[str, Any]:
     if opts.cameras is None and full.num_views >= 4:  # cameras from structure from motion: one more agreeing view
         th["min_consistent"] = max(th["min_consistent"], SFM_MIN_CONSISTENT)
     th.update({k: getattr(opts, k) for k in ("conf_threshold", "min_consistent") if getattr(opts, k) is not None})
-    cloud = fuse_predictions(full, out, out / "fused.ply", preview=out / "preview.png", **th)
+    cloud = fuse_predictions(full, out, out / "fused.ply", preview=out / "preview.png", record=record, **th)
     return {"points": len(cloud), "thresholds": th, "report": dict(cloud.report)}
+
+
+def _remove_temporaries(out: Path) -> list[str]:
+    """Temporaries ``.NAME.*.tmp`` that a killed run left in DIR, DIR/depth and DIR/confidence."""
+    gone = []
+    for folder in (out, out / "depth", out / "confidence", out / "scene"):
+        for p in folder.glob(".*.tmp") if folder.is_dir() else ():
+            if p.is_file():
+                p.unlink()
+                gone.append(str(p))
+    return gone
+
+
+def _photos(photos: Path, out: Path, opts: ReconstructOptions, warnings: list[str]):
+    """The readable photos (a scan; the others named in a warning), before any other work."""
+    if opts.cameras is not None and not photos.is_dir():
+        return None
+    same = photos.resolve() == out.resolve()
+    scan = scan_photos(photos, exclude=OUTPUTS if same else (), least=2 if opts.cameras is None else 0)
+    if scan.bad and opts.cameras is None:  # with --cameras, the views left out are named once they are known
+        _warn(scan.warning(), warnings)
+    return scan
+
+
+def _sfm_options(opts: ReconstructOptions) -> dict[str, Any]:
+    if opts.cameras is not None:
+        return {}
+    return {"camera_model": opts.camera_model, "intrinsics": opts.intrinsics,
+            "refine_intrinsics": opts.refine_intrinsics}
 
 
 def reconstruct(photos: str | Path, out: str | Path, options: ReconstructOptions | None = None) -> dict[str, Any]:
     """Photos to ``out/fused.ply`` (stages in the module docstring); returns the summary (also
-    ``out/reconstruct.json``): photos, registered views, depth maps computed / skipped, fused points.
+    ``out/reconstruct.json``): photos, skipped files, registered views, cameras, depth maps
+    computed / kept / replaced and how they were made, fused points, seconds per stage.
 
     Example:
         >>> reconstruct("no/such/folder", "out")  # doctest: +ELLIPSIS
@@ -100,22 +201,45 @@ def reconstruct(photos: str | Path, out: str | Path, options: ReconstructOptions
     """
     opts = options or ReconstructOptions()
     photos, out = Path(photos), Path(out)
-    num_photos = len(list_photos(photos)) if opts.cameras is None or photos.is_dir() else 0
+    start, seconds, warnings = time.perf_counter(), {}, []
+    ckpt = _checkpoint(opts)
+    scan = _photos(photos, out, opts, warnings)
     out.mkdir(parents=True, exist_ok=True)
     rank, _ = _rank()
     if rank > 0:  # rank 0 makes the cameras and the scene; the others then read them
         _barrier()
-    cams = photo_cameras(photos, out / "sfm", cameras=opts.cameras, progress=opts.progress)
-    scene = out / "scene"
-    write_photo_scene(cams, scene, max_size=opts.max_size, num_planes=opts.num_planes)
+    else:
+        _remove_temporaries(out)
+    t = time.perf_counter()
+    cams = photo_cameras(photos, out / "sfm", cameras=opts.cameras, names=scan.names if opts.cameras is None else None,
+                         progress=opts.progress, verbose=opts.verbose, **_sfm_options(opts))
+    for note in cams.report.get("rescaled", []):
+        _warn(note, warnings)
+    if cams.report.get("skipped"):
+        _warn(f"--cameras: left out {len(cams.report['skipped'])} view(s) without a usable photo ("
+              + "; ".join(f"{p}: {why}" for p, why in cams.report["skipped"].items()) + ")", warnings)
+    seconds["cameras"] = time.perf_counter() - t
+    t = time.perf_counter()
+    scene, _ = _scene(cams, out, opts)  # other ranks (after the barrier) find it made
+    seconds["scene"] = time.perf_counter() - t
     if rank == 0:
         _barrier()
-    depth = _depth_maps(scene, out, opts)
+    t = time.perf_counter()
+    depth = _depth_maps(scene, out, ckpt, opts)
+    seconds["depth"] = time.perf_counter() - t
     _barrier()
-    counts = {"photos": num_photos, "registered": len(cams.names), "depth_maps": depth}
+    skipped = scan.bad if opts.cameras is None else cams.report.get("skipped", {})
+    counts = {"photos": len(scan.names) if scan else 0, "skipped_files": skipped, "registered": len(cams.names),
+              "depth_maps": depth, "method": opts.method, "scene": str(scene)}
     if rank > 0:
-        return {**counts, "method": opts.method, "scene": str(scene)}
-    summary = {**counts, "fused": _fuse(scene, out, opts), "method": opts.method, "scene": str(scene),
-               "ply": str(out / "fused.ply"), "preview": str(out / "preview.png")}
-    (out / "reconstruct.json").write_text(json.dumps(summary, indent=2, default=float) + "\n")
+        return {**counts, "seconds": seconds}
+    t = time.perf_counter()
+    fused = _fuse(scene, out, depth["record"], opts)
+    seconds["fusion"] = time.perf_counter() - t
+    seconds["total"] = time.perf_counter() - start
+    summary = {**counts, "fused": fused, "cameras": cams.report.get("sfm", {"from": str(opts.cameras)}),
+               "ply": str(out / "fused.ply"), "preview": str(out / "preview.png"), "warnings": warnings,
+               "seconds": {k: round(v, 3) for k, v in seconds.items()}}
+    with atomic_write(out / "reconstruct.json") as f:
+        f.write((json.dumps(summary, indent=2, default=float) + "\n").encode())
     return summary

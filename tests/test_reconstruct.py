@@ -135,7 +135,11 @@ def test_cameras_from_an_existing_colmap_text_model(sample, sfm_run, tmp_path):
     a = read_mvsnet_cameras(out / "scene", dtype=torch.float64)
     b = read_mvsnet_cameras(sfm_run / "scene", dtype=torch.float64)
     torch.testing.assert_close(a.cam_T_world, b.cam_T_world, atol=1e-5, rtol=0)
-    torch.testing.assert_close(a.K[:, :2] * 2, b.K[:, :2], atol=0.6, rtol=0)  # half the size: K halves (area rule)
+    from PIL import Image  # at --max-size 120 the undistorted photos (about 240 x 180) come to about half the size
+
+    (wa, ha), (wb, hb) = (Image.open(d / "scene" / "images" / "00000000.png").size for d in (out, sfm_run))
+    assert max(wa, ha) == 120 and abs(wa / wb - 0.5) < 0.02
+    torch.testing.assert_close(a.K, mvsgeom.scale_intrinsics(b.K, wa / wb, ha / hb), atol=1e-3, rtol=0)  # area rule
 
 
 @pytest.fixture(scope="module")

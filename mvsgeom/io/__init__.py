@@ -14,6 +14,7 @@ h5py, lz4, webp) are imported when a format needs them and fail with a
 | ``demon_h5``   | DeMoN ``.h5`` (webp, lz4 float16 depth)                         | ``demon_h5``  |
 | ``hololens``   | ``images/``, ``depth/`` (16-bit mm), ``K.txt``, camera-to-world ``poses.txt`` (RGB-D walks) | ``hololens`` |
 | ``middlebury_motorcycle`` | ``motorcycle_{left,right}.png``, ``motorcycle_disp.npz`` (scikit-image's copy) | ``middlebury`` |
+| ``middlebury_par`` | multi-view ``*_par.txt`` (K, world-to-camera R, t per image) and the images beside it | ``middlebury`` |
 
 Also: PFM (``read_pfm`` / ``write_pfm``), PLY point clouds (``read_ply`` / ``write_ply``), PNG
 images (``write_png``), scene contact sheets (``preview_panel``), ``atomic_write`` and
@@ -52,6 +53,7 @@ from .mvsnet import (
     write_pair,
 )
 from .middlebury import is_middlebury_motorcycle, read_middlebury_motorcycle
+from .middlebury import is_middlebury_par, read_middlebury_par, read_middlebury_par_cameras
 from .pfm import read_pfm, write_pfm
 from .ply import PLYError, read_ply, write_ply
 from .predictions import fuse_predictions, has_prediction, read_predictions, write_prediction
@@ -67,6 +69,7 @@ __all__ = [
     "read_demon_pairs", "read_demon_pairs_cameras", "read_deepmvs", "read_deepmvs_cameras",
     "list_deepmvs_sequences", "read_exr", "write_exr", "read_colmap", "read_colmap_cameras",
     "read_demon_h5", "list_demon_h5_sequences", "read_hololens", "read_hololens_cameras", "parse_frames", "write_demon_h5_view", "read_middlebury_motorcycle",
+    "read_middlebury_par", "read_middlebury_par_cameras",
     "read_ply", "write_ply", "PLYError", "read_image", "write_png", "colorize", "error_map", "to_uint8", "tile_grid",
     "depth_panel", "preview_panel",
     "atomic_write", "remove_stale_temporaries", "MetricsError", "read_metrics", "keep_metrics",
@@ -84,6 +87,7 @@ FORMATS: dict[str, tuple[Any, Any, Any]] = {
     "release": (is_release, read_release, read_release_cameras),
     "hololens": (is_hololens, read_hololens, read_hololens_cameras),
     "middlebury_motorcycle": (is_middlebury_motorcycle, read_middlebury_motorcycle, None),
+    "middlebury_par": (is_middlebury_par, read_middlebury_par, read_middlebury_par_cameras),
 }
 
 

@@ -16,6 +16,7 @@ at (0, 0), so the reader subtracts ``pixel_center = 0.5`` from ``cx`` and ``cy``
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -28,7 +29,8 @@ from ._common import PathLike, SceneFormatError, as_tensor, check_matrix, parse_
 from ._common import read_text_lines, resolve_views, stack_images
 from .cameras import SceneCameras
 
-__all__ = ["read_colmap_cameras", "read_colmap", "find_colmap_model", "is_colmap", "quaternion_to_rotation"]
+__all__ = ["read_colmap_cameras", "read_colmap", "find_colmap_model", "is_colmap", "quaternion_to_rotation",
+           "check_colmap_model"]
 
 # model -> (number of params, index of fx, fy, cx, cy (fy None = same as fx), first distortion index)
 _MODELS = {
@@ -44,6 +46,8 @@ _MODELS = {
     "THIN_PRISM_FISHEYE": (12, 0, 1, 2, 3, 4),
 }
 _FISHEYE = {"SIMPLE_RADIAL_FISHEYE", "RADIAL_FISHEYE", "OPENCV_FISHEYE", "THIN_PRISM_FISHEYE"}
+# COLMAP's binary model ids -> number of params (colmap/sensor/models.h)
+_MODEL_PARAMS = {0: 3, 1: 4, 2: 4, 3: 5, 4: 8, 5: 8, 6: 12, 7: 5, 8: 4, 9: 5, 10: 12, 11: 16}
 
 
 def quaternion_to_rotation(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
@@ -259,3 +263,99 @@ def read_colmap(path: PathLike, *, views: Sequence[int | str] | None = None, ima
             vis[rc[:, 0], rc[:, 1]] = True
     return Scene(images_t, K, T, names=tuple(names[i] for i in idx), points=points, point_visibility=vis,
                  source=str(model))
+
+
+class _Bytes:
+    """A cursor over a binary model file that names the file and the record when it runs out."""
+
+    def __init__(self, path: Path) -> None:
+        self.path, self.data, self.at = path, path.read_bytes(), 0
+
+    def take(self, fmt: str, what: str) -> tuple:
+        size = struct.calcsize(fmt)
+        if self.at + size > len(self.data):
+            raise SceneFormatError(self.path, f"truncated: {what} needs bytes {self.at}..{self.at + size} of a "
+                                              f"{len(self.data)}-byte file")
+        values = struct.unpack_from(fmt, self.data, self.at)
+        self.at += size
+        return values
+
+    def name(self, what: str) -> str:
+        end = self.data.find(b"\0", self.at)
+        if end < 0:
+            raise SceneFormatError(self.path, f"truncated: {what} has no end")
+        text, self.at = self.data[self.at:end].decode("utf-8", "replace"), end + 1
+        return text
+
+    def done(self) -> None:
+        if self.at != len(self.data):
+            raise SceneFormatError(self.path, f"{len(self.data) - self.at} unexpected bytes after the last record")
+
+
+def _walk_cameras_bin(path: Path) -> set[int]:
+    f = _Bytes(path)
+    (n,) = f.take("<Q", "the camera count")
+    ids = set()
+    for i in range(n):
+        cid, model, _, _ = f.take("<iiQQ", f"camera {i + 1} of {n}")
+        if model not in _MODEL_PARAMS:
+            raise SceneFormatError(path, f"camera {i + 1} of {n}: unknown camera model id {model}")
+        f.take(f"<{_MODEL_PARAMS[model]}d", f"camera {i + 1} of {n}'s parameters")
+        ids.add(cid)
+    f.done()
+    return ids
+
+
+def _walk_images_bin(path: Path, cameras: set[int]) -> int:
+    f = _Bytes(path)
+    (n,) = f.take("<Q", "the image count")
+    for i in range(n):
+        what = f"image {i + 1} of {n}"
+        values = f.take("<I7dI", what)
+        name = f.name(what + "'s name")
+        if values[-1] not in cameras:
+            raise SceneFormatError(path, f"{what} ({name}) uses camera {values[-1]}, which cameras.bin lacks")
+        (m,) = f.take("<Q", what + "'s 2-D point count")
+        f.take(f"<{24 * m}x", f"{what}'s {m} 2-D points")
+    f.done()
+    return n
+
+
+def _walk_points_bin(path: Path) -> None:
+    f = _Bytes(path)
+    (n,) = f.take("<Q", "the point count")
+    for i in range(n):
+        *_, length = f.take("<Q3d3BdQ", f"point {i + 1} of {n}")
+        f.take(f"<{8 * length}x", f"point {i + 1} of {n}'s track")
+    f.done()
+
+
+def check_colmap_model(path: PathLike) -> None:
+    """Check a stored COLMAP model folder before COLMAP reads it (its own reader aborts or raises
+    ``IndexError`` on a cut file): binary files are walked record by record, text files parsed.
+
+    Raises:
+        SceneFormatError: naming the file and the record that is missing, truncated or malformed.
+
+    Example:
+        >>> import tempfile
+        >>> d = Path(tempfile.mkdtemp())
+        >>> _ = (d / "cameras.bin").write_bytes(struct.pack("<QiiQQ", 1, 1, 1, 40, 30) + bytes(10))
+        >>> _ = (d / "images.bin").write_bytes(struct.pack("<Q", 0))
+        >>> check_colmap_model(d)  # doctest: +ELLIPSIS
+        Traceback (most recent call last):
+        mvsgeom.io._common.SceneFormatError: .../cameras.bin: truncated: camera 1 of 1's parameters needs bytes ...
+    """
+    path = Path(path)
+    if (path / "cameras.bin").is_file() or (path / "images.bin").is_file():
+        for name in ("cameras.bin", "images.bin"):
+            if not (path / name).is_file():
+                raise SceneFormatError(path / name, "missing file of a binary COLMAP model")
+        if not _walk_images_bin(path / "images.bin", _walk_cameras_bin(path / "cameras.bin")):
+            raise SceneFormatError(path / "images.bin", "no images")
+        if (path / "points3D.bin").is_file():
+            _walk_points_bin(path / "points3D.bin")
+        return
+    model, cams, images = _model(path, True, 0.5)
+    if (model / "points3D.txt").is_file():
+        _read_points_txt(model / "points3D.txt")

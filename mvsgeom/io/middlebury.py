@@ -1,4 +1,14 @@
-"""The Middlebury 2014 *Motorcycle* stereo pair as scikit-image ships it, as a two-view Scene.
+"""Middlebury data: the multi-view stereo sets' camera files (``*_par.txt``, e.g. templeRing,
+dinoRing), and the 2014 *Motorcycle* stereo pair as scikit-image ships it, as a two-view Scene.
+
+**Multi-view ``*_par.txt``** (Seitz et al. 2006): the first line is the image count, then one line
+per image ``NAME k11 k12 k13 k21 k22 k23 k31 k32 k33 r11 r12 r13 r21 r22 r23 r31 r32 r33 t1 t2 t3``;
+a world point X projects to ``K (R X + t)``, so ``[R | t]`` is world to camera, in the image's
+pixels with the origin at the top-left pixel (read as that pixel's centre, this project's
+convention). The images lie beside the file. No depth range is given: pass one
+(``--depth-range``) or use a source of sparse points.
+
+**Motorcycle pair.**
 
 ``skimage.data.stereo_motorcycle()`` holds the left / right images (500, 741) RGB, 4x down-sampled
 from the benchmark's default exposure, and the left view's ground-truth disparity in pixels
@@ -26,9 +36,12 @@ import numpy as np
 import torch
 
 from ..scene import Scene
-from ._common import PathLike, SceneFormatError, read_image, require_file
+from ._common import PathLike, SceneFormatError, check_intrinsics, check_pose, parse_numbers, read_image
+from ._common import read_text_lines, require_file, resolve_views, stack_images
+from .cameras import SceneCameras
 
-__all__ = ["MOTORCYCLE_CALIBRATION", "MOTORCYCLE_FILES", "is_middlebury_motorcycle", "read_middlebury_motorcycle"]
+__all__ = ["MOTORCYCLE_CALIBRATION", "MOTORCYCLE_FILES", "is_middlebury_motorcycle", "read_middlebury_motorcycle",
+           "find_middlebury_par", "is_middlebury_par", "read_middlebury_par_cameras", "read_middlebury_par"]
 
 #: Calibration of the 4x down-sampled pair (scikit-image's docstring): pixels, and mm for the baseline.
 MOTORCYCLE_CALIBRATION = {"focal": 994.978, "cx": 311.193, "cy": 254.877, "doffs": 31.086, "baseline_mm": 193.001}
@@ -125,3 +138,72 @@ def read_middlebury_motorcycle(path: PathLike | None = None, *, pixel_disparity_
         else:
             raise ValueError(f"views: {v!r} is not a view of the motorcycle pair (names {scene.names} or 0, 1)")
     return scene.select(index)
+
+
+def find_middlebury_par(path: PathLike) -> Path | None:
+    """The ``*_par.txt`` that ``path`` is or holds (exactly one), else None."""
+    path = Path(path)
+    if path.is_file():
+        return path if path.name.endswith("_par.txt") else None
+    found = sorted(path.glob("*_par.txt")) if path.is_dir() else []
+    return found[0] if len(found) == 1 else None
+
+
+def is_middlebury_par(path: Path) -> bool:
+    """A ``*_par.txt`` file, or a folder with exactly one."""
+    return find_middlebury_par(path) is not None
+
+
+def _read_par(path: PathLike) -> tuple[Path, list[str], np.ndarray, np.ndarray]:
+    par = find_middlebury_par(path)
+    if par is None:
+        raise SceneFormatError(Path(path), "expected a Middlebury *_par.txt (or a folder with exactly one)")
+    lines = [ln for ln in read_text_lines(par, "camera file") if ln.strip()]
+    if not lines:
+        raise SceneFormatError(par, "empty camera file")
+    try:
+        count = int(lines[0].split()[0])
+    except ValueError:
+        raise SceneFormatError(par, f"line 1: expected the image count, got {lines[0]!r}") from None
+    if count != len(lines) - 1:
+        raise SceneFormatError(par, f"line 1 says {count} images but {len(lines) - 1} camera lines follow")
+    names, Ks, Ts = [], [], []
+    for no, ln in enumerate(lines[1:], start=2):
+        tok = ln.split()
+        v = parse_numbers(tok[1:], par, f"line {no} (NAME, 9 of K, 9 of R, 3 of t)", count=21)
+        K = check_intrinsics(np.array(v[:9]).reshape(3, 3), par, f"line {no} K")
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = np.array(v[9:18]).reshape(3, 3), v[18:21]
+        names.append(tok[0])
+        Ks.append(K)
+        Ts.append(check_pose(T, par, f"line {no} [R | t]"))
+    if len(set(names)) != len(names):
+        raise SceneFormatError(par, "duplicate image names")
+    return par, names, np.stack(Ks), np.stack(Ts)
+
+
+def read_middlebury_par_cameras(path: PathLike, *, dtype: torch.dtype = torch.float32) -> SceneCameras:
+    """The cameras of a Middlebury ``*_par.txt`` (the file or its folder), in file order; names
+    are the image file names.
+
+    Example:
+        >>> import tempfile
+        >>> d = Path(tempfile.mkdtemp())
+        >>> _ = (d / "toy_par.txt").write_text("1\\na.png 100 0 20 0 100 15 0 0 1 1 0 0 0 1 0 0 0 1 0 0 2\\n")
+        >>> c = read_middlebury_par_cameras(d)
+        >>> c.names, c.K[0, 0, 2].item(), c.cam_T_world[0, 2, 3].item()
+        (('a.png',), 20.0, 2.0)
+    """
+    _, names, K, T = _read_par(path)
+    return SceneCameras(tuple(names), torch.tensor(K, dtype=dtype), torch.tensor(T, dtype=dtype), None, None)
+
+
+def read_middlebury_par(path: PathLike, *, views: Sequence[int | str] | None = None, load_depth: bool = False,
+                        dtype: torch.dtype = torch.float32) -> Scene:
+    """A Middlebury multi-view set (``*_par.txt`` and the images beside it) as a :class:`Scene`
+    without depth (none is published); ``views``: names or indices in file order."""
+    par, names, K, T = _read_par(path)
+    idx = resolve_views(names, views, par)
+    images = stack_images([read_image(par.parent / names[i], dtype=dtype) for i in idx], par.parent)
+    return Scene(images, torch.tensor(K[idx], dtype=dtype), torch.tensor(T[idx], dtype=dtype),
+                 names=tuple(names[i] for i in idx), source=str(par))

@@ -1,23 +1,33 @@
 """Cameras from plain photos (structure from motion with pycolmap) or from a stored model, and
 the ``scene/`` folder in MVSNet layout that ``atvsnet reconstruct`` builds from them.
 
-* :func:`sfm_cameras`: pycolmap (the optional extra ``sfm``): SIFT features (one shared
-  camera, PINHOLE, focal from the default prior), exhaustive matching for up to
-  ``EXHAUSTIVE_MAX`` photos, sequential matching (neighbours in name order) above, incremental
-  mapping (the model with most registered images), undistortion to pinhole.
-* :func:`photo_cameras`: those cameras, or an existing COLMAP model (text or binary,
-  undistorted by pycolmap), or an MVSNet folder (``cams/``; its ``pair.txt`` and depth lines
-  are used when present), as :class:`PhotoCameras`.
+* :func:`sfm_cameras`: pycolmap (the optional extra ``sfm``) on the readable photos
+  (:func:`mvsgeom.io.photos.scan_photos`): SIFT features with one camera per physical camera
+  (EXIF make, model and image size), a lens model with distortion (``camera_model``, default
+  ``SIMPLE_RADIAL``), the focal prior from EXIF where present (or ``intrinsics``), exhaustive
+  matching for up to ``EXHAUSTIVE_MAX`` photos, sequential matching above, incremental mapping
+  (the model with most registered images), undistortion to pinhole. COLMAP's log goes to
+  ``work/colmap.log``; what was asked and what came out is in ``work/sfm.json``, and a rerun with
+  other photos or settings redoes the work.
+* :func:`photo_cameras`: those cameras, or an existing COLMAP model (text or binary, checked and
+  undistorted by pycolmap), an MVSNet folder (``cams/``) or a Middlebury ``*_par.txt``, as
+  :class:`PhotoCameras`.
 * :func:`write_photo_scene`: ``images/``, ``cams/``, ``pair.txt`` and ``names.json`` at the
   processing size; sources by MVSNet's view-selection score, depth ranges from the sparse points.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import os
 import shutil
+import sqlite3
+import sys
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -26,13 +36,25 @@ from ..camera import scale_intrinsics
 from ..disparity import depth_to_disparity
 from ..viewselect import depth_ranges_from_points, view_selection_scores
 from ._common import MissingExtraError, PathLike
+from .colmap import check_colmap_model
+from .middlebury import find_middlebury_par, read_middlebury_par_cameras
 from .mvsnet import read_mvsnet_cameras, write_mvsnet_cam, write_pair
+from .photos import PHOTO_SUFFIXES, check_photo, exif_camera, file_digest, scan_photos
 
-__all__ = ["EXHAUSTIVE_MAX", "PHOTO_SUFFIXES", "PhotoCameras", "list_photos", "sfm_cameras", "photo_cameras",
-           "write_photo_scene"]
+__all__ = ["EXHAUSTIVE_MAX", "PHOTO_SUFFIXES", "CAMERA_MODELS", "PhotoCameras", "list_photos", "parse_intrinsics",
+           "sfm_cameras", "photo_cameras", "write_photo_scene", "colmap_log"]
 
 EXHAUSTIVE_MAX = 60  # photos up to which every pair is matched
-PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
+#: lens models SfM may estimate (COLMAP's names); "auto" is SIMPLE_RADIAL (one focal length and k1), or
+#: OPENCV (fx, fy, k1, k2, p1, p2) when a K file gives fx != fy
+CAMERA_MODELS = ("auto", "SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV")
+_SINGLE_FOCAL = {"SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"}
+_EXTRA_PARAMS = {"SIMPLE_PINHOLE": 0, "PINHOLE": 0, "SIMPLE_RADIAL": 1, "RADIAL": 2, "OPENCV": 4}
+_RECORD_VERSION = 2  # bump when the SfM recipe changes, so older work folders are redone
+#: photos whose longer side is at most this many pixels get SIFT's peak threshold SMALL_PHOTO_PEAK_THRESHOLD
+#: instead of COLMAP's 0.0067: about twice the features, and with them the focal length (docs/reconstruct.md)
+SMALL_PHOTO_SIDE = 1600
+SMALL_PHOTO_PEAK_THRESHOLD = 0.002
 
 
 def _pycolmap():
@@ -45,7 +67,8 @@ def _pycolmap():
 
 
 def list_photos(folder: PathLike) -> list[str]:
-    """The sorted names of the photos (``PHOTO_SUFFIXES``) in ``folder``; at least 2.
+    """The sorted names of the readable photos (``PHOTO_SUFFIXES``) in ``folder``; at least 2
+    (:func:`mvsgeom.io.photos.scan_photos`, whose ``bad`` names the files left out).
 
     Raises:
         FileNotFoundError: not a folder. ValueError: fewer than 2 photos.
@@ -59,22 +82,174 @@ def list_photos(folder: PathLike) -> list[str]:
         >>> list_photos(d)
         ['a.png', 'b.JPG']
     """
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise FileNotFoundError(f"PHOTOS {folder}: not a folder")
-    names = sorted(p.name for p in folder.iterdir() if p.suffix.lower() in PHOTO_SUFFIXES)
-    if len(names) < 2:
-        raise ValueError(f"PHOTOS {folder}: found {len(names)} photo(s) ({'/'.join(PHOTO_SUFFIXES)}); need at least 2")
-    return names
+    return scan_photos(folder).names
 
 
-def sfm_cameras(photos: PathLike, work: PathLike, *, progress: bool = True, num_threads: int = 1,
-                seed: int = 0) -> Path:
+@contextlib.contextmanager
+def colmap_log(path: PathLike, *, verbose: bool = False) -> Iterator[None]:
+    """Send what the process writes to file descriptors 1 and 2 (COLMAP's glog lines and its
+    ``std::cout``) to the end of ``path`` while the block runs; ``verbose=True`` leaves them be."""
+    if verbose:
+        yield
+        return
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = os.dup(1), os.dup(2)
+    try:
+        with open(path, "ab") as log:
+            os.dup2(log.fileno(), 1)
+            os.dup2(log.fileno(), 2)
+            try:
+                yield
+            finally:
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os.dup2(saved[0], 1)
+                os.dup2(saved[1], 2)
+    finally:
+        for fd in saved:
+            os.close(fd)
+
+
+def parse_intrinsics(text: str | None) -> dict[str, Any]:
+    """``--intrinsics``: ``auto`` (EXIF where present, else COLMAP's prior of 1.2 x the longer side),
+    ``exif`` (every photo must carry an EXIF focal length), a focal length in pixels (``1520``), or
+    a file holding a 3 x 3 K (this project's pixel centres: the top-left pixel at (0, 0)).
+
+    Returns:
+        ``{"kind": "auto" | "exif" | "focal" | "K", "focal": float | None, "K": 3x3 list | None}``.
+
+    Example:
+        >>> parse_intrinsics("1520")["focal"], parse_intrinsics(None)["kind"]
+        (1520.0, 'auto')
+    """
+    text = "auto" if text is None else str(text).strip()
+    if text.lower() in ("auto", "exif"):
+        return {"kind": text.lower(), "focal": None, "K": None}
+    try:
+        focal = float(text)
+    except ValueError:
+        focal = None
+    if focal is not None:
+        if not (np.isfinite(focal) and focal > 0):
+            raise ValueError(f"--intrinsics: a focal length must be finite and > 0 pixels, got {text}")
+        return {"kind": "focal", "focal": focal, "K": None}
+    path = Path(text)
+    if not path.is_file():
+        raise FileNotFoundError(f"--intrinsics {text}: not 'auto', 'exif', a focal length in pixels or a K file")
+    try:
+        K = np.loadtxt(path, dtype=np.float64, ndmin=2)
+    except ValueError as exc:
+        raise ValueError(f"--intrinsics {path}: not a 3 x 3 matrix of numbers ({exc})") from None
+    if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0 \
+            or not np.allclose(K[2], [0, 0, 1]) or K[1, 0] != 0:
+        raise ValueError(f"--intrinsics {path}: expected K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, "
+                         f"got {K.tolist()}")
+    return {"kind": "K", "focal": None, "K": K.tolist()}
+
+
+def _lens_model(camera_model: str, intrinsics: dict[str, Any]) -> str:
+    """The COLMAP model for ``camera_model`` ("auto": SIMPLE_RADIAL, or OPENCV for a K with fx != fy)."""
+    if camera_model not in CAMERA_MODELS:
+        raise ValueError(f"--camera-model must be one of {CAMERA_MODELS}, got {camera_model!r}")
+    K = intrinsics["K"]
+    square = K is None or abs(K[0][0] - K[1][1]) <= 1e-3 * K[0][0]
+    if camera_model == "auto":
+        return "SIMPLE_RADIAL" if square else "OPENCV"
+    if not square and camera_model in _SINGLE_FOCAL:
+        raise ValueError(f"--intrinsics gives fx {K[0][0]} != fy {K[1][1]}, which --camera-model {camera_model} "
+                         f"(one focal length) cannot hold; use PINHOLE or OPENCV")
+    return camera_model
+
+
+def _colmap_params(model: str, width: int, height: int, focal: float | None, K: list | None) -> str:
+    """COLMAP's ``camera_params`` string (its pixel centres: the top-left at (0.5, 0.5)); '' = its prior."""
+    if K is not None:
+        fx, fy, cx, cy = K[0][0], K[1][1], K[0][2] + 0.5, K[1][2] + 0.5
+    elif focal is not None:
+        fx = fy = focal
+        cx, cy = width / 2, height / 2
+    else:
+        return ""
+    head = [(fx + fy) / 2] if model in _SINGLE_FOCAL else [fx, fy]
+    return ",".join(f"{v:.10g}" for v in [*head, cx, cy] + [0.0] * _EXTRA_PARAMS[model])
+
+
+def _camera_groups(photos: Path, names: list[str], intrinsics: dict[str, Any]) -> list[dict[str, Any]]:
+    """The photos by physical camera (EXIF make, model, image size and EXIF focal), each with its
+    focal prior and where it came from."""
+    groups: dict[tuple, dict[str, Any]] = {}
+    missing = []
+    for n in names:
+        ex = exif_camera(photos / n)
+        if intrinsics["kind"] == "exif" and ex["focal_px"] is None:
+            missing.append(n)
+        focal, source = ex["focal_px"], ex["focal_from"]
+        if intrinsics["kind"] == "focal":
+            focal, source = intrinsics["focal"], "--intrinsics"
+        elif intrinsics["kind"] == "K":
+            focal, source = None, "--intrinsics (K file)"
+        key = (ex["make"], ex["model"], ex["width"], ex["height"], None if focal is None else round(focal, 3))
+        g = groups.setdefault(key, {"make": ex["make"], "model": ex["model"], "width": ex["width"],
+                                    "height": ex["height"], "focal_prior": focal,
+                                    "focal_from": source or "COLMAP's prior (1.2 x the longer side)", "names": []})
+        g["names"].append(n)
+    if missing:
+        raise ValueError(f"--intrinsics exif: no EXIF focal length (FocalLength with FocalPlaneXResolution, or "
+                         f"FocalLengthIn35mmFilm) in {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
+    return list(groups.values())
+
+
+def _inputs_record(photos: Path, names: list[str], **settings: Any) -> dict[str, Any]:
+    """What an SfM run depends on: the photos' content and the settings."""
+    return {"version": _RECORD_VERSION, "photos": {n: file_digest(photos / n) for n in names}, **settings}
+
+
+def _database_summary(db: Path, names: list[str]) -> str:
+    """Features per photo and verified pairs, for the message of a run that registered nothing."""
+    try:
+        with contextlib.closing(sqlite3.connect(db)) as con:
+            feats = [r[0] for r in con.execute("SELECT rows FROM keypoints")]
+            pairs = con.execute("SELECT COUNT(*) FROM two_view_geometries WHERE rows > 0").fetchone()[0]
+    except sqlite3.Error:
+        return ""
+    f = sorted(feats) or [0]
+    total = len(names) * (len(names) - 1) // 2
+    return (f"; SIFT features per photo: min {f[0]}, median {f[len(f) // 2]}; image pairs with verified matches: "
+            f"{pairs} of {total}")
+
+
+def _clear(work: Path) -> None:
+    for sub in ("database.db", "sparse", "best", "dense", "dense.tmp", "sfm.json"):
+        p = work / sub
+        if p.is_dir():
+            shutil.rmtree(p)
+        elif p.exists():
+            p.unlink()
+
+
+def sfm_cameras(photos: PathLike, work: PathLike, *, names: list[str] | None = None, camera_model: str = "auto",
+                intrinsics: str | None = "auto", refine_intrinsics: bool | None = None, progress: bool = True,
+                verbose: bool = False, num_threads: int = 1, seed: int = 0) -> Path:
     """Structure from motion on a folder of photos; returns the undistorted model folder.
 
     Writes ``work/database.db``, ``work/sparse/`` (every model), ``work/best/`` (binary, the
-    model with most registered images) and ``work/dense/`` (``images/`` undistorted to pinhole,
-    ``sparse/`` binary). Skips what exists. ``progress=False`` keeps COLMAP's INFO log quiet.
+    model with most registered images), ``work/dense/`` (``images/`` undistorted to pinhole,
+    ``sparse/`` binary), ``work/colmap.log`` (COLMAP's log; ``verbose=True`` prints it instead) and
+    ``work/sfm.json`` (``inputs``: the photos' SHA-256 and the settings; ``cameras``: each camera's
+    model, parameters, focal prior and whether it was held fixed). A rerun with the same inputs
+    reuses the model; with other photos or settings it starts again.
+
+    Args:
+        photos: the folder. names: the photos to use (default :func:`list_photos`).
+        camera_model: a name of :data:`CAMERA_MODELS`.
+        intrinsics: see :func:`parse_intrinsics`. ``refine_intrinsics``: let bundle adjustment
+            move the focal length (and a K file's principal point stays where it is); default:
+            refined for ``auto`` / ``exif``, held fixed for a focal length or a K file. The lens
+            distortion of the model is always estimated.
+        progress: a bar over the steps. num_threads, seed: see below.
 
     Deterministic by default: ``seed`` seeds COLMAP's random generator (``pycolmap.set_random_seed``,
     RANSAC in matching and mapping) and the mapper (``IncrementalPipelineOptions.random_seed``), and
@@ -84,66 +259,136 @@ def sfm_cameras(photos: PathLike, work: PathLike, *, progress: bool = True, num_
 
     Raises:
         FileNotFoundError: not a folder. ValueError: fewer than 2 photos, ``num_threads`` 0 or
-        below -1, or no image registered.
+        below -1, bad ``intrinsics``, or no image registered (the message says what was tried).
 
     Example:
         >>> sfm_cameras("no/such/folder", "work")  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         FileNotFoundError: PHOTOS no/such/folder: not a folder
     """
+    from tqdm.auto import tqdm
+
     photos, work = Path(photos), Path(work)
-    names = list_photos(photos)
+    names = list_photos(photos) if names is None else list(names)
     if num_threads == 0 or num_threads < -1:
         raise ValueError(f"num_threads must be >= 1 or -1 (every core), got {num_threads}")
+    intr = parse_intrinsics(intrinsics)
+    model = _lens_model(camera_model, intr)
+    fixed = intr["kind"] in ("focal", "K") if refine_intrinsics is None else not refine_intrinsics
+    record = _inputs_record(photos, names, camera_model=model, intrinsics=intr, fixed=fixed, seed=seed)
     dense = work / "dense"
-    if (dense / "sparse" / "images.bin").is_file():
+    done = work / "sfm.json"
+    if (dense / "sparse" / "images.bin").is_file() and done.is_file() \
+            and json.loads(done.read_text()).get("inputs") == record:
         return dense
     pycolmap = _pycolmap()
-    if not progress:  # COLMAP's own log lines are its progress report
-        pycolmap.logging.minloglevel = max(int(pycolmap.logging.minloglevel), 1)
+    _clear(work)
     work.mkdir(parents=True, exist_ok=True)
+    log = work / "colmap.log"
+    groups = _camera_groups(photos, names, intr)
     db = work / "database.db"
-    if db.exists():
-        db.unlink()  # a half-made database from an interrupted run
     pycolmap.set_random_seed(seed)
+    steps = ["features", "matching", "mapping", "undistortion"]
+    bar = tqdm(total=len(steps), desc="structure from motion", unit="step", disable=not progress)
+    with bar:
+        bar.set_postfix_str(steps[0])
+        with colmap_log(log, verbose=verbose):
+            for g in groups:
+                _extract(pycolmap, db, photos, g, model, intr, num_threads)
+        bar.update()
+        bar.set_postfix_str(steps[1])
+        with colmap_log(log, verbose=verbose):
+            _match(pycolmap, db, len(names), num_threads)
+        bar.update()
+        bar.set_postfix_str(steps[2])
+        with colmap_log(log, verbose=verbose):
+            models = _map(pycolmap, db, photos, work / "sparse", fixed=fixed, num_threads=num_threads, seed=seed)
+        if not models:
+            raise ValueError(f"PHOTOS {photos}: structure from motion registered no images of the {len(names)} photos "
+                             f"tried ({_shorten(names)}; {model} cameras){_database_summary(db, names)}; "
+                             f"too little overlap or texture? COLMAP's log: {log}")
+        best = max(models.values(), key=lambda r: r.num_reg_images())
+        best_dir = work / "best"
+        best_dir.mkdir(exist_ok=True)
+        best.write(best_dir)
+        bar.update()
+        bar.set_postfix_str(steps[3])
+        with colmap_log(log, verbose=verbose):
+            _undistort(work, best_dir, photos)
+        bar.update()
+    report = {"tried": names, "registered": sorted(im.name for im in best.images.values() if im.has_pose),
+              "cameras": _camera_report(best, groups, fixed), "log": str(log)}
+    done.write_text(json.dumps({"inputs": record, "report": report}, indent=1) + "\n")
+    return dense
+
+
+def _shorten(names: list[str]) -> str:
+    return ", ".join(names) if len(names) <= 6 else f"{', '.join(names[:3])}, ..., {', '.join(names[-2:])}"
+
+
+def _extract(pycolmap, db: Path, photos: Path, group: dict[str, Any], model: str, intr: dict[str, Any],
+             num_threads: int) -> None:
+    """SIFT features of one physical camera's photos, as one COLMAP camera with its prior (small photos:
+    a lower peak threshold, :data:`SMALL_PHOTO_SIDE`)."""
     reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "PINHOLE"
+    reader.camera_model = model
+    reader.camera_params = _colmap_params(model, group["width"], group["height"], group["focal_prior"], intr["K"])
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = num_threads
-    pycolmap.extract_features(db, photos, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
+    if max(group["width"], group["height"]) <= SMALL_PHOTO_SIDE:
+        extraction.sift.peak_threshold = SMALL_PHOTO_PEAK_THRESHOLD
+    pycolmap.extract_features(db, photos, image_names=group["names"], camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu)
+
+
+def _match(pycolmap, db: Path, num_photos: int, num_threads: int) -> None:
     matching = pycolmap.FeatureMatchingOptions()
     matching.num_threads = num_threads
-    if len(names) <= EXHAUSTIVE_MAX:
+    if num_photos <= EXHAUSTIVE_MAX:
         pycolmap.match_exhaustive(db, matching_options=matching, device=pycolmap.Device.cpu)
     else:
         pycolmap.match_sequential(db, matching_options=matching, device=pycolmap.Device.cpu)
+
+
+def _map(pycolmap, db: Path, photos: Path, sparse: Path, *, fixed: bool, num_threads: int, seed: int) -> dict:
     opts = pycolmap.IncrementalPipelineOptions()
     opts.random_seed = seed
     opts.num_threads = num_threads
     opts.mapper.init_min_tri_angle = 4.0  # photo sets with short baselines still initialise
-    sparse = work / "sparse"
-    if sparse.exists():
-        shutil.rmtree(sparse)
+    if fixed:  # the given focal length (and principal point) stays; the distortion is still estimated
+        opts.ba_refine_focal_length = False
+        opts.ba_refine_principal_point = False
+        opts.mapper.abs_pose_refine_focal_length = False
     sparse.mkdir(parents=True)
-    models = pycolmap.incremental_mapping(db, photos, sparse, options=opts)
-    if not models:
-        raise ValueError(f"PHOTOS {photos}: structure from motion registered no images (too little overlap or texture?)")
-    best = max(models.values(), key=lambda r: r.num_reg_images())
-    best_dir = work / "best"
-    best_dir.mkdir(exist_ok=True)
-    best.write(best_dir)
-    _undistort(work, best_dir, photos)
-    return dense
+    return pycolmap.incremental_mapping(db, photos, sparse, options=opts)
 
 
-def _undistort(work: Path, model: Path, photos: Path) -> None:
+def _camera_report(rec, groups: list[dict[str, Any]], fixed: bool) -> list[dict[str, Any]]:
+    """Per camera of the model: its lens model and parameters, the prior, held fixed or refined."""
+    out = []
+    by_image = {im.name: im.camera_id for im in rec.images.values()}
+    for g in groups:
+        ids = {by_image[n] for n in g["names"] if n in by_image}
+        for cid in sorted(ids):
+            cam = rec.cameras[cid]
+            fx, fy = float(cam.focal_length_x), float(cam.focal_length_y)
+            out.append({"camera_id": int(cid), "model": cam.model_name, "params": [float(v) for v in cam.params],
+                        "params_info": cam.params_info, "fx": fx, "fy": fy, "width": int(cam.width),
+                        "height": int(cam.height), "make": g["make"], "model_name": g["model"],
+                        "focal_prior": g["focal_prior"], "focal_from": g["focal_from"],
+                        "intrinsics": "held fixed" if fixed else "refined", "photos": len(g["names"])})
+    return out
+
+
+def _undistort(work: Path, model: Path, photos: Path, names: list[str] | None = None) -> None:
     """``work/dense`` from ``model`` (written under a temporary name, renamed when complete)."""
     tmp = work / "dense.tmp"
     if tmp.exists():
         shutil.rmtree(tmp)
     tmp.parent.mkdir(parents=True, exist_ok=True)
-    _pycolmap().undistort_images(tmp, model, photos)
+    _pycolmap().undistort_images(tmp, model, photos, image_names=names or [], num_threads=1)
+    if (work / "dense").exists():
+        shutil.rmtree(work / "dense")
     tmp.rename(work / "dense")
 
 
@@ -156,6 +401,8 @@ class PhotoCameras:
         K: ``(V, 3, 3)`` float64. cam_T_world: ``(V, 4, 4)`` float64.
         points: ``(P, 3)`` sparse points, visibility ``(V, P)`` bool (from a COLMAP model).
         depth_range: ``(V, 2)`` depth min, max; pair_scores ``(V, V)`` (from MVSNet files).
+        report: what was found on the way (``skipped``: file -> why it was left out;
+            ``rescaled``: notes on intrinsics brought to the photos' size; ``sfm``: the SfM record).
 
     Example:
         >>> c = PhotoCameras(["a.jpg", "b.jpg"], [Path("a.jpg"), Path("b.jpg")],
@@ -172,6 +419,7 @@ class PhotoCameras:
     visibility: torch.Tensor | None = None
     depth_range: torch.Tensor | None = None
     pair_scores: torch.Tensor | None = None
+    report: dict[str, Any] = dataclasses.field(default_factory=dict)
 
     @property
     def num_views(self) -> int:
@@ -179,13 +427,15 @@ class PhotoCameras:
         return len(self.names)
 
 
-def _colmap_cameras(model: Path, image_dir: Path) -> PhotoCameras:
-    """Cameras and sparse points of an undistorted (pinhole) COLMAP model, text or binary."""
+def _colmap_cameras(model: Path, image_dir: Path, report: dict[str, Any] | None = None) -> PhotoCameras:
+    """Cameras and sparse points of an undistorted (pinhole) COLMAP model, text or binary; images
+    missing from ``image_dir`` (left out of the undistortion) are left out."""
     pycolmap = _pycolmap()
     rec = pycolmap.Reconstruction(model)
-    images = sorted((im for im in rec.images.values() if im.has_pose), key=lambda im: im.name)
+    images = sorted((im for im in rec.images.values() if im.has_pose and (image_dir / im.name).is_file()),
+                    key=lambda im: im.name)
     if len(images) < 2:
-        raise ValueError(f"COLMAP model {model}: {len(images)} registered image(s); need at least 2")
+        raise ValueError(f"COLMAP model {model}: {len(images)} registered image(s) with a readable photo; need at least 2")
     Ks, Ts = [], []
     for im in images:
         cam = im.camera
@@ -206,28 +456,128 @@ def _colmap_cameras(model: Path, image_dir: Path) -> PhotoCameras:
         vis[rc[:, 0], rc[:, 1]] = True
     return PhotoCameras([im.name for im in images], [image_dir / im.name for im in images],
                         torch.tensor(np.stack(Ks)), torch.tensor(np.stack(Ts)),
-                        torch.tensor(np.array(pts).reshape(-1, 3)), vis)
+                        torch.tensor(np.array(pts).reshape(-1, 3)), vis, report=report or {})
+
+
+def _photo_size(path: Path) -> tuple[int, int]:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return im.size
+
+
+def _keep_readable(paths: list[Path]) -> dict[str, str]:
+    """Name -> why, for the ``paths`` that are not usable photos."""
+    return {str(p): why for p in paths if (why := check_photo(p)) is not None}
+
+
+def _matched_size(K: torch.Tensor, photo: Path, reference: Path | None, flag: str) -> tuple[torch.Tensor, str | None]:
+    """K for ``photo``'s size: rescaled (and a note saying so) when ``reference`` (the image the cam
+    file was written for) has another size by one factor; a principal point outside the photo is refused."""
+    w, h = _photo_size(photo)
+    if reference is not None and reference.is_file() and reference.resolve() != photo.resolve():
+        rw, rh = _photo_size(reference)
+        if (rw, rh) != (w, h):
+            sx, sy = w / rw, h / rh
+            if abs(sx - sy) > 0.01 * max(sx, sy):
+                raise ValueError(f"{flag}: photo {photo} is {w}x{h} but the camera was made for {reference} at "
+                                 f"{rw}x{rh}, a different aspect ratio; give the photos the cameras were made for")
+            return (scale_intrinsics(K[None], sx, sy)[0],
+                    f"{photo.name}: {w}x{h}, the cameras' images are {rw}x{rh}: K rescaled by {sx:.4g} x {sy:.4g}")
+    cx, cy = float(K[0, 2]), float(K[1, 2])
+    if not (0 <= cx < w and 0 <= cy < h):
+        raise ValueError(f"{flag}: photo {photo} is {w}x{h} but its camera's principal point ({cx:.1f}, {cy:.1f}) "
+                         f"lies outside it; are the photos at the size the cameras were made for?")
+    return K, None
 
 
 def _mvsnet_cameras(root: Path, photos: Path) -> PhotoCameras:
     cams = read_mvsnet_cameras(root, dtype=torch.float64)
-    paths = []
+    found = {}
     for n in cams.names:
-        found = [d / f"{n}{s}" for d in (photos, root / "images") for s in PHOTO_SUFFIXES if (d / f"{n}{s}").is_file()]
-        if not found:
+        cand = [d / f"{n}{s}" for d in (photos, root / "images") for s in PHOTO_SUFFIXES if (d / f"{n}{s}").is_file()]
+        if not cand:
             raise FileNotFoundError(f"--cameras {root}: no image for view {n} in {photos} or {root / 'images'}")
-        paths.append(found[0])
+        found[n] = cand[0]
+    skipped = _keep_readable(list(found.values()))
+    keep = [i for i, n in enumerate(cams.names) if str(found[n]) not in skipped]
+    if len(keep) < 2:
+        raise ValueError(f"--cameras {root}: {len(keep)} view(s) with a readable photo; need at least 2 (skipped: "
+                         f"{'; '.join(f'{p}: {w}' for p, w in skipped.items())})")
+    Ks, notes = [], []
+    for i in keep:
+        n = cams.names[i]
+        refs = [root / "images" / f"{n}{s}" for s in PHOTO_SUFFIXES if (root / "images" / f"{n}{s}").is_file()]
+        K, note = _matched_size(cams.K[i], found[n], refs[0] if refs else None, f"--cameras {root}")
+        Ks.append(K)
+        notes += [note] if note else []
     rng = None
     if cams.disparity_range is not None:
-        rng = depth_to_disparity(cams.disparity_range.flip(-1))[0]  # (max, min) disparity -> (min, max) depth
-    return PhotoCameras(list(cams.names), paths, cams.K, cams.cam_T_world, depth_range=rng, pair_scores=cams.pair_scores)
+        rng = depth_to_disparity(cams.disparity_range[keep].flip(-1))[0]  # (max, min) disparity -> (min, max) depth
+    scores = cams.pair_scores[keep][:, keep] if cams.pair_scores is not None else None
+    return PhotoCameras([cams.names[i] for i in keep], [found[cams.names[i]] for i in keep], torch.stack(Ks),
+                        cams.cam_T_world[keep], depth_range=rng, pair_scores=scores,
+                        report={"skipped": skipped, "rescaled": notes})
 
 
-def photo_cameras(photos: PathLike, work: PathLike, *, cameras: PathLike | None = None,
-                  progress: bool = True, num_threads: int = 1, seed: int = 0) -> PhotoCameras:
+def _par_cameras(par: Path, photos: Path) -> PhotoCameras:
+    """A Middlebury ``*_par.txt``: the photos by name from ``photos`` (else beside the file)."""
+    cams = read_middlebury_par_cameras(par, dtype=torch.float64)
+    paths = []
+    for n in cams.names:
+        cand = [d / n for d in (photos, par.parent) if (d / n).is_file()]
+        if not cand:
+            raise FileNotFoundError(f"--cameras {par}: no photo {n} in {photos} or {par.parent}")
+        paths.append(cand[0])
+    skipped = _keep_readable(paths)
+    keep = [i for i, p in enumerate(paths) if str(p) not in skipped]
+    if len(keep) < 2:
+        raise ValueError(f"--cameras {par}: {len(keep)} view(s) with a readable photo; need at least 2")
+    for i in keep:
+        _matched_size(cams.K[i], paths[i], None, f"--cameras {par}")
+    return PhotoCameras([cams.names[i] for i in keep], [paths[i] for i in keep], cams.K[keep], cams.cam_T_world[keep],
+                        report={"skipped": skipped, "rescaled": []})
+
+
+def _checked_colmap_model(model: Path, photos: Path) -> tuple[list[str], dict[str, str]]:
+    """The registered image names of a stored COLMAP model whose photos are readable and at the
+    size of their camera, and the skipped ones (name -> why); a malformed model file is named."""
+    check_colmap_model(model)
+    pycolmap = _pycolmap()
+    try:
+        rec = pycolmap.Reconstruction(model)
+    except Exception as exc:  # noqa: BLE001 - COLMAP's own reader; re-raised naming the folder
+        raise ValueError(f"--cameras {model}: COLMAP cannot read this model ({type(exc).__name__}: {exc})") from None
+    good, skipped = [], {}
+    for im in sorted(rec.images.values(), key=lambda im: im.name):
+        if not im.has_pose:
+            continue
+        path = photos / im.name
+        why = "missing" if not path.is_file() else check_photo(path)
+        if why is not None:
+            skipped[str(path)] = why
+            continue
+        w, h = _photo_size(path)
+        cam = im.camera
+        if (w, h) != (cam.width, cam.height):
+            raise ValueError(f"--cameras {model}: photo {path} is {w}x{h} but its camera {cam.camera_id} in the model "
+                             f"is {cam.width}x{cam.height}; give the photos the model was made from")
+        good.append(im.name)
+    if len(good) < 2:
+        raise ValueError(f"--cameras {model}: {len(good)} registered image(s) with a readable photo in {photos}; "
+                         f"need at least 2 (skipped: {'; '.join(f'{p}: {w}' for p, w in skipped.items()) or 'none'})")
+    return good, skipped
+
+
+def photo_cameras(photos: PathLike, work: PathLike, *, cameras: PathLike | None = None, names: list[str] | None = None,
+                  progress: bool = True, verbose: bool = False, num_threads: int = 1, seed: int = 0,
+                  **sfm: Any) -> PhotoCameras:
     """The cameras of the photos in ``photos``: by :func:`sfm_cameras` in ``work`` (``cameras=None``;
-    ``num_threads`` and ``seed`` are its), from a COLMAP model folder (undistorted into
-    ``work/dense``) or from an MVSNet folder (``cams/``).
+    ``names``, ``num_threads``, ``seed`` and ``**sfm`` are its), from a COLMAP model folder
+    (checked, then undistorted into ``work/dense``), from an MVSNet folder (``cams/``) or from a
+    Middlebury ``*_par.txt`` (the file or its folder). Photos that are not readable are left out
+    (``report["skipped"]``); photos at another size than their cameras are refused (COLMAP) or
+    their K is rescaled (``report["rescaled"]``, MVSNet cam files beside their ``images/``).
 
     Example:
         >>> import tempfile
@@ -241,17 +591,31 @@ def photo_cameras(photos: PathLike, work: PathLike, *, cameras: PathLike | None 
     """
     photos, work = Path(photos), Path(work)
     if cameras is None:
-        dense = sfm_cameras(photos, work, progress=progress, num_threads=num_threads, seed=seed)
-        return _colmap_cameras(dense / "sparse", dense / "images")
+        dense = sfm_cameras(photos, work, names=names, progress=progress, verbose=verbose, num_threads=num_threads,
+                            seed=seed, **sfm)
+        record = json.loads((work / "sfm.json").read_text())
+        return _colmap_cameras(dense / "sparse", dense / "images", {"sfm": record["report"], "skipped": {},
+                                                                  "rescaled": []})
     cam_path = Path(cameras)
     if (cam_path / "cams").is_dir():
         return _mvsnet_cameras(cam_path, photos)
+    par = find_middlebury_par(cam_path)
+    if par is not None:
+        return _par_cameras(par, photos)
     if not cam_path.is_dir():
-        raise FileNotFoundError(f"--cameras {cam_path}: not a folder (a COLMAP model or an MVSNet scene)")
+        raise FileNotFoundError(f"--cameras {cam_path}: not a folder (a COLMAP model or an MVSNet scene) or a "
+                                f"Middlebury *_par.txt")
     _pycolmap()
-    if not (work / "dense" / "sparse" / "images.bin").is_file():
-        _undistort(work, cam_path, photos)
-    return _colmap_cameras(work / "dense" / "sparse", work / "dense" / "images")
+    good, skipped = _checked_colmap_model(cam_path, photos)
+    record = {"model": str(cam_path.resolve()), "photos": {n: file_digest(photos / n) for n in good},
+              "model_files": {p.name: file_digest(p) for p in sorted(cam_path.iterdir()) if p.is_file()}}
+    stamp = work / "model.json"
+    if not ((work / "dense" / "sparse" / "images.bin").is_file() and stamp.is_file()
+            and json.loads(stamp.read_text()) == record):
+        with colmap_log(work / "colmap.log", verbose=verbose):
+            _undistort(work, cam_path, photos, good)
+        stamp.write_text(json.dumps(record, indent=1) + "\n")
+    return _colmap_cameras(work / "dense" / "sparse", work / "dense" / "images", {"skipped": skipped, "rescaled": []})
 
 
 def _pairs(scores: torch.Tensor | None, V: int) -> dict[int, list[tuple[int, float]]]:
@@ -266,13 +630,15 @@ def _pairs(scores: torch.Tensor | None, V: int) -> dict[int, list[tuple[int, flo
     return pairs
 
 
-def write_photo_scene(cams: PhotoCameras, scene: PathLike, *, max_size: int = 640, num_planes: int = 96) -> None:
+def write_photo_scene(cams: PhotoCameras, scene: PathLike, *, max_size: int = 640, num_planes: int = 96,
+                      depth_range: tuple[float, float] | None = None) -> None:
     """``scene/`` in MVSNet layout at the processing size (longest side at most ``max_size``).
 
     Sources per view by MVSNet's view-selection score (``mvsgeom.view_selection_scores``), depth
     ranges from the sparse points (``mvsgeom.depth_ranges_from_points``; views that see none get
-    the range of all others), else the cameras' own. ``names.json`` maps the view ids to the
-    photo names; ``pair.txt`` is written last (= complete), and a scene that has one is kept.
+    the range of all others), else the cameras' own, else ``depth_range`` (min, max for every
+    view). ``names.json`` maps the view ids to the photo names; ``pair.txt`` is written last
+    (= complete), and a scene that has one is kept (the caller removes a stale scene).
 
     Raises:
         ValueError: no depth range (no sparse points in front of the cameras, no depth line).
@@ -302,20 +668,22 @@ def write_photo_scene(cams: PhotoCameras, scene: PathLike, *, max_size: int = 64
         return
     V = len(cams.names)
     ids = [f"{i:08d}" for i in range(V)]
-    depth_range = cams.depth_range
+    ranges = cams.depth_range
     if cams.points is not None and cams.points.shape[0]:
-        depth_range = depth_ranges_from_points(cams.points, cams.visibility, cams.cam_T_world)
+        ranges = depth_ranges_from_points(cams.points, cams.visibility, cams.cam_T_world)
         scores = view_selection_scores(cams.points, cams.visibility, cams.cam_T_world)
     else:
         scores = cams.pair_scores
-    if depth_range is not None:
-        ok = (depth_range[:, 1] > depth_range[:, 0]) & (depth_range[:, 0] > 0)
+    if ranges is None and depth_range is not None:
+        ranges = torch.tensor([list(depth_range)], dtype=torch.float64).expand(V, 2)
+    if ranges is not None:
+        ok = (ranges[:, 1] > ranges[:, 0]) & (ranges[:, 0] > 0)
         if bool(ok.any()) and not bool(ok.all()):  # views that see no sparse point: the range of all others
-            union = torch.stack([depth_range[ok, 0].min(), depth_range[ok, 1].max()])
-            depth_range = torch.where(ok[:, None], depth_range, union)
-    if depth_range is None or not bool((depth_range[:, 1] > depth_range[:, 0]).all() and (depth_range[:, 0] > 0).all()):
+            union = torch.stack([ranges[ok, 0].min(), ranges[ok, 1].max()])
+            ranges = torch.where(ok[:, None], ranges, union)
+    if ranges is None or not bool((ranges[:, 1] > ranges[:, 0]).all() and (ranges[:, 0] > 0).all()):
         raise ValueError("no depth range: the cameras carry no sparse points seen in front of them and no depth "
-                         "line (give MVSNet cam files with a depth range)")
+                         "line (give MVSNet cam files with a depth range, or --depth-range MIN,MAX)")
     (scene / "images").mkdir(parents=True, exist_ok=True)
     (scene / "cams").mkdir(exist_ok=True)
     for i, (vid, path) in enumerate(zip(ids, cams.paths)):
@@ -329,7 +697,7 @@ def write_photo_scene(cams: PhotoCameras, scene: PathLike, *, max_size: int = 64
             K = scale_intrinsics(K, w / W, h / H)
         im.save(scene / "images" / f"{vid}.png")
         write_mvsnet_cam(scene / "cams" / f"{vid}_cam.txt", K[0], cams.cam_T_world[i],
-                         depth_min=float(depth_range[i, 0]), depth_max=float(depth_range[i, 1]),
+                         depth_min=float(ranges[i, 0]), depth_max=float(ranges[i, 1]),
                          num_planes=num_planes, form="interval")
     (scene / "names.json").write_text(json.dumps(dict(zip(ids, cams.names)), indent=1) + "\n")
     write_pair(scene / "pair.txt", _pairs(scores, V))
