@@ -7,6 +7,7 @@ import fcntl
 import json
 import os
 import socket
+import stat
 from pathlib import Path
 from typing import Any
 
@@ -14,11 +15,15 @@ from mvsgeom.io import atomic_write
 
 LOCK = ".lock"
 
-__all__ = ["LOCK", "RunLockedError", "RunLock", "lock_run", "write_json"]
+__all__ = ["LOCK", "RunLockedError", "RunFolderError", "RunLock", "lock_run", "write_json"]
 
 
 class RunLockedError(RuntimeError):
     """Another process holds the run folder (the message names its pid and host)."""
+
+
+class RunFolderError(ValueError):
+    """Something other than a plain lock file sits at ``OUT/.lock`` (a symlink, a folder, a hard link)."""
 
 
 class RunLock(contextlib.AbstractContextManager):
@@ -42,6 +47,10 @@ def lock_run(folder: str | os.PathLike) -> RunLock:
     """Lock ``folder`` (created if needed) for this process with an exclusive ``flock`` on
     ``folder/.lock``; :class:`RunLockedError` naming the holder if another process has it.
 
+    The lock file is opened without following a symlink (``O_NOFOLLOW``) and must be a plain file
+    with one link: a symlink, a hard link, a folder or anything else at ``folder/.lock`` is a
+    :class:`RunFolderError` naming it, and nothing is written through it.
+
     Example:
         >>> import tempfile
         >>> with lock_run(d := tempfile.mkdtemp()):
@@ -55,23 +64,46 @@ def lock_run(folder: str | os.PathLike) -> RunLock:
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOCK
     while True:
-        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        fd = _open_lock(path)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            os.close(fd)
             holder = "an unknown process"
             with contextlib.suppress(OSError):
-                holder = path.read_text().strip() or holder
+                holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or holder
+            os.close(fd)
             raise RunLockedError(f"--out {folder} is in use by {holder} (lock {path}); wait for it or pick "
                                  "another --out") from None
         with contextlib.suppress(FileNotFoundError):  # a releasing holder may have unlinked it: retry
-            if os.fstat(fd).st_ino == os.stat(path).st_ino:
+            if os.fstat(fd).st_ino == os.lstat(path).st_ino:
                 break
         os.close(fd)
     os.ftruncate(fd, 0)
     os.write(fd, f"pid {os.getpid()} on host {socket.gethostname()}\n".encode())
     return RunLock(folder, fd)
+
+
+def _open_lock(path: Path) -> int:
+    """A descriptor of the lock file ``path`` (created if missing), refusing anything but a plain file."""
+    flags = os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0)
+    try:
+        fd = os.open(path, flags, 0o644)
+    except OSError as e:
+        if path.is_symlink():
+            raise RunFolderError(f"--out {path.parent}: {path} is a symlink (to {os.readlink(path)}); the run lock "
+                                 "is never written through a link: remove it") from None
+        if path.is_dir():
+            raise RunFolderError(f"--out {path.parent}: {path} is a folder, not the run's lock file: remove it "
+                                 "or pick another --out") from None
+        raise RunFolderError(f"--out {path.parent}: cannot open the lock file {path} ({e.strerror})") from None
+    st = os.fstat(fd)
+    problem = ("is not a plain file" if not stat.S_ISREG(st.st_mode) else
+               f"has {st.st_nlink} hard links (a lock file has one)" if st.st_nlink != 1 else None)
+    if problem:
+        os.close(fd)
+        raise RunFolderError(f"--out {path.parent}: {path} {problem}; the run lock is never written through "
+                             "it: remove it or pick another --out")
+    return fd
 
 
 def write_json(obj: Any, path: str | os.PathLike) -> Path:
