@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 from pathlib import Path
 from typing import Any
@@ -19,9 +20,12 @@ from atvsnet.model import ATVSNet
 
 FORMAT = "atvsnet-checkpoint/2"
 LAST = "checkpoint-last.pt"
+#: The most weights a checkpoint's config may declare (the paper's network has 3.27M).
+MAX_PARAMETERS = 100_000_000
+_MAX_DEPTH = 32
 
 __all__ = ["FORMAT", "LAST", "CheckpointError", "save_atomic", "load_checkpoint", "config_to_dict", "config_from_dict",
-           "check_weights", "model_from_checkpoint", "load_model", "load_pretrained",
+           "check_weights", "check_stored_sizes", "model_from_checkpoint", "load_model", "load_pretrained",
            "save_weights", "export_weights", "training_planes", "plain"]
 
 
@@ -71,9 +75,13 @@ def config_from_dict(d: dict[str, Any]) -> ATVSNetConfig:
     return ATVSNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
-def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | os.PathLike = "?") -> None:
-    """Refuse a tensor of the network stored with another shape, or a floating one with NaN /
-    inf; keys the network lacks are ignored (:func:`model_from_checkpoint` reports missing ones).
+def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | os.PathLike = "?",
+                  unknown: str = "ignore") -> None:
+    """Refuse a network of more than :data:`MAX_PARAMETERS` weights, a tensor of the network stored
+    with another shape, a tensor larger than the data stored for it (an expanded view) or a floating
+    one with NaN / inf. Keys the network lacks are ignored (``unknown="ignore"``: weights an override
+    leaves unused) or refused (``"refuse"``); :func:`model_from_checkpoint` reports missing ones.
+    Shapes and sizes are checked before any value is read.
 
     Example:
         >>> m = ATVSNet(ATVSNetConfig.tiny())
@@ -84,14 +92,58 @@ def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | o
     """
     with torch.device("meta"):  # shapes only, nothing allocated
         expected = {k: tuple(v.shape) for k, v in ATVSNet(config).state_dict().items()}
+    if (count := sum(math.prod(s) for s in expected.values())) > MAX_PARAMETERS:
+        raise CheckpointError(f"checkpoint {path}: its config declares a network of {count:,} weights, more than "
+                              f"the {MAX_PARAMETERS:,} a checkpoint may ask for")
+    if unknown == "refuse" and (extra := sorted((repr(k) for k in state if k not in expected), key=str)):
+        raise CheckpointError(f"checkpoint {path}: model entries the config's network does not have: "
+                              f"{', '.join(extra[:6])}{' ...' if len(extra) > 6 else ''}")
     for key, value in state.items():
         if not isinstance(value, torch.Tensor):
             raise CheckpointError(f"checkpoint {path}: model entry {key!r} is a {type(value).__name__}, not a tensor")
         if key in expected and tuple(value.shape) != expected[key]:
             raise CheckpointError(f"checkpoint {path}: tensor {key!r} has shape {tuple(value.shape)}, but the "
                                   f"config needs {expected[key]}")
-        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+    check_stored_sizes(state, path=path, where="model")
+    for key, value in state.items():
+        if key in expected and value.is_floating_point() and not bool(torch.isfinite(value).all()):
             raise CheckpointError(f"checkpoint {path}: tensor {key!r} has non-finite entries (NaN or inf)")
+
+
+def check_stored_sizes(obj: Any, *, path: str | os.PathLike = "?", where: str = "checkpoint") -> None:
+    """Refuse any tensor in ``obj`` (nested dicts, lists, tuples) that declares more elements than its
+    file stores (``torch.zeros(1).expand(10**6, 10**6)``: a terabyte view of 4 bytes), or is not a
+    plain strided CPU / meta tensor, before anything reads it; :class:`CheckpointError` naming the entry.
+
+    Example:
+        >>> check_stored_sizes({"ok": torch.zeros(3), "bomb": torch.zeros(1).expand(10**6, 10**6)}, path="x.pt")
+        Traceback (most recent call last):
+        atvsnet.checkpoint.CheckpointError: checkpoint x.pt: checkpoint['bomb'] declares shape (1000000, 1000000) ...
+    """
+    stack = [(where, obj, 0)]
+    while stack:
+        name, value, depth = stack.pop()
+        if depth > _MAX_DEPTH:
+            raise CheckpointError(f"checkpoint {path}: {name} is nested deeper than {_MAX_DEPTH} levels")
+        if isinstance(value, dict):
+            stack.extend((f"{name}[{k!r}]", v, depth + 1) for k, v in value.items())
+        elif isinstance(value, (list, tuple)):
+            stack.extend((f"{name}[{i}]", v, depth + 1) for i, v in enumerate(value))
+        elif isinstance(value, torch.Tensor):
+            _check_tensor_storage(name, value, path)
+
+
+def _check_tensor_storage(name: str, t: torch.Tensor, path: str | os.PathLike) -> None:
+    if t.layout != torch.strided or t.is_quantized or t.is_nested:
+        raise CheckpointError(f"checkpoint {path}: {name} is a {t.layout} tensor; checkpoints hold plain tensors")
+    if t.numel() == 0:
+        return
+    extent = t.storage_offset() + sum((n - 1) * abs(st) for n, st in zip(t.shape, t.stride())) + 1
+    stored = t.untyped_storage().nbytes() // max(t.element_size(), 1)
+    if t.numel() > stored or extent > stored:
+        raise CheckpointError(f"checkpoint {path}: {name} declares shape {tuple(t.shape)} "
+                              f"({t.numel():,} elements) but the file stores {stored:,}: an expanded or "
+                              "overlapping view, not saved data")
 
 
 def load_checkpoint(name_or_path: str | os.PathLike, *, map_location: Any = "cpu") -> dict[str, Any]:
@@ -117,11 +169,12 @@ def load_checkpoint(name_or_path: str | os.PathLike, *, map_location: Any = "cpu
     for key in ("config", "model"):
         if not isinstance(ckpt.get(key), dict):
             raise CheckpointError(f"checkpoint {path}: missing or malformed {key!r}")
+    check_stored_sizes(ckpt, path=path)
     try:
         config = config_from_dict(ckpt["config"])
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"checkpoint {path}: bad model config: {e}") from None
-    check_weights(ckpt["model"], config, path=path)
+    check_weights(ckpt["model"], config, path=path, unknown="refuse")
     ckpt["path"] = str(path)
     return ckpt
 
@@ -151,14 +204,21 @@ def load_model(name_or_path: str | os.PathLike, *, overrides: dict[str, Any] | N
 
 def load_pretrained(name: str | None = None, *, map_location: Any = "cpu") -> ATVSNet:
     """The shipped model ``name`` (``atvsnet.weights.available()``; default ``weights.DEFAULT``), in
-    eval mode, on the CPU (or ``map_location``); its config is ``model.config``.
+    eval mode, on the CPU (or ``map_location``); its config is ``model.config``. ``name`` is a plain
+    name: a path (a folder, ``..``, absolute) is a :class:`CheckpointError` pointing to
+    :func:`load_checkpoint` / :func:`load_model`, which take files.
 
     Example:
         >>> model = load_pretrained("tiny-synthetic")
         >>> model.config.crm_channels, model.training, load_pretrained().config.max_side
         (4, False, 320)
     """
-    return load_model(weights.path(weights.DEFAULT if name is None else name), map_location=map_location)[0]
+    name = weights.DEFAULT if name is None else name
+    try:
+        file = weights.path(name)  # a plain name only: a path is load_checkpoint's
+    except ValueError as e:
+        raise CheckpointError(f"load_pretrained: {e}") from None
+    return load_model(file, map_location=map_location)[0]
 
 
 def save_weights(config: ATVSNetConfig, state: dict[str, torch.Tensor], dst: str | os.PathLike, *, step: int = 0,

@@ -16,6 +16,9 @@ SAMPLE_AT = ("estimate", "plane")
 HULL_INVALID = ("ignore", "carve")
 _POSITIVE = ("feature_channels", "fem_width", "low_level_channels", "low_level_units", "crm_channels",
              "refine_channels", "norm_groups")
+#: Upper bounds of the sizes (far above every preset: the paper's widths are 32, its units 8, its D 128),
+#: so a config read from a file cannot ask for a network that takes hours to build.
+MAX_CHANNELS, MAX_UNITS, MAX_POOLS, MAX_PLANES, MAX_SIDE = 1024, 64, 8, 4096, 16384
 
 
 @dataclass(frozen=True)
@@ -54,14 +57,20 @@ class ATVSNetConfig:
     def __post_init__(self):
         for name in _POSITIVE + (() if self.sweep_chunk is None else ("sweep_chunk",)):
             value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            if not _is_int(value) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
-        if self.num_planes <= 0 or self.num_planes % 8:
-            raise ValueError(f"num_planes must be a positive multiple of 8, got {self.num_planes}")
-        if len(self.fem_units) != 4 or any(not isinstance(u, int) or u < 1 for u in self.fem_units):
-            raise ValueError(f"fem_units must be 4 positive ints, got {self.fem_units!r}")
-        if not self.spp_pools or any(not isinstance(p, int) or p < 1 for p in self.spp_pools):
-            raise ValueError(f"spp_pools must be a non-empty tuple of positive ints, got {self.spp_pools!r}")
+            limit = MAX_UNITS if name == "low_level_units" else None if name == "sweep_chunk" else MAX_CHANNELS
+            if limit is not None and value > limit:
+                raise ValueError(f"{name} must be <= {limit}, got {value!r}")
+        if not _is_int(self.num_planes) or not 0 < self.num_planes <= MAX_PLANES or self.num_planes % 8:
+            raise ValueError(f"num_planes must be a positive multiple of 8 up to {MAX_PLANES}, got {self.num_planes!r}")
+        if (not isinstance(self.fem_units, tuple) or len(self.fem_units) != 4
+                or any(not _is_int(u) or not 1 <= u <= MAX_UNITS for u in self.fem_units)):
+            raise ValueError(f"fem_units must be 4 ints in 1..{MAX_UNITS}, got {self.fem_units!r}")
+        if (not isinstance(self.spp_pools, tuple) or not 1 <= len(self.spp_pools) <= MAX_POOLS
+                or any(not _is_int(p) or not 1 <= p <= MAX_CHANNELS for p in self.spp_pools)):
+            raise ValueError(f"spp_pools must be a tuple of 1..{MAX_POOLS} ints in 1..{MAX_CHANNELS}, "
+                             f"got {self.spp_pools!r}")
         for name, choices in (("aggregation_points", AGGREGATION_POINTS), ("refine_inputs", REFINE_INPUTS)):
             value = getattr(self, name)
             if not isinstance(value, tuple):
@@ -73,10 +82,12 @@ class ATVSNetConfig:
         for name, choices in (("norm", NORMS), ("aggregation", AGGREGATIONS), ("sample_at", SAMPLE_AT),
                               ("hull_invalid", HULL_INVALID)):
             check_choice(name, getattr(self, name), choices)
-        if self.hull_temperature is not None and not self.hull_temperature > 0:
-            raise ValueError(f"hull_temperature must be None or > 0, got {self.hull_temperature!r}")
-        if self.max_side is not None and (type(self.max_side) is not int or self.max_side < 32):
-            raise ValueError(f"max_side must be None or an int >= 32, got {self.max_side!r}")
+        if self.hull_temperature is not None and (not isinstance(self.hull_temperature, (int, float))
+                                                  or isinstance(self.hull_temperature, bool)
+                                                  or not 0 < self.hull_temperature < float("inf")):
+            raise ValueError(f"hull_temperature must be None or a finite number > 0, got {self.hull_temperature!r}")
+        if self.max_side is not None and (not _is_int(self.max_side) or not 32 <= self.max_side <= MAX_SIDE):
+            raise ValueError(f"max_side must be None or an int in 32..{MAX_SIDE}, got {self.max_side!r}")
         if not isinstance(self.refine, bool):
             raise ValueError(f"refine must be a bool, got {self.refine!r}")
 
@@ -143,3 +154,7 @@ class ATVSNetConfig:
             "aam2": replace(aggregation="aam", aggregation_points=("aam2",)),
             "aam2+aam1": replace(aggregation="aam", aggregation_points=("aam1", "aam2")),
         }
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
