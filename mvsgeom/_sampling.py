@@ -18,6 +18,12 @@ Convention:
     multiplication instead). float16/bfloat16 sources are sampled in float32 with a
     float32 grid (a half-precision grid misplaces samples by up to ~0.1 pixel at W=1000)
     and returned in their dtype.
+
+Non-finite values:
+    A pixel of ``src`` with a NaN or inf in any channel is a hole: a sample that gives it a
+    bilinear weight above ``1e3 eps`` (nearest: lands on it) is invalid, exactly as a sample out
+    of bounds (mask ``False``, value 0, zero gradient to ``src``, the coordinates and everything
+    upstream); the other samples are unchanged (the hole enters them with weight ~0).
 """
 
 from __future__ import annotations
@@ -112,6 +118,27 @@ def grid_sample(src: torch.Tensor, grid: torch.Tensor, mode: str) -> torch.Tenso
     return out.to(src.dtype)
 
 
+def finite_part(src: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``src (B, C, H, W)`` with non-finite entries replaced by 0, and the ``(B, 1, H, W)`` float
+    indicator of pixels with a non-finite channel (``None``: every entry is finite).
+
+    On the CPU a finite ``src`` is returned as is after one reduction (no device to wait for); on
+    other devices the cleaned copy and the indicator are always made, so no host synchronisation
+    is added to a network's forward pass.
+    """
+    if src.device.type == "cpu" and bool(torch.isfinite(src).all()):
+        return src, None
+    finite = torch.isfinite(src)
+    bad = ~finite.all(1, keepdim=True)
+    return torch.where(finite, src, torch.zeros((), dtype=src.dtype, device=src.device)), bad.to(
+        torch.promote_types(src.dtype, torch.float32))
+
+
+def _weight_tolerance(dtype: torch.dtype) -> float:
+    # bilinear weight below which a neighbour does not count (rounding of an on-pixel sample)
+    return 1e3 * float(torch.finfo(dtype).eps)
+
+
 def sample(
     src: torch.Tensor, xy: torch.Tensor, valid: torch.Tensor, *, mode: str, overwrite: bool = False
 ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -125,10 +152,17 @@ def sample(
 
     Returns:
         ``(B, C, N, M)`` samples (exactly 0 where invalid) and the ``(B, N, M)`` mask
-        ``valid & in bounds``.
+        ``valid & in bounds`` and, where ``src`` has non-finite entries, ``& footprint finite``:
+        a sample that gives a non-zero bilinear weight (nearest: the pixel) to a pixel with a
+        NaN or inf channel is invalid (0, no gradient, no NaN anywhere).
     """
     height, width = src.shape[-2:]
     grid, mask = to_grid(xy, valid, height, width, mode=mode, overwrite=overwrite)
+    src, bad = finite_part(src)
+    if bad is not None:  # samples that give weight to a non-finite pixel: masked, moved outside
+        hit = grid_sample(bad, grid.detach(), mode)[:, 0] > _weight_tolerance(bad.dtype)  # (B, N, M)
+        mask = mask & ~hit
+        grid = grid.masked_fill(hit[..., None], _OUTSIDE)
     out = grid_sample(src, grid, mode)
     if min(height, width) == 1:  # a 1-pixel axis maps every grid value to pixel 0: mask explicitly
         out = out * mask[:, None].to(out.dtype)

@@ -101,7 +101,10 @@ def photometric_error(ref: torch.Tensor, src: torch.Tensor, disparity_ref: torch
         mode: sampling of ``src``: ``"bilinear"`` or ``"nearest"``.
 
     Returns:
-        ``e_p`` ``(B, C, H, W)`` (0 where invalid) and ``mask`` ``(B, 1, H, W)`` bool.
+        ``e_p`` ``(B, C, H, W)`` (0 where invalid) and ``mask`` ``(B, 1, H, W)`` bool: invalid
+        where the warp is (see :func:`mvsgeom.warp_by_disparity`; a source sample touching a
+        NaN/inf pixel included) and where the reference pixel has a NaN/inf channel; invalid
+        entries pass no gradient.
 
     Raises:
         ValueError: for NaN/inf, singular or non-pinhole ``K_ref``/``K_src`` and a
@@ -118,7 +121,9 @@ def photometric_error(ref: torch.Tensor, src: torch.Tensor, disparity_ref: torch
     if ref.dtype != src.dtype:
         raise ShapeError(f"ref, src: dtypes differ ({ref.dtype} vs {src.dtype})")
     warped, mask = warp_by_disparity(src, disparity_ref, K_ref, K_src, src_T_ref, mode=mode)
-    err = (warped - ref).abs()
+    finite = torch.isfinite(ref)  # a non-finite reference pixel is a hole, as a non-finite source one
+    mask = mask & finite.all(1, keepdim=True)
+    err = (warped - torch.where(finite, ref, torch.zeros_like(ref))).abs()
     return torch.where(mask, err, torch.zeros_like(err)), mask
 
 

@@ -69,7 +69,8 @@ class FusedCloud:
     Attributes:
         points: ``(N, 3)`` world coordinates, dtype of the depths.
         colors: ``(N, C)`` the reference image at each point's pixel (dtype of ``images``),
-            or ``None`` without images.
+            or ``None`` without images; a NaN/inf image value is given as 0 (the point stays:
+            colour does not enter the test) and counted in ``report["nonfinite_color"]``.
         view: ``(N,)`` int64, the view whose pixel produced the point.
         pixel: ``(N, 2)`` int64, that pixel's ``(x, y)``.
         num_consistent: ``(N,)`` int64, how many other views agreed.
@@ -79,7 +80,8 @@ class FusedCloud:
             pixels with an estimate: ``pair_unseen`` (outside, behind, or no estimate there),
             ``pair_reprojection`` (seen, reprojected farther than ``reproj_px``),
             ``pair_depth`` (seen, reprojected close, depth off by ``rel_depth`` or more),
-            ``pair_agree``; and ``min_consistent``, the view count used.
+            ``pair_agree``; ``min_consistent``, the view count used; with images,
+            ``nonfinite_color``, the points whose colour had a NaN/inf channel (given as 0).
     """
 
     points: torch.Tensor
@@ -119,7 +121,7 @@ def fuse_depth_maps(
         cam_T_world: ``(V, 4, 4)`` world-to-camera transforms.
         confidence: optional ``(V, 1, H, W)``; estimates with ``confidence <= conf_threshold``
             are dropped (ignored when ``None``).
-        images: optional ``(V, C, H, W)`` colours, returned per point.
+        images: optional ``(V, C, H, W)`` colours, returned per point (NaN/inf values as 0).
         conf_threshold: see ``confidence``.
         reproj_px: largest reprojection distance in reference pixels (``inf``: no test).
         rel_depth: largest relative depth difference ``|z_reproj - z| / z``.
@@ -184,6 +186,8 @@ def fuse_depth_maps(
         for k, v in pairs.items():
             report[k] += v
     cloud = _assemble(parts, K, cam_T_world, images, H, W, depths)
+    if images is not None:
+        report["nonfinite_color"] = _nonfinite_colors(parts, images)
     return FusedCloud(cloud.points, cloud.colors, cloud.view, cloud.pixel, cloud.num_consistent, report)
 
 
@@ -278,6 +282,12 @@ def _sample_nearest(values, values_ok, xy, ok, H, W):
     return sampled, sampled_ok
 
 
+def _nonfinite_colors(parts, images) -> int:
+    """Points whose pixel has a NaN/inf colour channel (their colour is given as 0)."""
+    bad = ~torch.isfinite(images).all(1).flatten(1)  # (V, P)
+    return sum(int(bad[r, idx].sum()) for r, idx, _, _ in parts)
+
+
 def _assemble(parts, K, cam_T_world, images, H, W, like) -> FusedCloud:
     dtype = like.dtype
     points, colors, views, pixels, counts = [], [], [], [], []
@@ -294,7 +304,8 @@ def _assemble(parts, K, cam_T_world, images, H, W, like) -> FusedCloud:
         pixels.append(xy)
         counts.append(count)
         if images is not None:
-            colors.append(images[r].flatten(1)[:, idx].T)  # (n, C)
+            c = images[r].flatten(1)[:, idx].T  # (n, C)
+            colors.append(torch.where(torch.isfinite(c), c, torch.zeros_like(c)))  # non-finite: 0, counted
     return FusedCloud(
         points=torch.cat(points),
         colors=None if images is None else torch.cat(colors),

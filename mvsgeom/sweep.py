@@ -34,8 +34,9 @@ def plane_sweep(
     Convention:
         ``K_ref`` describes the reference grid of size ``ref_size`` and ``K_src`` the grid of
         ``src``; the two may differ (e.g. features at another stride). Invalid samples
-        (behind the source camera, out of its image, negative or non-finite planes) are 0
-        and pass no gradient. ``d = 0`` is the plane at infinity and is valid.
+        (behind the source camera, out of its image, negative or non-finite planes, or
+        giving bilinear weight to a source pixel with a NaN/inf channel) are 0 and pass no
+        gradient. ``d = 0`` is the plane at infinity and is valid.
 
     Args:
         src: ``(B, C, Hs, Ws)`` source features. float16/bfloat16 features are sampled in

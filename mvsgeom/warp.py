@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from kornia.geometry.linalg import inverse_transformation
 
-from .checks import check_floating, check_shapes, full_precision
+from .checks import check_floating, check_shapes, full_precision, is_empty
 from ._sampling import sample, sample_map
 from .disparity import usable as valid_disparity
 from .projection import check_two_view, check_warp, project, ray_terms
@@ -35,7 +35,10 @@ def warp_by_disparity(src: torch.Tensor, disparity_ref: torch.Tensor, K_ref: tor
 
     Convention:
         ``disparity_ref`` entries ``<= 0`` or non-finite mean "no estimate" and give masked
-        zeros. The source image may have another size than the reference map.
+        zeros. The source image may have another size than the reference map. A source pixel
+        with a NaN/inf channel is a hole: samples that give it weight are masked zeros with no
+        gradient. ``B``, ``C``, ``H`` or ``W`` = 0 give empty outputs of the right shape, an
+        empty source (``Hs`` or ``Ws`` = 0) all-masked zeros.
 
     Args:
         src: ``(B, C, Hs, Ws)`` source image or features.
@@ -58,6 +61,9 @@ def warp_by_disparity(src: torch.Tensor, disparity_ref: torch.Tensor, K_ref: tor
         (True, True)
     """
     check_warp(src, K_ref, K_src, src_T_ref, mode, disparity_ref=(disparity_ref, "B 1 H W"))
+    (B, C, Hs, Ws), (H, W) = src.shape, disparity_ref.shape[-2:]
+    if is_empty(B, C, H, W, Hs, Ws):  # empty output, or an empty source: all masked zeros
+        return src.new_zeros(B, C, H, W), torch.zeros(B, 1, H, W, dtype=torch.bool, device=src.device)
     xy, _, ok = project_map(disparity_ref, K_ref, K_src, src_T_ref)
     warped, mask = sample(src, xy, ok, mode=mode)  # (B, C, H, W), (B, H, W)
     return warped, mask[:, None]
