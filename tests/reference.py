@@ -509,8 +509,8 @@ def confidence(probability, planes, disparity):
 def depth_metrics(pred_depth, gt_depth, mask=None):
     """The release's per-image metrics (docs/api.md, depth_metrics), in float64 Python arithmetic.
 
-    Valid: ``0 < gt < 1e10`` and ``0 < pred < 1e10`` (non-finite = invalid) and ``mask``.
-    ``delta = (max(gt) - min(gt)) / 100`` over the image's valid ground truth (``0 < gt < 1e10``
+    Valid: ``1e-8 < gt < 1e10`` and ``1e-8 < pred < 1e10`` (non-finite = invalid) and ``mask``.
+    ``delta = (max(gt) - min(gt)) / 100`` over the image's valid ground truth (``1e-8 < gt < 1e10``
     and ``mask``, whatever the prediction there): the release's "over the valid GT".
     """
     keys = [
@@ -526,9 +526,9 @@ def depth_metrics(pred_depth, gt_depth, mask=None):
         pairs, gt_valid = [], []
         for g, p, m in zip(g_all, p_all, m_all):
             p = 0.0 if math.isnan(p) else p
-            if m and math.isfinite(g) and 0 < g < 1e10:
+            if m and math.isfinite(g) and 1e-8 < g < 1e10:
                 gt_valid.append(g)
-                if math.isfinite(p) and 0 < p < 1e10:
+                if math.isfinite(p) and 1e-8 < p < 1e10:
                     pairs.append((g, p))
         n = len(pairs)
         res["valid_pixels"].append(float(n))
@@ -548,8 +548,8 @@ def depth_metrics(pred_depth, gt_depth, mask=None):
         res["sc_inv"].append(math.sqrt(max(e2 - e1 * e1, 0.0)))
         delta = (max(gt_valid) - min(gt_valid)) / 100.0
         for k in (1, 3, 5, 10):
-            # delta == 0 (constant GT): x / 0 is inf or nan, never < k
-            share = mean(lambda g, p: float(abs(g - p) / delta < k)) if delta > 0 else 0.0
+            # an exact prediction is an inlier; delta == 0 (constant GT): only exact ones are
+            share = mean(lambda g, p: float(g == p or (delta > 0 and abs(g - p) / delta < k)))
             res[f"inlier_{k}"].append(100.0 * share)
         res["rmse"].append(math.sqrt(mean(lambda g, p: (g - p) ** 2)))
         res["rmse_inv"].append(math.sqrt(mean(lambda g, p: (1 / g - 1 / p) ** 2)))
