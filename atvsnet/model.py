@@ -4,6 +4,8 @@
 
 from __future__ import annotations
 
+import functools
+import os
 from dataclasses import dataclass
 
 import torch
@@ -11,6 +13,7 @@ import torch.nn.functional as F
 from torch import nn
 
 import mvsgeom
+import mvsgeom.checks
 from mvsgeom import check_choice
 from mvsgeom.checks import check_floating
 from atvsnet.aggregation import AttentionalAggregation
@@ -62,6 +65,9 @@ class ATVSNet(nn.Module):
     ``forward(images (B, V, 3, H, W), K (B, V, 3, 3), cam_T_world (B, V, 4, 4), planes (B, D), *,
     intermediates=None)`` -> :class:`ATVSNetOutput`; ``intermediates`` (default ``self.training``)
     adds the stacks' disparities. Unusable inputs raise ``ShapeError`` / ``ValueError`` naming the argument.
+    Inputs of another floating dtype than the parameters are cast to it (all of them alike). An image
+    pixel with a NaN/inf channel is masked: set to 0 (the standardised mean) before the features, and a
+    reference pixel that was non-finite gets no estimate (disparity, depth and confidence 0).
 
     Example:
         >>> model = ATVSNet(ATVSNetConfig.tiny())
@@ -99,9 +105,9 @@ class ATVSNet(nn.Module):
                 intermediates: bool | None = None) -> ATVSNetOutput:
         cfg = self.config
         B, V, H, W = _check_inputs(images, K, cam_T_world, planes, cfg.norm)
-        param = next(self.parameters(), None)
-        if param is not None and images.dtype != param.dtype:
-            images = images.to(param.dtype)  # float64 images into a float32 model: cast
+        images, K, cam_T_world, planes = _to_dtype(next(self.parameters(), None), images, K, cam_T_world, planes)
+        images, seen = _mask_non_finite(images)  # (B, V, 3, H, W), (B, V, H, W): NaN/inf pixels -> 0
+        _check_memory(cfg, B, V, H, W, planes.shape[1], images.device)
         intermediates = self.training if intermediates is None else intermediates
         size = (H, W)
 
@@ -151,6 +157,10 @@ class ATVSNet(nn.Module):
         if intermediates:
             stacks = tuple(torch.stack([self._regress(logits[k], planes, size)[0] for logits in stack_logits], dim=1)
                            for k in range(len(stack_logits[0])))  # 3 x (B, N, 1, H, W)
+        ref = seen[:, :1]  # (B, 1, H, W): a reference pixel that was NaN/inf gets no estimate
+        disparity, confidence, initial = (torch.where(ref, x, torch.zeros_like(x)) for x in (disparity, confidence,
+                                                                                            initial))
+        stacks = tuple(torch.where(ref[:, None], x, torch.zeros_like(x)) for x in stacks)
         return ATVSNetOutput(disparity, mvsgeom.depth_to_disparity(disparity)[0], confidence, initial, stacks,
                              final_logits)
 
@@ -192,6 +202,56 @@ class ATVSNet(nn.Module):
         the disparity ``(B, 1, H, W)`` and the probability ``(B, D, H, W)``."""
         logits = F.interpolate(logits.float(), size=size, mode="bilinear", align_corners=False)
         return mvsgeom.expected_disparity(logits, planes, return_probability=True)
+
+
+def inference_memory(config: ATVSNetConfig, *, batch: int, views: int, height: int, width: int,
+                     num_planes: int) -> int:
+    """A lower bound of the bytes an inference of ``ATVSNet(config)`` holds at its peak, float32: one
+    pair's warped source features and concatenation volume (``3 F`` channels), the CRM's first level
+    (``4 c``) and every pair's filtered volume (``c`` each), over ``D x H/4 x W/4`` cells.
+
+    Example:
+        >>> inference_memory(ATVSNetConfig.tiny(), batch=1, views=2, height=64, width=96, num_planes=32) // 1024
+        2112
+    """
+    cells = batch * num_planes * -(-height // STRIDE) * -(-width // STRIDE)
+    f, c = config.feature_channels, config.crm_channels
+    return 4 * cells * (3 * f + 4 * c + (views - 1) * c)
+
+
+@functools.lru_cache(maxsize=None)
+def _total_memory(device: torch.device) -> int | None:
+    """Total bytes of ``device`` (CUDA: the card's, else the host's physical memory), cached: no sync."""
+    if device.type == "cuda":
+        return int(torch.cuda.get_device_properties(device).total_memory)
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def _check_memory(config: ATVSNetConfig, B: int, V: int, H: int, W: int, D: int, device: torch.device) -> None:
+    """Refuse, naming ``planes``, an input whose cost volumes alone exceed the device's total memory."""
+    needed = inference_memory(config, batch=B, views=V, height=H, width=W, num_planes=D)
+    total = _total_memory(device)
+    if total is not None and needed > total:
+        raise ValueError(f"planes: D = {D} at {H}x{W} (B = {B}, V = {V}) needs at least "
+                         f"{mvsgeom.checks.format_bytes(needed)} for the cost volumes, more than the "
+                         f"{mvsgeom.checks.format_bytes(total)} of {device}; use fewer planes or a smaller size")
+
+
+def _to_dtype(param, *tensors: torch.Tensor) -> tuple[torch.Tensor, ...]:
+    """Images and cameras in the parameters' dtype (float64 inputs into a float32 model: cast)."""
+    if param is None:
+        return tensors
+    return tuple(x if x.dtype == param.dtype else x.to(param.dtype) for x in tensors)
+
+
+def _mask_non_finite(images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Pixels with a NaN/inf channel set to 0 (the standardised mean), and ``(B, V, H, W)`` bool,
+    the pixels that were finite; no host synchronisation."""
+    finite = torch.isfinite(images).all(2)  # (B, V, H, W)
+    return images.masked_fill(~finite[:, :, None], 0), finite
 
 
 def _check_inputs(images, K, cam_T_world, planes, norm: str) -> tuple[int, int, int, int]:

@@ -8,6 +8,7 @@ argument, the pattern, the shape seen and the bindings so far.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Mapping
 
 import torch
@@ -237,3 +238,57 @@ def check_nonempty(**sizes: int) -> None:
 def is_empty(*sizes: int) -> bool:
     """Whether any of ``sizes`` is 0 (an op then returns empty outputs of the right shape)."""
     return any(s == 0 for s in sizes)
+
+
+def available_memory(device: torch.device | str | None = None) -> int | None:
+    """Bytes a new allocation on ``device`` can get now: the free memory of a CUDA device, else the
+    host's available memory (Linux ``MemAvailable``, else free physical pages); ``None`` if unknown.
+
+    Example:
+        >>> n = available_memory("cpu")
+        >>> n is None or n > 0
+        True
+    """
+    device = torch.device("cpu" if device is None else device)
+    if device.type == "cuda" and torch.cuda.is_available():
+        return int(torch.cuda.mem_get_info(device)[0])
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_AVPHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
+    except (AttributeError, ValueError, OSError):
+        return None
+
+
+def format_bytes(n: float) -> str:
+    """``n`` bytes for a message: ``'3.2 GiB'``.
+
+    Example:
+        >>> format_bytes(3.5 * 2**30), format_bytes(1536)
+        ('3.5 GiB', '1.5 KiB')
+    """
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if abs(n) < 1024 or unit == "PiB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} PiB"  # pragma: no cover
+
+
+def check_memory(needed: float, *, what: str, flag: str, device: torch.device | str | None = None) -> None:
+    """ValueError naming ``flag`` when an estimated ``needed`` bytes exceed :func:`available_memory`.
+
+    Example:
+        >>> check_memory(1e18, what="the sweep", flag="--num-planes")
+        Traceback (most recent call last):
+        ValueError: --num-planes: the sweep needs about 888.2 PiB, more than the ... available ...
+    """
+    free = available_memory(device)
+    if free is not None and needed > free:
+        where = "on " + str(device) if device is not None and torch.device(device).type != "cpu" else "in memory"
+        raise ValueError(f"{flag}: {what} needs about {format_bytes(needed)}, more than the {format_bytes(free)} "
+                         f"available {where}; lower it")
