@@ -198,50 +198,56 @@ def read_pair(path: PathLike) -> dict[int, list[tuple[int, float]]]:
     """Parse ``pair.txt``: reference id -> [(source id, score), ...] in file order.
 
     Raises:
-        SceneFormatError: missing file, truncated, non-integer ids, wrong counts, duplicates.
+        SceneFormatError: missing file, truncated, non-integer ids, wrong counts, duplicate
+            references, a view listed as its own source or a source listed twice for one view
+            (the message names the file and the line).
     """
     p = Path(path)
-    tokens = " ".join(read_text_lines(p, "pair file")).split()
+    tokens = [(tok, i + 1) for i, line in enumerate(read_text_lines(p, "pair file")) for tok in line.split()]
     pos = 0
 
-    def take(what: str) -> str:
+    def take(what: str) -> tuple[str, int]:
         nonlocal pos
         if pos >= len(tokens):
             raise SceneFormatError(p, f"truncated pair file (expected {what} at token {pos + 1})")
         pos += 1
         return tokens[pos - 1]
 
-    def take_int(what: str) -> int:
-        tok = take(what)
+    def take_int(what: str) -> tuple[int, int]:
+        tok, line = take(what)
         try:
             v = int(tok)
         except ValueError:
-            raise SceneFormatError(p, f"{what} {tok!r} is not an integer (token {pos})") from None
+            raise SceneFormatError(p, f"line {line}: {what} {tok!r} is not an integer (token {pos})") from None
         if v < 0:
-            raise SceneFormatError(p, f"{what} {v} is negative (token {pos})")
-        return v
+            raise SceneFormatError(p, f"line {line}: {what} {v} is negative (token {pos})")
+        return v, line
 
-    n = take_int("view count")
+    n, _ = take_int("view count")
     pairs: dict[int, list[tuple[int, float]]] = {}
     for _ in range(n):
-        ref = take_int("reference id")
+        ref, _ = take_int("reference id")
         if ref in pairs:
             raise SceneFormatError(p, f"reference view {ref} listed twice")
-        m = take_int(f"source count of view {ref}")
+        m, _ = take_int(f"source count of view {ref}")
         lst = []
         for _ in range(m):
-            src = take_int(f"source id of view {ref}")
-            tok = take(f"score of view {ref}")
+            src, line = take_int(f"source id of view {ref}")
+            if src == ref:
+                raise SceneFormatError(p, f"line {line}: view {ref} is listed as its own source")
+            if any(s == src for s, _ in lst):
+                raise SceneFormatError(p, f"line {line}: source {src} is listed twice for view {ref}")
+            tok, line = take(f"score of view {ref}")
             try:
                 score = float(tok)
             except ValueError:
-                raise SceneFormatError(p, f"score {tok!r} of view {ref} is not a number") from None
+                raise SceneFormatError(p, f"line {line}: score {tok!r} of view {ref} is not a number") from None
             if not math.isfinite(score):
-                raise SceneFormatError(p, f"non-finite score of source {src} of view {ref}")
+                raise SceneFormatError(p, f"line {line}: non-finite score of source {src} of view {ref}")
             lst.append((src, score))
         pairs[ref] = lst
     if pos != len(tokens):
-        raise SceneFormatError(p, f"{len(tokens) - pos} unexpected tokens after {n} views "
+        raise SceneFormatError(p, f"line {tokens[pos][1]}: {len(tokens) - pos} unexpected tokens after {n} views "
                                   f"(wrong view count or source count?)")
     return pairs
 

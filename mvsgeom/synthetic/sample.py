@@ -19,19 +19,67 @@ from typing import Any
 import numpy as np
 import torch
 
+from ..checks import check_memory
 from ..fusion import fuse_depth_maps
 from ..io import write_mvsnet, write_ply
 from .scenes import synthetic_scene
 
-__all__ = ["write_sample", "SAMPLE_OPTIONS"]
+__all__ = ["write_sample", "check_sample", "sample_memory", "SAMPLE_OPTIONS"]
 
 #: synthetic_scene options of the sample (photo-textured, SfM-friendly baselines).
 SAMPLE_OPTIONS = dict(natural_textures=1.0, baseline=(0.1, 0.3))
+_BYTES_PER_PIXEL = 800  # measured peak of the float64 render per pixel and view (740-1010 at 240x320)
+_BYTES_FIXED = 150 * 2**20  # textures and their pyramids
+
+
+def sample_memory(*, views: int, height: int, width: int) -> int:
+    """Estimated peak bytes of :func:`write_sample` (the float64 render of every view at once).
+
+    Example:
+        >>> round(sample_memory(views=12, height=240, width=320) / 2**20)
+        853
+    """
+    return _BYTES_FIXED + _BYTES_PER_PIXEL * views * height * width
+
+
+def check_sample(out: str | Path, *, seed: int = 3, views: int = 12, height: int = 240, width: int = 320,
+                 jpeg_quality: int = 95) -> Path:
+    """Refuse what :func:`write_sample` cannot do well, naming the ``atvsnet sample`` flag: counts that
+    are no ints, ``views < 2``, a size below 8x8, a negative seed, a render that would not fit in
+    the available memory (with the estimate), or an ``out`` that is a file or a non-empty folder.
+    Returns ``Path(out)``.
+
+    Example:
+        >>> check_sample("new-folder", views=1)
+        Traceback (most recent call last):
+        ValueError: --views must be an int >= 2, got 1
+    """
+    for flag, value, least in (("--views", views, 2), ("--size", height, 8), ("--size", width, 8),
+                               ("--seed", seed, 0), ("jpeg_quality", jpeg_quality, 1)):
+        if not isinstance(value, int) or isinstance(value, bool) or value < least:
+            what = f"{height}x{width}" if flag == "--size" else repr(value)
+            raise ValueError(f"{flag} must be {'at least 8x8' if flag == '--size' else f'an int >= {least}'}, "
+                             f"got {what}")
+    if jpeg_quality > 100:
+        raise ValueError(f"jpeg_quality must be in 1..100, got {jpeg_quality}")
+    check_memory(sample_memory(views=views, height=height, width=width),
+                 what=f"rendering {views} views of {height}x{width}", flag="--size / --views")
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out}: is a file, but a folder is needed")
+    if out.is_dir() and any(out.iterdir()):
+        raise ValueError(f"--out {out}: is not empty; a sample is written into a new or empty folder "
+                         "(so no older sample's views mix in): pick another --out or remove it")
+    return out
 
 
 def write_sample(out: str | Path, *, seed: int = 3, views: int = 12, height: int = 240, width: int = 320,
                  jpeg_quality: int = 95) -> dict[str, Any]:
     """Render a sample scene and write ``scene/``, ``photos/`` and ``gt_points.ply`` under ``out``.
+
+    ``out`` must be new or an empty folder (a sample is written whole, never mixed with an older
+    one), and the render must fit in memory (:func:`check_sample`: errors name the flag of
+    ``atvsnet sample``).
 
     Returns:
         ``{"scene", "photos", "gt_points", "views", "size", "seed"}`` (paths as strings).
@@ -44,11 +92,7 @@ def write_sample(out: str | Path, *, seed: int = 3, views: int = 12, height: int
     """
     from PIL import Image
 
-    if views < 2:
-        raise ValueError(f"--views must be >= 2, got {views}")
-    if height < 8 or width < 8:
-        raise ValueError(f"--size must be at least 8x8, got {height}x{width}")
-    out = Path(out)
+    out = check_sample(out, seed=seed, views=views, height=height, width=width, jpeg_quality=jpeg_quality)
     scene = synthetic_scene(seed, views=views, height=height, width=width, dtype=torch.float64, **SAMPLE_OPTIONS)
     write_mvsnet(out / "scene", scene.replace(extras={}))
     photos = out / "photos"

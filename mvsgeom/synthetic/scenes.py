@@ -180,6 +180,33 @@ def _rig(rng: np.random.Generator, hfov: float, views: int, target: np.ndarray, 
     return np.repeat(K[None], views, 0), np.stack(poses)
 
 
+def _redraw_outside(seed: int, poses: np.ndarray, outside: np.ndarray, target: np.ndarray,
+                    baseline: tuple[float, float], room: dict, scale: float, *, tries: int = 1000) -> np.ndarray:
+    """``poses`` (V, 4, 4, scaled) with the views marked ``outside`` drawn again, as :func:`_rig` draws
+    them, from a stream of their own, until their centre lies inside the room with a margin.
+
+    With many views (``atvsnet sample --views 300``) a few sources land beyond a wall; they are the
+    only ones that change.
+    """
+    rng = np.random.default_rng([int(seed), 0x0E5CA9E])
+    centre, R, half = room["centre"], room["rotation"], room["half"]
+    margin = 0.05 * float(np.linalg.norm(target))
+    dist = float(np.linalg.norm(target))
+    poses = poses.copy()
+    for v in np.flatnonzero(outside):
+        for _ in range(tries):
+            d = rng.normal(size=3) * np.array([1.0, 0.5, 0.5])
+            c = d / np.linalg.norm(d) * rng.uniform(*baseline) * dist
+            if np.all(np.abs(R.T @ (c - centre)) + margin < half):
+                break
+        else:  # pragma: no cover - the reference's neighbourhood is inside the room
+            raise ValueError(f"synthetic_scene({seed}): no camera position inside the room for view {v}")
+        pose = _look_at(c, target + rng.normal(size=3) * 0.05 * dist, rng.uniform(-0.08, 0.08))
+        pose[:3, 3] *= scale
+        poses[v] = pose
+    return poses
+
+
 def _materials_table(materials: list[list[object]]) -> tuple[list[object], list[list[int]], list[int]]:
     """Distinct textures, per-object face -> texture index rows, and each texture's object."""
     flat: list[object] = []
@@ -341,8 +368,13 @@ def synthetic_scene(
     K = torch.tensor(Kn, dtype=f64, device=dev)
     cam_T_rig = torch.tensor(poses, dtype=f64, device=dev)
     hits = cast_rays(prim_objs, K, cam_T_rig, height, width)
-    if not bool(torch.isfinite(hits.depth).all()):  # pragma: no cover - the room closes every ray
-        raise RuntimeError(f"synthetic_scene({seed}): a ray escaped the room")
+    escaped = (~torch.isfinite(hits.depth)).flatten(1).any(1)  # (V,): a source drawn outside the room
+    if bool(escaped.any()):  # only then: every scene whose rays all close stays bit for bit the same
+        poses = _redraw_outside(seed, poses, escaped.cpu().numpy(), target, baseline, room, scale)
+        cam_T_rig = torch.tensor(poses, dtype=f64, device=dev)
+        hits = cast_rays(prim_objs, K, cam_T_rig, height, width)
+        if not bool(torch.isfinite(hits.depth).all()):  # pragma: no cover - the redrawn centres are inside
+            raise RuntimeError(f"synthetic_scene({seed}): a ray escaped the room")
 
     # materials, band limits (per material, worst footprint over all views), shading
     flat, table, mat_obj = _materials_table(materials)
