@@ -37,8 +37,8 @@ from atvsnet.distributed import select_device, setup, teardown
 from atvsnet.evaluate import eval_source, evaluate, format_table, write_json
 from atvsnet.model import ATVSNet
 from atvsnet.options import (AdaptOptions, DemoOptions, EvaluateOptions, FuseOptions, PredictOptions,
-                             ReconstructOptions, SampleOptions, TrainOptions, flag_of, parse_key_values,
-                             parse_overrides)
+                             ReconstructOptions, SampleOptions, TrainOptions, check_planes_memory, flag_of,
+                             parse_key_values, parse_overrides)
 from atvsnet.predict import predict_folder
 from atvsnet.reconstruct import reconstruct
 from atvsnet.rundir import RunLockedError
@@ -121,6 +121,8 @@ def _evaluate(o: EvaluateOptions, args) -> None:
                 "source": source.describe()}
     count = o.count if o.count is not None else (20 if o.data.startswith("synthetic") else None)
     D = o.num_planes or training_planes(ckpt, config)
+    if config is not None and D and size:
+        check_planes_memory(config, num_planes=D, size=size, views=o.views, device=device)
     result = evaluate(model, source, count=count, baseline=o.baseline, num_planes=D, size=size, protocol=o.planes,
                       device=device, progress=o.progress, describe=describe, precision=o.precision)
     print(format_table(result, per_image=o.per_image))
@@ -132,6 +134,8 @@ def _evaluate(o: EvaluateOptions, args) -> None:
 def _predict(o: PredictOptions, args) -> None:
     """``predict``, and ``adapt`` (``predict --adapt STEPS`` as ``adapt --steps STEPS``)."""
     model, config, ckpt, device = _load_for_inference(o)
+    if o.size is not None and (D := o.num_planes or training_planes(ckpt, config)):
+        check_planes_memory(config, num_planes=D, size=o.size, views=o.views, device=device)
     common = dict(views=o.views, num_planes=o.num_planes or training_planes(ckpt, config), size=o.size,
                   protocol=o.planes, format=o.format, device=device, progress=o.progress, read_options=o.read)
     if not isinstance(o, AdaptOptions) and not o.adapt:
@@ -237,6 +241,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"atvsnet {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except (RuntimeError, MemoryError) as e:  # the allocator's, past the estimates: one line, not a traceback
+        if os.environ.get("ATVSNET_DEBUG") or not _out_of_memory(e):
+            raise
+        what = (str(e) or type(e).__name__).splitlines()[0][:160]
+        print(f"atvsnet {args.command}: error: out of memory ({what}); lower --num-planes, --size, --views or "
+              "--batch-size", file=sys.stderr)
+        return 2
+
+
+def _out_of_memory(e: BaseException) -> bool:
+    """Whether ``e`` is an allocation failure (CPU allocator, CUDA out of memory, MemoryError)."""
+    text = str(e)
+    return (isinstance(e, (MemoryError, torch.OutOfMemoryError)) or "not enough memory" in text
+            or "out of memory" in text.lower() or "can't allocate memory" in text.lower())
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -24,13 +24,14 @@ import torch
 from atvsnet import weights
 from atvsnet.adapt import TRAINABLE
 from atvsnet.checkpoint import plain
-from atvsnet.config import ATVSNetConfig
+from atvsnet.config import MAX_PLANES, ATVSNetConfig
 from atvsnet.data import network_size, parse_mixture, parse_size
 from atvsnet.evaluate import BASELINES
 from atvsnet.precision import PRECISIONS
 from mvsgeom import FUSION_PRESETS, PLANE_PROTOCOLS, check_choice
 from mvsgeom.io import FORMATS
 from mvsgeom.synthetic import PhotoSceneOptions, synthetic_scene
+from mvsgeom.synthetic.sample import check_sample
 
 LOSSES = ("supervised", "self-supervised", "mixed")
 CONFIGS = {"tiny": ATVSNetConfig.tiny, "small": ATVSNetConfig.small, "paper": ATVSNetConfig.paper}
@@ -39,6 +40,7 @@ MAX_LR = 1.0
 __all__ = ["LOSSES", "CONFIGS", "Options", "TrainOptions", "EvaluateOptions", "PredictOptions", "AdaptOptions",
            "FuseOptions", "DemoOptions", "SampleOptions", "ReconstructOptions", "flag_of", "parse_value",
            "parse_overrides", "parse_key_values", "build_config", "check_out_path", "check_source_options",
+           "check_planes_memory",
            "resume_changes"]
 
 
@@ -191,6 +193,8 @@ class _Network(Options):
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.num_planes is not None and self.num_planes > MAX_PLANES:
+            raise ValueError(f"--num-planes must be a positive multiple of 8 up to {MAX_PLANES}, got {self.num_planes}")
         data = getattr(self, "data", None) or f"{self.format}:{self.scene}"
         check_source_options(data, getattr(self, "synthetic", {}), self.read)
 
@@ -283,11 +287,16 @@ class SampleOptions(Options):
     for predict / fuse / evaluate), DIR/photos (plain JPEGs, no cameras, for reconstruct) and
     DIR/gt_points.ply (the exact surface points)."""
 
-    out: str = _opt(None, "output folder", required=True, kind="dir")
-    views: int = _opt(12, "number of views")
-    height: int = _opt(240, "image size HxW", flag="--size")
+    out: str = _opt(None, "output folder, new or empty (a sample is never mixed into an older one)", required=True,
+                    kind="dir")
+    views: int = _opt(12, "number of views", least=2)
+    height: int = _opt(240, "image size HxW (at least 8x8; the render must fit in memory)", flag="--size")
     width: int = _opt(320, "", flag=None)
-    seed: int = _opt(3, "scene seed")
+    seed: int = _opt(3, "scene seed", least=0)
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        check_sample(self.out, seed=self.seed, views=self.views, height=self.height, width=self.width)
 
 
 @dataclasses.dataclass
@@ -459,6 +468,24 @@ def check_out_path(path: str | Path, *, kind: str, flag: str = "--out") -> Path:
     if not os.access(parent, os.W_OK | os.X_OK):
         raise ValueError(f"{flag} {p}: the folder {parent} is not writable")
     return p
+
+
+def check_planes_memory(config: ATVSNetConfig, *, num_planes: int, size: tuple[int, int], views: int,
+                        batch: int = 1, device: Any = None, flag: str = "--num-planes") -> None:
+    """Refuse, naming ``flag``, a plane count whose inference cost volumes (``atvsnet.model.inference_memory``,
+    a lower bound) would not fit in the memory ``device`` has available now; the message gives the estimate.
+
+    Example:
+        >>> check_planes_memory(ATVSNetConfig.tiny(), num_planes=10**9, size=(64, 96), views=2)
+        Traceback (most recent call last):
+        ValueError: --num-planes 1000000000: the network at 64x96 with 2 views needs about ... available ...
+    """
+    from atvsnet.model import inference_memory
+    from mvsgeom.checks import check_memory
+
+    needed = inference_memory(config, batch=batch, views=views, height=size[0], width=size[1], num_planes=num_planes)
+    check_memory(needed, what=f"the network at {size[0]}x{size[1]} with {views} views", flag=f"{flag} {num_planes}",
+                 device=device)
 
 
 def _keywords(fn, drop: tuple[str, ...] = ()) -> set[str] | None:
