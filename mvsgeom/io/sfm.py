@@ -55,6 +55,9 @@ _RECORD_VERSION = 2  # bump when the SfM recipe changes, so older work folders a
 #: instead of COLMAP's 0.0067: about twice the features, and with them the focal length (docs/reconstruct.md)
 SMALL_PHOTO_SIDE = 1600
 SMALL_PHOTO_PEAK_THRESHOLD = 0.002
+#: a principal point further than this share of the size off a photo's centre, which a 90-degree turn of the
+#: photo would bring to within half of it, means photos turned from the ones the cameras were made for
+ROTATED_OFF_CENTRE = 0.1
 
 
 def _pycolmap():
@@ -488,6 +491,12 @@ def _matched_size(K: torch.Tensor, photo: Path, reference: Path | None, flag: st
     if not (0 <= cx < w and 0 <= cy < h):
         raise ValueError(f"{flag}: photo {photo} is {w}x{h} but its camera's principal point ({cx:.1f}, {cy:.1f}) "
                          f"lies outside it; are the photos at the size the cameras were made for?")
+    off = max(abs(cx - (w - 1) / 2) / w, abs(cy - (h - 1) / 2) / h)
+    off_turned = max(abs(cx - (h - 1) / 2) / h, abs(cy - (w - 1) / 2) / w)
+    if w != h and off > ROTATED_OFF_CENTRE and off_turned < ROTATED_OFF_CENTRE / 2:
+        raise ValueError(f"{flag}: photo {photo} is {w}x{h} but its camera's principal point ({cx:.1f}, {cy:.1f}) is "
+                         f"{off:.0%} off its centre and fits a {h}x{w} image; are the photos turned by 90 degrees "
+                         f"from the ones the cameras were made for? (turn them back)")
     return K, None
 
 
