@@ -349,6 +349,10 @@ class ReconstructOptions(Options):
             except ValueError as e:
                 raise ValueError(f"--num-planes with --method atvsnet: {e}") from None
         _ = self.depth_range_values
+        if self.cameras is None:
+            from mvsgeom.io.sfm import _lens_model, parse_intrinsics
+
+            _lens_model(self.camera_model, parse_intrinsics(self.intrinsics))  # a bad value: refused before any work
 
     @property
     def depth_range_values(self) -> tuple[float, float] | None:

@@ -331,3 +331,24 @@ def test_network_plane_rule_is_checked_before_any_work(tmp_path, monkeypatch, ca
                  "--num-planes", "20"]) == 2
     err = capsys.readouterr().err
     assert "--num-planes" in err and "multiple of 8" in err and not (tmp_path / "o").exists()
+
+
+def test_intrinsics_values_are_checked_before_any_work(tmp_path, capsys):
+    from mvsgeom.io.sfm import _colmap_params, _lens_model, parse_intrinsics
+
+    k = tmp_path / "K.txt"
+    k.write_text("1500 0 319.5\n0 1490 239.5\n0 0 1\n")
+    intr = parse_intrinsics(str(k))
+    assert intr["kind"] == "K" and _lens_model("auto", intr) == "OPENCV"  # fx != fy needs two focal lengths
+    assert _colmap_params("OPENCV", 640, 480, None, intr["K"]) == "1500,1490,320,240,0,0,0,0"  # COLMAP's centres
+    assert _lens_model("auto", parse_intrinsics("1200")) == "SIMPLE_RADIAL"
+    with pytest.raises(ValueError, match="one focal length"):
+        _lens_model("SIMPLE_RADIAL", intr)
+    for bad, words in (("-3", "finite and > 0"), (str(tmp_path / "nope.txt"), "not 'auto', 'exif'"),
+                       (str(tmp_path / "photo"), "not 'auto'")):
+        assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--intrinsics", bad]) == 2
+        err = capsys.readouterr().err
+        assert "--intrinsics" in err and words in err, err
+    k.write_text("1 2\n3 4\n")
+    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--intrinsics", str(k)]) == 2
+    assert "3 x 3" in capsys.readouterr().err and not (tmp_path / "o").exists()

@@ -148,8 +148,8 @@ def parse_intrinsics(text: str | None) -> dict[str, Any]:
         raise ValueError(f"--intrinsics {path}: not a 3 x 3 matrix of numbers ({exc})") from None
     if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0 \
             or not np.allclose(K[2], [0, 0, 1]) or K[1, 0] != 0:
-        raise ValueError(f"--intrinsics {path}: expected K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, "
-                         f"got {K.tolist()}")
+        raise ValueError(f"--intrinsics {path}: expected a 3 x 3 K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with "
+                         f"fx, fy > 0, got {K.tolist()}")
     return {"kind": "K", "focal": None, "K": K.tolist()}
 
 
@@ -285,10 +285,10 @@ def sfm_cameras(photos: PathLike, work: PathLike, *, names: list[str] | None = N
             and json.loads(done.read_text()).get("inputs") == record:
         return dense
     pycolmap = _pycolmap()
+    groups = _camera_groups(photos, names, intr)  # may refuse (--intrinsics exif): before the old work goes
     _clear(work)
     work.mkdir(parents=True, exist_ok=True)
     log = work / "colmap.log"
-    groups = _camera_groups(photos, names, intr)
     db = work / "database.db"
     pycolmap.set_random_seed(seed)
     steps = ["features", "matching", "mapping", "undistortion"]
@@ -438,7 +438,8 @@ def _colmap_cameras(model: Path, image_dir: Path, report: dict[str, Any] | None 
     images = sorted((im for im in rec.images.values() if im.has_pose and (image_dir / im.name).is_file()),
                     key=lambda im: im.name)
     if len(images) < 2:
-        raise ValueError(f"COLMAP model {model}: {len(images)} registered image(s) with a readable photo; need at least 2")
+        raise ValueError(f"COLMAP model {model}: {len(images)} registered image(s) with a readable photo; "
+                         f"need at least 2")
     Ks, Ts = [], []
     for im in images:
         cam = im.camera
