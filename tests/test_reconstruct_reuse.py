@@ -275,9 +275,11 @@ def test_truncated_colmap_models_are_named(two_scenes, tmp_path, capsys):
     binary = tmp_path / "binary"
     binary.mkdir()
     pycolmap.Reconstruction(text).write_binary(binary)
+    photos = a / "scene" / "images"
+    intact = _run(photos, tmp_path / "o0", "--cameras", str(binary), "--depth-range", "0.5,20", *TINY)
+    assert intact["registered"] == 6  # the walk of an intact binary model passes
     data = (binary / "images.bin").read_bytes()
     (binary / "images.bin").write_bytes(data[: len(data) // 2])
-    photos = a / "scene" / "images"
     assert main(["reconstruct", str(photos), "--out", str(tmp_path / "o1"), "--cameras", str(binary), *TINY]) == 2
     err = capsys.readouterr().err
     assert "images.bin" in err and "truncated" in err and len(err.strip().splitlines()) == 1
