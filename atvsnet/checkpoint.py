@@ -78,10 +78,11 @@ def config_from_dict(d: dict[str, Any]) -> ATVSNetConfig:
 def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | os.PathLike = "?",
                   unknown: str = "ignore") -> None:
     """Refuse a network of more than :data:`MAX_PARAMETERS` weights, a tensor of the network stored
-    with another shape, a tensor larger than the data stored for it (an expanded view) or a floating
-    one with NaN / inf. Keys the network lacks are ignored (``unknown="ignore"``: weights an override
-    leaves unused) or refused (``"refuse"``); :func:`model_from_checkpoint` reports missing ones.
-    Shapes and sizes are checked before any value is read.
+    with another shape or a non-real dtype (complex, integer), a tensor larger than the data stored
+    for it (an expanded view) or a floating one with NaN / inf. Keys the network lacks are ignored
+    (``unknown="ignore"``: weights an override leaves unused) or refused (``"refuse"``);
+    :func:`model_from_checkpoint` reports missing ones. Shapes and sizes are checked before any
+    value is read.
 
     Example:
         >>> m = ATVSNet(ATVSNetConfig.tiny())
@@ -91,7 +92,9 @@ def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | o
         atvsnet.checkpoint.CheckpointError: checkpoint w.pt: tensor 'features.fem.stem.0.0.weight' has shape (1,), ...
     """
     with torch.device("meta"):  # shapes only, nothing allocated
-        expected = {k: tuple(v.shape) for k, v in ATVSNet(config).state_dict().items()}
+        state_dict = ATVSNet(config).state_dict()
+    expected = {k: tuple(v.shape) for k, v in state_dict.items()}
+    floating = {k for k, v in state_dict.items() if v.is_floating_point()}
     if (count := sum(math.prod(s) for s in expected.values())) > MAX_PARAMETERS:
         raise CheckpointError(f"checkpoint {path}: its config declares a network of {count:,} weights, more than "
                               f"the {MAX_PARAMETERS:,} a checkpoint may ask for")
@@ -104,6 +107,9 @@ def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | o
         if key in expected and tuple(value.shape) != expected[key]:
             raise CheckpointError(f"checkpoint {path}: tensor {key!r} has shape {tuple(value.shape)}, but the "
                                   f"config needs {expected[key]}")
+        if key in expected and key in floating and not value.is_floating_point():
+            raise CheckpointError(f"checkpoint {path}: tensor {key!r} has dtype {value.dtype}, but the network's "
+                                  "is a real floating-point weight")
     check_stored_sizes(state, path=path, where="model")
     for key, value in state.items():
         if key in expected and value.is_floating_point() and not bool(torch.isfinite(value).all()):
@@ -136,6 +142,8 @@ def check_stored_sizes(obj: Any, *, path: str | os.PathLike = "?", where: str = 
 def _check_tensor_storage(name: str, t: torch.Tensor, path: str | os.PathLike) -> None:
     if t.layout != torch.strided or t.is_quantized or t.is_nested:
         raise CheckpointError(f"checkpoint {path}: {name} is a {t.layout} tensor; checkpoints hold plain tensors")
+    if t.device.type == "meta":
+        raise CheckpointError(f"checkpoint {path}: {name} is a meta tensor: it holds no data")
     if t.numel() == 0:
         return
     extent = t.storage_offset() + sum((n - 1) * abs(st) for n, st in zip(t.shape, t.stride())) + 1

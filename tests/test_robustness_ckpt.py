@@ -184,3 +184,18 @@ def test_load_pretrained_unknown_plain_name_lists_the_available():
 
 def test_load_pretrained_by_name_still_works():
     assert atvsnet.load_pretrained("tiny-synthetic").config.crm_channels == 4
+
+
+@pytest.mark.parametrize("label, make", [
+    ("meta", lambda shape: torch.empty(shape, device="meta")),
+    ("complex nan", lambda shape: torch.full(shape, complex(float("nan"), 0))),
+    ("int64", lambda shape: torch.zeros(shape, dtype=torch.int64)),
+    ("bool", lambda shape: torch.zeros(shape, dtype=torch.bool)),
+    ("float16 inf", lambda shape: torch.full(shape, float("inf"), dtype=torch.float16)),
+])
+def test_a_weight_of_the_right_shape_but_no_real_data_is_refused(tmp_path, tiny_state, label, make):
+    """A meta tensor (no data: was a RuntimeError), a complex NaN (was loaded as NaN weights), integer
+    or bool weights (were cast silently) and a half-precision inf."""
+    key = "features.fem.stem.0.0.weight"
+    path = _write(tmp_path / "w.pt", model={**tiny_state, key: make(tiny_state[key].shape)})
+    _refused(path, key, fn=ckpt_io.load_model)
