@@ -32,6 +32,7 @@ import torch
 import torch.nn.functional as F
 
 _OUTSIDE = -8.0  # a normalized coordinate whose whole bilinear footprint is outside
+_CHECKED_DEVICES = ("cpu",)  # where finite_part may test finiteness on the host (no device to wait for)
 
 
 def bounds_tolerance(dtype: torch.dtype) -> float:
@@ -126,7 +127,7 @@ def finite_part(src: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
     other devices the cleaned copy and the indicator are always made, so no host synchronisation
     is added to a network's forward pass.
     """
-    if src.device.type == "cpu" and bool(torch.isfinite(src).all()):
+    if src.device.type in _CHECKED_DEVICES and bool(torch.isfinite(src).all()):
         return src, None
     finite = torch.isfinite(src)
     bad = ~finite.all(1, keepdim=True)

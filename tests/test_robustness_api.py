@@ -430,3 +430,19 @@ def test_inference_memory_is_a_lower_bound_of_the_cost_volume():
     est = atvsnet.model.inference_memory(cfg, batch=2, views=3, height=64, width=96, num_planes=32)
     concat = 2 * 2 * cfg.feature_channels * 32 * 16 * 24 * 4
     assert est >= concat and est == 2 * atvsnet.model.inference_memory(cfg, batch=1, views=3, height=64, width=96, num_planes=32)
+
+
+@pytest.mark.parametrize("hole", [False, True])
+def test_the_sync_free_path_of_other_devices_gives_the_same_sweep(monkeypatch, hole):
+    """On CUDA the hole indicator is always sampled (no host sync); forced here on the CPU, it gives
+    bit for bit what the CPU's finite shortcut gives, with and without a hole."""
+    import mvsgeom._sampling as sampling
+
+    src = _with_hole(_src(), NAN) if hole else _src()
+    a = mvsgeom.plane_sweep(src, _planes(), _K(), _K(), _T())
+    wa = mvsgeom.warp_by_disparity(src, _disparity(), _K(), _K(), _T())
+    monkeypatch.setattr(sampling, "_CHECKED_DEVICES", ())
+    b = mvsgeom.plane_sweep(src, _planes(), _K(), _K(), _T())
+    wb = mvsgeom.warp_by_disparity(src, _disparity(), _K(), _K(), _T())
+    for x, y in ((a, b), (wa, wb)):
+        assert torch.equal(x[0], y[0]) and torch.equal(x[1], y[1])
