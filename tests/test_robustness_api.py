@@ -446,3 +446,12 @@ def test_the_sync_free_path_of_other_devices_gives_the_same_sweep(monkeypatch, h
     wb = mvsgeom.warp_by_disparity(src, _disparity(), _K(), _K(), _T())
     for x, y in ((a, b), (wa, wb)):
         assert torch.equal(x[0], y[0]) and torch.equal(x[1], y[1])
+
+
+def test_atvsnet_gradient_wrt_images_is_finite_and_zero_at_a_nan_pixel():
+    x = _inputs()
+    x["images"][0, 0, 0, 3, 3] = NAN
+    images = x["images"].requires_grad_()
+    _net()(**x).disparity.sum().backward()
+    assert torch.isfinite(images.grad).all() and (images.grad[0, 0, :, 3, 3] == 0).all()
+    assert images.grad.abs().sum() > 0

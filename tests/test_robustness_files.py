@@ -203,3 +203,19 @@ def test_three_hundred_views_render_and_keep_the_views_that_fit():
     assert torch.isfinite(many.depth).all() and (many.depth > 0).all()
     # (the images depend on every view: textures are band-limited for the worst footprint of all views)
     assert torch.equal(many.cam_T_world[:12], few.cam_T_world) and torch.equal(many.depth[:12], few.depth)
+
+
+def test_check_sample_refuses_a_dangling_symlink_as_out(tmp_path):
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    with pytest.raises(ValueError, match="dangling symlink"):
+        _check(tmp_path / "dangling")
+    assert not (tmp_path / "nowhere").exists()
+
+
+def test_sample_cli_refuses_a_dangling_symlink_with_one_line(tmp_path, capsys):
+    from atvsnet.cli import main
+
+    (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
+    assert main(["sample", "--out", str(tmp_path / "dangling"), "--size", "8x8", "--views", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "dangling symlink" in err

@@ -13,6 +13,7 @@ features and parallax.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +66,8 @@ def check_sample(out: str | Path, *, seed: int = 3, views: int = 12, height: int
     check_memory(sample_memory(views=views, height=height, width=width),
                  what=f"rendering {views} views of {height}x{width}", flag="--size / --views")
     out = Path(out)
+    if out.is_symlink() and not out.exists():
+        raise ValueError(f"--out {out}: is a dangling symlink (to {os.readlink(out)}); pick a folder")
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, but a folder is needed")
     if out.is_dir() and any(out.iterdir()):
