@@ -125,3 +125,16 @@ def test_another_runtime_error_is_not_swallowed(monkeypatch, tmp_path):
     monkeypatch.setattr(atvsnet.cli, "write_sample", fail)
     with pytest.raises(RuntimeError, match="a genuine bug"):
         main(["sample", "--out", str(tmp_path / "s"), "--size", "16x16"])
+
+
+def test_synthetic_scene_too_large_to_render_is_refused_before_rendering():
+    from mvsgeom.synthetic import synthetic_scene
+
+    with pytest.raises(ValueError, match=r"^synthetic_scene\(views, height, width\): rendering 2 views of "
+                                         r"30000x30000 needs about .*TiB"):
+        synthetic_scene(0, views=2, height=30000, width=30000, natural_textures=0)
+
+
+def test_evaluate_on_synthetic_scenes_too_large_to_render_is_one_line(capsys):
+    _one_line_error(capsys, ["evaluate", "--baseline", "median", "--size", "30016x30016", "--count", "1",
+                             "--no-progress"], "rendering 2 views of 30016x30016", "needs about")

@@ -23,24 +23,22 @@ import torch
 from ..checks import check_memory
 from ..fusion import fuse_depth_maps
 from ..io import write_mvsnet, write_ply
-from .scenes import synthetic_scene
+from .scenes import render_memory, synthetic_scene
 
 __all__ = ["write_sample", "check_sample", "sample_memory", "SAMPLE_OPTIONS"]
 
 #: synthetic_scene options of the sample (photo-textured, SfM-friendly baselines).
 SAMPLE_OPTIONS = dict(natural_textures=1.0, baseline=(0.1, 0.3))
-_BYTES_PER_PIXEL = 800  # measured peak of the float64 render per pixel and view (740-1010 at 240x320)
-_BYTES_FIXED = 150 * 2**20  # textures and their pyramids
 
 
 def sample_memory(*, views: int, height: int, width: int) -> int:
-    """Estimated peak bytes of :func:`write_sample` (the float64 render of every view at once).
+    """Estimated peak bytes of :func:`write_sample` (the render, ``scenes.render_memory``).
 
     Example:
         >>> round(sample_memory(views=12, height=240, width=320) / 2**20)
         853
     """
-    return _BYTES_FIXED + _BYTES_PER_PIXEL * views * height * width
+    return render_memory(views=views, height=height, width=width)
 
 
 def check_sample(out: str | Path, *, seed: int = 3, views: int = 12, height: int = 240, width: int = 320,

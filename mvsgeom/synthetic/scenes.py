@@ -36,6 +36,7 @@ from kornia.geometry.conversions import axis_angle_to_rotation_matrix, quaternio
 from kornia.geometry.linalg import inverse_transformation
 
 from ..camera import look_at
+from ..checks import check_memory
 
 from .render import Box, Sphere, cast_rays, footprint_covariance
 from ..scene import Scene
@@ -180,6 +181,20 @@ def _rig(rng: np.random.Generator, hfov: float, views: int, target: np.ndarray, 
     return np.repeat(K[None], views, 0), np.stack(poses)
 
 
+_BYTES_PER_PIXEL = 800  # measured peak of the float64 render per pixel and view (740-1010 at 240x320)
+_BYTES_FIXED = 150 * 2**20  # textures and their pyramids
+
+
+def render_memory(*, views: int, height: int, width: int) -> int:
+    """Estimated peak bytes of :func:`synthetic_scene` (the float64 render of every view at once).
+
+    Example:
+        >>> round(render_memory(views=12, height=240, width=320) / 2**20)
+        853
+    """
+    return _BYTES_FIXED + _BYTES_PER_PIXEL * views * height * width
+
+
 def _redraw_outside(seed: int, poses: np.ndarray, outside: np.ndarray, target: np.ndarray,
                     baseline: tuple[float, float], room: dict, scale: float, *, tries: int = 1000) -> np.ndarray:
     """``poses`` (V, 4, 4, scaled) with the views marked ``outside`` drawn again, as :func:`_rig` draws
@@ -300,6 +315,9 @@ def synthetic_scene(
         raise ValueError(f"seed must be >= 0, got {seed}")
     if views < 1:
         raise ValueError(f"views must be >= 1, got {views}")
+    check_memory(render_memory(views=views, height=height, width=width),
+                 what=f"rendering {views} views of {height}x{width}", flag="synthetic_scene(views, height, width)",
+                 device=device)
     if style not in STYLES:
         raise ValueError(f"style must be one of {STYLES}, got {style!r}")
     if isinstance(photo, Mapping):
