@@ -14,6 +14,7 @@ from typing import Any, Callable
 
 import torch
 from torch import nn
+from torch.utils.checkpoint import checkpoint
 from tqdm.auto import tqdm
 
 from atvsnet.checkpoint import save_weights
@@ -22,10 +23,12 @@ from atvsnet.freeze import train_only, unfreeze
 from atvsnet.model import ATVSNet
 from atvsnet.precision import autocast
 from atvsnet.predict import predict_folder
-from mvsgeom import Scene, check_choice, resize_scene, select_nearest, self_supervised_loss, with_plane_range
-from mvsgeom.io import read_scene
+from mvsgeom import Scene, check_choice, classical_mvs, planes_from_range, resize_scene, select_nearest
+from mvsgeom import self_supervised_loss, with_plane_range
+from mvsgeom.io import atomic_write, read_scene
 
-__all__ = ["TRAINABLE", "ADAPT_LOSS", "AdaptResult", "adaptable_parameters", "adapt_scene", "adapt_folder"]
+__all__ = ["TRAINABLE", "ADAPT_LOSS", "AdaptResult", "AdaptDiverged", "adaptable_parameters", "adapt_scene",
+           "adapt_folder", "pseudo_disparity"]
 
 TRAINABLE = ("all", "norm", "heads")
 # the loss options adaptation starts from (``loss_options`` updates them): no geometric-consistency
@@ -57,6 +60,23 @@ def adaptable_parameters(model: ATVSNet, trainable: str = "all") -> list[nn.Para
     return params
 
 
+class AdaptDiverged(FloatingPointError):
+    """Adaptation met a non-finite loss or weight; the model was restored to its last finite state."""
+
+
+def pseudo_disparity(sample: Scene, num_planes: int) -> torch.Tensor:
+    """``(1, 1, h, w)`` pseudo-label of ``sample``'s view 0: ``mvsgeom.classical_mvs`` with its
+    left-right consistency check against view 1, over the sample's plane range at the sample's
+    own size; 0 where the check rejects a pixel (no label there)."""
+    planes = planes_from_range(sample.disparity_range[0].double(), num_planes)[0].to(sample.images.dtype)
+    disparity, _ = classical_mvs(sample.images, sample.K, sample.cam_T_world, planes, scale=1.0, consistency=True)
+    return disparity.float()
+
+
+def _finite_state(model: nn.Module) -> bool:
+    return all(bool(torch.isfinite(t).all()) for t in model.state_dict().values() if t.is_floating_point())
+
+
 @dataclasses.dataclass
 class AdaptResult:
     """What :func:`adapt_scene` returns: the adapted network (a copy, eval mode), one record per
@@ -80,8 +100,9 @@ def adapt_scene(
     model: ATVSNet, scene: Scene, *, steps: int = 50, max_seconds: float | None = None, views: int | None = None,
     size: tuple[int, int] | None = None, num_planes: int | None = None, protocol: str = "camera",
     trainable: str = "all", lr: float = 3e-4, loss_options: dict[str, Any] | None = None,
-    outlier_percentile: float | None = None, prior_weight: float = 0.0, bf16: bool = False,
-    device: torch.device | str = "cpu", progress: bool = True,
+    outlier_percentile: float | None = None, prior_weight: float = 0.0, pseudo_weight: float = 0.0,
+    precision: str = "fp32", gradient_checkpointing: bool = True, device: torch.device | str = "cpu",
+    progress: bool = True,
     on_step: Callable[[dict[str, float], ATVSNet], None] | None = None,
 ) -> AdaptResult:
     """Fine-tune a copy of ``model`` (left untouched) on ``scene`` (V_scene >= 2 views) by Adam on
@@ -97,9 +118,21 @@ def adapt_scene(
             keywords (updating :data:`ADAPT_LOSS`: the geometric term off).
         outlier_percentile, prior_weight: the mask and the prior from the starting prediction
             (``docs/training.md``, "Robust residual mask and priors"; None and 0: off).
-        bf16, device, progress: bfloat16 autocast for the network, where to run, a tqdm bar.
+        pseudo_weight: weight of the pseudo-label term: the L1 distance, relative to the label's
+            mean, between the disparity and :func:`pseudo_disparity` (the scene's own
+            ``classical_mvs`` depth where its consistency check keeps it; computed once per reference).
+        precision: the network's autocast (``atvsnet.precision``; ``"auto"``: bf16 where the CPU has
+            bf16 units); geometry and losses stay float32.
+        gradient_checkpointing: recompute each per-reference forward in the backward pass instead of
+            keeping its activations (peak memory about one forward's, for ~1.3x the time).
+        device, progress: where to run, a tqdm bar.
         on_step: called after every step with its history record and the model being adapted
             (eval mode); its time is not counted in the budget.
+
+    Raises:
+        ValueError: bad budgets, weights or views (naming the argument).
+        AdaptDiverged: a step gave a non-finite loss or weights; the message names the step, and the
+            adapted model of the last finite step is in the exception's ``result``.
 
     Example:
         >>> from atvsnet.config import ATVSNetConfig
@@ -113,7 +146,12 @@ def adapt_scene(
     V = min(scene.num_views, 3) if views is None else int(views)
     for bad, message in (
         (scene.num_views < 2, f"adapt: scene {scene.source!r} has {scene.num_views} view(s); need at least 2"),
-        (steps < 0, f"steps: expected a non-negative step budget, got {steps}"),
+        (isinstance(steps, bool) or not isinstance(steps, int), f"steps: expected an int, got {steps!r}"),
+        (isinstance(steps, int) and steps < 0, f"steps: expected a non-negative step budget, got {steps}"),
+        (not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0), f"lr: expected a finite rate > 0, got "
+                                                                             f"{lr!r}"),
+        (not (math.isfinite(pseudo_weight) and pseudo_weight >= 0), f"pseudo_weight: expected a finite weight >= 0, "
+                                                                   f"got {pseudo_weight}"),
         (max_seconds is not None and not max_seconds > 0, f"max_seconds: expected a positive time budget, got "
                                                           f"{max_seconds}"),
         (outlier_percentile is not None and not 0.0 < outlier_percentile <= 100.0,
@@ -130,15 +168,24 @@ def adapt_scene(
     anchored = outlier_percentile is not None or prior_weight > 0
     start_net = copy.deepcopy(adapted) if anchored else None  # the starting model, for d0 and c0
     initial: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # ref -> starting (disparity, confidence)
+    pseudo: dict[int, torch.Tensor] = {}  # ref -> (1, 1, h, w) pseudo-label disparity, 0 = none
+
+    def run(net: ATVSNet, images, K, cam_T_world, planes) -> tuple[torch.Tensor, torch.Tensor]:
+        with autocast(precision, device):
+            out = net(images, K, cam_T_world, planes, intermediates=False)
+        return out.disparity.float(), out.confidence.float()
 
     def forward(net: ATVSNet, samples: list[Scene]) -> tuple[torch.Tensor, torch.Tensor]:
         outs = []
         for one in samples:  # one forward per reference, batch of 1 as predict (batch norms see one sample)
             batch = collate([one], D).to(device)
-            with autocast("bf16" if bf16 else "fp32", device):
-                outs.append(net(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=False))
+            args = (net, batch.images, batch.K, batch.cam_T_world, batch.planes)
+            grad = torch.is_grad_enabled() and gradient_checkpointing
+            outs.append(checkpoint(run, *args, use_reentrant=False) if grad else run(*args))
         # (1, V, 1, h, w) disparities and confidences: view v's, v the reference
-        return tuple(torch.stack([getattr(o, k).float() for o in outs], 1) for k in ("disparity", "confidence"))
+        return tuple(torch.stack([o[k] for o in outs], 1) for k in (0, 1))
+
+    last_good = copy.deepcopy(adapted.state_dict())
 
     history: list[dict[str, float]] = []
     bar = tqdm(total=steps, desc="adapt", unit="step", disable=not progress)
@@ -159,9 +206,25 @@ def adapt_scene(
         if prior_weight > 0:
             d0, c0 = initial[ref]
             total = total + prior_weight * ((1 - c0) * (disparity - d0).abs()).mean() / d0.mean().clamp_min(1e-6)
+        if pseudo_weight > 0:
+            if ref not in pseudo:
+                pseudo[ref] = pseudo_disparity(samples[0], D).to(device)
+            label = pseudo[ref]
+            has = label > 0
+            if bool(has.any()):
+                err = torch.where(has, (disparity[:, 0] - label).abs(), torch.zeros_like(label))
+                total = total + pseudo_weight * err.sum() / has.sum() / label[has].mean()
+        if not torch.isfinite(total):
+            adapted.load_state_dict(last_good)
+            raise _diverged(f"step {step + 1}: the loss is {float(total.detach())}", adapted, history, start, net_hw)
         opt.zero_grad(set_to_none=True)
         total.backward()
         opt.step()
+        if not _finite_state(adapted):
+            adapted.load_state_dict(last_good)
+            raise _diverged(f"step {step + 1}: the weights became non-finite (lr {lr} too high?)", adapted, history,
+                            start, net_hw)
+        last_good = copy.deepcopy(adapted.state_dict())
         seconds = time.perf_counter() - start
         rec = {"step": step + 1, "reference": ref, "loss": float(total.detach()),
                **{k: float(getattr(loss, k).detach()) for k in ("photometric", "geometric", "smoothness")},
@@ -180,27 +243,42 @@ def adapt_scene(
     return AdaptResult(adapted.eval(), history, len(history), time.perf_counter() - start, net_hw)
 
 
+def _diverged(what: str, model: ATVSNet, history: list, start: float, net_hw) -> AdaptDiverged:
+    unfreeze(model)
+    error = AdaptDiverged(f"adapt diverged at {what}; kept the weights of the last finite step "
+                          f"({len(history)} steps)")
+    error.result = AdaptResult(model.eval(), history, len(history), time.perf_counter() - start, net_hw)
+    return error
+
+
 def adapt_folder(
     model: ATVSNet, scene_path: str | Path, out: str | Path, *, views: int, steps: int = 50,
     max_seconds: float | None = None, size: tuple[int, int] | None = None, num_planes: int | None = None,
-    protocol: str = "camera", format: str = "auto", trainable: str = "all", lr: float = 3e-4, bf16: bool = False,
-    device: torch.device | str = "cpu", progress: bool = True, read_options: dict[str, Any] | None = None,
+    protocol: str = "camera", format: str = "auto", trainable: str = "all", lr: float = 3e-4,
+    pseudo_weight: float = 0.0, adapt_views: int = 2, precision: str = "fp32", device: torch.device | str = "cpu",
+    progress: bool = True, read_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Adapt on a stored scene (all its views), then predict it as ``predict`` does, plus
     ``OUT/adapted.pt`` (the adapted weights) and ``OUT/adapt.json``, whose content it returns
-    (options, per-step losses, seconds, the predictions summary)."""
+    (options, per-step losses, seconds, the predictions summary). Adaptation samples have
+    ``min(adapt_views, views)`` views (default 2: reference/source pairs, with gradient
+    checkpointing ~2 GB at 256x320; memory grows with the views of a sample, not of the scene);
+    prediction uses ``views``."""
     scene = read_scene(Path(scene_path), format=format, load_depth=protocol != "camera", **dict(read_options or {}))
-    result = adapt_scene(model, scene, steps=steps, max_seconds=max_seconds, views=views, size=size,
-                         num_planes=num_planes, protocol=protocol, trainable=trainable, lr=lr, bf16=bf16,
-                         device=device, progress=progress)
+    if adapt_views < 2:
+        raise ValueError(f"adapt_views: expected >= 2, got {adapt_views}")
+    result = adapt_scene(model, scene, steps=steps, max_seconds=max_seconds, views=min(views, adapt_views), size=size,
+                         num_planes=num_planes, protocol=protocol, trainable=trainable, lr=lr,
+                         pseudo_weight=pseudo_weight, precision=precision, device=device, progress=progress)
     out = Path(out)
     save_weights(result.model.config, result.model.state_dict(), out / "adapted.pt", step=result.steps,
                  note=f"test-time adapted on {scene_path}")
     summary = predict_folder(result.model, scene_path, out, views=views, num_planes=num_planes, size=size,
                              protocol=protocol, format=format, device=device, progress=progress,
-                             read_options=read_options)
-    record = {"scene": str(scene_path), "views": views, "steps": result.steps, "seconds": result.seconds,
-              "trainable": trainable, "lr": lr, "bf16": bf16, "network_size": list(result.network_size),
+                             precision=precision, read_options=read_options)
+    record = {"scene": str(scene_path), "views": views, "adapt_views": min(views, adapt_views), "steps": result.steps, "seconds": result.seconds,
+              "trainable": trainable, "lr": lr, "pseudo_weight": pseudo_weight, "precision": precision, "network_size": list(result.network_size),
               "protocol": protocol, "history": result.history, "predictions": summary["predictions"]}
-    (out / "adapt.json").write_text(json.dumps(record, indent=2) + "\n")
+    with atomic_write(out / "adapt.json") as f:
+        f.write((json.dumps(record, indent=2) + "\n").encode())
     return record

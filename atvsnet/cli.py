@@ -28,7 +28,7 @@ from pathlib import Path
 
 import torch
 
-from atvsnet import weights
+from atvsnet import __version__, weights
 from atvsnet.adapt import adapt_folder
 from atvsnet.checkpoint import config_from_dict, load_checkpoint, model_from_checkpoint, training_planes
 from atvsnet.data import parse_size
@@ -45,6 +45,7 @@ from atvsnet.rundir import RunLockedError
 from atvsnet.threads import set_threads
 from atvsnet.train import train
 from mvsgeom import FUSION_PRESETS
+from mvsgeom import __version__ as mvsgeom_version
 from mvsgeom.io import fuse_predictions, read_scene
 from mvsgeom.synthetic import write_sample
 
@@ -65,7 +66,7 @@ def _add_fields(p: argparse.ArgumentParser, cls) -> None:
         if f.type == "bool | None":
             group = p.add_mutually_exclusive_group()
             group.add_argument(flag, dest=f.name, action="store_true", default=None, help=text)
-            group.add_argument(f"--no-{f.name}", dest=f.name, action="store_false", help=f"no {f.name}")
+            group.add_argument(f"--no-{f.name.replace('_', '-')}", dest=f.name, action="store_false", help=f"no {flag}")
         elif f.type == "bool":
             p.add_argument(f"--no-{f.name.replace('_', '-')}" if default else flag, dest=f.name, help=text,
                            action="store_false" if default else "store_true")
@@ -144,7 +145,8 @@ def _predict(o: PredictOptions, args) -> None:
         return
     o = o if isinstance(o, AdaptOptions) else AdaptOptions(**{**vars(o), "steps": o.adapt})
     rec = adapt_folder(model, o.scene, o.out, steps=o.steps, max_seconds=o.max_seconds, trainable=o.trainable,
-                       lr=o.lr, bf16=o.bf16, **common)
+                       lr=o.lr, pseudo_weight=o.pseudo_weight, adapt_views=o.adapt_views,
+                       precision=o.precision, **common)
     loss = [h["loss"] for h in rec["history"]]
     print(f"adapted {rec['steps']} steps in {rec['seconds']:.1f} s (loss {loss[0]:.4f} -> {loss[-1]:.4f}); "
           f"wrote {len(rec['predictions'])} depth maps and adapted.pt to {o.out}" if loss else
@@ -212,6 +214,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="atvsnet", description="A-TVSNet on mvsgeom: train, evaluate, predict, adapt, fuse, demo, reconstruct.",
         formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("Examples::", 1)[1])
+    parser.add_argument("--version", action="version", version=f"atvsnet {__version__} (mvsgeom {mvsgeom_version})")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (cls, run, short) in _COMMANDS.items():
         p = sub.add_parser(name, help=short, description=inspect.getdoc(cls).split("\n\n")[0])

@@ -5,6 +5,7 @@ the rules (sources, split seeds, epoch orders, transform randomness): ``docs/dat
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import inspect
 import itertools
@@ -19,12 +20,12 @@ from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
 from atvsnet.model import MULTIPLE
 from mvsgeom import PLANE_PROTOCOLS, Scene, SceneBatch, check_choice, collate_scenes, depth_to_disparity
-from mvsgeom import SOURCE_RULES, planes_from_range, select_sources, with_plane_range
-from mvsgeom.io import FORMATS, detect_format, find_scenes, read_cameras, read_scene
+from mvsgeom import SOURCE_RULES, classical_mvs, planes_from_range, select_sources, with_plane_range
+from mvsgeom.io import FORMATS, detect_format, find_scenes, read_cameras, read_pfm, read_scene, write_pfm
 from mvsgeom.synthetic import TextureBank, standardize_images, synthetic_scene
 
 __all__ = ["SPLITS", "MULTIPLE", "synthetic_seed", "sample_generator", "SceneDataset", "SyntheticDataset",
-           "SyntheticStream", "open_source", "parse_mixture", "mixture_choice", "Batch", "network_inputs", "collate", "network_size", "parse_size"]
+           "SyntheticStream", "PseudoLabelled", "open_source", "parse_mixture", "mixture_choice", "Batch", "network_inputs", "collate", "network_size", "parse_size", "parse_value"]
 
 SPLITS = ("train", "val", "test")
 Transform = Callable[..., Scene]
@@ -215,6 +216,66 @@ class SyntheticStream(IterableDataset):
         yield from map(self.scenes.__getitem__, itertools.count(self.start + worker, step))
 
 
+class PseudoLabelled(_Cycling, Dataset):
+    """The samples of ``base`` with the reference's depth replaced by a pseudo-label: the depth of
+    ``mvsgeom.classical_mvs`` on the sample itself (its ``protocol`` plane range, ``num_planes``
+    planes, processing ``scale``) where its left-right consistency check keeps it, 0 elsewhere (the
+    supervised loss ignores those pixels; ``--loss mixed`` adds the self-supervised loss there).
+    Labels are computed on first use and cached as ``cache/<scene>-<hash>/<ref>_<sources>.pfm``
+    (atomic writes: parallel loaders may race, never corrupt), so each costs its classical run once;
+    the other views' depth is 0.
+
+    Example:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> from mvsgeom.io import write_mvsnet
+        >>> d = Path(tempfile.mkdtemp())
+        >>> write_mvsnet(d / "s", synthetic_scene(0, views=3, height=32, width=48, natural_textures=0))
+        >>> ds = PseudoLabelled(SceneDataset([d / "s"], num_views=2, plane_protocol=None), d / "cache", num_planes=16)
+        >>> s = ds[0]
+        >>> float(s.depth[1].abs().sum()), len(list((d / "cache").rglob("*.pfm")))
+        (0.0, 1)
+    """
+
+    def __init__(self, base: SceneDataset, cache: str | Path, *, num_planes: int = 64, scale: float = 0.5,
+                 protocol: str = "camera") -> None:
+        check_choice("protocol", protocol, PLANE_PROTOCOLS)
+        if num_planes < 2 or not 0 < scale <= 1:
+            raise ValueError(f"pseudo-labels: num_planes must be >= 2 and 0 < scale <= 1, got {num_planes}, {scale}")
+        self.base, self.cache, self.num_planes, self.scale, self.protocol = base, Path(cache), int(num_planes), \
+            float(scale), protocol
+        self.seed, self.shuffle = base.seed, base.shuffle
+
+    def __len__(self) -> int:
+        return len(self.base)
+
+    def _file(self, scene: Scene) -> Path:
+        import hashlib
+
+        where = str(Path(str(scene.source)).resolve())
+        key = hashlib.sha1(f"{where}|{self.num_planes}|{self.scale}|{self.protocol}".encode()).hexdigest()[:10]
+        return self.cache / f"{Path(where).name}-{key}" / f"{scene.names[0]}_{'_'.join(scene.names[1:])}.pfm"
+
+    def __getitem__(self, index: int) -> Scene:
+        scene = self.base[index]
+        f = self._file(scene)
+        if f.is_file():
+            depth = torch.from_numpy(read_pfm(f).copy()).to(scene.images.dtype)
+        else:
+            ranged = with_plane_range(scene, self.protocol)
+            planes = planes_from_range(ranged.disparity_range[0].double(), self.num_planes)[0].to(scene.images.dtype)
+            disparity, _ = classical_mvs(scene.images, scene.K, scene.cam_T_world, planes, scale=self.scale,
+                                         consistency=True)
+            depth = depth_to_disparity(disparity[0, 0])[0]  # its own inverse: 0 where no label
+            write_pfm(f, depth.float().numpy())  # atomic
+        maps = torch.zeros(scene.num_views, 1, *scene.size, dtype=scene.images.dtype)
+        maps[0, 0] = depth
+        return scene.replace(depth=maps)
+
+    def describe(self) -> str:
+        return f"{self.base.describe()}, pseudo-labels of classical_mvs + consistency (cache {self.cache})"
+
+
 def parse_mixture(text: str) -> list[tuple[str, float]]:
     """A ``--data`` value -> ``[(spec, weight), ...]``: comma-separated ``SPEC[@WEIGHT]`` (weight
     default 1; ValueError unless finite and > 0). One spec without a weight is a plain source.
@@ -250,6 +311,28 @@ def mixture_choice(weights: Sequence[float], seed: int, batch: int) -> int:
     return int(np.random.default_rng([int(seed) % 2**32, int(batch), 7]).choice(len(p), p=p / p.sum()))
 
 
+_WORDS = {"true": True, "yes": True, "on": True, "false": False, "no": False, "off": False, "none": None, "null": None}
+
+
+def parse_value(text: str) -> Any:
+    """A ``KEY=VALUE`` value: ``true/false``, ``none``, ints, floats, comma-separated tuples, else
+    the string.
+
+    Example:
+        >>> parse_value("2,5"), parse_value("off"), parse_value("0.5"), parse_value("nearest")
+        ((2, 5), False, 0.5, 'nearest')
+    """
+    low = text.strip().lower()
+    if low in _WORDS:
+        return _WORDS[low]
+    if "," in text:
+        return tuple(parse_value(t) for t in text.split(",") if t.strip())
+    for cast in (int, float):
+        with contextlib.suppress(ValueError):
+            return cast(text)
+    return text.strip()
+
+
 def _split_query(spec: str) -> tuple[str, dict[str, Any]]:
     """``"FORMAT:PATH?key=value&key2=value2"`` -> ``("FORMAT:PATH", {key: value, ...})`` (values as text)."""
     base, q, query = spec.partition("?")
@@ -258,19 +341,29 @@ def _split_query(spec: str) -> tuple[str, dict[str, Any]]:
         key, eq, value = item.partition("=")
         if not eq or not key:
             raise ValueError(f"--data {spec!r}: reader options after '?' must be key=value, got {item!r}")
-        options[key] = value
+        options[key] = parse_value(value)
     return base, options
 
 
 def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, seed: int = 0,
                 start: int = 0, shuffle: bool = True, synthetic_options: dict[str, Any] | None = None,
-                read_options: dict[str, Any] | None = None) -> SceneDataset | SyntheticDataset:
+                read_options: dict[str, Any] | None = None,
+                cache: str | Path | None = None) -> SceneDataset | SyntheticDataset | PseudoLabelled:
     """The dataset of a ``--data`` spec (sample any index with ``scene(i)``): ``synthetic[:SPLIT]``
     (default train; ``size`` needed, from scene ``start``), ``FORMAT:PATH`` (``mvsgeom.io.FORMATS``
     or ``auto``) or ``PATH`` (a scene or a folder of scenes; ``seed`` / ``shuffle`` for the epoch
     orders); ``?key=value&...`` after the path adds reader options of this source only (e.g.
-    ``hololens:DIR?frames=0:260``). ValueError for an unknown format, a missing path or a folder
-    without scenes."""
+    ``hololens:DIR?frames=0:260``); ``pseudo:SPEC`` is SPEC with :class:`PseudoLabelled` depth
+    (cached under ``cache``, needed then). ValueError for an unknown format, a missing path or a
+    folder without scenes."""
+    if spec.startswith("pseudo:"):
+        if cache is None:
+            raise ValueError(f"--data {spec}: pseudo-labels need a cache folder")
+        base = open_source(spec[len("pseudo:"):], views=views, size=size, seed=seed, start=start, shuffle=shuffle,
+                           read_options=read_options)
+        if not isinstance(base, SceneDataset):
+            raise ValueError(f"--data {spec}: pseudo-labels are for stored scenes, not synthetic ones (those have GT)")
+        return PseudoLabelled(base, cache)
     if spec == "synthetic" or spec.startswith("synthetic:"):
         split = spec.partition(":")[2] or "train"
         check_choice(f"--data {spec}: the synthetic split", split, SPLITS)

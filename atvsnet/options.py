@@ -11,7 +11,6 @@ A field's metadata holds its ``help`` and optionally its ``flag`` (``None``: non
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import inspect
 import math
@@ -25,7 +24,7 @@ from atvsnet import weights
 from atvsnet.adapt import TRAINABLE
 from atvsnet.checkpoint import plain
 from atvsnet.config import MAX_PLANES, ATVSNetConfig
-from atvsnet.data import network_size, parse_mixture, parse_size
+from atvsnet.data import network_size, parse_mixture, parse_size, parse_value
 from atvsnet.evaluate import BASELINES
 from atvsnet.precision import PRECISIONS
 from mvsgeom import FUSION_PRESETS, PLANE_PROTOCOLS, check_choice
@@ -242,8 +241,11 @@ class AdaptOptions(PredictOptions):
     steps: int = _opt(50, "step budget", least=0)
     max_seconds: float | None = _opt(None, "time budget in seconds (default none)")
     trainable: str = _opt("all", "what adapts", choices=list(TRAINABLE))
-    lr: float = _opt(3e-4, "Adam learning rate")
-    bf16: bool = _opt(False, "run the network under bfloat16 autocast")
+    lr: float = _opt(3e-4, "Adam learning rate (finite, > 0)", bound=MAX_LR)
+    adapt_views: int = _opt(2, "views per adaptation sample (reference/source pairs by default; memory grows with "
+                               "it), at most --views", least=2)
+    pseudo_weight: float = _opt(0.0, "weight of the pseudo-label term (the scene's own classical_mvs depth where its "
+                                     "consistency check keeps it); 0: off", least=0)
 
 
 @dataclasses.dataclass
@@ -370,26 +372,6 @@ class ReconstructOptions(Options):
 
 # -- values ----------------------------------------------------------------------------------------
 
-_WORDS = {"true": True, "yes": True, "on": True, "false": False, "no": False, "off": False, "none": None, "null": None}
-
-
-def parse_value(text: str) -> Any:
-    """A ``KEY=VALUE`` value: ``true/false``, ``none``, ints, floats, comma-separated tuples, else
-    the string.
-
-    Example:
-        >>> parse_value("2,5"), parse_value("off"), parse_value("0.5"), parse_value("nearest")
-        ((2, 5), False, 0.5, 'nearest')
-    """
-    low = text.strip().lower()
-    if low in _WORDS:
-        return _WORDS[low]
-    if "," in text:
-        return tuple(parse_value(t) for t in text.split(",") if t.strip())
-    for cast in (int, float):
-        with contextlib.suppress(ValueError):
-            return cast(text)
-    return text.strip()
 
 
 def _pairs(items: list[str] | None, flag: str):
@@ -508,7 +490,7 @@ def check_source_options(data: str, synthetic: dict[str, Any], read: dict[str, A
         Traceback (most recent call last):
         ValueError: --synthetic foo=1: unknown option; known: [...]
     """
-    specs = [spec.partition("?")[0] for spec, _ in parse_mixture(data)]
+    specs = [spec.partition("?")[0].removeprefix("pseudo:") for spec, _ in parse_mixture(data)]
     fmts = {spec.partition(":")[0] if ":" in spec else "auto" for spec in specs}
     readers = [FORMATS[f][1] for f in fmts if f in FORMATS] if fmts <= set(FORMATS) | {"synthetic"} else []
     readers = readers or [r for _, r, _ in FORMATS.values()]

@@ -51,7 +51,8 @@ class _Samples(Dataset):
         self.mixture = parse_mixture(opts.data)
         self.sources = [[open_source(spec, views=int(opts.views), size=size, seed=opts.seed, start=0, shuffle=True,
                                      synthetic_options={"natural_textures": 0.0, **opts.synthetic},
-                                     read_options=opts.read) for size in self.sizes] for spec, _ in self.mixture]
+                                     read_options=opts.read, cache=Path(opts.out) / "pseudo-labels")
+                         for size in self.sizes] for spec, _ in self.mixture]
 
     def __getitem__(self, index: int):
         batch = index // self.opts.batch_size

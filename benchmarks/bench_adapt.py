@@ -161,7 +161,7 @@ def main() -> None:
 
         t0 = time.perf_counter()
         r = adapt_scene(model, scene, steps=args.steps, max_seconds=args.max_seconds, views=args.views, size=size,
-                        protocol=protocol, trainable=args.trainable, lr=args.lr, bf16=args.bf16,
+                        protocol=protocol, trainable=args.trainable, lr=args.lr, precision="bf16" if args.bf16 else "fp32",
                         loss_options=args.loss_options, **(args.adapt_options or {}), progress=False, on_step=record if args.curve else None)
         seconds = r.seconds
         after = metrics(r.model, scene, size=size, protocol=protocol, num_planes=D)

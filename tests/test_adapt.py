@@ -192,3 +192,89 @@ def test_default_adaptation_keeps_a_synthetic_scene_the_model_gets_right():
     before = l1_rel(shipped)
     after = l1_rel(adapt_scene(shipped, scene, steps=20, views=2, size=(64, 96), progress=False).model)
     assert after <= 1.02 * before, (before, after)
+
+
+def test_gradient_checkpointing_changes_nothing_but_memory(model, scene):
+    """One Adam step with and without recomputation: the same loss and the same weights (float64 rounding)."""
+    kept = adapt_scene(model, scene, steps=2, num_planes=8, lr=1e-2, gradient_checkpointing=False, progress=False)
+    redone = adapt_scene(model, scene, steps=2, num_planes=8, lr=1e-2, gradient_checkpointing=True, progress=False)
+    assert [h["loss"] for h in kept.history] == pytest.approx([h["loss"] for h in redone.history], rel=1e-5)
+    for (k, a), b in zip(kept.model.state_dict().items(), redone.model.state_dict().values()):
+        if a.is_floating_point():
+            assert torch.allclose(a, b, rtol=1e-4, atol=1e-6), k
+
+
+@pytest.mark.parametrize("seed", [2, 4])
+def test_pseudo_labels_are_classical_depth_where_it_is_consistent(seed):
+    """The label is classical_mvs's estimate where the left-right check keeps it: many pixels, and
+    clearly better ones than those it drops (median relative depth error at most 3/4 of theirs)."""
+    import mvsgeom
+    from atvsnet.adapt import pseudo_disparity
+    from mvsgeom import planes_from_range, with_plane_range
+
+    s = with_plane_range(synthetic_scene(seed, views=2, height=96, width=128), "camera")
+    label = pseudo_disparity(s, 32)[0, 0]
+    planes = planes_from_range(s.disparity_range[0].double(), 32)[0].float()
+    raw = mvsgeom.classical_mvs(s.images, s.K, s.cam_T_world, planes, scale=1.0)[0][0, 0]
+    gt = 1 / s.depth[0, 0]
+    kept, dropped = label > 0, (label <= 0) & (raw > 0)
+    assert torch.equal(label[kept], raw[kept])
+    err = lambda d, m: float(((d - gt).abs() / gt)[m].median())
+    assert kept.float().mean() > 0.3 and err(label, kept) < 0.75 * err(raw, dropped), (err(label, kept),
+                                                                                        err(raw, dropped))
+
+
+def test_pseudo_label_term_pulls_towards_the_label(model, scene):
+    from atvsnet.adapt import pseudo_disparity
+    from mvsgeom import resize_scene, with_plane_range
+
+    sample = with_plane_range(scene, "camera")
+    label = pseudo_disparity(resize_scene(sample, (32, 64)), 8)[0, 0]
+    kept = label > 0
+    gap = lambda r: float((_disparities(r.model, scene)[0, 0] - label).abs()[kept].mean())
+    free = adapt_scene(model, scene, steps=6, num_planes=8, lr=1e-2, views=3, progress=False)
+    pulled = adapt_scene(model, scene, steps=6, num_planes=8, lr=1e-2, views=3, pseudo_weight=10.0, progress=False)
+    assert kept.any() and gap(pulled) < gap(free), (gap(pulled), gap(free))
+
+
+@pytest.mark.parametrize("lr", [1e30, 1e12])
+def test_divergence_stops_and_keeps_the_last_finite_weights(model, scene, lr):
+    from atvsnet.adapt import AdaptDiverged
+
+    with pytest.raises(AdaptDiverged, match="diverged at step") as e:
+        adapt_scene(model, scene, steps=20, num_planes=8, lr=lr, progress=False)
+    kept = e.value.result.model
+    assert all(torch.isfinite(v).all() for v in kept.state_dict().values() if v.is_floating_point())
+
+
+def test_non_finite_images_do_not_leave_non_finite_weights(model, scene):
+    from atvsnet.adapt import AdaptDiverged
+
+    images = scene.images.clone()
+    images[1, :, 3, 4] = float("nan")
+    try:
+        r = adapt_scene(model, scene.replace(images=images), steps=2, num_planes=8, progress=False)
+    except AdaptDiverged as e:
+        r = e.result
+    assert all(torch.isfinite(v).all() for v in r.model.state_dict().values() if v.is_floating_point())
+
+
+@pytest.mark.parametrize("kw, match", [({"steps": 2.5}, "steps: expected an int"), ({"lr": float("inf")}, "lr"),
+                                       ({"lr": 0.0}, "lr"), ({"pseudo_weight": -1.0}, "pseudo_weight")])
+def test_bad_numbers_are_named(model, scene, kw, match):
+    with pytest.raises(ValueError, match=match):
+        adapt_scene(model, scene, progress=False, **kw)
+
+
+def test_cli_adapt_precision_fp32_runs_in_float32(checkpoint, scene_dir, tmp_path, monkeypatch):
+    """``adapt --precision fp32``: no autocast in adaptation nor in the prediction after it."""
+    import atvsnet.precision as precision
+
+    seen = []
+    real = precision.resolve
+    monkeypatch.setattr(precision, "resolve", lambda p, d: seen.append(p) or real(p, d))
+    out = tmp_path / "a"
+    assert main(["adapt", "--checkpoint", str(checkpoint), "--scene", str(scene_dir), "--views", "2", "--steps", "1",
+                 "--precision", "fp32", "--out", str(out), "--no-progress"]) == 0
+    assert seen and set(seen) == {"fp32"}, seen
+    assert json.loads((out / "adapt.json").read_text())["precision"] == "fp32"

@@ -87,3 +87,26 @@ def test_fuse_ground_truth_depths(tmp_path, capsys):
     points, colors = read_ply(ply)
     assert points.shape[0] > 0.4 * 3 * 32 * 48 and colors is not None
     assert "fused 3 depth maps" in capsys.readouterr().out
+
+
+def test_version_flag_prints_both_packages(capsys):
+    import atvsnet
+    import mvsgeom
+    from atvsnet.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0
+    assert capsys.readouterr().out.strip() == f"atvsnet {atvsnet.__version__} (mvsgeom {mvsgeom.__version__})"
+
+
+def test_every_flag_is_spelled_with_hyphens():
+    import argparse
+
+    from atvsnet.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    flags = [s for name, p in sub.choices.items() for a in p._actions for s in a.option_strings]
+    assert "--no-refine-intrinsics" in flags
+    assert not [f for f in flags if "_" in f], [f for f in flags if "_" in f]

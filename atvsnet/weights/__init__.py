@@ -13,7 +13,7 @@ import os
 from pathlib import Path
 
 __all__ = ["DEFAULT", "available", "check_name", "path"]
-DEFAULT = "small-photo"  # the shipped default (docs/training.md, "The shipped weights")
+DEFAULT = "small-real"  # the shipped default (docs/training.md, "The shipped weights")
 _HERE = Path(__file__).resolve().parent
 
 

@@ -1,0 +1,89 @@
+"""Training on several sources at once: ``--data SPEC@W,...``, per-source reader options, and
+pseudo-labelled scenes (``atvsnet.data``)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from atvsnet.data import PseudoLabelled, SceneDataset, mixture_choice, open_source, parse_mixture
+from atvsnet.options import TrainOptions
+from mvsgeom import with_plane_range
+from mvsgeom.io import write_mvsnet
+from mvsgeom.synthetic import synthetic_scene
+
+
+def test_parse_mixture_weights_and_errors():
+    assert parse_mixture("synthetic") == [("synthetic", 1.0)]
+    assert parse_mixture("a@2, mvsnet:b?x=1@0.5") == [("a", 2.0), ("mvsnet:b?x=1", 0.5)]
+    for bad in ("a@0", "a@-1", "a@inf", "a@x", "@1", "a,,b"):
+        with pytest.raises(ValueError, match="--data"):
+            parse_mixture(bad)
+
+
+def test_mixture_choice_draws_sources_at_their_weights_and_repeats_them():
+    weights = [1.0, 3.0]
+    draws = np.array([mixture_choice(weights, 5, b) for b in range(4000)])
+    assert abs(draws.mean() - 0.75) < 0.03  # share of source 1: 3 / 4
+    assert [mixture_choice(weights, 5, b) for b in range(50)] == list(draws[:50])  # a resumed run draws the same
+    assert [mixture_choice(weights, 6, b) for b in range(50)] != list(draws[:50])
+    assert {mixture_choice([2.0], 0, b) for b in range(20)} == {0}
+
+
+@pytest.fixture(scope="module")
+def scene_dir(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("scenes") / "s"
+    write_mvsnet(root, synthetic_scene(1, views=3, height=64, width=96))
+    return root
+
+
+def test_reader_options_after_the_path_reach_that_source_only(scene_dir):
+    plain = open_source(f"mvsnet:{scene_dir}", views=2)
+    scaled = open_source(f"mvsnet:{scene_dir}?intrinsics_scale=2&intrinsics_rule=naive", views=2)
+    assert torch.allclose(scaled[0].K[0, :2], plain[0].K[0, :2] * 2)  # parsed as a number, applied
+    with pytest.raises(ValueError, match="key=value"):
+        open_source(f"mvsnet:{scene_dir}?oops", views=2)
+
+
+def test_pseudo_labels_are_classical_depth_cached_once(scene_dir, tmp_path):
+    base = SceneDataset([scene_dir], num_views=2, plane_protocol=None)
+    truth = SceneDataset([scene_dir], num_views=2, plane_protocol=None)[0].depth[0, 0]
+    ds = PseudoLabelled(base, tmp_path / "cache", num_planes=32, scale=1.0)
+    first = ds[0]
+    label = first.depth[0, 0]
+    kept = label > 0
+    assert float(kept.float().mean()) > 0.3 and float(first.depth[1:].abs().sum()) == 0
+    # in disparity, within one plane interval at the median (32 planes over the scene's camera range)
+    d_min, d_max = with_plane_range(base[0], "camera").disparity_range[0].tolist()
+    err = (1 / label - 1 / truth).abs()[kept & (truth > 0)]
+    assert float(err.median()) < (d_max - d_min) / 31, (float(err.median()), (d_max - d_min) / 31)
+    files = list((tmp_path / "cache").rglob("*.pfm"))
+    assert len(files) == 1
+    files[0].write_bytes(files[0].read_bytes())  # the cache is read back, not recomputed:
+    stamp = files[0].stat().st_mtime_ns
+    assert torch.equal(ds[0].depth, first.depth) and files[0].stat().st_mtime_ns == stamp
+
+
+def test_train_mixes_sources_and_pseudo_labels(scene_dir, tmp_path):
+    """Two steps of a three-source mixture: finite losses, pseudo-labels cached in the run folder."""
+    from atvsnet.train import train
+
+    out = tmp_path / "run"
+    spec = f"synthetic@1,mvsnet:{scene_dir}@1,pseudo:mvsnet:{scene_dir}@2"
+    opts = TrainOptions(config="tiny", data=spec, steps=6, batch_size=1, height=32, width=64, num_planes=8,
+                        loss="mixed", out=str(out), log_every=1, progress=False, synthetic={"natural_textures": 0.0})
+    summary = train(opts)
+    assert summary["steps"] == 6
+    lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]
+    assert all(np.isfinite(x["loss"]) for x in lines)
+    drawn = {mixture_choice([1, 1, 2], opts.seed, b) for b in range(6)}
+    assert (2 in drawn) == bool(list((out / "pseudo-labels").rglob("*.pfm")))
+
+
+def test_unknown_reader_option_of_a_source_is_refused(scene_dir):
+    with pytest.raises(ValueError, match="unknown option"):
+        TrainOptions(data=f"mvsnet:{scene_dir}@1,synthetic", read={"no_such_option": 1}, out="x")
