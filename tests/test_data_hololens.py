@@ -170,7 +170,7 @@ def test_small_sequence_reads_world_to_camera(tmp_path):
     assert torch.allclose(s.depth, torch.full_like(s.depth, 2.0))
 
 
-@pytest.mark.parametrize("pose_line, match", [("1 2 3", "16"), (" ".join(["2"] * 16), "rigid"),
+@pytest.mark.parametrize("pose_line, match", [("1 2 3", "16"), (" ".join(["2"] * 16), "last row"), (" ".join(["2"] * 12 + ["0", "0", "0", "1"]), "rotation"),
                                               (" ".join(["nan"] * 16), "pose line 2")])
 def test_bad_pose_names_the_file(tmp_path, pose_line, match):
     with pytest.raises(SceneFormatError, match=match) as e:

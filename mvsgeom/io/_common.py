@@ -112,6 +112,15 @@ def check_intrinsics(K: np.ndarray, path: PathLike, what: str = "intrinsic") -> 
     return K
 
 
+def read_intrinsics_file(path: PathLike) -> np.ndarray:
+    """A text file of one 3x3 pinhole K in pixels (3 rows of 3 numbers), checked; float64."""
+    rows = [ln.split() for ln in read_text_lines(path, "intrinsics file") if ln.strip()]
+    if len(rows) != 3:
+        raise SceneFormatError(path, f"expected 3 rows of K, got {len(rows)}")
+    return check_intrinsics(np.array([parse_numbers(r, path, f"row {i + 1}", count=3) for i, r in enumerate(rows)]),
+                            path)
+
+
 def read_image(path: PathLike, *, dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """An image file as ``(3, H, W)`` in [0, 1] (grey is repeated; alpha dropped; 16 bit kept)."""
     p = require_file(path, "image")

@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from ..scene import Scene
-from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, clean_depth, find_image
+from ._common import PathLike, SceneFormatError, as_tensor, check_pose, clean_depth, find_image, read_intrinsics_file
 from ._common import parse_numbers, read_image, read_text_lines, resolve_views, stack_images
 from .cameras import SceneCameras
 
@@ -39,12 +39,7 @@ def read_demon_pairs_cameras(path: PathLike, *, dtype: torch.dtype = torch.float
     """Cameras of a demon-pairs folder."""
     root = Path(path)
     names = _names(root)
-    kf = root / "cam.txt"
-    rows = [ln.split() for ln in read_text_lines(kf, "intrinsics file") if ln.strip()]
-    if len(rows) != 3:
-        raise SceneFormatError(kf, f"expected 3 rows of K, got {len(rows)}")
-    K = np.array([parse_numbers(r, kf, f"row {i + 1}", count=3) for i, r in enumerate(rows)])
-    check_intrinsics(K, kf)
+    K = read_intrinsics_file(root / "cam.txt")
     pf = root / "poses.txt"
     lines = [ln for ln in read_text_lines(pf, "poses file") if ln.strip()]
     if len(lines) != len(names):

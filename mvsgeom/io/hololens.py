@@ -25,8 +25,8 @@ import torch
 
 from ..scene import Scene
 from ..viewselect import view_selection_scores_from_depth
-from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, clean_depth, parse_numbers
-from ._common import read_image, read_text_lines, resolve_views, stack_images
+from ._common import PathLike, SceneFormatError, as_tensor, check_pose, clean_depth, parse_numbers
+from ._common import read_image, read_intrinsics_file, read_text_lines, resolve_views, stack_images
 from .cameras import SceneCameras
 
 __all__ = ["is_hololens", "read_hololens", "read_hololens_cameras", "parse_frames", "DEPTH_SCALE"]
@@ -113,11 +113,7 @@ def _calibration(root: Path, frames: str | slice | None) -> tuple[list[str], np.
     if not is_hololens(root):
         raise SceneFormatError(root, "not a HoloLens-style sequence (needs K.txt, poses.txt, images/, depth/)")
     names = _frame_names(root)
-    kf = root / "K.txt"
-    rows = [ln.split() for ln in read_text_lines(kf, "intrinsics file") if ln.strip()]
-    if len(rows) != 3:
-        raise SceneFormatError(kf, f"expected 3 rows of K, got {len(rows)}")
-    K = check_intrinsics(np.array([parse_numbers(r, kf, f"row {i + 1}", count=3) for i, r in enumerate(rows)]), kf)
+    K = read_intrinsics_file(root / "K.txt")
     pf = root / "poses.txt"
     lines = [ln for ln in read_text_lines(pf, "poses file") if ln.strip()]
     if len(lines) != len(names):
@@ -125,11 +121,7 @@ def _calibration(root: Path, frames: str | slice | None) -> tuple[list[str], np.
     cam_T_world = []
     for i, ln in enumerate(lines):
         world_T_cam = np.array(parse_numbers(ln.split(), pf, f"pose line {i + 1}", count=16)).reshape(4, 4)
-        R = world_T_cam[:3, :3]
-        rigid = np.allclose(world_T_cam[3], [0, 0, 0, 1]) and np.allclose(R @ R.T, np.eye(3), atol=1e-4)
-        if not (rigid and np.linalg.det(R) > 0):
-            raise SceneFormatError(pf, f"pose line {i + 1}: not a rigid camera-to-world transform")
-        cam_T_world.append(np.linalg.inv(world_T_cam))
+        cam_T_world.append(np.linalg.inv(check_pose(world_T_cam, pf, f"pose line {i + 1} (camera-to-world)")))
     part = parse_frames(frames, len(names), root)
     return names[part], K, np.stack(cam_T_world)[part]
 
