@@ -1,7 +1,9 @@
 """Numeric precision of the network: ``auto``, ``fp32``, ``bf16``, ``fp16`` (CUDA only).
 
-``auto``: bfloat16 autocast where the hardware has bfloat16 matrix units (a CPU with AMX-BF16 or
-AVX512-BF16; a CUDA GPU, float16 where it lacks bfloat16), else float32; mvsgeom's geometry,
+``auto``: bfloat16 autocast where the hardware has bfloat16 matrix units (a CPU with AMX-BF16;
+a CUDA GPU, float16 where it lacks bfloat16), else float32 (AVX512-BF16 alone does not count: on
+an AMD EPYC with it bf16 training ran only 1.2x faster and gave sporadic non-finite gradients and
+runs that did not repeat bit for bit; ``bf16`` still forces it); mvsgeom's geometry,
 the soft-argmax, softmaxes, losses and metrics stay float32.
 
 Example:
@@ -36,8 +38,9 @@ def _cpuinfo_flags(text: str) -> set[str]:
 
 @lru_cache(maxsize=1)
 def cpu_has_native_bf16() -> bool:
-    """Whether this CPU has AMX-BF16 or AVX512-BF16: the flags of ``/proc/cpuinfo`` on Linux,
-    elsewhere torch's own probe where it has one, else ``False``.
+    """Whether this CPU has bfloat16 matrix units (AMX-BF16; see the module docstring for why
+    AVX512-BF16 alone is not enough): the flags of ``/proc/cpuinfo`` on Linux, elsewhere torch's
+    own probe where it has one, else ``False``.
 
     Example:
         >>> isinstance(cpu_has_native_bf16(), bool)
@@ -45,8 +48,8 @@ def cpu_has_native_bf16() -> bool:
     """
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError), open("/proc/cpuinfo") as f:
-            return bool(_cpuinfo_flags(f.read()) & {"amx_bf16", "avx512_bf16"})
-    probe = getattr(torch.cpu, "_is_avx512_bf16_supported", None)  # torch >= 2.2, x86 only
+            return "amx_bf16" in _cpuinfo_flags(f.read())
+    probe = getattr(torch.cpu, "_is_amx_tile_supported", None)  # x86 only
     try:
         return bool(probe()) if probe is not None else False
     except Exception:  # pragma: no cover - a probe that cannot run on this CPU

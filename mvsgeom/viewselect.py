@@ -117,10 +117,10 @@ def view_selection_scores_from_depth(
         ``(V, V)`` scores (row = reference), dtype of ``depth``, zero diagonal; not symmetric.
 
     Example:
-        >>> T = torch.eye(4).repeat(3, 1, 1); T[1, 0, 3] = -0.05; T[2, 0, 3] = -0.5
+        >>> T = torch.eye(4).repeat(3, 1, 1); T[1, 0, 3] = -0.09; T[2, 0, 3] = -0.5
         >>> K = torch.tensor([[20.0, 0, 16], [0, 20, 16], [0, 0, 1]]).repeat(3, 1, 1)
         >>> s = view_selection_scores_from_depth(torch.ones(3, 1, 32, 32), K, T, stride=4)
-        >>> bool(s[0, 1] > s[0, 2] > 0), float(s[0, 0])  # ~3 degrees beats ~27 (and its smaller overlap)
+        >>> bool(s[0, 1] > s[0, 2] > 0), float(s[0, 0])  # ~5 degrees (the best) beats ~27
         (True, 0.0)
     """
     check_shapes({"depth": (depth, "V 1 H W"), "K": (K, "V 3 3"), "cam_T_world": (cam_T_world, "V 4 4")})

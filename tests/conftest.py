@@ -29,9 +29,12 @@ settings.register_profile(
 )
 # CI draws the same examples every run (derandomize): a red CI is a real regression, and the
 # random exploration happens in local runs (`HYPOTHESIS_PROFILE=thorough` for more of it)
+# and spends no time shrinking a failure (the failing example is printed as drawn)
 settings.register_profile(
     "ci",
     derandomize=True,
+    database=None,
+    phases=[Phase.explicit, Phase.reuse, Phase.generate],
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
