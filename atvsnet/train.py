@@ -165,7 +165,10 @@ class Trainer:
             self.scheduler.load_state_dict(state["scheduler"])
             if state.get("scaler"):
                 self.scaler.load_state_dict(state["scaler"])
-            self.step_count = int(state["step"])
+            step = state["step"]
+            if isinstance(step, bool) or not isinstance(step, int) or step < 0:
+                raise ValueError(f"step must be an int >= 0, got {step!r}")
+            self.step_count = step
             rng = state["rng"] if isinstance(state["rng"], list) else [state["rng"]]  # one per rank
             _set_rng_state(rng[self.ctx.rank if self.ctx.rank < len(rng) else 0], self.device)
         except (KeyError, TypeError, ValueError, RuntimeError) as e:

@@ -1,0 +1,55 @@
+"""Refusals and failures of a resumed training run touch nothing the user saved (issue cases:
+a checkpoint with a negative step emptied metrics.jsonl; NaN optimizer state overwrote the last
+good checkpoint with non-finite weights)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from atvsnet import checkpoint as ckpt_io
+from atvsnet.options import TrainOptions
+from atvsnet.train import train
+
+FAST = dict(config="tiny", height=32, width=64, num_planes=8, batch_size=1, log_every=1, progress=False,
+            precision="fp32", synthetic={"num_objects": (1, 2)})
+
+
+@pytest.fixture()
+def run(tmp_path):
+    out = tmp_path / "run"
+    train(TrainOptions(**FAST, steps=2, out=str(out)))
+    return out
+
+
+def _poison(run, edit) -> bytes:
+    state = ckpt_io.load_checkpoint(run / ckpt_io.LAST)
+    edit(state)
+    state.pop("path", None)
+    ckpt_io.save_atomic(state, run / ckpt_io.LAST)
+    return (run / ckpt_io.LAST).read_bytes()
+
+
+@pytest.mark.parametrize("step", [-3, 2.5])
+def test_a_bad_step_is_refused_and_the_metrics_stay(run, step):
+    metrics = (run / "metrics.jsonl").read_bytes()
+    saved = _poison(run, lambda s: s.update(step=step))
+    with pytest.raises(ckpt_io.CheckpointError, match="step must be an int >= 0"):
+        train(TrainOptions(**FAST, steps=4, out=str(run), resume=True))
+    assert (run / "metrics.jsonl").read_bytes() == metrics and metrics.count(b"\n") == 2
+    assert (run / ckpt_io.LAST).read_bytes() == saved
+
+
+def test_non_finite_optimizer_state_never_overwrites_the_checkpoint(run):
+    def nan_state(s):
+        for per_param in s["optimizer"]["state"].values():
+            for k, v in per_param.items():
+                if torch.is_tensor(v) and v.is_floating_point() and v.ndim:
+                    v.fill_(float("nan"))
+
+    saved = _poison(run, nan_state)
+    with pytest.raises(FloatingPointError, match="non-finite"):
+        train(TrainOptions(**FAST, steps=6, checkpoint_every=1, out=str(run), resume=True))
+    assert (run / ckpt_io.LAST).read_bytes() == saved  # the step-2 state, as it was
+    model = ckpt_io.load_checkpoint(run / ckpt_io.LAST)["model"]
+    assert all(torch.isfinite(v).all() for v in model.values() if v.is_floating_point())
