@@ -75,6 +75,8 @@ class Options:
                 raise ValueError(f"{flag} must be {finite}>= {m['least']}, got {value}")
             if "multiple" in m and (value < m["multiple"] or value % m["multiple"]):
                 raise ValueError(f"{flag} must be a positive multiple of {m['multiple']}, got {value}")
+            if "most" in m and value > m["most"]:
+                raise ValueError(f"{flag} must be at most {m['most']}, got {value}")
             if "bound" in m and not (math.isfinite(value) and 0 < value <= m["bound"]):
                 raise ValueError(f"{flag} must be in (0, {m['bound']}], got {value}")
             if "kind" in m:
@@ -125,8 +127,8 @@ class TrainOptions(Options):
     width: int = _opt(96, "", flag=None, resume="fixed")
     also_sizes: list[str] = _opt(help="another training size HxW (repeatable): the batches cycle through --size "
                                       "and these", factory=list, flag="--also-size", metavar="HxW", resume="fixed")
-    num_planes: int | None = _opt(None, "D, a positive multiple of 8 (default: the config's num_planes)", multiple=8,
-                                  resume="fixed")
+    num_planes: int | None = _opt(None, f"D, a positive multiple of 8 up to {MAX_PLANES} (default: the config's "
+                                        "num_planes)", multiple=8, most=MAX_PLANES, resume="fixed")
     planes: str = _opt("camera", _PLANES, choices=list(PLANE_PROTOCOLS), metavar="PROTOCOL", resume="fixed")
     loss: str = _opt("supervised", "training objective: supervised (the paper's disparity L1 against the ground "
                                    "truth), self-supervised (mvsgeom.self_supervised_loss on the final disparity: "
@@ -331,7 +333,7 @@ class ReconstructOptions(Options):
                          "atvsnet adapt)", metavar="STEPS", least=0)
     max_size: int = _opt(640, "longest image side of the processing size", least=32)
     num_sources: int = _opt(4, "source views per reference", least=1)
-    num_planes: int = _opt(96, "depth hypotheses D (--method atvsnet: a multiple of 8)", least=2)
+    num_planes: int = _opt(96, "depth hypotheses D (--method atvsnet: a multiple of 8)", least=2, most=MAX_PLANES)
     scale: float = _opt(0.5, "classical: processing scale of classical_mvs")
     conf_threshold: float | None = _opt(None, "override the preset's (classical: 0)")
     min_consistent: int | None = _opt(None, "override the preset's view count (default: the preset's; at least 3 "

@@ -53,3 +53,15 @@ def test_non_finite_optimizer_state_never_overwrites_the_checkpoint(run):
     assert (run / ckpt_io.LAST).read_bytes() == saved  # the step-2 state, as it was
     model = ckpt_io.load_checkpoint(run / ckpt_io.LAST)["model"]
     assert all(torch.isfinite(v).all() for v in model.values() if v.is_floating_point())
+
+
+@pytest.mark.parametrize("cls, kw", [("TrainOptions", {"out": "x"}), ("ReconstructOptions", {})])
+def test_num_planes_has_an_upper_bound_before_any_work(cls, kw):
+    """``--num-planes 100000`` is refused by the option check, naming the flag and the bound,
+    before a single volume is allocated (it was an allocator traceback)."""
+    from atvsnet import options
+    from atvsnet.config import MAX_PLANES
+
+    with pytest.raises(ValueError, match=f"--num-planes must be at most {MAX_PLANES}, got 100000"):
+        getattr(options, cls)(num_planes=100000, **kw)
+    getattr(options, cls)(num_planes=MAX_PLANES, **kw)  # the bound itself is fine
