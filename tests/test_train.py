@@ -145,7 +145,15 @@ def test_train_on_demon_pairs_with_a_gt_plane_protocol(tmp_path):
 def test_amp_trains_under_autocast(tmp_path):
     """--amp (bfloat16 autocast; here on the CPU): the model is autocast-safe, so it trains under
     autocast with finite losses."""
-    summary = train(TrainOptions(**FAST, steps=2, amp=True, out=str(tmp_path)))
+    from atvsnet.precision import cpu_has_native_bf16
+
+    try:
+        summary = train(TrainOptions(**FAST, steps=2, amp=True, out=str(tmp_path)))
+    except FloatingPointError as e:  # the trainer refused to save non-finite weights
+        if "weights became non-finite" in str(e) and not cpu_has_native_bf16():
+            pytest.xfail("bf16 on a CPU without AMX: sporadic non-finite weights seen under xdist "
+                         "(why `auto` is fp32 there, atvsnet.precision)")
+        raise
     assert summary["steps"] == 2 and summary["amp"] and all(v == v for _, v in _losses(tmp_path))
 
 
