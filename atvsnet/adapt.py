@@ -74,7 +74,7 @@ def pseudo_disparity(sample: Scene, num_planes: int) -> torch.Tensor:
 
 
 def _finite_state(model: nn.Module) -> bool:
-    return all(bool(torch.isfinite(t).all()) for t in model.state_dict().values() if t.is_floating_point())
+    return bool(torch.stack([torch.isfinite(t).all() for t in model.state_dict().values() if t.is_floating_point()]).all())
 
 
 @dataclasses.dataclass

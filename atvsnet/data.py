@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import hashlib
 import inspect
 import itertools
 import math
@@ -250,8 +251,6 @@ class PseudoLabelled(_Cycling, Dataset):
         return len(self.base)
 
     def _file(self, scene: Scene) -> Path:
-        import hashlib
-
         where = str(Path(str(scene.source)).resolve())
         key = hashlib.sha1(f"{where}|{self.num_planes}|{self.scale}|{self.protocol}".encode()).hexdigest()[:10]
         return self.cache / f"{Path(where).name}-{key}" / f"{scene.names[0]}_{'_'.join(scene.names[1:])}.pfm"

@@ -213,7 +213,7 @@ class Trainer:
         value = float(loss.detach())
         if not math.isfinite(value):
             raise FloatingPointError(f"step {self.step_count}: the loss is {value}; lower --lr or check the data")
-        if not all(bool(torch.isfinite(p).all()) for p in self.model.parameters()):
+        if not bool(torch.stack([torch.isfinite(p).all() for p in self.model.parameters()]).all()):  # one sync
             raise FloatingPointError(f"step {self.step_count}: the weights became non-finite; nothing was saved, the "
                                      "last checkpoint holds the last good state (lower --lr, or --precision fp32)")
         return value, None if batch.disparity is None else float(masked_l1(output.disparity.detach(), batch.disparity))

@@ -63,8 +63,7 @@ def test_pseudo_labels_are_classical_depth_cached_once(scene_dir, tmp_path):
     assert float(err.median()) < (d_max - d_min) / 31, (float(err.median()), (d_max - d_min) / 31)
     files = list((tmp_path / "cache").rglob("*.pfm"))
     assert len(files) == 1
-    files[0].write_bytes(files[0].read_bytes())  # the cache is read back, not recomputed:
-    stamp = files[0].stat().st_mtime_ns
+    stamp = files[0].stat().st_mtime_ns  # the cache is read back, not recomputed:
     assert torch.equal(ds[0].depth, first.depth) and files[0].stat().st_mtime_ns == stamp
 
 
