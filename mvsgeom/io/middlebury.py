@@ -41,7 +41,7 @@ from ._common import read_text_lines, require_file, resolve_views, stack_images
 from .cameras import SceneCameras
 
 __all__ = ["MOTORCYCLE_CALIBRATION", "MOTORCYCLE_FILES", "is_middlebury_motorcycle", "read_middlebury_motorcycle",
-           "find_middlebury_par", "is_middlebury_par", "read_middlebury_par_cameras", "read_middlebury_par"]
+           "find_middlebury_par", "is_middlebury_par", "read_middlebury_par_cameras", "read_middlebury_par", "box_disparity_range"]
 
 #: Calibration of the 4x down-sampled pair (scikit-image's docstring): pixels, and mm for the baseline.
 MOTORCYCLE_CALIBRATION = {"focal": 994.978, "cx": 311.193, "cy": 254.877, "doffs": 31.086, "baseline_mm": 193.001}
@@ -198,12 +198,62 @@ def read_middlebury_par_cameras(path: PathLike, *, dtype: torch.dtype = torch.fl
     return SceneCameras(tuple(names), torch.tensor(K, dtype=dtype), torch.tensor(T, dtype=dtype), None, None)
 
 
+def _turns(par: Path, names: Sequence[str]) -> list[int]:
+    """Quarter turns (``torch.rot90``'s ``k``) that bring each displayed photo back as calibrated."""
+    ang = next(iter(sorted(par.parent.glob("*_ang.txt"))), None)
+    if ang is None:
+        raise SceneFormatError(par, "turn_back needs the *_ang.txt (latitude, longitude, name) beside it")
+    lat = {}
+    for no, ln in enumerate(read_text_lines(ang, "angle file"), start=1):
+        tok = ln.split()
+        if tok:
+            lat[tok[-1]] = parse_numbers(tok[:2], ang, f"line {no} (latitude, longitude)", count=2)[0]
+    missing = [n for n in names if n not in lat]
+    if missing:
+        raise SceneFormatError(ang, f"no latitude for {missing[:3]}")
+    return [-1 if lat[n] < 0 else 1 for n in names]
+
+
+def box_disparity_range(cam_T_world: np.ndarray, bounds: Sequence[float]) -> np.ndarray:
+    """``(V, 2)`` disparity ``(1 / z_max, 1 / z_min)`` of an axis-aligned world box
+    ``bounds = (x0, y0, z0, x1, y1, z1)`` in each camera ``(V, 4, 4)``: depth is affine in the
+    point, so its extremes over the box are at corners and every point of the box lies in the range.
+    ValueError unless the box has 6 finite numbers with ``x0 < x1`` etc. and lies wholly in front of
+    every camera.
+
+    Example:
+        >>> T = np.eye(4)[None].repeat(2, 0); T[1, 2, 3] = 1.0   # the second camera 1 further back
+        >>> box_disparity_range(T, (-1, -1, 2, 1, 1, 4)).tolist()
+        [[0.25, 0.5], [0.2, 0.3333333333333333]]
+    """
+    b = np.asarray(bounds, dtype=np.float64).reshape(-1)
+    if b.size != 6 or not np.isfinite(b).all() or not (b[:3] < b[3:]).all():
+        raise ValueError(f"bounds: expected (x0, y0, z0, x1, y1, z1) with x0 < x1, y0 < y1, z0 < z1, got {bounds!r}")
+    corners = np.array([[b[3 * i], b[1 + 3 * j], b[2 + 3 * k]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+    z = np.einsum("vc,nc->vn", cam_T_world[:, 2, :3], corners) + cam_T_world[:, 2, 3:]
+    if (z <= 0).any():
+        bad = sorted(set(np.nonzero((z <= 0).any(1))[0].tolist()))
+        raise ValueError(f"bounds: the box is not wholly in front of camera(s) {bad}")
+    return np.stack([1 / z.max(1), 1 / z.min(1)], 1)
+
+
 def read_middlebury_par(path: PathLike, *, views: Sequence[int | str] | None = None, load_depth: bool = False,
+                        bounds: Sequence[float] | None = None, turn_back: bool = False,
                         dtype: torch.dtype = torch.float32) -> Scene:
     """A Middlebury multi-view set (``*_par.txt`` and the images beside it) as a :class:`Scene`
-    without depth (none is published); ``views``: names or indices in file order."""
+    without depth (none is published); ``views``: names or indices in file order. ``bounds``: the
+    object's world box ``(x0, y0, z0, x1, y1, z1)`` (each set's README publishes a tight one) gives
+    every view its camera depth range (:func:`box_disparity_range`), so the ``camera`` plane protocol
+    works; e.g. ``--data "middlebury_par:DIR?bounds=-0.024,-0.039,-0.092,0.079,0.122,-0.017"``.
+    ``turn_back``: photos stored turned by 90 degrees for display (a copy whose images are the
+    transpose of the calibrated size, the temple upright) are turned back as calibrated, by the
+    latitude in the ``*_ang.txt`` beside the file: clockwise for latitude < 0, counter-clockwise
+    otherwise (the original README: the positive-latitude views were taken upside-down)."""
     par, names, K, T = _read_par(path)
     idx = resolve_views(names, views, par)
-    images = stack_images([read_image(par.parent / names[i], dtype=dtype) for i in idx], par.parent)
+    turns = _turns(par, [names[i] for i in idx]) if turn_back else [0] * len(idx)
+    images = stack_images([torch.rot90(read_image(par.parent / names[i], dtype=dtype), k, (-2, -1))
+                           for i, k in zip(idx, turns)], par.parent)
+    rng = None if bounds is None else torch.tensor(box_disparity_range(T[idx], bounds), dtype=dtype)
     return Scene(images, torch.tensor(K[idx], dtype=dtype), torch.tensor(T[idx], dtype=dtype),
-                 names=tuple(names[i] for i in idx), source=str(par))
+                 disparity_range=rng, names=tuple(names[i] for i in idx), source=str(par))
