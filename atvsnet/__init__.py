@@ -17,6 +17,20 @@ from atvsnet.checkpoint import load_pretrained
 
 __version__ = "0.1.0"
 
-__all__ = ["ATVSNetConfig", "ATVSNet", "ATVSNetOutput", "FeatureExtractor", "CostRegularization", "Refinement",
-           "AttentionalAggregation", "atvsnet_loss", "masked_l1", "freeze_two_view", "unfreeze",
-           "aggregation_parameters", "load_pretrained", "precision", "threads"]
+__all__ = [
+    "ATVSNetConfig",
+    "ATVSNet",
+    "ATVSNetOutput",
+    "FeatureExtractor",
+    "CostRegularization",
+    "Refinement",
+    "AttentionalAggregation",
+    "atvsnet_loss",
+    "masked_l1",
+    "freeze_two_view",
+    "unfreeze",
+    "aggregation_parameters",
+    "load_pretrained",
+    "precision",
+    "threads",
+]

@@ -23,7 +23,9 @@ class _PerItemAtEval:
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if self.training:
             return super().forward(x)
-        return F.instance_norm(x, weight=self.weight, bias=self.bias, use_input_stats=True, eps=self.eps)
+        return F.instance_norm(
+            x, weight=self.weight, bias=self.bias, use_input_stats=True, eps=self.eps
+        )
 
 
 class BatchNorm2d(_PerItemAtEval, nn.BatchNorm2d):
@@ -44,30 +46,58 @@ def make_norm(kind: str, channels: int, *, dims: int, affine: bool, groups: int 
     check_choice("norm", kind, NORMS)
     if kind == "group":
         return nn.GroupNorm(math.gcd(groups, channels), channels, affine=affine)
-    cls = {"batch": (BatchNorm2d, BatchNorm3d), "instance": (nn.InstanceNorm2d, nn.InstanceNorm3d)}[kind][dims - 2]
+    cls = {"batch": (BatchNorm2d, BatchNorm3d), "instance": (nn.InstanceNorm2d, nn.InstanceNorm3d)}[
+        kind
+    ][dims - 2]
     return cls(channels, affine=affine, track_running_stats=False)
 
 
 class ConvNormReLU2d(nn.Sequential):
     """3x3 (or ``kernel``) conv (``stride``) -> norm (affine) -> ReLU on ``(B, C, H, W)``."""
 
-    def __init__(self, c_in: int, c_out: int, *, kernel: int = 3, stride: int = 1, norm: str, groups: int = 8):
-        super().__init__(nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=kernel // 2, bias=False),
-                         make_norm(norm, c_out, dims=2, affine=True, groups=groups), nn.ReLU(inplace=True))
+    def __init__(
+        self, c_in: int, c_out: int, *, kernel: int = 3, stride: int = 1, norm: str, groups: int = 8
+    ):
+        super().__init__(
+            nn.Conv2d(c_in, c_out, kernel, stride=stride, padding=kernel // 2, bias=False),
+            make_norm(norm, c_out, dims=2, affine=True, groups=groups),
+            nn.ReLU(inplace=True),
+        )
 
 
 class PreActBottleneck(nn.Module):
     """Pre-activation bottleneck unit without channel reduction (the release's FEM unit, ``docs/model.md``),
     ``stride`` and ``dilation`` on its 3x3 conv: ``(B, c_in, H, W) -> (B, c_out, ceil(H / s), ceil(W / s))``."""
 
-    def __init__(self, c_in: int, c_out: int, *, stride: int = 1, dilation: int = 1, norm: str, groups: int = 8):
+    def __init__(
+        self,
+        c_in: int,
+        c_out: int,
+        *,
+        stride: int = 1,
+        dilation: int = 1,
+        norm: str,
+        groups: int = 8,
+    ):
         super().__init__()
-        norm_relu = lambda c: (make_norm(norm, c, dims=2, affine=True, groups=groups), nn.ReLU(inplace=True))  # noqa: E731
-        self.pre = nn.Sequential(make_norm(norm, c_in, dims=2, affine=True, groups=groups), nn.ReLU())
-        self.branch = nn.Sequential(  # created in layer order (the seeded initialisation follows it)
-            nn.Conv2d(c_in, c_out, 1, bias=False), *norm_relu(c_out),
-            nn.Conv2d(c_out, c_out, 3, stride=stride, padding=dilation, dilation=dilation, bias=False), *norm_relu(c_out),
-            nn.Conv2d(c_out, c_out, 1, bias=False))
+        norm_relu = lambda c: (
+            make_norm(norm, c, dims=2, affine=True, groups=groups),
+            nn.ReLU(inplace=True),
+        )  # noqa: E731
+        self.pre = nn.Sequential(
+            make_norm(norm, c_in, dims=2, affine=True, groups=groups), nn.ReLU()
+        )
+        self.branch = (
+            nn.Sequential(  # created in layer order (the seeded initialisation follows it)
+                nn.Conv2d(c_in, c_out, 1, bias=False),
+                *norm_relu(c_out),
+                nn.Conv2d(
+                    c_out, c_out, 3, stride=stride, padding=dilation, dilation=dilation, bias=False
+                ),
+                *norm_relu(c_out),
+                nn.Conv2d(c_out, c_out, 1, bias=False),
+            )
+        )
         keeps_shape = c_in == c_out and stride == 1
         self.project = None if keeps_shape else nn.Conv2d(c_in, c_out, 1, stride=stride, bias=False)
 
@@ -77,11 +107,30 @@ class PreActBottleneck(nn.Module):
         return shortcut + self.branch(p)
 
 
-def residual_stage(c_in: int, c_out: int, units: int, *, stride: int = 1, dilation: int = 1, norm: str,
-                   groups: int = 8) -> nn.Sequential:
+def residual_stage(
+    c_in: int,
+    c_out: int,
+    units: int,
+    *,
+    stride: int = 1,
+    dilation: int = 1,
+    norm: str,
+    groups: int = 8,
+) -> nn.Sequential:
     """``units`` pre-activation units; the first one changes width and applies ``stride``."""
-    return nn.Sequential(*(PreActBottleneck(c_out if i else c_in, c_out, stride=1 if i else stride, dilation=dilation,
-                                            norm=norm, groups=groups) for i in range(units)))
+    return nn.Sequential(
+        *(
+            PreActBottleneck(
+                c_out if i else c_in,
+                c_out,
+                stride=1 if i else stride,
+                dilation=dilation,
+                norm=norm,
+                groups=groups,
+            )
+            for i in range(units)
+        )
+    )
 
 
 class ConvBlock3d(nn.Sequential):
@@ -89,16 +138,22 @@ class ConvBlock3d(nn.Sequential):
     (B, c_out, ceil(D / s), ceil(H / s), ceil(W / s))``."""
 
     def __init__(self, c_in: int, c_out: int, *, stride: int = 1, norm: str, groups: int = 8):
-        super().__init__(nn.Conv3d(c_in, c_out, 3, stride=stride, padding=1, bias=False),
-                         make_norm(norm, c_out, dims=3, affine=False, groups=groups), nn.ReLU(inplace=True))
+        super().__init__(
+            nn.Conv3d(c_in, c_out, 3, stride=stride, padding=1, bias=False),
+            make_norm(norm, c_out, dims=3, affine=False, groups=groups),
+            nn.ReLU(inplace=True),
+        )
 
 
 class DeconvBlock3d(nn.Sequential):
     """The release's ``db(x, c)``: ConvTranspose3d 3x3x3 stride 2 -> norm -> ReLU, doubling D, H, W."""
 
     def __init__(self, c_in: int, c_out: int, *, norm: str, groups: int = 8):
-        super().__init__(nn.ConvTranspose3d(c_in, c_out, 3, stride=2, padding=1, output_padding=1, bias=False),
-                         make_norm(norm, c_out, dims=3, affine=False, groups=groups), nn.ReLU(inplace=True))
+        super().__init__(
+            nn.ConvTranspose3d(c_in, c_out, 3, stride=2, padding=1, output_padding=1, bias=False),
+            make_norm(norm, c_out, dims=3, affine=False, groups=groups),
+            nn.ReLU(inplace=True),
+        )
 
 
 def head3d(c_in: int) -> nn.Conv3d:

@@ -23,12 +23,27 @@ from atvsnet.freeze import train_only, unfreeze
 from atvsnet.model import ATVSNet
 from atvsnet.precision import autocast
 from atvsnet.predict import predict_folder
-from mvsgeom import Scene, check_choice, classical_mvs, planes_from_range, resize_scene, select_nearest
+from mvsgeom import (
+    Scene,
+    check_choice,
+    classical_mvs,
+    planes_from_range,
+    resize_scene,
+    select_nearest,
+)
 from mvsgeom import self_supervised_loss, with_plane_range
 from mvsgeom.io import atomic_write, read_scene
 
-__all__ = ["TRAINABLE", "ADAPT_LOSS", "AdaptResult", "AdaptDiverged", "adaptable_parameters", "adapt_scene",
-           "adapt_folder", "pseudo_disparity"]
+__all__ = [
+    "TRAINABLE",
+    "ADAPT_LOSS",
+    "AdaptResult",
+    "AdaptDiverged",
+    "adaptable_parameters",
+    "adapt_scene",
+    "adapt_folder",
+    "pseudo_disparity",
+]
 
 TRAINABLE = ("all", "norm", "heads")
 # the loss options adaptation starts from (``loss_options`` updates them): no geometric-consistency
@@ -51,12 +66,18 @@ def adaptable_parameters(model: ATVSNet, trainable: str = "all") -> list[nn.Para
     if trainable == "all":
         params = list(model.parameters())
     elif trainable == "norm":
-        params = [p for m in model.modules() if isinstance(m, _NORMS) for p in m.parameters(recurse=False)]
+        params = [
+            p for m in model.modules() if isinstance(m, _NORMS) for p in m.parameters(recurse=False)
+        ]
     else:
-        params = [p for name, p in model.named_parameters() if {"head", "heads"} & set(name.split("."))]
+        params = [
+            p for name, p in model.named_parameters() if {"head", "heads"} & set(name.split("."))
+        ]
     if not params:
-        raise ValueError(f"trainable={trainable!r}: this model has no such parameters "
-                         f"(norm={model.config.norm!r} layers may have no affine part); use 'all' or 'heads'")
+        raise ValueError(
+            f"trainable={trainable!r}: this model has no such parameters "
+            f"(norm={model.config.norm!r} layers may have no affine part); use 'all' or 'heads'"
+        )
     return params
 
 
@@ -68,13 +89,21 @@ def pseudo_disparity(sample: Scene, num_planes: int) -> torch.Tensor:
     """``(1, 1, h, w)`` pseudo-label of ``sample``'s view 0: ``mvsgeom.classical_mvs`` with its
     left-right consistency check against view 1, over the sample's plane range at the sample's
     own size; 0 where the check rejects a pixel (no label there)."""
-    planes = planes_from_range(sample.disparity_range[0].double(), num_planes)[0].to(sample.images.dtype)
-    disparity, _ = classical_mvs(sample.images, sample.K, sample.cam_T_world, planes, scale=1.0, consistency=True)
+    planes = planes_from_range(sample.disparity_range[0].double(), num_planes)[0].to(
+        sample.images.dtype
+    )
+    disparity, _ = classical_mvs(
+        sample.images, sample.K, sample.cam_T_world, planes, scale=1.0, consistency=True
+    )
     return disparity.float()
 
 
 def _finite_state(model: nn.Module) -> bool:
-    return bool(torch.stack([torch.isfinite(t).all() for t in model.state_dict().values() if t.is_floating_point()]).all())
+    return bool(
+        torch.stack(
+            [torch.isfinite(t).all() for t in model.state_dict().values() if t.is_floating_point()]
+        ).all()
+    )
 
 
 @dataclasses.dataclass
@@ -92,16 +121,34 @@ class AdaptResult:
 
 def _sample(scene: Scene, ref: int, views: int, protocol: str) -> list[Scene]:
     """The ``views`` views around reference ``ref``, once with each of them first."""
-    sample = scene.select([ref] + select_nearest(scene.num_views, ref, views - 1, scene.pair_scores))
-    return [with_plane_range(sample.select([v] + [j for j in range(views) if j != v]), protocol) for v in range(views)]
+    sample = scene.select(
+        [ref] + select_nearest(scene.num_views, ref, views - 1, scene.pair_scores)
+    )
+    return [
+        with_plane_range(sample.select([v] + [j for j in range(views) if j != v]), protocol)
+        for v in range(views)
+    ]
 
 
 def adapt_scene(
-    model: ATVSNet, scene: Scene, *, steps: int = 50, max_seconds: float | None = None, views: int | None = None,
-    size: tuple[int, int] | None = None, num_planes: int | None = None, protocol: str = "camera",
-    trainable: str = "all", lr: float = 3e-4, loss_options: dict[str, Any] | None = None,
-    outlier_percentile: float | None = None, prior_weight: float = 0.0, pseudo_weight: float = 0.0,
-    precision: str = "fp32", gradient_checkpointing: bool = True, device: torch.device | str = "cpu",
+    model: ATVSNet,
+    scene: Scene,
+    *,
+    steps: int = 50,
+    max_seconds: float | None = None,
+    views: int | None = None,
+    size: tuple[int, int] | None = None,
+    num_planes: int | None = None,
+    protocol: str = "camera",
+    trainable: str = "all",
+    lr: float = 3e-4,
+    loss_options: dict[str, Any] | None = None,
+    outlier_percentile: float | None = None,
+    prior_weight: float = 0.0,
+    pseudo_weight: float = 0.0,
+    precision: str = "fp32",
+    gradient_checkpointing: bool = True,
+    device: torch.device | str = "cpu",
     progress: bool = True,
     on_step: Callable[[dict[str, float], ATVSNet], None] | None = None,
 ) -> AdaptResult:
@@ -145,29 +192,57 @@ def adapt_scene(
     """
     V = min(scene.num_views, 3) if views is None else int(views)
     for bad, message in (
-        (scene.num_views < 2, f"adapt: scene {scene.source!r} has {scene.num_views} view(s); need at least 2"),
-        (isinstance(steps, bool) or not isinstance(steps, int), f"steps: expected an int, got {steps!r}"),
-        (isinstance(steps, int) and steps < 0, f"steps: expected a non-negative step budget, got {steps}"),
-        (not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0), f"lr: expected a finite rate > 0, got "
-                                                                             f"{lr!r}"),
-        (not (math.isfinite(pseudo_weight) and pseudo_weight >= 0), f"pseudo_weight: expected a finite weight >= 0, "
-                                                                   f"got {pseudo_weight}"),
-        (max_seconds is not None and not max_seconds > 0, f"max_seconds: expected a positive time budget, got "
-                                                          f"{max_seconds}"),
-        (outlier_percentile is not None and not 0.0 < outlier_percentile <= 100.0,
-         f"outlier_percentile: expected a percentile in (0, 100], got {outlier_percentile}"),
-        (not prior_weight >= 0, f"prior_weight: expected a non-negative weight, got {prior_weight}"),
-        (not 2 <= V <= scene.num_views, f"views: expected 2 .. {scene.num_views} (the scene's views), got {views}"),
+        (
+            scene.num_views < 2,
+            f"adapt: scene {scene.source!r} has {scene.num_views} view(s); need at least 2",
+        ),
+        (
+            isinstance(steps, bool) or not isinstance(steps, int),
+            f"steps: expected an int, got {steps!r}",
+        ),
+        (
+            isinstance(steps, int) and steps < 0,
+            f"steps: expected a non-negative step budget, got {steps}",
+        ),
+        (
+            not (isinstance(lr, (int, float)) and math.isfinite(lr) and lr > 0),
+            f"lr: expected a finite rate > 0, got {lr!r}",
+        ),
+        (
+            not (math.isfinite(pseudo_weight) and pseudo_weight >= 0),
+            f"pseudo_weight: expected a finite weight >= 0, got {pseudo_weight}",
+        ),
+        (
+            max_seconds is not None and not max_seconds > 0,
+            f"max_seconds: expected a positive time budget, got {max_seconds}",
+        ),
+        (
+            outlier_percentile is not None and not 0.0 < outlier_percentile <= 100.0,
+            f"outlier_percentile: expected a percentile in (0, 100], got {outlier_percentile}",
+        ),
+        (
+            not prior_weight >= 0,
+            f"prior_weight: expected a non-negative weight, got {prior_weight}",
+        ),
+        (
+            not 2 <= V <= scene.num_views,
+            f"views: expected 2 .. {scene.num_views} (the scene's views), got {views}",
+        ),
     ):
         if bad:
             raise ValueError(message)
-    D, net_hw = int(num_planes or model.config.num_planes), network_size(scene.size, size, max_side=model.config.max_side)
+    D, net_hw = (
+        int(num_planes or model.config.num_planes),
+        network_size(scene.size, size, max_side=model.config.max_side),
+    )
     small = resize_scene(scene, net_hw)
     adapted = copy.deepcopy(model).to(device).eval()  # eval: as predict runs it (no dropout)
     opt = torch.optim.Adam(train_only(adapted, adaptable_parameters(adapted, trainable)), lr=lr)
     anchored = outlier_percentile is not None or prior_weight > 0
     start_net = copy.deepcopy(adapted) if anchored else None  # the starting model, for d0 and c0
-    initial: dict[int, tuple[torch.Tensor, torch.Tensor]] = {}  # ref -> starting (disparity, confidence)
+    initial: dict[
+        int, tuple[torch.Tensor, torch.Tensor]
+    ] = {}  # ref -> starting (disparity, confidence)
     pseudo: dict[int, torch.Tensor] = {}  # ref -> (1, 1, h, w) pseudo-label disparity, 0 = none
 
     def run(net: ATVSNet, images, K, cam_T_world, planes) -> tuple[torch.Tensor, torch.Tensor]:
@@ -177,7 +252,9 @@ def adapt_scene(
 
     def forward(net: ATVSNet, samples: list[Scene]) -> tuple[torch.Tensor, torch.Tensor]:
         outs = []
-        for one in samples:  # one forward per reference, batch of 1 as predict (batch norms see one sample)
+        for one in (
+            samples
+        ):  # one forward per reference, batch of 1 as predict (batch norms see one sample)
             batch = collate([one], D).to(device)
             args = (net, batch.images, batch.K, batch.cam_T_world, batch.planes)
             grad = torch.is_grad_enabled() and gradient_checkpointing
@@ -198,14 +275,24 @@ def adapt_scene(
                 initial[ref] = forward(start_net, samples)
         disparity, _ = forward(adapted, samples)
         first = collate(samples[:1], D).to(device)  # rgb: (1, V, 3, h, w) in [0, 1]
-        extra = {} if outlier_percentile is None else {"initial_disparities": initial[ref][0],
-                                                       "outlier_percentile": outlier_percentile}
-        loss = self_supervised_loss(first.rgb, disparity, first.K, first.cam_T_world,
-                                    **{**ADAPT_LOSS, **(loss_options or {}), **extra})
+        extra = (
+            {}
+            if outlier_percentile is None
+            else {"initial_disparities": initial[ref][0], "outlier_percentile": outlier_percentile}
+        )
+        loss = self_supervised_loss(
+            first.rgb,
+            disparity,
+            first.K,
+            first.cam_T_world,
+            **{**ADAPT_LOSS, **(loss_options or {}), **extra},
+        )
         total = loss.total
         if prior_weight > 0:
             d0, c0 = initial[ref]
-            total = total + prior_weight * ((1 - c0) * (disparity - d0).abs()).mean() / d0.mean().clamp_min(1e-6)
+            total = total + prior_weight * (
+                (1 - c0) * (disparity - d0).abs()
+            ).mean() / d0.mean().clamp_min(1e-6)
         if pseudo_weight > 0:
             if ref not in pseudo:
                 pseudo[ref] = pseudo_disparity(samples[0], D).to(device)
@@ -216,19 +303,37 @@ def adapt_scene(
                 total = total + pseudo_weight * err.sum() / has.sum() / label[has].mean()
         if not torch.isfinite(total):
             adapted.load_state_dict(last_good)
-            raise _diverged(f"step {step + 1}: the loss is {float(total.detach())}", adapted, history, start, net_hw)
+            raise _diverged(
+                f"step {step + 1}: the loss is {float(total.detach())}",
+                adapted,
+                history,
+                start,
+                net_hw,
+            )
         opt.zero_grad(set_to_none=True)
         total.backward()
         opt.step()
         if not _finite_state(adapted):
             adapted.load_state_dict(last_good)
-            raise _diverged(f"step {step + 1}: the weights became non-finite (lr {lr} too high?)", adapted, history,
-                            start, net_hw)
+            raise _diverged(
+                f"step {step + 1}: the weights became non-finite (lr {lr} too high?)",
+                adapted,
+                history,
+                start,
+                net_hw,
+            )
         last_good = copy.deepcopy(adapted.state_dict())
         seconds = time.perf_counter() - start
-        rec = {"step": step + 1, "reference": ref, "loss": float(total.detach()),
-               **{k: float(getattr(loss, k).detach()) for k in ("photometric", "geometric", "smoothness")},
-               "seconds": seconds}
+        rec = {
+            "step": step + 1,
+            "reference": ref,
+            "loss": float(total.detach()),
+            **{
+                k: float(getattr(loss, k).detach())
+                for k in ("photometric", "geometric", "smoothness")
+            },
+            "seconds": seconds,
+        }
         history.append(rec)
         bar.set_postfix(loss=f"{rec['loss']:.4f}")
         bar.update(1)
@@ -245,18 +350,35 @@ def adapt_scene(
 
 def _diverged(what: str, model: ATVSNet, history: list, start: float, net_hw) -> AdaptDiverged:
     unfreeze(model)
-    error = AdaptDiverged(f"adapt diverged at {what}; kept the weights of the last finite step "
-                          f"({len(history)} steps)")
-    error.result = AdaptResult(model.eval(), history, len(history), time.perf_counter() - start, net_hw)
+    error = AdaptDiverged(
+        f"adapt diverged at {what}; kept the weights of the last finite step ({len(history)} steps)"
+    )
+    error.result = AdaptResult(
+        model.eval(), history, len(history), time.perf_counter() - start, net_hw
+    )
     return error
 
 
 def adapt_folder(
-    model: ATVSNet, scene_path: str | Path, out: str | Path, *, views: int, steps: int = 50,
-    max_seconds: float | None = None, size: tuple[int, int] | None = None, num_planes: int | None = None,
-    protocol: str = "camera", format: str = "auto", trainable: str = "all", lr: float = 3e-4,
-    pseudo_weight: float = 0.0, adapt_views: int = 2, precision: str = "fp32", device: torch.device | str = "cpu",
-    progress: bool = True, read_options: dict[str, Any] | None = None,
+    model: ATVSNet,
+    scene_path: str | Path,
+    out: str | Path,
+    *,
+    views: int,
+    steps: int = 50,
+    max_seconds: float | None = None,
+    size: tuple[int, int] | None = None,
+    num_planes: int | None = None,
+    protocol: str = "camera",
+    format: str = "auto",
+    trainable: str = "all",
+    lr: float = 3e-4,
+    pseudo_weight: float = 0.0,
+    adapt_views: int = 2,
+    precision: str = "fp32",
+    device: torch.device | str = "cpu",
+    progress: bool = True,
+    read_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Adapt on a stored scene (all its views), then predict it as ``predict`` does, plus
     ``OUT/adapted.pt`` (the adapted weights) and ``OUT/adapt.json``, whose content it returns
@@ -264,21 +386,64 @@ def adapt_folder(
     ``min(adapt_views, views)`` views (default 2: reference/source pairs, with gradient
     checkpointing ~2 GB at 256x320; memory grows with the views of a sample, not of the scene);
     prediction uses ``views``."""
-    scene = read_scene(Path(scene_path), format=format, load_depth=protocol != "camera", **dict(read_options or {}))
+    scene = read_scene(
+        Path(scene_path), format=format, load_depth=protocol != "camera", **dict(read_options or {})
+    )
     if adapt_views < 2:
         raise ValueError(f"adapt_views: expected >= 2, got {adapt_views}")
-    result = adapt_scene(model, scene, steps=steps, max_seconds=max_seconds, views=min(views, adapt_views), size=size,
-                         num_planes=num_planes, protocol=protocol, trainable=trainable, lr=lr,
-                         pseudo_weight=pseudo_weight, precision=precision, device=device, progress=progress)
+    result = adapt_scene(
+        model,
+        scene,
+        steps=steps,
+        max_seconds=max_seconds,
+        views=min(views, adapt_views),
+        size=size,
+        num_planes=num_planes,
+        protocol=protocol,
+        trainable=trainable,
+        lr=lr,
+        pseudo_weight=pseudo_weight,
+        precision=precision,
+        device=device,
+        progress=progress,
+    )
     out = Path(out)
-    save_weights(result.model.config, result.model.state_dict(), out / "adapted.pt", step=result.steps,
-                 note=f"test-time adapted on {scene_path}")
-    summary = predict_folder(result.model, scene_path, out, views=views, num_planes=num_planes, size=size,
-                             protocol=protocol, format=format, device=device, progress=progress,
-                             precision=precision, read_options=read_options)
-    record = {"scene": str(scene_path), "views": views, "adapt_views": min(views, adapt_views), "steps": result.steps, "seconds": result.seconds,
-              "trainable": trainable, "lr": lr, "pseudo_weight": pseudo_weight, "precision": precision, "network_size": list(result.network_size),
-              "protocol": protocol, "history": result.history, "predictions": summary["predictions"]}
+    save_weights(
+        result.model.config,
+        result.model.state_dict(),
+        out / "adapted.pt",
+        step=result.steps,
+        note=f"test-time adapted on {scene_path}",
+    )
+    summary = predict_folder(
+        result.model,
+        scene_path,
+        out,
+        views=views,
+        num_planes=num_planes,
+        size=size,
+        protocol=protocol,
+        format=format,
+        device=device,
+        progress=progress,
+        precision=precision,
+        read_options=read_options,
+    )
+    record = {
+        "scene": str(scene_path),
+        "views": views,
+        "adapt_views": min(views, adapt_views),
+        "steps": result.steps,
+        "seconds": result.seconds,
+        "trainable": trainable,
+        "lr": lr,
+        "pseudo_weight": pseudo_weight,
+        "precision": precision,
+        "network_size": list(result.network_size),
+        "protocol": protocol,
+        "history": result.history,
+        "predictions": summary["predictions"],
+    }
     with atomic_write(out / "adapt.json") as f:
         f.write((json.dumps(record, indent=2) + "\n").encode())
     return record

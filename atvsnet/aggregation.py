@@ -45,8 +45,10 @@ class AttentionalAggregation(nn.Module):
             raise ValueError("AttentionalAggregation needs at least one volume, got none")
         shape = volumes[0].shape
         if len(shape) != 5 or any(v.shape != shape for v in volumes):
-            raise ValueError(f"volumes must all be (B, C, D, H, W) of one shape, got "
-                             f"{[tuple(v.shape) for v in volumes]}")
+            raise ValueError(
+                f"volumes must all be (B, C, D, H, W) of one shape, got "
+                f"{[tuple(v.shape) for v in volumes]}"
+            )
         if len(volumes) == 1:
             return volumes[0]
         stacked = torch.stack(volumes)  # (N, B, C, D, H, W)
@@ -57,7 +59,9 @@ class AttentionalAggregation(nn.Module):
         if self.kind == "aam":
             others = F.relu(self.w_others(flat)).unflatten(0, stacked.shape[:2])
             scores = scores - others + others.sum(0, keepdim=True)
-        weights = torch.softmax(scores, dim=0, dtype=torch.promote_types(scores.dtype, torch.float32))  # views; >= float32
+        weights = torch.softmax(
+            scores, dim=0, dtype=torch.promote_types(scores.dtype, torch.float32)
+        )  # views; >= float32
         return (weights * stacked).sum(0)  # (B, C, D, H, W)
 
     def extra_repr(self) -> str:

@@ -24,9 +24,24 @@ LAST = "checkpoint-last.pt"
 MAX_PARAMETERS = 100_000_000
 _MAX_DEPTH = 32
 
-__all__ = ["FORMAT", "LAST", "CheckpointError", "save_atomic", "load_checkpoint", "config_to_dict", "config_from_dict",
-           "check_weights", "check_stored_sizes", "model_from_checkpoint", "load_model", "load_pretrained",
-           "save_weights", "export_weights", "training_planes", "plain"]
+__all__ = [
+    "FORMAT",
+    "LAST",
+    "CheckpointError",
+    "save_atomic",
+    "load_checkpoint",
+    "config_to_dict",
+    "config_from_dict",
+    "check_weights",
+    "check_stored_sizes",
+    "model_from_checkpoint",
+    "load_model",
+    "load_pretrained",
+    "save_weights",
+    "export_weights",
+    "training_planes",
+    "plain",
+]
 
 
 class CheckpointError(ValueError):
@@ -75,8 +90,13 @@ def config_from_dict(d: dict[str, Any]) -> ATVSNetConfig:
     return ATVSNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
 
 
-def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | os.PathLike = "?",
-                  unknown: str = "ignore") -> None:
+def check_weights(
+    state: dict[str, Any],
+    config: ATVSNetConfig,
+    *,
+    path: str | os.PathLike = "?",
+    unknown: str = "ignore",
+) -> None:
     """Refuse a network of more than :data:`MAX_PARAMETERS` weights, a tensor of the network stored
     with another shape or a non-real dtype (complex, integer), a tensor larger than the data stored
     for it (an expanded view) or a floating one with NaN / inf. Keys the network lacks are ignored
@@ -96,27 +116,43 @@ def check_weights(state: dict[str, Any], config: ATVSNetConfig, *, path: str | o
     expected = {k: tuple(v.shape) for k, v in state_dict.items()}
     floating = {k for k, v in state_dict.items() if v.is_floating_point()}
     if (count := sum(math.prod(s) for s in expected.values())) > MAX_PARAMETERS:
-        raise CheckpointError(f"checkpoint {path}: its config declares a network of {count:,} weights, more than "
-                              f"the {MAX_PARAMETERS:,} a checkpoint may ask for")
-    if unknown == "refuse" and (extra := sorted((repr(k) for k in state if k not in expected), key=str)):
-        raise CheckpointError(f"checkpoint {path}: model entries the config's network does not have: "
-                              f"{', '.join(extra[:6])}{' ...' if len(extra) > 6 else ''}")
+        raise CheckpointError(
+            f"checkpoint {path}: its config declares a network of {count:,} weights, more than "
+            f"the {MAX_PARAMETERS:,} a checkpoint may ask for"
+        )
+    if unknown == "refuse" and (
+        extra := sorted((repr(k) for k in state if k not in expected), key=str)
+    ):
+        raise CheckpointError(
+            f"checkpoint {path}: model entries the config's network does not have: "
+            f"{', '.join(extra[:6])}{' ...' if len(extra) > 6 else ''}"
+        )
     for key, value in state.items():
         if not isinstance(value, torch.Tensor):
-            raise CheckpointError(f"checkpoint {path}: model entry {key!r} is a {type(value).__name__}, not a tensor")
+            raise CheckpointError(
+                f"checkpoint {path}: model entry {key!r} is a {type(value).__name__}, not a tensor"
+            )
         if key in expected and tuple(value.shape) != expected[key]:
-            raise CheckpointError(f"checkpoint {path}: tensor {key!r} has shape {tuple(value.shape)}, but the "
-                                  f"config needs {expected[key]}")
+            raise CheckpointError(
+                f"checkpoint {path}: tensor {key!r} has shape {tuple(value.shape)}, but the "
+                f"config needs {expected[key]}"
+            )
         if key in expected and key in floating and not value.is_floating_point():
-            raise CheckpointError(f"checkpoint {path}: tensor {key!r} has dtype {value.dtype}, but the network's "
-                                  "is a real floating-point weight")
+            raise CheckpointError(
+                f"checkpoint {path}: tensor {key!r} has dtype {value.dtype}, but the network's "
+                "is a real floating-point weight"
+            )
     check_stored_sizes(state, path=path, where="model")
     for key, value in state.items():
         if key in expected and value.is_floating_point() and not bool(torch.isfinite(value).all()):
-            raise CheckpointError(f"checkpoint {path}: tensor {key!r} has non-finite entries (NaN or inf)")
+            raise CheckpointError(
+                f"checkpoint {path}: tensor {key!r} has non-finite entries (NaN or inf)"
+            )
 
 
-def check_stored_sizes(obj: Any, *, path: str | os.PathLike = "?", where: str = "checkpoint") -> None:
+def check_stored_sizes(
+    obj: Any, *, path: str | os.PathLike = "?", where: str = "checkpoint"
+) -> None:
     """Refuse any tensor in ``obj`` (nested dicts, lists, tuples) that declares more elements than its
     file stores (``torch.zeros(1).expand(10**6, 10**6)``: a terabyte view of 4 bytes), or is not a
     plain strided CPU / meta tensor, before anything reads it; :class:`CheckpointError` naming the entry.
@@ -130,7 +166,9 @@ def check_stored_sizes(obj: Any, *, path: str | os.PathLike = "?", where: str = 
     while stack:
         name, value, depth = stack.pop()
         if depth > _MAX_DEPTH:
-            raise CheckpointError(f"checkpoint {path}: {name} is nested deeper than {_MAX_DEPTH} levels")
+            raise CheckpointError(
+                f"checkpoint {path}: {name} is nested deeper than {_MAX_DEPTH} levels"
+            )
         if isinstance(value, dict):
             stack.extend((f"{name}[{k!r}]", v, depth + 1) for k, v in value.items())
         elif isinstance(value, (list, tuple)):
@@ -141,7 +179,9 @@ def check_stored_sizes(obj: Any, *, path: str | os.PathLike = "?", where: str = 
 
 def _check_tensor_storage(name: str, t: torch.Tensor, path: str | os.PathLike) -> None:
     if t.layout != torch.strided or t.is_quantized or t.is_nested:
-        raise CheckpointError(f"checkpoint {path}: {name} is a {t.layout} tensor; checkpoints hold plain tensors")
+        raise CheckpointError(
+            f"checkpoint {path}: {name} is a {t.layout} tensor; checkpoints hold plain tensors"
+        )
     if t.device.type == "meta":
         raise CheckpointError(f"checkpoint {path}: {name} is a meta tensor: it holds no data")
     if t.numel() == 0:
@@ -149,20 +189,26 @@ def _check_tensor_storage(name: str, t: torch.Tensor, path: str | os.PathLike) -
     extent = t.storage_offset() + sum((n - 1) * abs(st) for n, st in zip(t.shape, t.stride())) + 1
     stored = t.untyped_storage().nbytes() // max(t.element_size(), 1)
     if t.numel() > stored or extent > stored:
-        raise CheckpointError(f"checkpoint {path}: {name} declares shape {tuple(t.shape)} "
-                              f"({t.numel():,} elements) but the file stores {stored:,}: an expanded or "
-                              "overlapping view, not saved data")
+        raise CheckpointError(
+            f"checkpoint {path}: {name} declares shape {tuple(t.shape)} "
+            f"({t.numel():,} elements) but the file stores {stored:,}: an expanded or "
+            "overlapping view, not saved data"
+        )
 
 
-def load_checkpoint(name_or_path: str | os.PathLike, *, map_location: Any = "cpu") -> dict[str, Any]:
+def load_checkpoint(
+    name_or_path: str | os.PathLike, *, map_location: Any = "cpu"
+) -> dict[str, Any]:
     """Load and check the checkpoint dictionary of a file, a training folder (its
     ``checkpoint-last.pt``) or the name of shipped weights."""
     path = Path(name_or_path)
     path = path / LAST if path.is_dir() else path
     if not path.is_file():
         if str(name_or_path) not in weights.available():
-            raise CheckpointError(f"checkpoint {str(name_or_path)!r}: no such file or training folder, and not the "
-                                  f"name of shipped weights (available: {weights.available()})")
+            raise CheckpointError(
+                f"checkpoint {str(name_or_path)!r}: no such file or training folder, and not the "
+                f"name of shipped weights (available: {weights.available()})"
+            )
         path = weights.path(str(name_or_path))
     try:
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
@@ -170,10 +216,15 @@ def load_checkpoint(name_or_path: str | os.PathLike, *, map_location: Any = "cpu
         if type(e).__name__ == "UnpicklingError":
             raise CheckpointError(
                 f"checkpoint {path}: refused, it is not plain data (tensors, numbers, strings, lists, dicts); "
-                f"nothing of it was run ({str(e).splitlines()[0][:200]})") from None
-        raise CheckpointError(f"checkpoint {path}: cannot be read ({type(e).__name__}: {e})") from None
+                f"nothing of it was run ({str(e).splitlines()[0][:200]})"
+            ) from None
+        raise CheckpointError(
+            f"checkpoint {path}: cannot be read ({type(e).__name__}: {e})"
+        ) from None
     if not isinstance(ckpt, dict) or ckpt.get("format") not in ("atvsnet-checkpoint/1", FORMAT):
-        raise CheckpointError(f"checkpoint {path}: not an atvsnet checkpoint (expected format {FORMAT!r})")
+        raise CheckpointError(
+            f"checkpoint {path}: not an atvsnet checkpoint (expected format {FORMAT!r})"
+        )
     for key in ("config", "model"):
         if not isinstance(ckpt.get(key), dict):
             raise CheckpointError(f"checkpoint {path}: missing or malformed {key!r}")
@@ -187,8 +238,9 @@ def load_checkpoint(name_or_path: str | os.PathLike, *, map_location: Any = "cpu
     return ckpt
 
 
-def model_from_checkpoint(ckpt: dict[str, Any], *, overrides: dict[str, Any] | None = None
-                          ) -> tuple[ATVSNet, ATVSNetConfig]:
+def model_from_checkpoint(
+    ckpt: dict[str, Any], *, overrides: dict[str, Any] | None = None
+) -> tuple[ATVSNet, ATVSNetConfig]:
     """``(model, config)`` of a checkpoint (CPU, eval mode), with optional config overrides;
     weights an override leaves unused are fine, missing or reshaped ones an error naming them."""
     path, config = ckpt.get("path", "?"), config_from_dict(ckpt["config"])
@@ -198,13 +250,19 @@ def model_from_checkpoint(ckpt: dict[str, Any], *, overrides: dict[str, Any] | N
     model = ATVSNet(config)
     missing, _ = model.load_state_dict(ckpt["model"], strict=False)
     if missing:
-        raise CheckpointError(f"checkpoint {path}: the config {overrides or {}} needs weights it lacks: "
-                              f"{missing[:6]}{' ...' if len(missing) > 6 else ''}")
+        raise CheckpointError(
+            f"checkpoint {path}: the config {overrides or {}} needs weights it lacks: "
+            f"{missing[:6]}{' ...' if len(missing) > 6 else ''}"
+        )
     return model.eval(), config
 
 
-def load_model(name_or_path: str | os.PathLike, *, overrides: dict[str, Any] | None = None, map_location: Any = "cpu"
-               ) -> tuple[ATVSNet, ATVSNetConfig, dict[str, Any]]:
+def load_model(
+    name_or_path: str | os.PathLike,
+    *,
+    overrides: dict[str, Any] | None = None,
+    map_location: Any = "cpu",
+) -> tuple[ATVSNet, ATVSNetConfig, dict[str, Any]]:
     """``(model, config, checkpoint)`` from a file, training folder or shipped-weights name."""
     ckpt = load_checkpoint(name_or_path, map_location=map_location)
     return (*model_from_checkpoint(ckpt, overrides=overrides), ckpt)
@@ -229,8 +287,15 @@ def load_pretrained(name: str | None = None, *, map_location: Any = "cpu") -> AT
     return load_model(file, map_location=map_location)[0]
 
 
-def save_weights(config: ATVSNetConfig, state: dict[str, torch.Tensor], dst: str | os.PathLike, *, step: int = 0,
-                 train: Any = None, note: str | None = None) -> Path:
+def save_weights(
+    config: ATVSNetConfig,
+    state: dict[str, torch.Tensor],
+    dst: str | os.PathLike,
+    *,
+    step: int = 0,
+    train: Any = None,
+    note: str | None = None,
+) -> Path:
     """Write a model's inference part (config, weights on the CPU, step, training options, note) to
     ``dst`` atomically; :func:`export_weights` of a training checkpoint is what the package ships.
 
@@ -241,9 +306,17 @@ def save_weights(config: ATVSNetConfig, state: dict[str, torch.Tensor], dst: str
         >>> sorted(load_checkpoint(export_weights(p, p.parent / "copy.pt")))
         ['config', 'format', 'model', 'note', 'path', 'step', 'train']
     """
-    return save_atomic({"format": FORMAT, "config": config_to_dict(config),
-                        "model": {k: v.detach().cpu().clone() for k, v in state.items()},
-                        "step": int(step), "train": plain(train), "note": note}, dst)
+    return save_atomic(
+        {
+            "format": FORMAT,
+            "config": config_to_dict(config),
+            "model": {k: v.detach().cpu().clone() for k, v in state.items()},
+            "step": int(step),
+            "train": plain(train),
+            "note": note,
+        },
+        dst,
+    )
 
 
 def training_planes(ckpt: dict[str, Any] | None, config: ATVSNetConfig | None) -> int | None:
@@ -251,9 +324,18 @@ def training_planes(ckpt: dict[str, Any] | None, config: ATVSNetConfig | None) -
     return ((ckpt or {}).get("train") or {}).get("num_planes") or (config and config.num_planes)
 
 
-def export_weights(src: str | os.PathLike, dst: str | os.PathLike, *, note: str | None = None,
-                   max_side: int | None = None) -> Path:
+def export_weights(
+    src: str | os.PathLike,
+    dst: str | os.PathLike,
+    *,
+    note: str | None = None,
+    max_side: int | None = None,
+) -> Path:
     """:func:`save_weights` of the training checkpoint ``src`` (its example), ``max_side`` set in its config."""
     ckpt = load_checkpoint(src)
-    config = config_from_dict({**ckpt["config"], **({} if max_side is None else {"max_side": max_side})})
-    return save_weights(config, ckpt["model"], dst, step=ckpt.get("step", 0), train=ckpt.get("train"), note=note)
+    config = config_from_dict(
+        {**ckpt["config"], **({} if max_side is None else {"max_side": max_side})}
+    )
+    return save_weights(
+        config, ckpt["model"], dst, step=ckpt.get("step", 0), train=ckpt.get("train"), note=note
+    )

@@ -30,15 +30,31 @@ import torch
 
 from atvsnet import __version__, weights
 from atvsnet.adapt import adapt_folder
-from atvsnet.checkpoint import config_from_dict, load_checkpoint, model_from_checkpoint, training_planes
+from atvsnet.checkpoint import (
+    config_from_dict,
+    load_checkpoint,
+    model_from_checkpoint,
+    training_planes,
+)
 from atvsnet.data import parse_size
 from atvsnet.demo import run_demo
 from atvsnet.distributed import select_device, setup, teardown
 from atvsnet.evaluate import eval_source, evaluate, format_table, write_json
 from atvsnet.model import ATVSNet
-from atvsnet.options import (AdaptOptions, DemoOptions, EvaluateOptions, FuseOptions, PredictOptions,
-                             ReconstructOptions, SampleOptions, TrainOptions, check_planes_memory, flag_of,
-                             parse_key_values, parse_overrides)
+from atvsnet.options import (
+    AdaptOptions,
+    DemoOptions,
+    EvaluateOptions,
+    FuseOptions,
+    PredictOptions,
+    ReconstructOptions,
+    SampleOptions,
+    TrainOptions,
+    check_planes_memory,
+    flag_of,
+    parse_key_values,
+    parse_overrides,
+)
 from atvsnet.predict import predict_folder
 from atvsnet.reconstruct import reconstruct
 from atvsnet.rundir import RunLockedError
@@ -61,22 +77,49 @@ def _add_fields(p: argparse.ArgumentParser, cls) -> None:
         if flag is None:
             continue
         default = f"{default}x{cls.width}" if f.name == "height" else default
-        if default is not None and not isinstance(default, bool) and not m.get("required") and "default" not in text:
+        if (
+            default is not None
+            and not isinstance(default, bool)
+            and not m.get("required")
+            and "default" not in text
+        ):
             text += f" (default {default})"
         if f.type == "bool | None":
             group = p.add_mutually_exclusive_group()
             group.add_argument(flag, dest=f.name, action="store_true", default=None, help=text)
-            group.add_argument(f"--no-{f.name.replace('_', '-')}", dest=f.name, action="store_false", help=f"no {flag}")
+            group.add_argument(
+                f"--no-{f.name.replace('_', '-')}",
+                dest=f.name,
+                action="store_false",
+                help=f"no {flag}",
+            )
         elif f.type == "bool":
-            p.add_argument(f"--no-{f.name.replace('_', '-')}" if default else flag, dest=f.name, help=text,
-                           action="store_false" if default else "store_true")
+            p.add_argument(
+                f"--no-{f.name.replace('_', '-')}" if default else flag,
+                dest=f.name,
+                help=text,
+                action="store_false" if default else "store_true",
+            )
         elif f.type.startswith(("dict", "list")):
-            p.add_argument(flag, dest=f.name, action="append", default=[], metavar=m.get("metavar"), help=text)
+            p.add_argument(
+                flag, dest=f.name, action="append", default=[], metavar=m.get("metavar"), help=text
+            )
         else:
-            kind = {"int": int, "float": float}.get(f.type.partition(" ")[0]) if f.name != "height" else None
-            p.add_argument(flag, dest="size" if f.name == "height" else f.name, type=kind, default=default, help=text,
-                           metavar="HxW" if f.name in ("height", "size") else m.get("metavar"),
-                           choices=m.get("choices"), required=bool(m.get("required")))
+            kind = (
+                {"int": int, "float": float}.get(f.type.partition(" ")[0])
+                if f.name != "height"
+                else None
+            )
+            p.add_argument(
+                flag,
+                dest="size" if f.name == "height" else f.name,
+                type=kind,
+                default=default,
+                help=text,
+                metavar="HxW" if f.name in ("height", "size") else m.get("metavar"),
+                choices=m.get("choices"),
+                required=bool(m.get("required")),
+            )
 
 
 def _options(cls, args: argparse.Namespace):
@@ -85,11 +128,16 @@ def _options(cls, args: argparse.Namespace):
     values = {name: getattr(args, name) for name in fields if hasattr(args, name)}
     for name, value in values.items():
         if fields[name].type.startswith("dict"):
-            values[name] = parse_overrides(value) if name == "overrides" else parse_key_values(value,
-                                                                                            flag_of(fields[name]))
+            values[name] = (
+                parse_overrides(value)
+                if name == "overrides"
+                else parse_key_values(value, flag_of(fields[name]))
+            )
     if hasattr(args, "size"):
         size = parse_size(args.size, flag="--size")
-        values.update(dict(zip(("height", "width"), size)) if "height" in fields else {"size": size})
+        values.update(
+            dict(zip(("height", "width"), size)) if "height" in fields else {"size": size}
+        )
     return cls(**values)
 
 
@@ -106,8 +154,9 @@ def _load_for_inference(args, *, need_model: bool = True):
     if args.checkpoint is None and not need_model:
         return None, None, None, device
     ckpt = load_checkpoint(weights.DEFAULT if args.checkpoint is None else args.checkpoint)
-    model, config = model_from_checkpoint(ckpt, overrides=parse_overrides(args.overrides,
-                                                                          config_from_dict(ckpt["config"])))
+    model, config = model_from_checkpoint(
+        ckpt, overrides=parse_overrides(args.overrides, config_from_dict(ckpt["config"]))
+    )
     if getattr(args, "baseline", "model") == "untrained":
         torch.manual_seed(args.seed)
         model = ATVSNet(config).eval()
@@ -116,16 +165,33 @@ def _load_for_inference(args, *, need_model: bool = True):
 
 def _evaluate(o: EvaluateOptions, args) -> None:
     model, config, ckpt, device = _load_for_inference(o, need_model=o.baseline != "median")
-    source, size, _ = eval_source(o.data, views=o.views, size=o.size, start=o.start, synthetic=o.synthetic,
-                                  read=o.read)
-    describe = {"data": o.data, "views": o.views, "checkpoint": ckpt and ckpt["path"], "overrides": o.overrides,
-                "source": source.describe()}
+    source, size, _ = eval_source(
+        o.data, views=o.views, size=o.size, start=o.start, synthetic=o.synthetic, read=o.read
+    )
+    describe = {
+        "data": o.data,
+        "views": o.views,
+        "checkpoint": ckpt and ckpt["path"],
+        "overrides": o.overrides,
+        "source": source.describe(),
+    }
     count = o.count if o.count is not None else (20 if o.data.startswith("synthetic") else None)
     D = o.num_planes or training_planes(ckpt, config)
     if config is not None and D and size:
         check_planes_memory(config, num_planes=D, size=size, views=o.views, device=device)
-    result = evaluate(model, source, count=count, baseline=o.baseline, num_planes=D, size=size, protocol=o.planes,
-                      device=device, progress=o.progress, describe=describe, precision=o.precision)
+    result = evaluate(
+        model,
+        source,
+        count=count,
+        baseline=o.baseline,
+        num_planes=D,
+        size=size,
+        protocol=o.planes,
+        device=device,
+        progress=o.progress,
+        describe=describe,
+        precision=o.precision,
+    )
     print(format_table(result, per_image=o.per_image))
     if o.out:
         write_json(result, o.out)
@@ -137,20 +203,41 @@ def _predict(o: PredictOptions, args) -> None:
     model, config, ckpt, device = _load_for_inference(o)
     if o.size is not None and (D := o.num_planes or training_planes(ckpt, config)):
         check_planes_memory(config, num_planes=D, size=o.size, views=o.views, device=device)
-    common = dict(views=o.views, num_planes=o.num_planes or training_planes(ckpt, config), size=o.size,
-                  protocol=o.planes, format=o.format, device=device, progress=o.progress, read_options=o.read)
+    common = dict(
+        views=o.views,
+        num_planes=o.num_planes or training_planes(ckpt, config),
+        size=o.size,
+        protocol=o.planes,
+        format=o.format,
+        device=device,
+        progress=o.progress,
+        read_options=o.read,
+    )
     if not isinstance(o, AdaptOptions) and not o.adapt:
         summary = predict_folder(model, o.scene, o.out, precision=o.precision, **common)
         print(f"wrote {len(summary['predictions'])} depth maps to {o.out}")
         return
     o = o if isinstance(o, AdaptOptions) else AdaptOptions(**{**vars(o), "steps": o.adapt})
-    rec = adapt_folder(model, o.scene, o.out, steps=o.steps, max_seconds=o.max_seconds, trainable=o.trainable,
-                       lr=o.lr, pseudo_weight=o.pseudo_weight, adapt_views=o.adapt_views,
-                       precision=o.precision, **common)
+    rec = adapt_folder(
+        model,
+        o.scene,
+        o.out,
+        steps=o.steps,
+        max_seconds=o.max_seconds,
+        trainable=o.trainable,
+        lr=o.lr,
+        pseudo_weight=o.pseudo_weight,
+        adapt_views=o.adapt_views,
+        precision=o.precision,
+        **common,
+    )
     loss = [h["loss"] for h in rec["history"]]
-    print(f"adapted {rec['steps']} steps in {rec['seconds']:.1f} s (loss {loss[0]:.4f} -> {loss[-1]:.4f}); "
-          f"wrote {len(rec['predictions'])} depth maps and adapted.pt to {o.out}" if loss else
-          f"no adaptation steps; wrote {len(rec['predictions'])} depth maps to {o.out}")
+    print(
+        f"adapted {rec['steps']} steps in {rec['seconds']:.1f} s (loss {loss[0]:.4f} -> {loss[-1]:.4f}); "
+        f"wrote {len(rec['predictions'])} depth maps and adapted.pt to {o.out}"
+        if loss
+        else f"no adaptation steps; wrote {len(rec['predictions'])} depth maps to {o.out}"
+    )
 
 
 def _fuse(o: FuseOptions, args) -> None:
@@ -159,16 +246,31 @@ def _fuse(o: FuseOptions, args) -> None:
     if not names:
         raise FileNotFoundError(f"--pred {pred}: no depth/*.pfm (run atvsnet predict first)")
     scene = read_scene(o.scene, format=o.format, views=names, load_depth=False)
-    th = {**FUSION_PRESETS[o.preset], **{k: getattr(o, k) for k in ("conf_threshold", "min_consistent", "rel_depth",
-                                                                    "reproj_px") if getattr(o, k) is not None}}
+    th = {
+        **FUSION_PRESETS[o.preset],
+        **{
+            k: getattr(o, k)
+            for k in ("conf_threshold", "min_consistent", "rel_depth", "reproj_px")
+            if getattr(o, k) is not None
+        },
+    }
     cloud = fuse_predictions(scene, pred, o.out, binary=not o.ascii, **th)
-    print(f"fused {len(names)} depth maps into {len(cloud)} points ({o.preset}: {th}) -> {o.out}\n"
-          f"rejections: {dict(cloud.report)}")
+    print(
+        f"fused {len(names)} depth maps into {len(cloud)} points ({o.preset}: {th}) -> {o.out}\n"
+        f"rejections: {dict(cloud.report)}"
+    )
 
 
 def _demo(o: DemoOptions, args) -> None:
-    result = run_demo(o.out, checkpoint=o.checkpoint, scenes=o.scenes, start=o.start, progress=o.progress,
-                      device=str(select_device(o.device)), precision=o.precision)
+    result = run_demo(
+        o.out,
+        checkpoint=o.checkpoint,
+        scenes=o.scenes,
+        start=o.start,
+        progress=o.progress,
+        device=str(select_device(o.device)),
+        precision=o.precision,
+    )
     keys = ("L1", "L1_rel", "sc_inv", "inlier_3")
     print(f"{'':<18}" + "".join(f"{k:>10}" for k in keys))
     for name, label in (("model", o.checkpoint), ("median_baseline", "GT-median const")):
@@ -179,42 +281,83 @@ def _demo(o: DemoOptions, args) -> None:
 def _reconstruct(o: ReconstructOptions, args) -> None:
     ctx = setup(o.device)  # under torchrun: a process group; the ranks split the reference views
     try:
-        s = reconstruct(args.photos, args.out, dataclasses.replace(o, device=str(ctx.device),
-                                                                   progress=o.progress and ctx.is_main))
+        s = reconstruct(
+            args.photos,
+            args.out,
+            dataclasses.replace(o, device=str(ctx.device), progress=o.progress and ctx.is_main),
+        )
     finally:
         teardown(ctx)
     if ctx.is_main:
         d, t = s["depth_maps"], s["seconds"]
         ranks = f" by rank 0 of {d['world_size']}" if d["world_size"] > 1 else ""
-        skipped = f" ({len(s['skipped_files'])} files skipped, see the warning)" if s["skipped_files"] else ""
+        skipped = (
+            f" ({len(s['skipped_files'])} files skipped, see the warning)"
+            if s["skipped_files"]
+            else ""
+        )
         replaced = f" ({d['replaced']} made otherwise, replaced)" if d["replaced"] else ""
-        print(f"registered {s['registered']} of {s['photos']} photos{skipped}; depth maps: {d['computed']} computed"
-              f"{replaced}, {d['skipped']} kept{ranks}; fused {s['fused']['points']} points -> {s['ply']} "
-              f"(preview {s['preview']}, scene {s['scene']}); {t['total']:.0f} s (cameras {t['cameras']:.0f}, "
-              f"depth {t['depth']:.0f}, fusion {t['fusion']:.0f})")
+        print(
+            f"registered {s['registered']} of {s['photos']} photos{skipped}; depth maps: {d['computed']} computed"
+            f"{replaced}, {d['skipped']} kept{ranks}; fused {s['fused']['points']} points -> {s['ply']} "
+            f"(preview {s['preview']}, scene {s['scene']}); {t['total']:.0f} s (cameras {t['cameras']:.0f}, "
+            f"depth {t['depth']:.0f}, fusion {t['fusion']:.0f})"
+        )
 
 
 def _sample(o: SampleOptions, args) -> None:
-    print(json.dumps(write_sample(o.out, seed=o.seed, views=o.views, height=o.height, width=o.width)))
+    print(
+        json.dumps(write_sample(o.out, seed=o.seed, views=o.views, height=o.height, width=o.width))
+    )
 
 
 _COMMANDS = {  # name: (options, run, help); the description is the options' docstring
     "train": (TrainOptions, _train, "train stage 1 (two views) or stage 2 (aggregation)"),
-    "evaluate": (EvaluateOptions, _evaluate, "depth metrics of a checkpoint (or a baseline) on a data set"),
-    "predict": (PredictOptions, _predict, "depth and confidence maps of every reference view of a scene"),
-    "adapt": (AdaptOptions, _predict, "fine-tune a checkpoint on one scene without labels, then predict it"),
+    "evaluate": (
+        EvaluateOptions,
+        _evaluate,
+        "depth metrics of a checkpoint (or a baseline) on a data set",
+    ),
+    "predict": (
+        PredictOptions,
+        _predict,
+        "depth and confidence maps of every reference view of a scene",
+    ),
+    "adapt": (
+        AdaptOptions,
+        _predict,
+        "fine-tune a checkpoint on one scene without labels, then predict it",
+    ),
     "fuse": (FuseOptions, _fuse, "fuse predicted depth maps of a scene into a PLY point cloud"),
-    "demo": (DemoOptions, _demo, "the shipped model on fresh synthetic scenes: a picture panel and metrics"),
-    "reconstruct": (ReconstructOptions, _reconstruct, "photos -> cameras (pycolmap) -> depth maps -> fused PLY point "
-                    "cloud"),
-    "sample": (SampleOptions, _sample, "write a rendered sample: an MVSNet scene and a folder of plain photos"),
+    "demo": (
+        DemoOptions,
+        _demo,
+        "the shipped model on fresh synthetic scenes: a picture panel and metrics",
+    ),
+    "reconstruct": (
+        ReconstructOptions,
+        _reconstruct,
+        "photos -> cameras (pycolmap) -> depth maps -> fused PLY point cloud",
+    ),
+    "sample": (
+        SampleOptions,
+        _sample,
+        "write a rendered sample: an MVSNet scene and a folder of plain photos",
+    ),
 }
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ``atvsnet`` argument parser with every subcommand."""
     parser = argparse.ArgumentParser(
-        prog="atvsnet", description="A-TVSNet on mvsgeom: train, evaluate, predict, adapt, fuse, demo, reconstruct.",
-        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__.split("Examples::", 1)[1])
-    parser.add_argument("--version", action="version", version=f"atvsnet {__version__} (mvsgeom {mvsgeom_version})")
+        prog="atvsnet",
+        description="A-TVSNet on mvsgeom: train, evaluate, predict, adapt, fuse, demo, reconstruct.",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog=__doc__.split("Examples::", 1)[1],
+    )
+    parser.add_argument(
+        "--version", action="version", version=f"atvsnet {__version__} (mvsgeom {mvsgeom_version})"
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (cls, run, short) in _COMMANDS.items():
         p = sub.add_parser(name, help=short, description=inspect.getdoc(cls).split("\n\n")[0])
@@ -222,8 +365,12 @@ def build_parser() -> argparse.ArgumentParser:
             p.add_argument("photos", metavar="PHOTOS", help="folder of photos (jpg, png, tif)")
             p.add_argument("--out", required=True, help="output folder")
         _add_fields(p, cls)
-        p.add_argument("--threads", type=int, default=None,
-                       help="torch threads (default: the cores available to the process / its xdist or DDP siblings)")
+        p.add_argument(
+            "--threads",
+            type=int,
+            default=None,
+            help="torch threads (default: the cores available to the process / its xdist or DDP siblings)",
+        )
         p.set_defaults(func=run, options=cls)
     return parser
 
@@ -238,26 +385,43 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         set_threads(args.threads)
         return int(args.func(_options(args.options, args), args) or 0)
-    except (ValueError, FileNotFoundError, FileExistsError, NotADirectoryError, PermissionError, ImportError,
-            RunLockedError) as e:
+    except (
+        ValueError,
+        FileNotFoundError,
+        FileExistsError,
+        NotADirectoryError,
+        PermissionError,
+        ImportError,
+        RunLockedError,
+    ) as e:
         if os.environ.get("ATVSNET_DEBUG"):
             raise
         print(f"atvsnet {args.command}: error: {e}", file=sys.stderr)
         return 2
-    except (RuntimeError, MemoryError) as e:  # the allocator's, past the estimates: one line, not a traceback
+    except (
+        RuntimeError,
+        MemoryError,
+    ) as e:  # the allocator's, past the estimates: one line, not a traceback
         if os.environ.get("ATVSNET_DEBUG") or not _out_of_memory(e):
             raise
         what = (str(e) or type(e).__name__).splitlines()[0][:160]
-        print(f"atvsnet {args.command}: error: out of memory ({what}); lower --num-planes, --size, --views or "
-              "--batch-size", file=sys.stderr)
+        print(
+            f"atvsnet {args.command}: error: out of memory ({what}); lower --num-planes, --size, --views or "
+            "--batch-size",
+            file=sys.stderr,
+        )
         return 2
 
 
 def _out_of_memory(e: BaseException) -> bool:
     """Whether ``e`` is an allocation failure (CPU allocator, CUDA out of memory, MemoryError)."""
     text = str(e)
-    return (isinstance(e, (MemoryError, torch.OutOfMemoryError)) or "not enough memory" in text
-            or "out of memory" in text.lower() or "can't allocate memory" in text.lower())
+    return (
+        isinstance(e, (MemoryError, torch.OutOfMemoryError))
+        or "not enough memory" in text
+        or "out of memory" in text.lower()
+        or "can't allocate memory" in text.lower()
+    )
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -14,8 +14,15 @@ AGGREGATION_POINTS = ("aam1", "aam2")
 REFINE_INPUTS = ("V_p", "e_p", "V_g", "e_g", "H")
 SAMPLE_AT = ("estimate", "plane")
 HULL_INVALID = ("ignore", "carve")
-_POSITIVE = ("feature_channels", "fem_width", "low_level_channels", "low_level_units", "crm_channels",
-             "refine_channels", "norm_groups")
+_POSITIVE = (
+    "feature_channels",
+    "fem_width",
+    "low_level_channels",
+    "low_level_units",
+    "crm_channels",
+    "refine_channels",
+    "norm_groups",
+)
 #: Upper bounds of the sizes (far above every preset: the paper's widths are 32, its units 8, its D 128),
 #: so a config read from a file cannot ask for a network that takes hours to build.
 MAX_CHANNELS, MAX_UNITS, MAX_POOLS, MAX_PLANES, MAX_SIDE = 1024, 64, 8, 4096, 16384
@@ -59,19 +66,42 @@ class ATVSNetConfig:
             value = getattr(self, name)
             if not _is_int(value) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
-            limit = MAX_UNITS if name == "low_level_units" else None if name == "sweep_chunk" else MAX_CHANNELS
+            limit = (
+                MAX_UNITS
+                if name == "low_level_units"
+                else None
+                if name == "sweep_chunk"
+                else MAX_CHANNELS
+            )
             if limit is not None and value > limit:
                 raise ValueError(f"{name} must be <= {limit}, got {value!r}")
-        if not _is_int(self.num_planes) or not 0 < self.num_planes <= MAX_PLANES or self.num_planes % 8:
-            raise ValueError(f"num_planes must be a positive multiple of 8 up to {MAX_PLANES}, got {self.num_planes!r}")
-        if (not isinstance(self.fem_units, tuple) or len(self.fem_units) != 4
-                or any(not _is_int(u) or not 1 <= u <= MAX_UNITS for u in self.fem_units)):
+        if (
+            not _is_int(self.num_planes)
+            or not 0 < self.num_planes <= MAX_PLANES
+            or self.num_planes % 8
+        ):
+            raise ValueError(
+                f"num_planes must be a positive multiple of 8 up to {MAX_PLANES}, got {self.num_planes!r}"
+            )
+        if (
+            not isinstance(self.fem_units, tuple)
+            or len(self.fem_units) != 4
+            or any(not _is_int(u) or not 1 <= u <= MAX_UNITS for u in self.fem_units)
+        ):
             raise ValueError(f"fem_units must be 4 ints in 1..{MAX_UNITS}, got {self.fem_units!r}")
-        if (not isinstance(self.spp_pools, tuple) or not 1 <= len(self.spp_pools) <= MAX_POOLS
-                or any(not _is_int(p) or not 1 <= p <= MAX_CHANNELS for p in self.spp_pools)):
-            raise ValueError(f"spp_pools must be a tuple of 1..{MAX_POOLS} ints in 1..{MAX_CHANNELS}, "
-                             f"got {self.spp_pools!r}")
-        for name, choices in (("aggregation_points", AGGREGATION_POINTS), ("refine_inputs", REFINE_INPUTS)):
+        if (
+            not isinstance(self.spp_pools, tuple)
+            or not 1 <= len(self.spp_pools) <= MAX_POOLS
+            or any(not _is_int(p) or not 1 <= p <= MAX_CHANNELS for p in self.spp_pools)
+        ):
+            raise ValueError(
+                f"spp_pools must be a tuple of 1..{MAX_POOLS} ints in 1..{MAX_CHANNELS}, "
+                f"got {self.spp_pools!r}"
+            )
+        for name, choices in (
+            ("aggregation_points", AGGREGATION_POINTS),
+            ("refine_inputs", REFINE_INPUTS),
+        ):
             value = getattr(self, name)
             if not isinstance(value, tuple):
                 raise ValueError(f"{name} must be a tuple drawn from {choices}, got {value!r}")
@@ -79,15 +109,27 @@ class ATVSNetConfig:
                 raise ValueError(f"{name} must be drawn from {choices}, got unknown {unknown!r}")
             if len(set(value)) != len(value):
                 raise ValueError(f"{name} has duplicates: {value!r}")
-        for name, choices in (("norm", NORMS), ("aggregation", AGGREGATIONS), ("sample_at", SAMPLE_AT),
-                              ("hull_invalid", HULL_INVALID)):
+        for name, choices in (
+            ("norm", NORMS),
+            ("aggregation", AGGREGATIONS),
+            ("sample_at", SAMPLE_AT),
+            ("hull_invalid", HULL_INVALID),
+        ):
             check_choice(name, getattr(self, name), choices)
-        if self.hull_temperature is not None and (not isinstance(self.hull_temperature, (int, float))
-                                                  or isinstance(self.hull_temperature, bool)
-                                                  or not 0 < self.hull_temperature < float("inf")):
-            raise ValueError(f"hull_temperature must be None or a finite number > 0, got {self.hull_temperature!r}")
-        if self.max_side is not None and (not _is_int(self.max_side) or not 32 <= self.max_side <= MAX_SIDE):
-            raise ValueError(f"max_side must be None or an int in 32..{MAX_SIDE}, got {self.max_side!r}")
+        if self.hull_temperature is not None and (
+            not isinstance(self.hull_temperature, (int, float))
+            or isinstance(self.hull_temperature, bool)
+            or not 0 < self.hull_temperature < float("inf")
+        ):
+            raise ValueError(
+                f"hull_temperature must be None or a finite number > 0, got {self.hull_temperature!r}"
+            )
+        if self.max_side is not None and (
+            not _is_int(self.max_side) or not 32 <= self.max_side <= MAX_SIDE
+        ):
+            raise ValueError(
+                f"max_side must be None or an int in 32..{MAX_SIDE}, got {self.max_side!r}"
+            )
         if not isinstance(self.refine, bool):
             raise ValueError(f"refine must be a bool, got {self.refine!r}")
 
@@ -119,8 +161,18 @@ class ATVSNetConfig:
     @classmethod
     def tiny(cls) -> ATVSNetConfig:
         """A narrow network for tests (0.32M parameters): a 3-view 64x96, D = 32 step takes seconds on a CPU."""
-        return cls(feature_channels=8, fem_width=4, fem_units=(1, 1, 1, 1), spp_pools=(8, 4), low_level_channels=4,
-                   low_level_units=1, crm_channels=4, refine_channels=4, num_planes=32, norm_groups=4)
+        return cls(
+            feature_channels=8,
+            fem_width=4,
+            fem_units=(1, 1, 1, 1),
+            spp_pools=(8, 4),
+            low_level_channels=4,
+            low_level_units=1,
+            crm_channels=4,
+            refine_channels=4,
+            num_planes=32,
+            norm_groups=4,
+        )
 
     @classmethod
     def small(cls) -> ATVSNetConfig:
@@ -131,8 +183,17 @@ class ATVSNetConfig:
             >>> ATVSNetConfig.tiny().fem_width < cfg.fem_width < ATVSNetConfig.paper().fem_width
             True
         """
-        return cls(feature_channels=16, fem_width=16, fem_units=(2, 3, 2, 2), spp_pools=(32, 16, 8),
-                   low_level_channels=8, low_level_units=2, crm_channels=6, refine_channels=6, num_planes=64)
+        return cls(
+            feature_channels=16,
+            fem_width=16,
+            fem_units=(2, 3, 2, 2),
+            spp_pools=(32, 16, 8),
+            low_level_channels=8,
+            low_level_units=2,
+            crm_channels=6,
+            refine_channels=6,
+            num_planes=64,
+        )
 
     def ablations(self) -> dict[str, ATVSNetConfig]:
         """The variants of paper Tables 3 (refinement) and 4 (aggregation), built on ``self``.

@@ -20,13 +20,45 @@ import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
 from atvsnet.model import MULTIPLE
-from mvsgeom import PLANE_PROTOCOLS, Scene, SceneBatch, check_choice, collate_scenes, depth_to_disparity
+from mvsgeom import (
+    PLANE_PROTOCOLS,
+    Scene,
+    SceneBatch,
+    check_choice,
+    collate_scenes,
+    depth_to_disparity,
+)
 from mvsgeom import SOURCE_RULES, classical_mvs, planes_from_range, select_sources, with_plane_range
-from mvsgeom.io import FORMATS, detect_format, find_scenes, read_cameras, read_pfm, read_scene, write_pfm
+from mvsgeom.io import (
+    FORMATS,
+    detect_format,
+    find_scenes,
+    read_cameras,
+    read_pfm,
+    read_scene,
+    write_pfm,
+)
 from mvsgeom.synthetic import TextureBank, standardize_images, synthetic_scene
 
-__all__ = ["SPLITS", "MULTIPLE", "synthetic_seed", "sample_generator", "SceneDataset", "SyntheticDataset",
-           "SyntheticStream", "PseudoLabelled", "open_source", "parse_mixture", "mixture_choice", "Batch", "network_inputs", "collate", "network_size", "parse_size", "parse_value"]
+__all__ = [
+    "SPLITS",
+    "MULTIPLE",
+    "synthetic_seed",
+    "sample_generator",
+    "SceneDataset",
+    "SyntheticDataset",
+    "SyntheticStream",
+    "PseudoLabelled",
+    "open_source",
+    "parse_mixture",
+    "mixture_choice",
+    "Batch",
+    "network_inputs",
+    "collate",
+    "network_size",
+    "parse_size",
+    "parse_value",
+]
 
 SPLITS = ("train", "val", "test")
 Transform = Callable[..., Scene]
@@ -54,7 +86,11 @@ def sample_generator(seed: int | None, index: int) -> torch.Generator:
         >>> torch.equal(a, b)
         True
     """
-    draw = int(torch.randint(0, 2**62, (1,))) if seed is None else (int(seed) * 1_000_003 + int(index)) % (2**63)
+    draw = (
+        int(torch.randint(0, 2**62, (1,)))
+        if seed is None
+        else (int(seed) * 1_000_003 + int(index)) % (2**63)
+    )
     return torch.Generator().manual_seed(draw)
 
 
@@ -72,7 +108,11 @@ class _Cycling:
         return self[pos]
 
     def _transformed(self, scene: Scene, index: int) -> Scene:
-        return scene if self.transform is None else self.transform(scene, generator=sample_generator(self.seed, index))
+        return (
+            scene
+            if self.transform is None
+            else self.transform(scene, generator=sample_generator(self.seed, index))
+        )
 
 
 class SceneDataset(_Cycling, Dataset):
@@ -90,36 +130,63 @@ class SceneDataset(_Cycling, Dataset):
         (4, 3)
     """
 
-    def __init__(self, scenes: Sequence[str | Path | tuple[str | Path, Mapping[str, Any]]], *, num_views: int = 3,
-                 format: str = "auto", sources: str = "pair", references: str = "all",
-                 plane_protocol: str | None = "camera", transform: Transform | None = None, seed: int | None = None,
-                 shuffle: bool = False, baseline: tuple[float, float] = (0.0, math.inf), max_angle: float = 90.0,
-                 reader_options: Mapping[str, Any] | None = None) -> None:
+    def __init__(
+        self,
+        scenes: Sequence[str | Path | tuple[str | Path, Mapping[str, Any]]],
+        *,
+        num_views: int = 3,
+        format: str = "auto",
+        sources: str = "pair",
+        references: str = "all",
+        plane_protocol: str | None = "camera",
+        transform: Transform | None = None,
+        seed: int | None = None,
+        shuffle: bool = False,
+        baseline: tuple[float, float] = (0.0, math.inf),
+        max_angle: float = 90.0,
+        reader_options: Mapping[str, Any] | None = None,
+    ) -> None:
         check_choice("sources", sources, SOURCE_RULES)
         check_choice("references", references, ("all", "first"))
         check_choice("plane_protocol", plane_protocol, (*PLANE_PROTOCOLS, None))
         if num_views < 1:
             raise ValueError(f"num_views must be >= 1, got {num_views}")
         self.num_views, self.plane_protocol, self.transform = num_views, plane_protocol, transform
-        self.seed, self.shuffle, self.paths, self.reader_options = seed, shuffle, [], dict(reader_options or {})
+        self.seed, self.shuffle, self.paths, self.reader_options = (
+            seed,
+            shuffle,
+            [],
+            dict(reader_options or {}),
+        )
         self.samples: list[tuple[Path, str, dict[str, Any], list[str]]] = []
         for entry in scenes:
-            path, opts = (entry if isinstance(entry, tuple) else (entry, {}))
+            path, opts = entry if isinstance(entry, tuple) else (entry, {})
             path, opts = Path(path), {**self.reader_options, **dict(opts)}
             self.paths.append(path)
             fmt = detect_format(path) if format == "auto" else format
             cams = self._cameras(path, fmt, opts)
             for r in range(len(cams.names)) if references == "all" else range(1):
                 try:
-                    src = select_sources(sources, r, num_views - 1, cam_T_world=cams.cam_T_world,
-                                         pair_scores=cams.pair_scores, baseline=baseline, max_angle=max_angle)
+                    src = select_sources(
+                        sources,
+                        r,
+                        num_views - 1,
+                        cam_T_world=cams.cam_T_world,
+                        pair_scores=cams.pair_scores,
+                        baseline=baseline,
+                        max_angle=max_angle,
+                    )
                 except ValueError as e:
                     raise ValueError(f"{path}: {e}") from None
                 if len(src) == num_views - 1:
-                    self.samples.append((path, fmt, opts, [cams.names[r]] + [cams.names[j] for j in src]))
+                    self.samples.append(
+                        (path, fmt, opts, [cams.names[r]] + [cams.names[j] for j in src])
+                    )
 
     @staticmethod
-    def _cameras(path: Path, fmt: str, opts: dict[str, Any]):  # by the camera reader (its options) if any
+    def _cameras(
+        path: Path, fmt: str, opts: dict[str, Any]
+    ):  # by the camera reader (its options) if any
         if (reader := FORMATS[fmt][2]) is None:
             return read_scene(path, format=fmt, **{**opts, "load_depth": False})
         accepted = inspect.signature(reader).parameters
@@ -155,13 +222,25 @@ class SyntheticDataset(_Cycling, Dataset):
 
     RETRY_STRIDE = 1_000_000_007
 
-    def __init__(self, split: str = "train", size: int | None = 1000, *, start: int = 0,
-                 transform: Transform | None = None, seed: int | None = None, **scene_options: Any) -> None:
+    def __init__(
+        self,
+        split: str = "train",
+        size: int | None = 1000,
+        *,
+        start: int = 0,
+        transform: Transform | None = None,
+        seed: int | None = None,
+        **scene_options: Any,
+    ) -> None:
         synthetic_seed(split, start)
         if size is not None and size < 0:
             raise ValueError(f"size must be >= 0, got {size}")
         self.split, self.size, self.start = split, None if size is None else int(size), int(start)
-        self.transform, self.seed, self._textures = transform, seed, scene_options.pop("textures", None)
+        self.transform, self.seed, self._textures = (
+            transform,
+            seed,
+            scene_options.pop("textures", None),
+        )
         self.scene_options = scene_options
 
     def __len__(self) -> int:
@@ -181,21 +260,28 @@ class SyntheticDataset(_Cycling, Dataset):
             self._textures = TextureBank()
         for attempt in range(5):  # a degenerate layout: take the seed of index + RETRY_STRIDE
             try:
-                scene = synthetic_scene(seed + attempt * len(SPLITS) * self.RETRY_STRIDE, textures=self._textures,
-                                        **self.scene_options)
+                scene = synthetic_scene(
+                    seed + attempt * len(SPLITS) * self.RETRY_STRIDE,
+                    textures=self._textures,
+                    **self.scene_options,
+                )
                 break
             except RuntimeError as e:
                 error = e
         else:
-            raise RuntimeError(f"synthetic sample {index}: 5 seeds in a row failed to render") from error
+            raise RuntimeError(
+                f"synthetic sample {index}: 5 seeds in a row failed to render"
+            ) from error
         return self._transformed(scene, index)
 
     def scene(self, index: int) -> Scene:
         return self[index] if self.size is None else super().scene(index)
 
     def describe(self) -> str:
-        return (f"synthetic scenes, split {self.split!r} (seeds synthetic_seed({self.split!r}, {self.start} + i)), "
-                f"options {self.scene_options or 'default'}")
+        return (
+            f"synthetic scenes, split {self.split!r} (seeds synthetic_seed({self.split!r}, {self.start} + i)), "
+            f"options {self.scene_options or 'default'}"
+        )
 
 
 class SyntheticStream(IterableDataset):
@@ -207,9 +293,19 @@ class SyntheticStream(IterableDataset):
         ['synthetic:0', 'synthetic:3']
     """
 
-    def __init__(self, split: str = "train", *, start: int = 0, transform: Transform | None = None,
-                 seed: int | None = None, **scene_options: Any) -> None:
-        self.scenes, self.start = SyntheticDataset(split, None, transform=transform, seed=seed, **scene_options), int(start)
+    def __init__(
+        self,
+        split: str = "train",
+        *,
+        start: int = 0,
+        transform: Transform | None = None,
+        seed: int | None = None,
+        **scene_options: Any,
+    ) -> None:
+        self.scenes, self.start = (
+            SyntheticDataset(split, None, transform=transform, seed=seed, **scene_options),
+            int(start),
+        )
 
     def __iter__(self) -> Iterator[Scene]:
         info = get_worker_info()
@@ -238,13 +334,27 @@ class PseudoLabelled(_Cycling, Dataset):
         (0.0, 1)
     """
 
-    def __init__(self, base: SceneDataset, cache: str | Path, *, num_planes: int = 64, scale: float = 0.5,
-                 protocol: str = "camera") -> None:
+    def __init__(
+        self,
+        base: SceneDataset,
+        cache: str | Path,
+        *,
+        num_planes: int = 64,
+        scale: float = 0.5,
+        protocol: str = "camera",
+    ) -> None:
         check_choice("protocol", protocol, PLANE_PROTOCOLS)
         if num_planes < 2 or not 0 < scale <= 1:
-            raise ValueError(f"pseudo-labels: num_planes must be >= 2 and 0 < scale <= 1, got {num_planes}, {scale}")
-        self.base, self.cache, self.num_planes, self.scale, self.protocol = base, Path(cache), int(num_planes), \
-            float(scale), protocol
+            raise ValueError(
+                f"pseudo-labels: num_planes must be >= 2 and 0 < scale <= 1, got {num_planes}, {scale}"
+            )
+        self.base, self.cache, self.num_planes, self.scale, self.protocol = (
+            base,
+            Path(cache),
+            int(num_planes),
+            float(scale),
+            protocol,
+        )
         self.seed, self.shuffle = base.seed, base.shuffle
 
     def __len__(self) -> int:
@@ -252,8 +362,14 @@ class PseudoLabelled(_Cycling, Dataset):
 
     def _file(self, scene: Scene) -> Path:
         where = str(Path(str(scene.source)).resolve())
-        key = hashlib.sha1(f"{where}|{self.num_planes}|{self.scale}|{self.protocol}".encode()).hexdigest()[:10]
-        return self.cache / f"{Path(where).name}-{key}" / f"{scene.names[0]}_{'_'.join(scene.names[1:])}.pfm"
+        key = hashlib.sha1(
+            f"{where}|{self.num_planes}|{self.scale}|{self.protocol}".encode()
+        ).hexdigest()[:10]
+        return (
+            self.cache
+            / f"{Path(where).name}-{key}"
+            / f"{scene.names[0]}_{'_'.join(scene.names[1:])}.pfm"
+        )
 
     def __getitem__(self, index: int) -> Scene:
         scene = self.base[index]
@@ -262,9 +378,12 @@ class PseudoLabelled(_Cycling, Dataset):
             depth = torch.from_numpy(read_pfm(f).copy()).to(scene.images.dtype)
         else:
             ranged = with_plane_range(scene, self.protocol)
-            planes = planes_from_range(ranged.disparity_range[0].double(), self.num_planes)[0].to(scene.images.dtype)
-            disparity, _ = classical_mvs(scene.images, scene.K, scene.cam_T_world, planes, scale=self.scale,
-                                         consistency=True)
+            planes = planes_from_range(ranged.disparity_range[0].double(), self.num_planes)[0].to(
+                scene.images.dtype
+            )
+            disparity, _ = classical_mvs(
+                scene.images, scene.K, scene.cam_T_world, planes, scale=self.scale, consistency=True
+            )
             depth = depth_to_disparity(disparity[0, 0])[0]  # its own inverse: 0 where no label
             write_pfm(f, depth.float().numpy())  # atomic
         maps = torch.zeros(scene.num_views, 1, *scene.size, dtype=scene.images.dtype)
@@ -289,7 +408,9 @@ def parse_mixture(text: str) -> list[tuple[str, float]]:
         try:
             w = float(weight)
         except ValueError:
-            raise ValueError(f"--data {part!r}: the weight after '@' must be a number, got {weight!r}") from None
+            raise ValueError(
+                f"--data {part!r}: the weight after '@' must be a number, got {weight!r}"
+            ) from None
         if not spec or not (math.isfinite(w) and w > 0):
             raise ValueError(f"--data {part!r}: expected SPEC@WEIGHT with a finite weight > 0")
         out.append((spec, w))
@@ -307,10 +428,21 @@ def mixture_choice(weights: Sequence[float], seed: int, batch: int) -> int:
     if len(weights) == 1:
         return 0
     p = np.asarray(weights, dtype=np.float64)
-    return int(np.random.default_rng([int(seed) % 2**32, int(batch), 7]).choice(len(p), p=p / p.sum()))
+    return int(
+        np.random.default_rng([int(seed) % 2**32, int(batch), 7]).choice(len(p), p=p / p.sum())
+    )
 
 
-_WORDS = {"true": True, "yes": True, "on": True, "false": False, "no": False, "off": False, "none": None, "null": None}
+_WORDS = {
+    "true": True,
+    "yes": True,
+    "on": True,
+    "false": False,
+    "no": False,
+    "off": False,
+    "none": None,
+    "null": None,
+}
 
 
 def parse_value(text: str) -> Any:
@@ -339,15 +471,25 @@ def _split_query(spec: str) -> tuple[str, dict[str, Any]]:
     for item in filter(None, query.split("&")) if q else ():
         key, eq, value = item.partition("=")
         if not eq or not key:
-            raise ValueError(f"--data {spec!r}: reader options after '?' must be key=value, got {item!r}")
+            raise ValueError(
+                f"--data {spec!r}: reader options after '?' must be key=value, got {item!r}"
+            )
         options[key] = parse_value(value)
     return base, options
 
 
-def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, seed: int = 0,
-                start: int = 0, shuffle: bool = True, synthetic_options: dict[str, Any] | None = None,
-                read_options: dict[str, Any] | None = None,
-                cache: str | Path | None = None) -> SceneDataset | SyntheticDataset | PseudoLabelled:
+def open_source(
+    spec: str,
+    *,
+    views: int,
+    size: tuple[int, int] | None = None,
+    seed: int = 0,
+    start: int = 0,
+    shuffle: bool = True,
+    synthetic_options: dict[str, Any] | None = None,
+    read_options: dict[str, Any] | None = None,
+    cache: str | Path | None = None,
+) -> SceneDataset | SyntheticDataset | PseudoLabelled:
     """The dataset of a ``--data`` spec (sample any index with ``scene(i)``): ``synthetic[:SPLIT]``
     (default train; ``size`` needed, from scene ``start``), ``FORMAT:PATH`` (``mvsgeom.io.FORMATS``
     or ``auto``) or ``PATH`` (a scene or a folder of scenes; ``seed`` / ``shuffle`` for the epoch
@@ -358,18 +500,34 @@ def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, s
     if spec.startswith("pseudo:"):
         if cache is None:
             raise ValueError(f"--data {spec}: pseudo-labels need a cache folder")
-        base = open_source(spec[len("pseudo:"):], views=views, size=size, seed=seed, start=start, shuffle=shuffle,
-                           read_options=read_options)
+        base = open_source(
+            spec[len("pseudo:") :],
+            views=views,
+            size=size,
+            seed=seed,
+            start=start,
+            shuffle=shuffle,
+            read_options=read_options,
+        )
         if not isinstance(base, SceneDataset):
-            raise ValueError(f"--data {spec}: pseudo-labels are for stored scenes, not synthetic ones (those have GT)")
+            raise ValueError(
+                f"--data {spec}: pseudo-labels are for stored scenes, not synthetic ones (those have GT)"
+            )
         return PseudoLabelled(base, cache)
     if spec == "synthetic" or spec.startswith("synthetic:"):
         split = spec.partition(":")[2] or "train"
         check_choice(f"--data {spec}: the synthetic split", split, SPLITS)
         if size is None:
             raise ValueError("--data synthetic needs an image size")
-        return SyntheticDataset(split, None, start=start, views=views, height=size[0], width=size[1],
-                                **dict(synthetic_options or {}))
+        return SyntheticDataset(
+            split,
+            None,
+            start=start,
+            views=views,
+            height=size[0],
+            width=size[1],
+            **dict(synthetic_options or {}),
+        )
     spec, query = _split_query(spec)
     fmt, _, path = spec.partition(":")
     if not path or len(fmt) == 1:  # no prefix (or a Windows drive letter)
@@ -378,8 +536,16 @@ def open_source(spec: str, *, views: int, size: tuple[int, int] | None = None, s
         paths = find_scenes(path, format=fmt)
     except ValueError as e:
         raise ValueError(f"--data: {e}") from None
-    return SceneDataset(paths, num_views=views, format=fmt, sources="nearest", plane_protocol=None, seed=seed,
-                        shuffle=shuffle, reader_options={**dict(read_options or {}), **query})
+    return SceneDataset(
+        paths,
+        num_views=views,
+        format=fmt,
+        sources="nearest",
+        plane_protocol=None,
+        seed=seed,
+        shuffle=shuffle,
+        reader_options={**dict(read_options or {}), **query},
+    )
 
 
 @dataclasses.dataclass
@@ -401,8 +567,14 @@ class Batch:
 
     def to(self, device: torch.device | str) -> Batch:
         """Every tensor moved to ``device`` (non-blocking where possible)."""
-        return dataclasses.replace(self, **{k: v.to(device, non_blocking=True) for k, v in vars(self).items()
-                                            if isinstance(v, torch.Tensor)})
+        return dataclasses.replace(
+            self,
+            **{
+                k: v.to(device, non_blocking=True)
+                for k, v in vars(self).items()
+                if isinstance(v, torch.Tensor)
+            },
+        )
 
     @property
     def disparity(self) -> torch.Tensor | None:
@@ -419,8 +591,15 @@ def network_inputs(batch: SceneBatch, num_planes: int) -> Batch:
     rgb = batch.images.float()
     planes = planes_from_range(batch.disparity_range[:, 0].double(), num_planes).float()  # (B, D)
     depth = None if batch.depth is None else batch.depth[:, 0].float()
-    return Batch(standardize_images(rgb), batch.K.float(), batch.cam_T_world.float(), planes, depth,
-                 [str(s) for s in batch.sources], rgb)
+    return Batch(
+        standardize_images(rgb),
+        batch.K.float(),
+        batch.cam_T_world.float(),
+        planes,
+        depth,
+        [str(s) for s in batch.sources],
+        rgb,
+    )
 
 
 def collate(scenes: Sequence[Scene], num_planes: int) -> Batch:
@@ -446,8 +625,9 @@ def parse_size(text: str | None, *, flag: str = "size") -> tuple[int, int] | Non
     return h, w
 
 
-def network_size(size: tuple[int, int], requested: tuple[int, int] | None = None,
-                 *, max_side: int | None = None) -> tuple[int, int]:
+def network_size(
+    size: tuple[int, int], requested: tuple[int, int] | None = None, *, max_side: int | None = None
+) -> tuple[int, int]:
     """The network's input size for an image of ``size = (H, W)``: ``requested`` (ValueError unless
     positive multiples of 32), else each side rounded to a multiple of 32 (at least 32) after
     scaling the longer side down to ``max_side``.
@@ -459,7 +639,9 @@ def network_size(size: tuple[int, int], requested: tuple[int, int] | None = None
     if requested is not None:
         h, w = requested
         if h < MULTIPLE or w < MULTIPLE or h % MULTIPLE or w % MULTIPLE:
-            raise ValueError(f"size: both sides must be positive multiples of {MULTIPLE}, got {h}x{w}")
+            raise ValueError(
+                f"size: both sides must be positive multiples of {MULTIPLE}, got {h}x{w}"
+            )
         return int(h), int(w)
     H, W = size
     s = 1.0 if max_side is None else min(1.0, max_side / max(H, W))

@@ -15,8 +15,17 @@ from mvsgeom.io import depth_panel
 __all__ = ["run_demo"]
 
 
-def run_demo(out: str | Path, *, checkpoint: str = weights.DEFAULT, scenes: int = 4, start: int = 0,
-             views: int = 2, device: str = "cpu", progress: bool = True, precision: str = "auto") -> dict[str, Any]:
+def run_demo(
+    out: str | Path,
+    *,
+    checkpoint: str = weights.DEFAULT,
+    scenes: int = 4,
+    start: int = 0,
+    views: int = 2,
+    device: str = "cpu",
+    progress: bool = True,
+    precision: str = "auto",
+) -> dict[str, Any]:
     """Predict scenes ``start ..`` of the synthetic *test* split (never seen in training) at the
     model's training size and write ``out/panel.png`` (per scene the reference, GT and predicted
     inverse depth, relative depth error) and ``out/metrics.json`` (the model and the GT-median
@@ -24,12 +33,24 @@ def run_demo(out: str | Path, *, checkpoint: str = weights.DEFAULT, scenes: int 
     t0 = time.perf_counter()
     model, config, ckpt = load_model(checkpoint)
     train = ckpt.get("train") or {}  # the scenes are rendered at the model's training size
-    source, size, synth = eval_source("synthetic", views=views, size=(train.get("height", 64), train.get("width", 96)),
-                                      start=start)
+    source, size, synth = eval_source(
+        "synthetic",
+        views=views,
+        size=(train.get("height", 64), train.get("width", 96)),
+        start=start,
+    )
     num_planes = int(training_planes(ckpt, config))
     rows: list[dict[str, Any]] = []
-    res = evaluate(model.to(device), source, count=scenes, num_planes=num_planes, device=device, progress=progress,
-                   precision=precision, keep=rows)
+    res = evaluate(
+        model.to(device),
+        source,
+        count=scenes,
+        num_planes=num_planes,
+        device=device,
+        progress=progress,
+        precision=precision,
+        keep=rows,
+    )
     med = evaluate(None, source, count=scenes, baseline="median", progress=False)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -38,14 +59,26 @@ def run_demo(out: str | Path, *, checkpoint: str = weights.DEFAULT, scenes: int 
         "model": {k: res.mean[k] for k in TABLE},
         "median_baseline": {k: med.mean[k] for k in TABLE},
         "protocol": {
-            "checkpoint": str(checkpoint), "data": f"synthetic test split, scene indices {start}..{start + scenes - 1}",
-            "synthetic_options": synth, "views": views, "size": list(size), "num_planes": num_planes,
+            "checkpoint": str(checkpoint),
+            "data": f"synthetic test split, scene indices {start}..{start + scenes - 1}",
+            "synthetic_options": synth,
+            "views": views,
+            "size": list(size),
+            "num_planes": num_planes,
             "plane_range": "exact GT inverse-depth min..max of the reference (the scene's disparity_range)",
-            "mask": "valid GT and prediction", "compared_at": "the rendered size", "precision": precision,
+            "mask": "valid GT and prediction",
+            "compared_at": "the rendered size",
+            "precision": precision,
             "median_baseline": "constant depth = median of the valid GT (knows the scale)",
         },
-        "per_scene": [{"source": r["source"], "model": {k: r[k] for k in TABLE},
-                       "median_baseline": {k: c[k] for k in TABLE}} for r, c in zip(res.per_image, med.per_image)],
+        "per_scene": [
+            {
+                "source": r["source"],
+                "model": {k: r[k] for k in TABLE},
+                "median_baseline": {k: c[k] for k in TABLE},
+            }
+            for r, c in zip(res.per_image, med.per_image)
+        ],
         "seconds": time.perf_counter() - t0,
     }
     (out / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")

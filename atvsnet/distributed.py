@@ -36,10 +36,16 @@ class DistContext:
         if self.distributed:
             dist.barrier()
 
-    def mean(self, value: float) -> float:  # of a scalar over all ranks (itself in a single process)
+    def mean(
+        self, value: float
+    ) -> float:  # of a scalar over all ranks (itself in a single process)
         if not self.distributed:
             return float(value)
-        t = torch.tensor([float(value)], dtype=torch.float64, device=self.device if self.backend == "nccl" else "cpu")
+        t = torch.tensor(
+            [float(value)],
+            dtype=torch.float64,
+            device=self.device if self.backend == "nccl" else "cpu",
+        )
         dist.all_reduce(t)
         return float(t.item()) / self.world_size
 
@@ -53,23 +59,31 @@ def select_device(name: str = "auto", local_rank: int = 0) -> torch.device:
         (device(type='cpu'), True)
     """
     if name == "auto":
-        return torch.device("cuda", local_rank) if torch.cuda.is_available() else torch.device("cpu")
+        return (
+            torch.device("cuda", local_rank) if torch.cuda.is_available() else torch.device("cpu")
+        )
     try:
         device = torch.device(name)
     except (RuntimeError, TypeError):
-        raise ValueError(f"--device {name}: not a device name (auto, cpu, cuda, cuda:N, ...)") from None
+        raise ValueError(
+            f"--device {name}: not a device name (auto, cpu, cuda, cuda:N, ...)"
+        ) from None
     if device.type == "cuda":
         if not torch.cuda.is_available():
             raise ValueError(f"--device {name}: CUDA is not available on this machine")
         device = torch.device("cuda", local_rank if device.index is None else device.index)
         if device.index >= torch.cuda.device_count():
-            raise ValueError(f"--device {name}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+            raise ValueError(
+                f"--device {name}: this machine has {torch.cuda.device_count()} CUDA device(s)"
+            )
     return device
 
 
 def setup(device: str = "auto", *, timeout_s: float = 600.0) -> DistContext:
     """This process's :class:`DistContext`, the process group started if ``torchrun`` runs it."""
-    world, rank, local = (int(os.environ.get(k, d)) for k, d in (("WORLD_SIZE", 1), ("RANK", 0), ("LOCAL_RANK", 0)))
+    world, rank, local = (
+        int(os.environ.get(k, d)) for k, d in (("WORLD_SIZE", 1), ("RANK", 0), ("LOCAL_RANK", 0))
+    )
     dev = select_device(device, local)
     if world <= 1:
         return DistContext(0, 1, 0, dev, None)
@@ -107,4 +121,6 @@ def match_grad_strides(module: torch.nn.Module) -> torch.nn.Module:
 def _to_param_strides(param: torch.Tensor, grad: torch.Tensor) -> torch.Tensor | None:
     if grad.layout != torch.strided or grad.shape != param.shape or grad.stride() == param.stride():
         return None
-    return torch.empty_strided(grad.shape, param.stride(), dtype=grad.dtype, device=grad.device).copy_(grad)
+    return torch.empty_strided(
+        grad.shape, param.stride(), dtype=grad.dtype, device=grad.device
+    ).copy_(grad)

@@ -26,7 +26,17 @@ SYNTHETIC_SPLIT_SIZE = (64, 96)  # the synthetic test split's render size, unles
 # reported once and never chosen on. Contiguous parts, so that they see different places.
 HOLOLENS_SPLITS = {"train": "0:260", "dev": "260:316", "test": "316:373"}
 
-__all__ = ["TABLE", "BASELINES", "HOLOLENS_SPLITS", "EvalResult", "eval_source", "evaluate", "median_depth", "format_table", "write_json"]
+__all__ = [
+    "TABLE",
+    "BASELINES",
+    "HOLOLENS_SPLITS",
+    "EvalResult",
+    "eval_source",
+    "evaluate",
+    "median_depth",
+    "format_table",
+    "write_json",
+]
 
 
 @dataclasses.dataclass
@@ -39,9 +49,14 @@ class EvalResult:
 
     def to_json(self) -> dict[str, Any]:
         """The JSON document: the Table 1 keys at the top level, then the rest."""
-        return {**{k: self.mean[k] for k in TABLE}, "mean": self.mean, "count": len(self.per_image),
-                "evaluated": sum(1 for r in self.per_image if r["valid_pixels"] > 0),
-                "protocol": self.protocol, "per_image": self.per_image}
+        return {
+            **{k: self.mean[k] for k in TABLE},
+            "mean": self.mean,
+            "count": len(self.per_image),
+            "evaluated": sum(1 for r in self.per_image if r["valid_pixels"] > 0),
+            "protocol": self.protocol,
+            "per_image": self.per_image,
+        }
 
 
 def median_depth(gt_depth: torch.Tensor) -> torch.Tensor:
@@ -52,8 +67,15 @@ def median_depth(gt_depth: torch.Tensor) -> torch.Tensor:
     return torch.full_like(gt_depth, float(gt_depth[ok].median()))
 
 
-def eval_source(spec: str, *, views: int, size: tuple[int, int] | None = None, start: int = 0,
-                synthetic: dict[str, Any] | None = None, read: dict[str, Any] | None = None):
+def eval_source(
+    spec: str,
+    *,
+    views: int,
+    size: tuple[int, int] | None = None,
+    start: int = 0,
+    synthetic: dict[str, Any] | None = None,
+    read: dict[str, Any] | None = None,
+):
     """``(source, size, synthetic options)``: ``atvsnet.data.open_source(spec)`` in a fixed order; ``synthetic``
     is the test split, the same scenes for every model: default style, natural textures off, at
     ``SYNTHETIC_SPLIT_SIZE`` (unless ``size``), updated by ``synthetic``.
@@ -67,14 +89,36 @@ def eval_source(spec: str, *, views: int, size: tuple[int, int] | None = None, s
     synthetic = {"natural_textures": 0.0, **(synthetic or {})}
     if size is None and spec.startswith("synthetic"):
         size = SYNTHETIC_SPLIT_SIZE
-    return open_source(spec, views=views, size=size, start=start, shuffle=False, synthetic_options=synthetic,
-                       read_options=read), size, synthetic
+    return (
+        open_source(
+            spec,
+            views=views,
+            size=size,
+            start=start,
+            shuffle=False,
+            synthetic_options=synthetic,
+            read_options=read,
+        ),
+        size,
+        synthetic,
+    )
 
 
-def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baseline: str = "model",
-             num_planes: int | None = None, size: tuple[int, int] | None = None, protocol: str = "camera",
-             device: torch.device | str = "cpu", progress: bool = True, describe: dict[str, Any] | None = None,
-             precision: str = "auto", keep: list | None = None) -> EvalResult:
+def evaluate(
+    model: ATVSNet | None,
+    source,
+    *,
+    count: int | None = None,
+    baseline: str = "model",
+    num_planes: int | None = None,
+    size: tuple[int, int] | None = None,
+    protocol: str = "camera",
+    device: torch.device | str = "cpu",
+    progress: bool = True,
+    describe: dict[str, Any] | None = None,
+    precision: str = "auto",
+    keep: list | None = None,
+) -> EvalResult:
     """:class:`EvalResult` of ``model`` (eval mode, on ``device``; unused for ``"median"``) or a
     baseline on the first ``count`` samples of ``source`` (default all; an endless source needs
     it). ``num_planes``, ``size``, ``protocol``, ``device``, ``precision`` as ``atvsnet.predict.predict_scene``;
@@ -96,28 +140,51 @@ def evaluate(model: ATVSNet | None, source, *, count: int | None = None, baselin
             raise ValueError(f"evaluate: sample {i} ({scene.source}) has no ground-truth depth")
         gt = scene.depth[:1].float()  # (1, 1, H, W)
         if baseline == "median":
-            pred, rng = median_depth(gt), mvsgeom.with_plane_range(scene, protocol).disparity_range[0].tolist()
+            pred, rng = (
+                median_depth(gt),
+                mvsgeom.with_plane_range(scene, protocol).disparity_range[0].tolist(),
+            )
         else:
-            p = predict_scene(model, scene, num_planes=num_planes, size=size, protocol=protocol, device=device,
-                              precision=precision)
+            p = predict_scene(
+                model,
+                scene,
+                num_planes=num_planes,
+                size=size,
+                protocol=protocol,
+                device=device,
+                precision=precision,
+            )
             pred, rng = p.depth, list(p.disparity_range)
             net_sizes.add(p.network_size)
         if keep is not None:
             keep.append({"image": scene.images[0].float(), "gt": gt[0, 0], "pred": pred[0, 0]})
         m = mvsgeom.depth_metrics(pred, gt, mvsgeom.usable(gt))
         names = list(m)
-        rows.append({"index": i, "source": str(scene.source), "reference": scene.names[0],
-                     "input_size": list(scene.size), "disparity_range": [float(rng[0]), float(rng[1])],
-                     **{k: float(v[0]) for k, v in m.items()}})
+        rows.append(
+            {
+                "index": i,
+                "source": str(scene.source),
+                "reference": scene.names[0],
+                "input_size": list(scene.size),
+                "disparity_range": [float(rng[0]), float(rng[1])],
+                **{k: float(v[0]) for k, v in m.items()},
+            }
+        )
     valid = [r for r in rows if r["valid_pixels"] > 0]
     mean = {k: (sum(r[k] for r in valid) / len(valid) if valid else math.nan) for k in names}
-    proto = {"baseline": baseline, "input_sizes": [list(s) for s in sorted({tuple(r["input_size"]) for r in rows})],
-             "network_sizes": [list(s) for s in sorted(net_sizes)],
-             "compared_at": "input size (network disparity resized back bilinearly)",
-             "num_planes": None if baseline == "median" else int(num_planes or model.config.num_planes),
-             "plane_protocol": protocol, "precision": precision,
-             "mask": "finite 0 < gt < 1e10 and 0 < pred < 1e10; images without valid pixels left out of the means",
-             "images": len(rows), "images_with_valid_pixels": len(valid), **(describe or {})}
+    proto = {
+        "baseline": baseline,
+        "input_sizes": [list(s) for s in sorted({tuple(r["input_size"]) for r in rows})],
+        "network_sizes": [list(s) for s in sorted(net_sizes)],
+        "compared_at": "input size (network disparity resized back bilinearly)",
+        "num_planes": None if baseline == "median" else int(num_planes or model.config.num_planes),
+        "plane_protocol": protocol,
+        "precision": precision,
+        "mask": "finite 0 < gt < 1e10 and 0 < pred < 1e10; images without valid pixels left out of the means",
+        "images": len(rows),
+        "images_with_valid_pixels": len(valid),
+        **(describe or {}),
+    }
     return EvalResult(mean, rows, proto)
 
 
@@ -126,19 +193,33 @@ def format_table(result: EvalResult, *, per_image: bool = True, title: str | Non
     p = result.protocol
 
     def sizes(hw: list) -> str:  # [[64, 96], [32, 48]] -> "64x96, 32x48"
-        return ", ".join(f"{h}x{w}" for h, w in hw[:3]) + (", ..." if len(hw) > 3 else "") if hw else "-"
+        return (
+            ", ".join(f"{h}x{w}" for h, w in hw[:3]) + (", ..." if len(hw) > 3 else "")
+            if hw
+            else "-"
+        )
 
     header = f"{'image':<28}" + "".join(f"{k:>10}" for k in TABLE)
     lines = [title] if title else []
-    lines += [f"protocol: {p.get('baseline')} | data {p.get('data', '?')} | views {p.get('views', '?')} | input "
-              f"{sizes(p['input_sizes'])} -> network {sizes(p['network_sizes'])} | compared at the input size | "
-              f"D = {p['num_planes']} | planes '{p['plane_protocol']}' | mask: valid GT and prediction | "
-              f"{p['images_with_valid_pixels']}/{p['images']} images", header, "-" * len(header)]
+    lines += [
+        f"protocol: {p.get('baseline')} | data {p.get('data', '?')} | views {p.get('views', '?')} | input "
+        f"{sizes(p['input_sizes'])} -> network {sizes(p['network_sizes'])} | compared at the input size | "
+        f"D = {p['num_planes']} | planes '{p['plane_protocol']}' | mask: valid GT and prediction | "
+        f"{p['images_with_valid_pixels']}/{p['images']} images",
+        header,
+        "-" * len(header),
+    ]
     if per_image:
         for r in result.per_image:
             name = f"{Path(str(r['source'])).name}:{r['reference']}"[:27]
-            lines.append(f"{name:<28}" + ("  (no valid pixel)" if r["valid_pixels"] == 0 else
-                                          "".join(f"{r[k]:>10.4f}" for k in TABLE)))
+            lines.append(
+                f"{name:<28}"
+                + (
+                    "  (no valid pixel)"
+                    if r["valid_pixels"] == 0
+                    else "".join(f"{r[k]:>10.4f}" for k in TABLE)
+                )
+            )
         lines.append("-" * len(header))
     return "\n".join([*lines, f"{'mean':<28}" + "".join(f"{result.mean[k]:>10.4f}" for k in TABLE)])
 

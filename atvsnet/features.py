@@ -17,16 +17,22 @@ class SpatialPyramidPooling(nn.Module):
     """Average pools (``stride = kernel``, clamped to half the map per axis: every branch keeps 2 cells),
     each -> 3x3 conv-norm-ReLU -> bilinear upsampling back: ``(B, C, h, w) -> (B, len(pools) c_out, h, w)``."""
 
-    def __init__(self, c_in: int, c_out: int, *, pools: tuple[int, ...], norm: str, groups: int = 8):
+    def __init__(
+        self, c_in: int, c_out: int, *, pools: tuple[int, ...], norm: str, groups: int = 8
+    ):
         super().__init__()
         self.pools = tuple(pools)
-        self.branches = nn.ModuleList(ConvNormReLU2d(c_in, c_out, norm=norm, groups=groups) for _ in self.pools)
+        self.branches = nn.ModuleList(
+            ConvNormReLU2d(c_in, c_out, norm=norm, groups=groups) for _ in self.pools
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h, w = x.shape[-2:]
         outs = []
         for pool, branch in zip(self.pools, self.branches):
-            y = F.avg_pool2d(x, (min(pool, max(h // 2, 1)), min(pool, max(w // 2, 1))), ceil_mode=True)
+            y = F.avg_pool2d(
+                x, (min(pool, max(h // 2, 1)), min(pool, max(w // 2, 1))), ceil_mode=True
+            )
             outs.append(F.interpolate(branch(y), size=(h, w), mode="bilinear", align_corners=False))
         return torch.cat(outs, dim=1)  # (B, len(pools) * c_out, h, w)
 
@@ -39,16 +45,21 @@ class FEM(nn.Module):
         super().__init__()
         w, units = config.fem_width, config.fem_units
         kw = dict(norm=config.norm, groups=config.norm_groups)
-        self.stem = nn.Sequential(ConvNormReLU2d(3, w, stride=2, **kw), ConvNormReLU2d(w, w, **kw),
-                                  ConvNormReLU2d(w, w, **kw))
+        self.stem = nn.Sequential(
+            ConvNormReLU2d(3, w, stride=2, **kw),
+            ConvNormReLU2d(w, w, **kw),
+            ConvNormReLU2d(w, w, **kw),
+        )
         self.stage1 = residual_stage(w, w, units[0], **kw)
         self.stage2 = residual_stage(w, 2 * w, units[1], stride=2, **kw)
         self.stage3 = residual_stage(2 * w, 4 * w, units[2], dilation=2, **kw)
         self.stage4 = residual_stage(4 * w, 4 * w, units[3], dilation=4, **kw)
         self.spp = SpatialPyramidPooling(4 * w, w, pools=config.spp_pools, **kw)
         fused = 2 * w + 4 * w + len(config.spp_pools) * w  # concat [stage 2, stage 4, SPP]
-        self.fuse = nn.Sequential(ConvNormReLU2d(fused, 4 * w, **kw),
-                                  nn.Conv2d(4 * w, config.feature_channels, 1, bias=False))
+        self.fuse = nn.Sequential(
+            ConvNormReLU2d(fused, 4 * w, **kw),
+            nn.Conv2d(4 * w, config.feature_channels, 1, bias=False),
+        )
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         quarter = self.stage2(self.stage1(self.stem(image)))  # (B, 2w, H/4, W/4); the stem halves
@@ -64,7 +75,9 @@ class LowLevelFeatures(nn.Module):
     def __init__(self, config: ATVSNetConfig):
         super().__init__()
         c = config.low_level_channels
-        self.units = residual_stage(3, c, config.low_level_units, stride=4, norm=config.norm, groups=config.norm_groups)
+        self.units = residual_stage(
+            3, c, config.low_level_units, stride=4, norm=config.norm, groups=config.norm_groups
+        )
         self.out = nn.Conv2d(c, c, 1, bias=False)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:

@@ -11,7 +11,9 @@ REFINED_WEIGHT = 0.8
 STACK_WEIGHTS = (0.2, 0.3, 0.5)
 
 
-def masked_l1(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+def masked_l1(
+    prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor | None = None
+) -> torch.Tensor:
     """Mean ``|prediction - target|`` over the valid ground truth of the whole batch -> a scalar.
 
     ``prediction (B, 1, H, W)`` or ``(B, N, 1, H, W)`` (one map per pair), ``target (B, 1, H, W)``
@@ -31,13 +33,21 @@ def masked_l1(prediction: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
     if mask is not None:
         valid = valid & mask
     valid = valid.expand_as(prediction)
-    diff = torch.where(valid, prediction - torch.where(valid, target, 0.0), 0.0)  # before abs: no NaN grads
+    diff = torch.where(
+        valid, prediction - torch.where(valid, target, 0.0), 0.0
+    )  # before abs: no NaN grads
     return diff.abs().sum() / valid.sum().clamp_min(1)
 
 
-def atvsnet_loss(output: ATVSNetOutput, target: torch.Tensor, *, mask: torch.Tensor | None = None,
-                 refined_weight: float = REFINED_WEIGHT, stack_weights: tuple[float, ...] = STACK_WEIGHTS,
-                 intermediate: bool = True) -> torch.Tensor:
+def atvsnet_loss(
+    output: ATVSNetOutput,
+    target: torch.Tensor,
+    *,
+    mask: torch.Tensor | None = None,
+    refined_weight: float = REFINED_WEIGHT,
+    stack_weights: tuple[float, ...] = STACK_WEIGHTS,
+    intermediate: bool = True,
+) -> torch.Tensor:
     """``lambda * l(d^R) + sum_k w_k * l(d^k)`` (paper Eq. 8) -> a scalar, ``l`` :func:`masked_l1` against the
     ``(B, 1, H, W)`` GT disparity ``target`` (and ``mask``); ``refined_weight`` is lambda, ``stack_weights`` one
     ``w_k`` per CRM stack (the model ran with intermediates). Stage 2: ``intermediate=False``, ``lambda * l(d^R)``.
@@ -53,9 +63,11 @@ def atvsnet_loss(output: ATVSNetOutput, target: torch.Tensor, *, mask: torch.Ten
         return loss
     stacks = output.stack_disparities
     if len(stacks) != len(stack_weights):
-        raise ValueError(f"stack_weights has {len(stack_weights)} weights but the output has {len(stacks)} stack "
-                         "disparities; run the model with intermediates=True (the default in training mode) "
-                         "or pass intermediate=False")
+        raise ValueError(
+            f"stack_weights has {len(stack_weights)} weights but the output has {len(stacks)} stack "
+            "disparities; run the model with intermediates=True (the default in training mode) "
+            "or pass intermediate=False"
+        )
     for weight, disparity in zip(stack_weights, stacks):
         loss = loss + weight * masked_l1(disparity, target, mask)
     return loss

@@ -36,11 +36,28 @@ LOSSES = ("supervised", "self-supervised", "mixed")
 CONFIGS = {"tiny": ATVSNetConfig.tiny, "small": ATVSNetConfig.small, "paper": ATVSNetConfig.paper}
 MAX_LR = 1.0
 
-__all__ = ["LOSSES", "CONFIGS", "Options", "TrainOptions", "EvaluateOptions", "PredictOptions", "AdaptOptions",
-           "FuseOptions", "DemoOptions", "SampleOptions", "ReconstructOptions", "flag_of", "parse_value",
-           "parse_overrides", "parse_key_values", "build_config", "check_out_path", "check_source_options",
-           "check_planes_memory",
-           "resume_changes"]
+__all__ = [
+    "LOSSES",
+    "CONFIGS",
+    "Options",
+    "TrainOptions",
+    "EvaluateOptions",
+    "PredictOptions",
+    "AdaptOptions",
+    "FuseOptions",
+    "DemoOptions",
+    "SampleOptions",
+    "ReconstructOptions",
+    "flag_of",
+    "parse_value",
+    "parse_overrides",
+    "parse_key_values",
+    "build_config",
+    "check_out_path",
+    "check_source_options",
+    "check_planes_memory",
+    "resume_changes",
+]
 
 
 def _opt(default: Any = None, help: str = "", *, factory: Any = None, **meta: Any) -> Any:
@@ -74,7 +91,9 @@ class Options:
                 finite = "finite and " if isinstance(value, float) else ""
                 raise ValueError(f"{flag} must be {finite}>= {m['least']}, got {value}")
             if "multiple" in m and (value < m["multiple"] or value % m["multiple"]):
-                raise ValueError(f"{flag} must be a positive multiple of {m['multiple']}, got {value}")
+                raise ValueError(
+                    f"{flag} must be a positive multiple of {m['multiple']}, got {value}"
+                )
             if "most" in m and value > m["most"]:
                 raise ValueError(f"{flag} must be at most {m['most']}, got {value}")
             if "bound" in m and not (math.isfinite(value) and 0 < value <= m["bound"]):
@@ -85,14 +104,22 @@ class Options:
 
 _PRECISION = "auto (bf16 autocast on CUDA and on CPUs with bf16 units, else fp32), fp32, bf16, fp16 (CUDA only)"
 _NET_PRECISION = _PRECISION + "; geometry, soft-argmax, losses and metrics stay float32"
-_PLANES = ("plane protocol: camera (the scene's range; synthetic: exact GT min..max), demon_gt, eth3d_sparse, "
-           "gt_minmax")
-_SET = ("override an ATVSNetConfig field (repeatable), e.g. --set aggregation=mean --set refine=false "
-        "--set aggregation_points=aam2")
-_READ = ("scene reader (read_scene) option (repeatable), e.g. --read intrinsics_scale=4 for DTU training cams, "
-         "--read depth_resample=nearest")
+_PLANES = (
+    "plane protocol: camera (the scene's range; synthetic: exact GT min..max), demon_gt, eth3d_sparse, "
+    "gt_minmax"
+)
+_SET = (
+    "override an ATVSNetConfig field (repeatable), e.g. --set aggregation=mean --set refine=false "
+    "--set aggregation_points=aam2"
+)
+_READ = (
+    "scene reader (read_scene) option (repeatable), e.g. --read intrinsics_scale=4 for DTU training cams, "
+    "--read depth_resample=nearest"
+)
 _DEVICE = "auto (CUDA if present), cpu, cuda, cuda:1 ..."
-_CHECKPOINT = f"checkpoint file, run folder or shipped name (default: the shipped {weights.DEFAULT})"
+_CHECKPOINT = (
+    f"checkpoint file, run folder or shipped name (default: the shipped {weights.DEFAULT})"
+)
 
 
 @dataclasses.dataclass
@@ -108,54 +135,109 @@ class TrainOptions(Options):
     """
 
     config: str = _opt("tiny", "base model config", choices=sorted(CONFIGS), resume="fixed")
-    overrides: dict[str, Any] = _opt(help=_SET, factory=dict, flag="--set", metavar="KEY=VALUE", resume="fixed")
-    data: str = _opt("synthetic", "synthetic | FORMAT:PATH (mvsnet, colmap, deepmvs, demon_pairs, release, "
-                                  "demon_h5) | PATH (format detected); PATH a scene or a folder of scenes",
-                     resume="fixed")
-    stage: int = _opt(1, "training stage: 1 (two-view from scratch) or 2 (aggregation modules only, rest frozen)",
-                      choices=[1, 2], resume="fixed")
-    steps: int = _opt(1000, "total optimizer steps (a resumed run continues up to this count)", least=1)
-    out: str = _opt("runs/atvsnet", "run folder (checkpoint-last.pt, metrics.jsonl, options.json; locked while "
-                                    "the run lives)", required=True, kind="dir")
-    resume: bool = _opt(False, "continue from OUT/checkpoint-last.pt if present (every setting that shapes the "
-                               "model, optimizer or data must be as before)")
-    init: str | None = _opt(None, "stage 2: the stage-1 checkpoint (file, run folder or shipped name); stage 1: "
-                                   "weights to fine-tune (every weight trained; the checkpoint's config, --config unused)")
-    views: int | None = _opt(None, "views per sample (default 2 in stage 1, 3 in stage 2)", least=2, resume="fixed")
+    overrides: dict[str, Any] = _opt(
+        help=_SET, factory=dict, flag="--set", metavar="KEY=VALUE", resume="fixed"
+    )
+    data: str = _opt(
+        "synthetic",
+        "synthetic | FORMAT:PATH (mvsnet, colmap, deepmvs, demon_pairs, release, "
+        "demon_h5) | PATH (format detected); PATH a scene or a folder of scenes",
+        resume="fixed",
+    )
+    stage: int = _opt(
+        1,
+        "training stage: 1 (two-view from scratch) or 2 (aggregation modules only, rest frozen)",
+        choices=[1, 2],
+        resume="fixed",
+    )
+    steps: int = _opt(
+        1000, "total optimizer steps (a resumed run continues up to this count)", least=1
+    )
+    out: str = _opt(
+        "runs/atvsnet",
+        "run folder (checkpoint-last.pt, metrics.jsonl, options.json; locked while the run lives)",
+        required=True,
+        kind="dir",
+    )
+    resume: bool = _opt(
+        False,
+        "continue from OUT/checkpoint-last.pt if present (every setting that shapes the "
+        "model, optimizer or data must be as before)",
+    )
+    init: str | None = _opt(
+        None,
+        "stage 2: the stage-1 checkpoint (file, run folder or shipped name); stage 1: "
+        "weights to fine-tune (every weight trained; the checkpoint's config, --config unused)",
+    )
+    views: int | None = _opt(
+        None, "views per sample (default 2 in stage 1, 3 in stage 2)", least=2, resume="fixed"
+    )
     batch_size: int = _opt(4, "samples per step and process", least=1, resume="fixed")
     height: int = _opt(64, "training size HxW, multiples of 32", flag="--size", resume="fixed")
     width: int = _opt(96, "", flag=None, resume="fixed")
-    also_sizes: list[str] = _opt(help="another training size HxW (repeatable): the batches cycle through --size "
-                                      "and these", factory=list, flag="--also-size", metavar="HxW", resume="fixed")
-    num_planes: int | None = _opt(None, f"D, a positive multiple of 8 up to {MAX_PLANES} (default: the config's "
-                                        "num_planes)", multiple=8, most=MAX_PLANES, resume="fixed")
-    planes: str = _opt("camera", _PLANES, choices=list(PLANE_PROTOCOLS), metavar="PROTOCOL", resume="fixed")
-    loss: str = _opt("supervised", "training objective: supervised (the paper's disparity L1 against the ground "
-                                   "truth), self-supervised (mvsgeom.self_supervised_loss on the final disparity: "
-                                   "calibrated images only, no depth needed), mixed (supervised + "
-                                   "--self-supervised-weight x self-supervised)", choices=list(LOSSES),
-                     resume="fixed")
-    self_supervised_weight: float = _opt(1.0, "--loss mixed: weight of the self-supervised term (>= 0)", least=0,
-                                         resume="fixed")
+    also_sizes: list[str] = _opt(
+        help="another training size HxW (repeatable): the batches cycle through --size and these",
+        factory=list,
+        flag="--also-size",
+        metavar="HxW",
+        resume="fixed",
+    )
+    num_planes: int | None = _opt(
+        None,
+        f"D, a positive multiple of 8 up to {MAX_PLANES} (default: the config's num_planes)",
+        multiple=8,
+        most=MAX_PLANES,
+        resume="fixed",
+    )
+    planes: str = _opt(
+        "camera", _PLANES, choices=list(PLANE_PROTOCOLS), metavar="PROTOCOL", resume="fixed"
+    )
+    loss: str = _opt(
+        "supervised",
+        "training objective: supervised (the paper's disparity L1 against the ground "
+        "truth), self-supervised (mvsgeom.self_supervised_loss on the final disparity: "
+        "calibrated images only, no depth needed), mixed (supervised + "
+        "--self-supervised-weight x self-supervised)",
+        choices=list(LOSSES),
+        resume="fixed",
+    )
+    self_supervised_weight: float = _opt(
+        1.0, "--loss mixed: weight of the self-supervised term (>= 0)", least=0, resume="fixed"
+    )
     lr: float = _opt(1e-3, f"learning rate, 0 < lr <= {MAX_LR}", bound=MAX_LR, resume="fixed")
     lr_decay: float = _opt(0.9, "learning-rate decay factor, 0 < f <= 1", bound=1, resume="fixed")
     lr_decay_every: int = _opt(10_000, "steps per learning-rate decay", least=1, resume="fixed")
-    optimizer: str = _opt("rmsprop", "optimizer (rmsprop: the paper's)", choices=["rmsprop", "adam"],
-                          resume="fixed")
-    seed: int = _opt(0, "seeds the model initialisation, the sample order and the augmentation", resume="fixed")
-    augment: bool = _opt(True, "no photometric augmentation (the release's gamma, brightness, colour)",
-                         resume="fixed")
-    synthetic: dict[str, Any] = _opt(help="synthetic_scene option for --data synthetic (repeatable), e.g. "
-                                          "--synthetic num_objects=2,5", factory=dict, metavar="KEY=VALUE",
-                                     resume="fixed")
+    optimizer: str = _opt(
+        "rmsprop", "optimizer (rmsprop: the paper's)", choices=["rmsprop", "adam"], resume="fixed"
+    )
+    seed: int = _opt(
+        0, "seeds the model initialisation, the sample order and the augmentation", resume="fixed"
+    )
+    augment: bool = _opt(
+        True,
+        "no photometric augmentation (the release's gamma, brightness, colour)",
+        resume="fixed",
+    )
+    synthetic: dict[str, Any] = _opt(
+        help="synthetic_scene option for --data synthetic (repeatable), e.g. "
+        "--synthetic num_objects=2,5",
+        factory=dict,
+        metavar="KEY=VALUE",
+        resume="fixed",
+    )
     read: dict[str, Any] = _opt(help=_READ, factory=dict, metavar="KEY=VALUE", resume="fixed")
     log_every: int = _opt(10, "steps per metrics line", least=1)
     checkpoint_every: int = _opt(200, "steps per checkpoint (always one at the end)", least=1)
     workers: int = _opt(0, "DataLoader worker processes (0: load in the training process)", least=0)
     device: str = _opt("auto", _DEVICE)
-    amp: bool | None = _opt(None, "mixed precision: on (bf16; fp16 on CUDA without bf16) or off (float32); "
-                                  "default: as --precision says")
-    precision: str = _opt("auto", _PRECISION + "; used when --amp/--no-amp is not given", choices=list(PRECISIONS))
+    amp: bool | None = _opt(
+        None,
+        "mixed precision: on (bf16; fp16 on CUDA without bf16) or off (float32); "
+        "default: as --precision says",
+    )
+    precision: str = _opt(
+        "auto", _PRECISION + "; used when --amp/--no-amp is not given", choices=list(PRECISIONS)
+    )
     progress: bool = _opt(True, "no progress bar")
 
     def __post_init__(self) -> None:
@@ -172,7 +254,10 @@ class TrainOptions(Options):
     @property
     def sizes(self) -> list[tuple[int, int]]:
         """The training sizes: ``--size``, then every ``--also-size``."""
-        return [(self.height, self.width), *(parse_size(text, flag="--also-size") for text in self.also_sizes)]
+        return [
+            (self.height, self.width),
+            *(parse_size(text, flag="--also-size") for text in self.also_sizes),
+        ]
 
 
 @dataclasses.dataclass
@@ -182,8 +267,11 @@ class _Network(Options):
 
     checkpoint: str | None = _opt(None, _CHECKPOINT)
     views: int = _opt(2, "views per sample, the reference included", least=2)
-    size: tuple[int, int] | None = _opt(None, "network input size HxW, multiples of 32 (default: the nearest "
-                                              "multiples of the input size; synthetic: 64x96)")
+    size: tuple[int, int] | None = _opt(
+        None,
+        "network input size HxW, multiples of 32 (default: the nearest "
+        "multiples of the input size; synthetic: 64x96)",
+    )
     num_planes: int | None = _opt(None, "D (default: the checkpoint's training D)", multiple=8)
     planes: str = _opt("camera", _PLANES, choices=list(PLANE_PROTOCOLS), metavar="PROTOCOL")
     read: dict[str, Any] = _opt(help=_READ, factory=dict, metavar="KEY=VALUE")
@@ -195,7 +283,9 @@ class _Network(Options):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.num_planes is not None and self.num_planes > MAX_PLANES:
-            raise ValueError(f"--num-planes must be a positive multiple of 8 up to {MAX_PLANES}, got {self.num_planes}")
+            raise ValueError(
+                f"--num-planes must be a positive multiple of 8 up to {MAX_PLANES}, got {self.num_planes}"
+            )
         data = getattr(self, "data", None) or f"{self.format}:{self.scene}"
         check_source_options(data, getattr(self, "synthetic", {}), self.read)
 
@@ -206,15 +296,25 @@ class EvaluateOptions(_Network):
     sc_inv, inlier_1/3/5/10). Prints a table with the protocol; --out writes JSON. --data synthetic
     evaluates fresh test seeds (never drawn in training)."""
 
-    data: str = _opt("synthetic", "synthetic (the test split) | synthetic:val | synthetic:train | FORMAT:PATH | PATH")
+    data: str = _opt(
+        "synthetic",
+        "synthetic (the test split) | synthetic:val | synthetic:train | FORMAT:PATH | PATH",
+    )
     out: str | None = _opt(None, "write the metrics JSON here", kind="file")
     count: int | None = _opt(None, "samples (default: all; synthetic: 20)", least=1)
-    baseline: str = _opt("model", "model, median (constant depth = GT median, an oracle for the scale), untrained "
-                                  "(the checkpoint's config with fresh weights)", choices=list(BASELINES))
+    baseline: str = _opt(
+        "model",
+        "model, median (constant depth = GT median, an oracle for the scale), untrained "
+        "(the checkpoint's config with fresh weights)",
+        choices=list(BASELINES),
+    )
     start: int = _opt(0, "synthetic: first scene index of the split", least=0)
     seed: int = _opt(0, "init seed of --baseline untrained")
-    synthetic: dict[str, Any] = _opt(help="synthetic_scene option changing the test split (the default style at 64x96)",
-                                     factory=dict, metavar="KEY=VALUE")
+    synthetic: dict[str, Any] = _opt(
+        help="synthetic_scene option changing the test split (the default style at 64x96)",
+        factory=dict,
+        metavar="KEY=VALUE",
+    )
     per_image: bool = _opt(True, "print only the mean row")
 
 
@@ -225,12 +325,19 @@ class PredictOptions(_Network):
     multiples of 32 and the depth brought back to the input size."""
 
     checkpoint: str | None = _opt(None, _CHECKPOINT)
-    scene: str = _opt(None, "scene folder (MVSNet: images/, cams/, pair.txt; or any format read_scene detects)",
-                      required=True)
+    scene: str = _opt(
+        None,
+        "scene folder (MVSNet: images/, cams/, pair.txt; or any format read_scene detects)",
+        required=True,
+    )
     format: str = _opt("auto", "scene format (default: detected)")
     out: str = _opt(None, "output folder", required=True, kind="dir")
-    adapt: int = _opt(0, "first adapt the network to the scene for STEPS self-supervised steps (atvsnet adapt)",
-                      metavar="STEPS", least=0)
+    adapt: int = _opt(
+        0,
+        "first adapt the network to the scene for STEPS self-supervised steps (atvsnet adapt)",
+        metavar="STEPS",
+        least=0,
+    )
 
 
 @dataclasses.dataclass
@@ -244,10 +351,18 @@ class AdaptOptions(PredictOptions):
     max_seconds: float | None = _opt(None, "time budget in seconds (default none)")
     trainable: str = _opt("all", "what adapts", choices=list(TRAINABLE))
     lr: float = _opt(3e-4, "Adam learning rate (finite, > 0)", bound=MAX_LR)
-    adapt_views: int = _opt(2, "views per adaptation sample (reference/source pairs by default; memory grows with "
-                               "it), at most --views", least=2)
-    pseudo_weight: float = _opt(0.0, "weight of the pseudo-label term (the scene's own classical_mvs depth where its "
-                                     "consistency check keeps it); 0: off", least=0)
+    adapt_views: int = _opt(
+        2,
+        "views per adaptation sample (reference/source pairs by default; memory grows with "
+        "it), at most --views",
+        least=2,
+    )
+    pseudo_weight: float = _opt(
+        0.0,
+        "weight of the pseudo-label term (the scene's own classical_mvs depth where its "
+        "consistency check keeps it); 0: off",
+        least=0,
+    )
 
 
 @dataclasses.dataclass
@@ -266,8 +381,11 @@ class FuseOptions(Options):
     rel_depth: float | None = _opt(None, "override the preset's relative depth threshold")
     reproj_px: float | None = _opt(None, "override the preset's reprojection threshold")
     ascii: bool = _opt(False, "ASCII PLY (default binary)")
-    precision: str = _opt("auto", _PRECISION + "; fuse runs no network: its geometry is float64",
-                          choices=list(PRECISIONS))
+    precision: str = _opt(
+        "auto",
+        _PRECISION + "; fuse runs no network: its geometry is float64",
+        choices=list(PRECISIONS),
+    )
 
 
 @dataclasses.dataclass
@@ -291,16 +409,24 @@ class SampleOptions(Options):
     for predict / fuse / evaluate), DIR/photos (plain JPEGs, no cameras, for reconstruct) and
     DIR/gt_points.ply (the exact surface points)."""
 
-    out: str = _opt(None, "output folder, new or empty (a sample is never mixed into an older one)", required=True,
-                    kind="dir")
+    out: str = _opt(
+        None,
+        "output folder, new or empty (a sample is never mixed into an older one)",
+        required=True,
+        kind="dir",
+    )
     views: int = _opt(12, "number of views", least=2)
-    height: int = _opt(240, "image size HxW (at least 8x8; the render must fit in memory)", flag="--size")
+    height: int = _opt(
+        240, "image size HxW (at least 8x8; the render must fit in memory)", flag="--size"
+    )
     width: int = _opt(320, "", flag=None)
     seed: int = _opt(3, "scene seed", least=0)
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        check_sample(self.out, seed=self.seed, views=self.views, height=self.height, width=self.width)
+        check_sample(
+            self.out, seed=self.seed, views=self.views, height=self.height, width=self.width
+        )
 
 
 @dataclasses.dataclass
@@ -315,29 +441,59 @@ class ReconstructOptions(Options):
 
     from mvsgeom.io.sfm import CAMERA_MODELS
 
-    cameras: str | None = _opt(None, "an existing COLMAP model (text or binary), MVSNet folder (cams/) or Middlebury "
-                                     "*_par.txt instead of structure from motion")
-    camera_model: str = _opt("auto", "SfM lens model (COLMAP's): auto = SIMPLE_RADIAL (one focal length, k1), or "
-                                     "OPENCV for a K file with fx != fy", choices=list(CAMERA_MODELS))
-    intrinsics: str = _opt("auto", "SfM intrinsics: auto (EXIF focal where present, else COLMAP's 1.2 x longer "
-                                   "side; refined), exif (every photo's EXIF focal; refined), a focal length in "
-                                   "pixels or a file with a 3x3 K (held fixed)", metavar="auto|exif|PX|KFILE")
-    refine_intrinsics: bool | None = _opt(None, "let bundle adjustment refine the --intrinsics focal length "
-                                                "(default: refine auto / exif, hold a focal or K file fixed)")
-    depth_range: str | None = _opt(None, "MIN,MAX depth for cameras that carry none (e.g. a Middlebury *_par.txt)",
-                                   metavar="MIN,MAX")
-    method: str = _opt("classical", "depth maps: classical (mvsgeom.classical_mvs, training-free) or atvsnet "
-                                    "(--checkpoint)", choices=["classical", "atvsnet"])
+    cameras: str | None = _opt(
+        None,
+        "an existing COLMAP model (text or binary), MVSNet folder (cams/) or Middlebury "
+        "*_par.txt instead of structure from motion",
+    )
+    camera_model: str = _opt(
+        "auto",
+        "SfM lens model (COLMAP's): auto = SIMPLE_RADIAL (one focal length, k1), or "
+        "OPENCV for a K file with fx != fy",
+        choices=list(CAMERA_MODELS),
+    )
+    intrinsics: str = _opt(
+        "auto",
+        "SfM intrinsics: auto (EXIF focal where present, else COLMAP's 1.2 x longer "
+        "side; refined), exif (every photo's EXIF focal; refined), a focal length in "
+        "pixels or a file with a 3x3 K (held fixed)",
+        metavar="auto|exif|PX|KFILE",
+    )
+    refine_intrinsics: bool | None = _opt(
+        None,
+        "let bundle adjustment refine the --intrinsics focal length "
+        "(default: refine auto / exif, hold a focal or K file fixed)",
+    )
+    depth_range: str | None = _opt(
+        None,
+        "MIN,MAX depth for cameras that carry none (e.g. a Middlebury *_par.txt)",
+        metavar="MIN,MAX",
+    )
+    method: str = _opt(
+        "classical",
+        "depth maps: classical (mvsgeom.classical_mvs, training-free) or atvsnet (--checkpoint)",
+        choices=["classical", "atvsnet"],
+    )
     checkpoint: str | None = _opt(None, "weights for --method atvsnet; " + _CHECKPOINT)
-    adapt: int = _opt(0, "--method atvsnet: first adapt the network to the scene for STEPS steps (self-supervised, "
-                         "atvsnet adapt)", metavar="STEPS", least=0)
+    adapt: int = _opt(
+        0,
+        "--method atvsnet: first adapt the network to the scene for STEPS steps (self-supervised, "
+        "atvsnet adapt)",
+        metavar="STEPS",
+        least=0,
+    )
     max_size: int = _opt(640, "longest image side of the processing size", least=32)
     num_sources: int = _opt(4, "source views per reference", least=1)
-    num_planes: int = _opt(96, "depth hypotheses D (--method atvsnet: a multiple of 8)", least=2, most=MAX_PLANES)
+    num_planes: int = _opt(
+        96, "depth hypotheses D (--method atvsnet: a multiple of 8)", least=2, most=MAX_PLANES
+    )
     scale: float = _opt(0.5, "classical: processing scale of classical_mvs")
     conf_threshold: float | None = _opt(None, "override the preset's (classical: 0)")
-    min_consistent: int | None = _opt(None, "override the preset's view count (default: the preset's; at least 3 "
-                                            "with SfM cameras and 4+ views)")
+    min_consistent: int | None = _opt(
+        None,
+        "override the preset's view count (default: the preset's; at least 3 "
+        "with SfM cameras and 4+ views)",
+    )
     preset: str = _opt("default", "fusion thresholds", choices=list(FUSION_PRESETS))
     device: str = _opt("cpu", "cpu, cuda, auto")
     progress: bool = _opt(True, "no progress bars")
@@ -347,7 +503,9 @@ class ReconstructOptions(Options):
         super().__post_init__()
         if self.adapt and self.method != "atvsnet":
             raise ValueError(f"--adapt needs --method atvsnet, got {self.adapt} with {self.method}")
-        if self.method == "atvsnet":  # the network's own rule on D, before any structure from motion
+        if (
+            self.method == "atvsnet"
+        ):  # the network's own rule on D, before any structure from motion
             try:
                 dataclasses.replace(ATVSNetConfig.tiny(), num_planes=self.num_planes)
             except ValueError as e:
@@ -356,7 +514,9 @@ class ReconstructOptions(Options):
         if self.cameras is None:
             from mvsgeom.io.sfm import _lens_model, parse_intrinsics
 
-            _lens_model(self.camera_model, parse_intrinsics(self.intrinsics))  # a bad value: refused before any work
+            _lens_model(
+                self.camera_model, parse_intrinsics(self.intrinsics)
+            )  # a bad value: refused before any work
 
     @property
     def depth_range_values(self) -> tuple[float, float] | None:
@@ -366,14 +526,15 @@ class ReconstructOptions(Options):
         try:
             lo, hi = (float(v) for v in str(self.depth_range).split(","))
         except ValueError:
-            raise ValueError(f"--depth-range must be MIN,MAX (two numbers), got {self.depth_range!r}") from None
+            raise ValueError(
+                f"--depth-range must be MIN,MAX (two numbers), got {self.depth_range!r}"
+            ) from None
         if not (math.isfinite(hi) and 0 < lo < hi):
             raise ValueError(f"--depth-range must have 0 < MIN < MAX, got {self.depth_range!r}")
         return lo, hi
 
 
 # -- values ----------------------------------------------------------------------------------------
-
 
 
 def _pairs(items: list[str] | None, flag: str):
@@ -398,7 +559,9 @@ def parse_key_values(items: list[str] | None, flag: str) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for item, key, value in _pairs(items, flag):
         group, dot, field = key.partition(".")
-        if dot and not (group == "photo" and field and isinstance(out.setdefault("photo", {}), dict)):
+        if dot and not (
+            group == "photo" and field and isinstance(out.setdefault("photo", {}), dict)
+        ):
             raise ValueError(f"{flag} {item!r}: only photo.FIELD keys may have a dot")
         (out["photo"] if dot else out)[field if dot else key] = value
     if isinstance(out.get("dtype"), str):
@@ -421,7 +584,9 @@ def parse_overrides(items: list[str] | None, base: ATVSNetConfig | None = None) 
     out: dict[str, Any] = {}
     for item, key, v in _pairs(items, "--set"):
         if key not in fields:
-            raise ValueError(f"--set {item!r}: {key!r} is not an ATVSNetConfig field; known: {sorted(fields)}")
+            raise ValueError(
+                f"--set {item!r}: {key!r} is not an ATVSNetConfig field; known: {sorted(fields)}"
+            )
         if isinstance(getattr(base, key), tuple) and not isinstance(v, tuple):
             v = () if v is None or v == "" else (v,)
         out[key] = v
@@ -436,6 +601,7 @@ def build_config(name: str, overrides: dict[str, Any] | None = None) -> ATVSNetC
 
 # -- checks before any work ----------------------------------------------------------------------
 
+
 def check_out_path(path: str | Path, *, kind: str, flag: str = "--out") -> Path:
     """Refuse, naming ``flag``, an output path that cannot be a ``kind="dir"`` (existing or to be
     made) or a ``"file"``, or whose nearest existing ancestor is no writable folder.
@@ -447,7 +613,9 @@ def check_out_path(path: str | Path, *, kind: str, flag: str = "--out") -> Path:
     """
     p, word = Path(path), {True: "folder", False: "file"}
     if p.exists() and p.is_dir() != (kind == "dir"):
-        raise ValueError(f"{flag} {p}: is a {word[p.is_dir()]}, but a {word[kind == 'dir']} is needed")
+        raise ValueError(
+            f"{flag} {p}: is a {word[p.is_dir()]}, but a {word[kind == 'dir']} is needed"
+        )
     parent = p if p.exists() and kind == "dir" else p.parent
     while not parent.exists():
         parent = parent.parent
@@ -458,8 +626,16 @@ def check_out_path(path: str | Path, *, kind: str, flag: str = "--out") -> Path:
     return p
 
 
-def check_planes_memory(config: ATVSNetConfig, *, num_planes: int, size: tuple[int, int], views: int,
-                        batch: int = 1, device: Any = None, flag: str = "--num-planes") -> None:
+def check_planes_memory(
+    config: ATVSNetConfig,
+    *,
+    num_planes: int,
+    size: tuple[int, int],
+    views: int,
+    batch: int = 1,
+    device: Any = None,
+    flag: str = "--num-planes",
+) -> None:
     """Refuse, naming ``flag``, a plane count whose inference cost volumes (``atvsnet.model.inference_memory``,
     a lower bound) would not fit in the memory ``device`` has available now; the message gives the estimate.
 
@@ -471,9 +647,15 @@ def check_planes_memory(config: ATVSNetConfig, *, num_planes: int, size: tuple[i
     from atvsnet.model import inference_memory
     from mvsgeom.checks import check_memory
 
-    needed = inference_memory(config, batch=batch, views=views, height=size[0], width=size[1], num_planes=num_planes)
-    check_memory(needed, what=f"the network at {size[0]}x{size[1]} with {views} views", flag=f"{flag} {num_planes}",
-                 device=device)
+    needed = inference_memory(
+        config, batch=batch, views=views, height=size[0], width=size[1], num_planes=num_planes
+    )
+    check_memory(
+        needed,
+        what=f"the network at {size[0]}x{size[1]} with {views} views",
+        flag=f"{flag} {num_planes}",
+        device=device,
+    )
 
 
 def _keywords(fn, drop: tuple[str, ...] = ()) -> set[str] | None:
@@ -494,12 +676,18 @@ def check_source_options(data: str, synthetic: dict[str, Any], read: dict[str, A
     """
     specs = [spec.partition("?")[0].removeprefix("pseudo:") for spec, _ in parse_mixture(data)]
     fmts = {spec.partition(":")[0] if ":" in spec else "auto" for spec in specs}
-    readers = [FORMATS[f][1] for f in fmts if f in FORMATS] if fmts <= set(FORMATS) | {"synthetic"} else []
+    readers = (
+        [FORMATS[f][1] for f in fmts if f in FORMATS]
+        if fmts <= set(FORMATS) | {"synthetic"}
+        else []
+    )
     readers = readers or [r for _, r, _ in FORMATS.values()]
     sets = [_keywords(r, ("path", "views")) for r in readers]
     renderer = _keywords(synthetic_scene, ("seed", "views", "height", "width", "textures"))
-    for flag, options, known in (("--synthetic", synthetic, renderer),
-                                 ("--read", read, None if None in sets else set().union(*sets))):
+    for flag, options, known in (
+        ("--synthetic", synthetic, renderer),
+        ("--read", read, None if None in sets else set().union(*sets)),
+    ):
         for key, value in options.items():
             if known is not None and key not in known:
                 raise ValueError(f"{flag} {key}={value}: unknown option; known: {sorted(known)}")
@@ -519,13 +707,19 @@ def resume_changes(before: dict[str, Any], opts: TrainOptions, **resolved: Any) 
         >>> resume_changes(dataclasses.asdict(TrainOptions()), TrainOptions(config="paper", steps=5))
         ["--config 'tiny' (now 'paper')"]
     """
-    now = {f.name: getattr(opts, f.name) for f in dataclasses.fields(opts) if f.metadata.get("resume") == "fixed"}
+    now = {
+        f.name: getattr(opts, f.name)
+        for f in dataclasses.fields(opts)
+        if f.metadata.get("resume") == "fixed"
+    }
     now.update(resolved)
     out = []
     for key, value in now.items():
         if key in before and plain(before[key]) != plain(value):
-            flag = {"overrides": "--set", "height": "--size (height)", "width": "--size (width)"}.get(
-                key, "--" + key.replace("_", "-"))
+            flag = {
+                "overrides": "--set",
+                "height": "--size (height)",
+                "width": "--size (width)",
+            }.get(key, "--" + key.replace("_", "-"))
             out.append(f"{flag} {plain(before[key])!r} (now {plain(value)!r})")
     return out
-

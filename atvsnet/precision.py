@@ -63,7 +63,9 @@ def resolve(precision: str, device) -> torch.dtype | None:
         raise ValueError(f"precision: expected one of {PRECISIONS}, got {precision!r}")
     kind = torch.device(device).type
     if precision == "fp16" and kind != "cuda":
-        raise ValueError(f"precision: fp16 runs on CUDA only, the device is {kind!r} (use bf16 or fp32)")
+        raise ValueError(
+            f"precision: fp16 runs on CUDA only, the device is {kind!r} (use bf16 or fp32)"
+        )
     if precision != "auto":
         return _DTYPES[precision]
     if kind == "cuda":
@@ -74,7 +76,11 @@ def resolve(precision: str, device) -> torch.dtype | None:
 def autocast(precision: str, device) -> contextlib.AbstractContextManager:
     """The context to run the network in: ``torch.autocast`` or a no-op for float32."""
     dtype = resolve(precision, device)
-    return contextlib.nullcontext() if dtype is None else torch.autocast(torch.device(device).type, dtype=dtype)
+    return (
+        contextlib.nullcontext()
+        if dtype is None
+        else torch.autocast(torch.device(device).type, dtype=dtype)
+    )
 
 
 def describe(precision: str, device) -> str:

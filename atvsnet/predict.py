@@ -35,9 +35,16 @@ class Prediction:
     disparity_range: tuple[float, float]
 
 
-def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None,
-                  size: tuple[int, int] | None = None, protocol: str = "camera",
-                  device: torch.device | str = "cpu", precision: str = "auto") -> Prediction:
+def predict_scene(
+    model: ATVSNet,
+    scene: Scene,
+    *,
+    num_planes: int | None = None,
+    size: tuple[int, int] | None = None,
+    protocol: str = "camera",
+    device: torch.device | str = "cpu",
+    precision: str = "auto",
+) -> Prediction:
     """Run the network on one sample (view 0 the reference, the others its sources), resized to
     the network size (``mvsgeom.resize_scene``), planes over the protocol's range; the disparity and
     confidence come back to the input size bilinearly (``align_corners=False``), the depth is their
@@ -55,7 +62,9 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
         :class:`Prediction` at the scene's size.
     """
     if scene.num_views < 2:
-        raise ValueError(f"predict: scene {scene.source!r} has {scene.num_views} view(s); need a reference and a source")
+        raise ValueError(
+            f"predict: scene {scene.source!r} has {scene.num_views} view(s); need a reference and a source"
+        )
     D = int(num_planes or model.config.num_planes)
     H, W = scene.size
     net_hw = network_size((H, W), size, max_side=model.config.max_side)
@@ -69,14 +78,30 @@ def predict_scene(model: ATVSNet, scene: Scene, *, num_planes: int | None = None
         conf = F.interpolate(conf, size=(H, W), mode="bilinear", align_corners=False)
     depth, ok = mvsgeom.depth_to_disparity(disparity)
     r = scene.disparity_range[0].tolist()
-    return Prediction(depth.cpu(), torch.where(ok, disparity, 0.0).cpu(), conf.clamp(0, 1).cpu(), net_hw,
-                      (float(r[0]), float(r[1])))
+    return Prediction(
+        depth.cpu(),
+        torch.where(ok, disparity, 0.0).cpu(),
+        conf.clamp(0, 1).cpu(),
+        net_hw,
+        (float(r[0]), float(r[1])),
+    )
 
 
-def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, views: int, num_planes: int | None = None,
-                   size: tuple[int, int] | None = None, protocol: str = "camera", format: str = "auto",
-                   device: torch.device | str = "cpu", progress: bool = True, precision: str = "auto",
-                   read_options: dict[str, Any] | None = None) -> dict[str, Any]:
+def predict_folder(
+    model: ATVSNet,
+    scene_path: str | Path,
+    out: str | Path,
+    *,
+    views: int,
+    num_planes: int | None = None,
+    size: tuple[int, int] | None = None,
+    protocol: str = "camera",
+    format: str = "auto",
+    device: torch.device | str = "cpu",
+    progress: bool = True,
+    precision: str = "auto",
+    read_options: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """Predict every reference view of a stored scene (its ``V - 1`` sources by ``pair.txt`` scores,
     else nearest by index) and write PFMs and PNGs under ``out``.
 
@@ -85,20 +110,42 @@ def predict_folder(model: ATVSNet, scene_path: str | Path, out: str | Path, *, v
     """
     if size is not None:
         network_size(size, size)  # a bad --size fails here, before any progress bar
-    source = SceneDataset([Path(scene_path)], num_views=views, format=format, sources="nearest", plane_protocol=None,
-                          reader_options=read_options)
+    source = SceneDataset(
+        [Path(scene_path)],
+        num_views=views,
+        format=format,
+        sources="nearest",
+        plane_protocol=None,
+        reader_options=read_options,
+    )
     out = Path(out)
     (out / "vis").mkdir(parents=True, exist_ok=True)
     records: dict[str, Any] = {}
     for i in tqdm(range(len(source)), desc="predict", unit="view", disable=not progress):
         scene = source.scene(i)
         name = scene.names[0]
-        pred = predict_scene(model, scene, num_planes=num_planes, size=size, protocol=protocol, device=device,
-                             precision=precision)
+        pred = predict_scene(
+            model,
+            scene,
+            num_planes=num_planes,
+            size=size,
+            protocol=protocol,
+            device=device,
+            precision=precision,
+        )
         write_prediction(out, name, pred.depth[0, 0], pred.confidence[0, 0])
         write_png(out / "vis" / f"{name}.png", colorize(pred.disparity[0, 0]))
-        records[name] = {"sources": list(scene.names[1:]), "input_size": list(scene.size),
-                         "network_size": list(pred.network_size), "disparity_range": list(pred.disparity_range)}
-    summary = {"scene": str(scene_path), "views": views, "protocol": protocol, "predictions": records}
+        records[name] = {
+            "sources": list(scene.names[1:]),
+            "input_size": list(scene.size),
+            "network_size": list(pred.network_size),
+            "disparity_range": list(pred.disparity_range),
+        }
+    summary = {
+        "scene": str(scene_path),
+        "views": views,
+        "protocol": protocol,
+        "predictions": records,
+    }
     (out / "predictions.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary

@@ -25,8 +25,17 @@ from atvsnet import adapt, weights
 from atvsnet.checkpoint import load_checkpoint, model_from_checkpoint
 from atvsnet.options import ReconstructOptions
 from atvsnet.predict import predict_scene
-from mvsgeom.io import (atomic_write, fuse_predictions, has_prediction, photo_cameras, read_mvsnet, read_mvsnet_cameras,
-                        read_pair, write_photo_scene, write_prediction)
+from mvsgeom.io import (
+    atomic_write,
+    fuse_predictions,
+    has_prediction,
+    photo_cameras,
+    read_mvsnet,
+    read_mvsnet_cameras,
+    read_pair,
+    write_photo_scene,
+    write_prediction,
+)
 from mvsgeom.io.photos import file_digest, scan_photos
 
 __all__ = ["ReconstructOptions", "reconstruct", "OUTPUTS"]
@@ -66,18 +75,30 @@ def _model(scene: Path, ckpt: dict[str, Any] | None, opts: ReconstructOptions, n
         return None
     model = model_from_checkpoint(ckpt)[0].to(opts.device).eval()
     if opts.adapt:
-        model = adapt.adapt_scene(model, read_mvsnet(scene, load_depth=False), steps=opts.adapt,
-                                  num_planes=opts.num_planes, device=opts.device, progress=opts.progress).model
+        model = adapt.adapt_scene(
+            model,
+            read_mvsnet(scene, load_depth=False),
+            steps=opts.adapt,
+            num_planes=opts.num_planes,
+            device=opts.device,
+            progress=opts.progress,
+        ).model
     return model
 
 
-def _estimate(view: mvsgeom.Scene, model, opts: ReconstructOptions) -> tuple[torch.Tensor, torch.Tensor]:
+def _estimate(
+    view: mvsgeom.Scene, model, opts: ReconstructOptions
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Depth and confidence ``(H, W)`` of view 0: the network's, or ``classical_mvs``'s over its range."""
     if model is not None:
-        pred = predict_scene(model, view.to(dtype=torch.float32), num_planes=opts.num_planes, device=opts.device)
+        pred = predict_scene(
+            model, view.to(dtype=torch.float32), num_planes=opts.num_planes, device=opts.device
+        )
         return pred.depth[0, 0], pred.confidence[0, 0]
     planes = mvsgeom.planes_from_range(view.disparity_range[0].double(), opts.num_planes)[0]
-    disparity, confidence = mvsgeom.classical_mvs(view.images, view.K, view.cam_T_world, planes, scale=opts.scale)
+    disparity, confidence = mvsgeom.classical_mvs(
+        view.images, view.K, view.cam_T_world, planes, scale=opts.scale
+    )
     return mvsgeom.depth_to_disparity(disparity)[0][0, 0], confidence[0, 0]
 
 
@@ -94,7 +115,14 @@ def _cameras_digest(cams) -> str:
     h = hashlib.sha256()
     for n, p in zip(cams.names, cams.paths):
         h.update(n.encode() + b"\0" + file_digest(p).encode())
-    for t in (cams.K, cams.cam_T_world, cams.points, cams.visibility, cams.depth_range, cams.pair_scores):
+    for t in (
+        cams.K,
+        cams.cam_T_world,
+        cams.points,
+        cams.visibility,
+        cams.depth_range,
+        cams.pair_scores,
+    ):
         h.update(b"-" if t is None else t.detach().cpu().contiguous().numpy().tobytes())
     return h.hexdigest()
 
@@ -103,33 +131,53 @@ def _scene(cams, out: Path, opts: ReconstructOptions) -> tuple[Path, bool]:
     """``DIR/scene`` for these cameras and settings: kept when ``scene/made.json`` says it was made
     from the same, else made again; returns (scene, remade)."""
     scene = out / "scene"
-    made = {"cameras": _cameras_digest(cams), "max_size": opts.max_size, "num_planes": opts.num_planes,
-            "depth_range": opts.depth_range}
+    made = {
+        "cameras": _cameras_digest(cams),
+        "max_size": opts.max_size,
+        "num_planes": opts.num_planes,
+        "depth_range": opts.depth_range,
+    }
     stamp = scene / "made.json"
     if (scene / "pair.txt").is_file() and stamp.is_file() and json.loads(stamp.read_text()) == made:
         return scene, False
     if scene.exists():
         shutil.rmtree(scene)
-    write_photo_scene(cams, scene, max_size=opts.max_size, num_planes=opts.num_planes,
-                      depth_range=opts.depth_range_values)
+    write_photo_scene(
+        cams,
+        scene,
+        max_size=opts.max_size,
+        num_planes=opts.num_planes,
+        depth_range=opts.depth_range_values,
+    )
     stamp.write_text(json.dumps(made, indent=1) + "\n")
     return scene, True
 
 
-def map_record(scene: Path, ckpt: dict[str, Any] | None, opts: ReconstructOptions) -> dict[str, Any]:
+def map_record(
+    scene: Path, ckpt: dict[str, Any] | None, opts: ReconstructOptions
+) -> dict[str, Any]:
     """How this run makes its depth maps (each map's ``DIR/depth/NAME.json``): the method, the
     checkpoint's content, every setting that changes a map, and the scene's content."""
-    rec: dict[str, Any] = {"method": opts.method, "num_planes": opts.num_planes, "num_sources": opts.num_sources,
-                           "scene": _folder_digest(scene)}
+    rec: dict[str, Any] = {
+        "method": opts.method,
+        "num_planes": opts.num_planes,
+        "num_sources": opts.num_sources,
+        "scene": _folder_digest(scene),
+    }
     if ckpt is None:
         rec["scale"] = opts.scale
     else:
-        rec.update(checkpoint=opts.checkpoint or weights.DEFAULT, checkpoint_sha256=file_digest(ckpt["path"]),
-                   adapt=opts.adapt)
+        rec.update(
+            checkpoint=opts.checkpoint or weights.DEFAULT,
+            checkpoint_sha256=file_digest(ckpt["path"]),
+            adapt=opts.adapt,
+        )
     return rec
 
 
-def _depth_maps(scene: Path, out: Path, ckpt: dict[str, Any] | None, opts: ReconstructOptions) -> dict[str, Any]:
+def _depth_maps(
+    scene: Path, out: Path, ckpt: dict[str, Any] | None, opts: ReconstructOptions
+) -> dict[str, Any]:
     ids = list(read_mvsnet_cameras(scene).names)
     pairs = read_pair(scene / "pair.txt")
     rank, world = _rank()
@@ -140,23 +188,44 @@ def _depth_maps(scene: Path, out: Path, ckpt: dict[str, Any] | None, opts: Recon
     model = _model(scene, ckpt, opts, bool(todo))
     desc = "depth maps" if world == 1 else f"depth maps (rank {rank} of {world})"
     for vid in tqdm(todo, desc=desc, unit="view", disable=not opts.progress):
-        sources = [ids[s] for s, _ in pairs.get(ids.index(vid), [])[:opts.num_sources]]
+        sources = [ids[s] for s, _ in pairs.get(ids.index(vid), [])[: opts.num_sources]]
         view = read_mvsnet(scene, views=[vid, *sources], load_depth=False, dtype=torch.float64)
-        depth, conf = _estimate(view, model, opts) if view.num_views >= 2 else (torch.zeros(view.size),) * 2
+        depth, conf = (
+            _estimate(view, model, opts) if view.num_views >= 2 else (torch.zeros(view.size),) * 2
+        )
         write_prediction(out, vid, depth, conf, record=record)
-    return {"views": len(mine), "computed": len(todo), "skipped": len(mine) - len(todo), "replaced": len(stale),
-            "rank": rank, "world_size": world, "record": record}
+    return {
+        "views": len(mine),
+        "computed": len(todo),
+        "skipped": len(mine) - len(todo),
+        "replaced": len(stale),
+        "rank": rank,
+        "world_size": world,
+        "record": record,
+    }
 
 
-def _fuse(scene: Path, out: Path, record: dict[str, Any], opts: ReconstructOptions) -> dict[str, Any]:
+def _fuse(
+    scene: Path, out: Path, record: dict[str, Any], opts: ReconstructOptions
+) -> dict[str, Any]:
     full = read_mvsnet(scene, load_depth=False, dtype=torch.float64)
     th = dict(mvsgeom.FUSION_PRESETS[opts.preset])
     if opts.method == "classical":
         th["conf_threshold"] = 0.0
-    if opts.cameras is None and full.num_views >= 4:  # cameras from structure from motion: one more agreeing view
+    if (
+        opts.cameras is None and full.num_views >= 4
+    ):  # cameras from structure from motion: one more agreeing view
         th["min_consistent"] = max(th["min_consistent"], SFM_MIN_CONSISTENT)
-    th.update({k: getattr(opts, k) for k in ("conf_threshold", "min_consistent") if getattr(opts, k) is not None})
-    cloud = fuse_predictions(full, out, out / "fused.ply", preview=out / "preview.png", record=record, **th)
+    th.update(
+        {
+            k: getattr(opts, k)
+            for k in ("conf_threshold", "min_consistent")
+            if getattr(opts, k) is not None
+        }
+    )
+    cloud = fuse_predictions(
+        full, out, out / "fused.ply", preview=out / "preview.png", record=record, **th
+    )
     return {"points": len(cloud), "thresholds": th, "report": dict(cloud.report)}
 
 
@@ -176,8 +245,12 @@ def _photos(photos: Path, out: Path, opts: ReconstructOptions, warnings: list[st
     if opts.cameras is not None and not photos.is_dir():
         return None
     same = photos.resolve() == out.resolve()
-    scan = scan_photos(photos, exclude=OUTPUTS if same else (), least=2 if opts.cameras is None else 0)
-    if scan.bad and opts.cameras is None:  # with --cameras, the views left out are named once they are known
+    scan = scan_photos(
+        photos, exclude=OUTPUTS if same else (), least=2 if opts.cameras is None else 0
+    )
+    if (
+        scan.bad and opts.cameras is None
+    ):  # with --cameras, the views left out are named once they are known
         _warn(scan.warning(), warnings)
     return scan
 
@@ -185,11 +258,16 @@ def _photos(photos: Path, out: Path, opts: ReconstructOptions, warnings: list[st
 def _sfm_options(opts: ReconstructOptions) -> dict[str, Any]:
     if opts.cameras is not None:
         return {}
-    return {"camera_model": opts.camera_model, "intrinsics": opts.intrinsics,
-            "refine_intrinsics": opts.refine_intrinsics}
+    return {
+        "camera_model": opts.camera_model,
+        "intrinsics": opts.intrinsics,
+        "refine_intrinsics": opts.refine_intrinsics,
+    }
 
 
-def reconstruct(photos: str | Path, out: str | Path, options: ReconstructOptions | None = None) -> dict[str, Any]:
+def reconstruct(
+    photos: str | Path, out: str | Path, options: ReconstructOptions | None = None
+) -> dict[str, Any]:
     """Photos to ``out/fused.ply`` (stages in the module docstring); returns the summary (also
     ``out/reconstruct.json``): photos, skipped files, registered views, cameras, depth maps
     computed / kept / replaced and how they were made, fused points, seconds per stage.
@@ -211,13 +289,24 @@ def reconstruct(photos: str | Path, out: str | Path, options: ReconstructOptions
     else:
         _remove_temporaries(out)
     t = time.perf_counter()
-    cams = photo_cameras(photos, out / "sfm", cameras=opts.cameras, names=scan.names if opts.cameras is None else None,
-                         progress=opts.progress, verbose=opts.verbose, **_sfm_options(opts))
+    cams = photo_cameras(
+        photos,
+        out / "sfm",
+        cameras=opts.cameras,
+        names=scan.names if opts.cameras is None else None,
+        progress=opts.progress,
+        verbose=opts.verbose,
+        **_sfm_options(opts),
+    )
     for note in cams.report.get("rescaled", []):
         _warn(note, warnings)
     if cams.report.get("skipped"):
-        _warn(f"--cameras: left out {len(cams.report['skipped'])} view(s) without a usable photo ("
-              + "; ".join(f"{p}: {why}" for p, why in cams.report["skipped"].items()) + ")", warnings)
+        _warn(
+            f"--cameras: left out {len(cams.report['skipped'])} view(s) without a usable photo ("
+            + "; ".join(f"{p}: {why}" for p, why in cams.report["skipped"].items())
+            + ")",
+            warnings,
+        )
     seconds["cameras"] = time.perf_counter() - t
     t = time.perf_counter()
     scene, _ = _scene(cams, out, opts)  # other ranks (after the barrier) find it made
@@ -229,17 +318,29 @@ def reconstruct(photos: str | Path, out: str | Path, options: ReconstructOptions
     seconds["depth"] = time.perf_counter() - t
     _barrier()
     skipped = scan.bad if opts.cameras is None else cams.report.get("skipped", {})
-    counts = {"photos": len(scan.names) if scan else 0, "skipped_files": skipped, "registered": len(cams.names),
-              "depth_maps": depth, "method": opts.method, "scene": str(scene)}
+    counts = {
+        "photos": len(scan.names) if scan else 0,
+        "skipped_files": skipped,
+        "registered": len(cams.names),
+        "depth_maps": depth,
+        "method": opts.method,
+        "scene": str(scene),
+    }
     if rank > 0:
         return {**counts, "seconds": seconds}
     t = time.perf_counter()
     fused = _fuse(scene, out, depth["record"], opts)
     seconds["fusion"] = time.perf_counter() - t
     seconds["total"] = time.perf_counter() - start
-    summary = {**counts, "fused": fused, "cameras": cams.report.get("sfm", {"from": str(opts.cameras)}),
-               "ply": str(out / "fused.ply"), "preview": str(out / "preview.png"), "warnings": warnings,
-               "seconds": {k: round(v, 3) for k, v in seconds.items()}}
+    summary = {
+        **counts,
+        "fused": fused,
+        "cameras": cams.report.get("sfm", {"from": str(opts.cameras)}),
+        "ply": str(out / "fused.ply"),
+        "preview": str(out / "preview.png"),
+        "warnings": warnings,
+        "seconds": {k: round(v, 3) for k, v in seconds.items()},
+    }
     with atomic_write(out / "reconstruct.json") as f:
         f.write((json.dumps(summary, indent=2, default=float) + "\n").encode())
     return summary

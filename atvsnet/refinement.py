@@ -38,23 +38,40 @@ class Refinement(nn.Module):
         kw = dict(norm=config.norm, groups=config.norm_groups)
         stem_inputs = {  # input channels of each stem (0: not built)
             "photometric": config.low_level_channels * (1 + ("V_p" in inputs) + ("e_p" in inputs))
-            if config.uses_photometric else 0,
-            "geometric": 1 + 2 * ("V_g" in inputs) + ("e_g" in inputs) if config.uses_geometric else 0,
-            "logits": 1, "hull": 1 if config.uses_hull else 0,
+            if config.uses_photometric
+            else 0,
+            "geometric": 1 + 2 * ("V_g" in inputs) + ("e_g" in inputs)
+            if config.uses_geometric
+            else 0,
+            "logits": 1,
+            "hull": 1 if config.uses_hull else 0,
         }
-        self.stems = nn.ModuleDict({name: ConvBlock3d(c, b, **kw) for name, c in stem_inputs.items() if c > 0})
+        self.stems = nn.ModuleDict(
+            {name: ConvBlock3d(c, b, **kw) for name, c in stem_inputs.items() if c > 0}
+        )
         self.unet = Hourglass(len(self.stems) * b, b, out_channels=config.crm_channels, **kw)
         self.head = head3d(config.crm_channels)
 
-    def forward(self, volume: Tensor, logits: Tensor, *, photometric: Tensor | None = None,
-                geometric: Tensor | None = None, hull: Tensor | None = None) -> Tensor:
+    def forward(
+        self,
+        volume: Tensor,
+        logits: Tensor,
+        *,
+        photometric: Tensor | None = None,
+        geometric: Tensor | None = None,
+        hull: Tensor | None = None,
+    ) -> Tensor:
         given = {"photometric": photometric, "geometric": geometric, "logits": logits, "hull": hull}
         for name, x in given.items():
             if (x is not None) != (name in self.stems):
                 need = "needs" if name in self.stems else "was built without"
-                raise ValueError(f"Refinement {need} the {name!r} input (refine_inputs of the config)")
+                raise ValueError(
+                    f"Refinement {need} the {name!r} input (refine_inputs of the config)"
+                )
         given["logits"] = logits.unsqueeze(1)  # (B, 1, D, h, w), like the other inputs
-        r = torch.cat([stem(given[name]) for name, stem in self.stems.items()], dim=1)  # (B, n b_r, D, h, w)
+        r = torch.cat(
+            [stem(given[name]) for name, stem in self.stems.items()], dim=1
+        )  # (B, n b_r, D, h, w)
         residual, _, _ = self.unet(r)  # (B, C, D, h, w)
         return volume + residual
 
@@ -68,9 +85,19 @@ def _tile(x: Tensor, num_planes: int) -> Tensor:
     return x.unsqueeze(2).expand(-1, -1, num_planes, -1, -1)
 
 
-def photometric_inputs(low_ref: Tensor, low_src: Tensor, planes: Tensor, disparity_ref: Tensor, K_ref: Tensor,
-                       K_src: Tensor, src_T_ref: Tensor, *, volume: bool = True, error: bool = True,
-                       chunk: int | None = None) -> Tensor:
+def photometric_inputs(
+    low_ref: Tensor,
+    low_src: Tensor,
+    planes: Tensor,
+    disparity_ref: Tensor,
+    K_ref: Tensor,
+    K_src: Tensor,
+    src_T_ref: Tensor,
+    *,
+    volume: bool = True,
+    error: bool = True,
+    chunk: int | None = None,
+) -> Tensor:
     """The photometric stem's input ``[V_p, e_p tiled, F^l_ref tiled]``, ``(B, F_l * (volume + error + 1), D, h, w)``,
     from ``F^l (B, F_l, h, w)``, ``planes (B, D)``, ``disparity_ref (B, 1, h, w)`` and cameras at 1/4.
 
@@ -88,7 +115,13 @@ def photometric_inputs(low_ref: Tensor, low_src: Tensor, planes: Tensor, dispari
     parts = []
     if volume:
         warped, mask = mvsgeom.plane_sweep(
-            low_src, planes, K_ref, K_src, src_T_ref, ref_size=tuple(low_ref.shape[-2:]), chunk=chunk
+            low_src,
+            planes,
+            K_ref,
+            K_src,
+            src_T_ref,
+            ref_size=tuple(low_ref.shape[-2:]),
+            chunk=chunk,
         )  # (B, F_l, D, h, w), (B, D, h, w)
         parts.append((warped - low_ref.unsqueeze(2)).abs() * mask.unsqueeze(1))
         del warped
@@ -99,9 +132,18 @@ def photometric_inputs(low_ref: Tensor, low_src: Tensor, planes: Tensor, dispari
     return torch.cat(parts, dim=1)
 
 
-def geometric_inputs(disparity_ref: Tensor, disparity_src: Tensor, planes: Tensor, K_ref: Tensor, K_src: Tensor,
-                     src_T_ref: Tensor, *, volume: bool = True, error: bool = True,
-                     sample_at: str = "estimate") -> Tensor:
+def geometric_inputs(
+    disparity_ref: Tensor,
+    disparity_src: Tensor,
+    planes: Tensor,
+    K_ref: Tensor,
+    K_src: Tensor,
+    src_T_ref: Tensor,
+    *,
+    volume: bool = True,
+    error: bool = True,
+    sample_at: str = "estimate",
+) -> Tensor:
     """The geometric stem's input ``[V_g^ref, V_g^src, e_g tiled, d_ref - d_0 tiled] / (interval * D)``,
     ``(B, 2 * volume + error + 1, D, h, w)``, from ``(B, 1, h, w)`` disparities, ``planes (B, D)``
     and cameras at 1/4. ``V_g``: ``mvsgeom.geometric_cost_volume`` (paper Eq. 2, 4; ``sample_at``

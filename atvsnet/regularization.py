@@ -24,7 +24,9 @@ class Hourglass(nn.Module):
         (torch.Size([1, 4, 8, 8, 16]), torch.Size([1, 8, 4, 4, 8]), torch.Size([1, 16, 2, 2, 4]))
     """
 
-    def __init__(self, c_in: int, base: int, *, out_channels: int | None = None, norm: str, groups: int = 8):
+    def __init__(
+        self, c_in: int, base: int, *, out_channels: int | None = None, norm: str, groups: int = 8
+    ):
         super().__init__()
         out_channels = base if out_channels is None else out_channels
         kw = dict(norm=norm, groups=groups)
@@ -39,8 +41,9 @@ class Hourglass(nn.Module):
         self.up1 = DeconvBlock3d(4 * base, 2 * base, **kw)
         self.up0 = DeconvBlock3d(2 * base, out_channels, **kw)
 
-    def forward(self, x: torch.Tensor, previous: Maps | None = None,
-                skips: Maps | None = None) -> tuple[torch.Tensor, Maps, Maps]:
+    def forward(
+        self, x: torch.Tensor, previous: Maps | None = None, skips: Maps | None = None
+    ) -> tuple[torch.Tensor, Maps, Maps]:
         e1 = self.enc1(x)  # (B, 2b, D/2, H/2, W/2)
         e2 = self.enc2(e1)  # (B, 4b, D/4, H/4, W/4)
         e3 = self.enc3(e2)  # (B, 8b, D/8, H/8, W/8)
@@ -73,11 +76,17 @@ class CostRegularization(nn.Module):
         b = config.crm_channels
         kw = dict(norm=config.norm, groups=config.norm_groups)
         self.hourglasses = nn.ModuleList(
-            [Hourglass(2 * config.feature_channels, b, **kw), Hourglass(b, b, **kw), Hourglass(b, b, **kw)]
+            [
+                Hourglass(2 * config.feature_channels, b, **kw),
+                Hourglass(b, b, **kw),
+                Hourglass(b, b, **kw),
+            ]
         )
         self.heads = nn.ModuleList(head3d(b) for _ in self.hourglasses)
 
-    def forward(self, cost: torch.Tensor, *, all_logits: bool = False) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
+    def forward(
+        self, cost: torch.Tensor, *, all_logits: bool = False
+    ) -> tuple[torch.Tensor, tuple[torch.Tensor, ...]]:
         x, previous, skips = self.hourglasses[0](cost)  # x: (B, b, D, h, w)
         stacks = [x]
         for hourglass in self.hourglasses[1:]:
@@ -85,7 +94,9 @@ class CostRegularization(nn.Module):
             stacks.append(x)
         if not all_logits:
             return x, ()
-        return x, tuple(head(v).squeeze(1) for head, v in zip(self.heads, stacks))  # 3 x (B, D, h, w)
+        return x, tuple(
+            head(v).squeeze(1) for head, v in zip(self.heads, stacks)
+        )  # 3 x (B, D, h, w)
 
     def logits(self, volume: torch.Tensor) -> torch.Tensor:
         """The output module on a filtered volume: ``(B, b, D, h, w) -> (B, D, h, w)``."""

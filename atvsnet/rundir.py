@@ -72,9 +72,13 @@ def lock_run(folder: str | os.PathLike) -> RunLock:
             with contextlib.suppress(OSError):
                 holder = os.pread(fd, 200, 0).decode(errors="replace").strip() or holder
             os.close(fd)
-            raise RunLockedError(f"--out {folder} is in use by {holder} (lock {path}); wait for it or pick "
-                                 "another --out") from None
-        with contextlib.suppress(FileNotFoundError):  # a releasing holder may have unlinked it: retry
+            raise RunLockedError(
+                f"--out {folder} is in use by {holder} (lock {path}); wait for it or pick "
+                "another --out"
+            ) from None
+        with contextlib.suppress(
+            FileNotFoundError
+        ):  # a releasing holder may have unlinked it: retry
             if os.fstat(fd).st_ino == os.lstat(path).st_ino:
                 break
         os.close(fd)
@@ -90,19 +94,32 @@ def _open_lock(path: Path) -> int:
         fd = os.open(path, flags, 0o644)
     except OSError as e:
         if path.is_symlink():
-            raise RunFolderError(f"--out {path.parent}: {path} is a symlink (to {os.readlink(path)}); the run lock "
-                                 "is never written through a link: remove it") from None
+            raise RunFolderError(
+                f"--out {path.parent}: {path} is a symlink (to {os.readlink(path)}); the run lock "
+                "is never written through a link: remove it"
+            ) from None
         if path.is_dir():
-            raise RunFolderError(f"--out {path.parent}: {path} is a folder, not the run's lock file: remove it "
-                                 "or pick another --out") from None
-        raise RunFolderError(f"--out {path.parent}: cannot open the lock file {path} ({e.strerror})") from None
+            raise RunFolderError(
+                f"--out {path.parent}: {path} is a folder, not the run's lock file: remove it "
+                "or pick another --out"
+            ) from None
+        raise RunFolderError(
+            f"--out {path.parent}: cannot open the lock file {path} ({e.strerror})"
+        ) from None
     st = os.fstat(fd)
-    problem = ("is not a plain file" if not stat.S_ISREG(st.st_mode) else
-               f"has {st.st_nlink} hard links (a lock file has one)" if st.st_nlink != 1 else None)
+    problem = (
+        "is not a plain file"
+        if not stat.S_ISREG(st.st_mode)
+        else f"has {st.st_nlink} hard links (a lock file has one)"
+        if st.st_nlink != 1
+        else None
+    )
     if problem:
         os.close(fd)
-        raise RunFolderError(f"--out {path.parent}: {path} {problem}; the run lock is never written through "
-                             "it: remove it or pick another --out")
+        raise RunFolderError(
+            f"--out {path.parent}: {path} {problem}; the run lock is never written through "
+            "it: remove it or pick another --out"
+        )
     return fd
 
 

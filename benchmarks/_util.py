@@ -15,7 +15,9 @@ import time
 from collections.abc import Callable
 
 
-def interleaved(fns: dict[str, Callable[[], object]], *, rounds: int = 7, warmup: int = 1) -> dict[str, float]:
+def interleaved(
+    fns: dict[str, Callable[[], object]], *, rounds: int = 7, warmup: int = 1
+) -> dict[str, float]:
     """Median seconds per call of each function, timed round-robin."""
     for _ in range(warmup):
         for f in fns.values():

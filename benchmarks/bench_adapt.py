@@ -70,19 +70,40 @@ def plot_curve(rec, path: Path) -> None:
 
     steps = [c["step"] for c in rec["curve"]]
     fig, ax = plt.subplots(figsize=(6.4, 3.8), dpi=120)
-    ax.plot(steps, [c["loss"] for c in rec["curve"]], "o-", color="tab:blue", label="self-supervised loss")
-    ax.plot(steps, [c["photometric"] for c in rec["curve"]], "s--", color="tab:cyan", label="photometric term")
+    ax.plot(
+        steps,
+        [c["loss"] for c in rec["curve"]],
+        "o-",
+        color="tab:blue",
+        label="self-supervised loss",
+    )
+    ax.plot(
+        steps,
+        [c["photometric"] for c in rec["curve"]],
+        "s--",
+        color="tab:cyan",
+        label="photometric term",
+    )
     ax.set_xlabel("adaptation step (loss: at that step's input, before its update)")
     ax.set_ylabel("loss (no ground truth)")
     ax2 = ax.twinx()
-    ax2.plot([0] + steps, [rec["before"]["L1_rel"]] + [c["L1_rel"] for c in rec["curve"]], "^-", color="tab:red",
-             label="L1_rel (after the step's update)")
+    ax2.plot(
+        [0] + steps,
+        [rec["before"]["L1_rel"]] + [c["L1_rel"] for c in rec["curve"]],
+        "^-",
+        color="tab:red",
+        label="L1_rel (after the step's update)",
+    )
     ax2.set_ylabel("L1_rel vs ground truth", color="tab:red")
     ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
     lines = ax.get_lines() + ax2.get_lines()
-    fig.legend(lines, [l.get_label() for l in lines], loc="lower center", ncol=3, fontsize=8, frameon=False)
-    ax.set_title(f"test-time adaptation on {rec['scene']} ({rec['size'][0]}x{rec['size'][1]}, lr {rec['lr']:g})",
-                 fontsize=9)
+    fig.legend(
+        lines, [l.get_label() for l in lines], loc="lower center", ncol=3, fontsize=8, frameon=False
+    )
+    ax.set_title(
+        f"test-time adaptation on {rec['scene']} ({rec['size'][0]}x{rec['size'][1]}, lr {rec['lr']:g})",
+        fontsize=9,
+    )
     fig.tight_layout(rect=(0, 0.07, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
@@ -97,27 +118,68 @@ def main() -> None:
     ap.add_argument("--trainable", default="all")
     ap.add_argument("--bf16", action="store_true", help="adapt under bfloat16 autocast")
     ap.add_argument("--scenes", default="mvs_test_00000,sun3d_train_00000,motorcycle")
-    ap.add_argument("--demon-pairs", type=Path,
-                    default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared")) / "data" / "demon-pairs")
-    ap.add_argument("--synthetic", type=int, default=0, metavar="N",
-                    help="run on the first N synthetic test scenes instead of --scenes")
+    ap.add_argument(
+        "--demon-pairs",
+        type=Path,
+        default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared"))
+        / "data"
+        / "demon-pairs",
+    )
+    ap.add_argument(
+        "--synthetic",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run on the first N synthetic test scenes instead of --scenes",
+    )
     ap.add_argument("--synthetic-views", type=int, default=2, help="views of each synthetic scene")
     ap.add_argument("--views", type=int, default=2, help="views per adaptation sample V")
-    ap.add_argument("--curve", default=None, metavar="SCENE",
-                    help="one scene of --scenes (or 'synthetic:I'): record the metrics after every step")
-    ap.add_argument("--plot", type=Path, default=None, help="with --curve: draw loss and L1_rel per step here")
+    ap.add_argument(
+        "--curve",
+        default=None,
+        metavar="SCENE",
+        help="one scene of --scenes (or 'synthetic:I'): record the metrics after every step",
+    )
+    ap.add_argument(
+        "--plot", type=Path, default=None, help="with --curve: draw loss and L1_rel per step here"
+    )
     ap.add_argument("--out", default=None, help="write the records as JSON here")
-    ap.add_argument("--loss-options", type=json.loads, default=None, metavar="JSON",
-                    help='mvsgeom.self_supervised_loss options, e.g. \'{"geometric_weight": 2}\'')
-    ap.add_argument("--adapt-options", type=json.loads, default=None, metavar="JSON",
-                    help='atvsnet.adapt.adapt_scene options, e.g. \'{"outlier_percentile": 90, "prior_weight": 0.3}\'')
-    ap.add_argument("--synthetic-ids", default=None, metavar="I,J,...",
-                    help="with --synthetic N: only these scene indices (< N)")
-    ap.add_argument("--size", default=None, metavar="HxW",
-                    help="network size of the real scenes (default: 96x128 for the demon pairs, 128x192 Motorcycle)")
-    ap.add_argument("--checkpoint", default=None, help="the model to adapt (default load_pretrained())")
-    ap.add_argument("--replot", type=Path, default=None, metavar="JSON",
-                    help="only draw --plot from a --curve run's --out JSON (no adaptation)")
+    ap.add_argument(
+        "--loss-options",
+        type=json.loads,
+        default=None,
+        metavar="JSON",
+        help="mvsgeom.self_supervised_loss options, e.g. '{\"geometric_weight\": 2}'",
+    )
+    ap.add_argument(
+        "--adapt-options",
+        type=json.loads,
+        default=None,
+        metavar="JSON",
+        help='atvsnet.adapt.adapt_scene options, e.g. \'{"outlier_percentile": 90, "prior_weight": 0.3}\'',
+    )
+    ap.add_argument(
+        "--synthetic-ids",
+        default=None,
+        metavar="I,J,...",
+        help="with --synthetic N: only these scene indices (< N)",
+    )
+    ap.add_argument(
+        "--size",
+        default=None,
+        metavar="HxW",
+        help="network size of the real scenes (default: 96x128 for the demon pairs, 128x192 Motorcycle)",
+    )
+    ap.add_argument(
+        "--checkpoint", default=None, help="the model to adapt (default load_pretrained())"
+    )
+    ap.add_argument(
+        "--replot",
+        type=Path,
+        default=None,
+        metavar="JSON",
+        help="only draw --plot from a --curve run's --out JSON (no adaptation)",
+    )
     args = ap.parse_args()
     if args.replot:
         plot_curve(json.loads(args.replot.read_text())["records"][0], args.plot)
@@ -129,9 +191,16 @@ def main() -> None:
     records = []
     if args.synthetic:
         h, w = model_size = (64, 96)
-        data = open_source("synthetic:test", views=args.synthetic_views, size=model_size,
-                           synthetic_options={"natural_textures": 0})
-        jobs = [(f"synthetic:{i}", lambda i=i: data.scene(i), model_size, "camera") for i in range(args.synthetic)]
+        data = open_source(
+            "synthetic:test",
+            views=args.synthetic_views,
+            size=model_size,
+            synthetic_options={"natural_textures": 0},
+        )
+        jobs = [
+            (f"synthetic:{i}", lambda i=i: data.scene(i), model_size, "camera")
+            for i in range(args.synthetic)
+        ]
         if args.synthetic_ids:
             wanted = {f"synthetic:{int(i)}" for i in args.synthetic_ids.split(",")}
             jobs = [j for j in jobs if j[0] in wanted]
@@ -141,7 +210,14 @@ def main() -> None:
             if name == "motorcycle":
                 jobs.append((name, read_middlebury_motorcycle, real_size or (128, 192), "camera"))
             elif (DEMON / name).is_dir():
-                jobs.append((name, lambda name=name: read_scene(DEMON / name), real_size or (96, 128), "demon_gt"))
+                jobs.append(
+                    (
+                        name,
+                        lambda name=name: read_scene(DEMON / name),
+                        real_size or (96, 128),
+                        "demon_gt",
+                    )
+                )
             else:
                 print(f"{name}: skipped (no {DEMON / name})")
     if args.curve:
@@ -155,37 +231,71 @@ def main() -> None:
 
         def record(rec, adapted, scene=scene, size=size, protocol=protocol):
             with torch.no_grad():
-                curve.append({**rec, **metrics(adapted, scene, size=size, protocol=protocol, num_planes=D)})
-            print(f"  step {rec['step']:3d} loss {rec['loss']:.4f} photometric {rec['photometric']:.4f} "
-                  f"L1_rel {curve[-1]['L1_rel']:.4f}", flush=True)
+                curve.append(
+                    {**rec, **metrics(adapted, scene, size=size, protocol=protocol, num_planes=D)}
+                )
+            print(
+                f"  step {rec['step']:3d} loss {rec['loss']:.4f} photometric {rec['photometric']:.4f} "
+                f"L1_rel {curve[-1]['L1_rel']:.4f}",
+                flush=True,
+            )
 
         t0 = time.perf_counter()
-        r = adapt_scene(model, scene, steps=args.steps, max_seconds=args.max_seconds, views=args.views, size=size,
-                        protocol=protocol, trainable=args.trainable, lr=args.lr, precision="bf16" if args.bf16 else "fp32",
-                        loss_options=args.loss_options, **(args.adapt_options or {}), progress=False, on_step=record if args.curve else None)
+        r = adapt_scene(
+            model,
+            scene,
+            steps=args.steps,
+            max_seconds=args.max_seconds,
+            views=args.views,
+            size=size,
+            protocol=protocol,
+            trainable=args.trainable,
+            lr=args.lr,
+            precision="bf16" if args.bf16 else "fp32",
+            loss_options=args.loss_options,
+            **(args.adapt_options or {}),
+            progress=False,
+            on_step=record if args.curve else None,
+        )
         seconds = r.seconds
         after = metrics(r.model, scene, size=size, protocol=protocol, num_planes=D)
-        rec = {"scene": name, "size": list(size), "lr": args.lr, "steps": r.steps, "bf16": args.bf16, "seconds": round(seconds, 1),
-               "loss_first": r.history[0]["loss"] if r.history else None,
-               "loss_last": r.history[-1]["loss"] if r.history else None,
-               "before": before, "after": after, "curve": curve,
-               "L1_rel_change_pct": 100 * (after["L1_rel"] - before["L1_rel"]) / before["L1_rel"]}
+        rec = {
+            "scene": name,
+            "size": list(size),
+            "lr": args.lr,
+            "steps": r.steps,
+            "bf16": args.bf16,
+            "seconds": round(seconds, 1),
+            "loss_first": r.history[0]["loss"] if r.history else None,
+            "loss_last": r.history[-1]["loss"] if r.history else None,
+            "before": before,
+            "after": after,
+            "curve": curve,
+            "L1_rel_change_pct": 100 * (after["L1_rel"] - before["L1_rel"]) / before["L1_rel"],
+        }
         records.append(rec)
-        print(f"{name:18s} {size[0]}x{size[1]} steps {r.steps:3d} {seconds:6.1f} s  loss {rec['loss_first']:.4f} -> "
-              f"{rec['loss_last']:.4f}  L1_rel {before['L1_rel']:.4f} -> {after['L1_rel']:.4f} "
-              f"({rec['L1_rel_change_pct']:+.1f} %)  inlier_3 {before['inlier_3']:.2f} -> {after['inlier_3']:.2f}",
-              flush=True)
+        print(
+            f"{name:18s} {size[0]}x{size[1]} steps {r.steps:3d} {seconds:6.1f} s  loss {rec['loss_first']:.4f} -> "
+            f"{rec['loss_last']:.4f}  L1_rel {before['L1_rel']:.4f} -> {after['L1_rel']:.4f} "
+            f"({rec['L1_rel_change_pct']:+.1f} %)  inlier_3 {before['inlier_3']:.2f} -> {after['inlier_3']:.2f}",
+            flush=True,
+        )
     if records and args.synthetic:
         worst = max(records, key=lambda r: r["L1_rel_change_pct"])
         better = sum(r["L1_rel_change_pct"] < 0 for r in records)
         mean_b = sum(r["before"]["L1_rel"] for r in records) / len(records)
         mean_a = sum(r["after"]["L1_rel"] for r in records) / len(records)
-        print(f"{len(records)} synthetic test scenes: mean L1_rel {mean_b:.4f} -> {mean_a:.4f}; {better} improved; "
-              f"worst change {worst['L1_rel_change_pct']:+.1f} % ({worst['scene']})", flush=True)
+        print(
+            f"{len(records)} synthetic test scenes: mean L1_rel {mean_b:.4f} -> {mean_a:.4f}; {better} improved; "
+            f"worst change {worst['L1_rel_change_pct']:+.1f} % ({worst['scene']})",
+            flush=True,
+        )
     if args.curve and args.plot and records:
         plot_curve(records[0], args.plot)
     if args.out:
-        Path(args.out).write_text(json.dumps({"options": vars(args), "records": records}, indent=2, default=str) + "\n")
+        Path(args.out).write_text(
+            json.dumps({"options": vars(args), "records": records}, indent=2, default=str) + "\n"
+        )
 
 
 if __name__ == "__main__":

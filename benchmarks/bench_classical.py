@@ -39,7 +39,11 @@ def load_pair(name: str, root: str = ROOT, dtype=torch.float32) -> dict[str, tor
     from PIL import Image
 
     folder = os.path.join(root, name)
-    images = [np.asarray(Image.open(os.path.join(folder, f"{v}.jpg")).convert("RGB"), dtype=np.float32) / 255 for v in ("0000", "0001")]
+    images = [
+        np.asarray(Image.open(os.path.join(folder, f"{v}.jpg")).convert("RGB"), dtype=np.float32)
+        / 255
+        for v in ("0000", "0001")
+    ]
     depth = [np.load(os.path.join(folder, f"{v}.npy")) for v in ("0000", "0001")]
     K = np.loadtxt(os.path.join(folder, "cam.txt")).reshape(3, 3)
     poses = np.loadtxt(os.path.join(folder, "poses.txt")).reshape(-1, 3, 4)
@@ -80,8 +84,13 @@ def real_scenes() -> None:
         p = load_pair(name)
         planes = gt_planes(p["depth"][0], 128)
         gt = p["depth"][:1]
-        print(f"\n{name}: 2 views 640x480, planes {float(planes[0]):.4f}..{float(planes[-1]):.4f} (1/m), D=128")
-        print(f"  {'method':38s} {'time':>6s} {'density':>7s} " + " ".join(f"{c:>9s}" for c in COLUMNS))
+        print(
+            f"\n{name}: 2 views 640x480, planes {float(planes[0]):.4f}..{float(planes[-1]):.4f} (1/m), D=128"
+        )
+        print(
+            f"  {'method':38s} {'time':>6s} {'density':>7s} "
+            + " ".join(f"{c:>9s}" for c in COLUMNS)
+        )
         rows = {}
         for label, kw in VARIANTS.items():
             t0 = time.perf_counter()
@@ -91,9 +100,14 @@ def real_scenes() -> None:
             m = {k: float(v[0]) for k, v in mvsgeom.depth_metrics(depth, gt).items()}
             rows[label] = m
             dens = float((disp > 0).float().mean())
-            print(f"  {label:38s} {dt:5.1f}s {dens:7.3f} " + " ".join(f"{m[c]:9.4f}" for c in COLUMNS))
+            print(
+                f"  {label:38s} {dt:5.1f}s {dens:7.3f} " + " ".join(f"{m[c]:9.4f}" for c in COLUMNS)
+            )
         n, c = rows["naive floor (7x7 ZNCC WTA, 1/2 res)"], rows["classical (default)"]
-        print("  classical / naive:  " + "  ".join(f"{k} x{c[k] / n[k]:.2f}" for k in ("L1", "L1_inv", "L1_rel", "sc_inv")))
+        print(
+            "  classical / naive:  "
+            + "  ".join(f"{k} x{c[k] / n[k]:.2f}" for k in ("L1", "L1_inv", "L1_rel", "sc_inv"))
+        )
 
 
 def speed(rounds: int) -> None:
@@ -115,7 +129,9 @@ def speed(rounds: int) -> None:
     for label, kw in (("classical (default, 1/2 res)", {}), ("naive floor", NAIVE_ZNCC)):
         disp, _ = classical_mvs(*args, **kw)
         err = (disp - gt).abs() / step
-        print(f"  {label:30s} {t[label]:6.2f} s   within 1 plane {float((err < 1).float().mean()):.4f}, mean error {float(err.mean()):.3f} planes")
+        print(
+            f"  {label:30s} {t[label]:6.2f} s   within 1 plane {float((err < 1).float().mean()):.4f}, mean error {float(err.mean()):.3f} planes"
+        )
     print(f"  classical / naive time = {t['classical (default, 1/2 res)'] / t['naive floor']:.2f}")
 
     # the sweep inside classical_mvs against mvsgeom.plane_sweep (same values; the bounds test
@@ -133,12 +149,17 @@ def speed(rounds: int) -> None:
     differ = int((ma != mb[0]).sum())
     same = bool(torch.equal(a[:, both], b[0][:, both]))
     ts = _util.interleaved(
-        {"plane_sweep": lambda: mvsgeom.plane_sweep(grey, planes[None, :32], Kh[:1], Kh[1:2], T), "GreySweep": lambda: sweep(planes[:32])},
+        {
+            "plane_sweep": lambda: mvsgeom.plane_sweep(grey, planes[None, :32], Kh[:1], Kh[1:2], T),
+            "GreySweep": lambda: sweep(planes[:32]),
+        },
         rounds=5,
     )
-    print(f"\n  one source, 1 channel, {w}x{h}, 32 planes: plane_sweep {ts['plane_sweep'] * 1e3:.0f} ms, "
-          f"the classical sweep {ts['GreySweep'] * 1e3:.0f} ms (x{ts['plane_sweep'] / ts['GreySweep']:.1f} faster); "
-          f"values identical where both valid: {same}; validity differs at {differ} of {ma.numel()} samples (border ties)")
+    print(
+        f"\n  one source, 1 channel, {w}x{h}, 32 planes: plane_sweep {ts['plane_sweep'] * 1e3:.0f} ms, "
+        f"the classical sweep {ts['GreySweep'] * 1e3:.0f} ms (x{ts['plane_sweep'] / ts['GreySweep']:.1f} faster); "
+        f"values identical where both valid: {same}; validity differs at {differ} of {ma.numel()} samples (border ties)"
+    )
 
 
 def main() -> None:

@@ -48,17 +48,39 @@ def main() -> None:
         n = 3 if args.quick else n
         for nat in sorted({natural, 0.0}, reverse=True):
             for i in range(2):  # warm up (and fill the texture bank's cache)
-                synthetic_scene(1000 + i, views=args.views, height=h, width=w, natural_textures=nat, textures=bank)
-            wall, cpu = _time(lambda i: synthetic_scene(i, views=args.views, height=h, width=w, natural_textures=nat,
-                                                        textures=bank), n)
-            rows.append((f"synthetic_scene, {args.views} views, {h}x{w}, natural_textures={nat}", n, wall, cpu))
+                synthetic_scene(
+                    1000 + i,
+                    views=args.views,
+                    height=h,
+                    width=w,
+                    natural_textures=nat,
+                    textures=bank,
+                )
+            wall, cpu = _time(
+                lambda i: synthetic_scene(
+                    i, views=args.views, height=h, width=w, natural_textures=nat, textures=bank
+                ),
+                n,
+            )
+            rows.append(
+                (
+                    f"synthetic_scene, {args.views} views, {h}x{w}, natural_textures={nat}",
+                    n,
+                    wall,
+                    cpu,
+                )
+            )
     with tempfile.TemporaryDirectory() as d:
-        scene = synthetic_scene(0, views=args.views, height=480, width=640, textures=bank, natural_textures=natural)
+        scene = synthetic_scene(
+            0, views=args.views, height=480, width=640, textures=bank, natural_textures=natural
+        )
         write_mvsnet(d, scene)
         n = 3 if args.quick else 10
         wall, cpu = _time(lambda i: read_mvsnet(d), n)
         rows.append((f"read_mvsnet, {args.views} views, 480x640 PNG + PFM", n, wall, cpu))
-    print(f"torch {torch.__version__}, {args.threads} thread(s), {platform.processor() or platform.machine()}\n")
+    print(
+        f"torch {torch.__version__}, {args.threads} thread(s), {platform.processor() or platform.machine()}\n"
+    )
     print("| what | n | wall ms | CPU ms | scenes/s (CPU) |")
     print("|---|---|---|---|---|")
     for what, n, wall, cpu in rows:

@@ -59,7 +59,9 @@ def main() -> None:
     t0 = time.perf_counter()
     s = patches.default_scene(V, H, W, dtype=torch.float32)
     d, K, T, img = s["depth"], s["K"], s["cam_T_world"], s["images"]
-    print(f"setting: {V} views {W}x{H} float32, threads={torch.get_num_threads()}, scene rendered in {time.perf_counter() - t0:.1f} s")
+    print(
+        f"setting: {V} views {W}x{H} float32, threads={torch.get_num_threads()}, scene rendered in {time.perf_counter() - t0:.1f} s"
+    )
 
     src = img[1:2]
     src_T_ref = mvsgeom.relative_pose(T[:1], T[1:2])
@@ -68,7 +70,9 @@ def main() -> None:
         {
             "fuse_depth_maps": lambda: fuse_depth_maps(d, K, T, images=img),
             "back-projection of all maps": lambda: backproject_all(d, K, T),
-            "plane_sweep C=3 D=32 full res": lambda: mvsgeom.plane_sweep(src, planes, K[:1], K[1:2], src_T_ref),
+            "plane_sweep C=3 D=32 full res": lambda: mvsgeom.plane_sweep(
+                src, planes, K[:1], K[1:2], src_T_ref
+            ),
         },
         rounds=args.rounds,
     )
@@ -89,10 +93,16 @@ def main() -> None:
     x, y = cloud.pixel.unbind(-1)
     survived = int(bad[cloud.view, 0, y, x].sum())
     dist = patches.plane_distance(cloud.points.double(), s["patches"])
-    print(f"\nfilter on exact depth + 10 % outliers (5 %..40 % off), default thresholds (>= 2 of {V - 1} sources):")
-    print(f"  valid pixels {int((d > 0).sum())}, clean fused {len(clean)}, noisy fused {len(cloud)} ({len(cloud) / len(clean):.3f} of clean)")
+    print(
+        f"\nfilter on exact depth + 10 % outliers (5 %..40 % off), default thresholds (>= 2 of {V - 1} sources):"
+    )
+    print(
+        f"  valid pixels {int((d > 0).sum())}, clean fused {len(clean)}, noisy fused {len(cloud)} ({len(cloud) / len(clean):.3f} of clean)"
+    )
     print(f"  injected outliers {int(bad.sum())}, surviving {survived}")
-    print(f"  point-to-surface distance: max {dist.max():.4f}, 99th pct {dist.quantile(0.99):.4f} (pixel footprint ~{4.5 / (0.9 * W):.4f})")
+    print(
+        f"  point-to-surface distance: max {dist.max():.4f}, 99th pct {dist.quantile(0.99):.4f} (pixel footprint ~{4.5 / (0.9 * W):.4f})"
+    )
 
     # ETH3D-style scoring of millions of points
     gt = backproject_all(d, K, T)
@@ -109,8 +119,12 @@ def main() -> None:
     n, n_gt = len(cloud), gt.shape[0]
     print(f"\npointcloud_metrics, {n} points vs {n_gt} GT points (kdtree, 1 worker): {t_kd:.2f} s")
     for tau, v in m.items():
-        print(f"  tau={tau:<6} accuracy {v['accuracy']:.4f}  completeness {v['completeness']:.4f}  F1 {v['f1']:.4f}")
-    print(f"  1/200 subsample ({len(cloud.points[sub])} vs {len(gt[sub])}): kdtree {t_kd_sub:.3f} s, torch brute force {t_bf_sub:.3f} s (x{t_bf_sub / t_kd_sub:.0f})")
+        print(
+            f"  tau={tau:<6} accuracy {v['accuracy']:.4f}  completeness {v['completeness']:.4f}  F1 {v['f1']:.4f}"
+        )
+    print(
+        f"  1/200 subsample ({len(cloud.points[sub])} vs {len(gt[sub])}): kdtree {t_kd_sub:.3f} s, torch brute force {t_bf_sub:.3f} s (x{t_bf_sub / t_kd_sub:.0f})"
+    )
 
     with tempfile.TemporaryDirectory() as tmp:
         path = os.path.join(tmp, "cloud.ply")

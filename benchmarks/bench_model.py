@@ -42,7 +42,9 @@ MMAP_THRESHOLD = str(256 * 1024)
 def make_inputs(V: int, H: int, W: int, D: int, *, seed: int = 0) -> dict:
     """Images and V cameras with small baselines around a reference at the origin."""
     g = torch.Generator().manual_seed(seed)
-    K = torch.tensor([[0.8 * W, 0, (W - 1) / 2], [0, 0.8 * W, (H - 1) / 2], [0, 0, 1]]).expand(1, V, 3, 3)
+    K = torch.tensor([[0.8 * W, 0, (W - 1) / 2], [0, 0.8 * W, (H - 1) / 2], [0, 0, 1]]).expand(
+        1, V, 3, 3
+    )
     cam_T_world = torch.eye(4).repeat(1, V, 1, 1)
     cam_T_world[0, 1:, :3, 3] = 0.2 * (torch.rand(V - 1, 3, generator=g) - 0.5)
     return dict(
@@ -74,7 +76,15 @@ def peaks(config_name: str, settings: list[tuple[int, int, int, int]]) -> list[i
     run without it, since the extra page faults cost time.
     """
     env = {**os.environ, "MALLOC_MMAP_THRESHOLD_": MMAP_THRESHOLD}
-    cmd = [sys.executable, __file__, "--peaks", config_name, json.dumps(settings), "--threads", str(torch.get_num_threads())]
+    cmd = [
+        sys.executable,
+        __file__,
+        "--peaks",
+        config_name,
+        json.dumps(settings),
+        "--threads",
+        str(torch.get_num_threads()),
+    ]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True)
     if out.returncode:
         raise RuntimeError(f"peak-memory child failed:\n{out.stderr}")
@@ -91,7 +101,9 @@ def _child_peaks(config_name: str, settings: list[list[int]]) -> None:
     print(json.dumps(result))
 
 
-def sweep(title: str, config_name: str, settings: list[tuple[int, int, int, int]], rounds: int) -> str:
+def sweep(
+    title: str, config_name: str, settings: list[tuple[int, int, int, int]], rounds: int
+) -> str:
     """Markdown table for ``settings`` = [(V, H, W, D), ...], timed interleaved."""
     model = _model(config_name)
     runs = {s: _inference(model, make_inputs(*s)) for s in settings}
@@ -160,7 +172,9 @@ def _variant(model: ATVSNet, precision: str, channels_last: bool, fp32_volume: b
             if fp32_volume:  # the cost volume kept in float32 (the convolution casts it to bf16)
                 mvsgeom.concat_volume = lambda ref, warped: orig(ref.float(), warped.float())
             try:
-                model.set_volume_format(torch.channels_last_3d if channels_last else torch.contiguous_format)
+                model.set_volume_format(
+                    torch.channels_last_3d if channels_last else torch.contiguous_format
+                )
                 with autocast(precision, "cpu"):
                     return fn()
             finally:
@@ -180,7 +194,9 @@ VARIANTS = {  # name: (precision, channels_last, fp32 cost volume)
 }
 
 
-def precision_rows(config_name: str, setting: tuple[int, int, int, int], rounds: int, *, train: bool) -> str:
+def precision_rows(
+    config_name: str, setting: tuple[int, int, int, int], rounds: int, *, train: bool
+) -> str:
     """fp32 vs bf16 and contiguous vs channels-last, interleaved, on one model and input.
 
     Inference: ``torch.inference_mode`` forward; training: forward + backward of the loss.
@@ -206,8 +222,12 @@ def precision_rows(config_name: str, setting: tuple[int, int, int, int], rounds:
     ref = None if train else runs["fp32, contiguous"]()
     base = times["fp32, contiguous"]
     what = "training step (forward + backward)" if train else "inference"
-    rows = [f"**{config_name}, {what}, V = {V}, {W} x {H}, D = {D}** (median of {rounds} interleaved rounds)", "",
-            "| variant | time (s) | speed-up vs fp32 contiguous | median / max rel. disparity diff |", "|---|---|---|---|"]
+    rows = [
+        f"**{config_name}, {what}, V = {V}, {W} x {H}, D = {D}** (median of {rounds} interleaved rounds)",
+        "",
+        "| variant | time (s) | speed-up vs fp32 contiguous | median / max rel. disparity diff |",
+        "|---|---|---|---|",
+    ]
     for name in VARIANTS:
         diff = "-"
         if ref is not None:
@@ -232,25 +252,41 @@ def full_precision_pair() -> str:
         print(f"  {name}: {t[name]:.1f} s", flush=True)
     a, b = out["bf16, channels-last (default here)"], out["fp32, contiguous"]
     rel = ((a - b).abs() / b.abs().clamp_min(1e-6)).flatten()
-    line = (f"Paper config, 960 x 640, D = 128, V = 5, one forward each (bf16 first, then fp32): fp32 contiguous "
-            f"{t['fp32, contiguous']:.0f} s, bf16 channels-last {t['bf16, channels-last (default here)']:.0f} s, "
-            f"ratio {t['fp32, contiguous'] / t['bf16, channels-last (default here)']:.2f}; relative disparity "
-            f"difference median {rel.median():.2e}, max {rel.max():.2e} (random weights).")
+    line = (
+        f"Paper config, 960 x 640, D = 128, V = 5, one forward each (bf16 first, then fp32): fp32 contiguous "
+        f"{t['fp32, contiguous']:.0f} s, bf16 channels-last {t['bf16, channels-last (default here)']:.0f} s, "
+        f"ratio {t['fp32, contiguous'] / t['bf16, channels-last (default here)']:.2f}; relative disparity "
+        f"difference median {rel.median():.2e}, max {rel.max():.2e} (random weights)."
+    )
     print(line, flush=True)
     return line + "\n"
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--rounds", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--full", action="store_true", help="add the 960x640, D=128, V=5 paper-config run")
-    parser.add_argument("--precision", action="store_true",
-                        help="fp32 vs bf16 and channels-last rows (tiny and paper config, a training step)")
-    parser.add_argument("--precision-full", action="store_true",
-                        help="fp32 vs bf16 at 960x640, D=128, V=5 (one forward each; minutes)")
-    parser.add_argument("--only", choices=["tiny", "paper", "full", "none"], default=None,
-                        help="one config's sweeps only, or only the --full runs")
+    parser.add_argument(
+        "--full", action="store_true", help="add the 960x640, D=128, V=5 paper-config run"
+    )
+    parser.add_argument(
+        "--precision",
+        action="store_true",
+        help="fp32 vs bf16 and channels-last rows (tiny and paper config, a training step)",
+    )
+    parser.add_argument(
+        "--precision-full",
+        action="store_true",
+        help="fp32 vs bf16 at 960x640, D=128, V=5 (one forward each; minutes)",
+    )
+    parser.add_argument(
+        "--only",
+        choices=["tiny", "paper", "full", "none"],
+        default=None,
+        help="one config's sweeps only, or only the --full runs",
+    )
     parser.add_argument("--out", default=None, help="write the markdown results here")
     parser.add_argument("--peaks", nargs=2, metavar=("CONFIG", "SETTINGS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -264,16 +300,51 @@ def main() -> None:
     ]
     tiny, paper = "tiny", "paper"
     if args.only in (None, "tiny"):
-        parts.append(sweep("tiny, versus V", tiny, [(2, 64, 96, 32), (3, 64, 96, 32), (5, 64, 96, 32)], args.rounds))
-        parts.append(sweep("tiny, versus D", tiny, [(3, 64, 96, 16), (3, 64, 96, 32), (3, 64, 96, 64)], args.rounds))
         parts.append(
-            sweep("tiny, versus resolution", tiny, [(3, 64, 96, 32), (3, 128, 192, 32), (3, 256, 384, 32)], args.rounds)
+            sweep(
+                "tiny, versus V",
+                tiny,
+                [(2, 64, 96, 32), (3, 64, 96, 32), (5, 64, 96, 32)],
+                args.rounds,
+            )
+        )
+        parts.append(
+            sweep(
+                "tiny, versus D",
+                tiny,
+                [(3, 64, 96, 16), (3, 64, 96, 32), (3, 64, 96, 64)],
+                args.rounds,
+            )
+        )
+        parts.append(
+            sweep(
+                "tiny, versus resolution",
+                tiny,
+                [(3, 64, 96, 32), (3, 128, 192, 32), (3, 256, 384, 32)],
+                args.rounds,
+            )
         )
         parts.append(training_step(ATVSNetConfig.tiny(), 3, 64, 96, 32))
     if args.only in (None, "paper"):
-        parts.append(sweep("paper, versus V", paper, [(2, 128, 192, 32), (3, 128, 192, 32), (5, 128, 192, 32)], args.rounds))
-        parts.append(sweep("paper, versus D", paper, [(3, 128, 192, 32), (3, 128, 192, 64)], args.rounds))
-        parts.append(sweep("paper, versus resolution", paper, [(3, 128, 192, 32), (3, 256, 384, 32)], args.rounds))
+        parts.append(
+            sweep(
+                "paper, versus V",
+                paper,
+                [(2, 128, 192, 32), (3, 128, 192, 32), (5, 128, 192, 32)],
+                args.rounds,
+            )
+        )
+        parts.append(
+            sweep("paper, versus D", paper, [(3, 128, 192, 32), (3, 128, 192, 64)], args.rounds)
+        )
+        parts.append(
+            sweep(
+                "paper, versus resolution",
+                paper,
+                [(3, 128, 192, 32), (3, 256, 384, 32)],
+                args.rounds,
+            )
+        )
     if args.full or args.only == "full":
         parts.append(full_size())
     if args.precision:

@@ -21,8 +21,10 @@ def main() -> None:
     if "--preview" in sys.argv:
         from mvsgeom.io import preview_panel
 
-        preview_panel([synthetic_scene(s, style="photo", views=3, textures=bank) for s in (10, 11, 12, 13)],
-                      path="docs/images/photo_scenes.png")
+        preview_panel(
+            [synthetic_scene(s, style="photo", views=3, textures=bank) for s in (10, 11, 12, 13)],
+            path="docs/images/photo_scenes.png",
+        )
     for s in range(3):  # load the photos and their pyramids once
         synthetic_scene(1000 + s, style="photo", views=2, height=64, width=80, textures=bank)
     print("size      V  default scenes/s  photo scenes/s  photo/default")

@@ -76,7 +76,11 @@ from mvsgeom.io import read_hololens_cameras, read_middlebury_motorcycle, read_s
 
 ROOT = Path(__file__).resolve().parents[1]
 METHODS = ("shipped", "previous", "untrained", "median", "classical", "classical+check")
-SYNTHETIC_SPLIT = {"natural_textures": 0.0}  # the synthetic test split's renderer options (default style)
+SYNTHETIC_SPLIT = {
+    "natural_textures": 0.0
+}  # the synthetic test split's renderer options (default style)
+
+
 def choose_protocol(scene, requested: str) -> str:
     """The plane protocol of one sample under ``--planes requested`` (see the module docstring)."""
     if requested != "auto":
@@ -99,10 +103,18 @@ def run_method(method: str, models: dict, scene, *, D: int, net_hw, protocol: st
     H = scene.size[0]
     planes = planes_from_range(rng.double(), D)[0].to(scene.images.dtype)
     scale = min(1.0, net_hw[0] / H)  # classical_mvs does not upsample
-    disp, _ = mvsgeom.classical_mvs(ranged.images, ranged.K, ranged.cam_T_world, planes, scale=scale,
-                                    consistency=method == "classical+check")
+    disp, _ = mvsgeom.classical_mvs(
+        ranged.images,
+        ranged.K,
+        ranged.cam_T_world,
+        planes,
+        scale=scale,
+        consistency=method == "classical+check",
+    )
     ok = disp > 0
-    return torch.where(ok, 1 / torch.where(ok, disp, torch.ones_like(disp)), torch.zeros_like(disp)).float(), rng
+    return torch.where(
+        ok, 1 / torch.where(ok, disp, torch.ones_like(disp)), torch.zeros_like(disp)
+    ).float(), rng
 
 
 def samples_of_scene(scene):
@@ -121,7 +133,9 @@ def hololens_samples(path: Path, part: str, every: int):
         yield read_scene(path, format="hololens", frames=HOLOLENS_SPLITS[part], views=[ref, *src])
 
 
-def evaluate_set(name: str, samples, models, *, D: int, net_hw, planes: str, methods=METHODS) -> dict:
+def evaluate_set(
+    name: str, samples, models, *, D: int, net_hw, planes: str, methods=METHODS
+) -> dict:
     """Mean metrics per method over ``samples`` (a list of 2-view scenes), plus density and time."""
     rows = {m: [] for m in methods}
     seconds = {m: 0.0 for m in methods}
@@ -139,14 +153,24 @@ def evaluate_set(name: str, samples, models, *, D: int, net_hw, planes: str, met
             met = mvsgeom.depth_metrics(pred, gt, valid)
             r = {k: float(v[0]) for k, v in met.items()}
             r["density"] = 100 * r["valid_pixels"] / max(int(valid.sum()), 1)
-            r["image"] = f"{Path(str(scene.source)).name} view {scene.names[0] if scene.names else 0}"
+            r["image"] = (
+                f"{Path(str(scene.source)).name} view {scene.names[0] if scene.names else 0}"
+            )
             rows[m].append(r)
     out = {}
     for m, rs in rows.items():
         ok = [r for r in rs if r["valid_pixels"] > 0]
-        mean = {k: sum(r[k] for r in ok) / len(ok) if ok else float("nan") for k in (*TABLE, "density")}
+        mean = {
+            k: sum(r[k] for r in ok) / len(ok) if ok else float("nan") for k in (*TABLE, "density")
+        }
         out[m] = {**mean, "images": len(rs), "scored": len(ok), "seconds": seconds[m]}
-    return {"name": name, "methods": out, "protocols": sorted(protocols), "images": len(samples), "per_image": rows}
+    return {
+        "name": name,
+        "methods": out,
+        "protocols": sorted(protocols),
+        "images": len(samples),
+        "per_image": rows,
+    }
 
 
 PER_IMAGE = ("shipped", "previous", "untrained", "median", "classical")
@@ -156,16 +180,25 @@ def per_image_table(results: list[dict], labels: dict, methods=PER_IMAGE) -> str
     methods = [m for m in methods if m in results[0]["per_image"]]
     """One row per real reference image: L1_rel / inlier_3 of each method, and whether the shipped
     model beats both the GT-median constant and the untrained network on both metrics."""
-    lines = ["| image | " + " | ".join(f"{labels[m].split(' (')[0]} L1_rel / inlier_3" for m in methods)
-             + " | shipped beats constant and untrained on both |", "|---" * (len(methods) + 2) + "|"]
+    lines = [
+        "| image | "
+        + " | ".join(f"{labels[m].split(' (')[0]} L1_rel / inlier_3" for m in methods)
+        + " | shipped beats constant and untrained on both |",
+        "|---" * (len(methods) + 2) + "|",
+    ]
     for r in results:
         for i in range(r["images"]):
             row = {m: r["per_image"][m][i] for m in methods}
-            beats = all(row["shipped"]["L1_rel"] < row[b]["L1_rel"] and row["shipped"]["inlier_3"] > row[b]["inlier_3"]
-                        for b in ("median", "untrained"))
-            lines.append(f"| {r['name'].split(' (')[0]}: {row['shipped']['image']} | " + " | ".join(
-                f"{row[m]['L1_rel']:.4f} / {row[m]['inlier_3']:.2f}" for m in methods)
-                + f" | {'yes' if beats else 'NO'} |")
+            beats = all(
+                row["shipped"]["L1_rel"] < row[b]["L1_rel"]
+                and row["shipped"]["inlier_3"] > row[b]["inlier_3"]
+                for b in ("median", "untrained")
+            )
+            lines.append(
+                f"| {r['name'].split(' (')[0]}: {row['shipped']['image']} | "
+                + " | ".join(f"{row[m]['L1_rel']:.4f} / {row[m]['inlier_3']:.2f}" for m in methods)
+                + f" | {'yes' if beats else 'NO'} |"
+            )
     return "\n".join(lines)
 
 
@@ -174,20 +207,28 @@ def pooled(results: list[dict], methods) -> dict:
     out = {}
     for m in methods:
         rs = [x for r in results for x in r["per_image"][m] if x["valid_pixels"] > 0]
-        out[m] = {k: sum(x[k] for x in rs) / len(rs) for k in ("L1_rel", "inlier_3")} if rs else None
+        out[m] = (
+            {k: sum(x[k] for x in rs) / len(rs) for k in ("L1_rel", "inlier_3")} if rs else None
+        )
     return out
 
 
 def describe_size(size, max_side) -> str:
     if size is not None:
         return f"{size[0]}x{size[1]}"
-    return "the input size (multiples of 32)" if max_side is None else f"longer side {max_side} (multiples of 32)"
+    return (
+        "the input size (multiples of 32)"
+        if max_side is None
+        else f"longer side {max_side} (multiples of 32)"
+    )
 
 
 def report(result: dict, labels: dict) -> dict:
     """Print one data set's table (as soon as it is done) and return it."""
-    print(f"\n{result['name']}: plane protocol(s) {', '.join(result['protocols'])}; seconds per method: "
-          + ", ".join(f"{m} {v['seconds']:.1f}" for m, v in result["methods"].items()))
+    print(
+        f"\n{result['name']}: plane protocol(s) {', '.join(result['protocols'])}; seconds per method: "
+        + ", ".join(f"{m} {v['seconds']:.1f}" for m, v in result["methods"].items())
+    )
     print(markdown(result, labels), flush=True)
     return result
 
@@ -196,45 +237,99 @@ def markdown(result: dict, labels: dict) -> str:
     head = "| " + result["name"] + " | " + " | ".join(TABLE) + " | density % |"
     lines = [head, "|---" * (len(TABLE) + 2) + "|"]
     for m, r in result["methods"].items():
-        cells = [f"{r[k]:.4f}" if k in ("L1", "L1_inv", "L1_rel", "sc_inv") else f"{r[k]:.2f}" for k in TABLE]
+        cells = [
+            f"{r[k]:.4f}" if k in ("L1", "L1_inv", "L1_rel", "sc_inv") else f"{r[k]:.2f}"
+            for k in TABLE
+        ]
         lines.append(f"| {labels[m]} | " + " | ".join(cells) + f" | {r['density']:.1f} |")
     return "\n".join(lines)
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checkpoint", default=None, help="checkpoint for the 'shipped' row (default load_pretrained())")
+    ap.add_argument(
+        "--checkpoint",
+        default=None,
+        help="checkpoint for the 'shipped' row (default load_pretrained())",
+    )
     ap.add_argument("--count", type=int, default=20, help="synthetic test scenes (default 20)")
-    ap.add_argument("--size", default="default", help="network size HxW for the real scenes; 'default' (the CLI's "
-                    "default): each image scaled down to the shipped model's config.max_side (or --max-side), "
-                    "then rounded to multiples of 32; 'input': each image's own size rounded to multiples of 32")
-    ap.add_argument("--max-side", type=int, default=None, help="set the shipped model's config.max_side (a "
-                    "training checkpoint has none) for --size default")
-    ap.add_argument("--synthetic-size", default="64x96", help="render (and network) size of the synthetic scenes")
+    ap.add_argument(
+        "--size",
+        default="default",
+        help="network size HxW for the real scenes; 'default' (the CLI's "
+        "default): each image scaled down to the shipped model's config.max_side (or --max-side), "
+        "then rounded to multiples of 32; 'input': each image's own size rounded to multiples of 32",
+    )
+    ap.add_argument(
+        "--max-side",
+        type=int,
+        default=None,
+        help="set the shipped model's config.max_side (a "
+        "training checkpoint has none) for --size default",
+    )
+    ap.add_argument(
+        "--synthetic-size",
+        default="64x96",
+        help="render (and network) size of the synthetic scenes",
+    )
     ap.add_argument("--num-planes", type=int, default=None, help="D (default: the shipped model's)")
-    ap.add_argument("--planes", default="auto", help="plane protocol: auto (default; see the docstring), camera, "
-                                                     "demon_gt, eth3d_sparse")
+    ap.add_argument(
+        "--planes",
+        default="auto",
+        help="plane protocol: auto (default; see the docstring), camera, demon_gt, eth3d_sparse",
+    )
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
     ap.add_argument("--seed", type=int, default=0, help="init seed of the untrained network")
-    ap.add_argument("--demon-pairs", type=Path,
-                    default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared")) / "data" / "demon-pairs")
-    ap.add_argument("--hololens", type=Path,
-                    default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared")) / "data" / "hololens-000")
-    ap.add_argument("--every", type=int, default=4, help="hololens sets: every N-th frame the reference (default 4)")
-    ap.add_argument("--sets", default="synthetic,demon,motorcycle", help="comma list of synthetic, demon, motorcycle, "
-                    "hololens-dev, hololens-test")
+    ap.add_argument(
+        "--demon-pairs",
+        type=Path,
+        default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared"))
+        / "data"
+        / "demon-pairs",
+    )
+    ap.add_argument(
+        "--hololens",
+        type=Path,
+        default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared"))
+        / "data"
+        / "hololens-000",
+    )
+    ap.add_argument(
+        "--every",
+        type=int,
+        default=4,
+        help="hololens sets: every N-th frame the reference (default 4)",
+    )
+    ap.add_argument(
+        "--sets",
+        default="synthetic,demon,motorcycle",
+        help="comma list of synthetic, demon, motorcycle, hololens-dev, hololens-test",
+    )
     ap.add_argument("--json", type=Path, default=None, help="also write every table's numbers here")
-    ap.add_argument("--previous", default=None, help="a second checkpoint, row 'previous' (e.g. the former default "
-                    "tiny-synthetic), run exactly as the shipped one (same size, D, planes)")
-    ap.add_argument("--methods", default=None, help=f"comma list of rows to run (default all of {','.join(METHODS)}; "
-                    "'previous' only with --previous); the ablation runs 'shipped'")
+    ap.add_argument(
+        "--previous",
+        default=None,
+        help="a second checkpoint, row 'previous' (e.g. the former default "
+        "tiny-synthetic), run exactly as the shipped one (same size, D, planes)",
+    )
+    ap.add_argument(
+        "--methods",
+        default=None,
+        help=f"comma list of rows to run (default all of {','.join(METHODS)}; "
+        "'previous' only with --previous); the ablation runs 'shipped'",
+    )
     args = ap.parse_args(argv)
-    methods = tuple(args.methods.split(",") if args.methods else
-                    [m for m in METHODS if m != "previous" or args.previous])
+    methods = tuple(
+        args.methods.split(",")
+        if args.methods
+        else [m for m in METHODS if m != "previous" or args.previous]
+    )
     if "previous" in methods and not args.previous:
         ap.error("--methods previous needs --previous CHECKPOINT")
     if not set(methods) <= set(METHODS):
-        ap.error(f"--methods: unknown {sorted(set(methods) - set(METHODS))}; known: {', '.join(METHODS)}")
+        ap.error(
+            f"--methods: unknown {sorted(set(methods) - set(METHODS))}; known: {', '.join(METHODS)}"
+        )
     if args.count < 0:
         ap.error(f"--count must be >= 0, got {args.count}")
     if args.planes == "gt_minmax":
@@ -259,32 +354,72 @@ def main(argv=None) -> int:
     if args.previous:
         models["previous"] = load_model(args.previous)[0].eval()
     D = args.num_planes or training_planes(ckpt, shipped.config)  # as the CLI
-    labels = {"shipped": f"shipped model ({ckpt_name})", "untrained": f"same network, untrained (seed {args.seed})",
-              "previous": f"previous default ({args.previous})",
-              "median": "constant depth = GT median", "classical": "classical_mvs",
-              "classical+check": "classical_mvs + geometric check"}
-    print(f"torch threads {torch.get_num_threads()} | D = {D} | planes {args.planes} | real scenes: network at "
-          f"{describe_size(size, shipped.config.max_side)} | synthetic: "
-          f"{args.count} test scenes at {synth_size[0]}x{synth_size[1]}, V = 2", flush=True)
+    labels = {
+        "shipped": f"shipped model ({ckpt_name})",
+        "untrained": f"same network, untrained (seed {args.seed})",
+        "previous": f"previous default ({args.previous})",
+        "median": "constant depth = GT median",
+        "classical": "classical_mvs",
+        "classical+check": "classical_mvs + geometric check",
+    }
+    print(
+        f"torch threads {torch.get_num_threads()} | D = {D} | planes {args.planes} | real scenes: network at "
+        f"{describe_size(size, shipped.config.max_side)} | synthetic: "
+        f"{args.count} test scenes at {synth_size[0]}x{synth_size[1]}, V = 2",
+        flush=True,
+    )
 
     results = []
     sets = args.sets.split(",")
     t0 = time.perf_counter()
     if "synthetic" in sets and args.count:
-        src = open_source("synthetic:test", views=2, size=synth_size, start=0, shuffle=False,
-                          synthetic_options=SYNTHETIC_SPLIT)
+        src = open_source(
+            "synthetic:test",
+            views=2,
+            size=synth_size,
+            start=0,
+            shuffle=False,
+            synthetic_options=SYNTHETIC_SPLIT,
+        )
         samples = [src.scene(i) for i in range(args.count)]
-        results.append(report(evaluate_set(f"synthetic test ({args.count})", samples, models, D=D, net_hw=synth_size,
-                                    planes=args.planes, methods=methods), labels))
+        results.append(
+            report(
+                evaluate_set(
+                    f"synthetic test ({args.count})",
+                    samples,
+                    models,
+                    D=D,
+                    net_hw=synth_size,
+                    planes=args.planes,
+                    methods=methods,
+                ),
+                labels,
+            )
+        )
     if "demon" in sets:
-
-        folders = sorted(p for p in args.demon_pairs.glob("*") if p.is_dir()) if args.demon_pairs.is_dir() else []
+        folders = (
+            sorted(p for p in args.demon_pairs.glob("*") if p.is_dir())
+            if args.demon_pairs.is_dir()
+            else []
+        )
         if not folders:
             print(f"DeMoN pairs: skipped (no scene folders in {args.demon_pairs})")
         else:
             samples = [s for f in folders for s in samples_of_scene(read_scene(f))]
-            results.append(report(evaluate_set(f"DeMoN pairs ({len(samples)} refs)", samples, models, D=D, net_hw=size,
-                                        planes=args.planes, methods=methods), labels))
+            results.append(
+                report(
+                    evaluate_set(
+                        f"DeMoN pairs ({len(samples)} refs)",
+                        samples,
+                        models,
+                        D=D,
+                        net_hw=size,
+                        planes=args.planes,
+                        methods=methods,
+                    ),
+                    labels,
+                )
+            )
     if "motorcycle" in sets:
         try:
             scene = read_middlebury_motorcycle()
@@ -292,8 +427,20 @@ def main(argv=None) -> int:
             print(f"Middlebury Motorcycle: skipped (reader failed: {exc})")
         else:
             samples = list(samples_of_scene(scene))
-            results.append(report(evaluate_set("Middlebury Motorcycle (left ref)", samples, models, D=D, net_hw=size,
-                                        planes=args.planes, methods=methods), labels))
+            results.append(
+                report(
+                    evaluate_set(
+                        "Middlebury Motorcycle (left ref)",
+                        samples,
+                        models,
+                        D=D,
+                        net_hw=size,
+                        planes=args.planes,
+                        methods=methods,
+                    ),
+                    labels,
+                )
+            )
     for part in ("dev", "test"):
         if f"hololens-{part}" not in sets:
             continue
@@ -301,8 +448,20 @@ def main(argv=None) -> int:
             print(f"HoloLens {part}: skipped (no folder {args.hololens})")
             continue
         samples = list(hololens_samples(args.hololens, part, args.every))
-        results.append(report(evaluate_set(f"HoloLens {part} ({len(samples)} refs)", samples, models, D=D,
-                                           net_hw=size, planes=args.planes, methods=methods), labels))
+        results.append(
+            report(
+                evaluate_set(
+                    f"HoloLens {part} ({len(samples)} refs)",
+                    samples,
+                    models,
+                    D=D,
+                    net_hw=size,
+                    planes=args.planes,
+                    methods=methods,
+                ),
+                labels,
+            )
+        )
     real = [r for r in results if not r["name"].startswith("synthetic")]
     if real:
         if {"shipped", "untrained", "median", "classical"} <= set(methods):
@@ -310,14 +469,33 @@ def main(argv=None) -> int:
             print(per_image_table(real, labels))
         mean = pooled(real, methods)
         n = sum(r["images"] for r in real)
-        print(f"\nMean over the {n} real images: " + ", ".join(
-            f"{m} L1_rel {v['L1_rel']:.4f} inlier_3 {v['inlier_3']:.2f}" for m, v in mean.items() if v)
-            + (f" | shipped / classical L1_rel = {mean['shipped']['L1_rel'] / mean['classical']['L1_rel']:.2f}x"
-               if {"shipped", "classical"} <= set(methods) else ""))
+        print(
+            f"\nMean over the {n} real images: "
+            + ", ".join(
+                f"{m} L1_rel {v['L1_rel']:.4f} inlier_3 {v['inlier_3']:.2f}"
+                for m, v in mean.items()
+                if v
+            )
+            + (
+                f" | shipped / classical L1_rel = {mean['shipped']['L1_rel'] / mean['classical']['L1_rel']:.2f}x"
+                if {"shipped", "classical"} <= set(methods)
+                else ""
+            )
+        )
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
     if args.json is not None:
-        args.json.write_text(json.dumps({"checkpoint": ckpt_name, "D": D, "size": args.size, "max_side":
-                                         shipped.config.max_side, "results": results}, indent=1))
+        args.json.write_text(
+            json.dumps(
+                {
+                    "checkpoint": ckpt_name,
+                    "D": D,
+                    "size": args.size,
+                    "max_side": shipped.config.max_side,
+                    "results": results,
+                },
+                indent=1,
+            )
+        )
     return 0
 
 

@@ -32,7 +32,9 @@ def setup(dtype=torch.float32):
     K = torch.tensor([[[100.0, 0, 63.5], [0, 100.0, 47.5], [0, 0, 1]]], dtype=dtype)
     import kornia
 
-    R = kornia.geometry.conversions.axis_angle_to_rotation_matrix(torch.tensor([[0.02, -0.05, 0.01]], dtype=dtype))
+    R = kornia.geometry.conversions.axis_angle_to_rotation_matrix(
+        torch.tensor([[0.02, -0.05, 0.01]], dtype=dtype)
+    )
     T = torch.eye(4, dtype=dtype)[None].clone()
     T[:, :3, :3] = R
     T[0, :3, 3] = torch.tensor([0.2, 0.02, 0.03], dtype=dtype)
@@ -45,7 +47,11 @@ def kornia_sweep(src, planes, K, T):
 
     R, t = T[:, :3, :3], T[:, :3, 3:]
     e_z = torch.tensor([0.0, 0.0, 1.0], dtype=src.dtype)
-    Hs = K[:, None] @ (R[:, None] + planes[..., None, None] * (t @ e_z[None, None])[:, None]) @ torch.linalg.inv(K)[:, None]
+    Hs = (
+        K[:, None]
+        @ (R[:, None] + planes[..., None, None] * (t @ e_z[None, None])[:, None])
+        @ torch.linalg.inv(K)[:, None]
+    )
     Hs = torch.linalg.inv(Hs.reshape(-1, 3, 3))  # (B*D, 3, 3); warp_perspective wants src -> dst
     expanded = src[:, None].expand(B, D, C, H, W).reshape(B * D, C, H, W)
     warped = kornia.geometry.transform.warp_perspective(expanded, Hs, (H, W), align_corners=True)
@@ -56,7 +62,9 @@ def memory(chunk: str) -> dict:
     torch.set_num_threads(1)
     src, planes, K, T = setup()
     c = None if chunk == "none" else int(chunk)
-    mvsgeom.plane_sweep(src[..., :8, :8], planes, K, K, T, chunk=c)  # warm up the allocator and kernels
+    mvsgeom.plane_sweep(
+        src[..., :8, :8], planes, K, K, T, chunk=c
+    )  # warm up the allocator and kernels
     extra = _util.peak_extra_bytes(lambda: mvsgeom.plane_sweep(src, planes, K, K, T, chunk=c))
     return {"chunk": chunk, "peak_extra": extra, "output": B * C * D * H * W * 4}
 
@@ -72,8 +80,12 @@ def main() -> None:
     theirs = kornia_sweep(src, planes, K, T)
     out_copy = ours.clone()
     xy, _, front = mvsgeom.project_disparity(planes, K, K, T, size=(H, W))
-    interior = front & (xy[..., 0] > 1) & (xy[..., 0] < W - 2) & (xy[..., 1] > 1) & (xy[..., 1] < H - 2)
-    inner = (ours - theirs).abs().amax(1)[interior]  # at the image border Kornia blends with the zero padding
+    interior = (
+        front & (xy[..., 0] > 1) & (xy[..., 0] < W - 2) & (xy[..., 1] > 1) & (xy[..., 1] < H - 2)
+    )
+    inner = (
+        (ours - theirs).abs().amax(1)[interior]
+    )  # at the image border Kornia blends with the zero padding
     print(f"setting: B={B} C={C} D={D} {H}x{W} float32, threads={torch.get_num_threads()}")
     print(f"agreement with Kornia (interior): max |diff| = {inner.max():.2e}")
     t = _util.interleaved(
@@ -89,12 +101,20 @@ def main() -> None:
     print("\ntime (median of interleaved rounds), ratio to plane_sweep:")
     for k, v in t.items():
         print(f"  {k:26s} {v * 1e3:8.2f} ms   x{v / base:5.2f}")
-    print(f"\n  kornia / plane_sweep       = {t['kornia warp_perspective'] / base:5.2f}  (>= 1.5 required)")
-    print(f"  plane_sweep / output copy  = {base / t['copy of the output']:5.2f}  (<= 2.5 required)")
-    print("\npeak extra resident memory during the call (fresh process each), ratio to the output size:")
+    print(
+        f"\n  kornia / plane_sweep       = {t['kornia warp_perspective'] / base:5.2f}  (>= 1.5 required)"
+    )
+    print(
+        f"  plane_sweep / output copy  = {base / t['copy of the output']:5.2f}  (<= 2.5 required)"
+    )
+    print(
+        "\npeak extra resident memory during the call (fresh process each), ratio to the output size:"
+    )
     for chunk in ("none", "8"):
         r = _util.run_isolated("bench_sweep", "memory", chunk)
-        print(f"  chunk={chunk:5s} {r['peak_extra'] / 2**20:7.1f} MiB  x{r['peak_extra'] / r['output']:.2f} of {r['output'] / 2**20:.1f} MiB")
+        print(
+            f"  chunk={chunk:5s} {r['peak_extra'] / 2**20:7.1f} MiB  x{r['peak_extra'] / r['output']:.2f} of {r['output'] / 2**20:.1f} MiB"
+        )
     print("  (chunk=8: <= 1.2 required)")
 
 

@@ -22,7 +22,9 @@ import torch
 from atvsnet.checkpoint import config_from_dict, load_checkpoint, save_weights
 
 
-def blend(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], t: float) -> dict[str, torch.Tensor]:
+def blend(
+    a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], t: float
+) -> dict[str, torch.Tensor]:
     """``(1 - t) a + t b`` for every float tensor (computed in float64), the others copied; ValueError
     if the keys, shapes or integer tensors differ or ``t`` is outside [0, 1]."""
     if not 0 <= t <= 1:
@@ -33,7 +35,9 @@ def blend(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], t: float) -> d
     for k, vb in b.items():
         va = a[k]
         if va.shape != vb.shape:
-            raise ValueError(f"{k}: shapes {tuple(va.shape)} and {tuple(vb.shape)} differ (not one network)")
+            raise ValueError(
+                f"{k}: shapes {tuple(va.shape)} and {tuple(vb.shape)} differ (not one network)"
+            )
         if vb.is_floating_point():
             out[k] = ((1 - t) * va.double() + t * vb.double()).to(vb.dtype)
         elif torch.equal(va, vb):
@@ -49,7 +53,12 @@ def main(argv=None) -> int:
     ap.add_argument("b", help="checkpoint B (weight t)")
     ap.add_argument("--t", type=float, required=True, help="weight of B, in [0, 1]")
     ap.add_argument("--out", type=Path, required=True, help="the blended weights (.pt)")
-    ap.add_argument("--max-side", type=int, default=None, help="set the config's max_side (the default network size)")
+    ap.add_argument(
+        "--max-side",
+        type=int,
+        default=None,
+        help="set the config's max_side (the default network size)",
+    )
     args = ap.parse_args(argv)
     ca, cb = load_checkpoint(args.a), load_checkpoint(args.b)
     if ca["config"] != cb["config"]:
@@ -61,9 +70,15 @@ def main(argv=None) -> int:
     config = config_from_dict(cb["config"])
     if args.max_side is not None:
         config = dataclasses.replace(config, max_side=args.max_side)
-    save_weights(config, state, args.out, step=cb.get("step", 0), train=cb.get("train"),
-                 note=f"{1 - args.t:g} x {args.a} (step {ca.get('step', 0)}) + {args.t:g} x {args.b} "
-                      f"(step {cb.get('step', 0)})")
+    save_weights(
+        config,
+        state,
+        args.out,
+        step=cb.get("step", 0),
+        train=cb.get("train"),
+        note=f"{1 - args.t:g} x {args.a} (step {ca.get('step', 0)}) + {args.t:g} x {args.b} "
+        f"(step {cb.get('step', 0)})",
+    )
     print(f"wrote {args.out}")
     return 0
 

@@ -27,16 +27,39 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, ROOT)
 
 # tests that exercise devices, dtypes and autocast; on CUDA they pick the GPU where they can
-GPU_TESTS = ["tests/test_autocast.py", "tests/test_precision.py", "tests/test_geom_sweep.py", "tests/test_geom_warp.py",
-             "tests/test_model.py", "tests/test_train.py"]
+GPU_TESTS = [
+    "tests/test_autocast.py",
+    "tests/test_precision.py",
+    "tests/test_geom_sweep.py",
+    "tests/test_geom_warp.py",
+    "tests/test_model.py",
+    "tests/test_train.py",
+]
 
 
 def run_tests(timeout: int) -> str:
-    cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", "-m", "not slow", *GPU_TESTS]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pytest",
+        "-q",
+        "-x",
+        "-p",
+        "no:cacheprovider",
+        "-m",
+        "not slow",
+        *GPU_TESTS,
+    ]
     t0 = time.perf_counter()
     try:
-        out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout,
-                             env={**os.environ, "PYTHONPATH": ROOT})
+        out = subprocess.run(
+            cmd,
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            env={**os.environ, "PYTHONPATH": ROOT},
+        )
     except subprocess.TimeoutExpired:
         return f"timed out after {timeout} s"
     last = (out.stdout.strip().splitlines() or ["(no output)"])[-1]
@@ -81,8 +104,10 @@ def train_steps(steps: int, dev: torch.device, size=(256, 384, 64)) -> str:
         losses.append(float(loss))
     ok = all(math.isfinite(x) for x in losses)
     rest = times[1:] or times
-    return (f"{steps} steps, paper config, V=3, {W}x{H}, D={D}, {dtype}: {sorted(rest)[len(rest) // 2]:.3f} s/step "
-            f"(first {times[0]:.2f} s), losses {'finite' if ok else 'NOT finite'} {losses[0]:.4f} -> {losses[-1]:.4f}")
+    return (
+        f"{steps} steps, paper config, V=3, {W}x{H}, D={D}, {dtype}: {sorted(rest)[len(rest) // 2]:.3f} s/step "
+        f"(first {times[0]:.2f} s), losses {'finite' if ok else 'NOT finite'} {losses[0]:.4f} -> {losses[-1]:.4f}"
+    )
 
 
 def paper_inference(dev: torch.device, size=(640, 960, 128)) -> list[tuple[str, str]]:
@@ -97,8 +122,10 @@ def paper_inference(dev: torch.device, size=(640, 960, 128)) -> list[tuple[str, 
     inputs = {k: v.to(dev) for k, v in make_inputs(5, H, W, D).items()}
     cuda = dev.type == "cuda"
     rows, outs, times = [], {}, {}
-    for name, precision, fmt in (("fp32, contiguous", "fp32", torch.contiguous_format),
-                                 (f"{describe('auto', dev)}, channels-last (default)", "auto", torch.channels_last_3d)):
+    for name, precision, fmt in (
+        ("fp32, contiguous", "fp32", torch.contiguous_format),
+        (f"{describe('auto', dev)}, channels-last (default)", "auto", torch.channels_last_3d),
+    ):
         model.set_volume_format(fmt)
         with torch.inference_mode(), autocast(precision, dev):
             model(**inputs)  # warm-up (cuDNN autotuning, allocator)
@@ -113,7 +140,12 @@ def paper_inference(dev: torch.device, size=(640, 960, 128)) -> list[tuple[str, 
         rows.append((f"paper {W}x{H} D={D} V=5, {name}", f"{times[name]:.2f} s{peak}"))
     a, b = list(outs)
     rel = ((outs[b] - outs[a]).abs() / outs[a].abs().clamp_min(1e-6)).flatten()
-    rows.append(("ratio fp32 / default", f"{times[a] / times[b]:.2f}x; rel. disparity diff median {rel.median():.2e}"))
+    rows.append(
+        (
+            "ratio fp32 / default",
+            f"{times[a] / times[b]:.2f}x; rel. disparity diff median {rel.median():.2e}",
+        )
+    )
     return rows
 
 
@@ -121,21 +153,36 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=5, help="AMP training steps (default 5)")
     ap.add_argument("--skip-tests", action="store_true", help="only the timings")
-    ap.add_argument("--test-timeout", type=int, default=300, help="seconds for the tests (default 300)")
-    ap.add_argument("--cpu-smoke", action="store_true", help=argparse.SUPPRESS)  # the script's own check, tiny sizes
+    ap.add_argument(
+        "--test-timeout", type=int, default=300, help="seconds for the tests (default 300)"
+    )
+    ap.add_argument(
+        "--cpu-smoke", action="store_true", help=argparse.SUPPRESS
+    )  # the script's own check, tiny sizes
     args = ap.parse_args()
     if args.cpu_smoke:
         dev = torch.device("cpu")
-        for k, v in [("AMP training", train_steps(2, dev, (64, 96, 16))), *paper_inference(dev, (64, 96, 16))]:
+        for k, v in [
+            ("AMP training", train_steps(2, dev, (64, 96, 16))),
+            *paper_inference(dev, (64, 96, 16)),
+        ]:
             print(f"| {k} | {v} |  (CPU smoke run, tiny sizes: not a GPU result)")
         return 0
     if not torch.cuda.is_available():
-        print("gpu_check: CUDA is not available on this machine (torch "
-              f"{torch.__version__}, cuda build {torch.version.cuda}); nothing measured.", file=sys.stderr)
+        print(
+            "gpu_check: CUDA is not available on this machine (torch "
+            f"{torch.__version__}, cuda build {torch.version.cuda}); nothing measured.",
+            file=sys.stderr,
+        )
         return 2
     t0 = time.perf_counter()
-    rows = [("device", f"{torch.cuda.get_device_name()} (torch {torch.__version__}, CUDA {torch.version.cuda}, "
-                       f"bf16 {'yes' if torch.cuda.is_bf16_supported() else 'no'})")]
+    rows = [
+        (
+            "device",
+            f"{torch.cuda.get_device_name()} (torch {torch.__version__}, CUDA {torch.version.cuda}, "
+            f"bf16 {'yes' if torch.cuda.is_bf16_supported() else 'no'})",
+        )
+    ]
     if not args.skip_tests:
         rows.append(("tests", run_tests(args.test_timeout)))
     dev = torch.device("cuda")

@@ -20,7 +20,11 @@ from pathlib import Path
 
 def read_losses(run: Path) -> tuple[list[int], list[float]]:
     """Steps and training losses of a run folder's ``metrics.jsonl``."""
-    rows = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if line.strip()]
+    rows = [
+        json.loads(line)
+        for line in (run / "metrics.jsonl").read_text().splitlines()
+        if line.strip()
+    ]
     return [int(r["step"]) for r in rows], [float(r["loss"]) for r in rows]
 
 
@@ -33,18 +37,27 @@ def running_mean(values: list[float], window: int) -> list[float]:
     """
     out = []
     for i in range(len(values)):
-        part = values[max(0, i - window + 1): i + 1]
+        part = values[max(0, i - window + 1) : i + 1]
         out.append(sum(part) / len(part))
     return out
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", type=Path, action="append", required=True, help="a run folder (repeatable)")
+    ap.add_argument(
+        "--run", type=Path, action="append", required=True, help="a run folder (repeatable)"
+    )
     ap.add_argument("--evals", type=Path, default=None, help="JSON of evaluation series per step")
-    ap.add_argument("--evals-reference", action="append", default=[], metavar="NAME=VALUE",
-                    help="a horizontal reference line on the evaluation axis (repeatable)")
-    ap.add_argument("--window", type=int, default=10, help="running-mean window in logged lines (default 10)")
+    ap.add_argument(
+        "--evals-reference",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a horizontal reference line on the evaluation axis (repeatable)",
+    )
+    ap.add_argument(
+        "--window", type=int, default=10, help="running-mean window in logged lines (default 10)"
+    )
     ap.add_argument("--out", type=Path, required=True, help="PNG to write")
     args = ap.parse_args(argv)
     import matplotlib
@@ -53,13 +66,20 @@ def main(argv=None) -> int:
     import matplotlib.pyplot as plt
 
     evals = json.loads(args.evals.read_text()) if args.evals else {}
-    fig, axes = plt.subplots(1, 2 if evals else 1, figsize=(11 if evals else 6, 3.6), dpi=110, squeeze=False)
+    fig, axes = plt.subplots(
+        1, 2 if evals else 1, figsize=(11 if evals else 6, 3.6), dpi=110, squeeze=False
+    )
     ax = axes[0, 0]
     for run in args.run:
         steps, losses = read_losses(run)
-        line, = ax.plot(steps, losses, lw=0.6, alpha=0.35)
-        ax.plot(steps, running_mean(losses, args.window), lw=1.6, color=line.get_color(),
-                label=f"{run.name} (running mean of {args.window})")
+        (line,) = ax.plot(steps, losses, lw=0.6, alpha=0.35)
+        ax.plot(
+            steps,
+            running_mean(losses, args.window),
+            lw=1.6,
+            color=line.get_color(),
+            label=f"{run.name} (running mean of {args.window})",
+        )
     ax.set_xlabel("step of the run")
     ax.set_ylabel("training loss")
     ax.legend(fontsize=7)
@@ -71,7 +91,9 @@ def main(argv=None) -> int:
         for item in args.evals_reference:
             name, _, value = item.partition("=")
             ax.axhline(float(value), ls="--", lw=1, color="grey")
-            ax.annotate(name, (ax.get_xlim()[0], float(value)), fontsize=7, va="bottom", color="grey")
+            ax.annotate(
+                name, (ax.get_xlim()[0], float(value)), fontsize=7, va="bottom", color="grey"
+            )
         ax.set_xlabel("step of the run (checkpoint)")
         ax.set_ylabel("L1_rel")
         ax.legend(fontsize=7)

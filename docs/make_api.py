@@ -1,7 +1,7 @@
 """Regenerate docs/api.md from the public names' signatures and docstrings.
 
-    .venv/bin/python docs/make_api.py          # rewrite docs/api.md
-    .venv/bin/python docs/make_api.py --check  # exit 1 if docs/api.md is stale (a test runs this)
+.venv/bin/python docs/make_api.py          # rewrite docs/api.md
+.venv/bin/python docs/make_api.py --check  # exit 1 if docs/api.md is stale (a test runs this)
 """
 
 from __future__ import annotations
@@ -45,10 +45,14 @@ def render() -> str:
             obj = getattr(pkg, name)
             module = getattr(obj, "__module__", pkg_name)
             if inspect.isclass(obj) or inspect.isfunction(obj):
-                out.append(f"\n### `{name}`\n\n```python\n{_signature(name, obj)}\n```\n\n{_summary(obj)} (`{module}`)\n")
+                out.append(
+                    f"\n### `{name}`\n\n```python\n{_signature(name, obj)}\n```\n\n{_summary(obj)} (`{module}`)\n"
+                )
             elif inspect.ismodule(obj):
                 out.append(f"\n### `{pkg_name}.{name}`\n\n{_summary(obj)}\n")
-            elif isinstance(obj, dict) and any(callable(v) or isinstance(v, tuple) for v in obj.values()):
+            elif isinstance(obj, dict) and any(
+                callable(v) or isinstance(v, tuple) for v in obj.values()
+            ):
                 out.append(f"\n### `{name}`\n\nkeys `{list(obj)}`\n")  # values would show addresses
             else:
                 out.append(f"\n### `{name}`\n\n`{obj!r}`\n")

@@ -35,9 +35,19 @@ from .selfsup import (
 )
 from .sweep import plane_sweep
 from .transforms import CenterCrop, Compose, RandomCrop, Resize, crop_scene, resize_scene
-from .views import SOURCE_RULES, select_by_baseline, select_by_scores, select_nearest, select_sources
+from .views import (
+    SOURCE_RULES,
+    select_by_baseline,
+    select_by_scores,
+    select_nearest,
+    select_sources,
+)
 from .volumes import concat_volume, groupwise_correlation, variance_volume
-from .viewselect import depth_ranges_from_points, view_selection_scores, view_selection_scores_from_depth
+from .viewselect import (
+    depth_ranges_from_points,
+    view_selection_scores,
+    view_selection_scores_from_depth,
+)
 from .warp import rescale_disparity, warp_by_disparity
 
 __version__ = "0.1.0"

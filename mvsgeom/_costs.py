@@ -22,7 +22,11 @@ def _window_diff(c: torch.Tensor, radius: int, dim: int) -> torch.Tensor:
         hi = c.index_select(dim, (idx + radius).clamp_max(n - 1))
         lo_idx = idx - radius - 1
         lo = c.index_select(dim, lo_idx.clamp_min(0))
-        mask = (lo_idx >= 0).to(c.dtype).reshape([-1 if d == dim % c.ndim else 1 for d in range(c.ndim)])
+        mask = (
+            (lo_idx >= 0)
+            .to(c.dtype)
+            .reshape([-1 if d == dim % c.ndim else 1 for d in range(c.ndim)])
+        )
         return hi - lo * mask
     out = torch.empty_like(c)
     nar = lambda t, start, length: t.narrow(dim, start, length)  # noqa: E731
@@ -49,7 +53,14 @@ class GreySweep:
     and values equal :func:`mvsgeom.plane_sweep`'s; the tests pin it to it.
     """
 
-    def __init__(self, src: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, size: tuple[int, int]):
+    def __init__(
+        self,
+        src: torch.Tensor,
+        K_ref: torch.Tensor,
+        K_src: torch.Tensor,
+        src_T_ref: torch.Tensor,
+        size: tuple[int, int],
+    ):
         # src (C, Hs, Ws); K_ref, K_src (1, 3, 3); src_T_ref (1, 4, 4)
         self.size = size
         self.Au, self.b = ray_terms(K_ref, K_src, src_T_ref, *size)  # (1, 3, P), (1, 3)
@@ -62,7 +73,13 @@ class GreySweep:
         planes = planes.to(self.Au.dtype)[None]
         usable = torch.isfinite(planes) & (planes >= 0)
         xy, front = project_planes(self.Au, self.b, planes, usable)
-        out, valid = sample(self.src, xy.view(1, d * H, W, 2), front.view(1, d * H, W), mode="bilinear", overwrite=True)
+        out, valid = sample(
+            self.src,
+            xy.view(1, d * H, W, 2),
+            front.view(1, d * H, W),
+            mode="bilinear",
+            overwrite=True,
+        )
         return out.view(-1, d, H, W), valid.view(d, H, W)
 
 
@@ -95,7 +112,9 @@ class ZNCC:
         sums = box_sum(buf, self.radius)
         s_w, s_ww, s_wr = sums[:d], sums[d : 2 * d], sums[2 * d :]
         cov = s_wr.addcmul_(s_w, self.mu_r, value=-1)  # n cov
-        var = s_ww.sub_(s_w.square_().mul_(self.inv_n)).clamp_min_(0).add_(self.n_s2)  # n (var_w + s^2)
+        var = (
+            s_ww.sub_(s_w.square_().mul_(self.inv_n)).clamp_min_(0).add_(self.n_s2)
+        )  # n (var_w + s^2)
         zncc = cov.mul_(var.rsqrt_()).mul_(self.r_scale)
         return zncc.neg_().add_(1).clamp_(0, 2)
 
@@ -110,7 +129,14 @@ def insert_best_k(best: torch.Tensor, cost: torch.Tensor) -> None:
         best[j] = lo
 
 
-def _scan(cost: torch.Tensor, guide: torch.Tensor | None, diagonal: bool, p1: float, p2: float, gamma: float | None) -> torch.Tensor:
+def _scan(
+    cost: torch.Tensor,
+    guide: torch.Tensor | None,
+    diagonal: bool,
+    p1: float,
+    p2: float,
+    gamma: float | None,
+) -> torch.Tensor:
     """SGM along the last axis, both ways: straight paths, plus the diagonals if asked.
 
     ``cost (D, A, L)``: the scan runs over ``L``. On a diagonal path the predecessor of row
@@ -139,7 +165,11 @@ def _scan(cost: torch.Tensor, guide: torch.Tensor | None, diagonal: bool, p1: fl
     if gamma is not None:
         G = torch.stack([guide, guide.flip(-1)]).permute(2, 0, 1).contiguous()  # (L, 2, A)
         gbuf = guide.new_zeros(2, n, A + 2)
-        gprev = gbuf.as_strided((2, n, A), (gbuf.stride(0), gbuf.stride(1) + 1, 1)) if diagonal else gbuf[..., 1 : A + 1]
+        gprev = (
+            gbuf.as_strided((2, n, A), (gbuf.stride(0), gbuf.stride(1) + 1, 1))
+            if diagonal
+            else gbuf[..., 1 : A + 1]
+        )
         gvalid = torch.zeros_like(gbuf, dtype=torch.bool)
         gvalid[..., 1 : A + 1] = True
         gok = gvalid.as_strided(gprev.shape, gprev.stride()) if diagonal else gvalid[..., 1 : A + 1]
@@ -162,7 +192,15 @@ def _scan(cost: torch.Tensor, guide: torch.Tensor | None, diagonal: bool, p1: fl
     return out[0] + out[1].flip(-1)
 
 
-def sgm(cost: torch.Tensor, p1: float, p2: float, *, paths: int = 8, guide: torch.Tensor | None = None, gamma: float | None = None) -> torch.Tensor:
+def sgm(
+    cost: torch.Tensor,
+    p1: float,
+    p2: float,
+    *,
+    paths: int = 8,
+    guide: torch.Tensor | None = None,
+    gamma: float | None = None,
+) -> torch.Tensor:
     """Semi-global aggregation (Hirschmueller 2008) of a ``(D, H, W)`` volume over 4 or 8 paths.
 
     Labels are the plane indices: a step of one plane between neighbouring pixels costs
@@ -171,7 +209,9 @@ def sgm(cost: torch.Tensor, p1: float, p2: float, *, paths: int = 8, guide: torc
     """
     g_t = None if guide is None else guide.T
     horizontal = _scan(cost, guide, paths == 8, p1, p2, gamma)  # paths along W (and the diagonals)
-    vertical = _scan(cost.transpose(1, 2), g_t, False, p1, p2, gamma).transpose(1, 2)  # paths along H
+    vertical = _scan(cost.transpose(1, 2), g_t, False, p1, p2, gamma).transpose(
+        1, 2
+    )  # paths along H
     return horizontal + vertical
 
 

@@ -32,7 +32,9 @@ import torch
 import torch.nn.functional as F
 
 _OUTSIDE = -8.0  # a normalized coordinate whose whole bilinear footprint is outside
-_CHECKED_DEVICES = ("cpu",)  # where finite_part may test finiteness on the host (no device to wait for)
+_CHECKED_DEVICES = (
+    "cpu",
+)  # where finite_part may test finiteness on the host (no device to wait for)
 
 
 def bounds_tolerance(dtype: torch.dtype) -> float:
@@ -57,7 +59,13 @@ def in_bounds(xy: torch.Tensor, height: int, width: int, mode: str) -> torch.Ten
 
 
 def to_grid(
-    xy: torch.Tensor, valid: torch.Tensor, height: int, width: int, *, mode: str, overwrite: bool = False
+    xy: torch.Tensor,
+    valid: torch.Tensor,
+    height: int,
+    width: int,
+    *,
+    mode: str,
+    overwrite: bool = False,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Pixel coordinates -> ``grid_sample`` grid with the mask folded in.
 
@@ -77,8 +85,12 @@ def to_grid(
         xy = xy.float()
     elif inplace and not overwrite:
         xy = xy.clone()
-    scale = torch.tensor([2.0 / max(width - 1, 1), 2.0 / max(height - 1, 1)], dtype=xy.dtype, device=xy.device)
-    offset = torch.tensor([-1.0 if width > 1 else 0.0, -1.0 if height > 1 else 0.0], dtype=xy.dtype, device=xy.device)
+    scale = torch.tensor(
+        [2.0 / max(width - 1, 1), 2.0 / max(height - 1, 1)], dtype=xy.dtype, device=xy.device
+    )
+    offset = torch.tensor(
+        [-1.0 if width > 1 else 0.0, -1.0 if height > 1 else 0.0], dtype=xy.dtype, device=xy.device
+    )
     if mode == "nearest":
         xy = xy.round_() if inplace else xy.round()
     x, y = xy[..., 0], xy[..., 1]
@@ -86,7 +98,9 @@ def to_grid(
         x.clamp_(0, width - 1)  # a no-op inside the bounds; NaN and the outside are masked below
         y.clamp_(0, height - 1)
         grid = xy.mul_(scale).add_(offset)
-        grid[..., 0].masked_fill_(~mask, _OUTSIDE)  # x alone far outside puts the whole footprint outside
+        grid[..., 0].masked_fill_(
+            ~mask, _OUTSIDE
+        )  # x alone far outside puts the whole footprint outside
     else:
         xy = torch.stack([x.clamp(0, width - 1), y.clamp(0, height - 1)], -1)
         grid = torch.where(mask[..., None], xy * scale + offset, torch.full_like(xy, _OUTSIDE))
@@ -110,11 +124,20 @@ def grid_sample(src: torch.Tensor, grid: torch.Tensor, mode: str) -> torch.Tenso
     grid = grid.to(work.dtype)
     kw = dict(mode=mode, padding_mode="zeros", align_corners=True)
     B, C, Hs, Ws = work.shape
-    if grid.requires_grad or work.device.type != "cpu" or torch.get_num_threads() == 1 or C == 1 or B >= torch.get_num_threads():
+    if (
+        grid.requires_grad
+        or work.device.type != "cpu"
+        or torch.get_num_threads() == 1
+        or C == 1
+        or B >= torch.get_num_threads()
+    ):
         out = F.grid_sample(work, grid, **kw)
     else:
         N, M = grid.shape[1:3]
-        outs = [F.grid_sample(work[i].reshape(C, 1, Hs, Ws), grid[i : i + 1].expand(C, N, M, 2), **kw) for i in range(B)]
+        outs = [
+            F.grid_sample(work[i].reshape(C, 1, Hs, Ws), grid[i : i + 1].expand(C, N, M, 2), **kw)
+            for i in range(B)
+        ]
         out = outs[0].view(1, C, N, M) if B == 1 else torch.stack(outs).view(B, C, N, M)
     return out.to(src.dtype)
 
@@ -132,7 +155,8 @@ def finite_part(src: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
     finite = torch.isfinite(src)
     bad = ~finite.all(1, keepdim=True)
     return torch.where(finite, src, torch.zeros((), dtype=src.dtype, device=src.device)), bad.to(
-        torch.promote_types(src.dtype, torch.float32))
+        torch.promote_types(src.dtype, torch.float32)
+    )
 
 
 def _weight_tolerance(dtype: torch.dtype) -> float:
@@ -161,7 +185,9 @@ def sample(
     grid, mask = to_grid(xy, valid, height, width, mode=mode, overwrite=overwrite)
     src, bad = finite_part(src)
     if bad is not None:  # samples that give weight to a non-finite pixel: masked, moved outside
-        hit = grid_sample(bad, grid.detach(), mode)[:, 0] > _weight_tolerance(bad.dtype)  # (B, N, M)
+        hit = grid_sample(bad, grid.detach(), mode)[:, 0] > _weight_tolerance(
+            bad.dtype
+        )  # (B, N, M)
         mask = mask & ~hit
         grid = grid.masked_fill(hit[..., None], _OUTSIDE)
     out = grid_sample(src, grid, mode)
@@ -171,7 +197,12 @@ def sample(
 
 
 def sample_map(
-    values: torch.Tensor, values_valid: torch.Tensor, xy: torch.Tensor, valid: torch.Tensor, *, mode: str
+    values: torch.Tensor,
+    values_valid: torch.Tensor,
+    xy: torch.Tensor,
+    valid: torch.Tensor,
+    *,
+    mode: str,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Sample a map that has holes: a sample is valid only if every contributing pixel is.
 

@@ -68,7 +68,9 @@ def similarity_align(src: torch.Tensor, dst: torch.Tensor) -> Similarity:
     d[2] = torch.where(d[2] == 0, d.new_tensor(1.0), d[2])
     R = U @ torch.diag(d) @ Vh
     ok = var_s > 0
-    scale = torch.where(ok, (S * d).sum() / torch.where(ok, var_s, torch.ones_like(var_s)), torch.zeros_like(var_s))
+    scale = torch.where(
+        ok, (S * d).sum() / torch.where(ok, var_s, torch.ones_like(var_s)), torch.zeros_like(var_s)
+    )
     R = torch.where(ok, R, torch.eye(3, dtype=src.dtype, device=src.device))
     t = mu_d - scale * R @ mu_s
     return Similarity(scale, R, t)

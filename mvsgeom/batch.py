@@ -55,34 +55,58 @@ class SceneBatch:
     def planes(self, num: int, *, endpoint: bool = True, view: int = 0) -> torch.Tensor:
         """``(B, D)`` disparity planes over ``disparity_range[:, view]`` (``planes_from_range``)."""
         if self.disparity_range is None:
-            raise ValueError("SceneBatch.planes: the batch has no disparity_range (set a plane protocol)")
+            raise ValueError(
+                "SceneBatch.planes: the batch has no disparity_range (set a plane protocol)"
+            )
         return planes_from_range(self.disparity_range[:, view], num, endpoint=endpoint)
 
-    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None,
-           non_blocking: bool = False) -> SceneBatch:
+    def to(
+        self,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
+        non_blocking: bool = False,
+    ) -> SceneBatch:
         """Move tensors (and cast floating ones to ``dtype`` when given)."""
+
         def mv(t: torch.Tensor | None) -> torch.Tensor | None:
             if t is None:
                 return None
-            return t.to(device=device, dtype=dtype if t.is_floating_point() else None, non_blocking=non_blocking)
+            return t.to(
+                device=device,
+                dtype=dtype if t.is_floating_point() else None,
+                non_blocking=non_blocking,
+            )
 
-        return dataclasses.replace(self, images=mv(self.images), K=mv(self.K), cam_T_world=mv(self.cam_T_world),
-                                   depth=mv(self.depth), disparity_range=mv(self.disparity_range),
-                                   extras={k: mv(v) for k, v in self.extras.items()})
+        return dataclasses.replace(
+            self,
+            images=mv(self.images),
+            K=mv(self.K),
+            cam_T_world=mv(self.cam_T_world),
+            depth=mv(self.depth),
+            disparity_range=mv(self.disparity_range),
+            extras={k: mv(v) for k, v in self.extras.items()},
+        )
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict of the fields (tensors and metadata)."""
-        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "extras"}
+        out = {
+            f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "extras"
+        }
         out.update(self.extras)
         return out
 
     def pin_memory(self) -> SceneBatch:
         """For ``DataLoader(pin_memory=True)``."""
         pin = lambda t: None if t is None else t.pin_memory()  # noqa: E731
-        return dataclasses.replace(self, images=pin(self.images), K=pin(self.K), cam_T_world=pin(self.cam_T_world),
-                                   depth=pin(self.depth), disparity_range=pin(self.disparity_range),
-                                   extras={k: pin(v) for k, v in self.extras.items()})
-
+        return dataclasses.replace(
+            self,
+            images=pin(self.images),
+            K=pin(self.K),
+            cam_T_world=pin(self.cam_T_world),
+            depth=pin(self.depth),
+            disparity_range=pin(self.disparity_range),
+            extras={k: pin(v) for k, v in self.extras.items()},
+        )
 
 
 def collate_scenes(scenes: Sequence[Scene]) -> SceneBatch:
@@ -103,8 +127,10 @@ def collate_scenes(scenes: Sequence[Scene]) -> SceneBatch:
     shape = tuple(first.images.shape)
     for i, s in enumerate(scenes):
         if tuple(s.images.shape) != shape or s.images.dtype != first.images.dtype:
-            raise ValueError(f"collate_scenes: scene {i} has images {tuple(s.images.shape)} {s.images.dtype}, scene 0 "
-                             f"{shape} {first.images.dtype}; resize / crop to one size and view count first")
+            raise ValueError(
+                f"collate_scenes: scene {i} has images {tuple(s.images.shape)} {s.images.dtype}, scene 0 "
+                f"{shape} {first.images.dtype}; resize / crop to one size and view count first"
+            )
 
     def stack(values: list[torch.Tensor | None]) -> torch.Tensor | None:
         return None if any(v is None for v in values) else torch.stack(values)
@@ -114,7 +140,11 @@ def collate_scenes(scenes: Sequence[Scene]) -> SceneBatch:
         vals = [s.extras.get(key) for s in scenes]
         if all(v is not None and v.shape == v0.shape and v.dtype == v0.dtype for v in vals):
             extras[key] = torch.stack(vals)
-    return SceneBatch(*(torch.stack([getattr(s, f) for s in scenes]) for f in ("images", "K", "cam_T_world")),
-                      depth=stack([s.depth for s in scenes]),
-                      disparity_range=stack([s.disparity_range for s in scenes]),
-                      names=tuple(s.names for s in scenes), sources=tuple(s.source for s in scenes), extras=extras)
+    return SceneBatch(
+        *(torch.stack([getattr(s, f) for s in scenes]) for f in ("images", "K", "cam_T_world")),
+        depth=stack([s.depth for s in scenes]),
+        disparity_range=stack([s.disparity_range for s in scenes]),
+        names=tuple(s.names for s in scenes),
+        sources=tuple(s.source for s in scenes),
+        extras=extras,
+    )

@@ -107,8 +107,13 @@ def scale_intrinsics(
     return S @ K
 
 
-def look_at(eye: torch.Tensor, target: torch.Tensor, *, down: torch.Tensor | None = None,
-            roll: float | torch.Tensor = 0.0) -> torch.Tensor:
+def look_at(
+    eye: torch.Tensor,
+    target: torch.Tensor,
+    *,
+    down: torch.Tensor | None = None,
+    roll: float | torch.Tensor = 0.0,
+) -> torch.Tensor:
     """``cam_T_world`` of a camera at ``eye`` looking at ``target``: ``(*, 3), (*, 3) -> (*, 4, 4)``.
 
     Convention: OpenCV axes. The camera z axis points from ``eye`` to ``target``; its x axis is
@@ -129,7 +134,9 @@ def look_at(eye: torch.Tensor, target: torch.Tensor, *, down: torch.Tensor | Non
     """
     check_floating(eye=eye, target=target)
     eye, target = torch.broadcast_tensors(eye, target)
-    down = torch.tensor([0.0, 1.0, 0.0], dtype=eye.dtype, device=eye.device) if down is None else down
+    down = (
+        torch.tensor([0.0, 1.0, 0.0], dtype=eye.dtype, device=eye.device) if down is None else down
+    )
     z = target - eye
     x = torch.linalg.cross(down.expand_as(z), z, dim=-1)
     if bool((z.norm(dim=-1) == 0).any()) or bool((x.norm(dim=-1) <= 1e-12 * z.norm(dim=-1)).any()):
@@ -162,6 +169,8 @@ def pixel_rays(K: torch.Tensor, height: int, width: int) -> torch.Tensor:
     """
     check_shapes({"K": (K, "B 3 3")})
     check_floating(K=K)
-    xy = create_meshgrid(height, width, normalized_coordinates=False, device=K.device, dtype=K.dtype).reshape(-1, 2)
+    xy = create_meshgrid(
+        height, width, normalized_coordinates=False, device=K.device, dtype=K.dtype
+    ).reshape(-1, 2)
     u = torch.cat([xy, torch.ones_like(xy[:, :1])], 1)  # (H*W, 3)
     return torch.linalg.solve(K, u.T.expand(K.shape[0], 3, -1)).transpose(1, 2)  # (B, H*W, 3)

@@ -13,7 +13,14 @@ from collections.abc import Mapping
 
 import torch
 
-__all__ = ["ShapeError", "check_shapes", "check_floating", "check_choice", "check_intrinsics", "check_rigid"]
+__all__ = [
+    "ShapeError",
+    "check_shapes",
+    "check_floating",
+    "check_choice",
+    "check_intrinsics",
+    "check_rigid",
+]
 
 
 class ShapeError(ValueError):
@@ -77,7 +84,9 @@ def check_shapes(
     return dims
 
 
-def _match(shape: torch.Size, tokens: list[str], dims: dict[str, int], origin: dict[str, str]) -> str | None:
+def _match(
+    shape: torch.Size, tokens: list[str], dims: dict[str, int], origin: dict[str, str]
+) -> str | None:
     if len(shape) != len(tokens):
         return f"expected {len(tokens)} dimensions, got {len(shape)}"
     for size, tok in zip(shape, tokens):
@@ -160,10 +169,17 @@ def _matrices(tensors: Mapping[str, torch.Tensor], n: int):
         m = M.detach()
         m = m.to(torch.promote_types(m.dtype, torch.float32))
         finite = torch.isfinite(m).all(-1).all(-1)
-        yield name, M, torch.where(finite[..., None, None], m, torch.eye(n, dtype=m.dtype, device=m.device)), finite
+        yield (
+            name,
+            M,
+            torch.where(finite[..., None, None], m, torch.eye(n, dtype=m.dtype, device=m.device)),
+            finite,
+        )
 
 
-def _refuse(name: str, M: torch.Tensor, flags: torch.Tensor, what: tuple[str, ...], kind: str) -> None:
+def _refuse(
+    name: str, M: torch.Tensor, flags: torch.Tensor, what: tuple[str, ...], kind: str
+) -> None:
     """Raise for the first failed test ``i`` (``flags (tests, *)``), naming its first matrix."""
     any_bad = flags.flatten(1).any(1).tolist()
     if any(any_bad):
@@ -195,9 +211,19 @@ def check_intrinsics(**tensors: torch.Tensor) -> None:
         a, b, c, d = k[..., 0, 0], k[..., 0, 1], k[..., 1, 0], k[..., 1, 1]
         det = a * d - b * c
         singular = det <= _tolerance(K.dtype, 0.0) * (a * a + b * b + c * c + d * d)
-        what = ("contains NaN or inf", "last row must be (0, 0, 1)", "focal lengths K[0, 0], K[1, 1] must be > 0",
-                "is singular (det of its upper 2 x 2 block ~ 0)")
-        _refuse(name, K, torch.stack([~finite, row, focal, singular]), what, "a pinhole intrinsic matrix")
+        what = (
+            "contains NaN or inf",
+            "last row must be (0, 0, 1)",
+            "focal lengths K[0, 0], K[1, 1] must be > 0",
+            "is singular (det of its upper 2 x 2 block ~ 0)",
+        )
+        _refuse(
+            name,
+            K,
+            torch.stack([~finite, row, focal, singular]),
+            what,
+            "a pinhole intrinsic matrix",
+        )
 
 
 @full_precision
@@ -223,8 +249,12 @@ def check_rigid(**tensors: torch.Tensor) -> None:
         eye = torch.eye(3, dtype=t.dtype, device=t.device)
         ortho = (R.transpose(-1, -2) @ R - eye).abs().amax((-2, -1)) > tol
         det = (R[..., 0, :] * torch.linalg.cross(R[..., 1, :], R[..., 2, :])).sum(-1)
-        what = ("contains NaN or inf", "bottom row must be (0, 0, 0, 1)",
-                f"rotation block is not orthonormal (|R^T R - I| > {tol:.3g})", "rotation block has det <= 0 (a reflection)")
+        what = (
+            "contains NaN or inf",
+            "bottom row must be (0, 0, 0, 1)",
+            f"rotation block is not orthonormal (|R^T R - I| > {tol:.3g})",
+            "rotation block has det <= 0 (a reflection)",
+        )
         _refuse(name, T, torch.stack([~finite, bottom, ortho, det <= 0]), what, "a rigid transform")
 
 
@@ -279,7 +309,9 @@ def format_bytes(n: float) -> str:
     return f"{n:.1f} PiB"  # pragma: no cover
 
 
-def check_memory(needed: float, *, what: str, flag: str, device: torch.device | str | None = None) -> None:
+def check_memory(
+    needed: float, *, what: str, flag: str, device: torch.device | str | None = None
+) -> None:
     """ValueError naming ``flag`` when an estimated ``needed`` bytes exceed :func:`available_memory`.
 
     Example:
@@ -289,6 +321,12 @@ def check_memory(needed: float, *, what: str, flag: str, device: torch.device | 
     """
     free = available_memory(device)
     if free is not None and needed > free:
-        where = "on " + str(device) if device is not None and torch.device(device).type != "cpu" else "in memory"
-        raise ValueError(f"{flag}: {what} needs about {format_bytes(needed)}, more than the {format_bytes(free)} "
-                         f"available {where}; lower it")
+        where = (
+            "on " + str(device)
+            if device is not None and torch.device(device).type != "cpu"
+            else "in memory"
+        )
+        raise ValueError(
+            f"{flag}: {what} needs about {format_bytes(needed)}, more than the {format_bytes(free)} "
+            f"available {where}; lower it"
+        )

@@ -39,7 +39,15 @@ from kornia.color import rgb_to_grayscale
 from kornia.filters import median_blur
 
 from . import _costs
-from .checks import ShapeError, check_choice, check_floating, check_intrinsics, check_nonempty, check_rigid, check_shapes
+from .checks import (
+    ShapeError,
+    check_choice,
+    check_floating,
+    check_intrinsics,
+    check_nonempty,
+    check_rigid,
+    check_shapes,
+)
 from .camera import relative_pose, scale_intrinsics
 from .consistency import geometric_error
 
@@ -48,17 +56,41 @@ __all__ = ["classical_mvs", "NAIVE_ZNCC"]
 #: Options that turn :func:`classical_mvs` into the naive floor: 7x7 ZNCC, mean over all
 #: sources, no cost aggregation, plain winner-take-all, half resolution.
 NAIVE_ZNCC = MappingProxyType(
-    dict(window=7, best_k="all", aggregation="none", subpixel=False, median=0, consistency=False, scale=0.5)
+    dict(
+        window=7,
+        best_k="all",
+        aggregation="none",
+        subpixel=False,
+        median=0,
+        consistency=False,
+        scale=0.5,
+    )
 )
 
 _INVALID_COST = 1.0  # cost of a voxel that no source sees: that of an uncorrelated match
 
 
-def classical_mvs(images: torch.Tensor, K: torch.Tensor, cam_T_world: torch.Tensor, planes: torch.Tensor, *,
-                  scale: float = 0.5, window: int = 5, best_k: int | str | None = None, aggregation: str = "sgm",
-                  p1: float = 0.05, p2: float = 3.0, edge_gamma: float | None = None, paths: int = 8,
-                  box_radius: int = 2, subpixel: bool = True, median: int = 3, consistency: bool = False,
-                  consistency_tol: float = 2.0, chunk: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
+def classical_mvs(
+    images: torch.Tensor,
+    K: torch.Tensor,
+    cam_T_world: torch.Tensor,
+    planes: torch.Tensor,
+    *,
+    scale: float = 0.5,
+    window: int = 5,
+    best_k: int | str | None = None,
+    aggregation: str = "sgm",
+    p1: float = 0.05,
+    p2: float = 3.0,
+    edge_gamma: float | None = None,
+    paths: int = 8,
+    box_radius: int = 2,
+    subpixel: bool = True,
+    median: int = 3,
+    consistency: bool = False,
+    consistency_tol: float = 2.0,
+    chunk: int = 32,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Disparity and confidence of view 0 by a classical (training-free) plane sweep.
 
     See the module docstring for the pipeline. Costs grow with ``D * H * W * scale^2`` per
@@ -109,25 +141,58 @@ def classical_mvs(images: torch.Tensor, K: torch.Tensor, cam_T_world: torch.Tens
         >>> bool((err < 1).double().mean() > 0.9)
         True
     """
-    check_shapes({"images": (images, "V C H W"), "K": (K, "V 3 3"), "cam_T_world": (cam_T_world, "V 4 4"), "planes": (planes, "D")})
+    check_shapes(
+        {
+            "images": (images, "V C H W"),
+            "K": (K, "V 3 3"),
+            "cam_T_world": (cam_T_world, "V 4 4"),
+            "planes": (planes, "D"),
+        }
+    )
     check_floating(images=images, K=K, cam_T_world=cam_T_world, planes=planes)
     V, C, H, W = images.shape
     check_nonempty(**{"images: H": H, "images: W": W, "planes: D": planes.shape[0]})
     check_intrinsics(K=K)
     check_rigid(cam_T_world=cam_T_world)
     if V < 2:
-        raise ShapeError(f"images: expected at least 2 views (V >= 2), got shape {tuple(images.shape)}")
+        raise ShapeError(
+            f"images: expected at least 2 views (V >= 2), got shape {tuple(images.shape)}"
+        )
     if C not in (1, 3):
         raise ShapeError(f"images: expected 1 or 3 channels, got shape {tuple(images.shape)}")
     _check_planes(planes)
-    _check_options(scale, window, best_k, aggregation, paths, median, chunk, p1, p2, box_radius, consistency_tol)
+    _check_options(
+        scale,
+        window,
+        best_k,
+        aggregation,
+        paths,
+        median,
+        chunk,
+        p1,
+        p2,
+        box_radius,
+        consistency_tol,
+    )
     S = V - 1
     k = math.ceil(S / 2) if best_k is None else (S if best_k == "all" else min(best_k, S))
 
     h, w = max(1, round(H * scale)), max(1, round(W * scale))
     grey = _grey(images, (h, w))  # (V, 1, h, w)
     Ks = scale_intrinsics(K, w / W, h / H) if (h, w) != (H, W) else K
-    opts = dict(window=window, k=k, aggregation=aggregation, p1=p1, p2=p2, gamma=edge_gamma, paths=paths, box_radius=box_radius, subpixel=subpixel, median=median, chunk=chunk)
+    opts = dict(
+        window=window,
+        k=k,
+        aggregation=aggregation,
+        p1=p1,
+        p2=p2,
+        gamma=edge_gamma,
+        paths=paths,
+        box_radius=box_radius,
+        subpixel=subpixel,
+        median=median,
+        chunk=chunk,
+    )
 
     disp, conf = _estimate(grey, Ks, cam_T_world, planes, **opts)  # (1, 1, h, w) each
     if consistency:
@@ -135,7 +200,11 @@ def classical_mvs(images: torch.Tensor, K: torch.Tensor, cam_T_world: torch.Tens
         disp1, _ = _estimate(grey[order], Ks[order], cam_T_world[order], planes, **opts)
         T10 = relative_pose(cam_T_world[:1], cam_T_world[1:2])
         err, seen = geometric_error(disp, disp1, Ks[:1], Ks[1:2], T10)
-        spacing = (planes[1:] - planes[:-1]).abs().mean() if planes.numel() > 1 else planes.new_tensor(1.0)
+        spacing = (
+            (planes[1:] - planes[:-1]).abs().mean()
+            if planes.numel() > 1
+            else planes.new_tensor(1.0)
+        )
         keep = seen & (err <= consistency_tol * spacing)  # verified by view 1
         disp = torch.where(keep, disp, torch.zeros_like(disp))
         conf = torch.where(keep, conf, torch.zeros_like(conf))
@@ -150,15 +219,23 @@ def _check_planes(planes: torch.Tensor) -> None:
     if planes.numel() > 1:
         step = planes[1:] - planes[:-1]
         if not ((step > 0).all() or (step < 0).all()):
-            raise ValueError("planes: expected strictly increasing or strictly decreasing disparities")
+            raise ValueError(
+                "planes: expected strictly increasing or strictly decreasing disparities"
+            )
 
 
-def _check_options(scale, window, best_k, aggregation, paths, median, chunk, p1, p2, box_radius, consistency_tol) -> None:
+def _check_options(
+    scale, window, best_k, aggregation, paths, median, chunk, p1, p2, box_radius, consistency_tol
+) -> None:
     if not isinstance(scale, (int, float)) or not 0 < scale <= 1:
         raise ValueError(f"scale: expected a number in (0, 1], got {scale!r}")
     if not isinstance(window, int) or window < 1 or window % 2 == 0:
         raise ValueError(f"window: expected an odd int >= 1, got {window!r}")
-    if best_k is not None and best_k != "all" and (isinstance(best_k, bool) or not isinstance(best_k, int) or best_k < 1):
+    if (
+        best_k is not None
+        and best_k != "all"
+        and (isinstance(best_k, bool) or not isinstance(best_k, int) or best_k < 1)
+    ):
         raise ValueError(f"best_k: expected None, 'all' or an int >= 1, got {best_k!r}")
     check_choice("aggregation", aggregation, ("sgm", "box", "none"))
     check_choice("paths", paths, (4, 8))
@@ -184,7 +261,24 @@ def _grey(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
     return (g - mean) / std.clamp_min(torch.finfo(g.dtype).eps)
 
 
-def _estimate(grey, K, cam_T_world, planes, *, window, k, aggregation, p1, p2, gamma, paths, box_radius, subpixel, median, chunk):
+def _estimate(
+    grey,
+    K,
+    cam_T_world,
+    planes,
+    *,
+    window,
+    k,
+    aggregation,
+    p1,
+    p2,
+    gamma,
+    paths,
+    box_radius,
+    subpixel,
+    median,
+    chunk,
+):
     """Disparity and confidence ``(1, 1, h, w)`` of view 0 at the working resolution."""
     V, _, h, w = grey.shape
     D = planes.shape[0]
@@ -217,7 +311,9 @@ def _estimate(grey, K, cam_T_world, planes, *, window, k, aggregation, p1, p2, g
     return disp[None, None], conf[None, None]
 
 
-def _winner(volume: torch.Tensor, planes: torch.Tensor, subpixel: bool) -> tuple[torch.Tensor, torch.Tensor]:
+def _winner(
+    volume: torch.Tensor, planes: torch.Tensor, subpixel: bool
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Winner-take-all with an optional parabola fit; peak-ratio confidence. ``(h, w)`` each."""
     D = volume.shape[0]
     c1, idx = volume.min(0)  # (h, w)
@@ -232,11 +328,17 @@ def _winner(volume: torch.Tensor, planes: torch.Tensor, subpixel: bool) -> tuple
     others = volume.clone().scatter_(0, torch.stack([lo, idx, hi]), math.inf)
     c2 = others.amin(0)
     del others
-    conf = torch.where(c2 > 0, 1 - c1 / torch.where(c2 > 0, c2, torch.ones_like(c2)), torch.zeros_like(c2)).clamp(0, 1)
+    conf = torch.where(
+        c2 > 0, 1 - c1 / torch.where(c2 > 0, c2, torch.ones_like(c2)), torch.zeros_like(c2)
+    ).clamp(0, 1)
     if subpixel:
         curv = c_lo - 2 * c1 + c_hi
         ok = (idx > 0) & (idx < D - 1) & (curv > 0)
-        offset = torch.where(ok, (c_lo - c_hi) / (2 * torch.where(ok, curv, torch.ones_like(curv))), torch.zeros_like(curv))
+        offset = torch.where(
+            ok,
+            (c_lo - c_hi) / (2 * torch.where(ok, curv, torch.ones_like(curv))),
+            torch.zeros_like(curv),
+        )
         offset = offset.clamp(-0.5, 0.5)
         # planes are monotonic: move towards the neighbour on the offset's side
         nb = torch.where(offset >= 0, planes[hi], planes[lo])
@@ -244,10 +346,14 @@ def _winner(volume: torch.Tensor, planes: torch.Tensor, subpixel: bool) -> tuple
     return disp, conf
 
 
-def _upsample(disp: torch.Tensor, conf: torch.Tensor, size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
+def _upsample(
+    disp: torch.Tensor, conf: torch.Tensor, size: tuple[int, int]
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Bilinear upsampling; a pixel keeps an estimate only if every contributing one had one."""
     ok = (disp > 0).to(disp.dtype)
-    up = F.interpolate(torch.cat([disp, conf, ok], 1), size=size, mode="bilinear", align_corners=False)
+    up = F.interpolate(
+        torch.cat([disp, conf, ok], 1), size=size, mode="bilinear", align_corners=False
+    )
     keep = up[:, 2:3] > 1 - 1e-6
     zero = torch.zeros_like(up[:, :1])
     return torch.where(keep, up[:, :1], zero), torch.where(keep, up[:, 1:2], zero)

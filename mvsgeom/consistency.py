@@ -13,16 +13,32 @@ __all__ = ["geometric_cost_volume", "photometric_error", "geometric_error"]
 
 
 def _check_maps(disparity_ref, disparity_src, K_ref, K_src, src_T_ref, mode):
-    dims = check_shapes({"disparity_ref": (disparity_ref, "B 1 H W"), "disparity_src": (disparity_src, "B 1 Hs Ws")})
+    dims = check_shapes(
+        {"disparity_ref": (disparity_ref, "B 1 H W"), "disparity_src": (disparity_src, "B 1 Hs Ws")}
+    )
     check_two_view(K_ref, K_src, src_T_ref, dims)
-    check_floating(disparity_ref=disparity_ref, disparity_src=disparity_src, K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
+    check_floating(
+        disparity_ref=disparity_ref,
+        disparity_src=disparity_src,
+        K_ref=K_ref,
+        K_src=K_src,
+        src_T_ref=src_T_ref,
+    )
     check_choice("mode", mode, ("nearest", "bilinear"))
 
 
 @full_precision
-def geometric_cost_volume(disparity_ref: torch.Tensor, disparity_src: torch.Tensor, planes: torch.Tensor,
-                          K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, *,
-                          sample_at: str = "estimate", mode: str = "nearest") -> tuple[torch.Tensor, torch.Tensor]:
+def geometric_cost_volume(
+    disparity_ref: torch.Tensor,
+    disparity_src: torch.Tensor,
+    planes: torch.Tensor,
+    K_ref: torch.Tensor,
+    K_src: torch.Tensor,
+    src_T_ref: torch.Tensor,
+    *,
+    sample_at: str = "estimate",
+    mode: str = "nearest",
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The geometric cost volume ``V_g = [V_g^ref, V_g^src]`` (paper Eq. 2 and 4).
 
     ``V_g^ref(u, d_i) = |d_ref(u) - d_i|`` and ``V_g^src(u, d_i) = |d*_src(p) - d_i|`` where
@@ -64,22 +80,30 @@ def geometric_cost_volume(disparity_ref: torch.Tensor, disparity_src: torch.Tens
     check_choice("sample_at", sample_at, ("estimate", "plane"))
     B, _, H, W = disparity_ref.shape
     D = planes.shape[1]
-    usable = torch.isfinite(planes) & (planes >= 0)  # (B, D): negative / non-finite planes are no hypotheses
+    usable = torch.isfinite(planes) & (
+        planes >= 0
+    )  # (B, D): negative / non-finite planes are no hypotheses
     plane_ok = usable[:, :, None, None]  # (B, D, 1, 1)
-    d_i = torch.where(plane_ok, planes[:, :, None, None], torch.zeros_like(planes[:, :, None, None]))
+    d_i = torch.where(
+        plane_ok, planes[:, :, None, None], torch.zeros_like(planes[:, :, None, None])
+    )
     ref_ok = valid_disparity(disparity_ref)  # (B, 1, H, W)
     ref_clean = torch.where(ref_ok, disparity_ref, torch.zeros_like(disparity_ref))
     v_ref = (ref_clean - d_i).abs()  # (B, D, H, W)
     m_ref = ref_ok & plane_ok  # (B, D, H, W)
     if sample_at == "estimate":
         xy, _, ok = project_map(disparity_ref, K_ref, K_src, src_T_ref)  # (B, H, W, 2)
-        s, s_ok = sample_rescaled(disparity_src, xy, ok, K_ref, K_src, src_T_ref, mode=mode)  # (B, 1, H, W)
+        s, s_ok = sample_rescaled(
+            disparity_src, xy, ok, K_ref, K_src, src_T_ref, mode=mode
+        )  # (B, 1, H, W)
         v_src = (s - d_i).abs()  # (B, D, H, W)
         m_src = s_ok[:, None] & plane_ok
     else:
         Au, b = ray_terms(K_ref, K_src, src_T_ref, H, W)
         xy, _, ok = project(Au, b, planes[..., None], usable[..., None])  # (B, D, H*W, 2)
-        s, s_ok = sample_rescaled(disparity_src, xy, ok, K_ref, K_src, src_T_ref, mode=mode)  # (B, 1, D, H*W)
+        s, s_ok = sample_rescaled(
+            disparity_src, xy, ok, K_ref, K_src, src_T_ref, mode=mode
+        )  # (B, 1, D, H*W)
         v_src = (s[:, 0].reshape(B, D, H, W) - d_i).abs()
         m_src = s_ok.reshape(B, D, H, W)
     volume = torch.stack([v_ref, v_src], 1)  # (B, 2, D, H, W)
@@ -88,9 +112,16 @@ def geometric_cost_volume(disparity_ref: torch.Tensor, disparity_src: torch.Tens
 
 
 @full_precision
-def photometric_error(ref: torch.Tensor, src: torch.Tensor, disparity_ref: torch.Tensor, K_ref: torch.Tensor,
-                      K_src: torch.Tensor, src_T_ref: torch.Tensor, *,
-                      mode: str = "bilinear") -> tuple[torch.Tensor, torch.Tensor]:
+def photometric_error(
+    ref: torch.Tensor,
+    src: torch.Tensor,
+    disparity_ref: torch.Tensor,
+    K_ref: torch.Tensor,
+    K_src: torch.Tensor,
+    src_T_ref: torch.Tensor,
+    *,
+    mode: str = "bilinear",
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Photometric reconstruction error ``e_p = |src(pi_src(u, d_ref(u))) - ref(u)|`` (Eq. 5).
 
     Args:
@@ -117,20 +148,34 @@ def photometric_error(ref: torch.Tensor, src: torch.Tensor, disparity_ref: torch
         >>> bool(e.max() < 1e-5)
         True
     """
-    dims = check_shapes({"ref": (ref, "B C H W"), "src": (src, "B C Hs Ws"), "disparity_ref": (disparity_ref, "B 1 H W")})
+    dims = check_shapes(
+        {
+            "ref": (ref, "B C H W"),
+            "src": (src, "B C Hs Ws"),
+            "disparity_ref": (disparity_ref, "B 1 H W"),
+        }
+    )
     if ref.dtype != src.dtype:
         raise ShapeError(f"ref, src: dtypes differ ({ref.dtype} vs {src.dtype})")
     warped, mask = warp_by_disparity(src, disparity_ref, K_ref, K_src, src_T_ref, mode=mode)
-    finite = torch.isfinite(ref)  # a non-finite reference pixel is a hole, as a non-finite source one
+    finite = torch.isfinite(
+        ref
+    )  # a non-finite reference pixel is a hole, as a non-finite source one
     mask = mask & finite.all(1, keepdim=True)
     err = (warped - torch.where(finite, ref, torch.zeros_like(ref))).abs()
     return torch.where(mask, err, torch.zeros_like(err)), mask
 
 
 @full_precision
-def geometric_error(disparity_ref: torch.Tensor, disparity_src: torch.Tensor, K_ref: torch.Tensor,
-                    K_src: torch.Tensor, src_T_ref: torch.Tensor, *,
-                    mode: str = "nearest") -> tuple[torch.Tensor, torch.Tensor]:
+def geometric_error(
+    disparity_ref: torch.Tensor,
+    disparity_src: torch.Tensor,
+    K_ref: torch.Tensor,
+    K_src: torch.Tensor,
+    src_T_ref: torch.Tensor,
+    *,
+    mode: str = "nearest",
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Geometric reconstruction error ``e_g = |d*_src(pi_src(u, d_ref(u))) - d_ref(u)|`` (Eq. 6).
 
     Args:
@@ -155,7 +200,9 @@ def geometric_error(disparity_ref: torch.Tensor, disparity_src: torch.Tensor, K_
     """
     _check_maps(disparity_ref, disparity_src, K_ref, K_src, src_T_ref, mode)
     xy, _, ok = project_map(disparity_ref, K_ref, K_src, src_T_ref)
-    s, s_ok = sample_rescaled(disparity_src, xy, ok, K_ref, K_src, src_T_ref, mode=mode)  # (B, 1, H, W)
+    s, s_ok = sample_rescaled(
+        disparity_src, xy, ok, K_ref, K_src, src_T_ref, mode=mode
+    )  # (B, 1, H, W)
     err = (s - disparity_ref).abs()
     mask = s_ok[:, None]
     return torch.where(mask, err, torch.zeros_like(err)), mask

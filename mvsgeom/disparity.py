@@ -42,6 +42,9 @@ def depth_to_disparity(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor
     """
     valid = usable(values)
     floor = torch.finfo(values.dtype).tiny ** 0.5
-    inverse = torch.where(valid, 1 / torch.where(valid, values, torch.ones_like(values)).clamp_min(floor),
-                          torch.zeros_like(values))
+    inverse = torch.where(
+        valid,
+        1 / torch.where(valid, values, torch.ones_like(values)).clamp_min(floor),
+        torch.zeros_like(values),
+    )
     return inverse, valid

@@ -55,9 +55,15 @@ __all__ = ["FusedCloud", "fuse_depth_maps", "FUSION_PRESETS"]
 #: Named threshold sets for :func:`fuse_depth_maps` (see the module docstring).
 FUSION_PRESETS = MappingProxyType(
     {
-        "default": MappingProxyType(dict(conf_threshold=0.8, reproj_px=1.0, rel_depth=0.01, min_consistent=2)),
-        "release": MappingProxyType(dict(conf_threshold=0.8, reproj_px=math.inf, rel_depth=0.01, min_consistent=2)),
-        "mvsnet": MappingProxyType(dict(conf_threshold=0.8, reproj_px=1.0, rel_depth=0.01, min_consistent=3)),
+        "default": MappingProxyType(
+            dict(conf_threshold=0.8, reproj_px=1.0, rel_depth=0.01, min_consistent=2)
+        ),
+        "release": MappingProxyType(
+            dict(conf_threshold=0.8, reproj_px=math.inf, rel_depth=0.01, min_consistent=2)
+        ),
+        "mvsnet": MappingProxyType(
+            dict(conf_threshold=0.8, reproj_px=1.0, rel_depth=0.01, min_consistent=3)
+        ),
     }
 )
 
@@ -148,7 +154,11 @@ def fuse_depth_maps(
         >>> len(cloud) > 0, bool(torch.allclose(cloud.points[:, 2], torch.tensor(2.0)))
         (True, True)
     """
-    specs = {"depths": (depths, "V 1 H W"), "K": (K, "V 3 3"), "cam_T_world": (cam_T_world, "V 4 4")}
+    specs = {
+        "depths": (depths, "V 1 H W"),
+        "K": (K, "V 3 3"),
+        "cam_T_world": (cam_T_world, "V 4 4"),
+    }
     if confidence is not None:
         specs["confidence"] = (confidence, "V 1 H W")
     if images is not None:
@@ -162,22 +172,38 @@ def fuse_depth_maps(
     V, _, H, W = depths.shape
     if min_consistent > V - 1:
         if V == 2:  # one source: it is the only view that can confirm a pixel
-            warnings.warn(f"fuse_depth_maps: min_consistent={min_consistent} but two views; using min_consistent=1",
-                          stacklevel=2)
+            warnings.warn(
+                f"fuse_depth_maps: min_consistent={min_consistent} but two views; using min_consistent=1",
+                stacklevel=2,
+            )
             min_consistent = 1
         else:
-            warnings.warn(f"fuse_depth_maps: min_consistent={min_consistent} but only {V - 1} other view(s): "
-                          "the cloud is empty (lower min_consistent; 0 keeps every estimate)", stacklevel=2)
+            warnings.warn(
+                f"fuse_depth_maps: min_consistent={min_consistent} but only {V - 1} other view(s): "
+                "the cloud is empty (lower min_consistent; 0 keeps every estimate)",
+                stacklevel=2,
+            )
 
     disp, has = depth_to_disparity(depths)  # (V, 1, H, W)
     valid = has & (confidence > conf_threshold) if confidence is not None else has
     disp = torch.where(valid, disp, torch.zeros_like(disp))
 
     parts: list[tuple[int, torch.Tensor, torch.Tensor, torch.Tensor]] = []
-    report = dict(no_estimate=int((~has).sum()), low_confidence=int((has & ~valid).sum()), too_few_views=0, kept=0,
-                  pair_unseen=0, pair_reprojection=0, pair_depth=0, pair_agree=0, min_consistent=min_consistent)
+    report = dict(
+        no_estimate=int((~has).sum()),
+        low_confidence=int((has & ~valid).sum()),
+        too_few_views=0,
+        kept=0,
+        pair_unseen=0,
+        pair_reprojection=0,
+        pair_depth=0,
+        pair_agree=0,
+        min_consistent=min_consistent,
+    )
     for r in range(V):
-        fused, count, pairs = _fuse_reference(r, disp, valid, K, cam_T_world, reproj_px, rel_depth, mode)
+        fused, count, pairs = _fuse_reference(
+            r, disp, valid, K, cam_T_world, reproj_px, rel_depth, mode
+        )
         keep = valid[r, 0].flatten() & (count >= min_consistent)  # (P,)
         idx = keep.nonzero()[:, 0]
         parts.append((r, idx, fused[idx], count[idx]))
@@ -188,17 +214,27 @@ def fuse_depth_maps(
     cloud = _assemble(parts, K, cam_T_world, images, H, W, depths)
     if images is not None:
         report["nonfinite_color"] = _nonfinite_colors(parts, images)
-    return FusedCloud(cloud.points, cloud.colors, cloud.view, cloud.pixel, cloud.num_consistent, report)
+    return FusedCloud(
+        cloud.points, cloud.colors, cloud.view, cloud.pixel, cloud.num_consistent, report
+    )
 
 
 def _check_thresholds(conf_threshold, reproj_px, rel_depth, min_consistent) -> None:
     if not isinstance(conf_threshold, (int, float)) or math.isnan(conf_threshold):
         raise ValueError(f"conf_threshold: expected a number, got {conf_threshold!r}")
     if not isinstance(reproj_px, (int, float)) or not reproj_px > 0:
-        raise ValueError(f"reproj_px: expected a number > 0 (inf disables the test), got {reproj_px!r}")
+        raise ValueError(
+            f"reproj_px: expected a number > 0 (inf disables the test), got {reproj_px!r}"
+        )
     if not isinstance(rel_depth, (int, float)) or not rel_depth > 0:
-        raise ValueError(f"rel_depth: expected a number > 0 (inf disables the test), got {rel_depth!r}")
-    if isinstance(min_consistent, bool) or not isinstance(min_consistent, int) or min_consistent < 0:
+        raise ValueError(
+            f"rel_depth: expected a number > 0 (inf disables the test), got {rel_depth!r}"
+        )
+    if (
+        isinstance(min_consistent, bool)
+        or not isinstance(min_consistent, int)
+        or min_consistent < 0
+    ):
         raise ValueError(f"min_consistent: expected an int >= 0, got {min_consistent!r}")
 
 
@@ -225,25 +261,35 @@ def _fuse_reference(r, disp, valid, K, cam_T_world, reproj_px, rel_depth, mode):
 
     # reference pixel -> source pixel (the one projection)
     Au, b = ray_terms(K_ref, K_src, src_T_ref, H, W)  # (S, 3, P), (S, 3)
-    xy, _, front = project(Au, b, d_ref.expand(S, 1, P), ok_ref.expand(S, 1, P))  # (S, 1, P, 2), (S, 1, P)
+    xy, _, front = project(
+        Au, b, d_ref.expand(S, 1, P), ok_ref.expand(S, 1, P)
+    )  # (S, 1, P, 2), (S, 1, P)
 
     if mode == "nearest":
         # the nearest source pixel's own point (its centre at its depth), seen from the reference:
         # the source map rescaled into the reference camera (paper Eq. 3), with its pixel position
         Au_s, b_s = ray_terms(K_src, K_ref, ref_T_src, H, W)
-        xy_s, d_s, ok_s = project(Au_s, b_s, d_src, ok_src)  # (S, 1, P, 2), (S, 1, P): per source pixel
+        xy_s, d_s, ok_s = project(
+            Au_s, b_s, d_src, ok_src
+        )  # (S, 1, P, 2), (S, 1, P): per source pixel
         idx, inside = _nearest_index(xy[:, 0], front[:, 0], H, W)  # (S, P)
         ok_back = inside & ok_s[:, 0].gather(1, idx)
         d_back = d_s[:, 0].gather(1, idx)
         xy_back = xy_s[:, 0].gather(1, idx[..., None].expand(S, P, 2))
     else:
         # the source map interpolated at the projection, reprojected from there (MVSNet_pytorch)
-        d_at, ok_at = sample_map(disp[src], valid[src], xy, front, mode=mode)  # (S, 1, 1, P), (S, 1, P)
+        d_at, ok_at = sample_map(
+            disp[src], valid[src], xy, front, mode=mode
+        )  # (S, 1, 1, P), (S, 1, P)
         R, t = ref_T_src[:, :3, :3], ref_T_src[:, :3, 3]
         A_back = K_ref @ R @ torch.linalg.inv(K_src)  # (S, 3, 3)
-        Au_back = torch.baddbmm(A_back[:, :, 2:], A_back[:, :, :2], xy[:, 0].transpose(1, 2))  # (S, 3, P)
+        Au_back = torch.baddbmm(
+            A_back[:, :, 2:], A_back[:, :, :2], xy[:, 0].transpose(1, 2)
+        )  # (S, 3, P)
         b_back = (K_ref @ t[..., None])[..., 0]
-        xy_back, d_back, ok_back = project(Au_back, b_back, d_at[:, 0], ok_at)  # (S, 1, P, 2), (S, 1, P)
+        xy_back, d_back, ok_back = project(
+            Au_back, b_back, d_at[:, 0], ok_at
+        )  # (S, 1, P, 2), (S, 1, P)
         xy_back, d_back, ok_back = xy_back[:, 0], d_back[:, 0], ok_back[:, 0]
     ok_back = ok_back & (d_back > 0)
 
@@ -255,8 +301,12 @@ def _fuse_reference(r, disp, valid, K, cam_T_world, reproj_px, rel_depth, mode):
     agree = ok_back & close & depth_ok
     count = agree.sum(0)
     seen = ok_back & ok_ref  # (S, P)
-    pairs = dict(pair_unseen=int((~ok_back & ok_ref).sum()), pair_reprojection=int((seen & ~close).sum()),
-                 pair_depth=int((seen & close & ~depth_ok).sum()), pair_agree=int(agree.sum()))
+    pairs = dict(
+        pair_unseen=int((~ok_back & ok_ref).sum()),
+        pair_reprojection=int((seen & ~close).sum()),
+        pair_depth=int((seen & close & ~depth_ok).sum()),
+        pair_agree=int(agree.sum()),
+    )
     z_back = depth_to_disparity(torch.where(agree, d_back, torch.zeros_like(d_back)))[0]
     total = z_ref + z_back.sum(0)
     fused = total / (1 + count).to(total.dtype)
@@ -295,7 +345,9 @@ def _assemble(parts, K, cam_T_world, images, H, W, like) -> FusedCloud:
     for r, idx, z, count in parts:
         xy = torch.stack([idx % W, idx // W], -1)  # (n, 2) int64
         if idx.numel():
-            cam = unproject_points(xy.to(dtype), z[:, None], K[r].expand(idx.numel(), 3, 3))  # (n, 3)
+            cam = unproject_points(
+                xy.to(dtype), z[:, None], K[r].expand(idx.numel(), 3, 3)
+            )  # (n, 3)
             pts = transform_points(world_T_cam[r : r + 1], cam[None])[0]
         else:
             pts = like.new_zeros(0, 3)
@@ -305,7 +357,9 @@ def _assemble(parts, K, cam_T_world, images, H, W, like) -> FusedCloud:
         counts.append(count)
         if images is not None:
             c = images[r].flatten(1)[:, idx].T  # (n, C)
-            colors.append(torch.where(torch.isfinite(c), c, torch.zeros_like(c)))  # non-finite: 0, counted
+            colors.append(
+                torch.where(torch.isfinite(c), c, torch.zeros_like(c))
+            )  # non-finite: 0, counted
     return FusedCloud(
         points=torch.cat(points),
         colors=None if images is None else torch.cat(colors),

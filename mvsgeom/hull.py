@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import torch
 
-from .checks import check_choice, check_floating, check_intrinsics, check_rigid, check_shapes, full_precision
+from .checks import (
+    check_choice,
+    check_floating,
+    check_intrinsics,
+    check_rigid,
+    check_shapes,
+    full_precision,
+)
 from .disparity import usable as valid_disparity
 from .camera import relative_pose
 from .projection import project, ray_terms
@@ -85,7 +92,9 @@ def visual_hull(
     D = dims["D"]
     usable = (torch.isfinite(planes) & (planes >= 0))[..., None]  # (B, D, 1)
     # negative / non-finite planes are no hypotheses: 0 in every view, and no NaN through step()
-    d_i = torch.where(usable, planes[..., None], torch.zeros_like(planes[..., None]))[..., None]  # (B, D, 1, 1)
+    d_i = torch.where(usable, planes[..., None], torch.zeros_like(planes[..., None]))[
+        ..., None
+    ]  # (B, D, 1, 1)
 
     def step(x: torch.Tensor) -> torch.Tensor:
         return (x >= 0).to(x.dtype) if temperature is None else torch.sigmoid(x / temperature)
@@ -100,7 +109,9 @@ def visual_hull(
         n_T_ref = relative_pose(cam_T_world[:, 0], cam_T_world[:, n])
         Au, b = ray_terms(K[:, 0], K[:, n], n_T_ref, H, W)
         xy, _, front = project(Au, b, planes[..., None], usable)  # (B, D, H*W, 2)
-        s, seen = sample_rescaled(disparities[:, n], xy, front, K[:, 0], K[:, n], n_T_ref, mode=mode)
+        s, seen = sample_rescaled(
+            disparities[:, n], xy, front, K[:, 0], K[:, n], n_T_ref, mode=mode
+        )
         s, seen = s[:, 0].reshape(B, D, H, W), seen.reshape(B, D, H, W)
         total = total + torch.where(seen, step(s - d_i), torch.zeros_like(s))
         count = count + seen.to(count.dtype)

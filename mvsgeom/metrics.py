@@ -63,7 +63,9 @@ def depth_metrics(
     check_shapes(specs)
     check_floating(pred_depth=pred_depth, gt_depth=gt_depth)
     result = torch.promote_types(pred_depth.dtype, torch.float32)  # half precision: sums overflow
-    work = torch.float32 if pred_depth.device.type == "mps" else torch.float64  # squares of 1e10 and 1e8
+    work = (
+        torch.float32 if pred_depth.device.type == "mps" else torch.float64
+    )  # squares of 1e10 and 1e8
     pred, gt = pred_depth.flatten(1).to(work), gt_depth.flatten(1).to(work)  # (B, P)
     if pred.shape[1] == 0:  # H or W = 0: one invalid pixel per image keeps every reduction defined
         pred, gt = pred.new_zeros(pred.shape[0], 1), gt.new_zeros(gt.shape[0], 1)
@@ -93,7 +95,9 @@ def depth_metrics(
     inf = torch.full_like(gt, float("inf"))
     gt_max = torch.where(gt_ok, gt, -inf).amax(1, keepdim=True)
     gt_min = torch.where(gt_ok, gt, inf).amin(1, keepdim=True)
-    delta = torch.where(gt_ok.any(1, keepdim=True), (gt_max - gt_min) / 100, torch.zeros_like(gt_max))
+    delta = torch.where(
+        gt_ok.any(1, keepdim=True), (gt_max - gt_min) / 100, torch.zeros_like(gt_max)
+    )
     for k in (1, 3, 5, 10):
         out[f"inlier_{k}"] = 100 * mean(((diff < k * delta) | (diff == 0)).to(gt.dtype))
     out.update(

@@ -24,11 +24,14 @@ def _as_batch(x: float | torch.Tensor, name: str, like: torch.Tensor | None) -> 
     return t.reshape(-1)
 
 
-def _as_batches(a: float | torch.Tensor, b: float | torch.Tensor, names: tuple[str, str], num: int,
-                least: int) -> tuple[torch.Tensor, torch.Tensor]:
+def _as_batches(
+    a: float | torch.Tensor, b: float | torch.Tensor, names: tuple[str, str], num: int, least: int
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``num`` checked (an int >= ``least``); ``a``, ``b`` as ``(B,)`` tensors of the first tensor's dtype and device."""
     if not isinstance(num, int) or num < least:
-        raise ValueError(f"num: expected {'a positive int' if least == 1 else f'an int >= {least}'}, got {num!r}")
+        raise ValueError(
+            f"num: expected {'a positive int' if least == 1 else f'an int >= {least}'}, got {num!r}"
+        )
     like = next((x for x in (a, b) if isinstance(x, torch.Tensor)), None)
     return _as_batch(a, names[0], like), _as_batch(b, names[1], like)
 

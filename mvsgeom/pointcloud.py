@@ -106,7 +106,9 @@ def nearest_distances(
         backend = "kdtree" if N * M > _AUTO_PAIRS and _have_scipy() else "torch"
     if backend == "kdtree":
         if not _have_scipy():
-            raise ImportError("backend='kdtree' needs SciPy: pip install 'mvsgeom-atvsnet[fusion]' (or scipy)")
+            raise ImportError(
+                "backend='kdtree' needs SciPy: pip install 'mvsgeom-atvsnet[fusion]' (or scipy)"
+            )
         return _kdtree(q, r, max_distance, workers)
     return _brute(q, r.to(device=q.device, dtype=q.dtype))
 

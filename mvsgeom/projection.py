@@ -18,14 +18,24 @@ from __future__ import annotations
 import torch
 from kornia.geometry import create_meshgrid
 
-from .checks import ShapeError, check_choice, check_floating, check_intrinsics, check_rigid, check_shapes, full_precision
+from .checks import (
+    ShapeError,
+    check_choice,
+    check_floating,
+    check_intrinsics,
+    check_rigid,
+    check_shapes,
+    full_precision,
+)
 
 __all__ = ["project_disparity"]
 
 
 def pixel_grid(height: int, width: int, like: torch.Tensor) -> torch.Tensor:
     """Homogeneous pixel centres ``(3, H * W)``: rows x, y, 1 (x fastest)."""
-    xy = create_meshgrid(height, width, normalized_coordinates=False, device=like.device, dtype=like.dtype)
+    xy = create_meshgrid(
+        height, width, normalized_coordinates=False, device=like.device, dtype=like.dtype
+    )
     xy = xy.reshape(-1, 2).T  # (2, H*W)
     return torch.cat([xy, torch.ones_like(xy[:1])], 0)
 
@@ -64,7 +74,9 @@ def project(
     d = torch.where(usable, disparity, torch.zeros_like(disparity))
     hx, hy, hz = (Au[:, i : i + 1] + d * b[:, i, None, None] for i in range(3))  # (B, D, P) each
     in_front = usable & (hz > _front_eps(hz.dtype))
-    inv_z = torch.where(in_front, 1 / torch.where(in_front, hz, torch.ones_like(hz)), torch.zeros_like(hz))
+    inv_z = torch.where(
+        in_front, 1 / torch.where(in_front, hz, torch.ones_like(hz)), torch.zeros_like(hz)
+    )
     xy = torch.stack([hx * inv_z, hy * inv_z], -1)  # (B, D, P, 2), 0 where not in front
     return xy, d * inv_z, in_front
 
@@ -93,22 +105,36 @@ def project_planes(
 
 
 def check_two_view(
-    K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, dims: dict[str, int] | None = None
+    K_ref: torch.Tensor,
+    K_src: torch.Tensor,
+    src_T_ref: torch.Tensor,
+    dims: dict[str, int] | None = None,
 ) -> dict[str, int]:
     """Validate the ``(K_ref, K_src, src_T_ref)`` triple shared by every two-view op."""
-    dims = check_shapes({"K_ref": (K_ref, "B 3 3"), "K_src": (K_src, "B 3 3"), "src_T_ref": (src_T_ref, "B 4 4")}, dims=dims)
+    dims = check_shapes(
+        {"K_ref": (K_ref, "B 3 3"), "K_src": (K_src, "B 3 3"), "src_T_ref": (src_T_ref, "B 4 4")},
+        dims=dims,
+    )
     check_floating(K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
     check_intrinsics(K_ref=K_ref, K_src=K_src)
     check_rigid(src_T_ref=src_T_ref)
     return dims
 
 
-def check_warp(src: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, mode: str,
-               **by: tuple[torch.Tensor, str]) -> dict[str, int]:
+def check_warp(
+    src: torch.Tensor,
+    K_ref: torch.Tensor,
+    K_src: torch.Tensor,
+    src_T_ref: torch.Tensor,
+    mode: str,
+    **by: tuple[torch.Tensor, str],
+) -> dict[str, int]:
     """Validate a warp of ``src (B, C, Hs, Ws)`` by ``by`` (name: (tensor, pattern)), e.g. the planes of a sweep."""
     dims = check_shapes({"src": (src, "B C Hs Ws"), **by})
     check_two_view(K_ref, K_src, src_T_ref, dims)
-    check_floating(**{name: x for name, (x, _) in by.items()}, K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
+    check_floating(
+        **{name: x for name, (x, _) in by.items()}, K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref
+    )
     if not src.is_floating_point():
         raise ShapeError(f"src: expected a floating-point tensor, got dtype {src.dtype}")
     check_choice("mode", mode, ("bilinear", "nearest"))
@@ -154,7 +180,9 @@ def project_disparity(
     if disparity.ndim == 2:
         dims = check_shapes({"disparity": (disparity, "B D")})
         if size is None:
-            raise ValueError("size: required (H, W) of the reference grid when disparity is (B, D) planes")
+            raise ValueError(
+                "size: required (H, W) of the reference grid when disparity is (B, D) planes"
+            )
         H, W = size
         d = disparity[..., None]  # (B, D, 1)
     elif disparity.ndim == 4:
@@ -164,7 +192,9 @@ def project_disparity(
             raise ValueError(f"size: {tuple(size)} disagrees with disparity's grid {(H, W)}")
         d = disparity.flatten(2)  # (B, D, H*W)
     else:
-        raise ShapeError(f"disparity: expected shape (B, D) or (B, D, H, W), got {tuple(disparity.shape)}")
+        raise ShapeError(
+            f"disparity: expected shape (B, D) or (B, D, H, W), got {tuple(disparity.shape)}"
+        )
     check_two_view(K_ref, K_src, src_T_ref, dims)
     check_floating(disparity=disparity, K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
     Au, b = ray_terms(K_ref, K_src, src_T_ref, H, W)

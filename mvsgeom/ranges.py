@@ -22,8 +22,16 @@ import torch
 from .disparity import usable
 from .scene import Scene
 
-__all__ = ["PLANE_PROTOCOLS", "range_from_camera", "range_from_gt_percentiles", "range_from_sparse_points",
-           "range_from_gt_minmax", "plane_range", "with_plane_range", "planes_from_range"]
+__all__ = [
+    "PLANE_PROTOCOLS",
+    "range_from_camera",
+    "range_from_gt_percentiles",
+    "range_from_sparse_points",
+    "range_from_gt_minmax",
+    "plane_range",
+    "with_plane_range",
+    "planes_from_range",
+]
 
 PLANE_PROTOCOLS = ("camera", "demon_gt", "eth3d_sparse", "gt_minmax")
 
@@ -41,13 +49,16 @@ def range_from_camera(scene: Scene, view: int = 0) -> torch.Tensor:
         ValueError: the scene has no ``disparity_range``.
     """
     if scene.disparity_range is None:
-        raise ValueError(f"plane protocol 'camera': scene {scene.source!r} has no camera depth range; choose "
-                         "another with --planes (eth3d_sparse: from sparse points; gt_minmax, demon_gt: from GT depth)")
+        raise ValueError(
+            f"plane protocol 'camera': scene {scene.source!r} has no camera depth range; choose "
+            "another with --planes (eth3d_sparse: from sparse points; gt_minmax, demon_gt: from GT depth)"
+        )
     return scene.disparity_range[view]
 
 
-def range_from_gt_percentiles(depth: torch.Tensor, *, lo: float = 10.0, hi: float = 90.0,
-                              margin: float = 1.3) -> torch.Tensor:
+def range_from_gt_percentiles(
+    depth: torch.Tensor, *, lo: float = 10.0, hi: float = 90.0, margin: float = 1.3
+) -> torch.Tensor:
     """DeMoN-test protocol: ``(p_lo / margin, p_hi * margin)`` of the GT inverse depth.
 
     Args:
@@ -63,8 +74,12 @@ def range_from_gt_percentiles(depth: torch.Tensor, *, lo: float = 10.0, hi: floa
     """
     disp = _valid_disparity(depth)
     if disp.numel() == 0:
-        raise ValueError("plane protocol 'demon_gt': the reference view has no valid ground-truth depth")
-    q = torch.quantile(disp.double(), torch.tensor([lo / 100, hi / 100], dtype=torch.float64, device=disp.device))
+        raise ValueError(
+            "plane protocol 'demon_gt': the reference view has no valid ground-truth depth"
+        )
+    q = torch.quantile(
+        disp.double(), torch.tensor([lo / 100, hi / 100], dtype=torch.float64, device=disp.device)
+    )
     return torch.stack([q[0] / margin, q[1] * margin]).to(depth.dtype)
 
 
@@ -72,12 +87,21 @@ def range_from_gt_minmax(depth: torch.Tensor) -> torch.Tensor:
     """Oracle range: exact ``(min, max)`` of the GT inverse depth."""
     disp = _valid_disparity(depth)
     if disp.numel() == 0:
-        raise ValueError("plane protocol 'gt_minmax': the reference view has no valid ground-truth depth")
+        raise ValueError(
+            "plane protocol 'gt_minmax': the reference view has no valid ground-truth depth"
+        )
     return torch.stack([disp.min(), disp.max()])
 
 
-def range_from_sparse_points(points: torch.Tensor, cam_T_world: torch.Tensor, *, visibility: torch.Tensor | None = None,
-                             lo: float = 1.0, hi: float = 99.0, margin: float = 1.333) -> torch.Tensor:
+def range_from_sparse_points(
+    points: torch.Tensor,
+    cam_T_world: torch.Tensor,
+    *,
+    visibility: torch.Tensor | None = None,
+    lo: float = 1.0,
+    hi: float = 99.0,
+    margin: float = 1.333,
+) -> torch.Tensor:
     """ETH3D protocol: ``(p_lo / margin, p_hi * margin)`` of the inverse depth of the sparse points.
 
     Args:
@@ -93,9 +117,13 @@ def range_from_sparse_points(points: torch.Tensor, cam_T_world: torch.Tensor, *,
         keep = keep & visibility.to(keep.device)
     z = z[keep]
     if z.numel() == 0:
-        raise ValueError("plane protocol 'eth3d_sparse': no sparse point is seen in front of the reference view")
+        raise ValueError(
+            "plane protocol 'eth3d_sparse': no sparse point is seen in front of the reference view"
+        )
     disp = 1.0 / z.double()
-    q = torch.quantile(disp, torch.tensor([lo / 100, hi / 100], dtype=torch.float64, device=disp.device))
+    q = torch.quantile(
+        disp, torch.tensor([lo / 100, hi / 100], dtype=torch.float64, device=disp.device)
+    )
     return torch.stack([q[0] / margin, q[1] * margin]).to(points.dtype)
 
 
@@ -112,12 +140,16 @@ def plane_range(scene: Scene, protocol: str, *, view: int = 0) -> torch.Tensor:
         return range_from_camera(scene, view)
     if protocol in ("demon_gt", "gt_minmax"):
         if scene.depth is None:
-            raise ValueError(f"plane protocol {protocol!r}: scene {scene.source!r} has no ground-truth depth")
+            raise ValueError(
+                f"plane protocol {protocol!r}: scene {scene.source!r} has no ground-truth depth"
+            )
         d = scene.depth[view]
         return range_from_gt_percentiles(d) if protocol == "demon_gt" else range_from_gt_minmax(d)
     if protocol == "eth3d_sparse":
         if scene.points is None:
-            raise ValueError(f"plane protocol 'eth3d_sparse': scene {scene.source!r} has no sparse points")
+            raise ValueError(
+                f"plane protocol 'eth3d_sparse': scene {scene.source!r} has no sparse points"
+            )
         vis = None if scene.point_visibility is None else scene.point_visibility[view]
         return range_from_sparse_points(scene.points, scene.cam_T_world[view], visibility=vis)
     raise ValueError(f"unknown plane protocol {protocol!r}; known: {PLANE_PROTOCOLS}")
@@ -146,14 +178,20 @@ def with_plane_range(scene: Scene, protocol: str, *, views: str = "reference") -
         rng = torch.stack([plane_range(scene, protocol, view=v) for v in range(V)])
     elif views == "reference":
         r0 = plane_range(scene, protocol, view=0)
-        rng = scene.disparity_range.clone() if scene.disparity_range is not None else r0.expand(V, 2).clone()
+        rng = (
+            scene.disparity_range.clone()
+            if scene.disparity_range is not None
+            else r0.expand(V, 2).clone()
+        )
         rng[0] = r0.to(rng.dtype)
     else:
         raise ValueError(f"views must be 'reference' or 'all', got {views!r}")
     return scene.replace(disparity_range=rng.to(scene.images.dtype))
 
 
-def planes_from_range(disparity_range: torch.Tensor, num: int, *, endpoint: bool = True) -> torch.Tensor:
+def planes_from_range(
+    disparity_range: torch.Tensor, num: int, *, endpoint: bool = True
+) -> torch.Tensor:
     """``(B, D)`` planes uniform in disparity over ``disparity_range (B, 2)`` (or ``(2,)``).
 
     Args:

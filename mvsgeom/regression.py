@@ -12,7 +12,9 @@ __all__ = ["expected_disparity", "confidence"]
 def _volume(x: torch.Tensor, name: str) -> torch.Tensor:
     if x.ndim == 5:
         if x.shape[1] != 1:
-            raise ShapeError(f"{name}: expected shape (B, D, H, W) or (B, 1, D, H, W), got {tuple(x.shape)}")
+            raise ShapeError(
+                f"{name}: expected shape (B, D, H, W) or (B, 1, D, H, W), got {tuple(x.shape)}"
+            )
         return x[:, 0]
     check_shapes({name: (x, "B D H W")})
     return x
@@ -50,19 +52,27 @@ def expected_disparity(
         0.2000000...
     """
     logits = _volume(logits, "logits")
-    check_floating(logits=logits, planes=planes.to(logits.dtype) if planes.is_floating_point() else planes)
+    check_floating(
+        logits=logits, planes=planes.to(logits.dtype) if planes.is_floating_point() else planes
+    )
     # half-precision logits (autocast) are normalised in the planes' precision
     x = logits.to(torch.promote_types(logits.dtype, planes.dtype))
     # a pixel whose logits have no finite maximum (all -inf, a +inf or a NaN) has no
     # distribution: probability 0, disparity 0, no gradient (softmax would give NaN)
-    bad = ~torch.isfinite(x.amax(1, keepdim=True)) if x.shape[1] else torch.zeros_like(x[:, :1], dtype=torch.bool)
+    bad = (
+        ~torch.isfinite(x.amax(1, keepdim=True))
+        if x.shape[1]
+        else torch.zeros_like(x[:, :1], dtype=torch.bool)
+    )
     x = torch.where(bad, torch.zeros_like(x), x)
     prob = torch.where(bad, torch.zeros_like(x), x.softmax(1))
     disparity = (prob * _planes(planes, logits)).sum(1, keepdim=True)
     return (disparity, prob) if return_probability else disparity
 
 
-def confidence(probability: torch.Tensor, planes: torch.Tensor, disparity: torch.Tensor) -> torch.Tensor:
+def confidence(
+    probability: torch.Tensor, planes: torch.Tensor, disparity: torch.Tensor
+) -> torch.Tensor:
     """Probability mass of the four planes around the estimate (MVSNet's photometric confidence).
 
     With ``i`` the index of the last plane not beyond ``disparity`` (``floor`` of the
@@ -85,14 +95,24 @@ def confidence(probability: torch.Tensor, planes: torch.Tensor, disparity: torch
     """
     probability = _volume(probability, "probability")
     B, D, H, W = probability.shape
-    check_shapes({"probability": (probability, "B D H W"), "disparity": (disparity, "B 1 H W")}, dims={"B": B, "H": H, "W": W})
-    check_floating(probability=probability, planes=planes.to(probability.dtype) if planes.is_floating_point() else planes)
+    check_shapes(
+        {"probability": (probability, "B D H W"), "disparity": (disparity, "B 1 H W")},
+        dims={"B": B, "H": H, "W": W},
+    )
+    check_floating(
+        probability=probability,
+        planes=planes.to(probability.dtype) if planes.is_floating_point() else planes,
+    )
     pl = _planes(planes, probability).expand(B, D, H, W)
     if D > 1 and bool((pl[:, 0] > pl[:, -1]).any()):  # descending planes: flip the axis
         pl, probability = pl.flip(1), probability.flip(1)
     seq = pl.permute(0, 2, 3, 1).contiguous()  # (B, H, W, D), sorted along the last axis
     val = disparity.detach().permute(0, 2, 3, 1).contiguous().to(seq.dtype)  # (B, H, W, 1)
-    i = (torch.searchsorted(seq, val, right=True) - 1).clamp(0, D - 1).permute(0, 3, 1, 2)  # (B, 1, H, W)
-    cum = torch.cat([torch.zeros_like(probability[:, :1]), probability.cumsum(1)], 1)  # (B, D+1, H, W)
+    i = (
+        (torch.searchsorted(seq, val, right=True) - 1).clamp(0, D - 1).permute(0, 3, 1, 2)
+    )  # (B, 1, H, W)
+    cum = torch.cat(
+        [torch.zeros_like(probability[:, :1]), probability.cumsum(1)], 1
+    )  # (B, D+1, H, W)
     lo, hi = (i - 1).clamp(0, D), (i + 3).clamp(0, D)
     return cum.gather(1, hi) - cum.gather(1, lo)

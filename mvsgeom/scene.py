@@ -72,35 +72,53 @@ class Scene:
 
     def __post_init__(self) -> None:
         im = self.images
-        _check(torch.is_tensor(im) and im.ndim == 4 and im.shape[1] == 3,
-               f"images must be (V, 3, H, W), got {tuple(im.shape) if torch.is_tensor(im) else type(im)}")
+        _check(
+            torch.is_tensor(im) and im.ndim == 4 and im.shape[1] == 3,
+            f"images must be (V, 3, H, W), got {tuple(im.shape) if torch.is_tensor(im) else type(im)}",
+        )
         _check(im.is_floating_point(), f"images must be floating, got {im.dtype}")
         V, _, H, W = im.shape
         _check(V >= 1, "a scene needs at least one view")
-        _check(torch.is_tensor(self.K) and tuple(self.K.shape) == (V, 3, 3),
-               f"K must be ({V}, 3, 3) for images {tuple(im.shape)}, got {tuple(self.K.shape)}")
-        _check(torch.is_tensor(self.cam_T_world) and tuple(self.cam_T_world.shape) == (V, 4, 4),
-               f"cam_T_world must be ({V}, 4, 4), got {tuple(self.cam_T_world.shape)}")
+        _check(
+            torch.is_tensor(self.K) and tuple(self.K.shape) == (V, 3, 3),
+            f"K must be ({V}, 3, 3) for images {tuple(im.shape)}, got {tuple(self.K.shape)}",
+        )
+        _check(
+            torch.is_tensor(self.cam_T_world) and tuple(self.cam_T_world.shape) == (V, 4, 4),
+            f"cam_T_world must be ({V}, 4, 4), got {tuple(self.cam_T_world.shape)}",
+        )
         if self.depth is not None:
-            _check(tuple(self.depth.shape) == (V, 1, H, W),
-                   f"depth must be ({V}, 1, {H}, {W}), got {tuple(self.depth.shape)}")
+            _check(
+                tuple(self.depth.shape) == (V, 1, H, W),
+                f"depth must be ({V}, 1, {H}, {W}), got {tuple(self.depth.shape)}",
+            )
         if self.disparity_range is not None:
-            _check(tuple(self.disparity_range.shape) == (V, 2),
-                   f"disparity_range must be ({V}, 2), got {tuple(self.disparity_range.shape)}")
+            _check(
+                tuple(self.disparity_range.shape) == (V, 2),
+                f"disparity_range must be ({V}, 2), got {tuple(self.disparity_range.shape)}",
+            )
         if self.pair_scores is not None:
-            _check(tuple(self.pair_scores.shape) == (V, V),
-                   f"pair_scores must be ({V}, {V}), got {tuple(self.pair_scores.shape)}")
+            _check(
+                tuple(self.pair_scores.shape) == (V, V),
+                f"pair_scores must be ({V}, {V}), got {tuple(self.pair_scores.shape)}",
+            )
         if self.point_visibility is not None:
             _check(self.points is not None, "point_visibility given without points")
-            _check(tuple(self.point_visibility.shape) == (V, self.points.shape[0]),
-                   f"point_visibility must be ({V}, {self.points.shape[0]}), "
-                   f"got {tuple(self.point_visibility.shape)}")
+            _check(
+                tuple(self.point_visibility.shape) == (V, self.points.shape[0]),
+                f"point_visibility must be ({V}, {self.points.shape[0]}), "
+                f"got {tuple(self.point_visibility.shape)}",
+            )
         if self.points is not None:
-            _check(self.points.ndim == 2 and self.points.shape[1] == 3,
-                   f"points must be (P, 3), got {tuple(self.points.shape)}")
+            _check(
+                self.points.ndim == 2 and self.points.shape[1] == 3,
+                f"points must be (P, 3), got {tuple(self.points.shape)}",
+            )
         for key, value in self.extras.items():
-            _check(torch.is_tensor(value) and value.ndim >= 1 and value.shape[0] == V,
-                   f"extras[{key!r}] must have leading dimension {V}")
+            _check(
+                torch.is_tensor(value) and value.ndim >= 1 and value.shape[0] == V,
+                f"extras[{key!r}] must have leading dimension {V}",
+            )
         names = tuple(str(n) for n in self.names) if self.names else tuple(str(i) for i in range(V))
         _check(len(names) == V, f"{len(names)} names for {V} views")
         object.__setattr__(self, "names", names)
@@ -151,7 +169,9 @@ class Scene:
             extras={k: take(v) for k, v in self.extras.items()},
         )
 
-    def to(self, device: torch.device | str | None = None, dtype: torch.dtype | None = None) -> Scene:
+    def to(
+        self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
+    ) -> Scene:
         """Move every tensor to ``device``; cast floating tensors to ``dtype`` (if given)."""
 
         def move(t: torch.Tensor | None) -> torch.Tensor | None:
@@ -183,6 +203,12 @@ class Scene:
 
     def __repr__(self) -> str:
         V, _, H, W = self.images.shape
-        has = [f for f in ("depth", "disparity_range", "pair_scores", "points") if getattr(self, f) is not None]
-        return (f"Scene(V={V}, H={H}, W={W}, dtype={self.images.dtype}, names={list(self.names)}, "
-                f"has={has}, extras={sorted(self.extras)}, source={self.source!r})")
+        has = [
+            f
+            for f in ("depth", "disparity_range", "pair_scores", "points")
+            if getattr(self, f) is not None
+        ]
+        return (
+            f"Scene(V={V}, H={H}, W={W}, dtype={self.images.dtype}, names={list(self.names)}, "
+            f"has={has}, extras={sorted(self.extras)}, source={self.source!r})"
+        )

@@ -65,10 +65,19 @@ def _masked_min(err: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, to
     return torch.where(any_ok, best, torch.zeros_like(best)), any_ok
 
 
-def photometric_reconstruction(ref: torch.Tensor, sources: torch.Tensor, disparity_ref: torch.Tensor,
-                               K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor, *,
-                               alpha: float = 0.85, window_size: int = 3, auto_mask: bool = False,
-                               mode: str = "bilinear") -> tuple[torch.Tensor, torch.Tensor]:
+def photometric_reconstruction(
+    ref: torch.Tensor,
+    sources: torch.Tensor,
+    disparity_ref: torch.Tensor,
+    K_ref: torch.Tensor,
+    K_src: torch.Tensor,
+    src_T_ref: torch.Tensor,
+    *,
+    alpha: float = 0.85,
+    window_size: int = 3,
+    auto_mask: bool = False,
+    mode: str = "bilinear",
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-pixel photometric loss of the reference rebuilt from N sources by its disparity.
 
     For each source ``n``: ``w_n = src_n(pi_n(u, d_ref(u)))`` (:func:`mvsgeom.warp_by_disparity`)
@@ -108,25 +117,37 @@ def photometric_reconstruction(ref: torch.Tensor, sources: torch.Tensor, dispari
     if window_size < 1 or window_size % 2 == 0:
         raise ValueError(f"window_size: expected an odd positive integer, got {window_size}")
     if auto_mask and (dims["Hs"], dims["Ws"]) != (dims["H"], dims["W"]):
-        raise ShapeError(f"sources: auto_mask needs sources of the reference's size {(dims['H'], dims['W'])}, "
-                         f"got {(dims['Hs'], dims['Ws'])}")
+        raise ShapeError(
+            f"sources: auto_mask needs sources of the reference's size {(dims['H'], dims['W'])}, "
+            f"got {(dims['Hs'], dims['Ws'])}"
+        )
     errs, masks = [], []
     for n in range(dims["N"]):
-        warped, m = warp_by_disparity(sources[:, n], disparity_ref, K_ref, K_src[:, n], src_T_ref[:, n], mode=mode)
+        warped, m = warp_by_disparity(
+            sources[:, n], disparity_ref, K_ref, K_src[:, n], src_T_ref[:, n], mode=mode
+        )
         e = _appearance(warped.to(ref.dtype), ref, alpha, window_size)  # (B, 1, H, W)
         errs.append(torch.where(m, e, torch.zeros_like(e)))
         masks.append(m)
     loss, mask = _masked_min(torch.cat(errs, 1), torch.cat(masks, 1))  # (B, 1, H, W)
     if auto_mask:
         with torch.no_grad():
-            identity = torch.cat([_appearance(sources[:, n], ref, alpha, window_size) for n in range(dims["N"])], 1)
+            identity = torch.cat(
+                [_appearance(sources[:, n], ref, alpha, window_size) for n in range(dims["N"])], 1
+            )
             mask = mask & (loss.detach() + _TIE < identity.amin(1, keepdim=True))
     return torch.where(mask, loss, torch.zeros_like(loss)), mask
 
 
-def geometric_consistency(disparity_ref: torch.Tensor, disparity_src: torch.Tensor, K_ref: torch.Tensor,
-                          K_src: torch.Tensor, src_T_ref: torch.Tensor, *,
-                          mode: str = "nearest") -> tuple[torch.Tensor, torch.Tensor]:
+def geometric_consistency(
+    disparity_ref: torch.Tensor,
+    disparity_src: torch.Tensor,
+    K_ref: torch.Tensor,
+    K_src: torch.Tensor,
+    src_T_ref: torch.Tensor,
+    *,
+    mode: str = "nearest",
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Relative, bounded disagreement of two views' disparity maps, on the reference grid.
 
     ``r = e_g / (2 d_ref + e_g)`` with ``e_g = |d*_src(pi_src(u, d_ref(u))) - d_ref(u)|``
@@ -211,12 +232,22 @@ def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     return torch.where(mask, x, torch.zeros_like(x)).sum() / mask.sum().clamp_min(1)
 
 
-def _below_percentile(ref, sources, disparity, K_ref, K_src, src_T_ref, q, alpha, window_size) -> torch.Tensor:
+def _below_percentile(
+    ref, sources, disparity, K_ref, K_src, src_T_ref, q, alpha, window_size
+) -> torch.Tensor:
     """``(B, 1, H, W)`` bool: pixels whose photometric error at ``disparity`` is at or below the
     ``q``-th percentile of that image's valid errors (invalid ones count as kept: masked anyway)."""
     with torch.no_grad():
-        err, valid = photometric_reconstruction(ref, sources, disparity.detach(), K_ref, K_src, src_T_ref,
-                                                alpha=alpha, window_size=window_size)
+        err, valid = photometric_reconstruction(
+            ref,
+            sources,
+            disparity.detach(),
+            K_ref,
+            K_src,
+            src_T_ref,
+            alpha=alpha,
+            window_size=window_size,
+        )
         keep = torch.ones_like(valid)
         for b in range(err.shape[0]):
             e = err[b][valid[b]]
@@ -225,12 +256,22 @@ def _below_percentile(ref, sources, disparity, K_ref, K_src, src_T_ref, q, alpha
     return keep
 
 
-def self_supervised_loss(images: torch.Tensor, disparities: torch.Tensor, K: torch.Tensor, cam_T_world: torch.Tensor,
-                         *, photometric_weight: float = 1.0, geometric_weight: float = 0.5,
-                         smoothness_weight: float = 1e-3, alpha: float = 0.85, window_size: int = 3,
-                         auto_mask: bool = True, initial_disparities: torch.Tensor | None = None,
-                         outlier_percentile: float | None = None,
-                         outlier_prior_weight: float = 0.0) -> SelfSupervisedLoss:
+def self_supervised_loss(
+    images: torch.Tensor,
+    disparities: torch.Tensor,
+    K: torch.Tensor,
+    cam_T_world: torch.Tensor,
+    *,
+    photometric_weight: float = 1.0,
+    geometric_weight: float = 0.5,
+    smoothness_weight: float = 1e-3,
+    alpha: float = 0.85,
+    window_size: int = 3,
+    auto_mask: bool = True,
+    initial_disparities: torch.Tensor | None = None,
+    outlier_percentile: float | None = None,
+    outlier_prior_weight: float = 0.0,
+) -> SelfSupervisedLoss:
     """The self-supervised multi-view objective over V views, every predicted view the reference.
 
     For each of the first P views ``p`` (those with a predicted map in ``disparities``) with the
@@ -293,41 +334,67 @@ def self_supervised_loss(images: torch.Tensor, disparities: torch.Tensor, K: tor
         raise ShapeError(f"images: need at least 2 views (a reference and a source), got V={V}")
     if P > V:
         raise ShapeError(f"disparities: {P} predicted views for {V} images")
-    for name, w in (("photometric_weight", photometric_weight), ("geometric_weight", geometric_weight),
-                    ("smoothness_weight", smoothness_weight), ("outlier_prior_weight", outlier_prior_weight)):
+    for name, w in (
+        ("photometric_weight", photometric_weight),
+        ("geometric_weight", geometric_weight),
+        ("smoothness_weight", smoothness_weight),
+        ("outlier_prior_weight", outlier_prior_weight),
+    ):
         if not w >= 0:
             raise ValueError(f"{name}: expected a non-negative weight, got {w}")
     if outlier_percentile is not None:
         if not 0.0 < outlier_percentile <= 100.0:
-            raise ValueError(f"outlier_percentile: expected a percentile in (0, 100], got {outlier_percentile}")
+            raise ValueError(
+                f"outlier_percentile: expected a percentile in (0, 100], got {outlier_percentile}"
+            )
         if initial_disparities is None:
-            raise ValueError("initial_disparities: needed with outlier_percentile (the starting prediction)")
+            raise ValueError(
+                "initial_disparities: needed with outlier_percentile (the starting prediction)"
+            )
         if tuple(initial_disparities.shape) != tuple(disparities.shape):
-            raise ShapeError(f"initial_disparities: expected the shape of disparities {tuple(disparities.shape)}, "
-                             f"got {tuple(initial_disparities.shape)}")
+            raise ShapeError(
+                f"initial_disparities: expected the shape of disparities {tuple(disparities.shape)}, "
+                f"got {tuple(initial_disparities.shape)}"
+            )
     photo, photo_mask, geo, geo_mask, smooth, prior = [], [], [], [], [], []
     for p in range(P):
         others = [n for n in range(V) if n != p]
-        src_T_ref = torch.stack([relative_pose(cam_T_world[:, p], cam_T_world[:, n]) for n in others], 1)
+        src_T_ref = torch.stack(
+            [relative_pose(cam_T_world[:, p], cam_T_world[:, n]) for n in others], 1
+        )
         loss, mask = photometric_reconstruction(
             images[:, p], images[:, others], disparities[:, p], K[:, p], K[:, others], src_T_ref,
             alpha=alpha, window_size=window_size, auto_mask=auto_mask,
         )  # fmt: skip
         if outlier_percentile is not None:
-            below = _below_percentile(images[:, p], images[:, others], initial_disparities[:, p], K[:, p],
-                                      K[:, others], src_T_ref, outlier_percentile, alpha, window_size)
+            below = _below_percentile(
+                images[:, p],
+                images[:, others],
+                initial_disparities[:, p],
+                K[:, p],
+                K[:, others],
+                src_T_ref,
+                outlier_percentile,
+                alpha,
+                window_size,
+            )
             if outlier_prior_weight > 0:
                 d0 = initial_disparities[:, p].detach()
                 scale = _masked_mean(d0, d0 > 0).clamp_min(1e-12)
                 drop = mask & ~below
-                prior.append(torch.where(drop, (disparities[:, p] - d0).abs(), torch.zeros_like(d0)).mean() / scale)
+                prior.append(
+                    torch.where(drop, (disparities[:, p] - d0).abs(), torch.zeros_like(d0)).mean()
+                    / scale
+                )
             mask = mask & below
             loss = torch.where(mask, loss, torch.zeros_like(loss))
         photo.append(loss)
         photo_mask.append(mask)
         for j, n in enumerate(others):
             if n < P:
-                r, m = geometric_consistency(disparities[:, p], disparities[:, n], K[:, p], K[:, n], src_T_ref[:, j])
+                r, m = geometric_consistency(
+                    disparities[:, p], disparities[:, n], K[:, p], K[:, n], src_T_ref[:, j]
+                )
                 geo.append(r)
                 geo_mask.append(m)
         smooth.append(disparity_smoothness(disparities[:, p], images[:, p]))
@@ -335,7 +402,11 @@ def self_supervised_loss(images: torch.Tensor, disparities: torch.Tensor, K: tor
     zero = photometric.new_zeros(())
     geometric = _masked_mean(torch.cat(geo, 1), torch.cat(geo_mask, 1)) if geo else zero
     smoothness = torch.stack(smooth).mean()
-    total = photometric_weight * photometric + geometric_weight * geometric + smoothness_weight * smoothness
+    total = (
+        photometric_weight * photometric
+        + geometric_weight * geometric
+        + smoothness_weight * smoothness
+    )
     if prior:
         total = total + outlier_prior_weight * torch.stack(prior).mean()
     valid = torch.cat(photo_mask, 1).to(photometric.dtype).mean()

@@ -42,7 +42,14 @@ def splat_points(
         >>> img[0, 0, 0].item(), z[0, 0, 0].item(), int((z > 0).sum())  # nearest of the two at (0, 0)
         (1.0, 2.0, 1)
     """
-    check_shapes({"points": (points, "N 3"), "colors": (colors, "N C"), "K": (K, "3 3"), "cam_T_world": (cam_T_world, "4 4")})
+    check_shapes(
+        {
+            "points": (points, "N 3"),
+            "colors": (colors, "N C"),
+            "K": (K, "3 3"),
+            "cam_T_world": (cam_T_world, "4 4"),
+        }
+    )
     check_floating(points=points, K=K, cam_T_world=cam_T_world)
     H, W = (int(s) for s in size)
     if H < 1 or W < 1:
@@ -53,7 +60,14 @@ def splat_points(
     zs = torch.where(front, z, torch.ones_like(z))
     uv = (cam[:, :2] / zs[:, None]) @ K[:2, :2].to(points.dtype).T + K[:2, 2].to(points.dtype)
     px = torch.round(uv)
-    ok = front & torch.isfinite(px).all(-1) & (px[:, 0] >= 0) & (px[:, 0] <= W - 1) & (px[:, 1] >= 0) & (px[:, 1] <= H - 1)
+    ok = (
+        front
+        & torch.isfinite(px).all(-1)
+        & (px[:, 0] >= 0)
+        & (px[:, 0] <= W - 1)
+        & (px[:, 1] >= 0)
+        & (px[:, 1] <= H - 1)
+    )
     idx = (px[ok, 1] * W + px[ok, 0]).long()
     zk, ck = z[ok], colors[ok]
     zbuf = torch.full((H * W,), float("inf"), dtype=points.dtype, device=points.device)

@@ -71,7 +71,9 @@ def plane_sweep(
         raise ValueError(f"chunk: expected a positive int or None, got {chunk!r}")
     Hs, Ws = src.shape[-2:]
     if is_empty(B, C, D, H, W, Hs, Ws):  # empty output, or an empty source: all masked zeros
-        return src.new_zeros(B, C, D, H, W), torch.zeros(B, D, H, W, dtype=torch.bool, device=src.device)
+        return src.new_zeros(B, C, D, H, W), torch.zeros(
+            B, D, H, W, dtype=torch.bool, device=src.device
+        )
     Au, b = ray_terms(K_ref, K_src, src_T_ref, H, W)
     usable = torch.isfinite(planes) & (planes >= 0)
     if chunk is None or chunk >= D:
@@ -80,7 +82,9 @@ def plane_sweep(
     mask = torch.empty(B, D, H, W, dtype=torch.bool, device=src.device)
     for s in range(0, D, chunk):
         e = min(s + chunk, D)
-        warped[:, :, s:e], mask[:, s:e] = _sweep(src, planes[:, s:e], usable[:, s:e], Au, b, H, W, mode)
+        warped[:, :, s:e], mask[:, s:e] = _sweep(
+            src, planes[:, s:e], usable[:, s:e], Au, b, H, W, mode
+        )
     return warped, mask
 
 
@@ -101,5 +105,7 @@ def _sweep(src, planes, usable, Au, b, H, W, mode):
     B, C = src.shape[:2]
     d = planes.shape[1]
     xy, front = project_planes(Au, b, planes, usable)  # (B, d, H*W, 2), (B, d, H*W)
-    out, mask = sample(src, xy.view(B, d * H, W, 2), front.view(B, d * H, W), mode=mode, overwrite=True)
+    out, mask = sample(
+        src, xy.view(B, d * H, W, 2), front.view(B, d * H, W), mode=mode, overwrite=True
+    )
     return out.view(B, C, d, H, W), mask.view(B, d, H, W)

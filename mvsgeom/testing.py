@@ -46,8 +46,7 @@ try:
     from hypothesis.extra import numpy as hnp
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
     raise ImportError(
-        "mvsgeom.testing needs hypothesis, which is a test extra: "
-        "pip install mvsgeom-atvsnet[test]"
+        "mvsgeom.testing needs hypothesis, which is a test extra: pip install mvsgeom-atvsnet[test]"
     ) from exc
 
 __all__ = [
@@ -96,7 +95,9 @@ def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
     return axis_angle_to_rotation_matrix(aa)[0].numpy()
 
 
-def look_at(centre: np.ndarray, target: np.ndarray, down: np.ndarray, roll: float = 0.0) -> np.ndarray:
+def look_at(
+    centre: np.ndarray, target: np.ndarray, down: np.ndarray, roll: float = 0.0
+) -> np.ndarray:
     """World-to-camera ``(4, 4)`` of a camera at ``centre`` looking at ``target`` (``mvsgeom.look_at``).
 
     Args:
@@ -131,7 +132,9 @@ def _finite_floats(lo: float, hi: float) -> st.SearchStrategy[float]:
 
 @st.composite
 def _unit_vectors(draw) -> np.ndarray:
-    v = draw(st.tuples(*[_finite_floats(-1.0, 1.0)] * 3).filter(lambda t: sum(c * c for c in t) > 0.04))
+    v = draw(
+        st.tuples(*[_finite_floats(-1.0, 1.0)] * 3).filter(lambda t: sum(c * c for c in t) > 0.04)
+    )
     return _unit(np.array(v, float))
 
 
@@ -213,7 +216,10 @@ def intrinsics(
 @st.composite
 def rotations(draw, max_angle: float = math.pi, batch_size: int = 1) -> torch.Tensor:
     """Rotation matrices ``(B, 3, 3)``: drawn axis, angle in ``[0, max_angle]``."""
-    Rs = [_axis_angle(draw(_unit_vectors()), draw(_finite_floats(0.0, max_angle))) for _ in range(batch_size)]
+    Rs = [
+        _axis_angle(draw(_unit_vectors()), draw(_finite_floats(0.0, max_angle)))
+        for _ in range(batch_size)
+    ]
     return torch.from_numpy(np.stack(Rs))
 
 
@@ -374,7 +380,9 @@ def camera_rigs(
             aim = target + r * np.array(draw(st.tuples(*[_finite_floats(-0.1, 0.1)] * 3)))
             T = look_at(c, aim, T0[1, :3], draw(_finite_floats(-0.2, 0.2)))
             views_T.append(T)
-            views_K.append(K0.copy() if same_intrinsics else _draw_K(draw, sizes[n], (45.0, 80.0), skew))
+            views_K.append(
+                K0.copy() if same_intrinsics else _draw_K(draw, sizes[n], (45.0, 80.0), skew)
+            )
         Ks.append(views_K)
         Ts.append(views_T)
         near.append(0.5 * r)
@@ -383,7 +391,9 @@ def camera_rigs(
     return _stack_rig(Ks, Ts, sizes, near, far, targets, "overlap")
 
 
-def rigs_with_other_source_size(num_views: int = 2, batch_size: int = 1, **kwargs) -> st.SearchStrategy[CameraRig]:
+def rigs_with_other_source_size(
+    num_views: int = 2, batch_size: int = 1, **kwargs
+) -> st.SearchStrategy[CameraRig]:
     """:func:`camera_rigs` where every source image has a size other than the reference's."""
     return camera_rigs(num_views, batch_size, different_sizes=True, **kwargs)
 
@@ -498,7 +508,9 @@ def degenerate_rigs(
             scale = 10.0 ** draw(_finite_floats(4.0, 7.0))
             away = draw(_unit_vectors())
             c = target - scale * r * away
-            T1 = look_at(c, target, draw(_unit_vectors().filter(lambda v: abs(np.dot(v, away)) < 0.9)))
+            T1 = look_at(
+                c, target, draw(_unit_vectors().filter(lambda v: abs(np.dot(v, away)) < 0.9))
+            )
         else:  # source_behind_plane
             s = draw(_finite_floats(0.6, 1.8)) * r
             c = c0 + s * forward
@@ -537,18 +549,28 @@ class ScenePlane:
 def _pixel_rays(K: np.ndarray, T: np.ndarray, size: tuple[int, int]):
     """Centre ``(3,)`` and world ray directions ``(H, W, 3)`` with camera-z component 1."""
     H, W = size
-    cam = mvsgeom.pixel_rays(torch.from_numpy(np.asarray(K, float))[None], H, W)[0].numpy().reshape(H, W, 3)
+    cam = (
+        mvsgeom.pixel_rays(torch.from_numpy(np.asarray(K, float))[None], H, W)[0]
+        .numpy()
+        .reshape(H, W, 3)
+    )
     R, t = T[:3, :3], T[:3, 3]
     return -R.T @ t, cam @ R  # world direction = R^T cam
 
 
 def _as_plane(plane: ScenePlane, b: int) -> Plane:
     n = plane.normal[b].double()
-    other = torch.tensor([1.0, 0.0, 0.0] if abs(float(n[0])) < 0.9 else [0.0, 1.0, 0.0], dtype=n.dtype)
+    other = torch.tensor(
+        [1.0, 0.0, 0.0] if abs(float(n[0])) < 0.9 else [0.0, 1.0, 0.0], dtype=n.dtype
+    )
     e1 = torch.linalg.cross(n, other)
     e1 = e1 / e1.norm()
     frame = torch.stack([e1, torch.linalg.cross(n, e1), n], 1)
-    return Plane(n * plane.offset[b].double(), frame, tuple((m[b].double(), float(e[b])) for m, e in plane.bounds))
+    return Plane(
+        n * plane.offset[b].double(),
+        frame,
+        tuple((m[b].double(), float(e[b])) for m, e in plane.bounds),
+    )
 
 
 def exact_disparity(
@@ -579,10 +601,16 @@ def exact_disparity(
     """
     disp, index = [], []
     for b in range(K.shape[0]):  # one ray cast (``mvsgeom.synthetic.render.cast_rays``) per item
-        hits = cast_rays([_as_plane(pl, b) for pl in planes], K[b : b + 1].double(), cam_T_world[b : b + 1].double(),
-                         *size)
+        hits = cast_rays(
+            [_as_plane(pl, b) for pl in planes],
+            K[b : b + 1].double(),
+            cam_T_world[b : b + 1].double(),
+            *size,
+        )
         seen = hits.obj >= 0
-        disp.append(torch.where(seen, 1 / torch.where(seen, hits.depth, torch.ones_like(hits.depth)), 0.0))
+        disp.append(
+            torch.where(seen, 1 / torch.where(seen, hits.depth, torch.ones_like(hits.depth)), 0.0)
+        )
         index.append(hits.obj)
     return torch.stack(disp), torch.stack(index)
 
@@ -613,7 +641,11 @@ class Scene:
         """World points ``(B, H, W, 3)`` seen by ``view`` and their validity ``(B, H, W)``."""
         out = []
         for b in range(self.rig.batch_size):
-            C, rays = _pixel_rays(self.rig.K[b, view].numpy(), self.rig.cam_T_world[b, view].numpy(), self.rig.sizes[view])
+            C, rays = _pixel_rays(
+                self.rig.K[b, view].numpy(),
+                self.rig.cam_T_world[b, view].numpy(),
+                self.rig.sizes[view],
+            )
             d = self.disparity[view][b, 0].numpy()
             z = np.where(d > 0, 1.0 / np.where(d > 0, d, 1.0), 0.0)
             out.append(C + z[..., None] * rays)
@@ -636,7 +668,9 @@ def _scene(rig: CameraRig, planes: Sequence[ScenePlane]) -> Scene:
     return Scene(rig, tuple(planes), tuple(disp), tuple(index))
 
 
-def _draw_plane(draw, rig: CameraRig, b: int, towards: float, fronto_parallel: bool, max_tilt: float):
+def _draw_plane(
+    draw, rig: CameraRig, b: int, towards: float, fronto_parallel: bool, max_tilt: float
+):
     T0 = rig.cam_T_world[b, 0].numpy()
     forward = T0[2, :3]
     c0 = -T0[:3, :3].T @ T0[:3, 3]
@@ -652,10 +686,15 @@ def _stack_plane(normals, offsets, bounds=None) -> ScenePlane:
     nb = ()
     if bounds:
         nb = tuple(
-            (torch.from_numpy(np.stack([bb[j][0] for bb in bounds])), torch.tensor([bb[j][1] for bb in bounds]))
+            (
+                torch.from_numpy(np.stack([bb[j][0] for bb in bounds])),
+                torch.tensor([bb[j][1] for bb in bounds]),
+            )
             for j in range(len(bounds[0]))
         )
-    return ScenePlane(torch.from_numpy(np.stack(normals)), torch.tensor(offsets, dtype=torch.float64), nb)
+    return ScenePlane(
+        torch.from_numpy(np.stack(normals)), torch.tensor(offsets, dtype=torch.float64), nb
+    )
 
 
 @st.composite
@@ -751,7 +790,9 @@ def images(
     return hnp.arrays(np.float64, shape, elements=_finite_floats(lo, hi)).map(torch.from_numpy)
 
 
-def projective_texture(K: torch.Tensor, cam_T_world: torch.Tensor, weights: torch.Tensor) -> Callable:
+def projective_texture(
+    K: torch.Tensor, cam_T_world: torch.Tensor, weights: torch.Tensor
+) -> Callable:
     """A texture that is *affine in one camera's pixel coordinates*: ``weights @ (x, y, 1)``.
 
     Rendered into that camera the image is exactly affine in the pixel grid, so bilinear sampling
@@ -802,7 +843,9 @@ def smooth_textures(draw, channels: int = 2, batch_size: int = 1, num_waves: int
             waves = []
             for _w in range(num_waves):
                 k = draw(_unit_vectors()) * 2 * math.pi * draw(_finite_floats(1.0, 4.0))
-                waves.append((k, draw(_finite_floats(0.0, 2 * math.pi)), draw(_finite_floats(0.2, 1.0))))
+                waves.append(
+                    (k, draw(_finite_floats(0.0, 2 * math.pi)), draw(_finite_floats(0.2, 1.0)))
+                )
             per_b.append(waves)
         params.append(per_b)
 
@@ -811,7 +854,9 @@ def smooth_textures(draw, channels: int = 2, batch_size: int = 1, num_waves: int
         for b, per_b in enumerate(params):
             for c, waves in enumerate(per_b):
                 for k, phase, amp in waves:
-                    out[b, ..., c] += amp * torch.sin(X[b] @ torch.from_numpy(k).to(X.dtype) + phase)
+                    out[b, ..., c] += amp * torch.sin(
+                        X[b] @ torch.from_numpy(k).to(X.dtype) + phase
+                    )
         return out
 
     return texture
@@ -821,7 +866,9 @@ _BAD_VALUES = (0.0, -0.5, -1e-12, float("nan"), float("inf"), float("-inf"))
 
 
 @st.composite
-def holes(draw, disparity: torch.Tensor, *, min_fraction: float = 0.0, max_fraction: float = 0.5) -> torch.Tensor:
+def holes(
+    draw, disparity: torch.Tensor, *, min_fraction: float = 0.0, max_fraction: float = 0.5
+) -> torch.Tensor:
     """A copy of a disparity map with a drawn set of pixels replaced by "no estimate" values
     (0, negative, NaN, +inf, -inf), each hole's value drawn.
 
@@ -832,7 +879,11 @@ def holes(draw, disparity: torch.Tensor, *, min_fraction: float = 0.0, max_fract
     n = disparity.numel()
     frac = draw(_finite_floats(min_fraction, max_fraction))
     count = int(round(frac * n))
-    idx = draw(st.lists(st.integers(0, n - 1), min_size=count, max_size=count, unique=True)) if count else []
+    idx = (
+        draw(st.lists(st.integers(0, n - 1), min_size=count, max_size=count, unique=True))
+        if count
+        else []
+    )
     vals = draw(st.lists(st.sampled_from(_BAD_VALUES), min_size=len(idx), max_size=len(idx)))
     out = disparity.clone().reshape(-1)
     for i, v in zip(idx, vals):

@@ -31,7 +31,9 @@ def _resize_maps(x: torch.Tensor, size: tuple[int, int], smooth: bool) -> torch.
     return F.interpolate(x.double(), size=size, mode="nearest-exact").to(x.dtype)
 
 
-def resize_scene(scene: Scene, size: tuple[int, int] | None = None, *, scale: float | None = None) -> Scene:
+def resize_scene(
+    scene: Scene, size: tuple[int, int] | None = None, *, scale: float | None = None
+) -> Scene:
     """Resize every view to ``size = (H', W')`` (or by ``scale``), adjusting K with the area rule.
 
     Args:
@@ -58,7 +60,9 @@ def resize_scene(scene: Scene, size: tuple[int, int] | None = None, *, scale: fl
     K = mvsgeom.scale_intrinsics(scene.K, size[1] / W, size[0] / H)
     extras = {}
     for k, v in scene.extras.items():
-        extras[k] = _resize_maps(v, size, smooth=v.ndim == 4 and v.shape[1] == 3) if v.ndim == 4 else v
+        extras[k] = (
+            _resize_maps(v, size, smooth=v.ndim == 4 and v.shape[1] == 3) if v.ndim == 4 else v
+        )
     return scene.replace(
         images=_resize_maps(scene.images, size, smooth=True),
         K=K,
@@ -67,7 +71,9 @@ def resize_scene(scene: Scene, size: tuple[int, int] | None = None, *, scale: fl
     )
 
 
-def crop_scene(scene: Scene, top: int | Sequence[int], left: int | Sequence[int], height: int, width: int) -> Scene:
+def crop_scene(
+    scene: Scene, top: int | Sequence[int], left: int | Sequence[int], height: int, width: int
+) -> Scene:
     """Crop every view (offsets per view allowed); the principal point moves by the offset.
 
     Example:
@@ -85,17 +91,24 @@ def crop_scene(scene: Scene, top: int | Sequence[int], left: int | Sequence[int]
         raise ValueError(f"crop_scene: {len(tops)} tops / {len(lefts)} lefts for {V} views")
     for t, l in zip(tops, lefts):
         if not (0 <= t and t + height <= H and 0 <= l and l + width <= W):
-            raise ValueError(f"crop_scene: window top={t} left={l} {height}x{width} outside the {H}x{W} image")
+            raise ValueError(
+                f"crop_scene: window top={t} left={l} {height}x{width} outside the {H}x{W} image"
+            )
 
     def cut(x: torch.Tensor | None) -> torch.Tensor | None:
         if x is None:
             return None
-        return torch.stack([x[v, ..., t : t + height, l : l + width] for v, (t, l) in enumerate(zip(tops, lefts))])
+        return torch.stack(
+            [x[v, ..., t : t + height, l : l + width] for v, (t, l) in enumerate(zip(tops, lefts))]
+        )
 
     K = scene.K.clone()
     K[:, 0, 2] -= torch.tensor(lefts, dtype=K.dtype, device=K.device)
     K[:, 1, 2] -= torch.tensor(tops, dtype=K.dtype, device=K.device)
-    extras = {k: cut(v) if v.ndim >= 3 and tuple(v.shape[-2:]) == (H, W) else v for k, v in scene.extras.items()}
+    extras = {
+        k: cut(v) if v.ndim >= 3 and tuple(v.shape[-2:]) == (H, W) else v
+        for k, v in scene.extras.items()
+    }
     return scene.replace(images=cut(scene.images), K=K, depth=cut(scene.depth), extras=extras)
 
 

@@ -8,7 +8,13 @@ import torch
 
 from .camera import relative_pose
 
-__all__ = ["select_by_scores", "select_by_baseline", "select_nearest", "select_sources", "SOURCE_RULES"]
+__all__ = [
+    "select_by_scores",
+    "select_by_baseline",
+    "select_nearest",
+    "select_sources",
+    "SOURCE_RULES",
+]
 
 SOURCE_RULES = ("pair", "nearest", "baseline", "order")
 
@@ -32,8 +38,15 @@ def select_by_scores(pair_scores: torch.Tensor, reference: int, num_sources: int
     return [int(j) for j in order if row[j] > 0][:num_sources]
 
 
-def select_by_baseline(cam_T_world: torch.Tensor, reference: int, num_sources: int, *, min_baseline: float = 0.0,
-                       max_baseline: float = math.inf, max_angle: float = 90.0) -> list[int]:
+def select_by_baseline(
+    cam_T_world: torch.Tensor,
+    reference: int,
+    num_sources: int,
+    *,
+    min_baseline: float = 0.0,
+    max_baseline: float = math.inf,
+    max_angle: float = 90.0,
+) -> list[int]:
     """Sources closest to the reference among those with a baseline in ``[min, max]`` and an
     optical-axis angle below ``max_angle`` degrees (baselines from ``mvsgeom.relative_pose``).
 
@@ -63,7 +76,9 @@ def select_by_baseline(cam_T_world: torch.Tensor, reference: int, num_sources: i
     return cand[:num_sources]
 
 
-def select_nearest(num_views: int, reference: int, num_sources: int, pair_scores: torch.Tensor | None) -> list[int]:
+def select_nearest(
+    num_views: int, reference: int, num_sources: int, pair_scores: torch.Tensor | None
+) -> list[int]:
     """``num_sources`` sources of ``reference``: best ``pair_scores`` first (if given), then, if
     the scores list too few, the nearest views by index.
 
@@ -77,16 +92,27 @@ def select_nearest(num_views: int, reference: int, num_sources: int, pair_scores
         [2]
     """
     if num_views < num_sources + 1:
-        raise ValueError(f"{num_sources} sources need {num_sources + 1} views; the scene has only {num_views} views")
+        raise ValueError(
+            f"{num_sources} sources need {num_sources + 1} views; the scene has only {num_views} views"
+        )
     chosen = [] if pair_scores is None else select_by_scores(pair_scores, reference, num_sources)
-    rest = sorted((j for j in range(num_views) if j != reference and j not in chosen),
-                  key=lambda j: (abs(j - reference), j))
+    rest = sorted(
+        (j for j in range(num_views) if j != reference and j not in chosen),
+        key=lambda j: (abs(j - reference), j),
+    )
     return chosen + rest[: num_sources - len(chosen)]
 
 
-def select_sources(rule: str, reference: int, num_sources: int, *, cam_T_world: torch.Tensor,
-                   pair_scores: torch.Tensor | None = None, baseline: tuple[float, float] = (0.0, math.inf),
-                   max_angle: float = 90.0) -> list[int]:
+def select_sources(
+    rule: str,
+    reference: int,
+    num_sources: int,
+    *,
+    cam_T_world: torch.Tensor,
+    pair_scores: torch.Tensor | None = None,
+    baseline: tuple[float, float] = (0.0, math.inf),
+    max_angle: float = 90.0,
+) -> list[int]:
     """The sources of ``reference`` by one of ``SOURCE_RULES``: ``"pair"``
     (:func:`select_by_scores`), ``"nearest"`` (:func:`select_nearest`), ``"baseline"``
     (:func:`select_by_baseline` with ``baseline = (min, max)``) or ``"order"`` (the next views
@@ -101,13 +127,21 @@ def select_sources(rule: str, reference: int, num_sources: int, *, cam_T_world: 
     """
     if rule == "pair":
         if pair_scores is None:
-            raise ValueError("sources='pair' but the scene has no pair scores (use sources='baseline' or 'order')")
+            raise ValueError(
+                "sources='pair' but the scene has no pair scores (use sources='baseline' or 'order')"
+            )
         return select_by_scores(pair_scores, reference, num_sources)
     if rule == "nearest":
         return select_nearest(cam_T_world.shape[0], reference, num_sources, pair_scores)
     if rule == "baseline":
-        return select_by_baseline(cam_T_world, reference, num_sources, min_baseline=baseline[0],
-                                  max_baseline=baseline[1], max_angle=max_angle)
+        return select_by_baseline(
+            cam_T_world,
+            reference,
+            num_sources,
+            min_baseline=baseline[0],
+            max_baseline=baseline[1],
+            max_angle=max_angle,
+        )
     if rule == "order":
         return list(range(reference + 1, cam_T_world.shape[0]))[:num_sources]
     raise ValueError(f"sources must be one of {SOURCE_RULES}, got {rule!r}")

@@ -62,17 +62,29 @@ def view_selection_scores(
         >>> round(float(s[0, 1]), 4), float(s[0, 0])  # one point seen at (almost) 5 degrees
         (1.0, 0.0)
     """
-    check_shapes({"points": (points, "P 3"), "visibility": (visibility, "V P"), "cam_T_world": (cam_T_world, "V 4 4")})
+    check_shapes(
+        {
+            "points": (points, "P 3"),
+            "visibility": (visibility, "V P"),
+            "cam_T_world": (cam_T_world, "V 4 4"),
+        }
+    )
     check_floating(points=points, cam_T_world=cam_T_world)
     if visibility.dtype != torch.bool:
         raise ShapeError(f"visibility: expected a bool tensor, got {visibility.dtype}")
     if not (sigma1 > 0 and sigma2 > 0 and math.isfinite(theta0)):
-        raise ValueError(f"sigma1, sigma2 must be > 0 and theta0 finite, got {sigma1}, {sigma2}, {theta0}")
+        raise ValueError(
+            f"sigma1, sigma2 must be > 0 and theta0 finite, got {sigma1}, {sigma2}, {theta0}"
+        )
     centers = inverse_transformation(cam_T_world.to(points.dtype))[:, :3, 3]  # (V, 3)
     rays = centers[:, None, :] - points[None]  # (V, P, 3) from each point to each centre
     norm = rays.norm(dim=-1, keepdim=True)
     ok = visibility & (norm[..., 0] > 0)
-    unit = torch.where(ok[..., None], rays / torch.where(norm > 0, norm, torch.ones_like(norm)), torch.zeros_like(rays))
+    unit = torch.where(
+        ok[..., None],
+        rays / torch.where(norm > 0, norm, torch.ones_like(norm)),
+        torch.zeros_like(rays),
+    )
     V = cam_T_world.shape[0]
     scores = points.new_zeros(V, V)
     for i in range(V):  # O(V^2 P) time, O(V P) memory
@@ -123,7 +135,9 @@ def view_selection_scores_from_depth(
         >>> bool(s[0, 1] > s[0, 2] > 0), float(s[0, 0])  # ~5 degrees (the best) beats ~27
         (True, 0.0)
     """
-    check_shapes({"depth": (depth, "V 1 H W"), "K": (K, "V 3 3"), "cam_T_world": (cam_T_world, "V 4 4")})
+    check_shapes(
+        {"depth": (depth, "V 1 H W"), "K": (K, "V 3 3"), "cam_T_world": (cam_T_world, "V 4 4")}
+    )
     check_floating(depth=depth, K=K, cam_T_world=cam_T_world)
     if stride < 1 or not rel_tol > 0:
         raise ValueError(f"stride must be >= 1 and rel_tol > 0, got {stride}, {rel_tol}")
@@ -132,9 +146,14 @@ def view_selection_scores_from_depth(
     K, cam_T_world = K.to(dt), cam_T_world.to(dt)
     world_T_cam = inverse_transformation(cam_T_world)
     centers = world_T_cam[:, :3, 3]  # (V, 3)
-    ys, xs = torch.meshgrid(torch.arange(stride // 2, H, stride, dtype=dt), torch.arange(stride // 2, W, stride,
-                                                                                          dtype=dt), indexing="ij")
-    pix = torch.stack([xs.reshape(-1), ys.reshape(-1), torch.ones_like(xs).reshape(-1)], -1)  # (P, 3)
+    ys, xs = torch.meshgrid(
+        torch.arange(stride // 2, H, stride, dtype=dt),
+        torch.arange(stride // 2, W, stride, dtype=dt),
+        indexing="ij",
+    )
+    pix = torch.stack(
+        [xs.reshape(-1), ys.reshape(-1), torch.ones_like(xs).reshape(-1)], -1
+    )  # (P, 3)
     scores = depth.new_zeros(V, V)
     for i in range(V):
         z = depth[i, 0, ys.long().reshape(-1), xs.long().reshape(-1)]
@@ -146,7 +165,9 @@ def view_selection_scores_from_depth(
         in_j = transform_points(cam_T_world, points[None].expand(V, -1, -1))  # (V, P, 3)
         zj = in_j[..., 2]
         front = zj > 1e-6
-        uv = (K[:, None, :2, :] @ in_j[..., None])[..., 0] / torch.where(front, zj, torch.ones_like(zj))[..., None]
+        uv = (K[:, None, :2, :] @ in_j[..., None])[..., 0] / torch.where(
+            front, zj, torch.ones_like(zj)
+        )[..., None]
         u, v = uv[..., 0].round(), uv[..., 1].round()
         inside = front & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
         ui, vi = u.clamp(0, W - 1).long(), v.clamp(0, H - 1).long()
@@ -188,7 +209,13 @@ def depth_ranges_from_points(
         ...                          quantiles=(0.0, 1.0), margins=(1.0, 1.0))
         tensor([[2., 4.]])
     """
-    check_shapes({"points": (points, "P 3"), "visibility": (visibility, "V P"), "cam_T_world": (cam_T_world, "V 4 4")})
+    check_shapes(
+        {
+            "points": (points, "P 3"),
+            "visibility": (visibility, "V P"),
+            "cam_T_world": (cam_T_world, "V 4 4"),
+        }
+    )
     check_floating(points=points, cam_T_world=cam_T_world)
     lo_q, hi_q = (float(q) for q in quantiles)
     if not 0 <= lo_q <= hi_q <= 1:
@@ -196,7 +223,9 @@ def depth_ranges_from_points(
     if not all(m > 0 and math.isfinite(m) for m in margins):
         raise ValueError(f"margins: expected positive finite factors, got {margins}")
     V = cam_T_world.shape[0]
-    z = transform_points(cam_T_world.to(points.dtype), points[None].expand(V, -1, -1))[..., 2]  # (V, P)
+    z = transform_points(cam_T_world.to(points.dtype), points[None].expand(V, -1, -1))[
+        ..., 2
+    ]  # (V, P)
     out = points.new_zeros(V, 2)
     for v in range(V):
         zs = z[v][visibility[v] & (z[v] > 0) & torch.isfinite(z[v])]

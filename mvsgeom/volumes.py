@@ -31,7 +31,9 @@ def concat_volume(ref: torch.Tensor, warped: torch.Tensor) -> torch.Tensor:
     return torch.cat([ref[:, :, None].expand_as(warped), warped], 1)
 
 
-def variance_volume(ref: torch.Tensor, warped_views: torch.Tensor | Iterable[torch.Tensor]) -> torch.Tensor:
+def variance_volume(
+    ref: torch.Tensor, warped_views: torch.Tensor | Iterable[torch.Tensor]
+) -> torch.Tensor:
     """MVSNet's variance cost ``mean_v (f_v - mean f)^2`` over the reference and every source.
 
     The views are streamed: two running sums (of ``f`` and ``f^2``) are kept, so peak
@@ -53,7 +55,10 @@ def variance_volume(ref: torch.Tensor, warped_views: torch.Tensor | Iterable[tor
     """
     check_shapes({"ref": (ref, "B C H W")})
     if isinstance(warped_views, torch.Tensor):
-        check_shapes({"warped_views": (warped_views, "B N C D H W")}, dims={"B": ref.shape[0], "C": ref.shape[1]})
+        check_shapes(
+            {"warped_views": (warped_views, "B N C D H W")},
+            dims={"B": ref.shape[0], "C": ref.shape[1]},
+        )
         warped_views = warped_views.unbind(1)
     total, total_sq, n = None, None, 1
     for i, w in enumerate(warped_views):

@@ -13,8 +13,9 @@ from .projection import check_two_view, check_warp, project, ray_terms
 __all__ = ["warp_by_disparity", "rescale_disparity"]
 
 
-def project_map(disparity_ref: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor,
-                src_T_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def project_map(
+    disparity_ref: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``pi_src(u, d_ref(u))`` for a ``(B, 1, H, W)`` map.
 
     Returns:
@@ -29,8 +30,15 @@ def project_map(disparity_ref: torch.Tensor, K_ref: torch.Tensor, K_src: torch.T
 
 
 @full_precision
-def warp_by_disparity(src: torch.Tensor, disparity_ref: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor,
-                      src_T_ref: torch.Tensor, *, mode: str = "bilinear") -> tuple[torch.Tensor, torch.Tensor]:
+def warp_by_disparity(
+    src: torch.Tensor,
+    disparity_ref: torch.Tensor,
+    K_ref: torch.Tensor,
+    K_src: torch.Tensor,
+    src_T_ref: torch.Tensor,
+    *,
+    mode: str = "bilinear",
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Sample ``src`` at ``pi_src(u, d_ref(u))`` for every reference pixel ``u``.
 
     Convention:
@@ -63,15 +71,18 @@ def warp_by_disparity(src: torch.Tensor, disparity_ref: torch.Tensor, K_ref: tor
     check_warp(src, K_ref, K_src, src_T_ref, mode, disparity_ref=(disparity_ref, "B 1 H W"))
     (B, C, Hs, Ws), (H, W) = src.shape, disparity_ref.shape[-2:]
     if is_empty(B, C, H, W, Hs, Ws):  # empty output, or an empty source: all masked zeros
-        return src.new_zeros(B, C, H, W), torch.zeros(B, 1, H, W, dtype=torch.bool, device=src.device)
+        return src.new_zeros(B, C, H, W), torch.zeros(
+            B, 1, H, W, dtype=torch.bool, device=src.device
+        )
     xy, _, ok = project_map(disparity_ref, K_ref, K_src, src_T_ref)
     warped, mask = sample(src, xy, ok, mode=mode)  # (B, C, H, W), (B, H, W)
     return warped, mask[:, None]
 
 
 @full_precision
-def rescale_disparity(disparity_src: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor,
-                      src_T_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def rescale_disparity(
+    disparity_src: torch.Tensor, K_ref: torch.Tensor, K_src: torch.Tensor, src_T_ref: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Express a source disparity map as reference-camera disparity, on the source grid (Eq. 3).
 
     For a source pixel ``u_s`` with disparity ``d_s``, the 3-D point it sees has reference
@@ -108,8 +119,16 @@ def rescale_disparity(disparity_src: torch.Tensor, K_ref: torch.Tensor, K_src: t
     return d_ref, ok[:, None]
 
 
-def sample_rescaled(disparity_src: torch.Tensor, xy: torch.Tensor, ok: torch.Tensor, K_ref: torch.Tensor,
-                    K_src: torch.Tensor, src_T_ref: torch.Tensor, *, mode: str) -> tuple[torch.Tensor, torch.Tensor]:
+def sample_rescaled(
+    disparity_src: torch.Tensor,
+    xy: torch.Tensor,
+    ok: torch.Tensor,
+    K_ref: torch.Tensor,
+    K_src: torch.Tensor,
+    src_T_ref: torch.Tensor,
+    *,
+    mode: str,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """``d*_src`` sampled at source pixels ``xy (B, N, M, 2)``: ``(B, 1, N, M)`` and mask ``(B, N, M)``."""
     d_star, d_ok = rescale_disparity(disparity_src, K_ref, K_src, src_T_ref)
     return sample_map(d_star, d_ok, xy, ok, mode=mode)

@@ -48,7 +48,9 @@ settings.register_profile(
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
-settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.get("CI") else "default"))
+settings.load_profile(
+    os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.get("CI") else "default")
+)
 
 # torch threads: the cores available to this process divided among the xdist workers (atvsnet.threads)
 from atvsnet.threads import set_threads  # noqa: E402
@@ -79,8 +81,15 @@ def load_benchmark(name: str):
     return module
 
 
-def make_two_view(seed: int, *, batch: int = 1, size=(5, 6), src_size=None, num_planes: int = 3,
-                  dtype=torch.float64) -> dict:
+def make_two_view(
+    seed: int,
+    *,
+    batch: int = 1,
+    size=(5, 6),
+    src_size=None,
+    num_planes: int = 3,
+    dtype=torch.float64,
+) -> dict:
     """A seeded, generic two-view setup for gradchecks (hypothesis tests use mvsgeom.testing).
 
     Cameras look at a common point from ~3 units with a ~0.6 baseline; intrinsics differ per
@@ -98,8 +107,13 @@ def make_two_view(seed: int, *, batch: int = 1, size=(5, 6), src_size=None, num_
     def K_for(s):
         H, W = s
         f = rng.uniform(0.9, 1.3) * W
-        return np.array([[f, 0, (W - 1) / 2 + rng.uniform(-0.3, 0.3)],
-                         [0, f * rng.uniform(0.9, 1.1), (H - 1) / 2 + rng.uniform(-0.3, 0.3)], [0, 0, 1.0]])
+        return np.array(
+            [
+                [f, 0, (W - 1) / 2 + rng.uniform(-0.3, 0.3)],
+                [0, f * rng.uniform(0.9, 1.1), (H - 1) / 2 + rng.uniform(-0.3, 0.3)],
+                [0, 0, 1.0],
+            ]
+        )
 
     Kr, Ks, Ts = [], [], []
     for _ in range(batch):
@@ -107,7 +121,12 @@ def make_two_view(seed: int, *, batch: int = 1, size=(5, 6), src_size=None, num_
         c0 = target + np.array([0.0, 0.0, -3.0]) + rng.uniform(-0.3, 0.3, 3)
         T0 = look_at(c0, target, np.array([0.0, 1.0, 0.0]), rng.uniform(-0.2, 0.2))
         c1 = c0 + rng.normal(size=3) * 0.35
-        T1 = look_at(c1, target + rng.uniform(-0.1, 0.1, 3), np.array([0.0, 1.0, 0.0]), rng.uniform(-0.2, 0.2))
+        T1 = look_at(
+            c1,
+            target + rng.uniform(-0.1, 0.1, 3),
+            np.array([0.0, 1.0, 0.0]),
+            rng.uniform(-0.2, 0.2),
+        )
         Kr.append(K_for(size))
         Ks.append(K_for(src_size))
         Ts.append(T1 @ np.linalg.inv(T0))
@@ -139,7 +158,9 @@ def assert_close(actual, expected, tol: float = 1e-9, msg: str = "") -> None:
     """``|a - e| <= tol * (1 + |e|)`` elementwise, with a readable message."""
     actual = torch.as_tensor(actual)
     expected = torch.as_tensor(expected, dtype=actual.dtype)
-    assert actual.shape == expected.shape, f"{msg} shapes {tuple(actual.shape)} vs {tuple(expected.shape)}"
+    assert actual.shape == expected.shape, (
+        f"{msg} shapes {tuple(actual.shape)} vs {tuple(expected.shape)}"
+    )
     err = (actual - expected).abs()
     bound = tol * (1 + expected.abs())
     bad = ~(err <= bound)

@@ -30,8 +30,18 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 MUTANTS = Path(__file__).resolve().with_name("mutants.toml")
 PACKAGES = ("mvsgeom", "atvsnet")
-IGNORED = shutil.ignore_patterns(".git", ".venv", "__pycache__", "*.pyc", ".pytest_cache", ".hypothesis", "out",
-                                 "runs", "build", "*.egg-info")
+IGNORED = shutil.ignore_patterns(
+    ".git",
+    ".venv",
+    "__pycache__",
+    "*.pyc",
+    ".pytest_cache",
+    ".hypothesis",
+    "out",
+    "runs",
+    "build",
+    "*.egg-info",
+)
 
 
 @dataclass(frozen=True)
@@ -58,9 +68,18 @@ def load(path: Path = MUTANTS, root: Path = ROOT) -> list[Mutant]:
         missing = {"name", "file", "find", "replace", "tests", "why"} - set(entry)
         extra = set(entry) - {"name", "file", "find", "replace", "tests", "why"}
         if missing or extra:
-            problems.append(f"{label}: missing fields {sorted(missing)}, unknown fields {sorted(extra)}")
+            problems.append(
+                f"{label}: missing fields {sorted(missing)}, unknown fields {sorted(extra)}"
+            )
             continue
-        m = Mutant(entry["name"], entry["file"], entry["find"], entry["replace"], tuple(entry["tests"]), entry["why"])
+        m = Mutant(
+            entry["name"],
+            entry["file"],
+            entry["find"],
+            entry["replace"],
+            tuple(entry["tests"]),
+            entry["why"],
+        )
         source = root / m.file
         if m.package not in PACKAGES:
             problems.append(f"{m.name}: {m.file} is in neither package {PACKAGES}")
@@ -69,8 +88,10 @@ def load(path: Path = MUTANTS, root: Path = ROOT) -> list[Mutant]:
         else:
             count = source.read_text().count(m.find)
             if count != 1:
-                problems.append(f"{m.name}: snippet found {count} times in {m.file} (must be exactly once):\n"
-                                f"    {m.find!r}")
+                problems.append(
+                    f"{m.name}: snippet found {count} times in {m.file} (must be exactly once):\n"
+                    f"    {m.find!r}"
+                )
         if m.find == m.replace:
             problems.append(f"{m.name}: replacement equals the snippet")
         for t in m.tests:
@@ -80,7 +101,9 @@ def load(path: Path = MUTANTS, root: Path = ROOT) -> list[Mutant]:
             problems.append(f"{m.name}: no tests listed")
         mutants.append(m)
     names = [m.name for m in mutants]
-    problems += [f"duplicate mutant name {n!r}" for n in sorted({n for n in names if names.count(n) > 1})]
+    problems += [
+        f"duplicate mutant name {n!r}" for n in sorted({n for n in names if names.count(n) > 1})
+    ]
     if problems:
         raise ValueError("\n  ".join([f"{path}: {len(problems)} problem(s)", *problems]))
     return mutants
@@ -88,15 +111,34 @@ def load(path: Path = MUTANTS, root: Path = ROOT) -> list[Mutant]:
 
 def run_tests(copy: Path, tests: tuple[str, ...], timeout: float) -> tuple[int | None, float, str]:
     """``pytest -x`` of ``tests`` in ``copy``: (return code or None on timeout, seconds, output tail)."""
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(copy), PYTHONDONTWRITEBYTECODE="1",
-               HYPOTHESIS_PROFILE="mutate")
+    env = dict(
+        os.environ,
+        OMP_NUM_THREADS="1",
+        PYTHONPATH=str(copy),
+        PYTHONDONTWRITEBYTECODE="1",
+        HYPOTHESIS_PROFILE="mutate",
+    )
     # the real data lives next to the repository, not next to the scratch copy
     env.setdefault("MVSGEOM_SHARED", str(ROOT.parent / "shared"))
-    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider", "-p", "no:xdist",
-           "-m", "not slow", *tests]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pytest",
+        "-x",
+        "-q",
+        "-p",
+        "no:cacheprovider",
+        "-p",
+        "no:xdist",
+        "-m",
+        "not slow",
+        *tests,
+    ]
     start = time.perf_counter()
     try:
-        proc = subprocess.run(cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=timeout)
+        proc = subprocess.run(
+            cmd, cwd=copy, env=env, capture_output=True, text=True, timeout=timeout
+        )
     except subprocess.TimeoutExpired:
         return None, time.perf_counter() - start, ""
     return proc.returncode, time.perf_counter() - start, (proc.stdout + proc.stderr)[-2000:]
@@ -104,12 +146,21 @@ def run_tests(copy: Path, tests: tuple[str, ...], timeout: float) -> tuple[int |
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--only", default=None, help="run the mutants whose name contains one of these "
-                        "comma-separated strings")
+    parser.add_argument(
+        "--only",
+        default=None,
+        help="run the mutants whose name contains one of these comma-separated strings",
+    )
     parser.add_argument("--list", action="store_true", help="list the mutants and exit")
-    parser.add_argument("--min-score", type=float, default=95.0, help="percent per package (default 95)")
-    parser.add_argument("--timeout", type=float, default=300.0, help="seconds per mutant (a timeout kills it)")
-    parser.add_argument("--no-baseline", action="store_true", help="skip the run of the unmutated copy")
+    parser.add_argument(
+        "--min-score", type=float, default=95.0, help="percent per package (default 95)"
+    )
+    parser.add_argument(
+        "--timeout", type=float, default=300.0, help="seconds per mutant (a timeout kills it)"
+    )
+    parser.add_argument(
+        "--no-baseline", action="store_true", help="skip the run of the unmutated copy"
+    )
     args = parser.parse_args(argv)
 
     # a killed run still removes its scratch copy
@@ -133,9 +184,15 @@ def main(argv: list[str] | None = None) -> int:
         if not args.no_baseline:
             rc, seconds, out = run_tests(copy, tests, args.timeout * 2)
             if rc != 0:
-                print(f"baseline: the unmutated copy fails {' '.join(tests)} (rc {rc}):\n{out}", file=sys.stderr)
+                print(
+                    f"baseline: the unmutated copy fails {' '.join(tests)} (rc {rc}):\n{out}",
+                    file=sys.stderr,
+                )
                 return 2
-            print(f"baseline: {len(tests)} test files pass on the unmutated copy ({seconds:.0f} s)", flush=True)
+            print(
+                f"baseline: {len(tests)} test files pass on the unmutated copy ({seconds:.0f} s)",
+                flush=True,
+            )
 
         killed: dict[str, int] = dict.fromkeys(PACKAGES, 0)
         total: dict[str, int] = dict.fromkeys(PACKAGES, 0)
@@ -148,7 +205,11 @@ def main(argv: list[str] | None = None) -> int:
                 rc, seconds, out = run_tests(copy, m.tests, args.timeout)
             finally:
                 target.write_text(original)
-            if rc in (3, 4, 5):  # internal error, usage error, nothing collected: the harness's fault
+            if rc in (
+                3,
+                4,
+                5,
+            ):  # internal error, usage error, nothing collected: the harness's fault
                 print(f"{m.name}: pytest rc {rc}, not a verdict:\n{out}", file=sys.stderr)
                 return 2
             total[m.package] += 1

@@ -295,7 +295,15 @@ def _sample_rescaled(dstar, mstar, px, py, hz, mode):
 
 
 def geometric_cost_volume(
-    disparity_ref, disparity_src, planes, K_ref, K_src, src_T_ref, *, sample_at="estimate", mode="nearest"
+    disparity_ref,
+    disparity_src,
+    planes,
+    K_ref,
+    K_src,
+    src_T_ref,
+    *,
+    sample_at="estimate",
+    mode="nearest",
 ):
     """Loop version of ``geometric_cost_volume``: ``(B, 2, D, H, W)`` and mask ``(B, 2, D, H, W)``.
 
@@ -333,7 +341,9 @@ def geometric_cost_volume(
                     v1.append((s - di).abs() if ok else zero)
                     m1.append(ok)
     vol = torch.stack([torch.stack(v0).reshape(B, D, H, W), torch.stack(v1).reshape(B, D, H, W)], 1)
-    mask = torch.stack([torch.tensor(m0).reshape(B, D, H, W), torch.tensor(m1).reshape(B, D, H, W)], 1)
+    mask = torch.stack(
+        [torch.tensor(m0).reshape(B, D, H, W), torch.tensor(m1).reshape(B, D, H, W)], 1
+    )
     return vol, mask
 
 
@@ -364,7 +374,9 @@ def geometric_error(disparity_ref, disparity_src, K_ref, K_src, src_T_ref, *, mo
     return torch.stack(vals).reshape(B, 1, H, W), torch.tensor(masks).reshape(B, 1, H, W)
 
 
-def visual_hull(planes, disparities, K, cam_T_world, *, invalid="ignore", temperature=None, mode="nearest"):
+def visual_hull(
+    planes, disparities, K, cam_T_world, *, invalid="ignore", temperature=None, mode="nearest"
+):
     """Loop version of Eq. 7: ``(B, 1, D, H, W)``.
 
     For view n, ``src_T_ref = T_n T_0^-1``, ``d*_n`` = view n's map rescaled into the reference
@@ -387,7 +399,10 @@ def visual_hull(planes, disparities, K, cam_T_world, *, invalid="ignore", temper
             else:
                 src_T_ref = cam_T_world[bi, n] @ torch.linalg.inv(cam_T_world[bi, 0])
                 dstar, mstar = rescale_disparity(
-                    disparities[bi : bi + 1, n], K[bi : bi + 1, 0], K[bi : bi + 1, n], src_T_ref[None]
+                    disparities[bi : bi + 1, n],
+                    K[bi : bi + 1, 0],
+                    K[bi : bi + 1, n],
+                    src_T_ref[None],
                 )
                 per_view.append((_terms(K[bi, 0], K[bi, n], src_T_ref), dstar[0, 0], mstar[0, 0]))
         for i in range(D):
@@ -522,7 +537,11 @@ def depth_metrics(pred_depth, gt_depth, mask=None):
     for bi in range(B):
         g_all = gt_depth[bi].reshape(-1).tolist()
         p_all = pred_depth[bi].reshape(-1).tolist()
-        m_all = [True] * len(g_all) if mask is None else [bool(v) for v in mask[bi].reshape(-1).tolist()]
+        m_all = (
+            [True] * len(g_all)
+            if mask is None
+            else [bool(v) for v in mask[bi].reshape(-1).tolist()]
+        )
         pairs, gt_valid = [], []
         for g, p, m in zip(g_all, p_all, m_all):
             p = 0.0 if math.isnan(p) else p

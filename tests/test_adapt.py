@@ -38,7 +38,11 @@ def _loss_of(model, scene, D=8):
     batch = collate([scene.select(o) for o in orders], D)
     with torch.no_grad():
         out = model(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=False)
-    return float(self_supervised_loss(scene.images[None], out.disparity[None], scene.K[None], scene.cam_T_world[None]).total)
+    return float(
+        self_supervised_loss(
+            scene.images[None], out.disparity[None], scene.K[None], scene.cam_T_world[None]
+        ).total
+    )
 
 
 def _params(m):
@@ -48,10 +52,18 @@ def _params(m):
 @pytest.mark.parametrize("trainable", ["all", "heads"])
 def test_only_the_chosen_parameters_move_and_the_input_model_stays(model, scene, trainable):
     before = _params(model)
-    r = adapt_scene(model, scene, steps=2, num_planes=8, trainable=trainable, lr=1e-2, progress=False)
-    chosen = {n for n, p in r.model.named_parameters() if any(p is q for q in adaptable_parameters(r.model, trainable))}
+    r = adapt_scene(
+        model, scene, steps=2, num_planes=8, trainable=trainable, lr=1e-2, progress=False
+    )
+    chosen = {
+        n
+        for n, p in r.model.named_parameters()
+        if any(p is q for q in adaptable_parameters(r.model, trainable))
+    }
     after = _params(r.model)
-    assert all(torch.equal(before[k], v) for k, v in _params(model).items())  # the input is untouched
+    assert all(
+        torch.equal(before[k], v) for k, v in _params(model).items()
+    )  # the input is untouched
     moved = {k for k in before if not torch.equal(before[k], after[k])}
     assert moved and moved <= chosen
     if trainable == "heads":
@@ -63,7 +75,12 @@ def test_only_the_chosen_parameters_move_and_the_input_model_stays(model, scene,
 def test_norm_selects_the_affine_norm_parameters_or_says_there_are_none(norm):
     m = ATVSNet(dataclasses.replace(ATVSNetConfig.tiny(), norm=norm))
     kinds = (torch.nn.modules.batchnorm._NormBase, torch.nn.GroupNorm)
-    want = {id(p) for mod in m.modules() if isinstance(mod, kinds) for p in mod.parameters(recurse=False)}
+    want = {
+        id(p)
+        for mod in m.modules()
+        if isinstance(mod, kinds)
+        for p in mod.parameters(recurse=False)
+    }
     if want:
         assert {id(p) for p in adaptable_parameters(m, "norm")} == want
     else:
@@ -76,7 +93,12 @@ def test_adaptation_lowers_the_self_supervised_loss(model, scene):
     r = adapt_scene(model, scene, steps=12, num_planes=8, lr=3e-3, progress=False)
     end = _loss_of(r.model, scene)
     assert end < start, (start, end)
-    assert [h["reference"] for h in r.history[:4]] == [0, 1, 2, 0]  # every view in turn the reference
+    assert [h["reference"] for h in r.history[:4]] == [
+        0,
+        1,
+        2,
+        0,
+    ]  # every view in turn the reference
     assert all(np.isfinite(h["loss"]) for h in r.history)
 
 
@@ -84,7 +106,10 @@ def test_budgets(model, scene):
     r = adapt_scene(model, scene, steps=50, max_seconds=1e-3, num_planes=8, progress=False)
     assert r.steps == 1 and len(r.history) == 1
     r0 = adapt_scene(model, scene, steps=0, num_planes=8, progress=False)
-    assert r0.steps == 0 and all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), r0.model.state_dict().values()))
+    assert r0.steps == 0 and all(
+        torch.equal(a, b)
+        for a, b in zip(model.state_dict().values(), r0.model.state_dict().values())
+    )
 
 
 def test_bad_options_are_named(model, scene):
@@ -108,18 +133,30 @@ def _disparities(model, scene, D=8):
     orders = [[0, 1, 2], [1, 0, 2], [2, 0, 1]]
     batch = collate([scene.select(o) for o in orders], D)
     with torch.no_grad():
-        return model(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=False).disparity
+        return model(
+            batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=False
+        ).disparity
 
 
 def test_prior_keeps_the_disparity_near_the_start_and_robust_mask_runs(model, scene):
     start = _disparities(model, scene)
     free = adapt_scene(model, scene, steps=6, num_planes=8, lr=1e-2, progress=False)
-    held = adapt_scene(model, scene, steps=6, num_planes=8, lr=1e-2, prior_weight=100.0, progress=False)
+    held = adapt_scene(
+        model, scene, steps=6, num_planes=8, lr=1e-2, prior_weight=100.0, progress=False
+    )
     move = lambda r: float((_disparities(r.model, scene) - start).abs().mean())
     assert move(held) < 0.5 * move(free), (move(held), move(free))
     before = _params(model)
-    robust = adapt_scene(model, scene, steps=4, num_planes=8, lr=1e-2, outlier_percentile=80.0,
-                         loss_options={"outlier_prior_weight": 1.0}, progress=False)
+    robust = adapt_scene(
+        model,
+        scene,
+        steps=4,
+        num_planes=8,
+        lr=1e-2,
+        outlier_percentile=80.0,
+        loss_options={"outlier_prior_weight": 1.0},
+        progress=False,
+    )
     assert all(np.isfinite(h["loss"]) for h in robust.history) and move(robust) > 0
     assert all(torch.equal(before[k], v) for k, v in _params(model).items()) and not model.training
 
@@ -127,8 +164,16 @@ def test_prior_keeps_the_disparity_near_the_start_and_robust_mask_runs(model, sc
 @pytest.fixture(scope="module")
 def checkpoint(model, tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
-    save_atomic({"format": FORMAT, "config": config_to_dict(model.config), "model": model.state_dict(), "step": 0,
-                 "train": {"num_planes": 8}}, path)
+    save_atomic(
+        {
+            "format": FORMAT,
+            "config": config_to_dict(model.config),
+            "model": model.state_dict(),
+            "step": 0,
+            "train": {"num_planes": 8},
+        },
+        path,
+    )
     return path
 
 
@@ -137,14 +182,36 @@ def scene_dir(tmp_path_factory) -> Path:
     from mvsgeom.io import write_mvsnet
 
     root = tmp_path_factory.mktemp("scene")
-    write_mvsnet(root, synthetic_scene(7, views=3, height=40, width=56, natural_textures=0, num_objects=(1, 2)))
+    write_mvsnet(
+        root,
+        synthetic_scene(7, views=3, height=40, width=56, natural_textures=0, num_objects=(1, 2)),
+    )
     return root
 
 
 def test_cli_adapt_writes_weights_predictions_and_record(checkpoint, scene_dir, tmp_path, capsys):
     out = tmp_path / "adapted"
-    assert main(["adapt", "--checkpoint", str(checkpoint), "--scene", str(scene_dir), "--views", "2", "--steps", "2",
-                 "--trainable", "heads", "--out", str(out), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "adapt",
+                "--checkpoint",
+                str(checkpoint),
+                "--scene",
+                str(scene_dir),
+                "--views",
+                "2",
+                "--steps",
+                "2",
+                "--trainable",
+                "heads",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert "adapted 2 steps" in capsys.readouterr().out
     names = sorted(p.stem for p in (scene_dir / "images").iterdir())
     assert sorted(p.stem for p in (out / "depth").glob("*.pfm")) == names
@@ -154,15 +221,36 @@ def test_cli_adapt_writes_weights_predictions_and_record(checkpoint, scene_dir, 
     assert sorted(json.loads((out / "predictions.json").read_text())["predictions"]) == names
     adapted, _, _ = load_model(out / "adapted.pt")
     original, _, _ = load_model(checkpoint)
-    changed = [k for k, v in adapted.state_dict().items() if not torch.equal(v, original.state_dict()[k])]
+    changed = [
+        k for k, v in adapted.state_dict().items() if not torch.equal(v, original.state_dict()[k])
+    ]
     assert changed and all("head" in k for k in changed)
 
 
 def test_cli_predict_adapt_shortcut(checkpoint, scene_dir, tmp_path):
     out = tmp_path / "pred"
-    assert main(["predict", "--checkpoint", str(checkpoint), "--scene", str(scene_dir), "--views", "2", "--adapt", "1",
-                 "--out", str(out), "--no-progress"]) == 0
-    assert (out / "adapted.pt").is_file() and json.loads((out / "adapt.json").read_text())["steps"] == 1
+    assert (
+        main(
+            [
+                "predict",
+                "--checkpoint",
+                str(checkpoint),
+                "--scene",
+                str(scene_dir),
+                "--views",
+                "2",
+                "--adapt",
+                "1",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
+    assert (out / "adapted.pt").is_file() and json.loads((out / "adapt.json").read_text())[
+        "steps"
+    ] == 1
     assert len(list((out / "depth").glob("*.pfm"))) == 3
 
 
@@ -177,28 +265,40 @@ def test_default_adaptation_keeps_a_synthetic_scene_the_model_gets_right():
     from atvsnet.predict import predict_scene
 
     shipped = load_pretrained()
-    scene = open_source("synthetic:test", views=2, size=(64, 96), synthetic_options={"natural_textures": 0}).scene(2)
+    scene = open_source(
+        "synthetic:test", views=2, size=(64, 96), synthetic_options={"natural_textures": 0}
+    ).scene(2)
 
     def l1_rel(net):  # each view once the reference, as benchmarks/bench_adapt.py
         values = []
         for ref in (0, 1):
             sample = scene.select([ref, 1 - ref])
-            pred = predict_scene(net, sample, num_planes=32, size=(64, 96), protocol="camera", precision="fp32")
+            pred = predict_scene(
+                net, sample, num_planes=32, size=(64, 96), protocol="camera", precision="fp32"
+            )
             gt = sample.depth[:1]
             values.append(float(mvsgeom.depth_metrics(pred.depth, gt, gt > 0)["L1_rel"][0]))
         return sum(values) / 2
 
     assert ADAPT_LOSS["geometric_weight"] == 0
     before = l1_rel(shipped)
-    after = l1_rel(adapt_scene(shipped, scene, steps=20, views=2, size=(64, 96), progress=False).model)
+    after = l1_rel(
+        adapt_scene(shipped, scene, steps=20, views=2, size=(64, 96), progress=False).model
+    )
     assert after <= 1.02 * before, (before, after)
 
 
 def test_gradient_checkpointing_changes_nothing_but_memory(model, scene):
     """One Adam step with and without recomputation: the same loss and the same weights (float64 rounding)."""
-    kept = adapt_scene(model, scene, steps=2, num_planes=8, lr=1e-2, gradient_checkpointing=False, progress=False)
-    redone = adapt_scene(model, scene, steps=2, num_planes=8, lr=1e-2, gradient_checkpointing=True, progress=False)
-    assert [h["loss"] for h in kept.history] == pytest.approx([h["loss"] for h in redone.history], rel=1e-5)
+    kept = adapt_scene(
+        model, scene, steps=2, num_planes=8, lr=1e-2, gradient_checkpointing=False, progress=False
+    )
+    redone = adapt_scene(
+        model, scene, steps=2, num_planes=8, lr=1e-2, gradient_checkpointing=True, progress=False
+    )
+    assert [h["loss"] for h in kept.history] == pytest.approx(
+        [h["loss"] for h in redone.history], rel=1e-5
+    )
     for (k, a), b in zip(kept.model.state_dict().items(), redone.model.state_dict().values()):
         if a.is_floating_point():
             assert torch.allclose(a, b, rtol=1e-4, atol=1e-6), k
@@ -220,8 +320,10 @@ def test_pseudo_labels_are_classical_depth_where_it_is_consistent(seed):
     kept, dropped = label > 0, (label <= 0) & (raw > 0)
     assert torch.equal(label[kept], raw[kept])
     err = lambda d, m: float(((d - gt).abs() / gt)[m].median())
-    assert kept.float().mean() > 0.3 and err(label, kept) < 0.75 * err(raw, dropped), (err(label, kept),
-                                                                                        err(raw, dropped))
+    assert kept.float().mean() > 0.3 and err(label, kept) < 0.75 * err(raw, dropped), (
+        err(label, kept),
+        err(raw, dropped),
+    )
 
 
 def test_pseudo_label_term_pulls_towards_the_label(model, scene):
@@ -233,7 +335,9 @@ def test_pseudo_label_term_pulls_towards_the_label(model, scene):
     kept = label > 0
     gap = lambda r: float((_disparities(r.model, scene)[0, 0] - label).abs()[kept].mean())
     free = adapt_scene(model, scene, steps=6, num_planes=8, lr=1e-2, views=3, progress=False)
-    pulled = adapt_scene(model, scene, steps=6, num_planes=8, lr=1e-2, views=3, pseudo_weight=10.0, progress=False)
+    pulled = adapt_scene(
+        model, scene, steps=6, num_planes=8, lr=1e-2, views=3, pseudo_weight=10.0, progress=False
+    )
     assert kept.any() and gap(pulled) < gap(free), (gap(pulled), gap(free))
 
 
@@ -256,11 +360,20 @@ def test_non_finite_images_do_not_leave_non_finite_weights(model, scene):
         r = adapt_scene(model, scene.replace(images=images), steps=2, num_planes=8, progress=False)
     except AdaptDiverged as e:
         r = e.result
-    assert all(torch.isfinite(v).all() for v in r.model.state_dict().values() if v.is_floating_point())
+    assert all(
+        torch.isfinite(v).all() for v in r.model.state_dict().values() if v.is_floating_point()
+    )
 
 
-@pytest.mark.parametrize("kw, match", [({"steps": 2.5}, "steps: expected an int"), ({"lr": float("inf")}, "lr"),
-                                       ({"lr": 0.0}, "lr"), ({"pseudo_weight": -1.0}, "pseudo_weight")])
+@pytest.mark.parametrize(
+    "kw, match",
+    [
+        ({"steps": 2.5}, "steps: expected an int"),
+        ({"lr": float("inf")}, "lr"),
+        ({"lr": 0.0}, "lr"),
+        ({"pseudo_weight": -1.0}, "pseudo_weight"),
+    ],
+)
 def test_bad_numbers_are_named(model, scene, kw, match):
     with pytest.raises(ValueError, match=match):
         adapt_scene(model, scene, progress=False, **kw)
@@ -274,7 +387,26 @@ def test_cli_adapt_precision_fp32_runs_in_float32(checkpoint, scene_dir, tmp_pat
     real = precision.resolve
     monkeypatch.setattr(precision, "resolve", lambda p, d: seen.append(p) or real(p, d))
     out = tmp_path / "a"
-    assert main(["adapt", "--checkpoint", str(checkpoint), "--scene", str(scene_dir), "--views", "2", "--steps", "1",
-                 "--precision", "fp32", "--out", str(out), "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "adapt",
+                "--checkpoint",
+                str(checkpoint),
+                "--scene",
+                str(scene_dir),
+                "--views",
+                "2",
+                "--steps",
+                "1",
+                "--precision",
+                "fp32",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert seen and set(seen) == {"fp32"}, seen
     assert json.loads((out / "adapt.json").read_text())["precision"] == "fp32"

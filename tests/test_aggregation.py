@@ -13,7 +13,9 @@ from atvsnet.aggregation import AttentionalAggregation
 KINDS = ("aam", "attsets", "mean")
 
 
-def _volumes(n: int, *, seed: int = 0, shape=(2, 4, 8, 6, 5), dtype=torch.float64) -> list[torch.Tensor]:
+def _volumes(
+    n: int, *, seed: int = 0, shape=(2, 4, 8, 6, 5), dtype=torch.float64
+) -> list[torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
     return [torch.randn(shape, generator=g, dtype=dtype) for _ in range(n)]
 
@@ -65,7 +67,9 @@ def test_permutation_invariant(kind):
     module, volumes = _module(kind), _volumes(4, seed=1)
     expected = module(volumes)
     for perm in itertools.permutations(range(4)):
-        torch.testing.assert_close(module([volumes[i] for i in perm]), expected, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(
+            module([volumes[i] for i in perm]), expected, rtol=1e-12, atol=1e-12
+        )
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -78,7 +82,9 @@ def test_is_a_convex_combination_per_voxel():
     volumes = _volumes(3, seed=5)
     out = _module("aam")(volumes)
     stacked = torch.stack(volumes)
-    assert (out <= stacked.max(0).values + 1e-12).all() and (out >= stacked.min(0).values - 1e-12).all()
+    assert (out <= stacked.max(0).values + 1e-12).all() and (
+        out >= stacked.min(0).values - 1e-12
+    ).all()
 
 
 def test_aam_differs_from_attsets_when_w_others_matters():

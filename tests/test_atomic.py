@@ -38,9 +38,15 @@ def test_stale_temporaries_of_a_killed_write_are_removed_and_nothing_else(tmp_pa
     from mvsgeom.io import remove_stale_temporaries
 
     (tmp_path / "data.bin").write_bytes(b"old")
-    fd, stale = tempfile.mkstemp(prefix=".data.bin.", suffix=".tmp", dir=tmp_path)  # atomic_write's naming
+    fd, stale = tempfile.mkstemp(
+        prefix=".data.bin.", suffix=".tmp", dir=tmp_path
+    )  # atomic_write's naming
     os.close(fd)
-    keep = [tmp_path / ".other.bin.abc.tmp", tmp_path / "data.bin.tmp", tmp_path / ".data.bin.abc.txt"]
+    keep = [
+        tmp_path / ".other.bin.abc.tmp",
+        tmp_path / "data.bin.tmp",
+        tmp_path / ".data.bin.abc.txt",
+    ]
     for p in keep:
         p.write_bytes(b"x")
     assert remove_stale_temporaries(tmp_path, ("data.bin",)) == [tmp_path / os.path.basename(stale)]

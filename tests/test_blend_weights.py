@@ -12,6 +12,7 @@ from atvsnet.config import ATVSNetConfig
 from atvsnet.model import ATVSNet
 from conftest import load_benchmark
 
+
 @pytest.fixture(scope="module")
 def tool():
     return load_benchmark("blend_weights")
@@ -20,7 +21,9 @@ def tool():
 def _weights(tmp_path, seed, name, config=None):
     torch.manual_seed(seed)
     model = ATVSNet(config or ATVSNetConfig.tiny())
-    return model.state_dict(), save_weights(model.config, model.state_dict(), tmp_path / name, step=seed)
+    return model.state_dict(), save_weights(
+        model.config, model.state_dict(), tmp_path / name, step=seed
+    )
 
 
 def test_blend_is_the_weighted_mean_and_its_ends_are_the_inputs(tool, tmp_path):
@@ -28,11 +31,16 @@ def test_blend_is_the_weighted_mean_and_its_ends_are_the_inputs(tool, tmp_path):
     b, pb = _weights(tmp_path, 2, "b.pt")
     for t in (0.0, 0.3, 1.0):
         out = tmp_path / f"blend{t}.pt"
-        assert tool.main([str(pa), str(pb), "--t", str(t), "--out", str(out), "--max-side", "320"]) == 0
+        assert (
+            tool.main([str(pa), str(pb), "--t", str(t), "--out", str(out), "--max-side", "320"])
+            == 0
+        )
         model, config, ckpt = load_model(out)
         assert config.max_side == 320 and ckpt["step"] == 2 and f"{t:g} x {pb}" in ckpt["note"]
         for k, v in model.state_dict().items():
-            want = a[k] if t == 0 else b[k] if t == 1 else (1 - t) * a[k].double() + t * b[k].double()
+            want = (
+                a[k] if t == 0 else b[k] if t == 1 else (1 - t) * a[k].double() + t * b[k].double()
+            )
             assert torch.allclose(v.double(), want.double(), rtol=0, atol=1e-7), k
             if t in (0, 1):
                 assert torch.equal(v, want), k  # the ends are the inputs bit for bit

@@ -29,8 +29,14 @@ class _Payload:
 def _tiny_checkpoint(**extra) -> dict:
     torch.manual_seed(0)
     model = ATVSNet(ATVSNetConfig.tiny())
-    return {"format": ckpt_io.FORMAT, "config": ckpt_io.config_to_dict(model.config), "model": model.state_dict(),
-            "step": 0, "train": {"num_planes": 8, "height": 32, "width": 64}, **extra}
+    return {
+        "format": ckpt_io.FORMAT,
+        "config": ckpt_io.config_to_dict(model.config),
+        "model": model.state_dict(),
+        "step": 0,
+        "train": {"num_planes": 8, "height": 32, "width": 64},
+        **extra,
+    }
 
 
 @pytest.fixture
@@ -81,24 +87,67 @@ def test_evaluate_predict_demo_refuse_the_payload(evil, tmp_path, capsys):
 
     path, marker = evil
     scene = tmp_path / "scene"
-    write_mvsnet(scene, synthetic_scene(3, views=2, height=32, width=32, natural_textures=0, num_objects=(1, 2)))
-    _refused(capsys, ["evaluate", "--checkpoint", str(path), "--count", "1", "--no-progress"], path, marker)
-    _refused(capsys, ["predict", "--checkpoint", str(path), "--scene", str(scene), "--out", str(tmp_path / "p"),
-                      "--no-progress"], path, marker)
-    _refused(capsys, ["demo", "--checkpoint", str(path), "--out", str(tmp_path / "d"), "--no-progress"], path, marker)
+    write_mvsnet(
+        scene,
+        synthetic_scene(3, views=2, height=32, width=32, natural_textures=0, num_objects=(1, 2)),
+    )
+    _refused(
+        capsys,
+        ["evaluate", "--checkpoint", str(path), "--count", "1", "--no-progress"],
+        path,
+        marker,
+    )
+    _refused(
+        capsys,
+        [
+            "predict",
+            "--checkpoint",
+            str(path),
+            "--scene",
+            str(scene),
+            "--out",
+            str(tmp_path / "p"),
+            "--no-progress",
+        ],
+        path,
+        marker,
+    )
+    _refused(
+        capsys,
+        ["demo", "--checkpoint", str(path), "--out", str(tmp_path / "d"), "--no-progress"],
+        path,
+        marker,
+    )
     assert not (tmp_path / "p").exists() and not (tmp_path / "d").exists()
 
 
 def test_train_init_and_resume_refuse_the_payload(evil, tmp_path, capsys):
     path, marker = evil
-    fast = ["--size", "32x64", "--num-planes", "8", "--batch-size", "1", "--steps", "1", "--no-progress"]
-    _refused(capsys, ["train", "--stage", "2", "--init", str(path), "--out", str(tmp_path / "s2"), *fast], path, marker)
+    fast = [
+        "--size",
+        "32x64",
+        "--num-planes",
+        "8",
+        "--batch-size",
+        "1",
+        "--steps",
+        "1",
+        "--no-progress",
+    ]
+    _refused(
+        capsys,
+        ["train", "--stage", "2", "--init", str(path), "--out", str(tmp_path / "s2"), *fast],
+        path,
+        marker,
+    )
     run = tmp_path / "run"
     run.mkdir()
     planted = run / ckpt_io.LAST
     planted.write_bytes(path.read_bytes())
     _refused(capsys, ["train", "--resume", "--out", str(run), *fast], planted, marker)
-    assert sorted(p.name for p in run.iterdir()) == [ckpt_io.LAST]  # nothing recorded, lock released
+    assert sorted(p.name for p in run.iterdir()) == [
+        ckpt_io.LAST
+    ]  # nothing recorded, lock released
 
 
 def test_subprocess_evaluate_refuses_the_payload(evil):
@@ -107,9 +156,18 @@ def test_subprocess_evaluate_refuses_the_payload(evil):
 
     path, marker = evil
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, "-m", "atvsnet", "evaluate", "--checkpoint", str(path), "--count", "1"],
-                          capture_output=True, text=True, timeout=120, env=env)
-    assert proc.returncode == 2 and str(path) in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    proc = subprocess.run(
+        [sys.executable, "-m", "atvsnet", "evaluate", "--checkpoint", str(path), "--count", "1"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+    )
+    assert (
+        proc.returncode == 2
+        and str(path) in proc.stderr
+        and len(proc.stderr.strip().splitlines()) == 1
+    )
     assert not marker.exists()
 
 
@@ -122,8 +180,11 @@ def test_garbage_files_are_refused_naming_the_file(tmp_path, content):
 
 
 def test_plain_data_that_is_no_checkpoint_is_refused(tmp_path):
-    for obj, what in (([1, 2], "not an atvsnet checkpoint"), ({"format": ckpt_io.FORMAT}, "'config'"),
-                      ({**_tiny_checkpoint(), "config": {"nonsense": 1}}, "unknown keys")):
+    for obj, what in (
+        ([1, 2], "not an atvsnet checkpoint"),
+        ({"format": ckpt_io.FORMAT}, "'config'"),
+        ({**_tiny_checkpoint(), "config": {"nonsense": 1}}, "unknown keys"),
+    ):
         path = tmp_path / "x.pt"
         ckpt_io.save_atomic(obj, path)
         with pytest.raises(ckpt_io.CheckpointError, match=what) as e:
@@ -141,8 +202,16 @@ def test_wrong_shapes_and_non_finite_weights_are_refused(tmp_path):
         ckpt_io.load_checkpoint(path)
     assert str(path) in str(e.value) and key in str(e.value)
     for bad in (float("nan"), float("inf")):
-        ckpt_io.save_atomic({**ckpt, "model": {k: torch.full_like(v, bad) if v.is_floating_point() else v
-                                               for k, v in ckpt["model"].items()}}, path)
+        ckpt_io.save_atomic(
+            {
+                **ckpt,
+                "model": {
+                    k: torch.full_like(v, bad) if v.is_floating_point() else v
+                    for k, v in ckpt["model"].items()
+                },
+            },
+            path,
+        )
         with pytest.raises(ckpt_io.CheckpointError, match="non-finite") as e:
             ckpt_io.load_checkpoint(path)
         assert str(path) in str(e.value)
@@ -160,7 +229,14 @@ def test_an_override_that_changes_shapes_is_refused(tmp_path):
 def test_the_shipped_weights_are_plain_data_and_load(name):
     path = weights.path(name)
     raw = torch.load(path, weights_only=True)  # the restricted unpickler accepts it
-    assert raw["format"] == ckpt_io.FORMAT and set(raw) == {"format", "config", "model", "step", "train", "note"}
+    assert raw["format"] == ckpt_io.FORMAT and set(raw) == {
+        "format",
+        "config",
+        "model",
+        "step",
+        "train",
+        "note",
+    }
     model = ckpt_io.load_pretrained(name)
     for k, v in model.state_dict().items():
         assert torch.equal(v, raw["model"][k])
@@ -181,8 +257,19 @@ def test_export_keeps_the_weights_and_sets_max_side(tmp_path):
 def test_a_training_checkpoint_is_plain_data(tmp_path):
     from atvsnet.train import TrainOptions, train
 
-    train(TrainOptions(config="tiny", height=32, width=64, num_planes=8, batch_size=1, steps=1, progress=False,
-                       synthetic={"num_objects": (1, 2)}, out=str(tmp_path)))
+    train(
+        TrainOptions(
+            config="tiny",
+            height=32,
+            width=64,
+            num_planes=8,
+            batch_size=1,
+            steps=1,
+            progress=False,
+            synthetic={"num_objects": (1, 2)},
+            out=str(tmp_path),
+        )
+    )
     raw = torch.load(tmp_path / ckpt_io.LAST, weights_only=True)
     assert {"optimizer", "scheduler", "rng", "sampler", "train"} <= set(raw)
     assert isinstance(raw["rng"][0]["numpy"]["keys"], list)

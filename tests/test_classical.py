@@ -22,7 +22,9 @@ DEMON = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "d
 # building blocks against obviously correct references
 
 
-@pytest.mark.parametrize("shape, r", [((5, 7), 2), ((3, 4), 2), ((5, 2), 3), ((1, 1), 1), ((6, 9), 0)])
+@pytest.mark.parametrize(
+    "shape, r", [((5, 7), 2), ((3, 4), 2), ((5, 2), 3), ((1, 1), 1), ((6, 9), 0)]
+)
 def test_box_sum_equals_loops(shape, r):
     x = torch.rand(2, *shape, dtype=torch.float64)
     want = torch.zeros_like(x)
@@ -48,7 +50,9 @@ def test_zncc_equals_direct_formula():
 def _sgm_reference(C, p1, p2, paths=8, guide=None, gamma=None):
     """Hirschmueller's recursion, pixel by pixel, for every path direction."""
     D, H, W = C.shape
-    dirs = [(0, 1), (0, -1), (1, 0), (-1, 0)] + ([(1, 1), (1, -1), (-1, 1), (-1, -1)] if paths == 8 else [])
+    dirs = [(0, 1), (0, -1), (1, 0), (-1, 0)] + (
+        [(1, 1), (1, -1), (-1, 1), (-1, -1)] if paths == 8 else []
+    )
     total = torch.zeros_like(C)
     for dy, dx in dirs:
         L = torch.zeros_like(C)
@@ -62,12 +66,20 @@ def _sgm_reference(C, p1, p2, paths=8, guide=None, gamma=None):
                 continue
             prev = L[:, py, px]
             m = prev.min()
-            pen = p2 if gamma is None else max(p1, p2 / (1 + abs(float(guide[y, x] - guide[py, px])) / gamma))
+            pen = (
+                p2
+                if gamma is None
+                else max(p1, p2 / (1 + abs(float(guide[y, x] - guide[py, px])) / gamma))
+            )
             up = torch.full_like(prev, math.inf)
             up[1:] = prev[:-1] + p1
             down = torch.full_like(prev, math.inf)
             down[:-1] = prev[1:] + p1
-            L[:, y, x] = C[:, y, x] + torch.stack([prev, up, down, (m + pen).expand_as(prev)]).min(0).values - m
+            L[:, y, x] = (
+                C[:, y, x]
+                + torch.stack([prev, up, down, (m + pen).expand_as(prev)]).min(0).values
+                - m
+            )
         total += L
     return total
 
@@ -88,7 +100,10 @@ def test_grey_sweep_equals_plane_sweep(dtype):
     src = torch.rand(1, 2, 30, 40, generator=g).to(dtype)
     K = torch.tensor([[[35.0, 0, 19.5], [0, 35, 14.5], [0, 0, 1]]], dtype=dtype)
     K_src = mvsgeom.scale_intrinsics(K, 0.9, 1.1)
-    T = mvsgeom.relative_pose(patches.look_at((0, 0, 0), (0, 0, 3), dtype)[None], patches.look_at((0.5, 0.1, -0.2), (0, 0, 3), dtype)[None])
+    T = mvsgeom.relative_pose(
+        patches.look_at((0, 0, 0), (0, 0, 3), dtype)[None],
+        patches.look_at((0.5, 0.1, -0.2), (0, 0, 3), dtype)[None],
+    )
     planes = torch.linspace(0.0, 1.0, 16, dtype=dtype)
     want, want_mask = mvsgeom.plane_sweep(src, planes[None], K, K_src, T, ref_size=(20, 25))
     got, mask = _costs.GreySweep(src[0], K, K_src, T, (20, 25))(planes)
@@ -159,13 +174,24 @@ def test_occluding_card_and_half_resolution(big_scene):
 
 def test_consistency_check_removes_wrong_pixels(scene):
     planes = torch.linspace(1 / 6, 1 / 2.5, 64)
-    dense, _ = classical_mvs(scene["images"][:2], scene["K"][:2], scene["cam_T_world"][:2], planes, scale=1.0)
-    checked, conf = classical_mvs(scene["images"][:2], scene["K"][:2], scene["cam_T_world"][:2], planes, scale=1.0, consistency=True)
+    dense, _ = classical_mvs(
+        scene["images"][:2], scene["K"][:2], scene["cam_T_world"][:2], planes, scale=1.0
+    )
+    checked, conf = classical_mvs(
+        scene["images"][:2],
+        scene["K"][:2],
+        scene["cam_T_world"][:2],
+        planes,
+        scale=1.0,
+        consistency=True,
+    )
     err_d, _ = _plane_errors(dense, scene, planes)
     err_c, ok = _plane_errors(checked, scene, planes)
     assert 0.7 < ok.double().mean() < 1.0
     # what is left is mostly foreground fattening at the card, which both views share
-    assert (err_c[ok] > 3).double().mean() < 0.7 * (err_d > 3).double().mean()  # measured 0.08 vs 0.134
+    assert (err_c[ok] > 3).double().mean() < 0.7 * (
+        err_d > 3
+    ).double().mean()  # measured 0.08 vs 0.134
     assert (conf[~ok] == 0).all()
 
 
@@ -181,13 +207,21 @@ def test_textureless_images_give_finite_output():
     s = patches.default_scene(3, 24, 32)
     flat = torch.full_like(s["images"], 0.5)
     for kw in ({}, dict(consistency=True), NAIVE_ZNCC, dict(aggregation="box")):
-        disp, conf = classical_mvs(flat, s["K"], s["cam_T_world"], torch.linspace(0.1, 0.5, 8, dtype=torch.float64), **kw)
+        disp, conf = classical_mvs(
+            flat, s["K"], s["cam_T_world"], torch.linspace(0.1, 0.5, 8, dtype=torch.float64), **kw
+        )
         assert torch.isfinite(disp).all() and torch.isfinite(conf).all() and (conf >= 0).all()
 
 
 def test_grey_input_and_float64(scene):
     grey = scene["images"].mean(1, keepdim=True).double()
-    disp, conf = classical_mvs(grey, scene["K"].double(), scene["cam_T_world"].double(), torch.linspace(0.2, 0.4, 16, dtype=torch.float64), scale=0.5)
+    disp, conf = classical_mvs(
+        grey,
+        scene["K"].double(),
+        scene["cam_T_world"].double(),
+        torch.linspace(0.2, 0.4, 16, dtype=torch.float64),
+        scale=0.5,
+    )
     assert disp.dtype == torch.float64 and disp.shape == (1, 1, 96, 128)
 
 
@@ -204,7 +238,15 @@ def test_errors(scene):
         classical_mvs(img, K, T, torch.tensor([0.2, 0.1, 0.3]))
     with pytest.raises(ValueError, match="planes"):
         classical_mvs(img, K, T, torch.tensor([0.2, math.nan]))
-    for kw, name in [(dict(window=4), "window"), (dict(scale=0.0), "scale"), (dict(best_k=0), "best_k"), (dict(aggregation="bp"), "aggregation"), (dict(paths=2), "paths"), (dict(median=2), "median"), (dict(p1=1.0, p2=0.5), "p1")]:
+    for kw, name in [
+        (dict(window=4), "window"),
+        (dict(scale=0.0), "scale"),
+        (dict(best_k=0), "best_k"),
+        (dict(aggregation="bp"), "aggregation"),
+        (dict(paths=2), "paths"),
+        (dict(median=2), "median"),
+        (dict(p1=1.0, p2=0.5), "p1"),
+    ]:
         with pytest.raises(ValueError, match=name):
             classical_mvs(img, K, T, planes, **kw)
 
@@ -217,16 +259,31 @@ def _load_pair(name):
     from PIL import Image
 
     folder = os.path.join(DEMON, name)
-    img = np.stack([np.asarray(Image.open(os.path.join(folder, f"{v}.jpg")).convert("RGB"), dtype=np.float32) / 255 for v in ("0000", "0001")])
+    img = np.stack(
+        [
+            np.asarray(
+                Image.open(os.path.join(folder, f"{v}.jpg")).convert("RGB"), dtype=np.float32
+            )
+            / 255
+            for v in ("0000", "0001")
+        ]
+    )
     gt = np.load(os.path.join(folder, "0000.npy"))
     K = np.loadtxt(os.path.join(folder, "cam.txt")).reshape(3, 3)
     T = np.tile(np.eye(4), (2, 1, 1))
     T[:, :3] = np.loadtxt(os.path.join(folder, "poses.txt")).reshape(-1, 3, 4)[:2]
     gt = torch.from_numpy(np.where(np.isfinite(gt) & (gt > 0), gt, 0)).float()[None, None]
-    return torch.from_numpy(img).permute(0, 3, 1, 2), torch.from_numpy(np.stack([K, K])).float(), torch.from_numpy(T).float(), gt
+    return (
+        torch.from_numpy(img).permute(0, 3, 1, 2),
+        torch.from_numpy(np.stack([K, K])).float(),
+        torch.from_numpy(T).float(),
+        gt,
+    )
 
 
-@pytest.mark.skipif(not os.path.isdir(DEMON), reason="../shared/data/demon-pairs not present (real GT pairs)")
+@pytest.mark.skipif(
+    not os.path.isdir(DEMON), reason="../shared/data/demon-pairs not present (real GT pairs)"
+)
 @pytest.mark.parametrize("name", ["mvs_test_00000", "sun3d_train_00000"])
 def test_real_pairs_classical_beats_naive_zncc(name):
     img, K, T, gt = _load_pair(name)

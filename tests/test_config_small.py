@@ -14,8 +14,15 @@ from atvsnet.model import ATVSNet
 from atvsnet.options import CONFIGS, TrainOptions, build_config
 from tests.test_model import make_inputs
 
-SIZES = ("feature_channels", "fem_width", "low_level_channels", "low_level_units", "crm_channels",
-         "refine_channels", "num_planes")
+SIZES = (
+    "feature_channels",
+    "fem_width",
+    "low_level_channels",
+    "low_level_units",
+    "crm_channels",
+    "refine_channels",
+    "num_planes",
+)
 
 
 def n_params(cfg: ATVSNetConfig) -> int:
@@ -43,7 +50,9 @@ def test_small_forward_and_backward_at_64x96_with_three_views():
     assert torch.isfinite(out.disparity).all() and torch.isfinite(out.confidence).all()
     lo, hi = inputs["planes"].min(), inputs["planes"].max()
     assert ((out.initial_disparity >= lo - 1e-5) & (out.initial_disparity <= hi + 1e-5)).all()
-    gt = 0.2 + 0.3 * torch.rand(1, 1, 64, 96, generator=torch.Generator().manual_seed(0))  # GT disparity
+    gt = 0.2 + 0.3 * torch.rand(
+        1, 1, 64, 96, generator=torch.Generator().manual_seed(0)
+    )  # GT disparity
     atvsnet_loss(model.train()(**inputs), gt).backward()  # the training loss reaches every weight
     grads = {n: p.grad for n, p in model.named_parameters()}
     assert not [n for n, g in grads.items() if g is None]

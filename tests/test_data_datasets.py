@@ -27,7 +27,12 @@ from mvsgeom import (
 )
 from mvsgeom.io import write_mvsnet
 from mvsgeom.ranges import range_from_gt_percentiles, range_from_sparse_points
-from mvsgeom.synthetic import PhotometricAugment, photometric_augment, standardize_images, synthetic_scene
+from mvsgeom.synthetic import (
+    PhotometricAugment,
+    photometric_augment,
+    standardize_images,
+    synthetic_scene,
+)
 
 
 def tiny(seed=0, views=3, h=24, w=32, **kw):
@@ -70,7 +75,9 @@ def test_collate_and_batch():
     assert b.disparity_range.shape == (2, 3, 2) and b.batch_size == 2 and b.num_views == 3
     assert b.names == (("0", "1", "2"),) * 2 and b.sources == ("synthetic:0", "synthetic:1")
     p = b.planes(32)
-    assert torch.allclose(p[:, -1], b.disparity_range[:, 0, 1]) and torch.allclose(p[:, 0], b.disparity_range[:, 0, 0])
+    assert torch.allclose(p[:, -1], b.disparity_range[:, 0, 1]) and torch.allclose(
+        p[:, 0], b.disparity_range[:, 0, 0]
+    )
     assert b.to(dtype=torch.float64).K.dtype == torch.float64
     assert set(b.as_dict()) >= {"images", "K", "cam_T_world", "depth", "object_id"}
     with pytest.raises(ValueError, match="scene 1 has images"):
@@ -87,7 +94,9 @@ def test_collate_and_batch():
 
 def test_planes_from_range_rules():
     r = torch.tensor([[0.1, 0.5]], dtype=torch.float64)
-    assert torch.allclose(planes_from_range(r, 5), torch.tensor([[0.1, 0.2, 0.3, 0.4, 0.5]], dtype=torch.float64))
+    assert torch.allclose(
+        planes_from_range(r, 5), torch.tensor([[0.1, 0.2, 0.3, 0.4, 0.5]], dtype=torch.float64)
+    )
     rel = planes_from_range(r, 4, endpoint=False)  # the release: interval = range / D
     assert torch.allclose(rel, torch.tensor([[0.1, 0.2, 0.3, 0.4]], dtype=torch.float64))
 
@@ -97,7 +106,9 @@ def test_demon_protocol_matches_numpy_percentiles():
     depth[0, :3] = 0  # unknown pixels are ignored
     disp = 1 / depth[depth > 0].numpy()
     r = range_from_gt_percentiles(depth)
-    assert np.isclose(float(r[0]), np.percentile(disp, 10) / 1.3) and np.isclose(float(r[1]), np.percentile(disp, 90) * 1.3)
+    assert np.isclose(float(r[0]), np.percentile(disp, 10) / 1.3) and np.isclose(
+        float(r[1]), np.percentile(disp, 90) * 1.3
+    )
     # percentiles of depth give the same range
     z = depth[depth > 0].numpy()
     assert np.isclose(float(r[0]), 1 / (np.percentile(z, 90) * 1.3), rtol=1e-3)
@@ -108,10 +119,17 @@ def test_sparse_protocol():
     T = torch.eye(4, dtype=torch.float64)
     r = range_from_sparse_points(pts, T)  # the point behind the camera is ignored
     disp = np.array([0.5, 0.25, 0.125])
-    assert np.isclose(float(r[0]), np.percentile(disp, 1) / 1.333) and np.isclose(float(r[1]), np.percentile(disp, 99) * 1.333)
+    assert np.isclose(float(r[0]), np.percentile(disp, 1) / 1.333) and np.isclose(
+        float(r[1]), np.percentile(disp, 99) * 1.333
+    )
     vis = torch.tensor([True, True, True, False])
-    assert np.isclose(float(range_from_sparse_points(pts, T, visibility=vis)[0]), np.percentile([0.5, 0.25], 1) / 1.333)
-    s = tiny(views=2).replace(points=pts.float(), point_visibility=torch.ones(2, 4, dtype=torch.bool))
+    assert np.isclose(
+        float(range_from_sparse_points(pts, T, visibility=vis)[0]),
+        np.percentile([0.5, 0.25], 1) / 1.333,
+    )
+    s = tiny(views=2).replace(
+        points=pts.float(), point_visibility=torch.ones(2, 4, dtype=torch.bool)
+    )
     assert plane_range(s, "eth3d_sparse").shape == (2,)
 
 
@@ -126,7 +144,9 @@ def test_protocol_dispatch():
         assert r.shape == (2,) and 0 < r[0] < r[1]
     assert torch.allclose(plane_range(s, "gt_minmax"), s.disparity_range[0])
     w = with_plane_range(s, "demon_gt")
-    assert torch.allclose(w.disparity_range[0], plane_range(s, "demon_gt")) and torch.equal(w.disparity_range[1], s.disparity_range[1])
+    assert torch.allclose(w.disparity_range[0], plane_range(s, "demon_gt")) and torch.equal(
+        w.disparity_range[1], s.disparity_range[1]
+    )
     with pytest.raises(ValueError, match="unknown plane protocol"):
         plane_range(s, "bogus")
     with pytest.raises(ValueError, match="no camera depth range"):
@@ -150,8 +170,13 @@ def test_photometric_augment_ranges_and_determinism():
         A = torch.stack([lx[keep], torch.ones_like(lx[keep])], 1)
         gamma, logb = torch.linalg.lstsq(A, lg[keep][:, None]).solution[:, 0]
         assert 0.8 - 1e-3 <= gamma <= 1.2 + 1e-3 and 0.5 - 1e-3 <= logb.exp() <= 1.5 + 1e-3
-    same = photometric_augment(x, generator=torch.Generator().manual_seed(2), per_view=False, color=None)
-    assert torch.allclose(same[0] / x[0].clamp(min=1e-9) ** 1, same[0] / x[0].clamp(min=1e-9)) and same.shape == x.shape
+    same = photometric_augment(
+        x, generator=torch.Generator().manual_seed(2), per_view=False, color=None
+    )
+    assert (
+        torch.allclose(same[0] / x[0].clamp(min=1e-9) ** 1, same[0] / x[0].clamp(min=1e-9))
+        and same.shape == x.shape
+    )
     nothing = photometric_augment(x, gamma=None, brightness=None, color=None)
     assert torch.equal(nothing, x)
 
@@ -187,12 +212,16 @@ def test_resize_matches_rendering_at_the_new_size():
 def test_crop_keeps_geometry_exact():
     s = synthetic_scene(1, views=2, height=48, width=64, natural_textures=0, dtype=torch.float64)
     c = crop_scene(s, [4, 10], [6, 2], 32, 40)
-    assert torch.equal(c.depth[0], s.depth[0, :, 4:36, 6:46]) and torch.equal(c.depth[1], s.depth[1, :, 10:42, 2:42])
+    assert torch.equal(c.depth[0], s.depth[0, :, 4:36, 6:46]) and torch.equal(
+        c.depth[1], s.depth[1, :, 10:42, 2:42]
+    )
     d = c.disparity
     T = mvsgeom.relative_pose(c.cam_T_world[:1], c.cam_T_world[1:])
     e, m = mvsgeom.geometric_error(d[:1], d[1:], c.K[:1], c.K[1:], T, mode="nearest")
     # the same error as before cropping, wherever the cropped source still sees the pixel
-    full, fm = mvsgeom.geometric_error(s.disparity[:1], s.disparity[1:], s.K[:1], s.K[1:], T, mode="nearest")
+    full, fm = mvsgeom.geometric_error(
+        s.disparity[:1], s.disparity[1:], s.K[:1], s.K[1:], T, mode="nearest"
+    )
     assert m.float().mean() > 0.3 and bool(fm[..., 4:36, 6:46][m].all())
     assert torch.allclose(e[m], full[..., 4:36, 6:46][m], atol=1e-12)
     g = torch.Generator().manual_seed(0)
@@ -213,7 +242,10 @@ def test_select_by_scores_and_baseline():
     assert select_by_scores(S, 0, 3) == [2, 1] and select_by_scores(S, 3, 2) == []
     s = tiny(views=4, dtype=torch.float64)
     order = select_by_baseline(s.cam_T_world, 0, 3)
-    base = [float(mvsgeom.relative_pose(s.cam_T_world[:1], s.cam_T_world[j : j + 1])[0, :3, 3].norm()) for j in order]
+    base = [
+        float(mvsgeom.relative_pose(s.cam_T_world[:1], s.cam_T_world[j : j + 1])[0, :3, 3].norm())
+        for j in order
+    ]
     assert base == sorted(base) and len(order) == 3
     assert select_by_baseline(s.cam_T_world, 0, 3, min_baseline=1e9) == []
 
@@ -228,14 +260,26 @@ def test_scene_dataset_sources_planes_transform(tmp_path):
     first = ds[0]
     assert first.names == ("00000000", "00000003", "00000001")
     assert torch.allclose(first.cam_T_world, s.cam_T_world[[0, 3, 1]])
-    ds_b = SceneDataset([tmp_path / "a"], num_views=3, sources="baseline", references="first", plane_protocol="demon_gt")
+    ds_b = SceneDataset(
+        [tmp_path / "a"],
+        num_views=3,
+        sources="baseline",
+        references="first",
+        plane_protocol="demon_gt",
+    )
     assert len(ds_b) == 1 and ds_b[0].num_views == 3
     ds_o = SceneDataset([tmp_path / "a"], num_views=2, sources="order")
     assert len(ds_o) == 4 and ds_o[3].names == ("00000003", "00000004")
-    aug = SceneDataset([tmp_path / "a"], num_views=3, transform=Compose((RandomCrop((16, 16)), PhotometricAugment())),
-                       seed=1)
+    aug = SceneDataset(
+        [tmp_path / "a"],
+        num_views=3,
+        transform=Compose((RandomCrop((16, 16)), PhotometricAugment())),
+        seed=1,
+    )
     x, y = aug[0], aug[0]
-    assert x.size == (16, 16) and torch.equal(x.images, y.images)  # seeded: the same sample every time
+    assert x.size == (16, 16) and torch.equal(
+        x.images, y.images
+    )  # seeded: the same sample every time
     batch = next(iter(DataLoader(aug, batch_size=2, collate_fn=collate_scenes)))
     assert batch.images.shape == (2, 3, 3, 16, 16)
     with pytest.raises(ValueError, match="plane_protocol"):
@@ -244,7 +288,11 @@ def test_scene_dataset_sources_planes_transform(tmp_path):
 
 def test_scene_dataset_reader_options(tmp_path):
     write_mvsnet(tmp_path / "a", tiny(views=3))
-    ds = SceneDataset([tmp_path / "a"], num_views=2, reader_options={"dtype": torch.float64, "depth_resample": "nearest"})
+    ds = SceneDataset(
+        [tmp_path / "a"],
+        num_views=2,
+        reader_options={"dtype": torch.float64, "depth_resample": "nearest"},
+    )
     assert ds[0].images.dtype == torch.float64 and ds[0].K.dtype == torch.float64
 
 
@@ -262,23 +310,40 @@ def test_scene_dataset_without_pairs_needs_other_sources(tmp_path):
 
 
 def test_synthetic_splits_are_disjoint():
-    seeds = {split: {synthetic_seed(split, i) for i in range(300)} for split in ("train", "val", "test")}
-    assert not (seeds["train"] & seeds["test"]) and not (seeds["train"] & seeds["val"]) and not (seeds["val"] & seeds["test"])
+    seeds = {
+        split: {synthetic_seed(split, i) for i in range(300)} for split in ("train", "val", "test")
+    }
+    assert (
+        not (seeds["train"] & seeds["test"])
+        and not (seeds["train"] & seeds["val"])
+        and not (seeds["val"] & seeds["test"])
+    )
     with pytest.raises(ValueError, match="split"):
         synthetic_seed("dev", 0)
 
 
 def test_synthetic_dataset_and_stream():
     ds = SyntheticDataset("train", 4, start=2, views=2, height=16, width=20, natural_textures=0)
-    assert len(ds) == 4 and ds.seed_of(0) == synthetic_seed("train", 2) and ds[1].source == "synthetic:9"
+    assert (
+        len(ds) == 4
+        and ds.seed_of(0) == synthetic_seed("train", 2)
+        and ds[1].source == "synthetic:9"
+    )
     with pytest.raises(IndexError):
         ds[4]
     test = SyntheticDataset("test", 2, views=2, height=16, width=20, natural_textures=0)
     assert not torch.equal(test[0].images, ds[0].images)
     batch = next(iter(DataLoader(ds, batch_size=2, collate_fn=collate_scenes)))
     assert batch.images.shape == (2, 2, 3, 16, 20)
-    stream = SyntheticStream("val", views=2, height=16, width=20, natural_textures=0,
-                             transform=PhotometricAugment(), seed=0)
+    stream = SyntheticStream(
+        "val",
+        views=2,
+        height=16,
+        width=20,
+        natural_textures=0,
+        transform=PhotometricAugment(),
+        seed=0,
+    )
     it = iter(stream)
     a, b = next(it), next(it)
     assert (a.source, b.source) == ("synthetic:1", "synthetic:4")

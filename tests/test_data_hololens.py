@@ -19,10 +19,19 @@ from PIL import Image
 import mvsgeom
 from conftest import SHARED
 from mvsgeom.synthetic import synthetic_scene
-from mvsgeom.io import SceneFormatError, detect_format, parse_frames, read_hololens, read_hololens_cameras, read_scene
+from mvsgeom.io import (
+    SceneFormatError,
+    detect_format,
+    parse_frames,
+    read_hololens,
+    read_hololens_cameras,
+    read_scene,
+)
 
 ROOT = SHARED / "data" / "hololens-000"
-needs_data = pytest.mark.skipif(not ROOT.is_dir(), reason=f"real data not present ({ROOT} is absent)")
+needs_data = pytest.mark.skipif(
+    not ROOT.is_dir(), reason=f"real data not present ({ROOT} is absent)"
+)
 
 
 def reproject(scene, a: int, b: int):
@@ -32,7 +41,11 @@ def reproject(scene, a: int, b: int):
     T = [scene.cam_T_world[i].double().numpy() for i in (a, b)]
     H, W = d.shape[1:]
     ys, xs = np.mgrid[0:H, 0:W].astype(np.float64)
-    X = np.linalg.inv(K[0]) @ np.stack([xs, ys, np.ones_like(xs)]).reshape(3, -1) * d[a].reshape(1, -1)
+    X = (
+        np.linalg.inv(K[0])
+        @ np.stack([xs, ys, np.ones_like(xs)]).reshape(3, -1)
+        * d[a].reshape(1, -1)
+    )
     Xb = (T[1] @ np.linalg.inv(T[0]) @ np.vstack([X, np.ones((1, X.shape[1]))]))[:3]
     z = Xb[2]
     u, v = (K[1] @ Xb)[:2] / np.where(z > 0, z, 1)
@@ -51,7 +64,10 @@ def test_real_walk_reprojects_with_camera_to_world_poses():
     for a, b in ((0, 1), (2, 3)):  # 7-8 frames apart, as the README measured
         rel = reproject(scene, a, b)
         assert rel.size > 10_000
-        assert np.median(rel) < 0.01 and (rel < 0.02).mean() > 0.8, (np.median(rel), (rel < 0.02).mean())
+        assert np.median(rel) < 0.01 and (rel < 0.02).mean() > 0.8, (
+            np.median(rel),
+            (rel < 0.02).mean(),
+        )
 
 
 @needs_data
@@ -60,7 +76,9 @@ def test_real_walk_depth_is_metres_and_ranges_cover_it():
     z = scene.depth[scene.depth > 0]
     assert 0.3 < float(z.median()) < 8.0  # millimetres read as metres
     d_min, d_max = scene.disparity_range[0].tolist()
-    inside = ((1 / scene.depth[0][scene.depth[0] > 0] >= d_min) & (1 / scene.depth[0][scene.depth[0] > 0] <= d_max))
+    inside = (1 / scene.depth[0][scene.depth[0] > 0] >= d_min) & (
+        1 / scene.depth[0][scene.depth[0] > 0] <= d_max
+    )
     assert 0 < d_min < d_max and float(inside.float().mean()) > 0.98
 
 
@@ -75,7 +93,9 @@ def test_frames_split_the_sequence_and_sources_stay_inside():
         for ref in range(0, 40, 3):
             best = mvsgeom.select_by_scores(cams.pair_scores, ref, 2)
             assert len(best) == 2 and ref not in best
-            assert all(0 < abs(j - ref) < 25 for j in best)  # a frame of the same stretch of the walk
+            assert all(
+                0 < abs(j - ref) < 25 for j in best
+            )  # a frame of the same stretch of the walk
             gaps.append(abs(best[0] - ref))
     # ~8 cm a frame: the ~5 degree baseline MVSNet's score prefers is several frames away, not the next one
     assert np.mean(np.array(gaps) >= 2) > 0.8, gaps
@@ -108,7 +128,9 @@ def slow_scores(depth, K, cam_T_world, stride, rel_tol=0.05, theta0=5.0, s1=1.0,
                     if dj > 0 and abs(q[2] - dj) > rel_tol * dj:
                         continue
                     a, b = C[j] - P[:3], C[i] - P[:3]
-                    th = math.degrees(math.acos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+                    th = math.degrees(
+                        math.acos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))
+                    )
                     s = s1 if th <= theta0 else s2
                     out[i, j] += math.exp(-((th - theta0) ** 2) / (2 * s * s))
     return out
@@ -119,8 +141,9 @@ def test_depth_scores_match_a_slow_reference(seed):
     scene = synthetic_scene(seed, views=4, height=24, width=32, natural_textures=0)
     depth = scene.depth.clone()
     depth[1, :, :5] = 0  # holes in one view: points there do not count, its other points still do
-    got = mvsgeom.view_selection_scores_from_depth(depth.double(), scene.K.double(), scene.cam_T_world.double(),
-                                                   stride=4)
+    got = mvsgeom.view_selection_scores_from_depth(
+        depth.double(), scene.K.double(), scene.cam_T_world.double(), stride=4
+    )
     want = slow_scores(depth, scene.K, scene.cam_T_world, 4)
     assert want.max() > 0
     np.testing.assert_allclose(got.numpy(), want, rtol=1e-6, atol=1e-9)
@@ -149,7 +172,9 @@ def write_sequence(root: Path, n: int = 3, *, pose_line: str | None = None) -> P
     (root / "images").mkdir(parents=True)
     (root / "depth").mkdir()
     for i in range(n):
-        Image.fromarray(np.full((8, 10, 3), 100 + i, np.uint8)).save(root / "images" / f"{i:05d}.jpg")
+        Image.fromarray(np.full((8, 10, 3), 100 + i, np.uint8)).save(
+            root / "images" / f"{i:05d}.jpg"
+        )
         Image.fromarray(np.full((8, 10), 2000, np.uint16)).save(root / "depth" / f"{i:05d}.png")
     (root / "K.txt").write_text("10 0 5\n0 10 4\n0 0 1\n")
     lines = []
@@ -166,12 +191,21 @@ def write_sequence(root: Path, n: int = 3, *, pose_line: str | None = None) -> P
 def test_small_sequence_reads_world_to_camera(tmp_path):
     s = read_scene(write_sequence(tmp_path / "seq"), format="hololens")
     assert s.names == ("00000", "00001", "00002")
-    assert torch.allclose(s.cam_T_world[2, 0, 3], torch.tensor(-0.2))  # the inverse of the file's pose
+    assert torch.allclose(
+        s.cam_T_world[2, 0, 3], torch.tensor(-0.2)
+    )  # the inverse of the file's pose
     assert torch.allclose(s.depth, torch.full_like(s.depth, 2.0))
 
 
-@pytest.mark.parametrize("pose_line, match", [("1 2 3", "16"), (" ".join(["2"] * 16), "last row"), (" ".join(["2"] * 12 + ["0", "0", "0", "1"]), "rotation"),
-                                              (" ".join(["nan"] * 16), "pose line 2")])
+@pytest.mark.parametrize(
+    "pose_line, match",
+    [
+        ("1 2 3", "16"),
+        (" ".join(["2"] * 16), "last row"),
+        (" ".join(["2"] * 12 + ["0", "0", "0", "1"]), "rotation"),
+        (" ".join(["nan"] * 16), "pose line 2"),
+    ],
+)
 def test_bad_pose_names_the_file(tmp_path, pose_line, match):
     with pytest.raises(SceneFormatError, match=match) as e:
         read_hololens(write_sequence(tmp_path / "seq", pose_line=pose_line))

@@ -9,10 +9,16 @@ import pytest
 import torch
 
 from mvsgeom.io import SceneFormatError, detect_format, read_scene
-from mvsgeom.io.middlebury import MOTORCYCLE_CALIBRATION, MOTORCYCLE_FILES, read_middlebury_motorcycle
+from mvsgeom.io.middlebury import (
+    MOTORCYCLE_CALIBRATION,
+    MOTORCYCLE_FILES,
+    read_middlebury_motorcycle,
+)
 from mvsgeom import photometric_error, relative_pose
 
-skimage_data = pytest.importorskip("skimage.data", reason="scikit-image (the data extra) ships the pair")
+skimage_data = pytest.importorskip(
+    "skimage.data", reason="scikit-image (the data extra) ships the pair"
+)
 
 
 @pytest.fixture(scope="module")
@@ -26,8 +32,17 @@ def scene():
 def _warp_error(scene, sign: float):
     T = scene.cam_T_world.clone()
     T[1, :3, 3] *= sign
-    d = torch.where(scene.depth[:1] > 0, 1 / scene.depth[:1].clamp_min(1e-12), torch.zeros_like(scene.depth[:1]))
-    e, m = photometric_error(scene.images[:1], scene.images[1:], d, scene.K[:1], scene.K[1:2], relative_pose(T[:1], T[1:]))
+    d = torch.where(
+        scene.depth[:1] > 0, 1 / scene.depth[:1].clamp_min(1e-12), torch.zeros_like(scene.depth[:1])
+    )
+    e, m = photometric_error(
+        scene.images[:1],
+        scene.images[1:],
+        d,
+        scene.K[:1],
+        scene.K[1:2],
+        relative_pose(T[:1], T[1:]),
+    )
     return e.mean(1, keepdim=True)[m], m
 
 
@@ -57,11 +72,16 @@ def test_right_camera_sign_by_warping_with_gt(scene):
 def test_pixel_disparity_range_and_rectified_cameras(scene):
     c = MOTORCYCLE_CALIBRATION
     fB = c["focal"] * c["baseline_mm"] / 1000
-    torch.testing.assert_close(scene.disparity_range[0], torch.tensor([c["doffs"] / fB, (64 + c["doffs"]) / fB], dtype=torch.float64))
+    torch.testing.assert_close(
+        scene.disparity_range[0],
+        torch.tensor([c["doffs"] / fB, (64 + c["doffs"]) / fB], dtype=torch.float64),
+    )
     assert float(scene.K[1, 0, 2] - scene.K[0, 0, 2]) == pytest.approx(c["doffs"])
     src_T_ref = relative_pose(scene.cam_T_world[:1], scene.cam_T_world[1:])[0]
     torch.testing.assert_close(src_T_ref[:3, :3], torch.eye(3, dtype=torch.float64))
-    torch.testing.assert_close(src_T_ref[:3, 3], torch.tensor([-c["baseline_mm"] / 1000, 0, 0], dtype=torch.float64))
+    torch.testing.assert_close(
+        src_T_ref[:3, 3], torch.tensor([-c["baseline_mm"] / 1000, 0, 0], dtype=torch.float64)
+    )
     # the GT (finite) disparities lie in the default search range
     gt_px = scene.depth[0, 0][scene.depth[0, 0] > 0].reciprocal() * fB - c["doffs"]
     assert float(gt_px.min()) > 0 and float(gt_px.max()) < 64

@@ -29,7 +29,9 @@ def test_mixture_choice_draws_sources_at_their_weights_and_repeats_them():
     weights = [1.0, 3.0]
     draws = np.array([mixture_choice(weights, 5, b) for b in range(4000)])
     assert abs(draws.mean() - 0.75) < 0.03  # share of source 1: 3 / 4
-    assert [mixture_choice(weights, 5, b) for b in range(50)] == list(draws[:50])  # a resumed run draws the same
+    assert [mixture_choice(weights, 5, b) for b in range(50)] == list(
+        draws[:50]
+    )  # a resumed run draws the same
     assert [mixture_choice(weights, 6, b) for b in range(50)] != list(draws[:50])
     assert {mixture_choice([2.0], 0, b) for b in range(20)} == {0}
 
@@ -73,8 +75,20 @@ def test_train_mixes_sources_and_pseudo_labels(scene_dir, tmp_path):
 
     out = tmp_path / "run"
     spec = f"synthetic@1,mvsnet:{scene_dir}@1,pseudo:mvsnet:{scene_dir}@2"
-    opts = TrainOptions(config="tiny", data=spec, steps=6, batch_size=1, height=32, width=64, num_planes=8,
-                        loss="mixed", out=str(out), log_every=1, progress=False, synthetic={"natural_textures": 0.0})
+    opts = TrainOptions(
+        config="tiny",
+        data=spec,
+        steps=6,
+        batch_size=1,
+        height=32,
+        width=64,
+        num_planes=8,
+        loss="mixed",
+        out=str(out),
+        log_every=1,
+        progress=False,
+        synthetic={"natural_textures": 0.0},
+    )
     summary = train(opts)
     assert summary["steps"] == 6
     lines = [json.loads(x) for x in (out / "metrics.jsonl").read_text().splitlines()]

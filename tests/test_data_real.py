@@ -17,9 +17,14 @@ from atvsnet.data import SceneDataset
 from mvsgeom.io import read_scene, write_mvsnet, write_release
 
 ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "demon-pairs"
-PAIRS = {"mvs_test_00000": (0.003, 0.85), "sun3d_train_00000": (0.01, 0.75)}  # median rel, share within 1 %
+PAIRS = {
+    "mvs_test_00000": (0.003, 0.85),
+    "sun3d_train_00000": (0.01, 0.75),
+}  # median rel, share within 1 %
 
-pytestmark = pytest.mark.skipif(not ROOT.is_dir(), reason=f"real data not present ({ROOT} is absent)")
+pytestmark = pytest.mark.skipif(
+    not ROOT.is_dir(), reason=f"real data not present ({ROOT} is absent)"
+)
 
 
 def reprojection(scene):
@@ -29,7 +34,11 @@ def reprojection(scene):
     T0, T1 = scene.cam_T_world[0].double().numpy(), scene.cam_T_world[1].double().numpy()
     H, W = d.shape[1:]
     ys, xs = np.mgrid[0:H, 0:W].astype(np.float64)
-    X = np.linalg.inv(K0) @ np.stack([xs, ys, np.ones_like(xs)]).reshape(3, -1) * d[0].reshape(1, -1)
+    X = (
+        np.linalg.inv(K0)
+        @ np.stack([xs, ys, np.ones_like(xs)]).reshape(3, -1)
+        * d[0].reshape(1, -1)
+    )
     Xs = (T1 @ np.linalg.inv(T0) @ np.vstack([X, np.ones((1, X.shape[1]))]))[:3]
     u, v = ((K1 @ Xs)[:2] / Xs[2]).reshape(2, H, W)
     z = Xs[2].reshape(H, W)
@@ -46,9 +55,13 @@ def test_demon_pair_loads(name):
     assert s.images.shape == (2, 3, 480, 640) and s.depth.shape == (2, 1, 480, 640)
     assert s.names == ("0000", "0001")
     assert 0 <= float(s.images.min()) and float(s.images.max()) <= 1
-    assert torch.allclose(s.K[:, 0, 2], torch.tensor(320.0)) and torch.allclose(s.K[:, 1, 2], torch.tensor(240.0))
+    assert torch.allclose(s.K[:, 0, 2], torch.tensor(320.0)) and torch.allclose(
+        s.K[:, 1, 2], torch.tensor(240.0)
+    )
     R = s.cam_T_world[:, :3, :3].double()
-    assert torch.allclose(R @ R.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(2, 3, 3), atol=1e-5)
+    assert torch.allclose(
+        R @ R.transpose(1, 2), torch.eye(3, dtype=torch.float64).expand(2, 3, 3), atol=1e-5
+    )
 
 
 @pytest.mark.parametrize("name", sorted(PAIRS))
@@ -81,7 +94,9 @@ def test_demon_pair_through_other_formats(tmp_path, fmt):
     s = s.replace(disparity_range=torch.stack([d[d > 0].min().expand(2), d.max(1).values], -1))
     (write_mvsnet if fmt == "mvsnet" else write_release)(tmp_path / fmt, s)
     r = read_scene(tmp_path / fmt, dtype=torch.float64)
-    assert torch.allclose(r.K, s.K, atol=1e-9) and torch.allclose(r.cam_T_world, s.cam_T_world, atol=1e-12)
+    assert torch.allclose(r.K, s.K, atol=1e-9) and torch.allclose(
+        r.cam_T_world, s.cam_T_world, atol=1e-12
+    )
     if fmt == "release":  # GT for every view with depth
         assert torch.equal(r.depth.float(), s.depth.float())
     rel, _ = reprojection(r)
@@ -89,7 +104,12 @@ def test_demon_pair_through_other_formats(tmp_path, fmt):
 
 
 def test_demon_pairs_dataset():
-    ds = SceneDataset([ROOT / n for n in sorted(PAIRS)], num_views=2, sources="baseline", plane_protocol="demon_gt")
+    ds = SceneDataset(
+        [ROOT / n for n in sorted(PAIRS)],
+        num_views=2,
+        sources="baseline",
+        plane_protocol="demon_gt",
+    )
     assert len(ds) == 4  # both views of both pairs as references
     s = ds[0]
     lo, hi = s.disparity_range[0].tolist()

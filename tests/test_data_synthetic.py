@@ -27,7 +27,10 @@ def bank():
 
 @pytest.fixture(scope="module")
 def scenes(bank):
-    return {s: synthetic_scene(s, views=3, height=96, width=128, textures=bank, dtype=torch.float64) for s in SEEDS}
+    return {
+        s: synthetic_scene(s, views=3, height=96, width=128, textures=bank, dtype=torch.float64)
+        for s in SEEDS
+    }
 
 
 # ----------------------------------------------------------------------------------------------
@@ -70,7 +73,9 @@ def test_gt_exact_under_independent_projection(scenes, seed, src):
     """Reference GT depth projected into a source view lands on that view's GT depth, exactly."""
     s = scenes[seed]
     d_ref = _np(s.depth[0, 0])
-    u, v, z = project_reference(d_ref, _np(s.K[0]), _np(s.cam_T_world[0]), _np(s.K[src]), _np(s.cam_T_world[src]))
+    u, v, z = project_reference(
+        d_ref, _np(s.K[0]), _np(s.cam_T_world[0]), _np(s.K[src]), _np(s.cam_T_world[src])
+    )
     disp_src = 1.0 / _np(s.depth[src, 0])
     sampled, ok, (y0, x0) = bilinear(disp_src, u, v)
     sid_ref = s.extras["surface_id"][0, 0].numpy()
@@ -106,7 +111,9 @@ def test_gt_exact_under_independent_projection(scenes, seed, src):
     curved &= ring & (y0 == yc) & (x0 == xc)
     if curved.sum() > 20:
         err = np.abs(sampled - 1.0 / z)[curved]
-        assert np.all(err <= 2.0 * bound[curved] + 1e-12), "sphere GT off by more than interpolation error"
+        assert np.all(err <= 2.0 * bound[curved] + 1e-12), (
+            "sphere GT off by more than interpolation error"
+        )
 
 
 def test_depth_is_z_not_ray_length(bank):
@@ -117,7 +124,9 @@ def test_depth_is_z_not_ray_length(bank):
     K = s.K[0]
     uv1 = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
     ray = torch.linalg.solve(K, uv1)
-    assert ray[2] == 1.0 and ray.norm() > 1.01  # corner rays are longer than z: a ray-length map would differ
+    assert (
+        ray[2] == 1.0 and ray.norm() > 1.01
+    )  # corner rays are longer than z: a ray-length map would differ
 
 
 @pytest.mark.parametrize("seed", SEEDS)
@@ -126,7 +135,9 @@ def test_geometric_error_through_mvsgeom(scenes, seed):
     disp = s.disparity
     for src in (1, 2):
         T = mvsgeom.relative_pose(s.cam_T_world[:1], s.cam_T_world[src : src + 1])
-        e, m = mvsgeom.geometric_error(disp[:1], disp[src : src + 1], s.K[:1], s.K[src : src + 1], T, mode="bilinear")
+        e, m = mvsgeom.geometric_error(
+            disp[:1], disp[src : src + 1], s.K[:1], s.K[src : src + 1], T, mode="bilinear"
+        )
         rel = (e / disp[:1])[m]
         assert m.float().mean() > 0.3
         # most in-bounds pixels are co-visible, and there the error is interpolation-level (d*_src,
@@ -135,7 +146,9 @@ def test_geometric_error_through_mvsgeom(scenes, seed):
         assert rel.median() < 1e-4, rel.median()
         assert (rel < 1e-3).float().mean() > 0.6
         # nearest sampling: error bounded by the disparity change over half a source pixel
-        e_n, m_n = mvsgeom.geometric_error(disp[:1], disp[src : src + 1], s.K[:1], s.K[src : src + 1], T)
+        e_n, m_n = mvsgeom.geometric_error(
+            disp[:1], disp[src : src + 1], s.K[:1], s.K[src : src + 1], T
+        )
         assert ((e_n / disp[:1])[m_n] < 0.05).float().mean() > 0.6
 
 
@@ -160,7 +173,9 @@ def test_gt_warp_reproduces_reference_image(scenes, seed):
         T = mvsgeom.relative_pose(s.cam_T_world[:1], s.cam_T_world[src : src + 1])
         e, m = mvsgeom.photometric_error(s.images[:1], s.images[src : src + 1], disp[:1], Kr, Ks, T)
         w_int, _ = mvsgeom.warp_by_disparity(interior[src : src + 1], disp[:1], Kr, Ks, T)
-        w_sid, _ = mvsgeom.warp_by_disparity(sid[src : src + 1], disp[:1], Kr, Ks, T, mode="nearest")
+        w_sid, _ = mvsgeom.warp_by_disparity(
+            sid[src : src + 1], disp[:1], Kr, Ks, T, mode="nearest"
+        )
         covis = m & (w_int > 1 - 1e-9) & (w_sid == sid[:1]) & (interior[:1] > 0)
         assert covis.float().mean() > 0.15
         errs.append(e.mean(1, keepdim=True)[covis])
@@ -169,8 +184,14 @@ def test_gt_warp_reproduces_reference_image(scenes, seed):
     assert err.quantile(0.95) < 0.015, err.quantile(0.95)
     assert err.quantile(0.99) < 0.04, err.quantile(0.99)
     # a wrong disparity does not reproduce the image: the check has teeth
-    e_bad, m_bad = mvsgeom.photometric_error(s.images[:1], s.images[1:2], disp[:1] * 1.15, s.K[:1], s.K[1:2],
-                                             mvsgeom.relative_pose(s.cam_T_world[:1], s.cam_T_world[1:2]))
+    e_bad, m_bad = mvsgeom.photometric_error(
+        s.images[:1],
+        s.images[1:2],
+        disp[:1] * 1.15,
+        s.K[:1],
+        s.K[1:2],
+        mvsgeom.relative_pose(s.cam_T_world[:1], s.cam_T_world[1:2]),
+    )
     assert e_bad.mean(1, keepdim=True)[m_bad].median() > 2 * err.median()
 
 
@@ -201,16 +222,26 @@ def test_resolution_changes_only_sampling(bank):
 def test_shapes_dtype_and_options(bank):
     s = synthetic_scene(1, views=4, height=24, width=36, textures=bank, noise=0.02, photometric=1.0)
     assert s.images.shape == (4, 3, 24, 36) and s.depth.shape == (4, 1, 24, 36)
-    assert s.K.shape == (4, 3, 3) and s.cam_T_world.shape == (4, 4, 4) and s.disparity_range.shape == (4, 2)
+    assert (
+        s.K.shape == (4, 3, 3)
+        and s.cam_T_world.shape == (4, 4, 4)
+        and s.disparity_range.shape == (4, 2)
+    )
     assert s.images.dtype == torch.float32 and s.images.min() >= 0 and s.images.max() <= 1
     assert bool((s.depth > 0).all()) and bool(torch.isfinite(s.depth).all())
     assert not torch.allclose(s.images, s.extras["images_clean"])
     clean = synthetic_scene(1, views=4, height=24, width=36, textures=bank)
-    assert torch.equal(clean.images, s.extras["images_clean"])  # noise and variation only touch images
+    assert torch.equal(
+        clean.images, s.extras["images_clean"]
+    )  # noise and variation only touch images
     assert torch.equal(clean.depth, s.depth)
     d = 1 / s.depth.flatten(1)
-    assert torch.allclose(s.disparity_range[:, 0], d.min(1).values) and torch.allclose(s.disparity_range[:, 1], d.max(1).values)
-    assert not torch.equal(s.cam_T_world[0], torch.eye(4))  # the world frame is not the reference camera
+    assert torch.allclose(s.disparity_range[:, 0], d.min(1).values) and torch.allclose(
+        s.disparity_range[:, 1], d.max(1).values
+    )
+    assert not torch.equal(
+        s.cam_T_world[0], torch.eye(4)
+    )  # the world frame is not the reference camera
 
 
 def test_procedural_only_and_float64():
@@ -225,8 +256,9 @@ def test_views_overlap_and_baselines(bank):
         base = T[:, :3, 3].norm(dim=-1)
         median_depth = s.depth[0].median()
         assert ((base > 0.01 * median_depth) & (base < 0.6 * median_depth)).all()
-        _, m = mvsgeom.warp_by_disparity(s.images[1:], s.disparity[:1].expand(2, -1, -1, -1), s.K[:1].expand(2, 3, 3),
-                                         s.K[1:], T)
+        _, m = mvsgeom.warp_by_disparity(
+            s.images[1:], s.disparity[:1].expand(2, -1, -1, -1), s.K[:1].expand(2, 3, 3), s.K[1:], T
+        )
         assert m.float().mean() > 0.3  # sources see much of the reference
 
 
@@ -238,7 +270,9 @@ def test_bad_arguments():
 
 
 def test_collate_synthetic(bank):
-    b = collate_scenes([synthetic_scene(i, views=2, height=16, width=20, textures=bank) for i in range(3)])
+    b = collate_scenes(
+        [synthetic_scene(i, views=2, height=16, width=20, textures=bank) for i in range(3)]
+    )
     assert b.images.shape == (3, 2, 3, 16, 20) and b.extras["object_id"].shape == (3, 2, 1, 16, 20)
     p = b.planes(16)
     assert p.shape == (3, 16) and torch.allclose(p[:, 0], b.disparity_range[:, 0, 0])
@@ -249,7 +283,9 @@ def test_collate_synthetic(bank):
 def test_gt_exact_many_seeds(bank, seed):
     """The independent projection over many layouts, rigs and view counts."""
     s = synthetic_scene(seed, views=2, height=48, width=64, textures=bank, dtype=torch.float64)
-    u, v, z = project_reference(_np(s.depth[0, 0]), _np(s.K[0]), _np(s.cam_T_world[0]), _np(s.K[1]), _np(s.cam_T_world[1]))
+    u, v, z = project_reference(
+        _np(s.depth[0, 0]), _np(s.K[0]), _np(s.cam_T_world[0]), _np(s.K[1]), _np(s.cam_T_world[1])
+    )
     sampled, ok, (y0, x0) = bilinear(1.0 / _np(s.depth[1, 0]), u, v)
     sid_ref, sid_src = s.extras["surface_id"][0, 0].numpy(), s.extras["surface_id"][1, 0].numpy()
     same = ok & (z > 0) & s.extras["planar"][0, 0].numpy()

@@ -44,8 +44,14 @@ def test_panel_has_colour_bars_with_the_scales_ends(tmp_path):
     panel = make_panel(rows, tmp_path / "p.png", zoom=2)
     w, gap, h = 96, 4, 64
     yb = 18 + (h + gap) + 2 + 5  # the bars' middle row
-    err_bar = panel[yb, 3 * (w + gap):]
+    err_bar = panel[yb, 3 * (w + gap) :]
     assert err_bar[0].max() < 30 and err_bar[-1].min() > 225  # hot: black at 0 %, white at >= 30 %
-    turbo = (apply_colormap(torch.tensor([[[[0.0, 1.0]]]]), ColorMap("turbo", num_colors=256))[0, :, 0] * 255).round()
+    turbo = (
+        apply_colormap(torch.tensor([[[[0.0, 1.0]]]]), ColorMap("turbo", num_colors=256))[0, :, 0]
+        * 255
+    ).round()
     depth_bar = panel[yb, w + gap : 3 * w + 2 * gap].astype(float)
-    assert abs(depth_bar[0] - turbo[:, 0].numpy()).max() <= 2 and abs(depth_bar[-1] - turbo[:, 1].numpy()).max() <= 2
+    assert (
+        abs(depth_bar[0] - turbo[:, 0].numpy()).max() <= 2
+        and abs(depth_bar[-1] - turbo[:, 1].numpy()).max() <= 2
+    )

@@ -14,10 +14,40 @@ from atvsnet import checkpoint as ckpt_io
 
 def test_torchrun_two_cpu_processes(tmp_path):
     out = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-           "-m", "atvsnet", "train", "--config", "tiny", "--data", "synthetic", "--stage", "1", "--steps", "2",
-           "--size", "32x64", "--num-planes", "8", "--batch-size", "1", "--log-every", "1",
-           "--synthetic", "num_objects=1,2", "--device", "cpu", "--no-progress", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        "-m",
+        "atvsnet",
+        "train",
+        "--config",
+        "tiny",
+        "--data",
+        "synthetic",
+        "--stage",
+        "1",
+        "--steps",
+        "2",
+        "--size",
+        "32x64",
+        "--num-planes",
+        "8",
+        "--batch-size",
+        "1",
+        "--log-every",
+        "1",
+        "--synthetic",
+        "num_objects=1,2",
+        "--device",
+        "cpu",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -35,12 +65,41 @@ def test_torchrun_two_cpu_processes(tmp_path):
 def test_torchrun_resume_two_processes(tmp_path):
     """A DDP run resumed under DDP continues the step count."""
     out = tmp_path / "ddp"
-    base = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "atvsnet",
-            "train", "--size", "32x64", "--num-planes", "8", "--batch-size", "1", "--log-every", "1",
-            "--synthetic", "num_objects=1,2", "--device", "cpu", "--no-progress", "--out", str(out)]
+    base = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        "-m",
+        "atvsnet",
+        "train",
+        "--size",
+        "32x64",
+        "--num-planes",
+        "8",
+        "--batch-size",
+        "1",
+        "--log-every",
+        "1",
+        "--synthetic",
+        "num_objects=1,2",
+        "--device",
+        "cpu",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     for steps, extra in ((1, []), (2, ["--resume"])):
-        proc = subprocess.run(base + ["--steps", str(steps), *extra], capture_output=True, text=True, timeout=240, env=env)
+        proc = subprocess.run(
+            base + ["--steps", str(steps), *extra],
+            capture_output=True,
+            text=True,
+            timeout=240,
+            env=env,
+        )
         assert proc.returncode == 0, proc.stderr[-3000:]
     assert ckpt_io.load_checkpoint(out)["step"] == 2
 
@@ -61,7 +120,9 @@ def test_ddp_gets_gradients_in_the_parameters_strides(tmp_path):
     from atvsnet.model import ATVSNet
     from mvsgeom.synthetic import synthetic_scene
 
-    batch = collate([synthetic_scene(i, views=2, height=64, width=96, natural_textures=0) for i in range(2)], 32)
+    batch = collate(
+        [synthetic_scene(i, views=2, height=64, width=96, natural_textures=0) for i in range(2)], 32
+    )
 
     def grads(model):
         out = model(batch.images, batch.K, batch.cam_T_world, batch.planes, intermediates=True)
@@ -72,15 +133,21 @@ def test_ddp_gets_gradients_in_the_parameters_strides(tmp_path):
     torch.manual_seed(0)
     model = ATVSNet(ATVSNetConfig.tiny()).train()
     grads(plain)
-    dist.init_process_group("gloo", init_method=f"file://{tmp_path / 'store'}", rank=0, world_size=1)
+    dist.init_process_group(
+        "gloo", init_method=f"file://{tmp_path / 'store'}", rank=0, world_size=1
+    )
     try:
-        net = torch.nn.parallel.DistributedDataParallel(match_grad_strides(model), find_unused_parameters=True)
+        net = torch.nn.parallel.DistributedDataParallel(
+            match_grad_strides(model), find_unused_parameters=True
+        )
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
             grads(net)
     finally:
         dist.destroy_process_group()
-    assert not [w for w in caught if "strides" in str(w.message)], [str(w.message)[:200] for w in caught]
+    assert not [w for w in caught if "strides" in str(w.message)], [
+        str(w.message)[:200] for w in caught
+    ]
     for (name, p), q in zip(model.named_parameters(), plain.parameters()):
         if q.grad is None:
             continue
@@ -96,15 +163,45 @@ def test_torchrun_reconstruct_splits_views_and_fuses_once(tmp_path):
 
     scene = tmp_path / "scene"
     write_mvsnet(scene, synthetic_scene(2, views=5, height=64, width=96, natural_textures=0))
-    args = ["-m", "atvsnet", "reconstruct", str(scene / "images"), "--cameras", str(scene), "--num-planes", "16",
-            "--device", "cpu", "--no-progress", "--out"]
+    args = [
+        "-m",
+        "atvsnet",
+        "reconstruct",
+        str(scene / "images"),
+        "--cameras",
+        str(scene),
+        "--num-planes",
+        "16",
+        "--device",
+        "cpu",
+        "--no-progress",
+        "--out",
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    runs = {"ddp": [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", *args],
-            "one": [sys.executable, *args]}
+    runs = {
+        "ddp": [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--standalone",
+            "--nproc_per_node",
+            "2",
+            *args,
+        ],
+        "one": [sys.executable, *args],
+    }
     for name, cmd in runs.items():
-        proc = subprocess.run(cmd + [str(tmp_path / name)], capture_output=True, text=True, timeout=240, env=env)
+        proc = subprocess.run(
+            cmd + [str(tmp_path / name)], capture_output=True, text=True, timeout=240, env=env
+        )
         assert proc.returncode == 0, proc.stderr[-3000:]
     summary = json.loads((tmp_path / "ddp" / "reconstruct.json").read_text())
-    assert summary["depth_maps"]["world_size"] == 2 and summary["depth_maps"]["computed"] == 3  # views 0, 2, 4
-    assert sorted(p.name for p in (tmp_path / "ddp" / "depth").glob("*.pfm")) == [f"{i:08d}.pfm" for i in range(5)]
-    assert (tmp_path / "ddp" / "fused.ply").read_bytes() == (tmp_path / "one" / "fused.ply").read_bytes()
+    assert (
+        summary["depth_maps"]["world_size"] == 2 and summary["depth_maps"]["computed"] == 3
+    )  # views 0, 2, 4
+    assert sorted(p.name for p in (tmp_path / "ddp" / "depth").glob("*.pfm")) == [
+        f"{i:08d}.pfm" for i in range(5)
+    ]
+    assert (tmp_path / "ddp" / "fused.ply").read_bytes() == (
+        tmp_path / "one" / "fused.ply"
+    ).read_bytes()

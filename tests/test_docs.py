@@ -12,7 +12,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def test_api_md_is_current():
     """docs/api.md is generated from the docstrings; regenerate with `python docs/make_api.py`."""
-    r = subprocess.run([sys.executable, str(ROOT / "docs" / "make_api.py"), "--check"], capture_output=True, text=True)
+    r = subprocess.run(
+        [sys.executable, str(ROOT / "docs" / "make_api.py"), "--check"],
+        capture_output=True,
+        text=True,
+    )
     assert r.returncode == 0, r.stderr
 
 
@@ -25,7 +29,9 @@ def test_mvsgeom_never_imports_atvsnet():
                 names = [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom) and node.module:
                 names = [node.module]
-            offenders += [f"{path.relative_to(ROOT)}: {n}" for n in names if n.split(".")[0] == "atvsnet"]
+            offenders += [
+                f"{path.relative_to(ROOT)}: {n}" for n in names if n.split(".")[0] == "atvsnet"
+            ]
     assert not offenders, offenders
 
 
@@ -40,7 +46,15 @@ def test_every_public_function_and_module_class_has_a_runnable_example():
     for pkg in (mvsgeom, atvsnet):
         for name in pkg.__all__:
             obj = getattr(pkg, name)
-            if not callable(obj) or isinstance(obj, type) and (issubclass(obj, BaseException) or dataclasses.is_dataclass(obj) and not hasattr(obj, "tiny")):
+            if (
+                not callable(obj)
+                or isinstance(obj, type)
+                and (
+                    issubclass(obj, BaseException)
+                    or dataclasses.is_dataclass(obj)
+                    and not hasattr(obj, "tiny")
+                )
+            ):
                 continue
             if ">>>" not in (obj.__doc__ or ""):
                 missing.append(f"{pkg.__name__}.{name}")
@@ -51,7 +65,9 @@ def test_the_all_extra_names_only_extras_that_exist():
     import re
     import tomllib
 
-    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"]
+    extras = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"][
+        "optional-dependencies"
+    ]
     (spec,) = extras["all"]
     named = re.fullmatch(r"mvsgeom-atvsnet\[(.*)\]", spec).group(1).split(",")
     assert named and set(named) <= set(extras) - {"all"}, (named, sorted(extras))
@@ -76,13 +92,22 @@ def test_relative_links_in_the_docs_resolve():
     import re
 
     broken = []
-    for page in [ROOT / "README.md", *(ROOT / "docs").glob("*.md"), *(ROOT / "docs" / "runs").glob("*.md")]:
+    for page in [
+        ROOT / "README.md",
+        *(ROOT / "docs").glob("*.md"),
+        *(ROOT / "docs" / "runs").glob("*.md"),
+    ]:
         text = re.sub(r"```.*?```", "", page.read_text(), flags=re.S)
         for target in re.findall(r"\]\(([^)\s]+)\)", text):
             if re.match(r"[a-z]+:", target):
                 continue
             file, _, fragment = target.partition("#")
             dest = (page.parent / file).resolve() if file else page
-            if not dest.exists() or fragment and dest.suffix == ".md" and fragment not in _anchors(dest):
+            if (
+                not dest.exists()
+                or fragment
+                and dest.suffix == ".md"
+                and fragment not in _anchors(dest)
+            ):
                 broken.append(f"{page.relative_to(ROOT)}: {target}")
     assert not broken, broken

@@ -25,8 +25,16 @@ def checkpoint(tmp_path_factory) -> Path:
     torch.manual_seed(1)
     model = ATVSNet(ATVSNetConfig.tiny())
     path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
-    save_atomic({"format": FORMAT, "config": config_to_dict(model.config), "model": model.state_dict(), "step": 0,
-                 "train": {"num_planes": 8, "height": 32, "width": 64}}, path)
+    save_atomic(
+        {
+            "format": FORMAT,
+            "config": config_to_dict(model.config),
+            "model": model.state_dict(),
+            "step": 0,
+            "train": {"num_planes": 8, "height": 32, "width": 64},
+        },
+        path,
+    )
     return path
 
 
@@ -40,8 +48,20 @@ def _run(capsys, *args) -> tuple[dict, str]:
 
 
 def test_json_and_table(checkpoint, tmp_path, capsys):
-    result, text = _run(capsys, "--checkpoint", str(checkpoint), "--data", "synthetic", "--views", "2", "--count",
-                        "2", "--out", str(tmp_path / "e.json"), *SYNTH)
+    result, text = _run(
+        capsys,
+        "--checkpoint",
+        str(checkpoint),
+        "--data",
+        "synthetic",
+        "--views",
+        "2",
+        "--count",
+        "2",
+        "--out",
+        str(tmp_path / "e.json"),
+        *SYNTH,
+    )
     assert set(KEYS) <= set(result) and result["count"] == 2 and len(result["per_image"]) == 2
     for k in KEYS:
         assert result[k] == pytest.approx(sum(r[k] for r in result["per_image"]) / 2)
@@ -54,14 +74,26 @@ def test_json_and_table(checkpoint, tmp_path, capsys):
     assert "test" in p["source"]  # synthetic means the test split
 
 
-def test_the_synthetic_split_does_not_depend_on_what_the_checkpoint_trained_on(checkpoint, tmp_path, capsys):
+def test_the_synthetic_split_does_not_depend_on_what_the_checkpoint_trained_on(
+    checkpoint, tmp_path, capsys
+):
     """Same weights, but trained (says the checkpoint) photo-style at 128x160: the same scenes, the same numbers."""
     from atvsnet.checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(checkpoint)
     other = tmp_path / "photo.pt"
-    save_atomic({**{k: ckpt[k] for k in ("format", "config", "model", "step")},
-                 "train": {"num_planes": 8, "height": 128, "width": 160, "synthetic": {"style": "photo"}}}, other)
+    save_atomic(
+        {
+            **{k: ckpt[k] for k in ("format", "config", "model", "step")},
+            "train": {
+                "num_planes": 8,
+                "height": 128,
+                "width": 160,
+                "synthetic": {"style": "photo"},
+            },
+        },
+        other,
+    )
     args = ["--data", "synthetic", "--views", "2", "--count", "1", *SYNTH]
     a, _ = _run(capsys, "--checkpoint", str(checkpoint), *args, "--out", str(tmp_path / "a.json"))
     b, _ = _run(capsys, "--checkpoint", str(other), *args, "--out", str(tmp_path / "b.json"))
@@ -69,10 +101,28 @@ def test_the_synthetic_split_does_not_depend_on_what_the_checkpoint_trained_on(c
 
 
 def test_median_baseline_matches_a_direct_computation(tmp_path, capsys):
-    result, _ = _run(capsys, "--baseline", "median", "--data", "synthetic", "--views", "2", "--count", "2",
-                     "--size", "32x64", "--out", str(tmp_path / "m.json"), *SYNTH)
-    source = open_source("synthetic:test", views=2, size=(32, 64), synthetic_options={"num_objects": (1, 2),
-                                                                                      "natural_textures": 0})
+    result, _ = _run(
+        capsys,
+        "--baseline",
+        "median",
+        "--data",
+        "synthetic",
+        "--views",
+        "2",
+        "--count",
+        "2",
+        "--size",
+        "32x64",
+        "--out",
+        str(tmp_path / "m.json"),
+        *SYNTH,
+    )
+    source = open_source(
+        "synthetic:test",
+        views=2,
+        size=(32, 64),
+        synthetic_options={"num_objects": (1, 2), "natural_textures": 0},
+    )
     vals = []
     for i in range(2):
         gt = source.scene(i).depth[:1]
@@ -88,7 +138,9 @@ def test_images_without_valid_pixels_are_left_out():
         def scene(self, i):
             from mvsgeom.synthetic import synthetic_scene
 
-            s = synthetic_scene(3, views=2, height=32, width=64, natural_textures=0, num_objects=(1, 2))
+            s = synthetic_scene(
+                3, views=2, height=32, width=64, natural_textures=0, num_objects=(1, 2)
+            )
             return s if i == 0 else s.replace(depth=torch.zeros_like(s.depth))
 
     r = evaluate(None, Source(), baseline="median", progress=False)
@@ -97,24 +149,76 @@ def test_images_without_valid_pixels_are_left_out():
 
 
 def test_overrides_reach_the_model_config(checkpoint, tmp_path, capsys):
-    base, _ = _run(capsys, "--checkpoint", str(checkpoint), "--views", "2", "--count", "1",
-                   "--out", str(tmp_path / "a.json"), *SYNTH)
-    ablated, _ = _run(capsys, "--checkpoint", str(checkpoint), "--views", "2", "--count", "1",
-                      "--set", "refine=false", "--out", str(tmp_path / "b.json"), *SYNTH)
+    base, _ = _run(
+        capsys,
+        "--checkpoint",
+        str(checkpoint),
+        "--views",
+        "2",
+        "--count",
+        "1",
+        "--out",
+        str(tmp_path / "a.json"),
+        *SYNTH,
+    )
+    ablated, _ = _run(
+        capsys,
+        "--checkpoint",
+        str(checkpoint),
+        "--views",
+        "2",
+        "--count",
+        "1",
+        "--set",
+        "refine=false",
+        "--out",
+        str(tmp_path / "b.json"),
+        *SYNTH,
+    )
     assert ablated["protocol"]["overrides"] == ["refine=false"]
     assert ablated["L1"] != base["L1"]  # the refinement module was really switched off
     from atvsnet.cli import _load_for_inference, build_parser
 
-    args = build_parser().parse_args(["evaluate", "--checkpoint", str(checkpoint), "--set", "aggregation=mean",
-                                      "--set", "refine=false"])
+    args = build_parser().parse_args(
+        [
+            "evaluate",
+            "--checkpoint",
+            str(checkpoint),
+            "--set",
+            "aggregation=mean",
+            "--set",
+            "refine=false",
+        ]
+    )
     model, config, _, _ = _load_for_inference(args)
     assert config.aggregation == "mean" and not config.refine and model.refinement is None
 
 
 def test_untrained_baseline_differs_from_the_checkpoint(checkpoint, tmp_path, capsys):
-    a, _ = _run(capsys, "--checkpoint", str(checkpoint), "--count", "1", "--out", str(tmp_path / "a.json"), *SYNTH)
-    b, _ = _run(capsys, "--checkpoint", str(checkpoint), "--count", "1", "--baseline", "untrained", "--seed", "5",
-                "--out", str(tmp_path / "b.json"), *SYNTH)
+    a, _ = _run(
+        capsys,
+        "--checkpoint",
+        str(checkpoint),
+        "--count",
+        "1",
+        "--out",
+        str(tmp_path / "a.json"),
+        *SYNTH,
+    )
+    b, _ = _run(
+        capsys,
+        "--checkpoint",
+        str(checkpoint),
+        "--count",
+        "1",
+        "--baseline",
+        "untrained",
+        "--seed",
+        "5",
+        "--out",
+        str(tmp_path / "b.json"),
+        *SYNTH,
+    )
     assert b["protocol"]["baseline"] == "untrained" and a["L1"] != b["L1"]
 
 

@@ -12,7 +12,9 @@ from mvsgeom.synthetic import synthetic_scene
 @pytest.fixture(scope="module")
 def scene_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("scene")
-    write_mvsnet(d, synthetic_scene(0, views=2, height=32, width=64, natural_textures=0).replace(extras={}))
+    write_mvsnet(
+        d, synthetic_scene(0, views=2, height=32, width=64, natural_textures=0).replace(extras={})
+    )
     return d
 
 
@@ -20,8 +22,20 @@ def test_no_camera_depth_range_suggests_planes(tmp_path, capsys):
     d = tmp_path / "norange"
     s = synthetic_scene(0, views=2, height=32, width=64, natural_textures=0)
     write_mvsnet(d, s.replace(disparity_range=None, extras={}))
-    rc = main(["predict", "--checkpoint", "tiny-synthetic", "--scene", str(d), "--views", "2", "--out",
-               str(tmp_path / "p"), "--no-progress"])
+    rc = main(
+        [
+            "predict",
+            "--checkpoint",
+            "tiny-synthetic",
+            "--scene",
+            str(d),
+            "--views",
+            "2",
+            "--out",
+            str(tmp_path / "p"),
+            "--no-progress",
+        ]
+    )
     err = capsys.readouterr().err
     assert rc == 2 and "no camera depth range" in err and "--planes" in err
 
@@ -47,7 +61,17 @@ def test_fuse_on_two_views_is_not_silently_empty(scene_dir, tmp_path, capsys):
     for i, n in enumerate(s.names):
         write_pfm(tmp_path / "pred" / "depth" / f"{n}.pfm", s.depth[i, 0].numpy())
     with pytest.warns(UserWarning, match="min_consistent=1"):
-        rc = main(["fuse", "--pred", str(tmp_path / "pred"), "--scene", str(scene_dir), "--out", str(tmp_path / "c.ply")])
+        rc = main(
+            [
+                "fuse",
+                "--pred",
+                str(tmp_path / "pred"),
+                "--scene",
+                str(scene_dir),
+                "--out",
+                str(tmp_path / "c.ply"),
+            ]
+        )
     out = capsys.readouterr().out
     assert rc == 0 and "into 0 points" not in out and "rejections:" in out and "pair_depth" in out
 
@@ -59,8 +83,16 @@ def test_predict_without_checkpoint_uses_the_shipped_default(scene_dir, tmp_path
 
     common = ["--scene", str(scene_dir), "--views", "2", "--no-progress"]
     assert main(["predict", *common, "--out", str(tmp_path / "default")]) == 0
-    assert main(["predict", *common, "--checkpoint", weights.DEFAULT, "--out", str(tmp_path / "named")]) == 0
+    assert (
+        main(
+            ["predict", *common, "--checkpoint", weights.DEFAULT, "--out", str(tmp_path / "named")]
+        )
+        == 0
+    )
     names = sorted(p.name for p in (tmp_path / "named" / "depth").glob("*.pfm"))
     assert names and names == sorted(p.name for p in (tmp_path / "default" / "depth").glob("*.pfm"))
     for n in names:
-        assert (read_pfm(tmp_path / "default" / "depth" / n) == read_pfm(tmp_path / "named" / "depth" / n)).all()
+        assert (
+            read_pfm(tmp_path / "default" / "depth" / n)
+            == read_pfm(tmp_path / "named" / "depth" / n)
+        ).all()

@@ -32,7 +32,9 @@ def _unproject_all(depth, K, cam_T_world):
     for v in range(depth.shape[0]):
         cam = depth_to_3d_v2(depth[v], K[v : v + 1])[0]  # (H, W, 3)
         ok = depth[v, 0] > 0
-        pts.append(transform_points(inverse_transformation(cam_T_world[v : v + 1]), cam[ok][None])[0])
+        pts.append(
+            transform_points(inverse_transformation(cam_T_world[v : v + 1]), cam[ok][None])[0]
+        )
     return torch.cat(pts)
 
 
@@ -65,7 +67,9 @@ def test_exact_depths_reproduce_the_surface(scene):
 def test_bilinear_sampling_is_nearly_exact(scene):
     cloud = fuse_depth_maps(scene["depth"], scene["K"], scene["cam_T_world"], mode="bilinear")
     assert len(cloud) > 0.8 * int((scene["depth"] > 0).sum())
-    assert patches.plane_distance(cloud.points, scene["patches"]).quantile(0.99) < 1e-9  # exact off edges
+    assert (
+        patches.plane_distance(cloud.points, scene["patches"]).quantile(0.99) < 1e-9
+    )  # exact off edges
 
 
 def test_indices_colours_and_counts_describe_each_point(scene):
@@ -91,11 +95,15 @@ def test_min_consistent_zero_is_plain_backprojection(scene):
     assert (cloud.num_consistent == 0).all()
 
 
-def _with_outliers(depth: torch.Tensor, fraction: float, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+def _with_outliers(
+    depth: torch.Tensor, fraction: float, seed: int = 0
+) -> tuple[torch.Tensor, torch.Tensor]:
     g = torch.Generator().manual_seed(seed)
     bad = (torch.rand(depth.shape, generator=g) < fraction) & (depth > 0)
     # off the surface by 5 % to 40 %, either way: far beyond the 1 % test
-    factor = 1 + (0.05 + 0.35 * torch.rand(depth.shape, generator=g)) * torch.where(torch.rand(depth.shape, generator=g) < 0.5, -1.0, 1.0)
+    factor = 1 + (0.05 + 0.35 * torch.rand(depth.shape, generator=g)) * torch.where(
+        torch.rand(depth.shape, generator=g) < 0.5, -1.0, 1.0
+    )
     return torch.where(bad, depth * factor.to(depth.dtype), depth), bad
 
 
@@ -120,7 +128,12 @@ def _load_demon(name: str):
     K = np.loadtxt(os.path.join(folder, "cam.txt")).reshape(3, 3)
     T = np.tile(np.eye(4), (2, 1, 1))
     T[:, :3] = np.loadtxt(os.path.join(folder, "poses.txt")).reshape(-1, 3, 4)[:2]
-    img = np.stack([np.asarray(Image.open(os.path.join(folder, f"{v}.jpg")).convert("RGB")) for v in ("0000", "0001")])
+    img = np.stack(
+        [
+            np.asarray(Image.open(os.path.join(folder, f"{v}.jpg")).convert("RGB"))
+            for v in ("0000", "0001")
+        ]
+    )
     return (
         torch.from_numpy(depth).float(),
         torch.from_numpy(np.stack([K, K])).float(),
@@ -129,7 +142,9 @@ def _load_demon(name: str):
     )
 
 
-@pytest.mark.skipif(not os.path.isdir(DEMON), reason="../shared/data/demon-pairs not present (real GT pairs)")
+@pytest.mark.skipif(
+    not os.path.isdir(DEMON), reason="../shared/data/demon-pairs not present (real GT pairs)"
+)
 @pytest.mark.parametrize("name", SCENES)
 def test_real_gt_depth_outliers_gone_surface_kept(name):
     from mvsgeom.pointcloud import nearest_distances
@@ -157,10 +172,16 @@ def test_real_gt_depth_outliers_gone_surface_kept(name):
 
 
 def test_single_view_gives_an_empty_cloud(scene):
-    cloud = fuse_depth_maps(scene["depth"][:1], scene["K"][:1], scene["cam_T_world"][:1], images=scene["images"][:1])
+    cloud = fuse_depth_maps(
+        scene["depth"][:1], scene["K"][:1], scene["cam_T_world"][:1], images=scene["images"][:1]
+    )
     assert len(cloud) == 0
     assert cloud.points.shape == (0, 3) and cloud.colors.shape == (0, 3)
-    assert cloud.view.shape == (0,) and cloud.pixel.shape == (0, 2) and cloud.num_consistent.shape == (0,)
+    assert (
+        cloud.view.shape == (0,)
+        and cloud.pixel.shape == (0, 2)
+        and cloud.num_consistent.shape == (0,)
+    )
 
 
 @pytest.mark.parametrize("fill", [0.0, -1.0, math.nan, math.inf])
@@ -172,11 +193,17 @@ def test_no_estimate_anywhere_gives_an_empty_cloud(scene, fill):
 
 def test_inconsistent_views_give_an_empty_cloud(scene):
     # each view's depth off by its own factor: no two views agree anywhere
-    d = scene["depth"] * torch.tensor([1.0, 1.1, 1.25, 1.4], dtype=torch.float64)[:, None, None, None]
+    d = (
+        scene["depth"]
+        * torch.tensor([1.0, 1.1, 1.25, 1.4], dtype=torch.float64)[:, None, None, None]
+    )
     cloud = fuse_depth_maps(d, scene["K"], scene["cam_T_world"], min_consistent=1)
     assert len(cloud) == 0
     # and more consistent views than there are sources: empty too
-    assert len(fuse_depth_maps(scene["depth"], scene["K"], scene["cam_T_world"], min_consistent=4)) == 0
+    assert (
+        len(fuse_depth_maps(scene["depth"], scene["K"], scene["cam_T_world"], min_consistent=4))
+        == 0
+    )
 
 
 def test_nan_and_inf_depths_are_ignored(scene):
@@ -200,8 +227,13 @@ def test_confidence_threshold(scene):
 def test_presets(scene):
     d, K, T = scene["depth"], scene["K"], scene["cam_T_world"]
     conf = torch.ones_like(d)
-    sizes = {name: len(fuse_depth_maps(d, K, T, confidence=conf, **kw)) for name, kw in FUSION_PRESETS.items()}
-    assert sizes["mvsnet"] < sizes["default"] <= sizes["release"]  # >= 3 views is stricter than >= 2
+    sizes = {
+        name: len(fuse_depth_maps(d, K, T, confidence=conf, **kw))
+        for name, kw in FUSION_PRESETS.items()
+    }
+    assert (
+        sizes["mvsnet"] < sizes["default"] <= sizes["release"]
+    )  # >= 3 views is stricter than >= 2
     assert FUSION_PRESETS["release"]["reproj_px"] == math.inf
     with pytest.raises(TypeError):
         FUSION_PRESETS["default"]["min_consistent"] = 1  # read-only
@@ -244,12 +276,22 @@ def test_nearest_gather_matches_core_sampling():
     S, H, W, P = 3, 7, 9, 500
     values = torch.rand(S, 1, H, W, generator=g, dtype=torch.float64)
     ok = torch.rand(S, 1, H, W, generator=g) < 0.8
-    xy = torch.rand(S, 1, P, 2, generator=g, dtype=torch.float64) * torch.tensor([W + 2.0, H + 2.0], dtype=torch.float64) - 1.5
+    xy = (
+        torch.rand(S, 1, P, 2, generator=g, dtype=torch.float64)
+        * torch.tensor([W + 2.0, H + 2.0], dtype=torch.float64)
+        - 1.5
+    )
     # near half-pixel ties (exact ties round by float noise in grid_sample's normalisation)
-    xy[:, :, :50] = xy[:, :, :50].round() + 0.5 + 1e-6 * torch.where(torch.rand(S, 1, 50, 2, generator=g) < 0.5, -1.0, 1.0).double()
+    xy[:, :, :50] = (
+        xy[:, :, :50].round()
+        + 0.5
+        + 1e-6 * torch.where(torch.rand(S, 1, 50, 2, generator=g) < 0.5, -1.0, 1.0).double()
+    )
     valid = torch.rand(S, 1, P, generator=g) < 0.9
     want, want_ok = sample_map(values, ok, xy, valid, mode="nearest")
-    got, got_ok = _sample_nearest(values.reshape(S, -1), ok.reshape(S, -1), xy[:, 0], valid[:, 0], H, W)
+    got, got_ok = _sample_nearest(
+        values.reshape(S, -1), ok.reshape(S, -1), xy[:, 0], valid[:, 0], H, W
+    )
     assert torch.equal(got_ok, want_ok[:, 0]) and torch.equal(got, want[:, 0, 0])
 
 
@@ -273,7 +315,11 @@ def _on_a_plane(points, scene, rel):
 
 
 @settings(max_examples=15, deadline=None)
-@given(scene=mt.planar_scenes(mt.camera_rigs(num_views=3, min_side=6, max_side=12), fronto_parallel=True))
+@given(
+    scene=mt.planar_scenes(
+        mt.camera_rigs(num_views=3, min_side=6, max_side=12), fronto_parallel=True
+    )
+)
 def test_property_fronto_parallel_plane_fuses_exactly(scene):
     """A plane parallel to view 0's image has constant depth in view 0: the averaged depth of
     view 0's pixels is exact."""
@@ -284,7 +330,11 @@ def test_property_fronto_parallel_plane_fuses_exactly(scene):
 
 
 @settings(max_examples=15, deadline=None)
-@given(scene=mt.piecewise_planar_scenes(mt.camera_rigs(num_views=3, min_side=6, max_side=12), fronto_parallel=True))
+@given(
+    scene=mt.piecewise_planar_scenes(
+        mt.camera_rigs(num_views=3, min_side=6, max_side=12), fronto_parallel=True
+    )
+)
 def test_property_piecewise_planar_scenes_fuse_onto_their_planes(scene):
     depth, K, T = _scene_tensors(scene)
     cloud = fuse_depth_maps(depth, K, T, min_consistent=1)
@@ -294,7 +344,9 @@ def test_property_piecewise_planar_scenes_fuse_onto_their_planes(scene):
     # test (two patches that do not overlap may lie at almost the same depth): it is then
     # averaged in, so points are on a plane only within the depth test's tolerance
     assert _on_a_plane(cloud.points, scene, 0.02)
-    everything = fuse_depth_maps(depth, K, T, min_consistent=0)  # every estimate, averaged where views agree
+    everything = fuse_depth_maps(
+        depth, K, T, min_consistent=0
+    )  # every estimate, averaged where views agree
     assert len(everything) == int((depth > 0).sum()) >= len(cloud)
     assert _on_a_plane(everything.points, scene, 0.02)
 
@@ -328,24 +380,37 @@ def test_report_counts_every_pixel_and_pair_once(scene):
     conf = torch.ones_like(d)
     conf[1, :, :6] = 0.5  # low confidence
     d[2] = d[2] * 1.2  # view 2 disagrees with everyone
-    cloud = fuse_depth_maps(d, scene["K"], scene["cam_T_world"], confidence=conf, conf_threshold=0.8, min_consistent=1)
+    cloud = fuse_depth_maps(
+        d, scene["K"], scene["cam_T_world"], confidence=conf, conf_threshold=0.8, min_consistent=1
+    )
     r = cloud.report
     V, _, H, W = d.shape
     assert r["no_estimate"] == 4 * W and r["low_confidence"] == 6 * W
     assert r["no_estimate"] + r["low_confidence"] + r["too_few_views"] + r["kept"] == V * H * W
     assert r["kept"] == len(cloud)
     valid = V * H * W - r["no_estimate"] - r["low_confidence"]
-    assert r["pair_unseen"] + r["pair_reprojection"] + r["pair_depth"] + r["pair_agree"] == valid * (V - 1)
-    assert int(cloud.num_consistent.sum()) == r["pair_agree"]  # min_consistent=1: every agreeing pixel is kept
+    assert r["pair_unseen"] + r["pair_reprojection"] + r["pair_depth"] + r[
+        "pair_agree"
+    ] == valid * (V - 1)
+    assert (
+        int(cloud.num_consistent.sum()) == r["pair_agree"]
+    )  # min_consistent=1: every agreeing pixel is kept
     # view 2 (20 % off) is rejected by the depth test, not the pixel test, for most pairs
-    only2 = fuse_depth_maps(d[[0, 2]], scene["K"][[0, 2]], scene["cam_T_world"][[0, 2]], min_consistent=1).report
+    only2 = fuse_depth_maps(
+        d[[0, 2]], scene["K"][[0, 2]], scene["cam_T_world"][[0, 2]], min_consistent=1
+    ).report
     assert only2["pair_depth"] > only2["pair_reprojection"] + only2["pair_agree"]
 
 
 def test_two_views_lower_min_consistent_with_a_warning(scene):
     idx = [0, 1]
     with pytest.warns(UserWarning, match="min_consistent=1"):
-        cloud = fuse_depth_maps(scene["depth"][idx], scene["K"][idx], scene["cam_T_world"][idx], min_consistent=2)
+        cloud = fuse_depth_maps(
+            scene["depth"][idx], scene["K"][idx], scene["cam_T_world"][idx], min_consistent=2
+        )
     assert len(cloud) > 0 and cloud.report["min_consistent"] == 1
     with pytest.warns(UserWarning, match="empty"):
-        assert len(fuse_depth_maps(scene["depth"], scene["K"], scene["cam_T_world"], min_consistent=4)) == 0
+        assert (
+            len(fuse_depth_maps(scene["depth"], scene["K"], scene["cam_T_world"], min_consistent=4))
+            == 0
+        )

@@ -29,8 +29,12 @@ class TestRelativePose:
         assert_close(all_views[:, 0], torch.eye(4, dtype=F64).expand(2, 4, 4), 1e-12)
 
     def test_gradcheck(self):
-        a = R.pose_from_params(torch.tensor([[0.1, 0.2, -0.3]], dtype=F64), torch.tensor([[0.5, 0.0, 1.0]], dtype=F64))
-        b = R.pose_from_params(torch.tensor([[-0.2, 0.1, 0.05]], dtype=F64), torch.tensor([[0.0, 0.3, 1.5]], dtype=F64))
+        a = R.pose_from_params(
+            torch.tensor([[0.1, 0.2, -0.3]], dtype=F64), torch.tensor([[0.5, 0.0, 1.0]], dtype=F64)
+        )
+        b = R.pose_from_params(
+            torch.tensor([[-0.2, 0.1, 0.05]], dtype=F64), torch.tensor([[0.0, 0.3, 1.5]], dtype=F64)
+        )
         assert torch.autograd.gradcheck(relative_pose, (a.requires_grad_(), b.requires_grad_()))
 
     def test_exception(self):
@@ -42,7 +46,11 @@ class TestRelativePose:
 
 class TestScaleIntrinsics:
     @settings(max_examples=30)
-    @given(K=mt.intrinsics((8, 12), batch_size=2, skew=True), sx=st.sampled_from([0.25, 0.5, 2.0, 1 / 3]), sy=st.sampled_from([None, 0.5]))
+    @given(
+        K=mt.intrinsics((8, 12), batch_size=2, skew=True),
+        sx=st.sampled_from([0.25, 0.5, 2.0, 1 / 3]),
+        sy=st.sampled_from([None, 0.5]),
+    )
     def test_matches_area_rule(self, K, sx, sy):
         assert_close(scale_intrinsics(K, sx, sy), R.scale_intrinsics(K, sx, sy), 1e-12)
 
@@ -68,7 +76,9 @@ class TestScaleIntrinsics:
         assert_close(out[0, :2, 2], torch.tensor([15.5, 11.5], dtype=F64), 1e-12)
 
     def test_gradcheck_and_exception(self):
-        K = torch.tensor([[[10.0, 0.1, 3.0], [0, 11.0, 2.0], [0, 0, 1]]], dtype=F64, requires_grad=True)
+        K = torch.tensor(
+            [[[10.0, 0.1, 3.0], [0, 11.0, 2.0], [0, 0, 1]]], dtype=F64, requires_grad=True
+        )
         assert torch.autograd.gradcheck(lambda k: scale_intrinsics(k, 0.5, 0.25), (K,))
         with pytest.raises(ValueError, match="K"):
             scale_intrinsics(K[:, :2], 0.5)
@@ -78,10 +88,18 @@ class TestScaleIntrinsics:
 
 class TestPlanes:
     @settings(max_examples=30)
-    @given(d_min=st.floats(0.0, 2.0), interval=st.floats(1e-3, 1.0), num=st.integers(1, 40), batch=st.booleans())
+    @given(
+        d_min=st.floats(0.0, 2.0),
+        interval=st.floats(1e-3, 1.0),
+        num=st.integers(1, 40),
+        batch=st.booleans(),
+    )
     def test_disparity_planes(self, d_min, interval, num, batch):
         if batch:
-            dm, iv = torch.tensor([d_min, d_min + 1], dtype=F64), torch.tensor([interval, 2 * interval], dtype=F64)
+            dm, iv = (
+                torch.tensor([d_min, d_min + 1], dtype=F64),
+                torch.tensor([interval, 2 * interval], dtype=F64),
+            )
             got = disparity_planes(dm, iv, num)
             assert_close(got, R.disparity_planes(dm, iv, num, batch=2), 1e-12)
         else:
@@ -92,7 +110,10 @@ class TestPlanes:
     @settings(max_examples=30)
     @given(near=st.floats(0.1, 10.0), ratio=st.floats(1.01, 100.0), num=st.integers(2, 40))
     def test_disparity_planes_from_depth(self, near, ratio, num):
-        zn, zf = torch.tensor([near, 2 * near], dtype=F64), torch.tensor([near * ratio, 2 * near * ratio], dtype=F64)
+        zn, zf = (
+            torch.tensor([near, 2 * near], dtype=F64),
+            torch.tensor([near * ratio, 2 * near * ratio], dtype=F64),
+        )
         got = disparity_planes_from_depth(zn, zf, num)
         assert_close(got, R.disparity_planes_from_depth(zn, zf, num, batch=2), 1e-12)
         assert (got[:, 1:] > got[:, :-1]).all()

@@ -31,23 +31,43 @@ def _maps(rig, data, holes=True):
 class TestGeometricCostVolume:
     def test_smoke(self, two_view):
         s = two_view(0, src_size=(6, 4))
-        vol, m = geometric_cost_volume(s["disparity_ref"], s["disparity_src"], s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"])
+        vol, m = geometric_cost_volume(
+            s["disparity_ref"],
+            s["disparity_src"],
+            s["planes"],
+            s["K_ref"],
+            s["K_src"],
+            s["src_T_ref"],
+        )
         assert vol.shape == (1, 2, 3, 5, 6) and m.shape == (1, 2, 3, 5, 6) and m.dtype == torch.bool
         assert m[:, 0].all()
 
-    @pytest.mark.parametrize("B,D,size,src_size", [(1, 1, (1, 1), (1, 1)), (2, 3, (4, 5), (3, 6)), (1, 4, (2, 7), (2, 7))])
+    @pytest.mark.parametrize(
+        "B,D,size,src_size",
+        [(1, 1, (1, 1), (1, 1)), (2, 3, (4, 5), (3, 6)), (1, 4, (2, 7), (2, 7))],
+    )
     @pytest.mark.parametrize("sample_at", SAMPLE_AT)
     @pytest.mark.parametrize("mode", MODES)
     def test_cardinality(self, two_view, B, D, size, src_size, sample_at, mode):
         s = two_view(3, batch=B, size=size, src_size=src_size, num_planes=D)
         vol, m = geometric_cost_volume(
-            s["disparity_ref"], s["disparity_src"], s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"], sample_at=sample_at, mode=mode
+            s["disparity_ref"],
+            s["disparity_src"],
+            s["planes"],
+            s["K_ref"],
+            s["K_src"],
+            s["src_T_ref"],
+            sample_at=sample_at,
+            mode=mode,
         )
         assert vol.shape == (B, 2, D, *size) and m.shape == (B, 2, D, *size)
 
     def test_exception(self, two_view):
         s = two_view(0)
-        dr, ds, p, K, Ks, T = (s[k] for k in ("disparity_ref", "disparity_src", "planes", "K_ref", "K_src", "src_T_ref"))
+        dr, ds, p, K, Ks, T = (
+            s[k]
+            for k in ("disparity_ref", "disparity_src", "planes", "K_ref", "K_src", "src_T_ref")
+        )
         for name, call in {
             "disparity_ref": lambda: geometric_cost_volume(dr[0], ds, p, K, Ks, T),
             "disparity_src": lambda: geometric_cost_volume(dr, ds.expand(1, 3, 5, 6), p, K, Ks, T),
@@ -79,15 +99,31 @@ class TestGeometricCostVolume:
         assert (vol[~m] == 0).all()
 
     @settings(max_examples=10)
-    @given(rig=mt.camera_rigs(different_sizes=True, max_side=5), sample_at=st.sampled_from(SAMPLE_AT), mode=st.sampled_from(MODES), data=st.data())
+    @given(
+        rig=mt.camera_rigs(different_sizes=True, max_side=5),
+        sample_at=st.sampled_from(SAMPLE_AT),
+        mode=st.sampled_from(MODES),
+        data=st.data(),
+    )
     def test_gradients_match_reference(self, rig, sample_at, mode, data):
         K_ref, K_src, T = rig.pair(1)
         leaves = camera_leaves(K_ref, K_src, T)
         d_ref, d_src = _maps(rig, data, holes=False)
-        leaves.update(d_ref=d_ref.requires_grad_(), d_src=d_src.requires_grad_(), planes=rig.planes(3).requires_grad_())
+        leaves.update(
+            d_ref=d_ref.requires_grad_(),
+            d_src=d_src.requires_grad_(),
+            planes=rig.planes(3).requires_grad_(),
+        )
         g = []
         for fn in (geometric_cost_volume, R.geometric_cost_volume):
-            vol, _ = fn(leaves["d_ref"], leaves["d_src"], leaves["planes"], *cameras_from(leaves), sample_at=sample_at, mode=mode)
+            vol, _ = fn(
+                leaves["d_ref"],
+                leaves["d_src"],
+                leaves["planes"],
+                *cameras_from(leaves),
+                sample_at=sample_at,
+                mode=mode,
+            )
             g.append(grads_of(weighted_sum(vol), leaves))
         for name in leaves:
             assert_close(g[0][name], g[1][name], 1e-8, name)
@@ -98,8 +134,13 @@ class TestGeometricCostVolume:
         s = two_view(21, size=(3, 4), src_size=(4, 4), num_planes=2)
         # keep |d - d_i| away from its kink at 0
         s["planes"] = torch.tensor([[0.05, 0.9]], dtype=F64)
-        args = [s[k].clone().requires_grad_() for k in ("disparity_ref", "disparity_src", "planes", "K_ref", "K_src", "src_T_ref")]
-        assert torch.autograd.gradcheck(lambda *a: geometric_cost_volume(*a, sample_at=sample_at, mode=mode)[0], args)
+        args = [
+            s[k].clone().requires_grad_()
+            for k in ("disparity_ref", "disparity_src", "planes", "K_ref", "K_src", "src_T_ref")
+        ]
+        assert torch.autograd.gradcheck(
+            lambda *a: geometric_cost_volume(*a, sample_at=sample_at, mode=mode)[0], args
+        )
 
     @settings(max_examples=30)
     @given(
@@ -112,14 +153,27 @@ class TestGeometricCostVolume:
         K_ref, K_src, T = scene.rig.pair(1)
         c = scene.disparity[0][:, 0, 0, 0]
         planes = c[:, None] * (1 + 0.15 * (torch.arange(5, dtype=F64) - k))
-        vol, m = geometric_cost_volume(scene.disparity[0], scene.disparity[1], planes, K_ref, K_src, T, sample_at=sample_at, mode=mode)
+        vol, m = geometric_cost_volume(
+            scene.disparity[0],
+            scene.disparity[1],
+            planes,
+            K_ref,
+            K_src,
+            T,
+            sample_at=sample_at,
+            mode=mode,
+        )
         v, ok = vol[:, 1], m[:, 1]
         assume(ok[:, k].any())  # a tiny drawn rig may see none of the plane
         assert (v[:, k][ok[:, k]] < 1e-12).all()
         others = torch.ones(5, dtype=torch.bool)
         others[k] = False
         assert (v[:, others][ok[:, others]] > 1e-3 * c.min()).all()
-        assert_close(vol[:, 0], (c[:, None, None, None] - planes[:, :, None, None]).abs().expand_as(vol[:, 0]), 1e-12)
+        assert_close(
+            vol[:, 0],
+            (c[:, None, None, None] - planes[:, :, None, None]).abs().expand_as(vol[:, 0]),
+            1e-12,
+        )
 
     @settings(max_examples=25)
     @given(scene=mt.planar_scenes(mt.camera_rigs(batch_size=2, max_side=9)))
@@ -129,7 +183,9 @@ class TestGeometricCostVolume:
         K_ref, K_src, T = scene.rig.pair(1)
         d_ref = scene.disparity[0]
         planes = scene.rig.planes(6)
-        vol, m = geometric_cost_volume(d_ref, scene.disparity[1], planes, K_ref, K_src, T, mode="bilinear")
+        vol, m = geometric_cost_volume(
+            d_ref, scene.disparity[1], planes, K_ref, K_src, T, mode="bilinear"
+        )
         ok = m[:, 1].all(1)  # (B, H, W)
         dist = (d_ref - planes[:, :, None, None]).abs()  # (B, D, H, W)
         two = dist.topk(2, dim=1, largest=False).values

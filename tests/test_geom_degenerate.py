@@ -70,7 +70,10 @@ def _assert_finite_everywhere(L):
         outs = op()
         for o in outs:
             assert torch.isfinite(o).all(), f"{name}: non-finite output"
-        loss = sum((o * torch.linspace(-1, 1, o.numel(), dtype=o.dtype).reshape(o.shape)).sum() for o in outs)
+        loss = sum(
+            (o * torch.linspace(-1, 1, o.numel(), dtype=o.dtype).reshape(o.shape)).sum()
+            for o in outs
+        )
         loss.backward()
         for k, x in L.items():
             if x.grad is not None:
@@ -113,8 +116,12 @@ def test_nan_disparity_gradient_is_zero_not_nan(two_view):
     for name, fn in {
         "geometric_error(nearest)": lambda a, b: geometric_error(a, b, *cams)[0],
         "geometric_error(bilinear)": lambda a, b: geometric_error(a, b, *cams, mode="bilinear")[0],
-        "geometric_cost_volume(estimate)": lambda a, b: geometric_cost_volume(a, b, s["planes"], *cams)[0],
-        "geometric_cost_volume(plane)": lambda a, b: geometric_cost_volume(a, b, s["planes"], *cams, sample_at="plane")[0],
+        "geometric_cost_volume(estimate)": lambda a, b: geometric_cost_volume(
+            a, b, s["planes"], *cams
+        )[0],
+        "geometric_cost_volume(plane)": lambda a, b: geometric_cost_volume(
+            a, b, s["planes"], *cams, sample_at="plane"
+        )[0],
         "warp_by_disparity": lambda a, b: warp_by_disparity(s["src"], a, *cams)[0],
         "rescale_disparity": lambda a, b: rescale_disparity(b, *cams)[0],
     }.items():
@@ -123,7 +130,9 @@ def test_nan_disparity_gradient_is_zero_not_nan(two_view):
         for arg, x in (("disparity_ref", a), ("disparity_src", b)):
             if x.grad is not None:
                 assert torch.isfinite(x.grad).all(), f"{name}: NaN gradient w.r.t. {arg}"
-                assert x.grad[~(torch.isfinite(x) & (x > 0))].eq(0).all(), f"{name}: gradient into a hole of {arg}"
+                assert x.grad[~(torch.isfinite(x) & (x > 0))].eq(0).all(), (
+                    f"{name}: gradient into a hole of {arg}"
+                )
 
 
 @settings(max_examples=20)
@@ -143,7 +152,9 @@ def test_facing_away_masks_everything(rig, data):
 @given(rig=mt.degenerate_rigs("source_behind_plane", batch_size=2, max_side=8))
 def test_planes_behind_the_source_are_masked(rig):
     K_ref, K_src, T = rig.pair(1)
-    s = (-T[:, :3, :3].transpose(1, 2) @ T[:, :3, 3:])[:, 2, 0]  # source centre's depth in the reference
+    s = (-T[:, :3, :3].transpose(1, 2) @ T[:, :3, 3:])[
+        :, 2, 0
+    ]  # source centre's depth in the reference
     depths = s[:, None] * torch.tensor([0.3, 0.6, 0.8, 1.25, 2.0, 4.0], dtype=F64)
     _, _, front = project_disparity(1 / depths, K_ref, K_src, T, size=rig.sizes[0])
     assert not front[:, :3].any(), "points nearer than the source centre are behind it"
@@ -167,18 +178,28 @@ def test_zero_baseline_is_a_pure_homography_on_every_plane(rig, data):
 def test_visual_hull_with_holes_and_bad_planes_is_finite(rig, temperature, invalid, data):
     H, W = rig.sizes[0]
     lo, hi = rig.planes(2).unbind(1)
-    maps = lo[:, None, None, None, None] + (hi - lo)[:, None, None, None, None] * data.draw(mt.images(2, 3, (H, W), lo=0.0, hi=1.0))[:, :, None]
+    maps = (
+        lo[:, None, None, None, None]
+        + (hi - lo)[:, None, None, None, None]
+        * data.draw(mt.images(2, 3, (H, W), lo=0.0, hi=1.0))[:, :, None]
+    )
     maps = data.draw(mt.holes(maps, min_fraction=0.1)).requires_grad_()
-    planes = torch.cat([rig.planes(3), torch.tensor([[0.0, -0.1, float("nan"), float("inf")]] * 2, dtype=F64)], 1)
+    planes = torch.cat(
+        [rig.planes(3), torch.tensor([[0.0, -0.1, float("nan"), float("inf")]] * 2, dtype=F64)], 1
+    )
     planes.requires_grad_()
     K, T = rig.K.clone().requires_grad_(), rig.cam_T_world.clone().requires_grad_()
-    hull = visual_hull(planes, maps, K, T, invalid=invalid, temperature=temperature, mode="bilinear")
+    hull = visual_hull(
+        planes, maps, K, T, invalid=invalid, temperature=temperature, mode="bilinear"
+    )
     assert torch.isfinite(hull).all() and (hull >= 0).all() and (hull <= 1).all()
     assert (hull[:, :, 4:] == 0).all(), "negative / non-finite planes are no hypotheses: 0"
     if hull.requires_grad:
         hull.sum().backward()
         for name, x in (("planes", planes), ("disparities", maps), ("K", K), ("cam_T_world", T)):
-            assert x.grad is None or torch.isfinite(x.grad).all(), f"non-finite gradient w.r.t. {name}"
+            assert x.grad is None or torch.isfinite(x.grad).all(), (
+                f"non-finite gradient w.r.t. {name}"
+            )
 
 
 @settings(max_examples=20)
@@ -238,4 +259,6 @@ def test_another_device_or_dtype_is_a_value_error_naming_an_argument(two_view, f
             with pytest.raises(ValueError) as info:
                 fn(**bad)
             msg = str(info.value)
-            assert any(n in msg for n in names) or fname.startswith("variance_volume(list)"), f"{fname}/{what}: {msg}"
+            assert any(n in msg for n in names) or fname.startswith("variance_volume(list)"), (
+                f"{fname}/{what}: {msg}"
+            )

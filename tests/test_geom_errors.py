@@ -36,29 +36,44 @@ def _footprint_same_plane(xy, ok, src_index, ref_index, mode):
             x0, y0 = int(torch.tensor(px).floor()), int(torch.tensor(py).floor())
             cells = [(r, c) for r in (y0, y0 + 1) for c in (x0, x0 + 1)]
         cells = [(r, c) for r, c in cells if 0 <= r < Hs and 0 <= c < Ws]
-        out[b, y, x] = bool(cells) and all(int(src_index[b, 0, r, c]) == int(ref_index[b, 0, y, x]) for r, c in cells)
+        out[b, y, x] = bool(cells) and all(
+            int(src_index[b, 0, r, c]) == int(ref_index[b, 0, y, x]) for r, c in cells
+        )
     return out
 
 
 class TestPhotometricError:
     def test_smoke(self, two_view):
         s = two_view(0, src_size=(7, 7))
-        e, m = photometric_error(s["ref"], s["src"], s["disparity_ref"], s["K_ref"], s["K_src"], s["src_T_ref"])
-        assert e.shape == (1, 2, 5, 6) and m.shape == (1, 1, 5, 6) and m.dtype == torch.bool and (e >= 0).all()
+        e, m = photometric_error(
+            s["ref"], s["src"], s["disparity_ref"], s["K_ref"], s["K_src"], s["src_T_ref"]
+        )
+        assert (
+            e.shape == (1, 2, 5, 6)
+            and m.shape == (1, 1, 5, 6)
+            and m.dtype == torch.bool
+            and (e >= 0).all()
+        )
 
     @pytest.mark.parametrize("B,C,size,src_size", [(1, 1, (1, 1), (1, 1)), (2, 3, (4, 5), (5, 2))])
     @pytest.mark.parametrize("mode", MODES)
     def test_cardinality(self, two_view, B, C, size, src_size, mode):
         s = two_view(1, batch=B, size=size, src_size=src_size)
         ref, src = torch.randn(B, C, *size, dtype=F64), torch.randn(B, C, *src_size, dtype=F64)
-        e, m = photometric_error(ref, src, s["disparity_ref"], s["K_ref"], s["K_src"], s["src_T_ref"], mode=mode)
+        e, m = photometric_error(
+            ref, src, s["disparity_ref"], s["K_ref"], s["K_src"], s["src_T_ref"], mode=mode
+        )
         assert e.shape == (B, C, *size) and m.shape == (B, 1, *size)
 
     def test_exception(self, two_view):
         s = two_view(0)
-        ref, src, d, K, Ks, T = (s[k] for k in ("ref", "src", "disparity_ref", "K_ref", "K_src", "src_T_ref"))
+        ref, src, d, K, Ks, T = (
+            s[k] for k in ("ref", "src", "disparity_ref", "K_ref", "K_src", "src_T_ref")
+        )
         for name, call in {
-            "src": lambda: photometric_error(ref[:, :1], src, d, K, Ks, T),  # channel mismatch (names the 2nd)
+            "src": lambda: photometric_error(
+                ref[:, :1], src, d, K, Ks, T
+            ),  # channel mismatch (names the 2nd)
             "src": lambda: photometric_error(ref, src[0], d, K, Ks, T),
             "disparity_ref": lambda: photometric_error(ref, src, d[:, :, :3], K, Ks, T),
             "K_src": lambda: photometric_error(ref, src, d, K, Ks[:, :2], T),
@@ -70,12 +85,22 @@ class TestPhotometricError:
             photometric_error(ref.float(), src, d, K, Ks, T)
 
     @settings(max_examples=25)
-    @given(rig=mt.camera_rigs(batch_size=2, different_sizes=True, max_side=7), mode=st.sampled_from(MODES), data=st.data())
+    @given(
+        rig=mt.camera_rigs(batch_size=2, different_sizes=True, max_side=7),
+        mode=st.sampled_from(MODES),
+        data=st.data(),
+    )
     def test_matches_reference(self, rig, mode, data):
         K_ref, K_src, T = rig.pair(1)
-        ref, src = data.draw(mt.images(2, 2, rig.sizes[0])), data.draw(mt.images(2, 2, rig.sizes[1]))
+        ref, src = (
+            data.draw(mt.images(2, 2, rig.sizes[0])),
+            data.draw(mt.images(2, 2, rig.sizes[1])),
+        )
         args = (ref, src, _map(rig, 0, data), K_ref, K_src, T)
-        (e, m), (er, mr) = photometric_error(*args, mode=mode), R.photometric_error(*args, mode=mode)
+        (e, m), (er, mr) = (
+            photometric_error(*args, mode=mode),
+            R.photometric_error(*args, mode=mode),
+        )
         assert torch.equal(m, mr)
         assert_close(e, er)
 
@@ -98,20 +123,32 @@ class TestPhotometricError:
     def test_gradcheck(self, two_view):
         s = two_view(13, size=(3, 4), src_size=(4, 5))
         s["ref"] = s["ref"] + 5.0  # away from |.|'s kink
-        args = [s[k].clone().requires_grad_() for k in ("ref", "src", "disparity_ref", "K_ref", "K_src", "src_T_ref")]
+        args = [
+            s[k].clone().requires_grad_()
+            for k in ("ref", "src", "disparity_ref", "K_ref", "K_src", "src_T_ref")
+        ]
         assert torch.autograd.gradcheck(lambda *a: photometric_error(*a)[0], args)
 
     @settings(max_examples=30)
-    @given(scene=mt.piecewise_planar_scenes(mt.camera_rigs(batch_size=2, different_sizes=True, max_side=10)), data=st.data())
+    @given(
+        scene=mt.piecewise_planar_scenes(
+            mt.camera_rigs(batch_size=2, different_sizes=True, max_side=10)
+        ),
+        data=st.data(),
+    )
     def test_vanishes_on_exact_scenes(self, scene, data):
         """Texture affine in the source's pixels, exact reference disparity: e_p = 0 (1e-9) where
         the warp is valid and its source footprint sees the reference pixel's plane."""
         rig = scene.rig
         tex = data.draw(mt.projective_textures(rig, 1, channels=3))
         K_ref, K_src, T = rig.pair(1)
-        e, m = photometric_error(scene.render(0, tex), scene.render(1, tex), scene.disparity[0], K_ref, K_src, T)
+        e, m = photometric_error(
+            scene.render(0, tex), scene.render(1, tex), scene.disparity[0], K_ref, K_src, T
+        )
         xy, _, ok = R.project_disparity(scene.disparity[0], K_ref, K_src, T)
-        co = _footprint_same_plane(xy[:, 0], ok[:, 0] & m[:, 0], scene.plane_index[1], scene.plane_index[0], "bilinear")
+        co = _footprint_same_plane(
+            xy[:, 0], ok[:, 0] & m[:, 0], scene.plane_index[1], scene.plane_index[0], "bilinear"
+        )
         assume(co.any())  # rarely, a tiny drawn rig shares no pixel of one plane
         assert e.amax(1)[co].max() < 1e-9
 
@@ -119,19 +156,35 @@ class TestPhotometricError:
 class TestGeometricError:
     def test_smoke(self, two_view):
         s = two_view(0, src_size=(4, 8))
-        e, m = geometric_error(s["disparity_ref"], s["disparity_src"], s["K_ref"], s["K_src"], s["src_T_ref"])
-        assert e.shape == (1, 1, 5, 6) and m.shape == (1, 1, 5, 6) and m.dtype == torch.bool and (e >= 0).all()
+        e, m = geometric_error(
+            s["disparity_ref"], s["disparity_src"], s["K_ref"], s["K_src"], s["src_T_ref"]
+        )
+        assert (
+            e.shape == (1, 1, 5, 6)
+            and m.shape == (1, 1, 5, 6)
+            and m.dtype == torch.bool
+            and (e >= 0).all()
+        )
 
     @pytest.mark.parametrize("B,size,src_size", [(1, (1, 1), (1, 1)), (3, (4, 5), (5, 2))])
     @pytest.mark.parametrize("mode", MODES)
     def test_cardinality(self, two_view, B, size, src_size, mode):
         s = two_view(1, batch=B, size=size, src_size=src_size)
-        e, m = geometric_error(s["disparity_ref"], s["disparity_src"], s["K_ref"], s["K_src"], s["src_T_ref"], mode=mode)
+        e, m = geometric_error(
+            s["disparity_ref"],
+            s["disparity_src"],
+            s["K_ref"],
+            s["K_src"],
+            s["src_T_ref"],
+            mode=mode,
+        )
         assert e.shape == (B, 1, *size) and m.shape == (B, 1, *size)
 
     def test_exception(self, two_view):
         s = two_view(0)
-        dr, ds, K, Ks, T = (s[k] for k in ("disparity_ref", "disparity_src", "K_ref", "K_src", "src_T_ref"))
+        dr, ds, K, Ks, T = (
+            s[k] for k in ("disparity_ref", "disparity_src", "K_ref", "K_src", "src_T_ref")
+        )
         for name, call in {
             "disparity_ref": lambda: geometric_error(dr[:, 0], ds, K, Ks, T),
             "disparity_src": lambda: geometric_error(dr, ds.expand(1, 2, 5, 6), K, Ks, T),
@@ -145,7 +198,11 @@ class TestGeometricError:
             geometric_error(dr, torch.cat([ds, ds]), K, Ks, T)
 
     @settings(max_examples=25)
-    @given(rig=mt.camera_rigs(batch_size=2, different_sizes=True, max_side=7), mode=st.sampled_from(MODES), data=st.data())
+    @given(
+        rig=mt.camera_rigs(batch_size=2, different_sizes=True, max_side=7),
+        mode=st.sampled_from(MODES),
+        data=st.data(),
+    )
     def test_matches_reference(self, rig, mode, data):
         K_ref, K_src, T = rig.pair(1)
         args = (_map(rig, 0, data), _map(rig, 1, data), K_ref, K_src, T)
@@ -154,10 +211,17 @@ class TestGeometricError:
         assert_close(e, er)
 
     @settings(max_examples=10)
-    @given(rig=mt.camera_rigs(different_sizes=True, max_side=6), mode=st.sampled_from(MODES), data=st.data())
+    @given(
+        rig=mt.camera_rigs(different_sizes=True, max_side=6),
+        mode=st.sampled_from(MODES),
+        data=st.data(),
+    )
     def test_gradients_match_reference(self, rig, mode, data):
         leaves = camera_leaves(*rig.pair(1))
-        leaves.update(d_ref=_map(rig, 0, data, holes=False).requires_grad_(), d_src=_map(rig, 1, data, holes=False).requires_grad_())
+        leaves.update(
+            d_ref=_map(rig, 0, data, holes=False).requires_grad_(),
+            d_src=_map(rig, 1, data, holes=False).requires_grad_(),
+        )
         g = []
         for fn in (geometric_error, R.geometric_error):
             e, _ = fn(leaves["d_ref"], leaves["d_src"], *cameras_from(leaves), mode=mode)
@@ -168,7 +232,10 @@ class TestGeometricError:
     @pytest.mark.parametrize("mode", MODES)
     def test_gradcheck(self, two_view, mode):
         s = two_view(17, size=(3, 4), src_size=(4, 4))
-        args = [s[k].clone().requires_grad_() for k in ("disparity_ref", "disparity_src", "K_ref", "K_src", "src_T_ref")]
+        args = [
+            s[k].clone().requires_grad_()
+            for k in ("disparity_ref", "disparity_src", "K_ref", "K_src", "src_T_ref")
+        ]
         assert torch.autograd.gradcheck(lambda *a: geometric_error(*a, mode=mode)[0], args)
 
     @settings(max_examples=30)
@@ -182,7 +249,9 @@ class TestGeometricError:
         K_ref, K_src, T = scene.rig.pair(1)
         e, m = geometric_error(scene.disparity[0], scene.disparity[1], K_ref, K_src, T, mode=mode)
         xy, _, ok = R.project_disparity(scene.disparity[0], K_ref, K_src, T)
-        co = _footprint_same_plane(xy[:, 0], ok[:, 0] & m[:, 0], scene.plane_index[1], scene.plane_index[0], mode)
+        co = _footprint_same_plane(
+            xy[:, 0], ok[:, 0] & m[:, 0], scene.plane_index[1], scene.plane_index[0], mode
+        )
         assume(co.any())  # rarely, a tiny drawn rig shares no pixel of one plane
         assert e[:, 0][co].max() < 1e-12
 
@@ -207,11 +276,18 @@ class TestGeometricError:
 
 @pytest.mark.slow
 @settings(max_examples=60)
-@given(scene=mt.piecewise_planar_scenes(mt.camera_rigs(batch_size=2, different_sizes=True, min_side=10, max_side=16), fronto_parallel=True))
+@given(
+    scene=mt.piecewise_planar_scenes(
+        mt.camera_rigs(batch_size=2, different_sizes=True, min_side=10, max_side=16),
+        fronto_parallel=True,
+    )
+)
 def test_slow_exact_scenes_larger(scene):
     K_ref, K_src, T = scene.rig.pair(1)
     for mode in MODES:
         e, m = geometric_error(scene.disparity[0], scene.disparity[1], K_ref, K_src, T, mode=mode)
         xy, _, ok = R.project_disparity(scene.disparity[0], K_ref, K_src, T)
-        co = _footprint_same_plane(xy[:, 0], ok[:, 0] & m[:, 0], scene.plane_index[1], scene.plane_index[0], mode)
+        co = _footprint_same_plane(
+            xy[:, 0], ok[:, 0] & m[:, 0], scene.plane_index[1], scene.plane_index[0], mode
+        )
         assert (e[:, 0][co] < 1e-12).all()

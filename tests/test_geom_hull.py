@@ -20,7 +20,11 @@ def _maps(rig, data, holes=True):
     lo, hi = rig.planes(2, margin=1.3).unbind(1)
     lo, hi = lo[:, None, None, None, None], hi[:, None, None, None, None]
     H, W = rig.sizes[0]
-    m = lo + (hi - lo) * data.draw(mt.images(rig.batch_size, rig.num_views, (H, W), lo=0.0, hi=1.0))[:, :, None]
+    m = (
+        lo
+        + (hi - lo)
+        * data.draw(mt.images(rig.batch_size, rig.num_views, (H, W), lo=0.0, hi=1.0))[:, :, None]
+    )
     return data.draw(mt.holes(m, max_fraction=0.3)) if holes else m
 
 
@@ -43,7 +47,9 @@ class TestVisualHull:
         assert hull.shape == (1, 1, 3, 5, 6) and hull.dtype == F64
         assert ((hull >= 0) & (hull <= 1)).all()
 
-    @pytest.mark.parametrize("B,V,D,size", [(1, 1, 1, (1, 1)), (2, 2, 3, (4, 5)), (1, 4, 2, (3, 3))])
+    @pytest.mark.parametrize(
+        "B,V,D,size", [(1, 1, 1, (1, 1)), (2, 2, 3, (4, 5)), (1, 4, 2, (3, 3))]
+    )
     @pytest.mark.parametrize("invalid", INVALID)
     @pytest.mark.parametrize("temperature", [None, 0.05])
     def test_cardinality(self, B, V, D, size, invalid, temperature):
@@ -51,7 +57,9 @@ class TestVisualHull:
         T = torch.eye(4, dtype=F64).expand(B, V, 4, 4).clone()
         T[:, :, 0, 3] = torch.linspace(0, 0.3, V, dtype=F64)
         maps = torch.rand(B, V, 1, *size, dtype=F64) + 0.2
-        hull = visual_hull(torch.rand(B, D, dtype=F64), maps, K, T, invalid=invalid, temperature=temperature)
+        hull = visual_hull(
+            torch.rand(B, D, dtype=F64), maps, K, T, invalid=invalid, temperature=temperature
+        )
         assert hull.shape == (B, 1, D, *size)
 
     def test_exception(self, two_view):
@@ -84,12 +92,27 @@ class TestVisualHull:
         assert_close(got, R.visual_hull(planes, maps, rig.K, rig.cam_T_world, **kw))
 
     @settings(max_examples=8)
-    @given(rig=mt.camera_rigs(num_views=3, max_side=5), invalid=st.sampled_from(INVALID), data=st.data())
+    @given(
+        rig=mt.camera_rigs(num_views=3, max_side=5),
+        invalid=st.sampled_from(INVALID),
+        data=st.data(),
+    )
     def test_soft_gradients_match_reference(self, rig, invalid, data):
-        leaves = {"maps": _maps(rig, data, holes=False).requires_grad_(), "planes": rig.planes(3).requires_grad_()}
+        leaves = {
+            "maps": _maps(rig, data, holes=False).requires_grad_(),
+            "planes": rig.planes(3).requires_grad_(),
+        }
         g = []
         for fn in (visual_hull, R.visual_hull):
-            h = fn(leaves["planes"], leaves["maps"], rig.K, rig.cam_T_world, invalid=invalid, temperature=0.05, mode="bilinear")
+            h = fn(
+                leaves["planes"],
+                leaves["maps"],
+                rig.K,
+                rig.cam_T_world,
+                invalid=invalid,
+                temperature=0.05,
+                mode="bilinear",
+            )
             g.append(grads_of(weighted_sum(h), leaves))
         for name in leaves:
             assert_close(g[0][name], g[1][name], 1e-8, name)
@@ -116,15 +139,28 @@ class TestVisualHull:
     @given(rig=mt.camera_rigs(num_views=3, batch_size=2, max_side=8), invalid=st.sampled_from(INVALID),
            temperature=st.sampled_from([None, 0.01]), data=st.data())  # fmt: skip
     def test_in_unit_interval(self, rig, invalid, temperature, data):
-        hull = visual_hull(rig.planes(5, margin=2.0), _maps(rig, data), rig.K, rig.cam_T_world, invalid=invalid, temperature=temperature)
+        hull = visual_hull(
+            rig.planes(5, margin=2.0),
+            _maps(rig, data),
+            rig.K,
+            rig.cam_T_world,
+            invalid=invalid,
+            temperature=temperature,
+        )
         assert torch.isfinite(hull).all() and (hull >= 0).all() and (hull <= 1).all()
 
     @settings(max_examples=30)
-    @given(rig=mt.camera_rigs(num_views=1, batch_size=2, max_side=8), invalid=st.sampled_from(INVALID), data=st.data())
+    @given(
+        rig=mt.camera_rigs(num_views=1, batch_size=2, max_side=8),
+        invalid=st.sampled_from(INVALID),
+        data=st.data(),
+    )
     def test_one_view_is_a_step_along_each_ray(self, rig, invalid, data):
         maps = _maps(rig, data)
         planes = rig.planes(6, margin=1.5)
-        hull = visual_hull(planes, maps, rig.K, rig.cam_T_world, invalid=invalid)[:, 0]  # (B, D, H, W)
+        hull = visual_hull(planes, maps, rig.K, rig.cam_T_world, invalid=invalid)[
+            :, 0
+        ]  # (B, D, H, W)
         d0 = maps[:, 0]  # (B, 1, H, W)
         valid = torch.isfinite(d0) & (d0 > 0)
         want = ((planes[:, :, None, None] <= d0) & valid).to(F64)
@@ -141,7 +177,9 @@ class TestVisualHull:
             full = visual_hull(planes, maps[:, :V], sub.K, sub.cam_T_world, invalid="carve")
             inside = full == 1
             if prev is not None:
-                assert not (inside & ~prev).any(), "a voxel entered the carved hull when a view was added"
+                assert not (inside & ~prev).any(), (
+                    "a voxel entered the carved hull when a view was added"
+                )
             prev = inside
 
     @settings(max_examples=25)
@@ -151,8 +189,17 @@ class TestVisualHull:
         maps = _maps(rig, data)
         planes = rig.planes(4)
         order = [0, *perm]
-        a = visual_hull(planes, maps, rig.K, rig.cam_T_world, invalid=invalid, temperature=temperature)
-        b = visual_hull(planes, maps[:, order], rig.K[:, order], rig.cam_T_world[:, order], invalid=invalid, temperature=temperature)
+        a = visual_hull(
+            planes, maps, rig.K, rig.cam_T_world, invalid=invalid, temperature=temperature
+        )
+        b = visual_hull(
+            planes,
+            maps[:, order],
+            rig.K[:, order],
+            rig.cam_T_world[:, order],
+            invalid=invalid,
+            temperature=temperature,
+        )
         assert_close(a, b, 1e-12)
 
     @settings(max_examples=25)
@@ -163,7 +210,9 @@ class TestVisualHull:
         agrees, so H = 1 behind the plane (d_i < c) and 0 in front (d_i > c)."""
         c = scene.disparity[0][:, 0, 0, 0]
         planes = c[:, None] * (1 + 0.15 * (torch.arange(5, dtype=F64) - k) + 0.01)
-        hull = visual_hull(planes, scene.stacked_disparity(), scene.rig.K, scene.rig.cam_T_world)[:, 0]
+        hull = visual_hull(planes, scene.stacked_disparity(), scene.rig.K, scene.rig.cam_T_world)[
+            :, 0
+        ]
         behind = (planes < c[:, None])[:, :, None, None].expand_as(hull)
         assert (hull[behind] == 1).all() and (hull[~behind] == 0).all()
 
@@ -176,4 +225,7 @@ def test_slow_five_views_match_reference(rig, invalid, temperature, data):
     maps = _maps(rig, data)
     planes = rig.planes(4, margin=1.3)
     kw = dict(invalid=invalid, temperature=temperature)
-    assert_close(visual_hull(planes, maps, rig.K, rig.cam_T_world, **kw), R.visual_hull(planes, maps, rig.K, rig.cam_T_world, **kw))
+    assert_close(
+        visual_hull(planes, maps, rig.K, rig.cam_T_world, **kw),
+        R.visual_hull(planes, maps, rig.K, rig.cam_T_world, **kw),
+    )

@@ -51,7 +51,9 @@ class TestDepthMetrics:
             want = R.depth_metrics(pred, gt, mask)
         for k in KEYS:
             assert torch.isfinite(got[k]).all(), k
-            if k == "sc_inv":  # sqrt of a difference of means: compare the variances (sqrt(1e-17) = 3e-9)
+            if (
+                k == "sc_inv"
+            ):  # sqrt of a difference of means: compare the variances (sqrt(1e-17) = 3e-9)
                 assert_close(got[k] ** 2, want[k] ** 2, 1e-9, k)
             else:
                 assert_close(got[k], want[k], 1e-9, k)
@@ -65,14 +67,18 @@ class TestDepthMetrics:
         assert m["L1_rel"].item() == pytest.approx((0.5 / 2 + 1 / 5) / 4)
         assert m["sq_rel"].item() == pytest.approx((0.25 / 4 + 1 / 25) / 4)
         e = [0.0, math.log(2 / 2.5), 0.0, math.log(5 / 4)]
-        assert m["sc_inv"].item() == pytest.approx(math.sqrt(sum(x * x for x in e) / 4 - (sum(e) / 4) ** 2))
+        assert m["sc_inv"].item() == pytest.approx(
+            math.sqrt(sum(x * x for x in e) / 4 - (sum(e) / 4) ** 2)
+        )
         # delta = (5 - 1) / 100 = 0.04: errors 0, 0.5, 0, 1 -> below 1, 3, 5, 10 deltas: only the exact ones
         assert m["inlier_1"].item() == pytest.approx(50.0)
         assert m["inlier_10"].item() == pytest.approx(50.0)
         assert m["valid_pixels"].item() == 4
 
     def test_invalid_pixels_and_empty_images(self):
-        gt = torch.tensor([[[[1.0, 0.0], [float("nan"), 2e10]]], [[[0.0, 0.0], [0.0, 0.0]]]], dtype=F64)
+        gt = torch.tensor(
+            [[[[1.0, 0.0], [float("nan"), 2e10]]], [[[0.0, 0.0], [0.0, 0.0]]]], dtype=F64
+        )
         pred = torch.tensor([[[[1.1, 1.0], [1.0, 1.0]]], [[[1.0, 1.0], [1.0, 1.0]]]], dtype=F64)
         m = depth_metrics(pred, gt)
         assert m["valid_pixels"].tolist() == [1.0, 0.0]
@@ -80,7 +86,9 @@ class TestDepthMetrics:
         pred_nan = pred.clone()
         pred_nan[0, 0, 0, 0] = float("nan")
         m = depth_metrics(pred_nan, gt)
-        assert m["valid_pixels"].tolist() == [0.0, 0.0] and all(torch.isfinite(v).all() for v in m.values())
+        assert m["valid_pixels"].tolist() == [0.0, 0.0] and all(
+            torch.isfinite(v).all() for v in m.values()
+        )
 
     def test_three_dim_input_and_mask(self):
         gt = torch.rand(2, 3, 4, dtype=F64) + 1

@@ -30,8 +30,12 @@ def _compare(got, want, tol=1e-9):
 class TestProjectDisparity:
     def test_smoke(self, two_view):
         s = two_view(0)
-        xy, ds, front = project_disparity(s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"], size=(5, 6))
-        assert xy.shape == (1, 3, 5, 6, 2) and ds.shape == (1, 3, 5, 6) and front.shape == (1, 3, 5, 6)
+        xy, ds, front = project_disparity(
+            s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"], size=(5, 6)
+        )
+        assert (
+            xy.shape == (1, 3, 5, 6, 2) and ds.shape == (1, 3, 5, 6) and front.shape == (1, 3, 5, 6)
+        )
         assert xy.dtype == F64 and ds.dtype == F64 and front.dtype == torch.bool
         assert front.all()
 
@@ -40,10 +44,16 @@ class TestProjectDisparity:
     @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
     def test_cardinality(self, two_view, B, D, H, W, per_pixel, dtype):
         s = two_view(1, batch=B, size=(H, W), num_planes=D, dtype=dtype)
-        d = s["planes"][:, :, None, None].expand(B, D, H, W).contiguous() if per_pixel else s["planes"]
+        d = (
+            s["planes"][:, :, None, None].expand(B, D, H, W).contiguous()
+            if per_pixel
+            else s["planes"]
+        )
         kw = {} if per_pixel else {"size": (H, W)}
         xy, ds, front = project_disparity(d, s["K_ref"], s["K_src"], s["src_T_ref"], **kw)
-        assert xy.shape == (B, D, H, W, 2) and ds.shape == (B, D, H, W) and front.shape == (B, D, H, W)
+        assert (
+            xy.shape == (B, D, H, W, 2) and ds.shape == (B, D, H, W) and front.shape == (B, D, H, W)
+        )
         assert xy.dtype == dtype and ds.dtype == dtype
 
     def test_exception(self, two_view):
@@ -69,16 +79,29 @@ class TestProjectDisparity:
     def test_shape_error_names_shapes(self, two_view):
         s = two_view(0)
         with pytest.raises(mvsgeom.ShapeError, match=r"K_ref.*3, 4"):
-            project_disparity(s["planes"], torch.zeros(1, 3, 4, dtype=F64), s["K_src"], s["src_T_ref"], size=(5, 6))
+            project_disparity(
+                s["planes"],
+                torch.zeros(1, 3, 4, dtype=F64),
+                s["K_src"],
+                s["src_T_ref"],
+                size=(5, 6),
+            )
 
     @settings(max_examples=25)
-    @given(rig=mt.camera_rigs(batch_size=2, max_side=7), D=st.integers(1, 3), per_pixel=st.booleans(), data=st.data())
+    @given(
+        rig=mt.camera_rigs(batch_size=2, max_side=7),
+        D=st.integers(1, 3),
+        per_pixel=st.booleans(),
+        data=st.data(),
+    )
     def test_matches_reference(self, rig, D, per_pixel, data):
         K_ref, K_src, T = rig.pair(1)
         H, W = rig.sizes[0]
         planes = rig.planes(D, margin=1.5)
         if per_pixel:
-            d = data.draw(mt.holes(planes[:, :, None, None] * torch.linspace(0.8, 1.2, W, dtype=F64)))
+            d = data.draw(
+                mt.holes(planes[:, :, None, None] * torch.linspace(0.8, 1.2, W, dtype=F64))
+            )
             _compare(project_disparity(d, K_ref, K_src, T), R.project_disparity(d, K_ref, K_src, T))
         else:
             _compare(
@@ -92,7 +115,10 @@ class TestProjectDisparity:
         K_ref, K_src, T = rig.pair(1)
         H, W = rig.sizes[0]
         leaves = camera_leaves(K_ref, K_src, T)
-        leaves["d"] = (rig.planes(2)[:, :, None, None] * torch.linspace(0.9, 1.1, H * W, dtype=F64).reshape(H, W)).requires_grad_()
+        leaves["d"] = (
+            rig.planes(2)[:, :, None, None]
+            * torch.linspace(0.9, 1.1, H * W, dtype=F64).reshape(H, W)
+        ).requires_grad_()
         out = []
         for fn in (project_disparity, R.project_disparity):
             xy, ds, _ = fn(leaves["d"], *cameras_from(leaves))
@@ -102,7 +128,9 @@ class TestProjectDisparity:
 
     def test_gradcheck(self, two_view):
         s = two_view(3, size=(3, 4), num_planes=2)
-        d = (s["planes"][:, :, None, None] + 0.01 * torch.rand(1, 2, 3, 4, dtype=F64)).requires_grad_()
+        d = (
+            s["planes"][:, :, None, None] + 0.01 * torch.rand(1, 2, 3, 4, dtype=F64)
+        ).requires_grad_()
         Kr, Ks, T = (s[k].clone().requires_grad_() for k in ("K_ref", "K_src", "src_T_ref"))
 
         def f(d, Kr, Ks, T):
@@ -111,7 +139,9 @@ class TestProjectDisparity:
 
         assert torch.autograd.gradcheck(f, (d, Kr, Ks, T))
         planes = s["planes"].clone().requires_grad_()
-        assert torch.autograd.gradcheck(lambda p: project_disparity(p, Kr, Ks, T, size=(3, 4))[0], (planes,))
+        assert torch.autograd.gradcheck(
+            lambda p: project_disparity(p, Kr, Ks, T, size=(3, 4))[0], (planes,)
+        )
 
     @settings(max_examples=40)
     @given(rig=mt.camera_rigs(batch_size=2, different_sizes=True, max_side=9), data=st.data())
@@ -124,7 +154,9 @@ class TestProjectDisparity:
         d = planes[:, :, None, None] * torch.linspace(0.7, 1.3, W, dtype=F64)  # (B, D, 1, W) -> map
         d = d.expand(2, D, H, W).contiguous()
         xy, ds, front = project_disparity(d, K_ref, K_src, T)
-        ys, xs = torch.meshgrid(torch.arange(H, dtype=F64), torch.arange(W, dtype=F64), indexing="ij")
+        ys, xs = torch.meshgrid(
+            torch.arange(H, dtype=F64), torch.arange(W, dtype=F64), indexing="ij"
+        )
         pix = torch.stack([xs, ys], -1).reshape(1, 1, H * W, 2).expand(2, D, H * W, 2)
         B = 2
         pts = unproject_points(pix.reshape(B, -1, 2), (1 / d).reshape(B, -1, 1), K_ref[:, None])
@@ -142,8 +174,12 @@ class TestProjectDisparity:
         """d = 0: the source pixel is the rotated ray's projection (no translation), d_src = 0."""
         K_ref, K_src, T = rig.pair(1)
         H, W = rig.sizes[0]
-        xy, ds, front = project_disparity(torch.zeros(1, 1, dtype=F64), K_ref, K_src, T, size=(H, W))
-        ys, xs = torch.meshgrid(torch.arange(H, dtype=F64), torch.arange(W, dtype=F64), indexing="ij")
+        xy, ds, front = project_disparity(
+            torch.zeros(1, 1, dtype=F64), K_ref, K_src, T, size=(H, W)
+        )
+        ys, xs = torch.meshgrid(
+            torch.arange(H, dtype=F64), torch.arange(W, dtype=F64), indexing="ij"
+        )
         pix = torch.stack([xs, ys], -1).reshape(1, -1, 2)
         rays = unproject_points(pix, torch.ones(1, H * W, 1, dtype=F64), K_ref[:, None])
         rot = T.clone()
@@ -161,7 +197,9 @@ class TestProjectDisparity:
         H, W = rig.sizes[0]
         planes = rig.planes(4)
         a = project_disparity(planes, K_ref, K_src, T, size=(H, W))
-        b = project_disparity(planes[:, :, None, None].expand(2, 4, H, W).contiguous(), K_ref, K_src, T)
+        b = project_disparity(
+            planes[:, :, None, None].expand(2, 4, H, W).contiguous(), K_ref, K_src, T
+        )
         _compare(a, b, 1e-12)
 
     @settings(max_examples=25)
@@ -171,7 +209,9 @@ class TestProjectDisparity:
         H, W = rig.sizes[0]
         planes = torch.cat([torch.zeros(2, 1, dtype=F64), rig.planes(3)], 1)
         xy, ds, front = project_disparity(planes, K_ref, K_src, T, size=(H, W))
-        ys, xs = torch.meshgrid(torch.arange(H, dtype=F64), torch.arange(W, dtype=F64), indexing="ij")
+        ys, xs = torch.meshgrid(
+            torch.arange(H, dtype=F64), torch.arange(W, dtype=F64), indexing="ij"
+        )
         grid = torch.stack([xs, ys], -1).expand_as(xy)
         assert front.all()
         assert_close(xy, grid, 1e-12)
@@ -179,7 +219,11 @@ class TestProjectDisparity:
 
     def test_invalid_hypotheses_are_masked_zero(self, two_view):
         s = two_view(0, size=(2, 3), num_planes=1)
-        d = torch.tensor([[[[0.3, -0.1, float("nan")], [float("inf"), 0.0, float("-inf")]]]], dtype=F64, requires_grad=True)
+        d = torch.tensor(
+            [[[[0.3, -0.1, float("nan")], [float("inf"), 0.0, float("-inf")]]]],
+            dtype=F64,
+            requires_grad=True,
+        )
         xy, ds, front = project_disparity(d, s["K_ref"], s["K_src"], s["src_T_ref"])
         bad = torch.tensor([[[[False, True, True], [True, False, True]]]])
         assert not front[bad].any() and front[~bad].all()

@@ -8,7 +8,14 @@ import reference as R
 import torch
 from conftest import DEMON_PAIRS, assert_close
 
-from mvsgeom import geometric_error, photometric_error, relative_pose, rescale_disparity, visual_hull, warp_by_disparity
+from mvsgeom import (
+    geometric_error,
+    photometric_error,
+    relative_pose,
+    rescale_disparity,
+    visual_hull,
+    warp_by_disparity,
+)
 
 F64 = torch.float64
 PAIRS = ["mvs_test_00000", "sun3d_train_00000"]
@@ -34,7 +41,9 @@ def _load(name: str) -> dict:
         depth = np.load(root / f"{stem}.npy").astype(np.float64)
         ok = np.isfinite(depth) & (depth > 0)
         out[key] = torch.from_numpy(img).permute(2, 0, 1)[None].contiguous()
-        out["d_" + key] = torch.from_numpy(np.where(ok, 1.0 / np.where(ok, depth, 1.0), 0.0))[None, None]
+        out["d_" + key] = torch.from_numpy(np.where(ok, 1.0 / np.where(ok, depth, 1.0), 0.0))[
+            None, None
+        ]
     out["src_T_ref"] = relative_pose(out["ref_T_world"], out["src_T_world"])
     return out
 
@@ -58,7 +67,9 @@ def test_gt_warp_beats_flat_scene_warp(pair):
         both = (m_gt & m_flat)[:, 0]
         assert both.float().mean() > 0.3, f"{name}: too few co-visible pixels"
         gt_err, flat_err = e_gt.mean(1)[both].mean(), e_flat.mean(1)[both].mean()
-        assert gt_err < 0.92 * flat_err, f"{name}, plane at the {q:.0%} quantile: GT {gt_err:.4f} vs flat {flat_err:.4f}"
+        assert gt_err < 0.92 * flat_err, (
+            f"{name}, plane at the {q:.0%} quantile: GT {gt_err:.4f} vs flat {flat_err:.4f}"
+        )
 
 
 def test_gt_geometric_error_is_small_where_views_agree(pair):
@@ -70,7 +81,9 @@ def test_gt_geometric_error_is_small_where_views_agree(pair):
         rel = (e / p["d_ref"].clamp_min(1e-12))[m]
         assert m.float().mean() > 0.3, f"{name}: too few co-visible pixels"
         assert rel.median() < 0.01, f"{name} {mode}: median relative e_g {float(rel.median()):.4%}"
-        assert (rel < 0.01).float().mean() > 0.6, f"{name} {mode}: {float((rel < 0.01).float().mean()):.1%} within 1 %"
+        assert (rel < 0.01).float().mean() > 0.6, (
+            f"{name} {mode}: {float((rel < 0.01).float().mean()):.1%} within 1 %"
+        )
 
 
 def test_gt_rescaled_source_matches_reference_depth(pair):
@@ -103,7 +116,11 @@ def test_gt_visual_hull_is_consistent_around_the_surface(pair):
     if near_surface.sum() < 10:
         pytest.skip(f"{name}: too few pixels near the median depth")
     behind, front = hull[0][near_surface], hull[1][near_surface]
-    assert behind.mean() > 0.8 and front.mean() < 0.2, (name, float(behind.mean()), float(front.mean()))
+    assert behind.mean() > 0.8 and front.mean() < 0.2, (
+        name,
+        float(behind.mean()),
+        float(front.mean()),
+    )
 
 
 def _orthonormal(T: torch.Tensor) -> torch.Tensor:
@@ -129,11 +146,29 @@ def _crop(p: dict, size=(6, 8)):
             crop = d[y0 : y0 + size[0], x0 : x0 + size[1]]
             if not (crop > 0).all():
                 continue
-            ys, xs = torch.meshgrid(torch.arange(y0, y0 + size[0], dtype=F64), torch.arange(x0, x0 + size[1], dtype=F64), indexing="ij")
-            h = torch.einsum("ij,jhw->ihw", A, torch.stack([xs, ys, torch.ones_like(xs)])) + crop * b[:, None, None]
+            ys, xs = torch.meshgrid(
+                torch.arange(y0, y0 + size[0], dtype=F64),
+                torch.arange(x0, x0 + size[1], dtype=F64),
+                indexing="ij",
+            )
+            h = (
+                torch.einsum("ij,jhw->ihw", A, torch.stack([xs, ys, torch.ones_like(xs)]))
+                + crop * b[:, None, None]
+            )
             px, py = h[0] / h[2], h[1] / h[2]
-            xa, xb, ya, yb = int(px.min()) - 2, int(px.max()) + 3, int(py.min()) - 2, int(py.max()) + 3
-            if xa < 0 or ya < 0 or xb > W or yb > H or not (p["d_src"][0, 0, ya:yb, xa:xb] > 0).all():
+            xa, xb, ya, yb = (
+                int(px.min()) - 2,
+                int(px.max()) + 3,
+                int(py.min()) - 2,
+                int(py.max()) + 3,
+            )
+            if (
+                xa < 0
+                or ya < 0
+                or xb > W
+                or yb > H
+                or not (p["d_src"][0, 0, ya:yb, xa:xb] > 0).all()
+            ):
                 continue
             K_ref, K_src = K.clone(), K.clone()
             K_ref[0, 0, 2] -= x0
@@ -156,10 +191,16 @@ def test_real_camera_crops_match_the_reference(pair):
     name, p = pair
     c = _crop(p)
     cams = (c["K_ref"], c["K_src"], c["src_T_ref"])
-    (e, m), (er, mr) = photometric_error(c["ref"], c["src"], c["d_ref"], *cams), R.photometric_error(c["ref"], c["src"], c["d_ref"], *cams)
+    (e, m), (er, mr) = (
+        photometric_error(c["ref"], c["src"], c["d_ref"], *cams),
+        R.photometric_error(c["ref"], c["src"], c["d_ref"], *cams),
+    )
     assert torch.equal(m, mr) and m.any(), name
     assert_close(e, er, 1e-9, "e_p")
     for mode in ("nearest", "bilinear"):
-        (g, gm), (gr, gmr) = geometric_error(c["d_ref"], c["d_src"], *cams, mode=mode), R.geometric_error(c["d_ref"], c["d_src"], *cams, mode=mode)
+        (g, gm), (gr, gmr) = (
+            geometric_error(c["d_ref"], c["d_src"], *cams, mode=mode),
+            R.geometric_error(c["d_ref"], c["d_src"], *cams, mode=mode),
+        )
         assert torch.equal(gm, gmr), (name, mode)
         assert_close(g, gr, 1e-9, f"e_g {mode}")

@@ -21,7 +21,9 @@ def _planes(data, B, D, per_pixel, H, W):
     interval = data.draw(mt.images(1, 1, (1, B), lo=0.01, hi=0.5)).reshape(B)
     planes = disparity_planes(d_min, interval, D)
     if per_pixel:
-        planes = planes[:, :, None, None] * (1 + 0.1 * data.draw(mt.images(B, 1, (H, W), lo=0.0, hi=1.0)))
+        planes = planes[:, :, None, None] * (
+            1 + 0.1 * data.draw(mt.images(B, 1, (H, W), lo=0.0, hi=1.0))
+        )
     return planes
 
 
@@ -49,7 +51,10 @@ class TestExpectedDisparity:
         logits = torch.randn(2, 4, 2, 3, dtype=F64, requires_grad=True)
         planes = torch.rand(2, 4, dtype=F64).cumsum(1).requires_grad_()
         leaves = {"logits": logits, "planes": planes}
-        g = [grads_of(weighted_sum(fn(logits, planes)), leaves) for fn in (expected_disparity, R.expected_disparity)]
+        g = [
+            grads_of(weighted_sum(fn(logits, planes)), leaves)
+            for fn in (expected_disparity, R.expected_disparity)
+        ]
         for name in leaves:
             assert_close(g[0][name], g[1][name], 1e-10, name)
         assert torch.autograd.gradcheck(expected_disparity, (logits, planes))
@@ -88,13 +93,22 @@ class TestConfidence:
         p = data.draw(mt.images(B, D, (H, W), lo=0.0, hi=1.0))
         p = p / p.sum(1, keepdim=True).clamp_min(1e-9)
         span = planes[:, -1] - planes[:, 0] + 0.1
-        d = planes[:, :1, None, None] - 0.05 + span[:, None, None, None] * data.draw(mt.images(B, 1, (H, W), lo=-0.5, hi=1.5))
+        d = (
+            planes[:, :1, None, None]
+            - 0.05
+            + span[:, None, None, None] * data.draw(mt.images(B, 1, (H, W), lo=-0.5, hi=1.5))
+        )
         assert_close(confidence(p, planes, d), R.confidence(p, planes, d), 1e-12)
 
     def test_mvsnet_window(self):
         p = torch.tensor([0.05, 0.1, 0.2, 0.3, 0.2, 0.1, 0.05], dtype=F64)[None, :, None, None]
         planes = torch.linspace(0.0, 0.6, 7, dtype=F64)[None]
-        for d, want in ((0.35, 0.1 + 0.2 + 0.3 + 0.2), (0.0, 0.05 + 0.1 + 0.2), (0.6, 0.1 + 0.05), (0.19, 0.05 + 0.1 + 0.2 + 0.3)):
+        for d, want in (
+            (0.35, 0.1 + 0.2 + 0.3 + 0.2),
+            (0.0, 0.05 + 0.1 + 0.2),
+            (0.6, 0.1 + 0.05),
+            (0.19, 0.05 + 0.1 + 0.2 + 0.3),
+        ):
             got = confidence(p, planes, torch.full((1, 1, 1, 1), d, dtype=F64))
             assert_close(got, torch.full((1, 1, 1, 1), want, dtype=F64), 1e-12, f"d={d}")
 
@@ -108,7 +122,10 @@ class TestConfidence:
         p = torch.softmax(torch.randn(1, 5, 2, 3, dtype=F64), 1).requires_grad_()
         planes = torch.linspace(0.1, 0.5, 5, dtype=F64)[None]
         d = torch.full((1, 1, 2, 3), 0.27, dtype=F64)
-        g = [grads_of(weighted_sum(fn(p, planes, d)), {"p": p})["p"] for fn in (confidence, R.confidence)]
+        g = [
+            grads_of(weighted_sum(fn(p, planes, d)), {"p": p})["p"]
+            for fn in (confidence, R.confidence)
+        ]
         assert_close(g[0], g[1], 1e-12)
         assert torch.autograd.gradcheck(lambda q: confidence(q, planes, d), (p,))
 

@@ -26,7 +26,12 @@ class TestRescaleDisparity:
     def test_smoke(self, two_view):
         s = two_view(0, src_size=(4, 7))
         d, m = rescale_disparity(s["disparity_src"], s["K_ref"], s["K_src"], s["src_T_ref"])
-        assert d.shape == (1, 1, 4, 7) and m.shape == (1, 1, 4, 7) and m.dtype == torch.bool and m.all()
+        assert (
+            d.shape == (1, 1, 4, 7)
+            and m.shape == (1, 1, 4, 7)
+            and m.dtype == torch.bool
+            and m.all()
+        )
 
     @pytest.mark.parametrize("B,size", [(1, (1, 1)), (2, (3, 5)), (3, (6, 2))])
     @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -69,7 +74,9 @@ class TestRescaleDisparity:
         K_ref, K_src, T = rig.pair(1)
         leaves = camera_leaves(K_ref, K_src, T)
         lo, hi = rig.planes(2).unbind(1)
-        leaves["d"] = (lo + (hi - lo) * data.draw(mt.images(1, 1, rig.sizes[1], lo=0.0, hi=1.0))).requires_grad_()
+        leaves["d"] = (
+            lo + (hi - lo) * data.draw(mt.images(1, 1, rig.sizes[1], lo=0.0, hi=1.0))
+        ).requires_grad_()
         g = []
         for fn in (rescale_disparity, R.rescale_disparity):
             out, _ = fn(leaves["d"], *cameras_from(leaves))
@@ -79,7 +86,9 @@ class TestRescaleDisparity:
 
     def test_gradcheck(self, two_view):
         s = two_view(9, src_size=(3, 4))
-        args = [s[k].clone().requires_grad_() for k in ("disparity_src", "K_ref", "K_src", "src_T_ref")]
+        args = [
+            s[k].clone().requires_grad_() for k in ("disparity_src", "K_ref", "K_src", "src_T_ref")
+        ]
         assert torch.autograd.gradcheck(lambda *a: rescale_disparity(*a)[0], args)
 
     def test_translation_along_z(self):
@@ -94,7 +103,11 @@ class TestRescaleDisparity:
         assert_close(out, 1 / (1 / d + 1), 1e-12)
 
     @settings(max_examples=30)
-    @given(scene=mt.piecewise_planar_scenes(mt.camera_rigs(batch_size=2, different_sizes=True, max_side=9)))
+    @given(
+        scene=mt.piecewise_planar_scenes(
+            mt.camera_rigs(batch_size=2, different_sizes=True, max_side=9)
+        )
+    )
     def test_exact_scene_is_reference_frame_disparity(self, scene):
         """On an exact scene, d*_src is 1 / z_ref of the 3-D point each source pixel sees."""
         K_ref, K_src, T = scene.rig.pair(1)
@@ -115,15 +128,25 @@ class TestRescaleDisparity:
         K_ref, K_src, T = rig.pair(1)
         Hs, Ws = rig.sizes[1]
         lo, hi = rig.planes(2).unbind(1)
-        d_src = lo[:, None, None, None] + (hi - lo)[:, None, None, None] * data.draw(mt.images(2, 1, (Hs, Ws), lo=0.0, hi=1.0))
+        d_src = lo[:, None, None, None] + (hi - lo)[:, None, None, None] * data.draw(
+            mt.images(2, 1, (Hs, Ws), lo=0.0, hi=1.0)
+        )
         d_star, ok = rescale_disparity(d_src, K_ref, K_src, T)
         xy_ref, d_ref, front = project_disparity(d_src, K_src, K_ref, inverse_transformation(T))
         assert torch.equal(front, ok)
         assert_close(d_ref[ok], d_star[ok], 1e-12, "rescale vs swapped projection")
-        pts = unproject_points(xy_ref.reshape(2, -1, 2), (1 / d_star.clamp_min(1e-12)).reshape(2, -1, 1), K_ref[:, None])
+        pts = unproject_points(
+            xy_ref.reshape(2, -1, 2),
+            (1 / d_star.clamp_min(1e-12)).reshape(2, -1, 1),
+            K_ref[:, None],
+        )
         back = transform_points(T[:, None], pts)
         m = ok.reshape(2, -1)
-        assert_close(project_points(back, K_src[:, None])[m], _grid(Hs, Ws).reshape(1, -1, 2).expand(2, -1, 2)[m], 1e-9)
+        assert_close(
+            project_points(back, K_src[:, None])[m],
+            _grid(Hs, Ws).reshape(1, -1, 2).expand(2, -1, 2)[m],
+            1e-9,
+        )
         assert_close((1 / back[..., 2])[m], d_src.reshape(2, -1)[m], 1e-9)
 
     @settings(max_examples=30)
@@ -135,7 +158,13 @@ class TestRescaleDisparity:
         T = T.clone()
         T[:, :3, :3] = torch.eye(3, dtype=F64)
         lo, hi = rig.planes(2).unbind(1)
-        d = data.draw(mt.holes(lo[:, None, None, None] + (hi - lo)[:, None, None, None] * data.draw(mt.images(2, 1, rig.sizes[1], lo=0.0, hi=1.0))))
+        d = data.draw(
+            mt.holes(
+                lo[:, None, None, None]
+                + (hi - lo)[:, None, None, None]
+                * data.draw(mt.images(2, 1, rig.sizes[1], lo=0.0, hi=1.0))
+            )
+        )
         there, ok1 = rescale_disparity(d, K_ref, K_src, T)
         back, ok2 = rescale_disparity(there, K_src, K_ref, inverse_transformation(T))
         assert torch.equal(ok1, ok2)

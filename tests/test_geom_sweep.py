@@ -28,7 +28,9 @@ def _check(got, want, tol=1e-9):
 class TestPlaneSweep:
     def test_smoke(self, two_view):
         s = two_view(0, src_size=(6, 8))
-        w, m = plane_sweep(s["src"], s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"], ref_size=(5, 6))
+        w, m = plane_sweep(
+            s["src"], s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"], ref_size=(5, 6)
+        )
         assert w.shape == (1, 2, 3, 5, 6) and m.shape == (1, 3, 5, 6) and m.dtype == torch.bool
         assert w.is_contiguous()
         assert m.float().mean() > 0.5
@@ -40,16 +42,23 @@ class TestPlaneSweep:
     def test_cardinality(self, two_view, B, C, D, size, src_size, chunk):
         s = two_view(2, batch=B, size=size, src_size=src_size, num_planes=D)
         src = torch.randn(B, C, *src_size, dtype=F64)
-        w, m = plane_sweep(src, s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"], ref_size=size, chunk=chunk)
+        w, m = plane_sweep(
+            src, s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"], ref_size=size, chunk=chunk
+        )
         assert w.shape == (B, C, D, *size) and m.shape == (B, D, *size)
 
-    @pytest.mark.parametrize("size,src_size", [((3, 4), (1, 5)), ((3, 4), (4, 1)), ((2, 3), (1, 1))])
+    @pytest.mark.parametrize(
+        "size,src_size", [((3, 4), (1, 5)), ((3, 4), (4, 1)), ((2, 3), (1, 1))]
+    )
     @pytest.mark.parametrize("mode", ["bilinear", "nearest"])
     def test_one_pixel_wide_source_matches_reference(self, two_view, size, src_size, mode):
         """A 1-pixel-wide source only contains the sample x = 0 (bilinear) / x in [-0.5, 0.5) (nearest)."""
         s = two_view(5, size=size, src_size=src_size, num_planes=3)
         args = (s["src"], s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"])
-        _check(plane_sweep(*args, ref_size=size, mode=mode), R.plane_sweep(*args, ref_size=size, mode=mode))
+        _check(
+            plane_sweep(*args, ref_size=size, mode=mode),
+            R.plane_sweep(*args, ref_size=size, mode=mode),
+        )
 
     def test_exception(self, two_view):
         s = two_view(0)
@@ -79,7 +88,9 @@ class TestPlaneSweep:
     def test_matches_reference(self, rig, D, C, mode, data):
         K_ref, K_src, T = rig.pair(1)
         src = data.draw(mt.images(2, C, rig.sizes[1]))
-        planes = torch.cat([torch.zeros(2, 1, dtype=F64), rig.planes(D, margin=1.5)], 1)  # d = 0 included
+        planes = torch.cat(
+            [torch.zeros(2, 1, dtype=F64), rig.planes(D, margin=1.5)], 1
+        )  # d = 0 included
         chunk = data.draw(st.sampled_from([None, 1, 2]))
         args = (src, planes, K_ref, K_src, T)
         _check(
@@ -123,10 +134,16 @@ class TestPlaneSweep:
         assert w32.dtype == torch.float32
         both = m32 & full[1]
         assert (m32 != full[1]).float().mean() < 0.05
-        assert_close(w32.double().permute(0, 2, 3, 4, 1)[both], full[0].permute(0, 2, 3, 4, 1)[both], 1e-4)
+        assert_close(
+            w32.double().permute(0, 2, 3, 4, 1)[both], full[0].permute(0, 2, 3, 4, 1)[both], 1e-4
+        )
 
     @settings(max_examples=30)
-    @given(rig=mt.near_identity_rigs(max_perturbation=0.0, batch_size=2), C=st.integers(1, 3), data=st.data())
+    @given(
+        rig=mt.near_identity_rigs(max_perturbation=0.0, batch_size=2),
+        C=st.integers(1, 3),
+        data=st.data(),
+    )
     def test_identity_pose_same_K_returns_input_on_every_plane(self, rig, C, data):
         K_ref, K_src, T = rig.pair(1)
         src = data.draw(mt.images(2, C, rig.sizes[0]))
@@ -143,7 +160,11 @@ class TestPlaneSweep:
         src = data.draw(mt.images(1, 2, rig.sizes[0])).float()
         w, m = plane_sweep(src, rig.planes(3).float(), K_ref, K_src, T)
         assert m[:, :, 1:-1, 1:-1].all()
-        assert_close(w.permute(0, 2, 3, 4, 1)[m], src[:, :, None].expand_as(w).permute(0, 2, 3, 4, 1)[m], 1e-5)
+        assert_close(
+            w.permute(0, 2, 3, 4, 1)[m],
+            src[:, :, None].expand_as(w).permute(0, 2, 3, 4, 1)[m],
+            1e-5,
+        )
 
     @settings(max_examples=30)
     @given(rig=mt.camera_rigs(batch_size=2, different_sizes=True, max_side=10), data=st.data())
@@ -151,7 +172,9 @@ class TestPlaneSweep:
         """d = 0 equals Kornia's warp_perspective with H = K_src R K_ref^-1 (translation ignored)."""
         K_ref, K_src, T = rig.pair(1)
         src = data.draw(mt.images(2, 2, rig.sizes[1]))
-        w, m = plane_sweep(src, torch.zeros(2, 1, dtype=F64), K_ref, K_src, T, ref_size=rig.sizes[0])
+        w, m = plane_sweep(
+            src, torch.zeros(2, 1, dtype=F64), K_ref, K_src, T, ref_size=rig.sizes[0]
+        )
         Hmat = K_src @ T[:, :3, :3] @ torch.linalg.inv(K_ref)  # ref pixel -> src pixel
         kw = warp_perspective(src, torch.linalg.inv(Hmat), rig.sizes[0], align_corners=True)
         mm = m[:, 0, None].expand_as(kw)
@@ -159,7 +182,9 @@ class TestPlaneSweep:
         # and the translation is irrelevant at d = 0
         T2 = T.clone()
         T2[:, :3, 3] *= 7.0
-        w2, m2 = plane_sweep(src, torch.zeros(2, 1, dtype=F64), K_ref, K_src, T2, ref_size=rig.sizes[0])
+        w2, m2 = plane_sweep(
+            src, torch.zeros(2, 1, dtype=F64), K_ref, K_src, T2, ref_size=rig.sizes[0]
+        )
         assert torch.equal(m, m2)
         assert_close(w2, w, 1e-9)
 
@@ -177,13 +202,17 @@ class TestPlaneSweep:
     def test_nearest_reads_source_pixels(self, rig, data):
         K_ref, K_src, T = rig.pair(1)
         src = data.draw(mt.images(1, 1, rig.sizes[1]))
-        w, m = plane_sweep(src, rig.planes(3), K_ref, K_src, T, ref_size=rig.sizes[0], mode="nearest")
+        w, m = plane_sweep(
+            src, rig.planes(3), K_ref, K_src, T, ref_size=rig.sizes[0], mode="nearest"
+        )
         values = set(src.flatten().tolist()) | {0.0}
         assert set(w.flatten().tolist()) <= values
 
     def test_negative_and_nonfinite_planes_masked(self, two_view):
         s = two_view(0, num_planes=1)
-        planes = torch.tensor([[0.3, -0.2, float("nan"), float("inf")]], dtype=F64, requires_grad=True)
+        planes = torch.tensor(
+            [[0.3, -0.2, float("nan"), float("inf")]], dtype=F64, requires_grad=True
+        )
         src = s["src"].clone().requires_grad_()
         w, m = plane_sweep(src, planes, s["K_ref"], s["K_src"], s["src_T_ref"])
         assert m[:, 0].any() and not m[:, 1:].any()
@@ -195,7 +224,9 @@ class TestPlaneSweep:
 
 @pytest.mark.slow
 @settings(max_examples=60)
-@given(rig=mt.camera_rigs(batch_size=2, different_sizes=True, min_side=8, max_side=14), data=st.data())
+@given(
+    rig=mt.camera_rigs(batch_size=2, different_sizes=True, min_side=8, max_side=14), data=st.data()
+)
 def test_slow_larger_rigs_match_reference(rig, data):
     K_ref, K_src, T = rig.pair(1)
     src = data.draw(mt.images(2, 3, rig.sizes[1]))

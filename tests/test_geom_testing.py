@@ -50,7 +50,9 @@ def test_import_error_names_the_extra():
 @given(rig=mt.camera_rigs(num_views=3, batch_size=2, different_sizes=True))
 def test_rigs_overlap_with_parallax(rig):
     B, V = rig.batch_size, rig.num_views
-    assert rig.K.shape == (B, V, 3, 3) and rig.cam_T_world.shape == (B, V, 4, 4) and rig.K.dtype == F64
+    assert (
+        rig.K.shape == (B, V, 3, 3) and rig.cam_T_world.shape == (B, V, 4, 4) and rig.K.dtype == F64
+    )
     assert all(s != rig.sizes[0] for s in rig.sizes[1:])
     R = rig.cam_T_world[..., :3, :3]
     assert_close(R @ R.transpose(-1, -2), torch.eye(3, dtype=F64).expand_as(R), 1e-12)
@@ -59,11 +61,18 @@ def test_rigs_overlap_with_parallax(rig):
         H, W = rig.sizes[v]
         uv, z = _project(rig.K[:, v], rig.cam_T_world[:, v], rig.target[:, None])
         assert (z > 0).all()
-        assert ((uv[..., 0] > -0.5) & (uv[..., 0] < W - 0.5) & (uv[..., 1] > -0.5) & (uv[..., 1] < H - 0.5)).all()
+        assert (
+            (uv[..., 0] > -0.5)
+            & (uv[..., 0] < W - 0.5)
+            & (uv[..., 1] > -0.5)
+            & (uv[..., 1] < H - 0.5)
+        ).all()
     centres = -(R.transpose(-1, -2) @ rig.cam_T_world[..., :3, 3:])[..., 0]
     dist = (rig.target - centres[:, 0]).norm(dim=-1)
     baseline = (centres[:, 1:] - centres[:, :1]).norm(dim=-1)
-    assert (baseline >= 0.05 * dist[:, None] - 1e-12).all() and (baseline <= 0.3 * dist[:, None] + 1e-12).all()
+    assert (baseline >= 0.05 * dist[:, None] - 1e-12).all() and (
+        baseline <= 0.3 * dist[:, None] + 1e-12
+    ).all()
     # intrinsics differ per view; principal point near the centre
     assert not torch.equal(rig.K[:, 0], rig.K[:, 1])
 
@@ -89,7 +98,9 @@ def test_exact_identity_rig(rig):
 def test_near_identity_rig_is_near(rig):
     T = rig.relative_pose(1)
     assert (T[:, :3, :3] - torch.eye(3, dtype=F64)).abs().max() <= 2e-4
-    assert (rig.K[:, 1] - rig.K[:, 0]).abs().max() <= 1e-4 * max(rig.sizes[0]) + 1e-4 * rig.K[:, 0].abs().max()
+    assert (rig.K[:, 1] - rig.K[:, 0]).abs().max() <= 1e-4 * max(rig.sizes[0]) + 1e-4 * rig.K[
+        :, 0
+    ].abs().max()
 
 
 @settings(max_examples=15)
@@ -114,7 +125,11 @@ def test_degenerate_rigs_are_what_they_say(data):
 
 
 @settings(max_examples=30)
-@given(scene=mt.piecewise_planar_scenes(mt.camera_rigs(num_views=3, batch_size=2, different_sizes=True)))
+@given(
+    scene=mt.piecewise_planar_scenes(
+        mt.camera_rigs(num_views=3, batch_size=2, different_sizes=True)
+    )
+)
 def test_scene_disparity_is_exact(scene):
     """Every pixel's point lies on the plane it is said to see, projects back to the pixel at
     depth 1 / disparity, and no plane is hit nearer along the ray."""
@@ -122,10 +137,16 @@ def test_scene_disparity_is_exact(scene):
         X, seen = scene.points(v)
         d, idx = scene.disparity[v], scene.plane_index[v]
         assert d.shape == (2, 1, *scene.rig.sizes[v]) and d.dtype == F64 and torch.isfinite(d).all()
-        assert torch.equal(seen, idx[:, 0] >= 0) and (d[:, 0][seen] > 0).all() and (d[:, 0][~seen] == 0).all()
+        assert (
+            torch.equal(seen, idx[:, 0] >= 0)
+            and (d[:, 0][seen] > 0).all()
+            and (d[:, 0][~seen] == 0).all()
+        )
         H, W = scene.rig.sizes[v]
         uv, z = _project(scene.rig.K[:, v], scene.rig.cam_T_world[:, v], X.reshape(2, -1, 3))
-        ys, xs = torch.meshgrid(torch.arange(H, dtype=F64), torch.arange(W, dtype=F64), indexing="ij")
+        ys, xs = torch.meshgrid(
+            torch.arange(H, dtype=F64), torch.arange(W, dtype=F64), indexing="ij"
+        )
         grid = torch.stack([xs, ys], -1).reshape(1, -1, 2).expand(2, -1, 2)
         s = seen.reshape(2, -1)
         assert_close(uv[s], grid[s], 1e-9)
@@ -167,7 +188,9 @@ def test_projective_texture_is_affine_in_its_view(rig, data):
 
 
 @settings(max_examples=20)
-@given(K=mt.intrinsics((6, 9), batch_size=3), R=mt.rotations(batch_size=2), size=mt.image_sizes(3, 5))
+@given(
+    K=mt.intrinsics((6, 9), batch_size=3), R=mt.rotations(batch_size=2), size=mt.image_sizes(3, 5)
+)
 def test_primitives(K, R, size):
     assert K.shape == (3, 3, 3) and (K[:, 2] == torch.tensor([0.0, 0.0, 1.0], dtype=F64)).all()
     assert ((K[:, 0, 2] > 0) & (K[:, 0, 2] < 8) & (K[:, 0, 0] > 0)).all()

@@ -13,7 +13,9 @@ import mvsgeom.testing as mt
 from mvsgeom import concat_volume, groupwise_correlation, variance_volume
 
 F64 = torch.float64
-shapes = st.tuples(st.integers(1, 2), st.integers(1, 4), st.integers(1, 3), st.integers(1, 4), st.integers(1, 4))
+shapes = st.tuples(
+    st.integers(1, 2), st.integers(1, 4), st.integers(1, 3), st.integers(1, 4), st.integers(1, 4)
+)
 
 
 def _vol(data, B, C, D, H, W):
@@ -63,7 +65,9 @@ class TestVarianceVolume:
         B, C, D, H, W = shape
         ref = data.draw(mt.images(B, C, (H, W)))
         views = [_vol(data, *shape) for _ in range(3)]
-        assert_close(variance_volume(ref, [views[i] for i in perm]), variance_volume(ref, views), 1e-12)
+        assert_close(
+            variance_volume(ref, [views[i] for i in perm]), variance_volume(ref, views), 1e-12
+        )
 
     def test_identical_views_give_zero(self):
         ref = torch.randn(2, 3, 4, 5, dtype=F64)
@@ -74,11 +78,17 @@ class TestVarianceVolume:
         ref = torch.randn(1, 2, 3, 4, dtype=F64, requires_grad=True)
         views = [torch.randn(1, 2, 3, 3, 4, dtype=F64, requires_grad=True) for _ in range(2)]
         leaves = {"ref": ref, "v0": views[0], "v1": views[1]}
-        g = [grads_of(weighted_sum(fn(ref, views)), leaves) for fn in (variance_volume, R.variance_volume)]
+        g = [
+            grads_of(weighted_sum(fn(ref, views)), leaves)
+            for fn in (variance_volume, R.variance_volume)
+        ]
         for name in leaves:
             assert_close(g[0][name], g[1][name], 1e-10, name)
         assert torch.autograd.gradcheck(lambda r, a, b: variance_volume(r, [a, b]), (ref, *views))
-        assert torch.autograd.gradcheck(lambda r, v: variance_volume(r, v), (ref, torch.stack(views, 1).detach().requires_grad_()))
+        assert torch.autograd.gradcheck(
+            lambda r, v: variance_volume(r, v),
+            (ref, torch.stack(views, 1).detach().requires_grad_()),
+        )
 
     def test_does_not_modify_inputs(self):
         ref = torch.randn(1, 2, 3, 4, dtype=F64)

@@ -26,16 +26,23 @@ def _check(got, want, tol=1e-9):
 class TestWarpByDisparity:
     def test_smoke(self, two_view):
         s = two_view(0, src_size=(7, 4))
-        w, m = warp_by_disparity(s["src"], s["disparity_ref"], s["K_ref"], s["K_src"], s["src_T_ref"])
+        w, m = warp_by_disparity(
+            s["src"], s["disparity_ref"], s["K_ref"], s["K_src"], s["src_T_ref"]
+        )
         assert w.shape == (1, 2, 5, 6) and m.shape == (1, 1, 5, 6) and m.dtype == torch.bool
 
-    @pytest.mark.parametrize("B,C,size,src_size", [(1, 1, (1, 1), (2, 2)), (2, 3, (4, 5), (6, 3)), (3, 2, (2, 9), (2, 9))])
+    @pytest.mark.parametrize(
+        "B,C,size,src_size",
+        [(1, 1, (1, 1), (2, 2)), (2, 3, (4, 5), (6, 3)), (3, 2, (2, 9), (2, 9))],
+    )
     @pytest.mark.parametrize("mode", ["bilinear", "nearest"])
     @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
     def test_cardinality(self, two_view, B, C, size, src_size, mode, dtype):
         s = two_view(1, batch=B, size=size, src_size=src_size, dtype=dtype)
         src = torch.randn(B, C, *src_size, dtype=dtype)
-        w, m = warp_by_disparity(src, s["disparity_ref"], s["K_ref"], s["K_src"], s["src_T_ref"], mode=mode)
+        w, m = warp_by_disparity(
+            src, s["disparity_ref"], s["K_ref"], s["K_src"], s["src_T_ref"], mode=mode
+        )
         assert w.shape == (B, C, *size) and m.shape == (B, 1, *size) and w.dtype == dtype
 
     def test_exception(self, two_view):
@@ -90,7 +97,10 @@ class TestWarpByDisparity:
     @pytest.mark.parametrize("mode", ["bilinear", "nearest"])
     def test_gradcheck(self, two_view, mode):
         s = two_view(11, size=(3, 4), src_size=(5, 4))
-        args = [s[k].clone().requires_grad_() for k in ("src", "disparity_ref", "K_ref", "K_src", "src_T_ref")]
+        args = [
+            s[k].clone().requires_grad_()
+            for k in ("src", "disparity_ref", "K_ref", "K_src", "src_T_ref")
+        ]
         assert torch.autograd.gradcheck(lambda *a: warp_by_disparity(*a, mode=mode)[0], args)
 
     @settings(max_examples=25)
@@ -107,7 +117,12 @@ class TestWarpByDisparity:
             assert_close(w, sw[:, :, i], 1e-12)
 
     @settings(max_examples=30)
-    @given(scene=mt.piecewise_planar_scenes(mt.camera_rigs(batch_size=2, different_sizes=True, max_side=10)), data=st.data())
+    @given(
+        scene=mt.piecewise_planar_scenes(
+            mt.camera_rigs(batch_size=2, different_sizes=True, max_side=10)
+        ),
+        data=st.data(),
+    )
     def test_exact_scene_reproduces_reference_image(self, scene, data):
         """Texture affine in the source pixels: the warp by the exact disparity is exact where
         the source sees the same point (not occluded: same plane at the sampled pixels)."""
@@ -118,7 +133,9 @@ class TestWarpByDisparity:
         w, m = warp_by_disparity(src_img, scene.disparity[0], K_ref, K_src, T)
         # co-visible: the 4 source neighbours see the same plane as the reference pixel
         xy, _, ok = R.project_disparity(scene.disparity[0], K_ref, K_src, T)
-        same = _same_plane_footprint(xy[:, 0], ok[:, 0] & m[:, 0], scene.plane_index[1], scene.plane_index[0][:, 0])
+        same = _same_plane_footprint(
+            xy[:, 0], ok[:, 0] & m[:, 0], scene.plane_index[1], scene.plane_index[0][:, 0]
+        )
         assume(bool(same.any()))  # a tiny drawn rig may share no unoccluded pixel
         err = (w - ref_img).abs().amax(1)
         assert err[same].max() < 1e-9, float(err[same].max())
@@ -138,7 +155,11 @@ def _same_plane_footprint(xy, ok, src_index, ref_index):
                 x0, y0 = int(torch.floor(torch.tensor(px))), int(torch.floor(torch.tensor(py)))
                 cols = [c for c in (x0, x0 + 1) if 0 <= c < Ws]
                 rows = [r for r in (y0, y0 + 1) if 0 <= r < Hs]
-                out[b, y, x] = all(int(src_index[b, 0, r, c]) == int(ref_index[b, y, x]) for r in rows for c in cols)
+                out[b, y, x] = all(
+                    int(src_index[b, 0, r, c]) == int(ref_index[b, y, x])
+                    for r in rows
+                    for c in cols
+                )
     return out
 
 

@@ -68,7 +68,9 @@ def test_eq8_and_the_stage2_form():
     out = _output(torch.full((1, 1, 2, 3), 1.5), stacks)  # error 0.5
     assert atvsnet_loss(out, gt).item() == pytest.approx(0.8 * 0.5 + 0.2 * 1 + 0.3 * 1 + 0.5 * 0.5)
     assert atvsnet_loss(out, gt, intermediate=False).item() == pytest.approx(0.8 * 0.5)
-    assert atvsnet_loss(out, gt, refined_weight=1.0, stack_weights=(0, 0, 1)).item() == pytest.approx(1.0)
+    assert atvsnet_loss(
+        out, gt, refined_weight=1.0, stack_weights=(0, 0, 1)
+    ).item() == pytest.approx(1.0)
 
 
 def test_missing_intermediates_is_a_clear_error():

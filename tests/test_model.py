@@ -23,8 +23,9 @@ from atvsnet.regularization import CostRegularization
 TINY = ATVSNetConfig.tiny()
 
 
-def make_inputs(V: int, *, B: int = 1, H: int = 64, W: int = 96, D: int = 32, seed: int = 0,
-                dtype=torch.float32) -> dict:
+def make_inputs(
+    V: int, *, B: int = 1, H: int = 64, W: int = 96, D: int = 32, seed: int = 0, dtype=torch.float32
+) -> dict:
     """Random images, V cameras around a reference at the origin (small baselines and
     rotations, different focal lengths), and D planes over disparities 0.15 .. 0.6."""
     g = torch.Generator().manual_seed(seed)
@@ -60,8 +61,17 @@ def build(config: ATVSNetConfig = TINY, *, seed: int = 0, dtype=torch.float32) -
 
 def test_paper_config_sizes():
     cfg = ATVSNetConfig.paper()
-    assert (cfg.feature_channels, cfg.low_level_channels, cfg.crm_channels, cfg.refine_channels) == (32, 16, 8, 8)
-    assert cfg.num_planes == 128 and cfg.aggregation == "aam" and cfg.aggregation_points == ("aam1", "aam2")
+    assert (
+        cfg.feature_channels,
+        cfg.low_level_channels,
+        cfg.crm_channels,
+        cfg.refine_channels,
+    ) == (32, 16, 8, 8)
+    assert (
+        cfg.num_planes == 128
+        and cfg.aggregation == "aam"
+        and cfg.aggregation_points == ("aam1", "aam2")
+    )
     assert cfg.refine and cfg.refine_inputs == ("V_p", "e_p", "V_g", "e_g", "H")
     assert cfg == ATVSNetConfig()
 
@@ -123,7 +133,10 @@ def test_intermediates_follow_training_mode():
 
 
 def test_float64_and_no_fixed_dtype():
-    inputs, model = make_inputs(3, H=32, W=64, D=16, dtype=torch.float64), build(dtype=torch.float64)
+    inputs, model = (
+        make_inputs(3, H=32, W=64, D=16, dtype=torch.float64),
+        build(dtype=torch.float64),
+    )
     out = model(**inputs)
     assert out.disparity.dtype == out.depth.dtype == out.confidence.dtype == torch.float64
 
@@ -150,7 +163,9 @@ def test_output_does_not_depend_on_source_order():
     for order in ([3, 1, 2], [2, 3, 1]):
         other = model(**permute_sources(inputs, order), intermediates=True)
         for name in ("disparity", "confidence", "initial_disparity", "logits"):
-            torch.testing.assert_close(getattr(other, name), getattr(out, name), rtol=1e-10, atol=1e-10)
+            torch.testing.assert_close(
+                getattr(other, name), getattr(out, name), rtol=1e-10, atol=1e-10
+            )
         for a, b in zip(other.stack_disparities, out.stack_disparities):
             torch.testing.assert_close(a, b[:, [o - 1 for o in order]], rtol=1e-10, atol=1e-10)
 
@@ -170,8 +185,12 @@ def test_two_views_make_every_aggregation_the_identity(kind):
     missing, unexpected = other.load_state_dict(aam.state_dict(), strict=False)
     assert not missing and all(k.startswith(("aam1.", "aam2.")) for k in unexpected)
     a, b = aam(**inputs, intermediates=True), other(**inputs, intermediates=True)
-    assert torch.equal(a.disparity, b.disparity) and torch.equal(a.initial_disparity, b.initial_disparity)
-    torch.testing.assert_close(a.initial_disparity, a.stack_disparities[2][:, 0])  # d~_ref is stack 3's
+    assert torch.equal(a.disparity, b.disparity) and torch.equal(
+        a.initial_disparity, b.initial_disparity
+    )
+    torch.testing.assert_close(
+        a.initial_disparity, a.stack_disparities[2][:, 0]
+    )  # d~_ref is stack 3's
 
 
 # -- gradients ----------------------------------------------------------------------------------
@@ -205,14 +224,23 @@ def test_every_parameter_gets_a_finite_gradient_with_three_views():
 def test_with_two_views_only_the_aggregation_modules_are_unused():
     grads = _grads(build(), make_inputs(2, seed=2))
     unused = sorted(n for n, g in grads.items() if g is None)
-    assert unused == ["aam1.w_others.weight", "aam1.w_self.weight", "aam2.w_others.weight", "aam2.w_self.weight"]
+    assert unused == [
+        "aam1.w_others.weight",
+        "aam1.w_self.weight",
+        "aam2.w_others.weight",
+        "aam2.w_self.weight",
+    ]
     assert all(torch.isfinite(g).all() for g in grads.values() if g is not None)
 
 
 def test_paper_config_trains_with_three_views():
     """The full-width network at a small size: every parameter gets a finite, non-zero gradient."""
     grads = _grads(build(ATVSNetConfig.paper()), make_inputs(3, H=64, W=96, D=16, seed=8))
-    bad = [n for n, g in grads.items() if g is None or not torch.isfinite(g).all() or g.abs().sum() == 0]
+    bad = [
+        n
+        for n, g in grads.items()
+        if g is None or not torch.isfinite(g).all() or g.abs().sum() == 0
+    ]
     assert not bad, bad
 
 
@@ -222,7 +250,9 @@ VARIANTS = {
     **TINY.ablations(),
     "aam1 only": dataclasses.replace(TINY, aggregation_points=("aam1",)),
     "no aggregation point": dataclasses.replace(TINY, aggregation_points=()),
-    "no refinement, aam2 only": dataclasses.replace(TINY, refine=False, aggregation_points=("aam2",)),
+    "no refinement, aam2 only": dataclasses.replace(
+        TINY, refine=False, aggregation_points=("aam2",)
+    ),
     "refine with H only": dataclasses.replace(TINY, refine_inputs=("H",)),
     "refine with logits only": dataclasses.replace(TINY, refine_inputs=()),
     "V_p and e_g": dataclasses.replace(TINY, refine_inputs=("V_p", "e_g")),
@@ -254,7 +284,9 @@ def test_variant_builds_runs_and_trains(name):
 def test_ablations_are_one_change_away():
     base = ATVSNetConfig.paper()
     for name, cfg in base.ablations().items():
-        changed = {f.name for f in dataclasses.fields(cfg) if getattr(cfg, f.name) != getattr(base, f.name)}
+        changed = {
+            f.name for f in dataclasses.fields(cfg) if getattr(cfg, f.name) != getattr(base, f.name)
+        }
         assert len(changed) <= 2, (name, changed)  # Table 4 moves kind and location together
 
 
@@ -273,7 +305,10 @@ def test_no_refinement_means_final_is_initial():
 @pytest.mark.parametrize(
     "inputs, stems",
     [
-        (("V_p", "e_p", "V_g", "e_g", "H"), {"photometric": 12, "geometric": 4, "logits": 1, "hull": 1}),
+        (
+            ("V_p", "e_p", "V_g", "e_g", "H"),
+            {"photometric": 12, "geometric": 4, "logits": 1, "hull": 1},
+        ),
         (("V_p", "e_p"), {"photometric": 12, "logits": 1}),
         (("e_p", "V_g"), {"photometric": 8, "geometric": 3, "logits": 1}),
         (("e_g", "H"), {"geometric": 2, "logits": 1, "hull": 1}),
@@ -311,7 +346,9 @@ def test_inference_streams_over_pairs(monkeypatch):
 
     def checking_forward(self, cost, **kwargs):
         living = [r for r in alive if r() is not None]
-        assert len(living) <= 1 and all(r() is cost for r in living), f"{len(living)} cost volumes alive"
+        assert len(living) <= 1 and all(r() is cost for r in living), (
+            f"{len(living)} cost volumes alive"
+        )
         alive.append(weakref.ref(cost))
         return crm_forward(self, cost, **kwargs)
 
@@ -325,8 +362,12 @@ def test_inference_streams_over_pairs(monkeypatch):
 def test_atvsnet_does_no_geometry_itself():
     root = Path(__file__).resolve().parents[1] / "atvsnet"
     pattern = re.compile(r"grid_sample|linalg\.inv|homograph")
-    hits = [f"{p.name}:{i}" for p in root.glob("*.py") for i, line in enumerate(p.read_text().splitlines(), 1)
-            if pattern.search(line)]
+    hits = [
+        f"{p.name}:{i}"
+        for p in root.glob("*.py")
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if pattern.search(line)
+    ]
     assert not hits, hits
 
 
@@ -342,7 +383,9 @@ def test_stage2_trains_only_the_aggregation_modules():
     atvsnet_loss(out, _gt(inputs), intermediate=False).backward()
     for name, p in model.named_parameters():
         if name.startswith(("aam1.", "aam2.")):
-            assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0, name
+            assert p.grad is not None and torch.isfinite(p.grad).all() and p.grad.abs().sum() > 0, (
+                name
+            )
         else:
             assert p.grad is None, name
     unfreeze(model)
@@ -357,7 +400,6 @@ def test_depth_is_a_safe_inverse():
     depth.sum().backward()
     assert depth[:3].tolist() == [2.0, 0.0, 0.0] and math.isfinite(depth[3].item())
     assert torch.isfinite(d.grad).all()
-
 
 
 # -- memory format -------------------------------------------------------------------------------
@@ -375,8 +417,12 @@ def test_channels_last_is_the_default_and_matches_contiguous_to_rounding():
     a, b = cl.train()(**inputs), plain.train()(**inputs)
     for name in ("disparity", "confidence", "initial_disparity", "logits"):
         torch.testing.assert_close(getattr(a, name), getattr(b, name), rtol=1e-4, atol=1e-5)
-    atvsnet_loss(a, inputs["planes"][:, :1, None, None].expand(1, 1, 32, 64), intermediate=True).backward()
-    atvsnet_loss(b, inputs["planes"][:, :1, None, None].expand(1, 1, 32, 64), intermediate=True).backward()
+    atvsnet_loss(
+        a, inputs["planes"][:, :1, None, None].expand(1, 1, 32, 64), intermediate=True
+    ).backward()
+    atvsnet_loss(
+        b, inputs["planes"][:, :1, None, None].expand(1, 1, 32, 64), intermediate=True
+    ).backward()
     for (n, p), q in zip(cl.named_parameters(), plain.parameters()):
         torch.testing.assert_close(p.grad, q.grad, rtol=1e-3, atol=1e-5, msg=n)
 
@@ -394,11 +440,16 @@ def test_2d_features_run_nchw_whatever_the_image_strides():
     model = build(seed=2)
     inputs = make_inputs(2, H=32, W=64, D=8, seed=3)
     images = inputs["images"]
-    inputs["images"] = images.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)  # same values, NHWC strides
+    inputs["images"] = (
+        images.permute(0, 1, 3, 4, 2).contiguous().permute(0, 1, 4, 2, 3)
+    )  # same values, NHWC strides
     assert not inputs["images"].is_contiguous()
     seen = []
-    hooks = [m.register_forward_pre_hook(lambda m, args: seen.append(args[0].is_contiguous()))
-             for m in model.modules() if isinstance(m, torch.nn.Conv2d)]
+    hooks = [
+        m.register_forward_pre_hook(lambda m, args: seen.append(args[0].is_contiguous()))
+        for m in model.modules()
+        if isinstance(m, torch.nn.Conv2d)
+    ]
     out = model.train()(**inputs)
     for h in hooks:
         h.remove()

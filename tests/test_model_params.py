@@ -30,7 +30,15 @@ def bn(c: int) -> int:
 
 def unit(c_in: int, c_out: int, stride: int = 1) -> int:
     shortcut = conv(1, c_in, c_out) if (c_in != c_out or stride != 1) else 0
-    return bn(c_in) + conv(1, c_in, c_out) + bn(c_out) + conv(3, c_out, c_out) + bn(c_out) + conv(1, c_out, c_out) + shortcut
+    return (
+        bn(c_in)
+        + conv(1, c_in, c_out)
+        + bn(c_out)
+        + conv(3, c_out, c_out)
+        + bn(c_out)
+        + conv(1, c_out, c_out)
+        + shortcut
+    )
 
 
 def stage(c_in: int, c_out: int, units: int, stride: int = 1) -> int:
@@ -41,10 +49,17 @@ def stage(c_in: int, c_out: int, units: int, stride: int = 1) -> int:
 # 3 x 128 (dilation 2), 3 x 128 (dilation 4); SPP 4 x (3x3 conv-BN-ReLU 128 -> 32);
 # fusion concat 64 + 128 + 4 x 32 = 320 -> 3x3 conv-BN-ReLU 128 -> 1x1 conv 32.
 FEM = (
-    conv(3, 3, 32) + bn(32) + 2 * (conv(3, 32, 32) + bn(32))
-    + stage(32, 32, 3) + stage(32, 64, 8, stride=2) + stage(64, 128, 3) + stage(128, 128, 3)
+    conv(3, 3, 32)
+    + bn(32)
+    + 2 * (conv(3, 32, 32) + bn(32))
+    + stage(32, 32, 3)
+    + stage(32, 64, 8, stride=2)
+    + stage(64, 128, 3)
+    + stage(128, 128, 3)
     + 4 * (conv(3, 128, 32) + bn(32))
-    + conv(3, 320, 128) + bn(128) + conv(1, 128, 32)
+    + conv(3, 320, 128)
+    + bn(128)
+    + conv(1, 128, 32)
 )
 # low-level: 3 residual units of 16 (the first at stride 4) + 1x1 conv to 16.
 LOW_LEVEL = stage(3, 16, 3, stride=4) + conv(1, 16, 16)
@@ -63,7 +78,9 @@ def hourglass(c_in: int, out: int = 8) -> int:
 CRM = hourglass(64) + 2 * hourglass(8) + 3 * conv3d(8, 1)
 # Refinement: stems cb(48, 8) photometric (V_p 16 + e_p 16 + F^l_ref 16), cb(4, 8) geometric
 # (V_g^ref, V_g^src, e_g, d_ref), cb(1, 8) logits, cb(1, 8) hull; U-Net on 32 ch; 8 -> 1 head.
-REFINEMENT = conv3d(48, 8) + conv3d(4, 8) + conv3d(1, 8) + conv3d(1, 8) + hourglass(32) + conv3d(8, 1)
+REFINEMENT = (
+    conv3d(48, 8) + conv3d(4, 8) + conv3d(1, 8) + conv3d(1, 8) + hourglass(32) + conv3d(8, 1)
+)
 # AAM: W_self and W_others, 3x3x3 8 -> 8 each; two of them (AAM1, AAM2).
 AAM = 2 * conv3d(8, 8)
 
@@ -95,5 +112,10 @@ def test_total_count(paper_model):
     total = sum(EXPECTED.values())
     assert _count(paper_model) == total
     assert (total, FEM, LOW_LEVEL, CRM, REFINEMENT, AAM) == (
-        3_272_054, 2_023_840, 8_806, 913_032, 319_464, 3_456,
+        3_272_054,
+        2_023_840,
+        8_806,
+        913_032,
+        319_464,
+        3_456,
     )

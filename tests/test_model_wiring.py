@@ -22,21 +22,32 @@ from atvsnet.config import ATVSNetConfig
 from atvsnet.model import ATVSNet
 
 V, H, W, D = 3, 64, 96, 8
-WRAPPED = ("plane_sweep", "photometric_error", "geometric_cost_volume", "geometric_error",
-           "visual_hull", "expected_disparity")
+WRAPPED = (
+    "plane_sweep",
+    "photometric_error",
+    "geometric_cost_volume",
+    "geometric_error",
+    "visual_hull",
+    "expected_disparity",
+)
 
 
 def _cameras():
     """Distinct intrinsics per view, poses rotated about all axes, reference away from the origin."""
-    K = torch.tensor([
-        [[80.0, 0, 47.5], [0, 82.0, 31.5], [0, 0, 1]],
-        [[70.0, 0, 45.0], [0, 74.0, 33.0], [0, 0, 1]],
-        [[92.0, 0, 50.25], [0, 88.0, 29.75], [0, 0, 1]],
-    ], dtype=torch.float64)
+    K = torch.tensor(
+        [
+            [[80.0, 0, 47.5], [0, 82.0, 31.5], [0, 0, 1]],
+            [[70.0, 0, 45.0], [0, 74.0, 33.0], [0, 0, 1]],
+            [[92.0, 0, 50.25], [0, 88.0, 29.75], [0, 0, 1]],
+        ],
+        dtype=torch.float64,
+    )
     rotvecs = [[0.02, -0.03, 0.01], [-0.04, 0.05, 0.02], [0.03, 0.04, -0.05]]
     cam_T_world = torch.eye(4, dtype=torch.float64).repeat(V, 1, 1)
     cam_T_world[:, :3, :3] = torch.from_numpy(Rotation.from_rotvec(rotvecs).as_matrix())
-    cam_T_world[:, :3, 3] = torch.tensor([[0.1, -0.05, 0.2], [-0.15, 0.02, 0.1], [0.12, 0.08, 0.25]])
+    cam_T_world[:, :3, 3] = torch.tensor(
+        [[0.1, -0.05, 0.2], [-0.15, 0.02, 0.1], [0.12, 0.08, 0.25]]
+    )
     return K, cam_T_world
 
 
@@ -50,7 +61,9 @@ def _expected():
 
 
 def _same(a, b):
-    return a.shape[-2:] == b.shape[-2:] and torch.allclose(a.double().squeeze(0), b, atol=1e-5, rtol=1e-5)
+    return a.shape[-2:] == b.shape[-2:] and torch.allclose(
+        a.double().squeeze(0), b, atol=1e-5, rtol=1e-5
+    )
 
 
 @pytest.fixture
@@ -87,7 +100,11 @@ def _pair_of(K_ref, K_src, pose, K4, src_T_ref):
     for n in range(1, V):
         if _same(K_ref, K4[0]) and _same(K_src, K4[n]) and _same(pose, src_T_ref[n]):
             return n, "ref<-src"
-        if _same(K_ref, K4[n]) and _same(K_src, K4[0]) and _same(pose, torch.linalg.inv(src_T_ref[n])):
+        if (
+            _same(K_ref, K4[n])
+            and _same(K_src, K4[0])
+            and _same(pose, torch.linalg.inv(src_T_ref[n]))
+        ):
             return n, "src<-ref"
     return None
 
@@ -121,8 +138,11 @@ def test_every_geometric_call_gets_its_own_pairs_cameras(record, name):
             ref_size = tuple(high[n].shape[-2:])
         assert tuple(kwargs["ref_size"]) == ref_size
         seen[n, direction, kind] = seen.get((n, direction, kind), 0) + 1
-    expected = {(n, d, k): 1 for n in range(1, V) for d, k in
-                (("ref<-src", "high"), ("src<-ref", "high"), ("ref<-src", "low"))}
+    expected = {
+        (n, d, k): 1
+        for n in range(1, V)
+        for d, k in (("ref<-src", "high"), ("src<-ref", "high"), ("ref<-src", "low"))
+    }
     assert seen == expected
 
     # the source disparity of pair n: the expectation taken right after its reverse sweep
@@ -130,7 +150,7 @@ def test_every_geometric_call_gets_its_own_pairs_cameras(record, name):
     for i, (fn, args, _, _) in enumerate(calls):
         if fn == "plane_sweep" and args[0] is high[0]:
             n, _ = _pair_of(*args[2:5], K4, src_T_ref)
-            disparity_src[n] = next(c[3] for c in calls[i + 1:] if c[0] == "expected_disparity")
+            disparity_src[n] = next(c[3] for c in calls[i + 1 :] if c[0] == "expected_disparity")
 
     photometric = [c for c in calls if c[0] == "photometric_error"]
     volumes = [c for c in calls if c[0] == "geometric_cost_volume"]

@@ -74,8 +74,12 @@ def test_plane_sweep_agrees_with_warp_by_disparity_at_the_border(H, W):
     src = torch.rand(1, 1, H, W, generator=torch.Generator().manual_seed(W)) + 1
     for dx, dy in SHIFTS:
         K_ref, K_src, T = _cams(H, W, dx, dy, torch.float32, f=37.0)
-        swept, m_sweep = mvsgeom.plane_sweep(src, torch.tensor([[0.5]]), K_ref, K_src, T, mode="nearest")
-        warped, m_warp = mvsgeom.warp_by_disparity(src, torch.full((1, 1, H, W), 0.5), K_ref, K_src, T, mode="nearest")
+        swept, m_sweep = mvsgeom.plane_sweep(
+            src, torch.tensor([[0.5]]), K_ref, K_src, T, mode="nearest"
+        )
+        warped, m_warp = mvsgeom.warp_by_disparity(
+            src, torch.full((1, 1, H, W), 0.5), K_ref, K_src, T, mode="nearest"
+        )
         assert torch.equal(m_sweep[:, 0], m_warp[:, 0])
         assert torch.equal(swept[:, :, 0], warped)
 
@@ -119,6 +123,8 @@ def test_visual_hull_border(H, W, mode, dtype):
     for dx, dy in SHIFTS:
         K_ref, K_src, _ = _cams(H, W, dx, dy, dtype)
         K = torch.cat([K_ref, K_src])[None]
-        hull = mvsgeom.visual_hull(planes, maps, K, torch.eye(4, dtype=dtype).expand(1, 2, 4, 4), mode=mode)
+        hull = mvsgeom.visual_hull(
+            planes, maps, K, torch.eye(4, dtype=dtype).expand(1, 2, 4, 4), mode=mode
+        )
         seen = _expected(H, W, dx, dy, mode)
         assert torch.equal(hull[0, 0, 0], torch.where(seen, 0.5, 1.0).to(dtype))

@@ -51,7 +51,13 @@ def test_standard_header_and_size(tmp_path):
 
 def test_float_colours_are_scaled_clipped_and_rounded(tmp_path):
     path = tmp_path / "c.ply"
-    write_ply(path, torch.zeros(4, 3), torch.tensor([[0.0, 0.5, 1.0], [-1.0, 2.0, 0.2], [0.999, 0.001, 0.5], [float("nan"), 0, 0]]))
+    write_ply(
+        path,
+        torch.zeros(4, 3),
+        torch.tensor(
+            [[0.0, 0.5, 1.0], [-1.0, 2.0, 0.2], [0.999, 0.001, 0.5], [float("nan"), 0, 0]]
+        ),
+    )
     _, rgb = read_ply(path)
     assert rgb.tolist() == [[0, 128, 255], [0, 255, 51], [255, 0, 128], [0, 0, 0]]
 
@@ -85,18 +91,33 @@ def test_atomic_replace(tmp_path, monkeypatch):
 
 def test_reads_foreign_files(tmp_path):
     # big endian, double coordinates, extra vertex properties, a face element after the vertices
-    v = np.array([(1.5, -2.0, 3.25, 7, 8, 9, 0.1)], dtype=[("x", ">f8"), ("y", ">f8"), ("z", ">f8"), ("red", "u1"), ("green", "u1"), ("blue", "u1"), ("nx", ">f4")])
+    v = np.array(
+        [(1.5, -2.0, 3.25, 7, 8, 9, 0.1)],
+        dtype=[
+            ("x", ">f8"),
+            ("y", ">f8"),
+            ("z", ">f8"),
+            ("red", "u1"),
+            ("green", "u1"),
+            ("blue", "u1"),
+            ("nx", ">f4"),
+        ],
+    )
     head = (
         "ply\nformat binary_big_endian 1.0\nobj_info x\nelement vertex 1\nproperty double x\nproperty double y\n"
         "property double z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nproperty float nx\n"
         "element face 1\nproperty list uchar int vertex_indices\nend_header\n"
     )
     path = tmp_path / "f.ply"
-    path.write_bytes(head.encode() + v.tobytes() + bytes([3]) + np.array([0, 0, 0], ">i4").tobytes())
+    path.write_bytes(
+        head.encode() + v.tobytes() + bytes([3]) + np.array([0, 0, 0], ">i4").tobytes()
+    )
     pts, rgb = read_ply(path)
     assert pts.tolist() == [[1.5, -2.0, 3.25]] and rgb.tolist() == [[7, 8, 9]]
     # ASCII with a scalar element before the vertices
-    path.write_text("ply\nformat ascii 1.0\nelement camera 1\nproperty float f\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n500\n1 2 3\n4 5 6\n")
+    path.write_text(
+        "ply\nformat ascii 1.0\nelement camera 1\nproperty float f\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n500\n1 2 3\n4 5 6\n"
+    )
     pts, rgb = read_ply(path)
     assert pts.tolist() == [[1, 2, 3], [4, 5, 6]] and rgb is None
 
@@ -107,7 +128,10 @@ def test_reads_foreign_files(tmp_path):
         ("hello\n", "not a PLY"),
         ("ply\nelement vertex 1\nproperty float x\nend_header\n", "format"),
         ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n", "x, y, z"),
-        ("ply\nformat binary_little_endian 1.0\nelement vertex 9\nproperty float x\nproperty float y\nproperty float z\nend_header\n", "too short"),
+        (
+            "ply\nformat binary_little_endian 1.0\nelement vertex 9\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+            "too short",
+        ),
         ("ply\nformat ascii 1.0\nelement vertex 1\n", "end_header"),
     ],
 )

@@ -17,8 +17,16 @@ def reference_metrics(points: np.ndarray, gt: np.ndarray, tolerances) -> dict:
     """ETH3D accuracy / completeness / F1 by explicit loops over point pairs (float64)."""
     out = {}
     for t in tolerances:
-        acc = sum(any(math.dist(p, g) <= t for g in gt) for p in points) / len(points) if len(points) and len(gt) else 0.0
-        com = sum(any(math.dist(g, p) <= t for p in points) for g in gt) / len(gt) if len(points) and len(gt) else 0.0
+        acc = (
+            sum(any(math.dist(p, g) <= t for g in gt) for p in points) / len(points)
+            if len(points) and len(gt)
+            else 0.0
+        )
+        com = (
+            sum(any(math.dist(g, p) <= t for p in points) for g in gt) / len(gt)
+            if len(points) and len(gt)
+            else 0.0
+        )
         f1 = 2 * acc * com / (acc + com) if acc + com > 0 else 0.0
         out[t] = {"accuracy": acc, "completeness": com, "f1": f1}
     return out
@@ -60,7 +68,11 @@ def test_torch_chunks_and_float32_far_from_the_origin(monkeypatch):
     monkeypatch.setattr(pointcloud, "_CHUNK_PAIRS", 1000)  # many chunks
     rec, gt = _clouds(4, 300, 200)
     offset = np.array([1e4, -2e4, 5e3])  # UTM-like coordinates: float32 keeps ~1 mm there
-    a = nearest_distances(torch.from_numpy(rec + offset).float(), torch.from_numpy(gt + offset).float(), backend="torch")
+    a = nearest_distances(
+        torch.from_numpy(rec + offset).float(),
+        torch.from_numpy(gt + offset).float(),
+        backend="torch",
+    )
     brute = np.sqrt(((rec[:, None] - gt[None]) ** 2).sum(-1)).min(1)
     assert a.dtype == torch.float32 and np.allclose(a.numpy(), brute, atol=3e-3)
 
@@ -84,9 +96,17 @@ def test_auto_backend_without_scipy(monkeypatch):
 
 def test_identical_and_shifted_clouds():
     gt = torch.rand(100, 3, dtype=torch.float64)
-    assert pointcloud_metrics(gt, gt, (1e-9,))[1e-9] == {"accuracy": 1.0, "completeness": 1.0, "f1": 1.0}
+    assert pointcloud_metrics(gt, gt, (1e-9,))[1e-9] == {
+        "accuracy": 1.0,
+        "completeness": 1.0,
+        "f1": 1.0,
+    }
     far = gt + torch.tensor([10.0, 0, 0], dtype=torch.float64)
-    assert pointcloud_metrics(far, gt, (0.1,))[0.1] == {"accuracy": 0.0, "completeness": 0.0, "f1": 0.0}
+    assert pointcloud_metrics(far, gt, (0.1,))[0.1] == {
+        "accuracy": 0.0,
+        "completeness": 0.0,
+        "f1": 0.0,
+    }
 
 
 def test_empty_clouds_give_zeros_not_nan():

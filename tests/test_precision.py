@@ -23,7 +23,9 @@ def test_cpu_detection_agrees_with_proc_cpuinfo():
         flags = P._cpuinfo_flags(open("/proc/cpuinfo").read())
     except OSError:
         pytest.skip("no /proc/cpuinfo on this system")
-    assert P.cpu_has_native_bf16() == ("amx_bf16" in flags)  # AVX512-BF16 alone: fp32 (module docstring)
+    assert P.cpu_has_native_bf16() == (
+        "amx_bf16" in flags
+    )  # AVX512-BF16 alone: fp32 (module docstring)
 
 
 def test_resolve():

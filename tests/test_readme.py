@@ -10,8 +10,12 @@ import pytest
 
 README = (Path(__file__).resolve().parents[1] / "README.md").read_text()
 SNIPPETS = re.findall(r"```python\n(.*?)```", README, flags=re.S)
-COMMANDS = [ln.split("#")[0].strip() for block in re.findall(r"```bash\n(.*?)```", README, flags=re.S)
-            for ln in block.splitlines() if ln.strip().startswith("atvsnet ")]
+COMMANDS = [
+    ln.split("#")[0].strip()
+    for block in re.findall(r"```bash\n(.*?)```", README, flags=re.S)
+    for ln in block.splitlines()
+    if ln.strip().startswith("atvsnet ")
+]
 
 
 def test_readme_has_snippets_and_commands():
@@ -20,7 +24,10 @@ def test_readme_has_snippets_and_commands():
 
 @pytest.mark.parametrize("index", range(len(SNIPPETS)))
 def test_python_snippet_runs_as_written(index):
-    exec(compile(SNIPPETS[index], f"README.md python snippet {index + 1}", "exec"), {"__name__": "__readme__"})
+    exec(
+        compile(SNIPPETS[index], f"README.md python snippet {index + 1}", "exec"),
+        {"__name__": "__readme__"},
+    )
 
 
 @pytest.mark.parametrize("line", COMMANDS)

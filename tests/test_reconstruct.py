@@ -26,16 +26,20 @@ from atvsnet.cli import main
 from mvsgeom.io import read_mvsnet_cameras
 from mvsgeom.synthetic import TextureBank
 
-needs_textures = pytest.mark.skipif(not TextureBank().available,
-                                    reason="photo textures need scikit-image (pip install mvsgeom-atvsnet[data])")
+needs_textures = pytest.mark.skipif(
+    not TextureBank().available,
+    reason="photo textures need scikit-image (pip install mvsgeom-atvsnet[data])",
+)
 try:
     import pycolmap  # noqa: F401
 
     HAVE_PYCOLMAP = True
 except ImportError:
     HAVE_PYCOLMAP = False
-needs_pycolmap = pytest.mark.skipif(not HAVE_PYCOLMAP, reason="structure from motion needs pycolmap "
-                                                               "(pip install mvsgeom-atvsnet[sfm])")
+needs_pycolmap = pytest.mark.skipif(
+    not HAVE_PYCOLMAP,
+    reason="structure from motion needs pycolmap (pip install mvsgeom-atvsnet[sfm])",
+)
 
 VIEWS, H, W = 12, 180, 240
 FAST = ["--num-planes", "64", "--scale", "1.0", "--no-progress"]
@@ -92,8 +96,10 @@ def test_photos_to_dense_cloud_acceptance(sample, sfm_run):
     pts = sim.apply(torch.as_tensor(pts, dtype=torch.float64))
     tau = 0.01 * extent
     m = mvsgeom.pointcloud_metrics(pts, gt, (tau,))[tau]
-    print(f"registered {summary['registered']}/{VIEWS}, centre error {float(err.max()) / extent:.4%} of the extent, "
-          f"accuracy {m['accuracy']:.3f}, completeness {m['completeness']:.3f} at 1 %")  # pytest -rP shows it
+    print(
+        f"registered {summary['registered']}/{VIEWS}, centre error {float(err.max()) / extent:.4%} of the extent, "
+        f"accuracy {m['accuracy']:.3f}, completeness {m['completeness']:.3f} at 1 %"
+    )  # pytest -rP shows it
     assert m["accuracy"] >= 0.9 and m["completeness"] >= 0.5, m
     # the outputs the other subcommands take
     assert (sfm_run / "preview.png").is_file() and (sfm_run / "scene" / "pair.txt").is_file()
@@ -106,7 +112,9 @@ def test_structure_from_motion_is_deterministic(sample, sfm_run, tmp_path):
     """Same photos, default seed and one thread: a second run writes a byte-identical model."""
     mvsgeom.io.sfm_cameras(sample[0] / "photos", tmp_path / "sfm", progress=False)
     for f in ("cameras.bin", "images.bin", "points3D.bin"):
-        assert (tmp_path / "sfm" / "best" / f).read_bytes() == (sfm_run / "sfm" / "best" / f).read_bytes(), f
+        assert (tmp_path / "sfm" / "best" / f).read_bytes() == (
+            sfm_run / "sfm" / "best" / f
+        ).read_bytes(), f
     with pytest.raises(ValueError, match="num_threads"):
         mvsgeom.io.sfm_cameras(sample[0] / "photos", tmp_path / "other", num_threads=0)
 
@@ -130,16 +138,38 @@ def test_cameras_from_an_existing_colmap_text_model(sample, sfm_run, tmp_path):
     pycolmap.Reconstruction(sfm_run / "sfm" / "best").write_text(text)
     assert (text / "cameras.txt").is_file()
     out = tmp_path / "out"
-    assert main(["reconstruct", str(sample[0] / "photos"), "--out", str(out), "--cameras", str(text),
-                 "--max-size", "120", "--num-planes", "16", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(sample[0] / "photos"),
+                "--out",
+                str(out),
+                "--cameras",
+                str(text),
+                "--max-size",
+                "120",
+                "--num-planes",
+                "16",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     a = read_mvsnet_cameras(out / "scene", dtype=torch.float64)
     b = read_mvsnet_cameras(sfm_run / "scene", dtype=torch.float64)
     torch.testing.assert_close(a.cam_T_world, b.cam_T_world, atol=1e-5, rtol=0)
-    from PIL import Image  # at --max-size 120 the undistorted photos (about 240 x 180) come to about half the size
+    from PIL import (
+        Image,
+    )  # at --max-size 120 the undistorted photos (about 240 x 180) come to about half the size
 
-    (wa, ha), (wb, hb) = (Image.open(d / "scene" / "images" / "00000000.png").size for d in (out, sfm_run))
+    (wa, ha), (wb, hb) = (
+        Image.open(d / "scene" / "images" / "00000000.png").size for d in (out, sfm_run)
+    )
     assert max(wa, ha) == 120 and abs(wa / wb - 0.5) < 0.02
-    torch.testing.assert_close(a.K, mvsgeom.scale_intrinsics(b.K, wa / wb, ha / hb), atol=1e-3, rtol=0)  # area rule
+    torch.testing.assert_close(
+        a.K, mvsgeom.scale_intrinsics(b.K, wa / wb, ha / hb), atol=1e-3, rtol=0
+    )  # area rule
 
 
 @pytest.fixture(scope="module")
@@ -154,8 +184,26 @@ def small(tmp_path_factory):
 @needs_textures
 def test_method_atvsnet_writes_maps_in_the_scene_range(small, tmp_path):
     out = tmp_path / "out"
-    assert main(["reconstruct", str(small / "scene" / "images"), "--out", str(out), "--cameras", str(small / "scene"),
-                 "--method", "atvsnet", "--checkpoint", "tiny-synthetic", "--num-planes", "32", "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(small / "scene" / "images"),
+                "--out",
+                str(out),
+                "--cameras",
+                str(small / "scene"),
+                "--method",
+                "atvsnet",
+                "--checkpoint",
+                "tiny-synthetic",
+                "--num-planes",
+                "32",
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     cams = read_mvsnet_cameras(out / "scene", dtype=torch.float64)
     from mvsgeom.io import read_pfm
 
@@ -163,7 +211,9 @@ def test_method_atvsnet_writes_maps_in_the_scene_range(small, tmp_path):
         d = read_pfm(out / "depth" / f"{n}.pfm")
         assert d.shape == (120, 160)
         lo, hi = 1 / float(cams.disparity_range[i, 1]), 1 / float(cams.disparity_range[i, 0])
-        assert (d > 0).mean() > 0.9 and d[d > 0].min() >= lo * 0.999 and d[d > 0].max() <= hi * 1.001
+        assert (
+            (d > 0).mean() > 0.9 and d[d > 0].min() >= lo * 0.999 and d[d > 0].max() <= hi * 1.001
+        )
     assert json.loads((out / "reconstruct.json").read_text())["method"] == "atvsnet"
 
 
@@ -174,13 +224,31 @@ def test_cameras_from_an_mvsnet_scene_give_a_cloud_in_the_world_frame(small, tmp
     gt = torch.as_tensor(mvsgeom.io.read_ply(root / "gt_points.ply")[0], dtype=torch.float64)
     tau = 0.01 * float((gt.max(0).values - gt.min(0).values).norm())
     out = tmp_path / "out"
-    assert main(["reconstruct", str(root / "scene" / "images"), "--out", str(out), "--cameras", str(root / "scene"),
-                 *FAST]) == 0
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(root / "scene" / "images"),
+                "--out",
+                str(out),
+                "--cameras",
+                str(root / "scene"),
+                *FAST,
+            ]
+        )
+        == 0
+    )
     pts = torch.as_tensor(mvsgeom.io.read_ply(out / "fused.ply")[0], dtype=torch.float64)
     m = mvsgeom.pointcloud_metrics(pts, gt, (tau,))[tau]
-    assert m["accuracy"] >= 0.9 and m["completeness"] >= 0.4, m  # 6 views: parts are seen by one view only
-    torch.testing.assert_close(read_mvsnet_cameras(out / "scene", dtype=torch.float64).cam_T_world,
-                               read_mvsnet_cameras(root / "scene", dtype=torch.float64).cam_T_world, atol=1e-6, rtol=0)
+    assert m["accuracy"] >= 0.9 and m["completeness"] >= 0.4, (
+        m
+    )  # 6 views: parts are seen by one view only
+    torch.testing.assert_close(
+        read_mvsnet_cameras(out / "scene", dtype=torch.float64).cam_T_world,
+        read_mvsnet_cameras(root / "scene", dtype=torch.float64).cam_T_world,
+        atol=1e-6,
+        rtol=0,
+    )
 
 
 @needs_textures
@@ -190,20 +258,26 @@ def test_torchrun_ranks_split_the_reference_views(small, tmp_path, monkeypatch):
     from atvsnet.reconstruct import ReconstructOptions, reconstruct
 
     out = tmp_path / "out"
-    opts = ReconstructOptions(cameras=str(small / "scene"), num_planes=16, max_size=80, progress=False)
+    opts = ReconstructOptions(
+        cameras=str(small / "scene"), num_planes=16, max_size=80, progress=False
+    )
     monkeypatch.setenv("WORLD_SIZE", "2")
     monkeypatch.setenv("RANK", "1")
     s1 = reconstruct(small / "scene" / "images", out, opts)
     ids = list(read_mvsnet_cameras(out / "scene").names)
     assert len(ids) == 6 and sorted(p.stem for p in (out / "depth").glob("*.pfm")) == ids[1::2]
-    assert s1["depth_maps"]["computed"] == 3 and "fused" not in s1 and not (out / "fused.ply").exists()
+    assert (
+        s1["depth_maps"]["computed"] == 3 and "fused" not in s1 and not (out / "fused.ply").exists()
+    )
     stamps = {p.name: p.stat().st_mtime_ns for p in (out / "depth").glob("*.pfm")}
     monkeypatch.setenv("RANK", "0")
     s0 = reconstruct(small / "scene" / "images", out, opts)
     assert s0["depth_maps"]["computed"] == 3 and s0["depth_maps"]["skipped"] == 0
     assert sorted(p.stem for p in (out / "depth").glob("*.pfm")) == ids
     assert sorted(p.stem for p in (out / "confidence").glob("*.pfm")) == ids
-    assert {n: (out / "depth" / n).stat().st_mtime_ns for n in stamps} == stamps  # rank 1's maps kept
+    assert {
+        n: (out / "depth" / n).stat().st_mtime_ns for n in stamps
+    } == stamps  # rank 1's maps kept
     assert s0["fused"]["points"] > 0 and (out / "fused.ply").is_file()
 
 
@@ -224,7 +298,10 @@ def test_missing_pycolmap_names_the_extra(tmp_path, monkeypatch):
 def test_bad_input_is_reported_before_any_work(tmp_path, capsys):
     assert main(["reconstruct", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
     assert "PHOTOS" in capsys.readouterr().err
-    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--num-sources", "0"]) == 2
+    assert (
+        main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--num-sources", "0"])
+        == 2
+    )
     assert "--num-sources" in capsys.readouterr().err
     assert main(["sample", "--out", str(tmp_path / "s"), "--size", "big"]) == 2
     assert "--size" in capsys.readouterr().err and not (tmp_path / "s").exists()
@@ -253,15 +330,53 @@ def test_adapt_fine_tunes_on_the_whole_scene_before_the_depth_maps(small, tmp_pa
         return original(model, scene, **kw)
 
     monkeypatch.setattr(atvsnet.adapt, "adapt_scene", spy)
-    args = ["--cameras", str(small / "scene"), "--method", "atvsnet", "--checkpoint", "tiny-synthetic",
-            "--num-planes", "32", "--no-progress"]
+    args = [
+        "--cameras",
+        str(small / "scene"),
+        "--method",
+        "atvsnet",
+        "--checkpoint",
+        "tiny-synthetic",
+        "--num-planes",
+        "32",
+        "--no-progress",
+    ]
     plain, adapted = tmp_path / "plain", tmp_path / "adapted"
     assert main(["reconstruct", str(small / "scene" / "images"), "--out", str(plain), *args]) == 0
     assert seen == []
-    assert main(["reconstruct", str(small / "scene" / "images"), "--out", str(adapted), *args, "--adapt", "2"]) == 0
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(small / "scene" / "images"),
+                "--out",
+                str(adapted),
+                *args,
+                "--adapt",
+                "2",
+            ]
+        )
+        == 0
+    )
     views = len(read_mvsnet_cameras(small / "scene").names)
     assert seen == [(views, 2)]
     name = read_mvsnet_cameras(small / "scene").names[0]
-    assert not (read_pfm(plain / "depth" / f"{name}.pfm") == read_pfm(adapted / "depth" / f"{name}.pfm")).all()
-    assert main(["reconstruct", str(small / "scene" / "images"), "--out", str(tmp_path / "c"),
-                 "--cameras", str(small / "scene"), "--adapt", "2", "--no-progress"]) == 2  # classical: refused
+    assert not (
+        read_pfm(plain / "depth" / f"{name}.pfm") == read_pfm(adapted / "depth" / f"{name}.pfm")
+    ).all()
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(small / "scene" / "images"),
+                "--out",
+                str(tmp_path / "c"),
+                "--cameras",
+                str(small / "scene"),
+                "--adapt",
+                "2",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )  # classical: refused

@@ -25,8 +25,12 @@ try:
     HAVE_PYCOLMAP = True
 except ImportError:
     HAVE_PYCOLMAP = False
-needs_pycolmap = pytest.mark.skipif(not HAVE_PYCOLMAP, reason="structure from motion needs pycolmap")
-needs_textures = pytest.mark.skipif(not TextureBank().available, reason="photo textures need scikit-image")
+needs_pycolmap = pytest.mark.skipif(
+    not HAVE_PYCOLMAP, reason="structure from motion needs pycolmap"
+)
+needs_textures = pytest.mark.skipif(
+    not TextureBank().available, reason="photo textures need scikit-image"
+)
 TINY = ["--max-size", "80", "--num-planes", "8", "--no-progress"]
 
 
@@ -57,23 +61,53 @@ def _run(photos, out, *args) -> dict:
 
 # -- maps that know how they were made -------------------------------------------------------------
 
+
 def test_other_method_into_the_same_out_recomputes_every_map(two_scenes, tmp_path):
     a, _ = two_scenes
     out = tmp_path / "out"
     cams = ["--cameras", str(a / "scene")]
     first = _run(a / "scene" / "images", out, *cams, *TINY)
-    classical = {n: read_pfm(out / "depth" / f"{n}.pfm") for n in read_mvsnet_cameras(out / "scene").names}
-    s = _run(a / "scene" / "images", out, *cams, *TINY[:2], "--num-planes", "16", "--no-progress",
-             "--method", "atvsnet", "--checkpoint", "tiny-synthetic")
+    classical = {
+        n: read_pfm(out / "depth" / f"{n}.pfm") for n in read_mvsnet_cameras(out / "scene").names
+    }
+    s = _run(
+        a / "scene" / "images",
+        out,
+        *cams,
+        *TINY[:2],
+        "--num-planes",
+        "16",
+        "--no-progress",
+        "--method",
+        "atvsnet",
+        "--checkpoint",
+        "tiny-synthetic",
+    )
     d = s["depth_maps"]
-    assert first["depth_maps"]["computed"] == 6 and d["computed"] == 6 and d["replaced"] == 6 and d["skipped"] == 0
+    assert (
+        first["depth_maps"]["computed"] == 6
+        and d["computed"] == 6
+        and d["replaced"] == 6
+        and d["skipped"] == 0
+    )
     for n, old in classical.items():
         assert prediction_record(out, n)["method"] == "atvsnet"
         assert not (read_pfm(out / "depth" / f"{n}.pfm") == old).all()
     assert s["method"] == "atvsnet" and s["fused"]["thresholds"]["conf_threshold"] > 0
     # a rerun with the same settings keeps every map
-    again = _run(a / "scene" / "images", out, *cams, *TINY[:2], "--num-planes", "16", "--no-progress",
-                 "--method", "atvsnet", "--checkpoint", "tiny-synthetic")
+    again = _run(
+        a / "scene" / "images",
+        out,
+        *cams,
+        *TINY[:2],
+        "--num-planes",
+        "16",
+        "--no-progress",
+        "--method",
+        "atvsnet",
+        "--checkpoint",
+        "tiny-synthetic",
+    )
     assert again["depth_maps"]["computed"] == 0 and again["depth_maps"]["skipped"] == 6
 
 
@@ -100,7 +134,11 @@ def test_a_different_scene_into_the_same_out_is_rebuilt(two_scenes, tmp_path):
     _run(a / "scene" / "images", out, "--cameras", str(a / "scene"), *TINY)
     ply_a = (out / "fused.ply").read_bytes()
     s = _run(b / "scene" / "images", out, "--cameras", str(b / "scene"), *TINY)
-    assert s["registered"] == 5 and s["depth_maps"]["computed"] == 5 and s["depth_maps"]["skipped"] == 0
+    assert (
+        s["registered"] == 5
+        and s["depth_maps"]["computed"] == 5
+        and s["depth_maps"]["skipped"] == 0
+    )
     got = read_mvsnet_cameras(out / "scene", dtype=torch.float64)
     want = read_mvsnet_cameras(b / "scene", dtype=torch.float64)
     torch.testing.assert_close(got.cam_T_world, want.cam_T_world, atol=1e-6, rtol=0)
@@ -121,22 +159,30 @@ def test_same_names_other_photos_redo_structure_from_motion(sfm_photos, tmp_path
     cams_b = read_mvsnet_cameras(out / "scene", dtype=torch.float64)
     assert sa["registered"] >= 10 and sb["registered"] >= 10
     assert sb["depth_maps"]["computed"] == sb["registered"] and sb["depth_maps"]["skipped"] == 0
-    assert not torch.allclose(cams_a.K[0], cams_b.K[0]) or not torch.allclose(cams_a.cam_T_world, cams_b.cam_T_world)
+    assert not torch.allclose(cams_a.K[0], cams_b.K[0]) or not torch.allclose(
+        cams_a.cam_T_world, cams_b.cam_T_world
+    )
     record = json.loads((out / "sfm" / "sfm.json").read_text())["inputs"]["photos"]
     assert record == {n: mvsgeom.io.photos.file_digest(photos / n) for n in sorted(record)}
 
 
 @needs_pycolmap
-def test_photos_folder_as_out_twice_counts_only_the_photos_and_is_quiet(sfm_photos, tmp_path, capfd):
+def test_photos_folder_as_out_twice_counts_only_the_photos_and_is_quiet(
+    sfm_photos, tmp_path, capfd
+):
     a, _ = sfm_photos
     p = tmp_path / "p"
     shutil.copytree(a / "photos", p)
     capfd.readouterr()
-    assert main(["reconstruct", str(p), "--out", str(p), "--max-size", "80", "--num-planes", "8"]) == 0  # progress on
+    assert (
+        main(["reconstruct", str(p), "--out", str(p), "--max-size", "80", "--num-planes", "8"]) == 0
+    )  # progress on
     err = capfd.readouterr().err
     assert len(err.splitlines()) < 30, err
     log = (p / "sfm" / "colmap.log").read_text()
-    assert "feature_extraction" in log and len(log.splitlines()) > 30  # COLMAP's lines went to the log
+    assert (
+        "feature_extraction" in log and len(log.splitlines()) > 30
+    )  # COLMAP's lines went to the log
     s = _run(p, p, *TINY)
     assert s["photos"] == 12 and s["skipped_files"] == {} and (p / "preview.png").is_file()
     assert s["depth_maps"]["computed"] == 0 and s["depth_maps"]["skipped"] == s["registered"]
@@ -154,13 +200,22 @@ def test_verbose_prints_colmaps_log(sfm_photos, tmp_path, capfd):
 
 # -- bad files named before structure from motion --------------------------------------------------
 
+
 def _png_header(width: int, height: int) -> bytes:
     """A PNG whose IHDR declares width x height (with one tiny IDAT): COLMAP aborts on it."""
+
     def chunk(kind: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        return (
+            struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        )
 
     ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"\0" * 16)) + chunk(b"IEND", b"")
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", ihdr)
+        + chunk(b"IDAT", zlib.compress(b"\0" * 16))
+        + chunk(b"IEND", b"")
+    )
 
 
 def _bad_files(folder: Path, good: Path) -> dict[str, str]:
@@ -171,7 +226,9 @@ def _bad_files(folder: Path, good: Path) -> dict[str, str]:
     return {"notes.jpg": "not an image", "cut.png": "truncated", "huge.png": "30000x30000"}
 
 
-def test_bad_files_are_named_before_structure_from_motion(two_scenes, tmp_path, monkeypatch, capsys):
+def test_bad_files_are_named_before_structure_from_motion(
+    two_scenes, tmp_path, monkeypatch, capsys
+):
     a, _ = two_scenes
     photos = tmp_path / "photos"
     shutil.copytree(a / "photos", photos)
@@ -194,7 +251,9 @@ def test_bad_files_are_named_before_structure_from_motion(two_scenes, tmp_path, 
     assert len(err.strip().splitlines()) == 1 and "skipped 3 file(s)" in err
     for name, why in bad.items():
         assert name in err and why in err
-    assert calls == [sorted(p.name for p in (a / "photos").iterdir())]  # SfM would get only the good photos
+    assert calls == [
+        sorted(p.name for p in (a / "photos").iterdir())
+    ]  # SfM would get only the good photos
 
 
 def test_fewer_than_two_usable_photos_is_an_error_naming_the_rest(tmp_path):
@@ -212,8 +271,11 @@ def test_registered_none_says_what_was_tried(tmp_path):
 
     for i in range(3):  # flat grey: no features at all
         Image.new("RGB", (64, 48), (90, 90, 90)).save(tmp_path / f"flat{i}.png")
-    with pytest.raises(ValueError, match=r"registered no images of the 3 photos tried \(flat0\.png, flat1\.png, "
-                                         r"flat2\.png; SIMPLE_RADIAL.*features per photo: min 0.*colmap\.log"):
+    with pytest.raises(
+        ValueError,
+        match=r"registered no images of the 3 photos tried \(flat0\.png, flat1\.png, "
+        r"flat2\.png; SIMPLE_RADIAL.*features per photo: min 0.*colmap\.log",
+    ):
         mvsgeom.io.sfm_cameras(tmp_path, tmp_path / "work", progress=False)
 
 
@@ -239,13 +301,24 @@ def test_cameras_for_photos_at_twice_the_size_rescale_K_and_say_so(two_scenes, t
     for p in sorted((a / "scene" / "images").iterdir()):
         im = Image.open(p)
         im.resize((im.width * 2, im.height * 2), Image.Resampling.BICUBIC).save(photos / p.name)
-    s = _run(photos, tmp_path / "out", "--cameras", str(a / "scene"), "--max-size", "640", "--num-planes", "8",
-             "--no-progress")
+    s = _run(
+        photos,
+        tmp_path / "out",
+        "--cameras",
+        str(a / "scene"),
+        "--max-size",
+        "640",
+        "--num-planes",
+        "8",
+        "--no-progress",
+    )
     assert len([w for w in s["warnings"] if "K rescaled by 2" in w]) == 6
     K = read_mvsnet_cameras(tmp_path / "out" / "scene", dtype=torch.float64).K
     K0 = read_mvsnet_cameras(a / "scene", dtype=torch.float64).K
     torch.testing.assert_close(K[:, :2, :2], 2 * K0[:, :2, :2], atol=1e-4, rtol=0)  # f doubles
-    torch.testing.assert_close(K[:, :2, 2], 2 * (K0[:, :2, 2] + 0.5) - 0.5, atol=1e-4, rtol=0)  # area rule
+    torch.testing.assert_close(
+        K[:, :2, 2], 2 * (K0[:, :2, 2] + 0.5) - 0.5, atol=1e-4, rtol=0
+    )  # area rule
 
 
 def _colmap_text_model(scene: Path, folder: Path, *, scale: float = 1.0) -> None:
@@ -261,7 +334,9 @@ def _colmap_text_model(scene: Path, folder: Path, *, scale: float = 1.0) -> None
         K, T = cams.K[i - 1], cams.cam_T_world[i - 1]
         lines.append(f"{i} PINHOLE {w} {h} {K[0, 0]} {K[1, 1]} {K[0, 2] + 0.5} {K[1, 2] + 0.5}")
         q = rotation_matrix_to_quaternion(T[:3, :3].contiguous()).tolist()
-        images.append(f"{i} {' '.join(map(str, q))} {' '.join(map(str, T[:3, 3].tolist()))} {i} {n}.png\n\n")
+        images.append(
+            f"{i} {' '.join(map(str, q))} {' '.join(map(str, T[:3, 3].tolist()))} {i} {n}.png\n\n"
+        )
     (folder / "cameras.txt").write_text("\n".join(lines) + "\n")
     (folder / "images.txt").write_text("".join(images))
     (folder / "points3D.txt").write_text("")
@@ -276,16 +351,46 @@ def test_truncated_colmap_models_are_named(two_scenes, tmp_path, capsys):
     binary.mkdir()
     pycolmap.Reconstruction(text).write_binary(binary)
     photos = a / "scene" / "images"
-    intact = _run(photos, tmp_path / "o0", "--cameras", str(binary), "--depth-range", "0.5,20", *TINY)
+    intact = _run(
+        photos, tmp_path / "o0", "--cameras", str(binary), "--depth-range", "0.5,20", *TINY
+    )
     assert intact["registered"] == 6  # the walk of an intact binary model passes
     data = (binary / "images.bin").read_bytes()
     (binary / "images.bin").write_bytes(data[: len(data) // 2])
-    assert main(["reconstruct", str(photos), "--out", str(tmp_path / "o1"), "--cameras", str(binary), *TINY]) == 2
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(photos),
+                "--out",
+                str(tmp_path / "o1"),
+                "--cameras",
+                str(binary),
+                *TINY,
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "images.bin" in err and "truncated" in err and len(err.strip().splitlines()) == 1
     lines = (text / "images.txt").read_text().splitlines(keepends=True)
-    (text / "images.txt").write_text("".join(lines[:2]) + lines[2][:20])  # one image, the next cut mid-line
-    assert main(["reconstruct", str(photos), "--out", str(tmp_path / "o2"), "--cameras", str(text), *TINY]) == 2
+    (text / "images.txt").write_text(
+        "".join(lines[:2]) + lines[2][:20]
+    )  # one image, the next cut mid-line
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(photos),
+                "--out",
+                str(tmp_path / "o2"),
+                "--cameras",
+                str(text),
+                *TINY,
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "images.txt" in err and "line 3" in err
 
@@ -302,20 +407,37 @@ def test_colmap_model_with_photos_of_another_size_is_refused(two_scenes, tmp_pat
     p = sorted(photos.iterdir())[2]
     im = Image.open(p)
     im.resize((im.width * 2, im.height * 2)).save(p)
-    assert main(["reconstruct", str(photos), "--out", str(tmp_path / "o"), "--cameras", str(model), *TINY]) == 2
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(photos),
+                "--out",
+                str(tmp_path / "o"),
+                "--cameras",
+                str(model),
+                *TINY,
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert p.name in err and "256x192" in err and "128x96" in err
 
 
 # -- the rest ----------------------------------------------------------------------------------------
 
+
 def test_leftover_temporaries_of_a_killed_run_are_removed(two_scenes, tmp_path):
     a, _ = two_scenes
     out = tmp_path / "out"
     args = ["--cameras", str(a / "scene"), *TINY]
     _run(a / "scene" / "images", out, *args)
-    left = [out / "depth" / ".00000001.pfm.k9x.tmp", out / "confidence" / ".00000001.pfm.a1.tmp",
-            out / ".fused.ply.zz.tmp"]
+    left = [
+        out / "depth" / ".00000001.pfm.k9x.tmp",
+        out / "confidence" / ".00000001.pfm.a1.tmp",
+        out / ".fused.ply.zz.tmp",
+    ]
     for p in left:
         p.write_bytes(b"half a file")
     _run(a / "scene" / "images", out, *args)
@@ -329,8 +451,21 @@ def test_network_plane_rule_is_checked_before_any_work(tmp_path, monkeypatch, ca
         raise AssertionError("structure from motion started")
 
     monkeypatch.setattr(atvsnet.reconstruct, "photo_cameras", fail)
-    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--method", "atvsnet",
-                 "--num-planes", "20"]) == 2
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(tmp_path),
+                "--out",
+                str(tmp_path / "o"),
+                "--method",
+                "atvsnet",
+                "--num-planes",
+                "20",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "--num-planes" in err and "multiple of 8" in err and not (tmp_path / "o").exists()
 
@@ -341,16 +476,29 @@ def test_intrinsics_values_are_checked_before_any_work(tmp_path, capsys):
     k = tmp_path / "K.txt"
     k.write_text("1500 0 319.5\n0 1490 239.5\n0 0 1\n")
     intr = parse_intrinsics(str(k))
-    assert intr["kind"] == "K" and _lens_model("auto", intr) == "OPENCV"  # fx != fy needs two focal lengths
-    assert _colmap_params("OPENCV", 640, 480, None, intr["K"]) == "1500,1490,320,240,0,0,0,0"  # COLMAP's centres
+    assert (
+        intr["kind"] == "K" and _lens_model("auto", intr) == "OPENCV"
+    )  # fx != fy needs two focal lengths
+    assert (
+        _colmap_params("OPENCV", 640, 480, None, intr["K"]) == "1500,1490,320,240,0,0,0,0"
+    )  # COLMAP's centres
     assert _lens_model("auto", parse_intrinsics("1200")) == "SIMPLE_RADIAL"
     with pytest.raises(ValueError, match="one focal length"):
         _lens_model("SIMPLE_RADIAL", intr)
-    for bad, words in (("-3", "finite and > 0"), (str(tmp_path / "nope.txt"), "not 'auto', 'exif'"),
-                       (str(tmp_path / "photo"), "not 'auto'")):
-        assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--intrinsics", bad]) == 2
+    for bad, words in (
+        ("-3", "finite and > 0"),
+        (str(tmp_path / "nope.txt"), "not 'auto', 'exif'"),
+        (str(tmp_path / "photo"), "not 'auto'"),
+    ):
+        assert (
+            main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--intrinsics", bad])
+            == 2
+        )
         err = capsys.readouterr().err
         assert "--intrinsics" in err and words in err, err
     k.write_text("1 2\n3 4\n")
-    assert main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--intrinsics", str(k)]) == 2
+    assert (
+        main(["reconstruct", str(tmp_path), "--out", str(tmp_path / "o"), "--intrinsics", str(k)])
+        == 2
+    )
     assert "3 x 3" in capsys.readouterr().err and not (tmp_path / "o").exists()

@@ -33,8 +33,12 @@ from mvsgeom.io import detect_format, read_middlebury_par_cameras, read_ply, rea
 ROOT = Path(__file__).resolve().parents[2] / "shared" / "data" / "middlebury-templering"
 if not ROOT.is_dir():
     ROOT = Path("/work/shared/data/middlebury-templering")
-pytestmark = pytest.mark.skipif(not (ROOT / "templeR_par.txt").is_file(), reason="templeRing data not present")
-BOX = torch.tensor([[-0.023121, -0.038009, -0.091940], [0.078626, 0.121636, -0.017395]], dtype=torch.float64)
+pytestmark = pytest.mark.skipif(
+    not (ROOT / "templeR_par.txt").is_file(), reason="templeRing data not present"
+)
+BOX = torch.tensor(
+    [[-0.023121, -0.038009, -0.091940], [0.078626, 0.121636, -0.017395]], dtype=torch.float64
+)
 try:
     import pycolmap  # noqa: F401
 
@@ -72,7 +76,9 @@ def test_par_reader_projects_the_bounding_box_into_every_image():
         uv = (K @ cam)[:2] / z
         assert bool(((z > 0.48) & (z < 0.66)).all()), z  # measured 0.486 .. 0.649 over the 47 views
         assert bool(((uv[0] >= 0) & (uv[0] < 640) & (uv[1] >= 0) & (uv[1] < 480)).all()), uv
-        if i % 4 == 0:  # the temple's bright pixels lie in the projected box (turned back; not turned the other way)
+        if (
+            i % 4 == 0
+        ):  # the temple's bright pixels lie in the projected box (turned back; not turned the other way)
             lo, hi = uv.min(1).values.numpy(), uv.max(1).values.numpy()
             share = []
             for wrong in (False, True):
@@ -83,7 +89,10 @@ def test_par_reader_projects_the_bounding_box_into_every_image():
             assert share[0] >= 0.99 and share[1] < share[0] - 0.05, (cams.names[i], share)
     assert detect_format(ROOT) == "middlebury_par"
     scene = read_scene(ROOT, views=[0, 5])
-    assert scene.size == (640, 480) and scene.names == ("templeR0001.png", "templeR0006.png")  # the files: portrait
+    assert scene.size == (640, 480) and scene.names == (
+        "templeR0001.png",
+        "templeR0006.png",
+    )  # the files: portrait
 
 
 def test_par_reader_names_a_bad_line(tmp_path):
@@ -120,8 +129,22 @@ def test_turned_photos_are_refused_naming_the_photo(tmp_path, capsys):
     from atvsnet.cli import main
 
     par = _subset_par(tmp_path / "cams", [0, 1, 2])
-    assert main(["reconstruct", str(ROOT), "--out", str(tmp_path / "out"), "--cameras", str(par),
-                 "--depth-range", "0.45,0.7", "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "reconstruct",
+                str(ROOT),
+                "--out",
+                str(tmp_path / "out"),
+                "--cameras",
+                str(par),
+                "--depth-range",
+                "0.45,0.7",
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "templeR0001.png is 480x640" in err and "turned by 90 degrees" in err
 
@@ -133,13 +156,23 @@ def _temple_with_cameras(tmp: Path, views: list[int], max_size: int) -> dict:
 
     par = _subset_par(tmp / "cams", views)
     out = tmp / "out"
-    opts = ReconstructOptions(cameras=str(par), depth_range="0.45,0.7", max_size=max_size, num_planes=64, scale=1.0,
-                              conf_threshold=0.2, min_consistent=3, progress=False)
+    opts = ReconstructOptions(
+        cameras=str(par),
+        depth_range="0.45,0.7",
+        max_size=max_size,
+        num_planes=64,
+        scale=1.0,
+        conf_threshold=0.2,
+        min_consistent=3,
+        progress=False,
+    )
     s = reconstruct(_photos(tmp / "photos", views), out, opts)
     pts = torch.as_tensor(read_ply(out / "fused.ply")[0], dtype=torch.float64)
     share, share_2pct = inside_box_share(pts), inside_box_share(pts, 0.02)
-    print(f"temple --cameras, {len(views)} views at {max_size}: {len(pts)} points, {share:.4f} inside the box, "
-          f"{share_2pct:.4f} inside it grown by 2 % of its diagonal, {s['seconds']}")
+    print(
+        f"temple --cameras, {len(views)} views at {max_size}: {len(pts)} points, {share:.4f} inside the box, "
+        f"{share_2pct:.4f} inside it grown by 2 % of its diagonal, {s['seconds']}"
+    )
     return {"share": share, "share_2pct": share_2pct, "points": len(pts), "summary": s}
 
 
@@ -172,8 +205,10 @@ def test_temple_structure_from_motion_matches_the_calibration(tmp_path):
     sim = mvsgeom.similarity_align(c_rec, centres[idx])
     err = (sim.apply(c_rec) - centres[idx]).norm(dim=1)
     report = json.loads((tmp_path / "sfm" / "sfm.json").read_text())["report"]["cameras"]
-    print(f"temple SfM: {len(cams.names)}/{len(views)} registered, centre error max {float(err.max()) / radius:.4%} "
-          f"mean {float(err.mean()) / radius:.4%} of the ring radius {radius:.4f}; focal {report[0]['fx']:.1f} "
-          f"(calibration 1520.4 / 1525.9)")
+    print(
+        f"temple SfM: {len(cams.names)}/{len(views)} registered, centre error max {float(err.max()) / radius:.4%} "
+        f"mean {float(err.mean()) / radius:.4%} of the ring radius {radius:.4f}; focal {report[0]['fx']:.1f} "
+        f"(calibration 1520.4 / 1525.9)"
+    )
     assert len(cams.names) >= 0.9 * len(views)
     assert float(err.max()) <= 0.01 * radius

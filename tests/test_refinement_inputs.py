@@ -13,7 +13,9 @@ from mvsgeom import plane_span
 @pytest.mark.parametrize("interval", [0.01, 0.25, -0.05])
 def test_plane_span_is_interval_times_D(D, interval):
     planes = (0.7 + interval * torch.arange(D, dtype=torch.float64))[None]
-    assert torch.allclose(plane_span(planes), torch.tensor([abs(interval) * D], dtype=torch.float64))
+    assert torch.allclose(
+        plane_span(planes), torch.tensor([abs(interval) * D], dtype=torch.float64)
+    )
 
 
 def test_geometric_inputs_are_in_units_of_the_span():
@@ -29,4 +31,6 @@ def test_geometric_inputs_are_in_units_of_the_span():
     assert torch.allclose(x[0, 0], (0.3 - d_i).abs().expand(D, 8, 16) / unit)  # V_g^ref
     assert torch.allclose(x[0, 1], (0.2 - d_i).abs().expand(D, 8, 16) / unit)  # V_g^src
     assert torch.allclose(x[0, 2], torch.full((D, 8, 16), 0.1 / unit, dtype=torch.float64))  # e_g
-    assert torch.allclose(x[0, 3], torch.full((D, 8, 16), (0.3 - d0) / unit, dtype=torch.float64))  # d_ref
+    assert torch.allclose(
+        x[0, 3], torch.full((D, 8, 16), (0.3 - d0) / unit, dtype=torch.float64)
+    )  # d_ref

@@ -11,8 +11,16 @@ import atvsnet.train
 from atvsnet import checkpoint as ckpt_io
 from atvsnet.train import TrainOptions, train
 
-FAST = dict(config="tiny", height=32, width=64, num_planes=8, batch_size=1, log_every=1, progress=False,
-            synthetic={"num_objects": (1, 2)})
+FAST = dict(
+    config="tiny",
+    height=32,
+    width=64,
+    num_planes=8,
+    batch_size=1,
+    log_every=1,
+    progress=False,
+    synthetic={"num_objects": (1, 2)},
+)
 
 
 def test_resume_restores_the_saved_rng_states(tmp_path, monkeypatch):
@@ -33,7 +41,9 @@ def test_resume_restores_the_saved_rng_states(tmp_path, monkeypatch):
     np.random.seed(777)
     np.random.rand(3)  # a numpy state mid-stream
     random.seed(777)
-    state["rng"] = [atvsnet.train._rng_state(torch.device("cpu"))]  # the checkpoint's plain-data layout
+    state["rng"] = [
+        atvsnet.train._rng_state(torch.device("cpu"))
+    ]  # the checkpoint's plain-data layout
     ckpt_io.save_atomic(state, out / ckpt_io.LAST)
     saved = ckpt_io.load_checkpoint(out / ckpt_io.LAST)["rng"][0]
     # scramble every generator, then resume a run that has no step left: only the restore runs
@@ -45,8 +55,12 @@ def test_resume_restores_the_saved_rng_states(tmp_path, monkeypatch):
     torch_now, numpy_now, python_now = restored[0]
     assert torch.equal(torch_now, torch.as_tensor(saved["torch"]))
     n = saved["numpy"]
-    assert numpy_now[0] == n["name"] and np.array_equal(numpy_now[1], np.asarray(n["keys"], dtype=np.uint32))
+    assert numpy_now[0] == n["name"] and np.array_equal(
+        numpy_now[1], np.asarray(n["keys"], dtype=np.uint32)
+    )
     assert tuple(numpy_now[2:]) == (n["pos"], n["has_gauss"], n["cached_gaussian"])
     version, internal, gauss = saved["python"]
     assert python_now == (version, tuple(internal), gauss)
-    assert not torch.equal(torch_now, torch.manual_seed(12345).get_state())  # the saved state is a distinct one
+    assert not torch.equal(
+        torch_now, torch.manual_seed(12345).get_state()
+    )  # the saved state is a distinct one

@@ -27,7 +27,11 @@ NAN, INF = float("nan"), float("inf")
 
 
 def _K(B=1, dtype=F64):
-    return torch.tensor([[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]], dtype=dtype).expand(B, 3, 3).clone()
+    return (
+        torch.tensor([[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]], dtype=dtype)
+        .expand(B, 3, 3)
+        .clone()
+    )
 
 
 def _T(B=1, dtype=F64):
@@ -53,22 +57,30 @@ def test_geometric_cost_volume_masks_invalid_planes(bad, sample_at):
     broken[0, 1] = BAD_PLANES[bad]
     args = (_disp(), _disp(), broken, _K(), _K(), _T())
     vol, mask = mvsgeom.geometric_cost_volume(*args, sample_at=sample_at)
-    ref_vol, ref_mask = mvsgeom.geometric_cost_volume(_disp(), _disp(), planes, _K(), _K(), _T(), sample_at=sample_at)
+    ref_vol, ref_mask = mvsgeom.geometric_cost_volume(
+        _disp(), _disp(), planes, _K(), _K(), _T(), sample_at=sample_at
+    )
     assert torch.isfinite(vol).all()
     assert not mask[:, :, 1].any() and (vol[:, :, 1] == 0).all()
     keep = [0, 2]  # the other planes are untouched
-    assert torch.equal(vol[:, :, keep], ref_vol[:, :, keep]) and torch.equal(mask[:, :, keep], ref_mask[:, :, keep])
+    assert torch.equal(vol[:, :, keep], ref_vol[:, :, keep]) and torch.equal(
+        mask[:, :, keep], ref_mask[:, :, keep]
+    )
     # gradients stay finite too
     p = broken.clone().requires_grad_()
     d = _disp().requires_grad_()
-    mvsgeom.geometric_cost_volume(d, _disp(), p, _K(), _K(), _T(), sample_at=sample_at)[0].sum().backward()
+    mvsgeom.geometric_cost_volume(d, _disp(), p, _K(), _K(), _T(), sample_at=sample_at)[
+        0
+    ].sum().backward()
     assert torch.isfinite(p.grad).all() and torch.isfinite(d.grad).all()
 
 
 @pytest.mark.parametrize("bad", list(BAD_PLANES))
 def test_plane_sweep_masks_invalid_planes(bad):
     planes = torch.tensor([[0.2, BAD_PLANES[bad], 0.8]], dtype=F64)
-    warped, mask = mvsgeom.plane_sweep(torch.rand(1, 2, 24, 32, dtype=F64), planes, _K(), _K(), _T())
+    warped, mask = mvsgeom.plane_sweep(
+        torch.rand(1, 2, 24, 32, dtype=F64), planes, _K(), _K(), _T()
+    )
     assert torch.isfinite(warped).all() and not mask[:, 1].any() and (warped[:, :, 1] == 0).all()
     assert mask[:, 0].any()
 
@@ -126,11 +138,15 @@ def _two_view_ops():
     img, d = torch.rand(1, 3, 24, 32, dtype=F64), _disp()
     planes = torch.tensor([[0.2, 0.5, 0.8]], dtype=F64)
     return {
-        "project_disparity": lambda Kr, Ks, T: mvsgeom.project_disparity(planes, Kr, Ks, T, size=(24, 32)),
+        "project_disparity": lambda Kr, Ks, T: mvsgeom.project_disparity(
+            planes, Kr, Ks, T, size=(24, 32)
+        ),
         "warp_by_disparity": lambda Kr, Ks, T: mvsgeom.warp_by_disparity(img, d, Kr, Ks, T),
         "rescale_disparity": lambda Kr, Ks, T: mvsgeom.rescale_disparity(d, Kr, Ks, T),
         "plane_sweep": lambda Kr, Ks, T: mvsgeom.plane_sweep(img, planes, Kr, Ks, T),
-        "geometric_cost_volume": lambda Kr, Ks, T: mvsgeom.geometric_cost_volume(d, d, planes, Kr, Ks, T),
+        "geometric_cost_volume": lambda Kr, Ks, T: mvsgeom.geometric_cost_volume(
+            d, d, planes, Kr, Ks, T
+        ),
         "photometric_error": lambda Kr, Ks, T: mvsgeom.photometric_error(img, img, d, Kr, Ks, T),
         "geometric_error": lambda Kr, Ks, T: mvsgeom.geometric_error(d, d, Kr, Ks, T),
     }
@@ -146,9 +162,15 @@ def _multi_view_ops():
     maps = torch.full((1, 2, 1, 24, 32), 0.5, dtype=F64)
     images = torch.rand(2, 3, 24, 32, dtype=F64)
     return {
-        "visual_hull": lambda K, T: mvsgeom.visual_hull(planes, maps, *(x[None] for x in views(K, T))),
-        "fuse_depth_maps": lambda K, T: mvsgeom.fuse_depth_maps(torch.full((2, 1, 24, 32), 2.0, dtype=F64), *views(K, T)),
-        "classical_mvs": lambda K, T: mvsgeom.classical_mvs(images, *views(K, T), planes[0], scale=1.0, aggregation="none"),
+        "visual_hull": lambda K, T: mvsgeom.visual_hull(
+            planes, maps, *(x[None] for x in views(K, T))
+        ),
+        "fuse_depth_maps": lambda K, T: mvsgeom.fuse_depth_maps(
+            torch.full((2, 1, 24, 32), 2.0, dtype=F64), *views(K, T)
+        ),
+        "classical_mvs": lambda K, T: mvsgeom.classical_mvs(
+            images, *views(K, T), planes[0], scale=1.0, aggregation="none"
+        ),
         "relative_pose": lambda K, T: mvsgeom.relative_pose(torch.eye(4, dtype=F64)[None], T),
     }
 
@@ -227,7 +249,9 @@ def test_plane_sweep_empty_dimensions(case):
 @pytest.mark.parametrize("empty", ["B", "H", "W"])
 def test_depth_metrics_empty_dimensions(empty):
     shape = {"B": (0, 1, 4, 4), "H": (2, 1, 0, 4), "W": (2, 1, 4, 0)}[empty]
-    m = mvsgeom.depth_metrics(torch.ones(shape), torch.ones(shape), torch.ones(shape, dtype=torch.bool))
+    m = mvsgeom.depth_metrics(
+        torch.ones(shape), torch.ones(shape), torch.ones(shape, dtype=torch.bool)
+    )
     for name in (*mvsgeom.METRIC_NAMES, "valid_pixels"):
         assert m[name].shape == (shape[0],) and (m[name] == 0).all()
 
@@ -293,11 +317,20 @@ def _net(norm="batch", dtype=torch.float32):
 def _net_inputs(B=1, H=32, W=64, D=8, dtype=torch.float32, seed=0):
     g = torch.Generator().manual_seed(seed)
     V = 2
-    K = torch.tensor([[0.8 * W, 0, (W - 1) / 2], [0, 0.8 * W, (H - 1) / 2], [0, 0, 1]], dtype=dtype).expand(B, V, 3, 3).clone()
+    K = (
+        torch.tensor([[0.8 * W, 0, (W - 1) / 2], [0, 0.8 * W, (H - 1) / 2], [0, 0, 1]], dtype=dtype)
+        .expand(B, V, 3, 3)
+        .clone()
+    )
     T = torch.eye(4, dtype=dtype).repeat(B, V, 1, 1)
     T[:, 1, 0, 3] = -0.1
     planes = mvsgeom.disparity_planes(0.15, 0.05, D).to(dtype).expand(B, D).clone()
-    return dict(images=torch.rand(B, V, 3, H, W, generator=g, dtype=dtype), K=K, cam_T_world=T, planes=planes)
+    return dict(
+        images=torch.rand(B, V, 3, H, W, generator=g, dtype=dtype),
+        K=K,
+        cam_T_world=T,
+        planes=planes,
+    )
 
 
 def _with(inputs, **changes):
@@ -305,20 +338,78 @@ def _with(inputs, **changes):
 
 
 ATVSNET_REFUSALS = {
-    "B=0": (lambda x: _with(x, images=x["images"][:0], K=x["K"][:0], cam_T_world=x["cam_T_world"][:0], planes=x["planes"][:0]), mvsgeom.ShapeError, "^images: batch size"),
-    "H=0": (lambda x: _with(x, images=x["images"][..., :0, :]), mvsgeom.ShapeError, "^images: H and W"),
-    "W=0": (lambda x: _with(x, images=x["images"][..., :0]), mvsgeom.ShapeError, "^images: H and W"),
-    "D=0": (lambda x: _with(x, planes=x["planes"][:, :0]), mvsgeom.ShapeError, "^planes: .*positive multiple of 8"),
-    "32x32": (lambda x: _with(x, images=x["images"][..., :32]), mvsgeom.ShapeError, "^images: 32x32 is below the minimum size 32x64"),
-    "uint8 images": (lambda x: _with(x, images=(x["images"] * 255).to(torch.uint8)), mvsgeom.ShapeError, "^images: expected floating-point"),
-    "int planes": (lambda x: _with(x, planes=x["planes"].long()), mvsgeom.ShapeError, "^planes: expected a floating-point"),
+    "B=0": (
+        lambda x: _with(
+            x,
+            images=x["images"][:0],
+            K=x["K"][:0],
+            cam_T_world=x["cam_T_world"][:0],
+            planes=x["planes"][:0],
+        ),
+        mvsgeom.ShapeError,
+        "^images: batch size",
+    ),
+    "H=0": (
+        lambda x: _with(x, images=x["images"][..., :0, :]),
+        mvsgeom.ShapeError,
+        "^images: H and W",
+    ),
+    "W=0": (
+        lambda x: _with(x, images=x["images"][..., :0]),
+        mvsgeom.ShapeError,
+        "^images: H and W",
+    ),
+    "D=0": (
+        lambda x: _with(x, planes=x["planes"][:, :0]),
+        mvsgeom.ShapeError,
+        "^planes: .*positive multiple of 8",
+    ),
+    "32x32": (
+        lambda x: _with(x, images=x["images"][..., :32]),
+        mvsgeom.ShapeError,
+        "^images: 32x32 is below the minimum size 32x64",
+    ),
+    "uint8 images": (
+        lambda x: _with(x, images=(x["images"] * 255).to(torch.uint8)),
+        mvsgeom.ShapeError,
+        "^images: expected floating-point",
+    ),
+    "int planes": (
+        lambda x: _with(x, planes=x["planes"].long()),
+        mvsgeom.ShapeError,
+        "^planes: expected a floating-point",
+    ),
     "float64 K": (lambda x: _with(x, K=x["K"].double()), mvsgeom.ShapeError, "^cam_T_world: dtype"),
-    "nan plane": (lambda x: _with(x, planes=x["planes"].index_fill(1, torch.tensor([3]), NAN)), ValueError, "^planes: expected finite"),
-    "inf plane": (lambda x: _with(x, planes=x["planes"].index_fill(1, torch.tensor([3]), INF)), ValueError, "^planes: expected finite"),
-    "nan K": (lambda x: _with(x, K=x["K"].index_fill(3, torch.tensor([2]), NAN)), ValueError, "^K: .*NaN or inf"),
-    "singular K": (lambda x: _with(x, K=x["K"] * torch.tensor([0.0, 1, 1])[:, None]), ValueError, "^K: .*pinhole"),
-    "nan pose": (lambda x: _with(x, cam_T_world=x["cam_T_world"].index_fill(3, torch.tensor([3]), NAN)), ValueError, "^cam_T_world: .*NaN or inf"),
-    "scaled pose": (lambda x: _with(x, cam_T_world=x["cam_T_world"] * torch.tensor([2.0, 2, 2, 1])[:, None]), ValueError, "^cam_T_world: .*rigid"),
+    "nan plane": (
+        lambda x: _with(x, planes=x["planes"].index_fill(1, torch.tensor([3]), NAN)),
+        ValueError,
+        "^planes: expected finite",
+    ),
+    "inf plane": (
+        lambda x: _with(x, planes=x["planes"].index_fill(1, torch.tensor([3]), INF)),
+        ValueError,
+        "^planes: expected finite",
+    ),
+    "nan K": (
+        lambda x: _with(x, K=x["K"].index_fill(3, torch.tensor([2]), NAN)),
+        ValueError,
+        "^K: .*NaN or inf",
+    ),
+    "singular K": (
+        lambda x: _with(x, K=x["K"] * torch.tensor([0.0, 1, 1])[:, None]),
+        ValueError,
+        "^K: .*pinhole",
+    ),
+    "nan pose": (
+        lambda x: _with(x, cam_T_world=x["cam_T_world"].index_fill(3, torch.tensor([3]), NAN)),
+        ValueError,
+        "^cam_T_world: .*NaN or inf",
+    ),
+    "scaled pose": (
+        lambda x: _with(x, cam_T_world=x["cam_T_world"] * torch.tensor([2.0, 2, 2, 1])[:, None]),
+        ValueError,
+        "^cam_T_world: .*rigid",
+    ),
 }
 
 
@@ -365,8 +456,12 @@ def test_batch_norm_still_uses_batch_statistics_in_training():
 
     norm = make_norm("batch", 4, dims=2, affine=False)
     x = torch.randn(3, 4, 5, 5)
-    torch.testing.assert_close(norm.train()(x), torch.nn.functional.batch_norm(x, None, None, training=True))
-    torch.testing.assert_close(norm.eval()(x), torch.cat([norm.train()(x[i : i + 1]) for i in range(3)]))
+    torch.testing.assert_close(
+        norm.train()(x), torch.nn.functional.batch_norm(x, None, None, training=True)
+    )
+    torch.testing.assert_close(
+        norm.eval()(x), torch.cat([norm.train()(x[i : i + 1]) for i in range(3)])
+    )
 
 
 # -- point clouds ---------------------------------------------------------------------------------
@@ -387,20 +482,31 @@ def test_pointcloud_metrics_refuses_non_finite_points(which, bad):
 
 _HEAD = "ply\nformat ascii 1.0\n"
 PLY_CASES = {
-    "negative count": _HEAD + "element vertex -3\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
-    "non-numeric count": _HEAD + "element vertex lots\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
-    "fractional count": _HEAD + "element vertex 1.5\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
-    "short element line": _HEAD + "element vertex\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
-    "short property line": _HEAD + "element vertex 1\nproperty float\nproperty float y\nproperty float z\nend_header\n0 0 0\n",
-    "short list property": _HEAD + "element vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+    "negative count": _HEAD
+    + "element vertex -3\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+    "non-numeric count": _HEAD
+    + "element vertex lots\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+    "fractional count": _HEAD
+    + "element vertex 1.5\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+    "short element line": _HEAD
+    + "element vertex\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+    "short property line": _HEAD
+    + "element vertex 1\nproperty float\nproperty float y\nproperty float z\nend_header\n0 0 0\n",
+    "short list property": _HEAD
+    + "element vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
     "element face 0\nproperty list uchar\nend_header\n0 0 0\n",
-    "non-numeric value": _HEAD + "element vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 zero 0\n",
-    "short vertex line": _HEAD + "element vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n1 1\n",
-    "uchar colour 300": _HEAD + "element vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+    "non-numeric value": _HEAD
+    + "element vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 zero 0\n",
+    "short vertex line": _HEAD
+    + "element vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n1 1\n",
+    "uchar colour 300": _HEAD
+    + "element vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
     "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n0 0 0 300 0 0\n",
-    "negative colour": _HEAD + "element vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+    "negative colour": _HEAD
+    + "element vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
     "property int red\nproperty int green\nproperty int blue\nend_header\n0 0 0 -1 0 0\n",
-    "float colour 2.0": _HEAD + "element vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+    "float colour 2.0": _HEAD
+    + "element vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
     "property float red\nproperty float green\nproperty float blue\nend_header\n0 0 0 2.0 0 0\n",
     "not a ply": "hello\n",
     "no end_header": _HEAD + "element vertex 1\n",
@@ -418,8 +524,10 @@ def test_read_ply_errors_name_the_file(tmp_path, case):
 
 def test_read_ply_binary_ushort_colours_out_of_range(tmp_path):
     path = tmp_path / "wide.ply"
-    head = ("ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
-            "property float z\nproperty ushort red\nproperty ushort green\nproperty ushort blue\nend_header\n")
+    head = (
+        "ply\nformat binary_little_endian 1.0\nelement vertex 1\nproperty float x\nproperty float y\n"
+        "property float z\nproperty ushort red\nproperty ushort green\nproperty ushort blue\nend_header\n"
+    )
     path.write_bytes(head.encode() + struct.pack("<3f3H", 0, 0, 0, 300, 0, 0))
     with pytest.raises(mvsgeom.io.PLYError, match=f"^{path}: colour 'red'"):
         mvsgeom.io.read_ply(path)
@@ -427,8 +535,10 @@ def test_read_ply_binary_ushort_colours_out_of_range(tmp_path):
 
 def test_read_ply_float_colours_in_unit_range_are_scaled(tmp_path):
     path = tmp_path / "float.ply"
-    path.write_text(_HEAD + "element vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
-                    "property float red\nproperty float green\nproperty float blue\nend_header\n1 2 3 0 0.5 1\n")
+    path.write_text(
+        _HEAD + "element vertex 1\nproperty float x\nproperty float y\nproperty float z\n"
+        "property float red\nproperty float green\nproperty float blue\nend_header\n1 2 3 0 0.5 1\n"
+    )
     points, colors = mvsgeom.io.read_ply(path)
     assert points.tolist() == [[1.0, 2.0, 3.0]] and colors.tolist() == [[0, 128, 255]]
 
@@ -438,10 +548,17 @@ def test_read_ply_float_colours_in_unit_range_are_scaled(tmp_path):
 
 def _png_header_only(width: int, height: int) -> bytes:
     def chunk(kind: bytes, data: bytes) -> bytes:
-        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        return (
+            struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        )
 
     ihdr = struct.pack(">IIBBBBB", width, height, 8, 2, 0, 0, 0)
-    return b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b"")) + chunk(b"IEND", b"")
+    return (
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", ihdr)
+        + chunk(b"IDAT", zlib.compress(b""))
+        + chunk(b"IEND", b"")
+    )
 
 
 def test_png_declaring_30000_squared_is_refused_naming_the_file(tmp_path):
@@ -460,9 +577,9 @@ def test_camera_checks_are_exact_under_autocast():
     """A valid pose passes under bfloat16 autocast (the check's R^T R is not computed in bf16)."""
     a = torch.tensor(0.7)
     T = torch.eye(4)[None].clone()
-    T[0, :3, :3] = torch.tensor([[a.cos(), -a.sin(), 0], [a.sin(), a.cos(), 0], [0, 0, 1]]) @ torch.tensor(
-        [[1, 0, 0], [0, a.cos(), -a.sin()], [0, a.sin(), a.cos()]]
-    )
+    T[0, :3, :3] = torch.tensor(
+        [[a.cos(), -a.sin(), 0], [a.sin(), a.cos(), 0], [0, 0, 1]]
+    ) @ torch.tensor([[1, 0, 0], [0, a.cos(), -a.sin()], [0, a.sin(), a.cos()]])
     with torch.autocast("cpu", dtype=torch.bfloat16):
         mvsgeom.check_rigid(T=T)
         mvsgeom.check_intrinsics(K=_K(dtype=torch.float32))

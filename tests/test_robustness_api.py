@@ -25,7 +25,11 @@ BAD = {"nan": NAN, "inf": INF, "-inf": -INF}
 
 
 def _K(B=1, dtype=F64):
-    return torch.tensor([[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]], dtype=dtype).expand(B, 3, 3).clone()
+    return (
+        torch.tensor([[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]], dtype=dtype)
+        .expand(B, 3, 3)
+        .clone()
+    )
 
 
 def _T(B=1, dtype=F64):
@@ -82,7 +86,9 @@ def test_plane_sweep_hole_in_one_channel_masks_every_channel():
 
 
 def test_plane_sweep_of_an_all_nan_source_is_all_masked_zeros():
-    warped, mask = mvsgeom.plane_sweep(torch.full((1, 2, 24, 32), NAN, dtype=F64), _planes(), _K(), _K(), _T())
+    warped, mask = mvsgeom.plane_sweep(
+        torch.full((1, 2, 24, 32), NAN, dtype=F64), _planes(), _K(), _K(), _T()
+    )
     assert not mask.any() and (warped == 0).all()
 
 
@@ -96,11 +102,21 @@ def test_plane_sweep_chunked_equals_unchunked_with_a_hole():
 @pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
 def test_plane_sweep_half_precision_hole(dtype):
     broken = _with_hole(_src(dtype=torch.float32), NAN).to(dtype)
-    warped, mask = mvsgeom.plane_sweep(broken, _planes(torch.float32), _K(dtype=torch.float32),
-                                       _K(dtype=torch.float32), _T(dtype=torch.float32))
+    warped, mask = mvsgeom.plane_sweep(
+        broken,
+        _planes(torch.float32),
+        _K(dtype=torch.float32),
+        _K(dtype=torch.float32),
+        _T(dtype=torch.float32),
+    )
     assert warped.dtype == dtype and torch.isfinite(warped).all() and mask.any()
-    _, clean_mask = mvsgeom.plane_sweep(_src(dtype=torch.float32).to(dtype), _planes(torch.float32),
-                                        _K(dtype=torch.float32), _K(dtype=torch.float32), _T(dtype=torch.float32))
+    _, clean_mask = mvsgeom.plane_sweep(
+        _src(dtype=torch.float32).to(dtype),
+        _planes(torch.float32),
+        _K(dtype=torch.float32),
+        _K(dtype=torch.float32),
+        _T(dtype=torch.float32),
+    )
     assert (clean_mask & ~mask).any()
 
 
@@ -141,8 +157,9 @@ def _disparity(value=0.43):
 def test_warp_by_disparity_hole(mode, bad):
     broken = _with_hole(_src(), BAD[bad])
     warped, mask = mvsgeom.warp_by_disparity(broken, _disparity(), _K(), _K(), _T(), mode=mode)
-    a, mask_a = mvsgeom.warp_by_disparity(_filled(broken, ~torch.isfinite(broken), 0.0), _disparity(), _K(), _K(),
-                                         _T(), mode=mode)
+    a, mask_a = mvsgeom.warp_by_disparity(
+        _filled(broken, ~torch.isfinite(broken), 0.0), _disparity(), _K(), _K(), _T(), mode=mode
+    )
     assert torch.isfinite(warped).all() and (mask_a & ~mask).any() and not (mask & ~mask_a).any()
     m = mask.expand_as(warped)
     assert torch.equal(warped[m], a[m]) and (warped[~m] == 0).all()
@@ -154,7 +171,9 @@ def test_warp_by_disparity_gradcheck_with_a_hole():
     K = torch.tensor([[[20.0, 0, 7.5], [0, 20.0, 5.5], [0, 0, 1]]], dtype=F64)
 
     def f(x, d):
-        return mvsgeom.warp_by_disparity(torch.where(hole, torch.full_like(x, INF), x), d, K, K, _T())[0]
+        return mvsgeom.warp_by_disparity(
+            torch.where(hole, torch.full_like(x, INF), x), d, K, K, _T()
+        )[0]
 
     x = torch.rand(1, 2, 12, 16, dtype=F64, requires_grad=True)
     d = (0.3 + 0.2 * torch.rand(1, 1, 12, 16, dtype=F64)).requires_grad_()
@@ -174,9 +193,12 @@ def test_photometric_error_with_a_non_finite_reference_pixel(bad):
 
 
 def test_photometric_error_with_a_non_finite_source_pixel():
-    e, m = mvsgeom.photometric_error(_src(C=3, seed=1), _with_hole(_src(C=3, seed=2), NAN), _disparity(), _K(), _K(),
-                                     _T())
-    _, m0 = mvsgeom.photometric_error(_src(C=3, seed=1), _src(C=3, seed=2), _disparity(), _K(), _K(), _T())
+    e, m = mvsgeom.photometric_error(
+        _src(C=3, seed=1), _with_hole(_src(C=3, seed=2), NAN), _disparity(), _K(), _K(), _T()
+    )
+    _, m0 = mvsgeom.photometric_error(
+        _src(C=3, seed=1), _src(C=3, seed=2), _disparity(), _K(), _K(), _T()
+    )
     assert torch.isfinite(e).all() and (m0 & ~m).any()
 
 
@@ -186,7 +208,9 @@ def test_photometric_error_gradcheck_with_a_nan_reference_pixel():
     hole[0, :, 3, 3] = True
 
     def f(ref, src, d):
-        return mvsgeom.photometric_error(torch.where(hole, torch.full_like(ref, NAN), ref), src, d, K, K, _T())[0]
+        return mvsgeom.photometric_error(
+            torch.where(hole, torch.full_like(ref, NAN), ref), src, d, K, K, _T()
+        )[0]
 
     g = torch.Generator().manual_seed(3)
     ref = torch.rand(1, 3, 12, 16, generator=g, dtype=F64, requires_grad=True)
@@ -203,8 +227,9 @@ def test_classical_mvs_with_a_nan_pixel_is_finite():
     images[1, 0, 12, 16] = NAN
     K = torch.cat([_K(), _K()])
     T = torch.cat([torch.eye(4, dtype=F64)[None], _T()])
-    disp, conf = mvsgeom.classical_mvs(images, K, T, torch.linspace(0.1, 0.8, 8, dtype=F64), scale=1.0,
-                                       aggregation="none")
+    disp, conf = mvsgeom.classical_mvs(
+        images, K, T, torch.linspace(0.1, 0.8, 8, dtype=F64), scale=1.0, aggregation="none"
+    )
     assert torch.isfinite(disp).all() and torch.isfinite(conf).all()
 
 
@@ -231,7 +256,9 @@ def _fusion_inputs():
 @pytest.mark.parametrize("bad", list(BAD))
 def test_fuse_depth_maps_all_non_finite_colours_are_zero_and_counted(bad):
     depths, K, T = _fusion_inputs()
-    cloud = mvsgeom.fuse_depth_maps(depths, K, T, min_consistent=1, images=torch.full((2, 3, 24, 32), BAD[bad], dtype=F64))
+    cloud = mvsgeom.fuse_depth_maps(
+        depths, K, T, min_consistent=1, images=torch.full((2, 3, 24, 32), BAD[bad], dtype=F64)
+    )
     plain = mvsgeom.fuse_depth_maps(depths, K, T, min_consistent=1)
     assert len(cloud) == len(plain) > 0 and torch.equal(cloud.points, plain.points)
     assert (cloud.colors == 0).all() and cloud.report["nonfinite_color"] == len(cloud)
@@ -245,8 +272,14 @@ def test_fuse_depth_maps_one_nan_colour_leaves_the_others():
     a = mvsgeom.fuse_depth_maps(depths, K, T, min_consistent=1, images=broken)
     b = mvsgeom.fuse_depth_maps(depths, K, T, min_consistent=1, images=images)
     hit = (a.view == 0) & (a.pixel[:, 0] == 9) & (a.pixel[:, 1] == 8)
-    assert int(hit.sum()) == 1 and a.report["nonfinite_color"] == 1 and b.report["nonfinite_color"] == 0
-    assert a.colors[hit][0, 2] == 0 and torch.equal(a.colors[hit][0, :2], b.colors[hit][0, :2])  # per value
+    assert (
+        int(hit.sum()) == 1
+        and a.report["nonfinite_color"] == 1
+        and b.report["nonfinite_color"] == 0
+    )
+    assert a.colors[hit][0, 2] == 0 and torch.equal(
+        a.colors[hit][0, :2], b.colors[hit][0, :2]
+    )  # per value
     assert torch.equal(a.colors[~hit], b.colors[~hit])
 
 
@@ -266,15 +299,26 @@ EMPTY = {  # (B, C, source size, reference map size)
 @pytest.mark.parametrize("case", list(EMPTY))
 def test_warp_by_disparity_empty_dimensions(case):
     B, C, (Hs, Ws), (H, W) = EMPTY[case]
-    warped, mask = mvsgeom.warp_by_disparity(torch.rand(B, C, Hs, Ws, dtype=F64),
-                                             torch.full((B, 1, H, W), 0.5, dtype=F64), _K(B), _K(B), _T(B))
+    warped, mask = mvsgeom.warp_by_disparity(
+        torch.rand(B, C, Hs, Ws, dtype=F64),
+        torch.full((B, 1, H, W), 0.5, dtype=F64),
+        _K(B),
+        _K(B),
+        _T(B),
+    )
     assert warped.shape == (B, C, H, W) and mask.shape == (B, 1, H, W)
     assert not mask.any() and (warped == 0).all()
 
 
 def test_photometric_error_of_empty_images():
-    e, m = mvsgeom.photometric_error(torch.rand(1, 3, 0, 32, dtype=F64), torch.rand(1, 3, 0, 32, dtype=F64),
-                                     torch.rand(1, 1, 0, 32, dtype=F64), _K(), _K(), _T())
+    e, m = mvsgeom.photometric_error(
+        torch.rand(1, 3, 0, 32, dtype=F64),
+        torch.rand(1, 3, 0, 32, dtype=F64),
+        torch.rand(1, 1, 0, 32, dtype=F64),
+        _K(),
+        _K(),
+        _T(),
+    )
     assert e.shape == (1, 3, 0, 32) and m.shape == (1, 1, 0, 32)
 
 
@@ -366,10 +410,16 @@ def test_atvsnet_non_finite_reference_pixel_is_masked_and_marked(bad):
         want = net(**{**x, "images": zeroed})
     for f in FIELDS:
         assert torch.isfinite(getattr(out, f)).all(), f
-    assert out.disparity[0, 0, 5, 7] == 0 and out.confidence[0, 0, 5, 7] == 0 and out.depth[0, 0, 5, 7] == 0
+    assert (
+        out.disparity[0, 0, 5, 7] == 0
+        and out.confidence[0, 0, 5, 7] == 0
+        and out.depth[0, 0, 5, 7] == 0
+    )
     keep = torch.ones_like(out.disparity, dtype=torch.bool)
     keep[0, 0, 5, 7] = False
-    assert torch.equal(out.disparity[keep], want.disparity[keep]) and (out.disparity[keep] > 0).all()
+    assert (
+        torch.equal(out.disparity[keep], want.disparity[keep]) and (out.disparity[keep] > 0).all()
+    )
     assert torch.equal(out.logits, want.logits)
 
 
@@ -386,7 +436,11 @@ def test_atvsnet_all_nan_reference_gives_no_estimate_anywhere():
     x["images"][0, 0] = NAN
     with torch.no_grad():
         out = _net()(**x)
-    assert (out.disparity == 0).all() and (out.confidence == 0).all() and torch.isfinite(out.logits).all()
+    assert (
+        (out.disparity == 0).all()
+        and (out.confidence == 0).all()
+        and torch.isfinite(out.logits).all()
+    )
 
 
 def test_atvsnet_training_gradients_are_finite_with_a_nan_pixel():
@@ -429,7 +483,9 @@ def test_inference_memory_is_a_lower_bound_of_the_cost_volume():
     cfg = TINY
     est = atvsnet.model.inference_memory(cfg, batch=2, views=3, height=64, width=96, num_planes=32)
     concat = 2 * 2 * cfg.feature_channels * 32 * 16 * 24 * 4
-    assert est >= concat and est == 2 * atvsnet.model.inference_memory(cfg, batch=1, views=3, height=64, width=96, num_planes=32)
+    assert est >= concat and est == 2 * atvsnet.model.inference_memory(
+        cfg, batch=1, views=3, height=64, width=96, num_planes=32
+    )
 
 
 @pytest.mark.parametrize("hole", [False, True])

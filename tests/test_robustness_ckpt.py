@@ -28,8 +28,16 @@ def tiny_state():
 def _write(path: Path, *, config=None, model=None, **extra) -> Path:
     cfg = ckpt_io.config_to_dict(ATVSNetConfig.tiny())
     cfg.update(config or {})
-    ckpt_io.save_atomic({"format": ckpt_io.FORMAT, "config": cfg, "model": {} if model is None else model, "step": 0,
-                         **extra}, path)
+    ckpt_io.save_atomic(
+        {
+            "format": ckpt_io.FORMAT,
+            "config": cfg,
+            "model": {} if model is None else model,
+            "step": 0,
+            **extra,
+        },
+        path,
+    )
     return path
 
 
@@ -75,8 +83,10 @@ def test_config_sizes_are_bounded_before_building(tmp_path, case):
 
 def test_a_config_of_too_many_weights_is_refused_from_shapes_alone(tmp_path):
     """Every field within its bound, but 10^10 weights in all: refused before any is allocated."""
-    path = _write(tmp_path / "wide.pt", config={"fem_width": 1024, "feature_channels": 1024,
-                                                 "fem_units": [64, 64, 64, 64]})
+    path = _write(
+        tmp_path / "wide.pt",
+        config={"fem_width": 1024, "feature_channels": 1024, "fem_units": [64, 64, 64, 64]},
+    )
     _refused(path, "weights, more than the 100,000,000", budget_s=10.0)
 
 
@@ -84,7 +94,9 @@ def test_a_config_of_too_many_weights_is_refused_from_shapes_alone(tmp_path):
 
 
 def test_an_expanded_terabyte_extra_key_is_a_checkpoint_error(tmp_path, tiny_state):
-    path = _write(tmp_path / "bomb.pt", model={**tiny_state, "extra": torch.zeros(1).expand(10**6, 10**6)})
+    path = _write(
+        tmp_path / "bomb.pt", model={**tiny_state, "extra": torch.zeros(1).expand(10**6, 10**6)}
+    )
     _refused(path, "'extra'", "declares shape (1000000, 1000000)", fn=ckpt_io.load_checkpoint)
 
 
@@ -95,8 +107,11 @@ def test_an_expanded_weight_of_the_right_shape_is_refused(tmp_path, tiny_state):
 
 
 def test_an_expanded_tensor_outside_the_model_is_refused(tmp_path, tiny_state):
-    path = _write(tmp_path / "o.pt", model=tiny_state,
-                  optimizer={"state": {0: {"square_avg": torch.zeros(1).expand(10**5, 10**5)}}})
+    path = _write(
+        tmp_path / "o.pt",
+        model=tiny_state,
+        optimizer={"state": {0: {"square_avg": torch.zeros(1).expand(10**5, 10**5)}}},
+    )
     _refused(path, "optimizer", "declares shape (100000, 100000)", fn=ckpt_io.load_checkpoint)
 
 
@@ -114,7 +129,11 @@ def test_a_deeply_nested_entry_is_refused(tmp_path, tiny_state):
     deep = [torch.zeros(1)]
     for _ in range(60):
         deep = [deep]
-    _refused(_write(tmp_path / "n.pt", model=tiny_state, note_data=deep), "nested deeper", fn=ckpt_io.load_checkpoint)
+    _refused(
+        _write(tmp_path / "n.pt", model=tiny_state, note_data=deep),
+        "nested deeper",
+        fn=ckpt_io.load_checkpoint,
+    )
 
 
 def test_a_sparse_tensor_is_refused(tmp_path, tiny_state):
@@ -130,14 +149,24 @@ def test_a_shared_storage_view_within_bounds_still_loads(tmp_path, tiny_state):
     base = torch.arange(10.0)
     path = _write(tmp_path / "v.pt", model=tiny_state, extra={"a": base[2:5], "b": base[::2]})
     ck = ckpt_io.load_checkpoint(path)
-    assert ck["extra"]["a"].tolist() == [2.0, 3.0, 4.0] and ck["extra"]["b"].tolist() == [0, 2, 4, 6, 8]
+    assert ck["extra"]["a"].tolist() == [2.0, 3.0, 4.0] and ck["extra"]["b"].tolist() == [
+        0,
+        2,
+        4,
+        6,
+        8,
+    ]
 
 
 def test_the_shipped_weights_and_a_training_checkpoint_still_load(tmp_path, tiny_state):
     for name in weights.available():
         assert ckpt_io.load_checkpoint(name)["model"]
-    path = _write(tmp_path / "train.pt", model=tiny_state, optimizer={"state": {0: {"step": torch.tensor(3.0)}}},
-                  rng={"torch": torch.get_rng_state()})
+    path = _write(
+        tmp_path / "train.pt",
+        model=tiny_state,
+        optimizer={"state": {0: {"step": torch.tensor(3.0)}}},
+        rng={"torch": torch.get_rng_state()},
+    )
     model, _, _ = ckpt_io.load_model(path)
     assert isinstance(model, ATVSNet)
 
@@ -145,7 +174,9 @@ def test_the_shipped_weights_and_a_training_checkpoint_still_load(tmp_path, tiny
 def test_evaluate_with_the_bomb_exits_2_with_one_line(tmp_path, tiny_state, capsys):
     from atvsnet.cli import main
 
-    path = _write(tmp_path / "bomb.pt", model={**tiny_state, "extra": torch.zeros(1).expand(10**6, 10**6)})
+    path = _write(
+        tmp_path / "bomb.pt", model={**tiny_state, "extra": torch.zeros(1).expand(10**6, 10**6)}
+    )
     assert main(["evaluate", "--checkpoint", str(path), "--count", "1", "--no-progress"]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(path) in err and "Traceback" not in err
@@ -153,8 +184,17 @@ def test_evaluate_with_the_bomb_exits_2_with_one_line(tmp_path, tiny_state, caps
 
 # -- shipped weights by name only --------------------------------------------------------------------
 
-PATHS = ["../../../../../elsewhere/x", "/an/absolute/path/x", "a/b", "..", ".", "", "weights\\tiny-synthetic",
-         "tiny-synthetic/../tiny-synthetic", "nul\0byte"]
+PATHS = [
+    "../../../../../elsewhere/x",
+    "/an/absolute/path/x",
+    "a/b",
+    "..",
+    ".",
+    "",
+    "weights\\tiny-synthetic",
+    "tiny-synthetic/../tiny-synthetic",
+    "nul\0byte",
+]
 
 
 @pytest.mark.parametrize("name", PATHS)
@@ -186,13 +226,16 @@ def test_load_pretrained_by_name_still_works():
     assert atvsnet.load_pretrained("tiny-synthetic").config.crm_channels == 4
 
 
-@pytest.mark.parametrize("label, make", [
-    ("meta", lambda shape: torch.empty(shape, device="meta")),
-    ("complex nan", lambda shape: torch.full(shape, complex(float("nan"), 0))),
-    ("int64", lambda shape: torch.zeros(shape, dtype=torch.int64)),
-    ("bool", lambda shape: torch.zeros(shape, dtype=torch.bool)),
-    ("float16 inf", lambda shape: torch.full(shape, float("inf"), dtype=torch.float16)),
-])
+@pytest.mark.parametrize(
+    "label, make",
+    [
+        ("meta", lambda shape: torch.empty(shape, device="meta")),
+        ("complex nan", lambda shape: torch.full(shape, complex(float("nan"), 0))),
+        ("int64", lambda shape: torch.zeros(shape, dtype=torch.int64)),
+        ("bool", lambda shape: torch.zeros(shape, dtype=torch.bool)),
+        ("float16 inf", lambda shape: torch.full(shape, float("inf"), dtype=torch.float16)),
+    ],
+)
 def test_a_weight_of_the_right_shape_but_no_real_data_is_refused(tmp_path, tiny_state, label, make):
     """A meta tensor (no data: was a RuntimeError), a complex NaN (was loaded as NaN weights), integer
     or bool weights (were cast silently) and a half-precision inf."""

@@ -94,8 +94,22 @@ def test_train_with_a_symlinked_lock_exits_2_and_overwrites_nothing(tmp_path, ca
     run.mkdir()
     victim.write_text(PRECIOUS)
     (run / LOCK).symlink_to(victim)
-    argv = ["train", "--out", str(run), "--steps", "1", "--size", "32x64", "--num-planes", "8", "--batch-size", "1",
-            "--synthetic", "num_objects=1,2", "--no-progress"]
+    argv = [
+        "train",
+        "--out",
+        str(run),
+        "--steps",
+        "1",
+        "--size",
+        "32x64",
+        "--num-planes",
+        "8",
+        "--batch-size",
+        "1",
+        "--synthetic",
+        "num_objects=1,2",
+        "--no-progress",
+    ]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "symlink" in err and "Traceback" not in err, err
@@ -106,8 +120,14 @@ def test_train_with_a_symlinked_lock_exits_2_and_overwrites_nothing(tmp_path, ca
 
 PAIRS = {
     "own source": ("1\n0\n1 0 9.0\n", "line 3: view 0 is listed as its own source"),
-    "own source, second view": ("2\n0\n1 1 5.0\n1\n2 0 4.0 1 3.0\n", "line 5: view 1 is listed as its own source"),
-    "source twice": ("2\n0\n2 1 5.0 1 4.0\n1\n1 0 3.0\n", "line 3: source 1 is listed twice for view 0"),
+    "own source, second view": (
+        "2\n0\n1 1 5.0\n1\n2 0 4.0 1 3.0\n",
+        "line 5: view 1 is listed as its own source",
+    ),
+    "source twice": (
+        "2\n0\n2 1 5.0 1 4.0\n1\n1 0 3.0\n",
+        "line 3: source 1 is listed twice for view 0",
+    ),
     "negative source": ("2\n0\n1 -1 5.0\n1\n0\n", "line 3: source id of view 0 -1 is negative"),
     "float id": ("2\n0\n1 1.5 5.0\n1\n0\n", "line 3: source id of view 0 '1.5' is not an integer"),
     "nan score": ("2\n0\n1 1 nan\n1\n0\n", "line 3: non-finite score"),
@@ -136,7 +156,10 @@ def test_read_scene_refuses_a_scene_whose_pair_lists_a_view_as_its_own_source(tm
     from mvsgeom.synthetic import synthetic_scene
 
     scene = tmp_path / "scene"
-    write_mvsnet(scene, synthetic_scene(1, views=2, height=16, width=16, natural_textures=0, num_objects=(1, 1)))
+    write_mvsnet(
+        scene,
+        synthetic_scene(1, views=2, height=16, width=16, natural_textures=0, num_objects=(1, 1)),
+    )
     (scene / "pair.txt").write_text("2\n0\n1 0 9.0\n1\n1 0 9.0\n")
     with pytest.raises(SceneFormatError, match="view 0 is listed as its own source"):
         read_scene(scene, views=["0"])
@@ -170,16 +193,25 @@ def test_write_sample_into_an_empty_existing_folder(tmp_path):
     assert len(list((tmp_path / "photos").glob("*.jpg"))) == 2 and info["views"] == 2
 
 
-@pytest.mark.parametrize("kw, pattern", [
-    (dict(views=2.5), r"^--views must be an int >= 2, got 2.5"),
-    (dict(views=True), r"^--views must be an int >= 2, got True"),
-    (dict(views=1), r"^--views must be an int >= 2"),
-    (dict(seed=-1), r"^--seed must be an int >= 0, got -1"),
-    (dict(height=7, width=8), r"^--size must be at least 8x8, got 7x8"),
-    (dict(height=30000, width=30000), r"^--size / --views: rendering 12 views of 30000x30000 needs about .*TiB"),
-    (dict(views=10**7, height=64, width=64), r"^--size / --views: rendering 10000000 views of 64x64 needs about"),
-    (dict(jpeg_quality=0), r"^jpeg_quality must be an int >= 1"),
-])
+@pytest.mark.parametrize(
+    "kw, pattern",
+    [
+        (dict(views=2.5), r"^--views must be an int >= 2, got 2.5"),
+        (dict(views=True), r"^--views must be an int >= 2, got True"),
+        (dict(views=1), r"^--views must be an int >= 2"),
+        (dict(seed=-1), r"^--seed must be an int >= 0, got -1"),
+        (dict(height=7, width=8), r"^--size must be at least 8x8, got 7x8"),
+        (
+            dict(height=30000, width=30000),
+            r"^--size / --views: rendering 12 views of 30000x30000 needs about .*TiB",
+        ),
+        (
+            dict(views=10**7, height=64, width=64),
+            r"^--size / --views: rendering 10000000 views of 64x64 needs about",
+        ),
+        (dict(jpeg_quality=0), r"^jpeg_quality must be an int >= 1"),
+    ],
+)
 def test_check_sample_refuses_by_flag(tmp_path, kw, pattern):
     with pytest.raises(ValueError, match=pattern):
         _check(tmp_path / "new", **kw)
@@ -202,7 +234,9 @@ def test_three_hundred_views_render_and_keep_the_views_that_fit():
     few = synthetic_scene(3, views=12, height=16, width=16, dtype=torch.float64, **SAMPLE_OPTIONS)
     assert torch.isfinite(many.depth).all() and (many.depth > 0).all()
     # (the images depend on every view: textures are band-limited for the worst footprint of all views)
-    assert torch.equal(many.cam_T_world[:12], few.cam_T_world) and torch.equal(many.depth[:12], few.depth)
+    assert torch.equal(many.cam_T_world[:12], few.cam_T_world) and torch.equal(
+        many.depth[:12], few.depth
+    )
 
 
 def test_check_sample_refuses_a_dangling_symlink_as_out(tmp_path):
@@ -216,6 +250,8 @@ def test_sample_cli_refuses_a_dangling_symlink_with_one_line(tmp_path, capsys):
     from atvsnet.cli import main
 
     (tmp_path / "dangling").symlink_to(tmp_path / "nowhere")
-    assert main(["sample", "--out", str(tmp_path / "dangling"), "--size", "8x8", "--views", "2"]) == 2
+    assert (
+        main(["sample", "--out", str(tmp_path / "dangling"), "--size", "8x8", "--views", "2"]) == 2
+    )
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "dangling symlink" in err

@@ -11,8 +11,17 @@ from atvsnet import checkpoint as ckpt_io
 from atvsnet.options import TrainOptions
 from atvsnet.train import train
 
-FAST = dict(config="tiny", height=32, width=64, num_planes=8, batch_size=1, log_every=1, progress=False,
-            precision="fp32", synthetic={"num_objects": (1, 2)})
+FAST = dict(
+    config="tiny",
+    height=32,
+    width=64,
+    num_planes=8,
+    batch_size=1,
+    log_every=1,
+    progress=False,
+    precision="fp32",
+    synthetic={"num_objects": (1, 2)},
+)
 
 
 @pytest.fixture()

@@ -50,7 +50,9 @@ def test_photometric_lower_at_gt_than_at_scaled_gt_per_pixel(scene, ref, scale):
     images, disp, K, T = scene
     img_ref, sources, K_ref, K_src, src_T_ref = _pair_args(images, K, T, ref)
     gt, m_gt = photometric_reconstruction(img_ref, sources, disp[:, ref], K_ref, K_src, src_T_ref)
-    off, m_off = photometric_reconstruction(img_ref, sources, scale * disp[:, ref], K_ref, K_src, src_T_ref)
+    off, m_off = photometric_reconstruction(
+        img_ref, sources, scale * disp[:, ref], K_ref, K_src, src_T_ref
+    )
     both = m_gt & m_off
     assert both.double().mean() > 0.9
     share = (gt[both] < off[both]).double().mean()
@@ -69,12 +71,16 @@ def test_combined_loss_minimal_at_scale_one(scene):
 def test_geometric_consistency_zero_at_gt_and_relative_off_it(scene):
     images, disp, K, T = scene
     src_T_ref = relative_pose(T[:, 0], T[:, 1])
-    r, m = geometric_consistency(disp[:, 0], disp[:, 1], K[:, 0], K[:, 1], src_T_ref, mode="bilinear")
+    r, m = geometric_consistency(
+        disp[:, 0], disp[:, 1], K[:, 0], K[:, 1], src_T_ref, mode="bilinear"
+    )
     assert m.double().mean() > 0.8
     # exact maps agree up to interpolation, except across the card's depth edges
     assert (r[m] < 1e-3).double().mean() > 0.97
     # the source 10 % nearer everywhere: d* = 1.1 d, so r = 0.1 / 2.1 on the smooth parts
-    r2, m2 = geometric_consistency(disp[:, 0], 1.1 * disp[:, 1], K[:, 0], K[:, 1], src_T_ref, mode="bilinear")
+    r2, m2 = geometric_consistency(
+        disp[:, 0], 1.1 * disp[:, 1], K[:, 0], K[:, 1], src_T_ref, mode="bilinear"
+    )
     assert abs(float(r2[m2].median()) - 0.1 / 2.1) < 2e-3
 
 
@@ -105,7 +111,9 @@ def test_min_over_sources_is_occlusion_aware():
     """With one useless (constant) source the loss equals the loss from the good source alone."""
     images, disp, K, T = _scene(24, 32, card=False)
     ref, sources, K_ref, K_src, src_T_ref = _pair_args(images, K, T)
-    good, m_good = photometric_reconstruction(ref, sources[:, :1], disp[:, 0], K_ref, K_src[:, :1], src_T_ref[:, :1])
+    good, m_good = photometric_reconstruction(
+        ref, sources[:, :1], disp[:, 0], K_ref, K_src[:, :1], src_T_ref[:, :1]
+    )
     bad_sources = torch.cat([sources[:, :1], torch.full_like(sources[:, 1:], 5.0)], 1)
     both, m_both = photometric_reconstruction(ref, bad_sources, disp[:, 0], K_ref, K_src, src_T_ref)
     assert bool((both[m_good] <= good[m_good] + 1e-12).all())
@@ -119,7 +127,9 @@ def test_min_over_sources_is_occlusion_aware():
 def _small(seed=0, views=3, height=10, width=12):
     images, disp, K, T = _scene(height, width, views=views, card=True, baseline=0.3)
     g = torch.Generator().manual_seed(seed)
-    disp = disp * (1 + 0.05 * torch.rand(disp.shape, generator=g, dtype=F64))  # off the exact solution
+    disp = disp * (
+        1 + 0.05 * torch.rand(disp.shape, generator=g, dtype=F64)
+    )  # off the exact solution
     return images, disp, K, T
 
 
@@ -139,16 +149,26 @@ def test_gradcheck_geometric_consistency_and_smoothness():
     src_T_ref = relative_pose(T[:, 0], T[:, 1])
     d0, d1 = (disp[:, v].clone().requires_grad_() for v in (0, 1))
     assert torch.autograd.gradcheck(
-        lambda a, b: geometric_consistency(a, b, K[:, 0], K[:, 1], src_T_ref, mode="bilinear")[0], (d0, d1), eps=1e-7, atol=1e-5
+        lambda a, b: geometric_consistency(a, b, K[:, 0], K[:, 1], src_T_ref, mode="bilinear")[0],
+        (d0, d1),
+        eps=1e-7,
+        atol=1e-5,
     )
     img = images[:, 0].clone().requires_grad_()
-    assert torch.autograd.gradcheck(lambda d, i: disparity_smoothness(d, i), (d0, img), eps=1e-6, atol=1e-5)
+    assert torch.autograd.gradcheck(
+        lambda d, i: disparity_smoothness(d, i), (d0, img), eps=1e-6, atol=1e-5
+    )
 
 
 def test_gradcheck_combined():
     images, disp, K, T = _small(2, views=2, height=6, width=8)
     im, d = images.clone().requires_grad_(), disp.clone().requires_grad_()
-    assert torch.autograd.gradcheck(lambda a, b: self_supervised_loss(a, b, K, T, auto_mask=True).total, (im, d), eps=1e-6, atol=1e-5)
+    assert torch.autograd.gradcheck(
+        lambda a, b: self_supervised_loss(a, b, K, T, auto_mask=True).total,
+        (im, d),
+        eps=1e-6,
+        atol=1e-5,
+    )
 
 
 @pytest.mark.parametrize("bad", [0.0, -0.5, float("nan"), float("inf"), float("-inf")])
@@ -181,7 +201,9 @@ def test_all_invalid_gives_exact_zero():
 def test_finite_on_degenerate_rigs(rig, data):
     H, W = rig.sizes[0]
     lo, hi = rig.planes(2, margin=1.5).unbind(1)
-    maps = lo[:, None, None, None, None] + (hi - lo)[:, None, None, None, None] * torch.rand(2, 2, 1, H, W, dtype=F64)
+    maps = lo[:, None, None, None, None] + (hi - lo)[:, None, None, None, None] * torch.rand(
+        2, 2, 1, H, W, dtype=F64
+    )
     maps = data.draw(mt.holes(maps, max_fraction=0.5))
     images = torch.stack([data.draw(mt.images(2, 3, (H, W), lo=0.0, hi=1.0)) for _ in range(2)], 1)
     im, d = images.requires_grad_(), maps.requires_grad_()
@@ -204,7 +226,10 @@ def test_sources_of_other_sizes(rig, data):
         rig = rig.subset([0, 1])
     H, W = rig.sizes[0]
     ref = data.draw(mt.images(1, 3, (H, W), lo=0.0, hi=1.0))
-    sources = torch.stack([data.draw(mt.images(1, 3, rig.sizes[n], lo=0.0, hi=1.0)) for n in range(1, rig.num_views)], 1)
+    sources = torch.stack(
+        [data.draw(mt.images(1, 3, rig.sizes[n], lo=0.0, hi=1.0)) for n in range(1, rig.num_views)],
+        1,
+    )
     d = rig.planes(1)[:, :1, None, None].expand(1, 1, H, W).clone()
     src_T_ref = torch.stack([rig.relative_pose(n) for n in range(1, rig.num_views)], 1)
     loss, mask = photometric_reconstruction(ref, sources, d, rig.K[:, 0], rig.K[:, 1:], src_T_ref)
@@ -230,7 +255,9 @@ def test_errors_name_the_argument():
     with pytest.raises(ValueError, match="window_size"):
         photometric_reconstruction(ref, sources, disp[:, 0], K_ref, K_src, src_T_ref, window_size=4)
     with pytest.raises(ShapeError, match="auto_mask"):
-        photometric_reconstruction(ref, sources[..., :8], disp[:, 0], K_ref, K_src, src_T_ref, auto_mask=True)
+        photometric_reconstruction(
+            ref, sources[..., :8], disp[:, 0], K_ref, K_src, src_T_ref, auto_mask=True
+        )
     with pytest.raises(ShapeError, match="K_src"):
         photometric_reconstruction(ref, sources, disp[:, 0], K_ref, K_src[:, 0], src_T_ref)
 
@@ -251,12 +278,26 @@ def test_outlier_percentile_drops_the_pixels_worst_at_the_initial_disparity(scen
     e, m = photometric_reconstruction(ref, sources, current[:, 0], K_ref, K_src, src_T_ref)
     keep = m & (~m0 | (e0 <= threshold))
     want = e[keep].sum() / keep.sum()
-    got = self_supervised_loss(images, current[:, :1], K, T, auto_mask=False,
-                               initial_disparities=initial[:, :1], outlier_percentile=80.0)
+    got = self_supervised_loss(
+        images,
+        current[:, :1],
+        K,
+        T,
+        auto_mask=False,
+        initial_disparities=initial[:, :1],
+        outlier_percentile=80.0,
+    )
     assert torch.allclose(got.photometric, want, rtol=1e-10)
     assert 0.15 < float(1 - keep.double().sum() / m.double().sum()) < 0.25  # about a fifth dropped
-    everything = self_supervised_loss(images, current[:, :1], K, T, auto_mask=False,
-                                      initial_disparities=initial[:, :1], outlier_percentile=100.0)
+    everything = self_supervised_loss(
+        images,
+        current[:, :1],
+        K,
+        T,
+        auto_mask=False,
+        initial_disparities=initial[:, :1],
+        outlier_percentile=100.0,
+    )
     plain = self_supervised_loss(images, current[:, :1], K, T, auto_mask=False)
     assert torch.allclose(everything.photometric, plain.photometric, rtol=1e-12)
 
@@ -267,11 +308,23 @@ def test_outlier_pixels_pass_no_gradient():
     initial[..., :, :4] *= 1.5  # a bad start on the left: those pixels fit worst there
     d = disp[:, :1].clone().requires_grad_()
     # alpha = 0 (L1 only): a pixel's error depends on its own disparity alone (no SSIM window)
-    loss = self_supervised_loss(images, d, K, T, auto_mask=False, geometric_weight=0.0, smoothness_weight=0.0,
-                                alpha=0.0, initial_disparities=initial[:, :1], outlier_percentile=50.0)
+    loss = self_supervised_loss(
+        images,
+        d,
+        K,
+        T,
+        auto_mask=False,
+        geometric_weight=0.0,
+        smoothness_weight=0.0,
+        alpha=0.0,
+        initial_disparities=initial[:, :1],
+        outlier_percentile=50.0,
+    )
     loss.total.backward()
     ref, sources, K_ref, K_src, src_T_ref = _pair_args(images, K, T, 0)
-    e0, m0 = photometric_reconstruction(ref, sources, initial[:, 0], K_ref, K_src, src_T_ref, alpha=0.0)
+    e0, m0 = photometric_reconstruction(
+        ref, sources, initial[:, 0], K_ref, K_src, src_T_ref, alpha=0.0
+    )
     dropped = m0 & (e0 > torch.quantile(e0[m0], 0.5))
     assert bool(dropped.any()) and bool((d.grad[:, 0][dropped] == 0).all())
     assert bool(torch.isfinite(d.grad).all()) and bool((d.grad[:, 0][~dropped] != 0).any())
@@ -284,10 +337,19 @@ def test_outlier_percentile_errors_name_the_argument():
     with pytest.raises(ValueError, match="initial_disparities"):
         self_supervised_loss(images, disp, K, T, outlier_percentile=90.0)
     with pytest.raises(ShapeError, match="initial_disparities"):
-        self_supervised_loss(images, disp, K, T, initial_disparities=disp[:, :1], outlier_percentile=90.0)
+        self_supervised_loss(
+            images, disp, K, T, initial_disparities=disp[:, :1], outlier_percentile=90.0
+        )
     with pytest.raises(ValueError, match="outlier_prior_weight"):
-        self_supervised_loss(images, disp, K, T, initial_disparities=disp, outlier_percentile=90.0,
-                             outlier_prior_weight=-1.0)
+        self_supervised_loss(
+            images,
+            disp,
+            K,
+            T,
+            initial_disparities=disp,
+            outlier_percentile=90.0,
+            outlier_prior_weight=-1.0,
+        )
 
 
 def test_outlier_prior_pulls_only_the_dropped_pixels_to_the_start():
@@ -295,14 +357,24 @@ def test_outlier_prior_pulls_only_the_dropped_pixels_to_the_start():
     initial = disp.clone()
     initial[..., :, :4] *= 1.5
     d = (disp[:, :1] * 1.1).requires_grad_()
-    opts = dict(auto_mask=False, photometric_weight=0.0, geometric_weight=0.0, smoothness_weight=0.0,
-                initial_disparities=initial[:, :1], outlier_percentile=50.0)
-    (g,) = torch.autograd.grad(self_supervised_loss(images, d, K, T, outlier_prior_weight=1.0, **opts).total, d)
+    opts = dict(
+        auto_mask=False,
+        photometric_weight=0.0,
+        geometric_weight=0.0,
+        smoothness_weight=0.0,
+        initial_disparities=initial[:, :1],
+        outlier_percentile=50.0,
+    )
+    (g,) = torch.autograd.grad(
+        self_supervised_loss(images, d, K, T, outlier_prior_weight=1.0, **opts).total, d
+    )
     ref, sources, K_ref, K_src, src_T_ref = _pair_args(images, K, T, 0)
     e0, m0 = photometric_reconstruction(ref, sources, initial[:, 0], K_ref, K_src, src_T_ref)
     e, m = photometric_reconstruction(ref, sources, d[:, 0].detach(), K_ref, K_src, src_T_ref)
     dropped = m & m0 & (e0 > torch.quantile(e0[m0], 0.5))
     assert bool(dropped.any()) and bool((g[:, 0][~dropped] == 0).all())
     # d > d0 or d < d0 on each dropped pixel: the gradient of |d - d0| has that sign
-    want = torch.sign(d[:, 0] - initial[:, 0]).detach() / (initial[:, 0].numel() * initial[:, 0][initial[:, 0] > 0].mean())
+    want = torch.sign(d[:, 0] - initial[:, 0]).detach() / (
+        initial[:, 0].numel() * initial[:, 0][initial[:, 0] > 0].mean()
+    )
     assert torch.allclose(g[:, 0][dropped], want[dropped], rtol=1e-9)

@@ -20,7 +20,9 @@ def test_matches_a_per_point_loop(seed):
     K = np.array([[10.0, 0, 7.3], [0, 10.5, 5.6], [0, 0, 1]])
     T = np.eye(4)
     T[:3, 3] = [0.1, -0.2, 0.3]
-    img, z = splat_points(torch.tensor(pts), torch.tensor(cols), torch.tensor(K), torch.tensor(T), (H, W))
+    img, z = splat_points(
+        torch.tensor(pts), torch.tensor(cols), torch.tensor(K), torch.tensor(T), (H, W)
+    )
     ref_z = np.full((H, W), np.inf)
     ref_c = np.zeros((H, W, 3))
     for p, c in zip(pts, cols):

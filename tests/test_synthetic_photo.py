@@ -17,8 +17,10 @@ from mvsgeom.ranges import plane_range, range_from_gt_minmax, range_from_gt_perc
 from mvsgeom.synthetic import PhotoSceneOptions, SensorEffects, synthetic_scene
 from mvsgeom.synthetic.photo_style import rig_poses
 
-pytestmark = pytest.mark.skipif(importlib.util.find_spec("skimage") is None,
-                                reason="scikit-image (the 'data' extra) ships the photos these scenes use")
+pytestmark = pytest.mark.skipif(
+    importlib.util.find_spec("skimage") is None,
+    reason="scikit-image (the 'data' extra) ships the photos these scenes use",
+)
 
 SIZE = dict(height=64, width=80)
 SEEDS = (0, 1, 2, 3)
@@ -26,12 +28,16 @@ SEEDS = (0, 1, 2, 3)
 
 @pytest.fixture(scope="module")
 def scenes():
-    return {s: synthetic_scene(s, style="photo", views=3, dtype=torch.float64, **SIZE) for s in SEEDS}
+    return {
+        s: synthetic_scene(s, style="photo", views=3, dtype=torch.float64, **SIZE) for s in SEEDS
+    }
 
 
 def _interior(surface_id):
     s = surface_id.double()
-    return torch.nn.functional.max_pool2d(s, 3, 1, 1) == -torch.nn.functional.max_pool2d(-s, 3, 1, 1)
+    return torch.nn.functional.max_pool2d(s, 3, 1, 1) == -torch.nn.functional.max_pool2d(
+        -s, 3, 1, 1
+    )
 
 
 def _warp_errors(s, images, disp_scale=1.0):
@@ -45,7 +51,9 @@ def _warp_errors(s, images, disp_scale=1.0):
         T = mvsgeom.relative_pose(s.cam_T_world[:1], s.cam_T_world[src : src + 1])
         warped, m = mvsgeom.warp_by_disparity(images[src : src + 1], disp[:1], Kr, Ks, T)
         w_int, _ = mvsgeom.warp_by_disparity(interior[src : src + 1], s.disparity[:1], Kr, Ks, T)
-        w_sid, _ = mvsgeom.warp_by_disparity(sid[src : src + 1], s.disparity[:1], Kr, Ks, T, mode="nearest")
+        w_sid, _ = mvsgeom.warp_by_disparity(
+            sid[src : src + 1], s.disparity[:1], Kr, Ks, T, mode="nearest"
+        )
         covis = m & (w_int > 1 - 1e-9) & (w_sid == sid[:1]) & (interior[:1] > 0)
         share.append(covis.float().mean())
         errs.append((warped - images[:1]).abs().mean(1, keepdim=True)[covis])
@@ -77,8 +85,11 @@ def test_view_dependent_shading_would_fail_the_check(scenes):
 
 def test_lights_and_camera_pipeline_change_images_only():
     full = PhotoSceneOptions()
-    variants = [dataclasses.replace(full, sensor=SensorEffects()), dataclasses.replace(full, lights=None),
-                dataclasses.replace(full, shadows=True)]
+    variants = [
+        dataclasses.replace(full, sensor=SensorEffects()),
+        dataclasses.replace(full, lights=None),
+        dataclasses.replace(full, shadows=True),
+    ]
     a = synthetic_scene(5, photo=full, views=2, **SIZE)
     for opts in variants:
         b = synthetic_scene(5, photo=opts, views=2, **SIZE)
@@ -87,12 +98,17 @@ def test_lights_and_camera_pipeline_change_images_only():
         assert torch.equal(a.extras["surface_id"], b.extras["surface_id"])
         assert not torch.equal(a.images, b.images)
     no_sensor = synthetic_scene(5, photo=variants[0], views=2, **SIZE)
-    assert torch.equal(a.extras["images_clean"], no_sensor.images)  # the pipeline acts after the clean render
+    assert torch.equal(
+        a.extras["images_clean"], no_sensor.images
+    )  # the pipeline acts after the clean render
     assert (a.images - no_sensor.images).abs().mean() > 0.005
 
 
 def test_every_option_off_is_the_default_scene_bit_for_bit():
-    for seed, kw in [(0, {}), (3, dict(natural_textures=1.0, photometric=1.0, noise=0.01, views=2))]:
+    for seed, kw in [
+        (0, {}),
+        (3, dict(natural_textures=1.0, photometric=1.0, noise=0.01, views=2)),
+    ]:
         a = synthetic_scene(seed, **SIZE, **kw)
         b = synthetic_scene(seed, photo=PhotoSceneOptions.off(), **SIZE, **kw)
         for f in ("images", "depth", "K", "cam_T_world", "disparity_range"):
@@ -136,7 +152,9 @@ def test_plane_ranges_are_the_test_time_protocols(protocol):
 
 def test_rigs_short_forward_and_wide():
     rng = np.random.default_rng(0)
-    room = dict(centre=np.array([0.0, 0.0, 5.0]), rotation=np.eye(3), half=np.array([6.0, 3.0, 8.0]))
+    room = dict(
+        centre=np.array([0.0, 0.0, 5.0]), rotation=np.eye(3), half=np.array([6.0, 3.0, 8.0])
+    )
     target = np.array([0.0, 0.0, 5.0])
     for _ in range(20):
         demon = rig_poses(rng, "demon", 3, target, room)
@@ -146,7 +164,9 @@ def test_rigs_short_forward_and_wide():
         b_d, b_e = np.linalg.norm(c_d[1], axis=-1) / 5.0, np.linalg.norm(c_e[1:], axis=-1) / 5.0
         assert 0.02 < b_d < 0.16 and ((b_e > 0.15 * 0.7**2) & (b_e < 0.46)).all()
         assert abs(c_d[1, 2]) > 0.5 * np.linalg.norm(c_d[1])  # mostly along the optical axis
-        assert np.linalg.norm(c_d[2]) > np.linalg.norm(c_d[1])  # one motion: view 2 farther along it
+        assert np.linalg.norm(c_d[2]) > np.linalg.norm(
+            c_d[1]
+        )  # one motion: view 2 farther along it
         assert (np.abs(c_e - room["centre"]) < room["half"]).all()
 
 
@@ -168,10 +188,16 @@ def test_depth_scales_and_thin_structures():
 def test_mixed_style_is_the_default_or_the_photo_scene_of_each_seed():
     picked = []
     for seed in range(16):
-        mixed = synthetic_scene(seed, style="mixed", views=2, height=24, width=32, natural_textures=0).images
+        mixed = synthetic_scene(
+            seed, style="mixed", views=2, height=24, width=32, natural_textures=0
+        ).images
         default = synthetic_scene(seed, views=2, height=24, width=32, natural_textures=0).images
-        photo = synthetic_scene(seed, style="photo", views=2, height=24, width=32, natural_textures=0).images
-        assert torch.equal(mixed, default) != torch.equal(mixed, photo), seed  # exactly one of the two
+        photo = synthetic_scene(
+            seed, style="photo", views=2, height=24, width=32, natural_textures=0
+        ).images
+        assert torch.equal(mixed, default) != torch.equal(mixed, photo), (
+            seed
+        )  # exactly one of the two
         picked.append(torch.equal(mixed, photo))
     assert 4 <= sum(picked) <= 12, picked  # about MIXED_PHOTO_SHARE = 0.5 of 16 seeds
 
@@ -179,19 +205,28 @@ def test_mixed_style_is_the_default_or_the_photo_scene_of_each_seed():
 def test_photo_mapping_is_the_options_it_names_and_mixed_uses_it_for_the_photo_seeds():
     # a plain mapping (what --synthetic photo.KEY=VALUE and options.json give) = the dataclass it names
     changes = {"lights": None, "sensor": None, "planes": "demon_gt", "texture_scale": [0.5, 1.0]}
-    explicit = PhotoSceneOptions(lights=None, sensor=SensorEffects(), planes="demon_gt", texture_scale=(0.5, 1.0))
+    explicit = PhotoSceneOptions(
+        lights=None, sensor=SensorEffects(), planes="demon_gt", texture_scale=(0.5, 1.0)
+    )
     assert PhotoSceneOptions.from_mapping(changes) == explicit
     assert PhotoSceneOptions.from_mapping({"sensor": {"blur": 0.0}}).sensor == dataclasses.replace(
-        PhotoSceneOptions().sensor, blur=0.0)
+        PhotoSceneOptions().sensor, blur=0.0
+    )
     small = dict(views=2, height=24, width=32, natural_textures=0)
     picked = []
     for seed in range(8):
         by_map = synthetic_scene(seed, photo=changes, **small)
-        assert torch.equal(by_map.images, synthetic_scene(seed, photo=explicit, **small).images), seed
-        assert torch.equal(by_map.disparity_range, synthetic_scene(seed, photo=explicit, **small).disparity_range)
+        assert torch.equal(by_map.images, synthetic_scene(seed, photo=explicit, **small).images), (
+            seed
+        )
+        assert torch.equal(
+            by_map.disparity_range, synthetic_scene(seed, photo=explicit, **small).disparity_range
+        )
         mixed = synthetic_scene(seed, style="mixed", photo=changes, **small).images
         default = synthetic_scene(seed, **small).images
-        assert torch.equal(mixed, default) != torch.equal(mixed, by_map.images), seed  # exactly one of the two
+        assert torch.equal(mixed, default) != torch.equal(mixed, by_map.images), (
+            seed
+        )  # exactly one of the two
         # the photo seeds are the ones plain style="mixed" picks
         plain = synthetic_scene(seed, style="mixed", **small).images
         picked.append(torch.equal(mixed, by_map.images))
@@ -223,8 +258,10 @@ def test_shadow_rays_against_an_independent_sampling():
     f64 = torch.float64
     g = torch.Generator().manual_seed(0)
     R = torch.linalg.qr(torch.randn(3, 3, generator=g, dtype=f64))[0]
-    prims = [Sphere(torch.tensor([0.0, 0, 4], dtype=f64), 1.0, torch.eye(3, dtype=f64)),
-             Box(torch.tensor([1.5, 0.5, 6], dtype=f64), R, torch.tensor([0.8, 0.3, 0.5], dtype=f64))]
+    prims = [
+        Sphere(torch.tensor([0.0, 0, 4], dtype=f64), 1.0, torch.eye(3, dtype=f64)),
+        Box(torch.tensor([1.5, 0.5, 6], dtype=f64), R, torch.tensor([0.8, 0.3, 0.5], dtype=f64)),
+    ]
     N = 400
     pts = torch.randn(N, 3, generator=g, dtype=f64) * torch.tensor([1.0, 1.0, 0.5], dtype=f64)
     d = torch.randn(N, 3, generator=g, dtype=f64) * 0.4 + torch.tensor([0.0, 0.0, 1.0], dtype=f64)
@@ -233,13 +270,18 @@ def test_shadow_rays_against_an_independent_sampling():
     got = occluded(prims, pts, d, tmax)
     t = torch.linspace(1e-3, 1, 4000, dtype=f64)[None, :] * tmax[:, None]  # (N, S)
     X = pts[:, None, :] + t[..., None] * d[:, None, :]
-    inside = ((X - prims[0].center).norm(dim=-1) < 1.0) | \
-        (((X - prims[1].center) @ R).abs() < prims[1].half).all(-1)
+    inside = ((X - prims[0].center).norm(dim=-1) < 1.0) | (
+        ((X - prims[1].center) @ R).abs() < prims[1].half
+    ).all(-1)
     ref = inside.any(1)
-    start_inside = ((pts - prims[0].center).norm(dim=-1) < 1.0) | (((pts - prims[1].center) @ R).abs() < prims[1].half).all(-1)
+    start_inside = ((pts - prims[0].center).norm(dim=-1) < 1.0) | (
+        ((pts - prims[1].center) @ R).abs() < prims[1].half
+    ).all(-1)
     keep = ~start_inside
     assert 0.1 < ref[keep].float().mean() < 0.9
-    assert (got[keep] == ref[keep]).float().mean() > 0.99  # grazing hits shorter than a step may differ
+    assert (
+        got[keep] == ref[keep]
+    ).float().mean() > 0.99  # grazing hits shorter than a step may differ
 
 
 def test_shading_with_shadows_is_a_function_of_the_point():
@@ -251,11 +293,24 @@ def test_shading_with_shadows_is_a_function_of_the_point():
 
     f64 = torch.float64
     eye = torch.eye(3, dtype=f64)
-    prims = [Box(torch.tensor([0.0, 0, 4], dtype=f64), eye, torch.tensor([4.0, 2.0, 6.0], dtype=f64), inside=True),
-             Sphere(torch.tensor([0.3, 0.6, 5], dtype=f64), 0.8, eye),
-             Box(torch.tensor([-1.2, 1.0, 6], dtype=f64), eye, torch.tensor([0.5, 1.0, 0.5], dtype=f64))]
-    cams = torch.stack([look_at(torch.zeros(3, dtype=f64), torch.tensor([0.0, 0.5, 5], dtype=f64)),
-                        look_at(torch.tensor([1.0, -0.3, 0.5], dtype=f64), torch.tensor([0.0, 0.5, 5], dtype=f64))])
+    prims = [
+        Box(
+            torch.tensor([0.0, 0, 4], dtype=f64),
+            eye,
+            torch.tensor([4.0, 2.0, 6.0], dtype=f64),
+            inside=True,
+        ),
+        Sphere(torch.tensor([0.3, 0.6, 5], dtype=f64), 0.8, eye),
+        Box(torch.tensor([-1.2, 1.0, 6], dtype=f64), eye, torch.tensor([0.5, 1.0, 0.5], dtype=f64)),
+    ]
+    cams = torch.stack(
+        [
+            look_at(torch.zeros(3, dtype=f64), torch.tensor([0.0, 0.5, 5], dtype=f64)),
+            look_at(
+                torch.tensor([1.0, -0.3, 0.5], dtype=f64), torch.tensor([0.0, 0.5, 5], dtype=f64)
+            ),
+        ]
+    )
     K = torch.tensor([[40.0, 0, 31.5], [0, 40, 23.5], [0, 0, 1]], dtype=f64).expand(2, 3, 3)
     h = cast_rays(prims, K, cams, 48, 64)
     room = dict(centre=np.array([0.0, 0, 4]), rotation=np.eye(3), half=np.array([4.0, 2.0, 6.0]))
@@ -265,11 +320,27 @@ def test_shading_with_shadows_is_a_function_of_the_point():
     X0 = C[0] + h.depth[0][..., None] * h.ray[0]
     z1 = (X0 @ cams[1, 2, :3]) + cams[1, 2, 3]
     ray1 = (X0 - C[1]) / z1[..., None]
-    two = Hits(torch.stack([h.depth[0], z1]), h.obj[[0, 0]], h.face[[0, 0]], h.local[[0, 0]], h.normal[[0, 0]],
-               h.cosine[[0, 0]], torch.stack([h.ray[0], ray1]))
+    two = Hits(
+        torch.stack([h.depth[0], z1]),
+        h.obj[[0, 0]],
+        h.face[[0, 0]],
+        h.local[[0, 0]],
+        h.normal[[0, 0]],
+        h.cosine[[0, 0]],
+        torch.stack([h.ray[0], ray1]),
+    )
     for seed in range(3):
         shade = lambert_shading(np.random.default_rng(seed), two, cams, opts, room, 1.0, prims)
         torch.testing.assert_close(shade[1], shade[0], atol=1e-12, rtol=0)
-        lit = lambert_shading(np.random.default_rng(seed), two, cams, dataclasses.replace(opts, shadows=False),
-                              room, 1.0, prims)
-        assert (shade <= lit + 1e-12).all() and ((lit - shade).amax(-1) > 0.05).float().mean() > 0.01
+        lit = lambert_shading(
+            np.random.default_rng(seed),
+            two,
+            cams,
+            dataclasses.replace(opts, shadows=False),
+            room,
+            1.0,
+            prims,
+        )
+        assert (shade <= lit + 1e-12).all() and (
+            (lit - shade).amax(-1) > 0.05
+        ).float().mean() > 0.01

@@ -23,19 +23,30 @@ def skimage_bank() -> PhotoBank:
 
 def ramp(H: int = 60, W: int = 80) -> tuple[torch.Tensor, torch.Tensor]:
     """A float64 image that is linear in (x, y) per channel, and its (3, 3) coefficients."""
-    coef = torch.tensor([[0.004, 0.003, 0.1], [-0.002, 0.005, 0.5], [0.001, -0.004, 0.6]], dtype=torch.float64)
-    y, x = torch.meshgrid(torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij")
+    coef = torch.tensor(
+        [[0.004, 0.003, 0.1], [-0.002, 0.005, 0.5], [0.001, -0.004, 0.6]], dtype=torch.float64
+    )
+    y, x = torch.meshgrid(
+        torch.arange(H, dtype=torch.float64), torch.arange(W, dtype=torch.float64), indexing="ij"
+    )
     return coef[:, 0, None, None] * x + coef[:, 1, None, None] * y + coef[:, 2, None, None], coef
 
 
 @settings(max_examples=25, deadline=None)
-@given(angle=st.floats(-180, 180), scale=st.floats(0.7, 3.0), flip=st.booleans(),
-       cx=st.floats(30, 50), cy=st.floats(25, 35))
+@given(
+    angle=st.floats(-180, 180),
+    scale=st.floats(0.7, 3.0),
+    flip=st.booleans(),
+    cx=st.floats(30, 50),
+    cy=st.floats(25, 35),
+)
 def test_patch_samples_a_linear_image_exactly_where_the_formula_says(angle, scale, flip, cx, cy):
     img, coef = ramp()
     h, w = 9, 13
     patch = photo_patch(img, (h, w), center=(cx, cy), scale=scale, angle=angle, flip=flip)
-    y, x = torch.meshgrid(torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij")
+    y, x = torch.meshgrid(
+        torch.arange(h, dtype=torch.float64), torch.arange(w, dtype=torch.float64), indexing="ij"
+    )
     if flip:
         x = (w - 1) - x
     dx, dy = x - (w - 1) / 2, y - (h - 1) / 2
@@ -61,9 +72,11 @@ def test_colour_maps():
     img = torch.rand(3, 20, 20, generator=torch.Generator().manual_seed(1))
     base = photo_patch(img, (8, 8), center=(10, 10))
     gains = (1.5, 0.5, 1.0)
-    torch.testing.assert_close(photo_patch(img, (8, 8), center=(10, 10), gains=gains),
-                               (base * torch.tensor(gains).view(3, 1, 1)).clamp(0, 1))
-    torch.testing.assert_close(photo_patch(img, (8, 8), center=(10, 10), gamma=2.0), base ** 2)
+    torch.testing.assert_close(
+        photo_patch(img, (8, 8), center=(10, 10), gains=gains),
+        (base * torch.tensor(gains).view(3, 1, 1)).clamp(0, 1),
+    )
+    torch.testing.assert_close(photo_patch(img, (8, 8), center=(10, 10), gamma=2.0), base**2)
     grey = photo_patch(img, (8, 8), center=(10, 10), saturation=0.0)
     torch.testing.assert_close(grey[0], 0.299 * base[0] + 0.587 * base[1] + 0.114 * base[2])
     assert torch.equal(grey[0], grey[1]) and torch.equal(grey[1], grey[2])
@@ -71,7 +84,11 @@ def test_colour_maps():
 
 def test_patch_errors():
     img = torch.rand(3, 10, 10)
-    for kwargs, word in [(dict(scale=0.0), "scale"), (dict(gamma=-1.0), "gamma"), (dict(scale=math.nan), "scale")]:
+    for kwargs, word in [
+        (dict(scale=0.0), "scale"),
+        (dict(gamma=-1.0), "gamma"),
+        (dict(scale=math.nan), "scale"),
+    ]:
         with pytest.raises(ValueError, match=word):
             photo_patch(img, (4, 4), center=(5, 5), **kwargs)
     with pytest.raises(ValueError, match="image"):
@@ -124,8 +141,13 @@ def test_skimage_photos_ship_without_the_motorcycle():
 
 def test_random_patches_are_seeded_in_range_and_varied():
     bank = skimage_bank()
-    patches = [random_photo_patch(bank, (24, 32), torch.Generator().manual_seed(s))[0] for s in range(6)]
+    patches = [
+        random_photo_patch(bank, (24, 32), torch.Generator().manual_seed(s))[0] for s in range(6)
+    ]
     again = random_photo_patch(bank, (24, 32), torch.Generator().manual_seed(0))[0]
     assert torch.equal(patches[0], again)
-    assert all(p.shape == (3, 24, 32) and torch.isfinite(p).all() and p.min() >= 0 and p.max() <= 1 for p in patches)
+    assert all(
+        p.shape == (3, 24, 32) and torch.isfinite(p).all() and p.min() >= 0 and p.max() <= 1
+        for p in patches
+    )
     assert len({round(float(p.mean()), 6) for p in patches}) == 6

@@ -13,12 +13,23 @@ from atvsnet.train import TrainOptions, parse_overrides, train
 from conftest import DEMON_PAIRS
 
 # tiny everything: 32x64 images, D = 8, batch 2 -> a step takes a fraction of a second
-FAST = dict(config="tiny", height=32, width=64, num_planes=8, batch_size=2, log_every=1, progress=False,
-            synthetic={"num_objects": (1, 2)})
+FAST = dict(
+    config="tiny",
+    height=32,
+    width=64,
+    num_planes=8,
+    batch_size=2,
+    log_every=1,
+    progress=False,
+    synthetic={"num_objects": (1, 2)},
+)
 
 
 def _losses(out: Path) -> list[tuple[int, float]]:
-    return [(r["step"], r["loss"]) for r in map(json.loads, (out / "metrics.jsonl").read_text().splitlines())]
+    return [
+        (r["step"], r["loss"])
+        for r in map(json.loads, (out / "metrics.jsonl").read_text().splitlines())
+    ]
 
 
 def test_train_writes_checkpoint_and_metrics(tmp_path):
@@ -31,7 +42,11 @@ def test_train_writes_checkpoint_and_metrics(tmp_path):
     steps = [s for s, _ in _losses(out)]
     assert steps == [1, 2, 3]
     assert all(torch.isfinite(torch.tensor(v)) for _, v in _losses(out))
-    assert sorted(p.name for p in out.iterdir()) == ["checkpoint-last.pt", "metrics.jsonl", "options.json"]
+    assert sorted(p.name for p in out.iterdir()) == [
+        "checkpoint-last.pt",
+        "metrics.jsonl",
+        "options.json",
+    ]
     model, config, _ = ckpt_io.load_model(out)  # the weights load back into the stored config
     assert config.crm_channels == 4 and not model.training
 
@@ -45,19 +60,26 @@ def test_resume_equals_uninterrupted(tmp_path):
     assert summary["steps_this_run"] == 2
     a, b = _losses(straight), _losses(split)
     assert [s for s, _ in b] == [1, 2, 3, 4]
-    torch.testing.assert_close(torch.tensor([v for _, v in b]), torch.tensor([v for _, v in a]), rtol=1e-5, atol=1e-7)
+    torch.testing.assert_close(
+        torch.tensor([v for _, v in b]), torch.tensor([v for _, v in a]), rtol=1e-5, atol=1e-7
+    )
     wa = ckpt_io.load_checkpoint(straight)["model"]
     wb = ckpt_io.load_checkpoint(split)["model"]
     for k in wa:
         torch.testing.assert_close(wb[k], wa[k], rtol=1e-5, atol=1e-6)
-    sa, sb = ckpt_io.load_checkpoint(straight)["scheduler"], ckpt_io.load_checkpoint(split)["scheduler"]
+    sa, sb = (
+        ckpt_io.load_checkpoint(straight)["scheduler"],
+        ckpt_io.load_checkpoint(split)["scheduler"],
+    )
     assert sa["last_epoch"] == sb["last_epoch"] == 4
 
 
 def test_resume_drops_metrics_past_the_checkpoint(tmp_path):
     out = tmp_path / "run"
     train(TrainOptions(**FAST, steps=2, out=str(out)))
-    with open(out / "metrics.jsonl", "a") as f:  # a crashed run logged step 3 but never checkpointed it
+    with open(
+        out / "metrics.jsonl", "a"
+    ) as f:  # a crashed run logged step 3 but never checkpointed it
         f.write(json.dumps({"step": 3, "loss": 123.0}) + "\n")
     train(TrainOptions(**FAST, steps=3, out=str(out), resume=True))
     losses = _losses(out)
@@ -90,7 +112,9 @@ def test_stage2_trains_only_the_aggregation(tmp_path):
     stage1 = tmp_path / "s1"
     train(TrainOptions(**FAST, steps=1, out=str(stage1)))
     out = tmp_path / "s2"
-    train(TrainOptions(**{**FAST, "batch_size": 1}, stage=2, steps=2, out=str(out), init=str(stage1)))
+    train(
+        TrainOptions(**{**FAST, "batch_size": 1}, stage=2, steps=2, out=str(out), init=str(stage1))
+    )
     before = ckpt_io.load_checkpoint(stage1)["model"]
     after = ckpt_io.load_checkpoint(out)
     assert after["train"]["views"] == 3
@@ -112,8 +136,14 @@ def test_options_are_checked():
 
 
 def test_parse_overrides():
-    assert parse_overrides(["aggregation=mean", "refine=false", "refine_inputs=V_p,e_p", "hull_temperature=0.5"]) == {
-        "aggregation": "mean", "refine": False, "refine_inputs": ("V_p", "e_p"), "hull_temperature": 0.5}
+    assert parse_overrides(
+        ["aggregation=mean", "refine=false", "refine_inputs=V_p,e_p", "hull_temperature=0.5"]
+    ) == {
+        "aggregation": "mean",
+        "refine": False,
+        "refine_inputs": ("V_p", "e_p"),
+        "hull_temperature": 0.5,
+    }
     with pytest.raises(ValueError, match="not an ATVSNetConfig field"):
         parse_overrides(["nope=1"])
     with pytest.raises(ValueError, match="key=value"):
@@ -127,8 +157,12 @@ def test_train_from_stored_scenes(tmp_path):
 
     scenes = tmp_path / "scenes"
     for i in range(2):
-        write_mvsnet(scenes / f"scan{i}", synthetic_scene(10 + i, views=3, height=40, width=56, natural_textures=0,
-                                                          num_objects=(1, 2)))
+        write_mvsnet(
+            scenes / f"scan{i}",
+            synthetic_scene(
+                10 + i, views=3, height=40, width=56, natural_textures=0, num_objects=(1, 2)
+            ),
+        )
     out = tmp_path / "run"
     summary = train(TrainOptions(**FAST, data=f"mvsnet:{scenes}", steps=2, out=str(out)))
     assert summary["steps"] == 2 and len(_losses(out)) == 2
@@ -137,8 +171,15 @@ def test_train_from_stored_scenes(tmp_path):
 @pytest.mark.skipif(not DEMON_PAIRS.is_dir(), reason=f"real data not found at {DEMON_PAIRS}")
 def test_train_on_demon_pairs_with_a_gt_plane_protocol(tmp_path):
     out = tmp_path / "run"
-    train(TrainOptions(**{**FAST, "batch_size": 1}, data=f"demon_pairs:{DEMON_PAIRS}", planes="demon_gt", steps=1,
-                       out=str(out)))
+    train(
+        TrainOptions(
+            **{**FAST, "batch_size": 1},
+            data=f"demon_pairs:{DEMON_PAIRS}",
+            planes="demon_gt",
+            steps=1,
+            out=str(out),
+        )
+    )
     assert ckpt_io.load_checkpoint(out)["step"] == 1
 
 
@@ -151,8 +192,10 @@ def test_amp_trains_under_autocast(tmp_path):
         summary = train(TrainOptions(**FAST, steps=2, amp=True, out=str(tmp_path)))
     except FloatingPointError as e:  # the trainer refused to save non-finite weights
         if "weights became non-finite" in str(e) and not cpu_has_native_bf16():
-            pytest.xfail("bf16 on a CPU without AMX: sporadic non-finite weights seen under xdist "
-                         "(why `auto` is fp32 there, atvsnet.precision)")
+            pytest.xfail(
+                "bf16 on a CPU without AMX: sporadic non-finite weights seen under xdist "
+                "(why `auto` is fp32 there, atvsnet.precision)"
+            )
         raise
     assert summary["steps"] == 2 and summary["amp"] and all(v == v for _, v in _losses(tmp_path))
 
@@ -166,7 +209,9 @@ def test_stage1_init_fine_tunes_every_weight_from_the_checkpoint(tmp_path):
     first = tmp_path / "s1"
     train(TrainOptions(**FAST, steps=1, out=str(first)))
     before = ckpt_io.load_checkpoint(first)["model"]
-    opts = TrainOptions(**{**FAST, "width": 96}, seed=1, steps=1, out=str(tmp_path / "ft"), init=str(first))
+    opts = TrainOptions(
+        **{**FAST, "width": 96}, seed=1, steps=1, out=str(tmp_path / "ft"), init=str(first)
+    )
     trainer = Trainer(opts, setup("cpu"))
     trainer.build(None)
     assert all(torch.equal(before[k], v) for k, v in trainer.model.state_dict().items())

@@ -15,7 +15,16 @@ from atvsnet import checkpoint as ckpt_io
 from atvsnet.data import SceneDataset, collate
 from atvsnet.train import TrainOptions, train
 
-FAST = dict(config="tiny", height=32, width=64, num_planes=8, batch_size=2, log_every=1, progress=False, amp=False)
+FAST = dict(
+    config="tiny",
+    height=32,
+    width=64,
+    num_planes=8,
+    batch_size=2,
+    log_every=1,
+    progress=False,
+    amp=False,
+)
 
 
 def _scenes_without_depth(root: Path, n: int = 2, *, height: int = 32, width: int = 64) -> Path:
@@ -24,8 +33,12 @@ def _scenes_without_depth(root: Path, n: int = 2, *, height: int = 32, width: in
     from mvsgeom.synthetic import synthetic_scene
 
     for i in range(n):
-        write_mvsnet(root / f"scan{i}", synthetic_scene(20 + i, views=3, height=height, width=width,
-                                                        natural_textures=0, num_objects=(1, 2)))
+        write_mvsnet(
+            root / f"scan{i}",
+            synthetic_scene(
+                20 + i, views=3, height=height, width=width, natural_textures=0, num_objects=(1, 2)
+            ),
+        )
         shutil.rmtree(root / f"scan{i}" / "depths")
     return root
 
@@ -43,7 +56,13 @@ def _mean_selfsup(model, data: Path, num_planes: int) -> float:
         for i in range(len(ds)):
             b = collate([mvsgeom.resize_scene(ds[i], (64, 96))], num_planes)
             out = model(b.images, b.K, b.cam_T_world, b.planes, intermediates=False)
-            values.append(float(mvsgeom.self_supervised_loss(b.rgb, out.disparity[:, None], b.K, b.cam_T_world).total))
+            values.append(
+                float(
+                    mvsgeom.self_supervised_loss(
+                        b.rgb, out.disparity[:, None], b.K, b.cam_T_world
+                    ).total
+                )
+            )
     return sum(values) / len(values)
 
 
@@ -64,9 +83,19 @@ def test_self_supervised_training_without_depth_lowers_the_loss(tmp_path):
     shipped, config, _ = ckpt_io.load_model("tiny-synthetic")
     before = _mean_selfsup(shipped, data, config.num_planes)
     out = tmp_path / "run"
-    summary = train(TrainOptions(**{**FAST, "height": 64, "width": 96, "num_planes": None}, data=str(data),
-                                 init="tiny-synthetic", loss="self-supervised", optimizer="adam", lr=3e-4,
-                                 augment=False, steps=8, out=str(out)))
+    summary = train(
+        TrainOptions(
+            **{**FAST, "height": 64, "width": 96, "num_planes": None},
+            data=str(data),
+            init="tiny-synthetic",
+            loss="self-supervised",
+            optimizer="adam",
+            lr=3e-4,
+            augment=False,
+            steps=8,
+            out=str(out),
+        )
+    )
     assert summary["steps"] == 8
     rows = _rows(out)
     assert all(r["l1_disparity"] is None and "loss_supervised" not in r for r in rows)
@@ -80,7 +109,9 @@ def test_self_supervised_training_without_depth_lowers_the_loss(tmp_path):
 def test_resume_is_bit_identical(tmp_path, loss):
     """N steps, then --resume to N + M, gives exactly the losses and weights of N + M in one go."""
     data = "synthetic" if loss == "mixed" else str(_scenes_without_depth(tmp_path / "scenes"))
-    opts = dict(FAST, data=data, loss=loss, synthetic={"num_objects": (1, 2)} if loss == "mixed" else {})
+    opts = dict(
+        FAST, data=data, loss=loss, synthetic={"num_objects": (1, 2)} if loss == "mixed" else {}
+    )
     straight, split = tmp_path / "straight", tmp_path / "split"
     train(TrainOptions(**opts, steps=4, out=str(straight)))
     train(TrainOptions(**opts, steps=2, out=str(split)))
@@ -93,14 +124,22 @@ def test_resume_is_bit_identical(tmp_path, loss):
     assert all(torch.equal(wa[k], wb[k]) for k in wa)
     if loss == "mixed":  # total = supervised + weight (default 1) x self-supervised
         for r in a:
-            assert r["loss"] == pytest.approx(r["loss_supervised"] + r["loss_self_supervised"], rel=1e-5)
+            assert r["loss"] == pytest.approx(
+                r["loss_supervised"] + r["loss_self_supervised"], rel=1e-5
+            )
 
 
 def test_mixed_weight_and_resume_refuses_another_loss(tmp_path):
     data = str(_scenes_without_depth(tmp_path / "scenes"))
-    train(TrainOptions(**FAST, data=data, loss="self-supervised", steps=1, out=str(tmp_path / "run")))
+    train(
+        TrainOptions(**FAST, data=data, loss="self-supervised", steps=1, out=str(tmp_path / "run"))
+    )
     with pytest.raises(ValueError, match="--loss 'self-supervised' \\(now 'mixed'\\)"):
-        train(TrainOptions(**FAST, data=data, loss="mixed", steps=2, resume=True, out=str(tmp_path / "run")))
+        train(
+            TrainOptions(
+                **FAST, data=data, loss="mixed", steps=2, resume=True, out=str(tmp_path / "run")
+            )
+        )
     with pytest.raises(ValueError, match="--self-supervised-weight"):
         TrainOptions(**FAST, loss="mixed", self_supervised_weight=-1.0, out=str(tmp_path / "x"))
     with pytest.raises(ValueError, match="--loss must be one of"):
@@ -110,7 +149,10 @@ def test_mixed_weight_and_resume_refuses_another_loss(tmp_path):
 @pytest.mark.parametrize("loss", ["supervised", "mixed"])
 def test_a_loss_that_needs_depth_refuses_data_without_it(tmp_path, loss):
     data = str(_scenes_without_depth(tmp_path / "scenes"))
-    with pytest.raises(ValueError, match=f"--loss {loss}: .* no ground-truth depth; train with --loss self-supervised"):
+    with pytest.raises(
+        ValueError,
+        match=f"--loss {loss}: .* no ground-truth depth; train with --loss self-supervised",
+    ):
         train(TrainOptions(**FAST, data=data, loss=loss, steps=1, out=str(tmp_path / "run")))
 
 
@@ -123,13 +165,45 @@ def test_torchrun_two_processes_self_supervised_without_depth(tmp_path):
 
     data = _scenes_without_depth(tmp_path / "scenes")
     out = tmp_path / "ddp"
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-           "-m", "atvsnet", "train", "--data", str(data), "--loss", "self-supervised", "--steps", "2",
-           "--size", "32x64", "--num-planes", "8", "--batch-size", "1", "--log-every", "1", "--device", "cpu",
-           "--no-progress", "--out", str(out)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=240, env={**os.environ, "OMP_NUM_THREADS": "1"})
+    cmd = [
+        sys.executable,
+        "-m",
+        "torch.distributed.run",
+        "--standalone",
+        "--nproc_per_node",
+        "2",
+        "-m",
+        "atvsnet",
+        "train",
+        "--data",
+        str(data),
+        "--loss",
+        "self-supervised",
+        "--steps",
+        "2",
+        "--size",
+        "32x64",
+        "--num-planes",
+        "8",
+        "--batch-size",
+        "1",
+        "--log-every",
+        "1",
+        "--device",
+        "cpu",
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
+    proc = subprocess.run(
+        cmd, capture_output=True, text=True, timeout=240, env={**os.environ, "OMP_NUM_THREADS": "1"}
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     ckpt = ckpt_io.load_checkpoint(out)
-    assert ckpt["step"] == 2 and ckpt["train"]["world_size"] == 2 and ckpt["train"]["loss"] == "self-supervised"
+    assert (
+        ckpt["step"] == 2
+        and ckpt["train"]["world_size"] == 2
+        and ckpt["train"]["loss"] == "self-supervised"
+    )
     rows = _rows(out)
     assert [r["step"] for r in rows] == [1, 2] and all(r["l1_disparity"] is None for r in rows)

@@ -44,9 +44,11 @@ def _slow_scores(centers, pts, vis, theta0=5.0, s1=1.0, s2=10.0):
             for p in range(len(pts)):
                 if vis[i, p] and vis[j, p]:
                     a, b = centers[i] - pts[p], centers[j] - pts[p]
-                    th = math.degrees(math.acos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+                    th = math.degrees(
+                        math.acos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))
+                    )
                     s = s1 if th <= theta0 else s2
-                    S[i, j] += math.exp(-(th - theta0) ** 2 / (2 * s * s))
+                    S[i, j] += math.exp(-((th - theta0) ** 2) / (2 * s * s))
     return S
 
 
@@ -88,7 +90,9 @@ def test_depth_ranges_match_numpy_quantiles():
     for v in range(4):
         z = (pts @ T[v, :3, :3].T + T[v, :3, 3])[:, 2]
         z = z[vis[v] & (z > 0)]
-        np.testing.assert_allclose(got[v].numpy(), [0.75 * np.quantile(z, 0.01), 1.25 * np.quantile(z, 0.99)], rtol=1e-12)
+        np.testing.assert_allclose(
+            got[v].numpy(), [0.75 * np.quantile(z, 0.01), 1.25 * np.quantile(z, 0.99)], rtol=1e-12
+        )
     # every visible point lies inside the range
     assert bool((got[:, 0] > 0).all() and (got[:, 1] > got[:, 0]).all())
 
@@ -98,4 +102,6 @@ def test_depth_range_of_a_view_that_sees_nothing_in_front_is_zero():
     r = depth_ranges_from_points(pts, torch.ones(1, 1, dtype=torch.bool), torch.eye(4)[None])
     assert r.tolist() == [[0.0, 0.0]]
     with pytest.raises(ValueError, match="quantiles"):
-        depth_ranges_from_points(pts, torch.ones(1, 1, dtype=torch.bool), torch.eye(4)[None], quantiles=(0.9, 0.1))
+        depth_ranges_from_points(
+            pts, torch.ones(1, 1, dtype=torch.bool), torch.eye(4)[None], quantiles=(0.9, 0.1)
+        )

@@ -32,12 +32,24 @@ def check_name(name: object) -> str:
         ValueError: shipped weights are named by a plain name (available: [...]), got '../x', which is a path: ...
     """
     if not isinstance(name, str):
-        raise ValueError(f"shipped weights are named by a string, got {type(name).__name__} {name!r}; "
-                         "load a file with atvsnet.load_checkpoint(path) / load_model(path)")
-    if (not name or name in (".", "..") or "/" in name or "\\" in name or os.sep in name
-            or (os.altsep and os.altsep in name) or "\0" in name or Path(name).is_absolute()):
-        raise ValueError(f"shipped weights are named by a plain name (available: {available()}), got {name!r}, "
-                         "which is a path: load a file with atvsnet.load_checkpoint(path) / load_model(path)")
+        raise ValueError(
+            f"shipped weights are named by a string, got {type(name).__name__} {name!r}; "
+            "load a file with atvsnet.load_checkpoint(path) / load_model(path)"
+        )
+    if (
+        not name
+        or name in (".", "..")
+        or "/" in name
+        or "\\" in name
+        or os.sep in name
+        or (os.altsep and os.altsep in name)
+        or "\0" in name
+        or Path(name).is_absolute()
+    ):
+        raise ValueError(
+            f"shipped weights are named by a plain name (available: {available()}), got {name!r}, "
+            "which is a path: load a file with atvsnet.load_checkpoint(path) / load_model(path)"
+        )
     return name
 
 

@@ -36,7 +36,14 @@ from ._common import MissingExtraError, PathLike, SceneFormatError, read_image, 
 from .atomic import atomic_write, remove_stale_temporaries
 from .cameras import SceneCameras, rescale_file_intrinsics
 from .colmap import is_colmap, read_colmap, read_colmap_cameras
-from .deepmvs import is_deepmvs, list_deepmvs_sequences, read_deepmvs, read_deepmvs_cameras, read_exr, write_exr
+from .deepmvs import (
+    is_deepmvs,
+    list_deepmvs_sequences,
+    read_deepmvs,
+    read_deepmvs_cameras,
+    read_exr,
+    write_exr,
+)
 from .demon_h5 import is_demon_h5, list_demon_h5_sequences, read_demon_h5, write_demon_h5_view
 from .demon_pairs import is_demon_pairs, read_demon_pairs, read_demon_pairs_cameras
 from .hololens import is_hololens, parse_frames, read_hololens, read_hololens_cameras
@@ -62,19 +69,71 @@ from .release import is_release, read_release, read_release_cameras, write_relea
 from .sfm import PhotoCameras, list_photos, photo_cameras, sfm_cameras, write_photo_scene
 
 __all__ = [
-    "FORMATS", "SceneFormatError", "MissingExtraError", "SceneCameras", "detect_format", "find_scenes", "read_scene",
-    "read_cameras", "rescale_file_intrinsics",
-    "write_release", "read_mvsnet", "read_mvsnet_cameras", "read_mvsnet_cam", "write_mvsnet_cam", "read_pair", "write_pair",
-    "write_mvsnet", "MVSNetCam", "read_pfm", "write_pfm", "read_release", "read_release_cameras",
-    "read_demon_pairs", "read_demon_pairs_cameras", "read_deepmvs", "read_deepmvs_cameras",
-    "list_deepmvs_sequences", "read_exr", "write_exr", "read_colmap", "read_colmap_cameras",
-    "read_demon_h5", "list_demon_h5_sequences", "read_hololens", "read_hololens_cameras", "parse_frames", "write_demon_h5_view", "read_middlebury_motorcycle",
-    "read_middlebury_par", "read_middlebury_par_cameras",
-    "read_ply", "write_ply", "PLYError", "read_image", "write_png", "colorize", "error_map", "to_uint8", "tile_grid",
-    "depth_panel", "preview_panel",
-    "atomic_write", "remove_stale_temporaries", "MetricsError", "read_metrics", "keep_metrics",
-    "PhotoCameras", "list_photos", "sfm_cameras", "photo_cameras", "write_photo_scene",
-    "write_prediction", "has_prediction", "read_predictions", "fuse_predictions",
+    "FORMATS",
+    "SceneFormatError",
+    "MissingExtraError",
+    "SceneCameras",
+    "detect_format",
+    "find_scenes",
+    "read_scene",
+    "read_cameras",
+    "rescale_file_intrinsics",
+    "write_release",
+    "read_mvsnet",
+    "read_mvsnet_cameras",
+    "read_mvsnet_cam",
+    "write_mvsnet_cam",
+    "read_pair",
+    "write_pair",
+    "write_mvsnet",
+    "MVSNetCam",
+    "read_pfm",
+    "write_pfm",
+    "read_release",
+    "read_release_cameras",
+    "read_demon_pairs",
+    "read_demon_pairs_cameras",
+    "read_deepmvs",
+    "read_deepmvs_cameras",
+    "list_deepmvs_sequences",
+    "read_exr",
+    "write_exr",
+    "read_colmap",
+    "read_colmap_cameras",
+    "read_demon_h5",
+    "list_demon_h5_sequences",
+    "read_hololens",
+    "read_hololens_cameras",
+    "parse_frames",
+    "write_demon_h5_view",
+    "read_middlebury_motorcycle",
+    "read_middlebury_par",
+    "read_middlebury_par_cameras",
+    "read_ply",
+    "write_ply",
+    "PLYError",
+    "read_image",
+    "write_png",
+    "colorize",
+    "error_map",
+    "to_uint8",
+    "tile_grid",
+    "depth_panel",
+    "preview_panel",
+    "atomic_write",
+    "remove_stale_temporaries",
+    "MetricsError",
+    "read_metrics",
+    "keep_metrics",
+    "PhotoCameras",
+    "list_photos",
+    "sfm_cameras",
+    "photo_cameras",
+    "write_photo_scene",
+    "write_prediction",
+    "has_prediction",
+    "read_predictions",
+    "fuse_predictions",
 ]
 
 # name -> (detector, scene reader, cameras reader or None); detection tries them in this order
@@ -103,8 +162,11 @@ def detect_format(path: PathLike) -> str:
     for name, (detect, _, _) in FORMATS.items():
         if detect(p):
             return name
-    raise SceneFormatError(p, "unrecognised scene format (looked for cams/*_cam.txt, cameras.txt + images.txt, "
-                              "poses/*.json, cam.txt + poses.txt, *_cam.npy, or a .h5 file)")
+    raise SceneFormatError(
+        p,
+        "unrecognised scene format (looked for cams/*_cam.txt, cameras.txt + images.txt, "
+        "poses/*.json, cam.txt + poses.txt, *_cam.npy, or a .h5 file)",
+    )
 
 
 def find_scenes(root: PathLike, *, format: str = "auto") -> list[Path]:
@@ -175,7 +237,8 @@ def read_scene(path: PathLike, *, format: str = "auto", **options: Any) -> Scene
     return _reader(path, format, 1)(path, **options)
 
 
-def read_cameras(path: PathLike, *, format: str = "auto", dtype: torch.dtype = torch.float32,
-                 **options: Any) -> SceneCameras:
+def read_cameras(
+    path: PathLike, *, format: str = "auto", dtype: torch.dtype = torch.float32, **options: Any
+) -> SceneCameras:
     """All cameras (names, K, poses, ranges, pair scores) of a stored scene, without images."""
     return _reader(path, format, 2)(path, dtype=dtype, **options)

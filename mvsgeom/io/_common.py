@@ -14,12 +14,36 @@ import torch
 
 from ..disparity import usable
 
-__all__ = ["SceneFormatError", "MissingExtraError", "require_extra", "read_image", "write_png", "read_depth_maps",
-           "require_file", "read_text_lines", "parse_numbers", "check_matrix", "check_pose",
-           "IMAGE_SUFFIXES", "find_image", "PathLike"]
+__all__ = [
+    "SceneFormatError",
+    "MissingExtraError",
+    "require_extra",
+    "read_image",
+    "write_png",
+    "read_depth_maps",
+    "require_file",
+    "read_text_lines",
+    "parse_numbers",
+    "check_matrix",
+    "check_pose",
+    "IMAGE_SUFFIXES",
+    "find_image",
+    "PathLike",
+]
 
 PathLike = str | os.PathLike
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".JPG", ".JPEG", ".PNG", ".bmp", ".tif", ".tiff", ".webp")
+IMAGE_SUFFIXES = (
+    ".png",
+    ".jpg",
+    ".jpeg",
+    ".JPG",
+    ".JPEG",
+    ".PNG",
+    ".bmp",
+    ".tif",
+    ".tiff",
+    ".webp",
+)
 
 
 class SceneFormatError(ValueError):
@@ -47,7 +71,8 @@ def require_extra(module: str, what: str) -> Any:
     except ImportError as exc:  # pragma: no cover - depends on the environment
         raise MissingExtraError(
             f"{what} needs the optional package {module.split('.')[0]!r}: "
-            f"pip install mvsgeom-atvsnet[data]") from exc
+            f"pip install mvsgeom-atvsnet[data]"
+        ) from exc
 
 
 def require_file(path: PathLike, what: str = "file") -> Path:
@@ -64,18 +89,28 @@ def read_text_lines(path: PathLike, what: str = "file") -> list[str]:
     try:
         text = p.read_text(encoding="utf-8")
     except UnicodeDecodeError as exc:
-        raise SceneFormatError(p, f"{what} is not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+        raise SceneFormatError(
+            p, f"{what} is not UTF-8 text ({exc.reason} at byte {exc.start})"
+        ) from None
     return [line.rstrip() for line in text.splitlines()]
 
 
-def parse_numbers(tokens: Sequence[str], path: PathLike, where: str, *, count: int | None = None,
-                  allowed: Sequence[int] | None = None) -> list[float]:
+def parse_numbers(
+    tokens: Sequence[str],
+    path: PathLike,
+    where: str,
+    *,
+    count: int | None = None,
+    allowed: Sequence[int] | None = None,
+) -> list[float]:
     """Parse tokens as floats; check their count; name the file and place on error."""
     n = len(tokens)
     if count is not None and n != count:
         raise SceneFormatError(path, f"{where}: expected {count} numbers, got {n}")
     if allowed is not None and n not in allowed:
-        raise SceneFormatError(path, f"{where}: expected {' or '.join(map(str, allowed))} numbers, got {n}")
+        raise SceneFormatError(
+            path, f"{where}: expected {' or '.join(map(str, allowed))} numbers, got {n}"
+        )
     out = []
     for tok in tokens:
         try:
@@ -100,7 +135,9 @@ def check_pose(T: np.ndarray, path: PathLike, what: str = "extrinsic") -> np.nda
     R = T[:3, :3]
     err = np.abs(R @ R.T - np.eye(3)).max()
     if not err < 1e-3 or np.linalg.det(R) <= 0:
-        raise SceneFormatError(path, f"{what}: rotation block is not a rotation (|R R^T - I| = {err:.3g})")
+        raise SceneFormatError(
+            path, f"{what}: rotation block is not a rotation (|R R^T - I| = {err:.3g})"
+        )
     return T
 
 
@@ -117,8 +154,10 @@ def read_intrinsics_file(path: PathLike) -> np.ndarray:
     rows = [ln.split() for ln in read_text_lines(path, "intrinsics file") if ln.strip()]
     if len(rows) != 3:
         raise SceneFormatError(path, f"expected 3 rows of K, got {len(rows)}")
-    return check_intrinsics(np.array([parse_numbers(r, path, f"row {i + 1}", count=3) for i, r in enumerate(rows)]),
-                            path)
+    return check_intrinsics(
+        np.array([parse_numbers(r, path, f"row {i + 1}", count=3) for i, r in enumerate(rows)]),
+        path,
+    )
 
 
 def read_image(path: PathLike, *, dtype: torch.dtype = torch.float32) -> torch.Tensor:
@@ -127,7 +166,9 @@ def read_image(path: PathLike, *, dtype: torch.dtype = torch.float32) -> torch.T
     return _decode(p, p, "unreadable or truncated image", dtype)
 
 
-def decode_image_bytes(data: bytes, path: PathLike, *, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+def decode_image_bytes(
+    data: bytes, path: PathLike, *, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
     """An encoded image (png / jpeg / webp bytes) as ``(3, H, W)`` in [0, 1]."""
     import io
 
@@ -141,7 +182,9 @@ def _decode(source, path: PathLike, problem: str, dtype: torch.dtype) -> torch.T
         with Image.open(source) as img:
             img.load()
             arr = _pil_to_array(img)
-    except Image.DecompressionBombError as exc:  # declared size above PIL's limit: refused before decoding
+    except (
+        Image.DecompressionBombError
+    ) as exc:  # declared size above PIL's limit: refused before decoding
         raise SceneFormatError(path, f"image too large to decode safely ({exc})") from None
     except (UnidentifiedImageError, OSError, SyntaxError) as exc:
         raise SceneFormatError(path, f"{problem} ({exc})") from None
@@ -186,7 +229,9 @@ def finite_positive(x: float) -> bool:
     return math.isfinite(x) and x > 0
 
 
-def resolve_views(names: Sequence[str], views: Sequence[int | str] | None, where: PathLike) -> list[int]:
+def resolve_views(
+    names: Sequence[str], views: Sequence[int | str] | None, where: PathLike
+) -> list[int]:
     """Indices of ``views`` (names or indices; default all) among ``names``."""
     if views is None:
         return list(range(len(names)))
@@ -219,8 +264,16 @@ def clean_depth(d: torch.Tensor) -> torch.Tensor:
     return torch.where(usable(d), d, torch.zeros_like(d))
 
 
-def read_depth_maps(folder: Path, names: Sequence[str], suffix: str, read: Any, size: tuple[int, int], *,
-                    dtype: torch.dtype, resample: str = "error") -> torch.Tensor:
+def read_depth_maps(
+    folder: Path,
+    names: Sequence[str],
+    suffix: str,
+    read: Any,
+    size: tuple[int, int],
+    *,
+    dtype: torch.dtype,
+    resample: str = "error",
+) -> torch.Tensor:
     """``(V, 1, H, W)`` depth maps ``folder/<name><suffix>`` read by ``read(path) -> (H, W)``
     array; 0 where a file is missing (unknown), cleaned by :func:`clean_depth`. A map of another
     size than its image is resampled ``nearest-exact`` when ``resample="nearest"``, else an error."""
@@ -237,8 +290,11 @@ def read_depth_maps(folder: Path, names: Sequence[str], suffix: str, read: Any, 
         dt = clean_depth(torch.from_numpy(d).to(dtype))[None]
         if dt.shape[-2:] != (H, W):
             if resample != "nearest":
-                raise SceneFormatError(f, f"depth map is {tuple(dt.shape[-2:])} but its image is {(H, W)} "
-                                          "(pass depth_resample='nearest' to resample it)")
+                raise SceneFormatError(
+                    f,
+                    f"depth map is {tuple(dt.shape[-2:])} but its image is {(H, W)} "
+                    "(pass depth_resample='nearest' to resample it)",
+                )
             dt = torch.nn.functional.interpolate(dt[None], size=(H, W), mode="nearest-exact")[0]
         maps.append(dt)
     return torch.stack(maps)

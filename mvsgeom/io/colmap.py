@@ -29,8 +29,14 @@ from ._common import PathLike, SceneFormatError, as_tensor, check_matrix, parse_
 from ._common import read_text_lines, resolve_views, stack_images
 from .cameras import SceneCameras
 
-__all__ = ["read_colmap_cameras", "read_colmap", "find_colmap_model", "is_colmap", "quaternion_to_rotation",
-           "check_colmap_model"]
+__all__ = [
+    "read_colmap_cameras",
+    "read_colmap",
+    "find_colmap_model",
+    "is_colmap",
+    "quaternion_to_rotation",
+    "check_colmap_model",
+]
 
 # model -> (number of params, index of fx, fy, cx, cy (fy None = same as fx), first distortion index)
 _MODELS = {
@@ -59,10 +65,17 @@ def quaternion_to_rotation(qw: float, qx: float, qy: float, qz: float) -> np.nda
 
 def find_colmap_model(path: Path) -> Path:
     """The folder holding ``cameras.txt`` and ``images.txt``: ``path`` itself or a usual subfolder."""
-    for cand in (path, path / "sparse", path / "sparse" / "0", path / "dslr_calibration_undistorted"):
+    for cand in (
+        path,
+        path / "sparse",
+        path / "sparse" / "0",
+        path / "dslr_calibration_undistorted",
+    ):
         if (cand / "cameras.txt").is_file() and (cand / "images.txt").is_file():
             return cand
-    raise SceneFormatError(path / "cameras.txt", "missing COLMAP text model (cameras.txt and images.txt)")
+    raise SceneFormatError(
+        path / "cameras.txt", "missing COLMAP text model (cameras.txt and images.txt)"
+    )
 
 
 def is_colmap(path: Path) -> bool:
@@ -74,17 +87,26 @@ def is_colmap(path: Path) -> bool:
 
 
 def _content(path: Path, what: str) -> list[tuple[int, str]]:
-    return [(i + 1, ln) for i, ln in enumerate(read_text_lines(path, what)) if not ln.lstrip().startswith("#")]
+    return [
+        (i + 1, ln)
+        for i, ln in enumerate(read_text_lines(path, what))
+        if not ln.lstrip().startswith("#")
+    ]
 
 
-def _read_cameras_txt(path: Path, ignore_distortion: bool, pixel_center: float) -> dict[int, tuple[np.ndarray, int, int]]:
+def _read_cameras_txt(
+    path: Path, ignore_distortion: bool, pixel_center: float
+) -> dict[int, tuple[np.ndarray, int, int]]:
     cams = {}
     for no, ln in _content(path, "cameras.txt"):
         tok = ln.split()
         if not tok:
             continue
         if len(tok) < 5:
-            raise SceneFormatError(path, f"line {no}: expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...', got {len(tok)} tokens")
+            raise SceneFormatError(
+                path,
+                f"line {no}: expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...', got {len(tok)} tokens",
+            )
         model = tok[1]
         if model not in _MODELS:
             raise SceneFormatError(path, f"line {no}: unknown camera model {model!r}")
@@ -92,18 +114,31 @@ def _read_cameras_txt(path: Path, ignore_distortion: bool, pixel_center: float) 
         try:
             cid, w, h = int(tok[0]), int(tok[2]), int(tok[3])
         except ValueError:
-            raise SceneFormatError(path, f"line {no}: CAMERA_ID, WIDTH and HEIGHT must be integers") from None
+            raise SceneFormatError(
+                path, f"line {no}: CAMERA_ID, WIDTH and HEIGHT must be integers"
+            ) from None
         params = parse_numbers(tok[4:], path, f"line {no} ({model} params)", count=n)
         if not all(math.isfinite(v) for v in params):
             raise SceneFormatError(path, f"line {no}: non-finite camera parameter")
         if model in _FISHEYE and not ignore_distortion:
-            raise SceneFormatError(path, f"line {no}: fisheye model {model} is not a pinhole camera (undistort first)")
+            raise SceneFormatError(
+                path, f"line {no}: fisheye model {model} is not a pinhole camera (undistort first)"
+            )
         if any(v != 0 for v in params[idist:]) and not ignore_distortion:
-            raise SceneFormatError(path, f"line {no}: camera {cid} ({model}) has non-zero distortion "
-                                         f"{params[idist:]}; undistort the images first or pass ignore_distortion=True")
+            raise SceneFormatError(
+                path,
+                f"line {no}: camera {cid} ({model}) has non-zero distortion "
+                f"{params[idist:]}; undistort the images first or pass ignore_distortion=True",
+            )
         fx = params[ifx]
         fy = params[ify] if ify is not None else fx
-        K = np.array([[fx, 0.0, params[icx] - pixel_center], [0.0, fy, params[icy] - pixel_center], [0.0, 0.0, 1.0]])
+        K = np.array(
+            [
+                [fx, 0.0, params[icx] - pixel_center],
+                [0.0, fy, params[icy] - pixel_center],
+                [0.0, 0.0, 1.0],
+            ]
+        )
         if fx <= 0 or fy <= 0 or w <= 0 or h <= 0:
             raise SceneFormatError(path, f"line {no}: non-positive focal length or size")
         cams[cid] = (K, w, h)
@@ -124,8 +159,11 @@ def _read_images_txt(path: Path) -> list[tuple[int, str, np.ndarray, int, list[i
             i += 1
             continue
         if len(tok) < 10:
-            raise SceneFormatError(path, f"line {no}: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME', "
-                                         f"got {len(tok)} tokens")
+            raise SceneFormatError(
+                path,
+                f"line {no}: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME', "
+                f"got {len(tok)} tokens",
+            )
         v = parse_numbers(tok[1:8], path, f"line {no} (pose)", count=7)
         if not all(math.isfinite(x) for x in v):
             raise SceneFormatError(path, f"line {no}: non-finite pose")
@@ -134,7 +172,9 @@ def _read_images_txt(path: Path) -> list[tuple[int, str, np.ndarray, int, list[i
         try:
             iid, cid = int(tok[0]), int(tok[8])
         except ValueError:
-            raise SceneFormatError(path, f"line {no}: IMAGE_ID and CAMERA_ID must be integers") from None
+            raise SceneFormatError(
+                path, f"line {no}: IMAGE_ID and CAMERA_ID must be integers"
+            ) from None
         T = np.eye(4)
         T[:3, :3] = quaternion_to_rotation(*v[:4])
         T[:3, 3] = v[4:7]
@@ -142,7 +182,10 @@ def _read_images_txt(path: Path) -> list[tuple[int, str, np.ndarray, int, list[i
         pts_no, pts = lines[i + 1] if i + 1 < len(lines) else (no + 1, "")
         ptok = pts.split()
         if len(ptok) % 3:
-            raise SceneFormatError(path, f"line {pts_no}: POINTS2D needs triples 'X Y POINT3D_ID', got {len(ptok)} tokens")
+            raise SceneFormatError(
+                path,
+                f"line {pts_no}: POINTS2D needs triples 'X Y POINT3D_ID', got {len(ptok)} tokens",
+            )
         try:
             ids = [int(t) for t in ptok[2::3]]
         except ValueError:
@@ -161,15 +204,20 @@ def _read_points_txt(path: Path) -> tuple[np.ndarray, list[set[int]]]:
         if not tok:
             continue
         if len(tok) < 8 or (len(tok) - 8) % 2:
-            raise SceneFormatError(path, f"line {no}: expected 'POINT3D_ID X Y Z R G B ERROR (IMAGE_ID POINT2D_IDX)...', "
-                                         f"got {len(tok)} tokens")
+            raise SceneFormatError(
+                path,
+                f"line {no}: expected 'POINT3D_ID X Y Z R G B ERROR (IMAGE_ID POINT2D_IDX)...', "
+                f"got {len(tok)} tokens",
+            )
         p = parse_numbers(tok[1:4], path, f"line {no} (XYZ)", count=3)
         if not all(math.isfinite(x) for x in p):
             raise SceneFormatError(path, f"line {no}: non-finite point")
         try:
             tracks.append({int(t) for t in tok[8::2]})
         except ValueError:
-            raise SceneFormatError(path, f"line {no}: IMAGE_ID in the track must be integers") from None
+            raise SceneFormatError(
+                path, f"line {no}: IMAGE_ID in the track must be integers"
+            ) from None
         xyz.append(p)
     return np.array(xyz, dtype=np.float64).reshape(-1, 3), tracks
 
@@ -180,34 +228,57 @@ def _model(path: PathLike, ignore_distortion: bool, pixel_center: float):
     images = sorted(_read_images_txt(model / "images.txt"), key=lambda r: r[1])
     for iid, name, _, cid, _ in images:
         if cid not in cams:
-            raise SceneFormatError(model / "images.txt", f"image {iid} ({name}) uses camera {cid}, not in cameras.txt")
+            raise SceneFormatError(
+                model / "images.txt", f"image {iid} ({name}) uses camera {cid}, not in cameras.txt"
+            )
     names = [r[1] for r in images]
     if len(set(names)) != len(names):
         raise SceneFormatError(model / "images.txt", "duplicate image names")
     return model, cams, images
 
 
-def read_colmap_cameras(path: PathLike, *, ignore_distortion: bool = False, pixel_center: float = 0.5,
-                        dtype: torch.dtype = torch.float32) -> SceneCameras:
+def read_colmap_cameras(
+    path: PathLike,
+    *,
+    ignore_distortion: bool = False,
+    pixel_center: float = 0.5,
+    dtype: torch.dtype = torch.float32,
+) -> SceneCameras:
     """Cameras of a COLMAP text model, sorted by image name; K in pixels of the model's cameras."""
     _, cams, images = _model(path, ignore_distortion, pixel_center)
     K = np.stack([cams[r[3]][0] for r in images])
     T = np.stack([r[2] for r in images])
-    return SceneCameras(tuple(r[1] for r in images), as_tensor(K, dtype), as_tensor(T, dtype), None, None)
+    return SceneCameras(
+        tuple(r[1] for r in images), as_tensor(K, dtype), as_tensor(T, dtype), None, None
+    )
 
 
 def _image_root(model: Path, image_dir: PathLike | None, first: str) -> Path:
     if image_dir is not None:
         return Path(image_dir)
-    for cand in (model / "images", model.parent / "images", model.parent.parent / "images", model.parent):
+    for cand in (
+        model / "images",
+        model.parent / "images",
+        model.parent.parent / "images",
+        model.parent,
+    ):
         if (cand / first).is_file():
             return cand
-    raise SceneFormatError(model.parent / "images" / first, "missing image (pass image_dir= to say where images are)")
+    raise SceneFormatError(
+        model.parent / "images" / first, "missing image (pass image_dir= to say where images are)"
+    )
 
 
-def read_colmap(path: PathLike, *, views: Sequence[int | str] | None = None, image_dir: PathLike | None = None,
-                load_points: bool = True, ignore_distortion: bool = False, pixel_center: float = 0.5,
-                dtype: torch.dtype = torch.float32) -> Scene:
+def read_colmap(
+    path: PathLike,
+    *,
+    views: Sequence[int | str] | None = None,
+    image_dir: PathLike | None = None,
+    load_points: bool = True,
+    ignore_distortion: bool = False,
+    pixel_center: float = 0.5,
+    dtype: torch.dtype = torch.float32,
+) -> Scene:
     """Read a COLMAP text model and its images.
 
     Args:
@@ -245,8 +316,11 @@ def read_colmap(path: PathLike, *, views: Sequence[int | str] | None = None, ima
         im = read_image(root / name, dtype=dtype)
         K, w, h = cams[cid]
         if tuple(im.shape[-2:]) != (h, w):
-            raise SceneFormatError(root / name, f"image is {im.shape[-1]}x{im.shape[-2]} but camera {cid} "
-                                                f"in cameras.txt is {w}x{h}")
+            raise SceneFormatError(
+                root / name,
+                f"image is {im.shape[-1]}x{im.shape[-2]} but camera {cid} "
+                f"in cameras.txt is {w}x{h}",
+            )
         imgs.append(im)
     images_t = stack_images(imgs, root)
     K = as_tensor(np.stack([cams[images[i][3]][0] for i in idx]), dtype)
@@ -261,8 +335,15 @@ def read_colmap(path: PathLike, *, views: Sequence[int | str] | None = None, ima
         if hits:
             rc = torch.tensor(hits, dtype=torch.long)
             vis[rc[:, 0], rc[:, 1]] = True
-    return Scene(images_t, K, T, names=tuple(names[i] for i in idx), points=points, point_visibility=vis,
-                 source=str(model))
+    return Scene(
+        images_t,
+        K,
+        T,
+        names=tuple(names[i] for i in idx),
+        points=points,
+        point_visibility=vis,
+        source=str(model),
+    )
 
 
 class _Bytes:
@@ -274,8 +355,11 @@ class _Bytes:
     def take(self, fmt: str, what: str) -> tuple:
         size = struct.calcsize(fmt)
         if self.at + size > len(self.data):
-            raise SceneFormatError(self.path, f"truncated: {what} needs bytes {self.at}..{self.at + size} of a "
-                                              f"{len(self.data)}-byte file")
+            raise SceneFormatError(
+                self.path,
+                f"truncated: {what} needs bytes {self.at}..{self.at + size} of a "
+                f"{len(self.data)}-byte file",
+            )
         values = struct.unpack_from(fmt, self.data, self.at)
         self.at += size
         return values
@@ -284,12 +368,14 @@ class _Bytes:
         end = self.data.find(b"\0", self.at)
         if end < 0:
             raise SceneFormatError(self.path, f"truncated: {what} has no end")
-        text, self.at = self.data[self.at:end].decode("utf-8", "replace"), end + 1
+        text, self.at = self.data[self.at : end].decode("utf-8", "replace"), end + 1
         return text
 
     def done(self) -> None:
         if self.at != len(self.data):
-            raise SceneFormatError(self.path, f"{len(self.data) - self.at} unexpected bytes after the last record")
+            raise SceneFormatError(
+                self.path, f"{len(self.data) - self.at} unexpected bytes after the last record"
+            )
 
 
 def _walk_cameras_bin(path: Path) -> set[int]:
@@ -314,7 +400,9 @@ def _walk_images_bin(path: Path, cameras: set[int]) -> int:
         values = f.take("<I7dI", what)
         name = f.name(what + "'s name")
         if values[-1] not in cameras:
-            raise SceneFormatError(path, f"{what} ({name}) uses camera {values[-1]}, which cameras.bin lacks")
+            raise SceneFormatError(
+                path, f"{what} ({name}) uses camera {values[-1]}, which cameras.bin lacks"
+            )
         (m,) = f.take("<Q", what + "'s 2-D point count")
         f.take(f"<{24 * m}x", f"{what}'s {m} 2-D points")
     f.done()

@@ -19,10 +19,24 @@ import torch
 
 from ..scene import Scene
 from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, find_image
-from ._common import read_depth_maps, read_image, require_extra, require_file, resolve_views, stack_images
+from ._common import (
+    read_depth_maps,
+    read_image,
+    require_extra,
+    require_file,
+    resolve_views,
+    stack_images,
+)
 from .cameras import SceneCameras
 
-__all__ = ["read_exr", "write_exr", "read_deepmvs_cameras", "read_deepmvs", "list_deepmvs_sequences", "is_deepmvs"]
+__all__ = [
+    "read_exr",
+    "write_exr",
+    "read_deepmvs_cameras",
+    "read_deepmvs",
+    "list_deepmvs_sequences",
+    "is_deepmvs",
+]
 
 _DEPTH_CHANNELS = ("Z", "Y", "R", "depth", "D", "V")
 
@@ -47,7 +61,9 @@ def read_exr(path: PathLike) -> np.ndarray:
             break
     else:
         if len(channels) != 1:
-            raise SceneFormatError(p, f"no depth channel among {sorted(channels)} (expected one of {_DEPTH_CHANNELS})")
+            raise SceneFormatError(
+                p, f"no depth channel among {sorted(channels)} (expected one of {_DEPTH_CHANNELS})"
+            )
         arr = next(iter(channels.values()))
     if arr.ndim == 3 and arr.shape[2] == 1:
         arr = arr[..., 0]
@@ -83,7 +99,9 @@ def _load_json(path: Path) -> object:
     try:
         return json.loads(require_file(path, "JSON file").read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
-        raise SceneFormatError(path, f"invalid or truncated JSON ({exc.msg} at line {exc.lineno})") from None
+        raise SceneFormatError(
+            path, f"invalid or truncated JSON ({exc.msg} at line {exc.lineno})"
+        ) from None
     except UnicodeDecodeError:
         raise SceneFormatError(path, "JSON file is not UTF-8 text") from None
 
@@ -99,7 +117,9 @@ def _pose(path: Path) -> tuple[np.ndarray, np.ndarray]:
         fx, fy, cx, cy = (float(info[k]) for k in ("f_x", "f_y", "c_x", "c_y"))
         T = np.array(info["extrinsic"], dtype=np.float64)
     except (TypeError, ValueError):
-        raise SceneFormatError(path, "f_x, f_y, c_x, c_y must be numbers and extrinsic a 4x4 list") from None
+        raise SceneFormatError(
+            path, "f_x, f_y, c_x, c_y must be numbers and extrinsic a 4x4 list"
+        ) from None
     if T.shape == (3, 4):
         T = np.vstack([T, [0.0, 0.0, 0.0, 1.0]])
     if T.shape != (4, 4):
@@ -134,17 +154,26 @@ def read_deepmvs_cameras(path: PathLike, *, dtype: torch.dtype = torch.float32) 
             lst = _load_json(f)
             if isinstance(lst, dict):
                 lst = lst.get("neighbors")
-            if not isinstance(lst, list) or not all(isinstance(j, int) and not isinstance(j, bool) for j in lst):
+            if not isinstance(lst, list) or not all(
+                isinstance(j, int) and not isinstance(j, bool) for j in lst
+            ):
                 raise SceneFormatError(f, "expected a JSON list of neighbour indices")
             for rank, j in enumerate(lst):
                 if not 0 <= j < V:
                     raise SceneFormatError(f, f"neighbour index {j} out of range for {V} views")
                 scores[i, j] = float(len(lst) - rank)
-    return SceneCameras(tuple(names), as_tensor(np.stack(Ks), dtype), as_tensor(np.stack(Ts), dtype), None, scores)
+    return SceneCameras(
+        tuple(names), as_tensor(np.stack(Ks), dtype), as_tensor(np.stack(Ts), dtype), None, scores
+    )
 
 
-def read_deepmvs(path: PathLike, *, views: Sequence[int | str] | None = None, load_depth: bool = True,
-                 dtype: torch.dtype = torch.float32) -> Scene:
+def read_deepmvs(
+    path: PathLike,
+    *,
+    views: Sequence[int | str] | None = None,
+    load_depth: bool = True,
+    dtype: torch.dtype = torch.float32,
+) -> Scene:
     """Read one DeepMVS sequence folder.
 
     Args:
@@ -171,14 +200,24 @@ def read_deepmvs(path: PathLike, *, views: Sequence[int | str] | None = None, lo
         raise SceneFormatError(root, "missing DeepMVS sequence folder")
     cams = read_deepmvs_cameras(root, dtype=dtype)
     idx = resolve_views(cams.names, views, root)
-    images = stack_images([read_image(find_image(root / "images", cams.names[i]), dtype=dtype) for i in idx],
-                          root / "images")
+    images = stack_images(
+        [read_image(find_image(root / "images", cams.names[i]), dtype=dtype) for i in idx],
+        root / "images",
+    )
     H, W = images.shape[-2:]
     depth = None
     if load_depth and (root / "depths").is_dir():
-        depth = read_depth_maps(root / "depths", [cams.names[i] for i in idx], ".exr", read_exr, (H, W), dtype=dtype)
+        depth = read_depth_maps(
+            root / "depths", [cams.names[i] for i in idx], ".exr", read_exr, (H, W), dtype=dtype
+        )
     sel = torch.tensor(idx)
     ps = cams.pair_scores
-    return Scene(images, cams.K[sel], cams.cam_T_world[sel], depth=depth, names=tuple(cams.names[i] for i in idx),
-                 pair_scores=None if ps is None else ps[sel][:, sel], source=str(root))
-
+    return Scene(
+        images,
+        cams.K[sel],
+        cams.cam_T_world[sel],
+        depth=depth,
+        names=tuple(cams.names[i] for i in idx),
+        pair_scores=None if ps is None else ps[sel][:, sel],
+        source=str(root),
+    )

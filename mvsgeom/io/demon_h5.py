@@ -19,7 +19,14 @@ import torch
 
 from ..camera import pixel_rays
 from ..scene import Scene
-from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, clean_depth
+from ._common import (
+    PathLike,
+    SceneFormatError,
+    as_tensor,
+    check_intrinsics,
+    check_pose,
+    clean_depth,
+)
 from ._common import decode_image_bytes, require_extra, require_file, stack_images
 
 __all__ = ["read_demon_h5", "list_demon_h5_sequences", "write_demon_h5_view", "is_demon_h5"]
@@ -79,12 +86,20 @@ def _view(group, where: str, path: Path, dtype: torch.dtype):
     elif metric != "camera_z":
         raise SceneFormatError(path, f"{where}/depth: unknown depth_metric {metric!r}")
     if tuple(image.shape[-2:]) != (h, w):
-        raise SceneFormatError(path, f"{where}: image is {tuple(image.shape[-2:])}, depth extents {(h, w)}")
+        raise SceneFormatError(
+            path, f"{where}: image is {tuple(image.shape[-2:])}, depth extents {(h, w)}"
+        )
     return image, Kt.to(dtype), as_tensor(T, dtype), clean_depth(depth.to(dtype))[None]
 
 
-def read_demon_h5(path: PathLike, *, sequence: str | int = 0, views: Sequence[int] | None = None,
-                  load_depth: bool = True, dtype: torch.dtype = torch.float32) -> Scene:
+def read_demon_h5(
+    path: PathLike,
+    *,
+    sequence: str | int = 0,
+    views: Sequence[int] | None = None,
+    load_depth: bool = True,
+    dtype: torch.dtype = torch.float32,
+) -> Scene:
     """One sequence of a DeMoN h5 file.
 
     Args:
@@ -103,28 +118,47 @@ def read_demon_h5(path: PathLike, *, sequence: str | int = 0, views: Sequence[in
         if isinstance(sequence, int):
             seqs = sorted(k for k in f.keys() if f"{k}/frames/t0" in f)
             if not 0 <= sequence < len(seqs):
-                raise SceneFormatError(p, f"sequence index {sequence} out of range ({len(seqs)} sequences)")
+                raise SceneFormatError(
+                    p, f"sequence index {sequence} out of range ({len(seqs)} sequences)"
+                )
             sequence = seqs[sequence]
         base = f"{sequence}/frames/t0"
         if base not in f:
             raise SceneFormatError(p, f"no group '/{base}'")
         frame = f[base]
-        names = sorted((k for k in frame.keys() if k.startswith("v") and k[1:].isdigit()), key=lambda k: int(k[1:]))
+        names = sorted(
+            (k for k in frame.keys() if k.startswith("v") and k[1:].isdigit()),
+            key=lambda k: int(k[1:]),
+        )
         if not names:
             raise SceneFormatError(p, f"'/{base}' has no views v0, v1, ...")
         idx = list(range(len(names))) if views is None else [int(v) for v in views]
         for i in idx:
             if not 0 <= i < len(names):
-                raise SceneFormatError(p, f"view index {i} out of range for {len(names)} views of {sequence}")
+                raise SceneFormatError(
+                    p, f"view index {i} out of range for {len(names)} views of {sequence}"
+                )
         parts = [_view(frame[names[i]], f"/{base}/{names[i]}", p, dtype) for i in idx]
     images = stack_images([q[0] for q in parts], p)
-    return Scene(images, torch.stack([q[1] for q in parts]), torch.stack([q[2] for q in parts]),
-                 depth=torch.stack([q[3] for q in parts]) if load_depth else None,
-                 names=tuple(names[i] for i in idx), source=f"{p}:{sequence}")
+    return Scene(
+        images,
+        torch.stack([q[1] for q in parts]),
+        torch.stack([q[2] for q in parts]),
+        depth=torch.stack([q[3] for q in parts]) if load_depth else None,
+        names=tuple(names[i] for i in idx),
+        source=f"{p}:{sequence}",
+    )
 
 
-def write_demon_h5_view(group, image: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, cam_T_world: torch.Tensor,
-                        *, depth_metric: str = "camera_z") -> None:
+def write_demon_h5_view(
+    group,
+    image: torch.Tensor,
+    depth: torch.Tensor,
+    K: torch.Tensor,
+    cam_T_world: torch.Tensor,
+    *,
+    depth_metric: str = "camera_z",
+) -> None:
     """Write one view (``(3, H, W)`` image, ``(H, W)`` depth) into an open h5 group (tests, conversion).
 
     The image is stored as lossless webp; the depth as lz4-compressed float16.
@@ -134,17 +168,34 @@ def write_demon_h5_view(group, image: torch.Tensor, depth: torch.Tensor, K: torc
     from PIL import Image
 
     lz4_block = require_extra("lz4.block", "writing DeMoN h5 depth")
-    a = image.detach().cpu().double().clamp(0, 1).mul(255).round().to(torch.uint8).permute(1, 2, 0).numpy()
+    a = (
+        image.detach()
+        .cpu()
+        .double()
+        .clamp(0, 1)
+        .mul(255)
+        .round()
+        .to(torch.uint8)
+        .permute(1, 2, 0)
+        .numpy()
+    )
     buf = io.BytesIO()
     Image.fromarray(a).save(buf, format="WEBP", lossless=True)
     group.create_dataset("image", data=np.frombuffer(buf.getvalue(), dtype=np.int8))
     d16 = depth.detach().cpu().numpy().astype(np.float16)
-    ds = group.create_dataset("depth", data=np.frombuffer(lz4_block.compress(d16.tobytes(), store_size=False),
-                                                          dtype=np.int8))
+    ds = group.create_dataset(
+        "depth",
+        data=np.frombuffer(lz4_block.compress(d16.tobytes(), store_size=False), dtype=np.int8),
+    )
     ds.attrs["extents"] = np.array(d16.shape, dtype=np.int32)
     ds.attrs["depth_metric"] = np.bytes_(depth_metric)
     Kn = K.detach().cpu().double().numpy()
     Tn = cam_T_world.detach().cpu().double().numpy()
     R = Tn[:3, :3]
-    group.create_dataset("camera", data=np.array(
-        [Kn[0, 0], Kn[1, 1], Kn[0, 1], Kn[0, 2], Kn[1, 2], *R.ravel(order="F"), *Tn[:3, 3]], dtype=np.float64))
+    group.create_dataset(
+        "camera",
+        data=np.array(
+            [Kn[0, 0], Kn[1, 1], Kn[0, 1], Kn[0, 2], Kn[1, 2], *R.ravel(order="F"), *Tn[:3, 3]],
+            dtype=np.float64,
+        ),
+    )

@@ -16,7 +16,15 @@ import numpy as np
 import torch
 
 from ..scene import Scene
-from ._common import PathLike, SceneFormatError, as_tensor, check_pose, clean_depth, find_image, read_intrinsics_file
+from ._common import (
+    PathLike,
+    SceneFormatError,
+    as_tensor,
+    check_pose,
+    clean_depth,
+    find_image,
+    read_intrinsics_file,
+)
 from ._common import parse_numbers, read_image, read_text_lines, resolve_views, stack_images
 from .cameras import SceneCameras
 
@@ -29,7 +37,9 @@ def is_demon_pairs(path: Path) -> bool:
 
 
 def _names(root: Path) -> list[str]:
-    names = sorted({f.stem for f in root.iterdir() if re.fullmatch(r"\d+\.(jpg|jpeg|png)", f.name, re.I)})
+    names = sorted(
+        {f.stem for f in root.iterdir() if re.fullmatch(r"\d+\.(jpg|jpeg|png)", f.name, re.I)}
+    )
     if not names:
         raise SceneFormatError(root, "no NNNN.jpg images")
     return names
@@ -54,8 +64,13 @@ def read_demon_pairs_cameras(path: PathLike, *, dtype: torch.dtype = torch.float
     return SceneCameras(tuple(names), Kt, as_tensor(np.stack(poses), dtype), None, None)
 
 
-def read_demon_pairs(path: PathLike, *, views: Sequence[int | str] | None = None, load_depth: bool = True,
-                     dtype: torch.dtype = torch.float32) -> Scene:
+def read_demon_pairs(
+    path: PathLike,
+    *,
+    views: Sequence[int | str] | None = None,
+    load_depth: bool = True,
+    dtype: torch.dtype = torch.float32,
+) -> Scene:
     """Read a demon-pairs folder.
 
     Args:
@@ -92,10 +107,18 @@ def read_demon_pairs(path: PathLike, *, views: Sequence[int | str] | None = None
             except (ValueError, OSError, EOFError) as exc:
                 raise SceneFormatError(f, f"unreadable or truncated depth .npy ({exc})") from None
             if d.shape != (H, W) or not np.issubdtype(d.dtype, np.floating):
-                raise SceneFormatError(f, f"depth must be floating ({H}, {W}) like its image, got {d.dtype} {d.shape}")
+                raise SceneFormatError(
+                    f, f"depth must be floating ({H}, {W}) like its image, got {d.dtype} {d.shape}"
+                )
             dt = torch.from_numpy(d.astype(np.float64)).to(dtype)
             maps.append(clean_depth(dt)[None])
         depth = torch.stack(maps)
     sel = torch.tensor(idx)
-    return Scene(images, cams.K[sel], cams.cam_T_world[sel], depth=depth,
-                 names=tuple(cams.names[i] for i in idx), source=str(root))
+    return Scene(
+        images,
+        cams.K[sel],
+        cams.cam_T_world[sel],
+        depth=depth,
+        names=tuple(cams.names[i] for i in idx),
+        source=str(root),
+    )

@@ -37,7 +37,11 @@ _QUANTILES, _MARGINS = (0.01, 0.99), (0.75, 1.25)
 
 def is_hololens(path: Path) -> bool:
     """A folder with ``K.txt``, ``poses.txt``, ``images/`` and ``depth/``."""
-    return path.is_dir() and all((path / f).is_file() for f in ("K.txt", "poses.txt")) and (path / "images").is_dir()
+    return (
+        path.is_dir()
+        and all((path / f).is_file() for f in ("K.txt", "poses.txt"))
+        and (path / "images").is_dir()
+    )
 
 
 def parse_frames(frames: str | slice | None, count: int, where: PathLike) -> slice:
@@ -54,18 +58,25 @@ def parse_frames(frames: str | slice | None, count: int, where: PathLike) -> sli
     else:
         m = re.fullmatch(r"\s*(-?\d*)\s*:\s*(-?\d*)\s*", str(frames))
         if m is None:
-            raise SceneFormatError(where, f"frames must be 'A:B' (a slice of the frame list), got {frames!r}")
+            raise SceneFormatError(
+                where, f"frames must be 'A:B' (a slice of the frame list), got {frames!r}"
+            )
         s = slice(*(int(g) if g else None for g in m.groups()))
     n = len(range(*s.indices(count)))
     if s.step not in (None, 1) or n < 1:
-        raise SceneFormatError(where, f"frames {frames!r} selects {n} of the {count} frames (need a contiguous, "
-                                      "non-empty range)")
+        raise SceneFormatError(
+            where,
+            f"frames {frames!r} selects {n} of the {count} frames (need a contiguous, "
+            "non-empty range)",
+        )
     return s
 
 
 def _frame_names(root: Path) -> list[str]:
     folder = root / "images"
-    names = sorted(f.stem for f in folder.iterdir() if re.fullmatch(r"\d+\.(jpg|jpeg|png)", f.name, re.I))
+    names = sorted(
+        f.stem for f in folder.iterdir() if re.fullmatch(r"\d+\.(jpg|jpeg|png)", f.name, re.I)
+    )
     if not names:
         raise SceneFormatError(folder, "no NNNNN.jpg frames")
     return names
@@ -91,7 +102,9 @@ def _read_depth(root: Path, name: str, size: tuple[int, int], dtype: torch.dtype
     except (OSError, UnidentifiedImageError, ValueError) as exc:
         raise SceneFormatError(f, f"unreadable depth PNG ({exc})") from None
     if a.ndim != 2 or a.dtype.kind not in "ui":
-        raise SceneFormatError(f, f"depth must be a 1-channel 16-bit PNG in millimetres, got {a.dtype} {a.shape}")
+        raise SceneFormatError(
+            f, f"depth must be a 1-channel 16-bit PNG in millimetres, got {a.dtype} {a.shape}"
+        )
     if a.shape != tuple(size):
         raise SceneFormatError(f, f"depth map is {a.shape} but its frame is {tuple(size)}")
     return clean_depth(torch.from_numpy(a.astype(np.float64) / DEPTH_SCALE).to(dtype))[None]
@@ -108,10 +121,14 @@ def _depth_range(depth: torch.Tensor) -> torch.Tensor:
     return out
 
 
-def _calibration(root: Path, frames: str | slice | None) -> tuple[list[str], np.ndarray, np.ndarray]:
+def _calibration(
+    root: Path, frames: str | slice | None
+) -> tuple[list[str], np.ndarray, np.ndarray]:
     """Names, K ``(3, 3)`` and world-to-camera ``(V, 4, 4)`` of the ``frames`` part (float64)."""
     if not is_hololens(root):
-        raise SceneFormatError(root, "not a HoloLens-style sequence (needs K.txt, poses.txt, images/, depth/)")
+        raise SceneFormatError(
+            root, "not a HoloLens-style sequence (needs K.txt, poses.txt, images/, depth/)"
+        )
     names = _frame_names(root)
     K = read_intrinsics_file(root / "K.txt")
     pf = root / "poses.txt"
@@ -120,14 +137,23 @@ def _calibration(root: Path, frames: str | slice | None) -> tuple[list[str], np.
         raise SceneFormatError(pf, f"{len(lines)} poses for {len(names)} frames")
     cam_T_world = []
     for i, ln in enumerate(lines):
-        world_T_cam = np.array(parse_numbers(ln.split(), pf, f"pose line {i + 1}", count=16)).reshape(4, 4)
-        cam_T_world.append(np.linalg.inv(check_pose(world_T_cam, pf, f"pose line {i + 1} (camera-to-world)")))
+        world_T_cam = np.array(
+            parse_numbers(ln.split(), pf, f"pose line {i + 1}", count=16)
+        ).reshape(4, 4)
+        cam_T_world.append(
+            np.linalg.inv(check_pose(world_T_cam, pf, f"pose line {i + 1} (camera-to-world)"))
+        )
     part = parse_frames(frames, len(names), root)
     return names[part], K, np.stack(cam_T_world)[part]
 
 
-def read_hololens_cameras(path: PathLike, *, frames: str | slice | None = None, stride: int = 16,
-                          dtype: torch.dtype = torch.float32) -> SceneCameras:
+def read_hololens_cameras(
+    path: PathLike,
+    *,
+    frames: str | slice | None = None,
+    stride: int = 16,
+    dtype: torch.dtype = torch.float32,
+) -> SceneCameras:
     """Cameras of the frames ``frames`` of a sequence, with depth-based pair scores and plane ranges.
 
     ``stride`` is the grid step of the points that score the sources (reads every depth map once).
@@ -139,11 +165,19 @@ def read_hololens_cameras(path: PathLike, *, frames: str | slice | None = None, 
     Kt = as_tensor(np.repeat(K[None], len(names), axis=0), torch.float64)
     Tt = as_tensor(cam_T_world, torch.float64)
     scores = view_selection_scores_from_depth(depth, Kt, Tt, stride=stride)
-    return SceneCameras(tuple(names), Kt.to(dtype), Tt.to(dtype), _depth_range(depth).to(dtype), scores.to(dtype))
+    return SceneCameras(
+        tuple(names), Kt.to(dtype), Tt.to(dtype), _depth_range(depth).to(dtype), scores.to(dtype)
+    )
 
 
-def read_hololens(path: PathLike, *, views: Sequence[int | str] | None = None, frames: str | slice | None = None,
-                  load_depth: bool = True, dtype: torch.dtype = torch.float32) -> Scene:
+def read_hololens(
+    path: PathLike,
+    *,
+    views: Sequence[int | str] | None = None,
+    frames: str | slice | None = None,
+    load_depth: bool = True,
+    dtype: torch.dtype = torch.float32,
+) -> Scene:
     """Read frames of a HoloLens-style RGB-D sequence.
 
     Args:
@@ -168,7 +202,16 @@ def read_hololens(path: PathLike, *, views: Sequence[int | str] | None = None, f
     depth = torch.stack([_read_depth(root, names[i], size, torch.float64) for i in idx])
     Kt = as_tensor(np.repeat(K[None], len(idx), axis=0), torch.float64)
     Tt = as_tensor(cam_T_world[idx], torch.float64)
-    scores = view_selection_scores_from_depth(depth, Kt, Tt)  # among the views read (cheap for a sample)
-    return Scene(images, Kt.to(dtype), Tt.to(dtype), depth=depth.to(dtype) if load_depth else None,
-                 disparity_range=_depth_range(depth).to(dtype), names=tuple(names[i] for i in idx),
-                 pair_scores=scores.to(dtype), source=str(root))
+    scores = view_selection_scores_from_depth(
+        depth, Kt, Tt
+    )  # among the views read (cheap for a sample)
+    return Scene(
+        images,
+        Kt.to(dtype),
+        Tt.to(dtype),
+        depth=depth.to(dtype) if load_depth else None,
+        disparity_range=_depth_range(depth).to(dtype),
+        names=tuple(names[i] for i in idx),
+        pair_scores=scores.to(dtype),
+        source=str(root),
+    )

@@ -33,10 +33,13 @@ def _parse(path: Path, text: str) -> list[tuple[dict[str, Any], str]]:
                 raise ValueError("not a record with an integer 'step'")
         except ValueError as e:
             if i == len(lines) - 1 and not text.endswith("\n"):
-                warnings.warn(f"{path} line {i + 1}: a torn last line (an interrupted write), dropped")
+                warnings.warn(
+                    f"{path} line {i + 1}: a torn last line (an interrupted write), dropped"
+                )
                 continue
-            raise MetricsError(f"{path} line {i + 1}: not a metrics record ({e}); repair or delete that "
-                               "line") from None
+            raise MetricsError(
+                f"{path} line {i + 1}: not a metrics record ({e}); repair or delete that line"
+            ) from None
         out.append((record, line))
     return out
 

@@ -36,15 +36,37 @@ import numpy as np
 import torch
 
 from ..scene import Scene
-from ._common import PathLike, SceneFormatError, check_intrinsics, check_pose, parse_numbers, read_image
+from ._common import (
+    PathLike,
+    SceneFormatError,
+    check_intrinsics,
+    check_pose,
+    parse_numbers,
+    read_image,
+)
 from ._common import read_text_lines, require_file, resolve_views, stack_images
 from .cameras import SceneCameras
 
-__all__ = ["MOTORCYCLE_CALIBRATION", "MOTORCYCLE_FILES", "is_middlebury_motorcycle", "read_middlebury_motorcycle",
-           "find_middlebury_par", "is_middlebury_par", "read_middlebury_par_cameras", "read_middlebury_par", "box_disparity_range"]
+__all__ = [
+    "MOTORCYCLE_CALIBRATION",
+    "MOTORCYCLE_FILES",
+    "is_middlebury_motorcycle",
+    "read_middlebury_motorcycle",
+    "find_middlebury_par",
+    "is_middlebury_par",
+    "read_middlebury_par_cameras",
+    "read_middlebury_par",
+    "box_disparity_range",
+]
 
 #: Calibration of the 4x down-sampled pair (scikit-image's docstring): pixels, and mm for the baseline.
-MOTORCYCLE_CALIBRATION = {"focal": 994.978, "cx": 311.193, "cy": 254.877, "doffs": 31.086, "baseline_mm": 193.001}
+MOTORCYCLE_CALIBRATION = {
+    "focal": 994.978,
+    "cx": 311.193,
+    "cy": 254.877,
+    "doffs": 31.086,
+    "baseline_mm": 193.001,
+}
 MOTORCYCLE_FILES = ("motorcycle_left.png", "motorcycle_right.png", "motorcycle_disp.npz")
 
 
@@ -57,19 +79,32 @@ def _skimage_folder() -> Path:
     try:
         import skimage.data
     except ImportError as exc:  # pragma: no cover - depends on the environment
-        raise SceneFormatError("skimage", "the Middlebury motorcycle pair needs scikit-image "
-                                          "(pip install mvsgeom-atvsnet[data]) or path= a folder with "
-                                          f"{', '.join(MOTORCYCLE_FILES)}") from exc
+        raise SceneFormatError(
+            "skimage",
+            "the Middlebury motorcycle pair needs scikit-image "
+            "(pip install mvsgeom-atvsnet[data]) or path= a folder with "
+            f"{', '.join(MOTORCYCLE_FILES)}",
+        ) from exc
     folder = Path(skimage.data.__file__).parent
-    if not is_middlebury_motorcycle(folder):  # pragma: no cover - older scikit-image fetches it with pooch
-        raise SceneFormatError(folder, f"scikit-image's data folder lacks {', '.join(MOTORCYCLE_FILES)} (this version "
-                                       "downloads it with pooch, which needs the network); pass path= a local copy")
+    if not is_middlebury_motorcycle(
+        folder
+    ):  # pragma: no cover - older scikit-image fetches it with pooch
+        raise SceneFormatError(
+            folder,
+            f"scikit-image's data folder lacks {', '.join(MOTORCYCLE_FILES)} (this version "
+            "downloads it with pooch, which needs the network); pass path= a local copy",
+        )
     return folder
 
 
-def read_middlebury_motorcycle(path: PathLike | None = None, *, pixel_disparity_range: tuple[float, float] = (0.0, 64.0),
-                               views: Sequence[int | str] | None = None, load_depth: bool = True,
-                               dtype: torch.dtype = torch.float32) -> Scene:
+def read_middlebury_motorcycle(
+    path: PathLike | None = None,
+    *,
+    pixel_disparity_range: tuple[float, float] = (0.0, 64.0),
+    views: Sequence[int | str] | None = None,
+    load_depth: bool = True,
+    dtype: torch.dtype = torch.float32,
+) -> Scene:
     """Read the Motorcycle pair as a two-view :class:`Scene` with exact rectified cameras.
 
     Args:
@@ -98,9 +133,13 @@ def read_middlebury_motorcycle(path: PathLike | None = None, *, pixel_disparity_
     root = Path(path) if path is not None else _skimage_folder()
     if not root.is_dir():
         raise SceneFormatError(root, "path: expected a folder with " + ", ".join(MOTORCYCLE_FILES))
-    left, right, disp_file = (require_file(root / f, name) for f, name in
-                              zip(MOTORCYCLE_FILES, ("left image", "right image", "disparity file")))
-    images = torch.stack([read_image(left, dtype=dtype), read_image(right, dtype=dtype)])  # (2, 3, H, W)
+    left, right, disp_file = (
+        require_file(root / f, name)
+        for f, name in zip(MOTORCYCLE_FILES, ("left image", "right image", "disparity file"))
+    )
+    images = torch.stack(
+        [read_image(left, dtype=dtype), read_image(right, dtype=dtype)]
+    )  # (2, 3, H, W)
     _, _, H, W = images.shape
     try:
         with np.load(disp_file, allow_pickle=False) as z:
@@ -110,23 +149,38 @@ def read_middlebury_motorcycle(path: PathLike | None = None, *, pixel_disparity_
     except (ValueError, OSError) as exc:
         raise SceneFormatError(disp_file, f"unreadable disparity file ({exc})") from None
     if disp.shape != (H, W):
-        raise SceneFormatError(disp_file, f"disparity of shape {disp.shape} for images of size {(H, W)}")
+        raise SceneFormatError(
+            disp_file, f"disparity of shape {disp.shape} for images of size {(H, W)}"
+        )
     lo, hi = (float(v) for v in pixel_disparity_range)
     if not 0.0 <= lo < hi:
-        raise ValueError(f"pixel_disparity_range: expected 0 <= lo < hi, got {pixel_disparity_range}")
+        raise ValueError(
+            f"pixel_disparity_range: expected 0 <= lo < hi, got {pixel_disparity_range}"
+        )
     c = MOTORCYCLE_CALIBRATION
     f, doffs, B = c["focal"], c["doffs"], c["baseline_mm"] / 1000.0
     ok = np.isfinite(disp) & (disp + doffs > 0)
     depth0 = np.where(ok, f * B / np.where(ok, disp + doffs, 1.0), 0.0)
-    K = torch.tensor([[[f, 0.0, c["cx"]], [0.0, f, c["cy"]], [0.0, 0.0, 1.0]]] * 2, dtype=torch.float64)
+    K = torch.tensor(
+        [[[f, 0.0, c["cx"]], [0.0, f, c["cy"]], [0.0, 0.0, 1.0]]] * 2, dtype=torch.float64
+    )
     K[1, 0, 2] += doffs
     T = torch.eye(4, dtype=torch.float64).repeat(2, 1, 1)
     T[1, 0, 3] = -B
     depth = torch.zeros(2, 1, H, W, dtype=dtype)
     depth[0, 0] = torch.from_numpy(depth0).to(dtype)
-    d_range = torch.tensor([(lo + doffs) / (f * B), (hi + doffs) / (f * B)], dtype=dtype).repeat(2, 1)
-    scene = Scene(images, K.to(dtype), T.to(dtype), depth=depth if load_depth else None, disparity_range=d_range,
-                  names=("left", "right"), source=str(root))
+    d_range = torch.tensor([(lo + doffs) / (f * B), (hi + doffs) / (f * B)], dtype=dtype).repeat(
+        2, 1
+    )
+    scene = Scene(
+        images,
+        K.to(dtype),
+        T.to(dtype),
+        depth=depth if load_depth else None,
+        disparity_range=d_range,
+        names=("left", "right"),
+        source=str(root),
+    )
     if views is None:
         return scene
     index = []
@@ -136,7 +190,9 @@ def read_middlebury_motorcycle(path: PathLike | None = None, *, pixel_disparity_
         elif isinstance(v, int) and 0 <= v < 2:
             index.append(v)
         else:
-            raise ValueError(f"views: {v!r} is not a view of the motorcycle pair (names {scene.names} or 0, 1)")
+            raise ValueError(
+                f"views: {v!r} is not a view of the motorcycle pair (names {scene.names} or 0, 1)"
+            )
     return scene.select(index)
 
 
@@ -157,7 +213,9 @@ def is_middlebury_par(path: Path) -> bool:
 def _read_par(path: PathLike) -> tuple[Path, list[str], np.ndarray, np.ndarray]:
     par = find_middlebury_par(path)
     if par is None:
-        raise SceneFormatError(Path(path), "expected a Middlebury *_par.txt (or a folder with exactly one)")
+        raise SceneFormatError(
+            Path(path), "expected a Middlebury *_par.txt (or a folder with exactly one)"
+        )
     lines = [ln for ln in read_text_lines(par, "camera file") if ln.strip()]
     if not lines:
         raise SceneFormatError(par, "empty camera file")
@@ -166,7 +224,9 @@ def _read_par(path: PathLike) -> tuple[Path, list[str], np.ndarray, np.ndarray]:
     except ValueError:
         raise SceneFormatError(par, f"line 1: expected the image count, got {lines[0]!r}") from None
     if count != len(lines) - 1:
-        raise SceneFormatError(par, f"line 1 says {count} images but {len(lines) - 1} camera lines follow")
+        raise SceneFormatError(
+            par, f"line 1 says {count} images but {len(lines) - 1} camera lines follow"
+        )
     names, Ks, Ts = [], [], []
     for no, ln in enumerate(lines[1:], start=2):
         tok = ln.split()
@@ -182,7 +242,9 @@ def _read_par(path: PathLike) -> tuple[Path, list[str], np.ndarray, np.ndarray]:
     return par, names, np.stack(Ks), np.stack(Ts)
 
 
-def read_middlebury_par_cameras(path: PathLike, *, dtype: torch.dtype = torch.float32) -> SceneCameras:
+def read_middlebury_par_cameras(
+    path: PathLike, *, dtype: torch.dtype = torch.float32
+) -> SceneCameras:
     """The cameras of a Middlebury ``*_par.txt`` (the file or its folder), in file order; names
     are the image file names.
 
@@ -195,19 +257,25 @@ def read_middlebury_par_cameras(path: PathLike, *, dtype: torch.dtype = torch.fl
         (('a.png',), 20.0, 2.0)
     """
     _, names, K, T = _read_par(path)
-    return SceneCameras(tuple(names), torch.tensor(K, dtype=dtype), torch.tensor(T, dtype=dtype), None, None)
+    return SceneCameras(
+        tuple(names), torch.tensor(K, dtype=dtype), torch.tensor(T, dtype=dtype), None, None
+    )
 
 
 def _turns(par: Path, names: Sequence[str]) -> list[int]:
     """Quarter turns (``torch.rot90``'s ``k``) that bring each displayed photo back as calibrated."""
     ang = next(iter(sorted(par.parent.glob("*_ang.txt"))), None)
     if ang is None:
-        raise SceneFormatError(par, "turn_back needs the *_ang.txt (latitude, longitude, name) beside it")
+        raise SceneFormatError(
+            par, "turn_back needs the *_ang.txt (latitude, longitude, name) beside it"
+        )
     lat = {}
     for no, ln in enumerate(read_text_lines(ang, "angle file"), start=1):
         tok = ln.split()
         if tok:
-            lat[tok[-1]] = parse_numbers(tok[:2], ang, f"line {no} (latitude, longitude)", count=2)[0]
+            lat[tok[-1]] = parse_numbers(tok[:2], ang, f"line {no} (latitude, longitude)", count=2)[
+                0
+            ]
     missing = [n for n in names if n not in lat]
     if missing:
         raise SceneFormatError(ang, f"no latitude for {missing[:3]}")
@@ -228,8 +296,12 @@ def box_disparity_range(cam_T_world: np.ndarray, bounds: Sequence[float]) -> np.
     """
     b = np.asarray(bounds, dtype=np.float64).reshape(-1)
     if b.size != 6 or not np.isfinite(b).all() or not (b[:3] < b[3:]).all():
-        raise ValueError(f"bounds: expected (x0, y0, z0, x1, y1, z1) with x0 < x1, y0 < y1, z0 < z1, got {bounds!r}")
-    corners = np.array([[b[3 * i], b[1 + 3 * j], b[2 + 3 * k]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        raise ValueError(
+            f"bounds: expected (x0, y0, z0, x1, y1, z1) with x0 < x1, y0 < y1, z0 < z1, got {bounds!r}"
+        )
+    corners = np.array(
+        [[b[3 * i], b[1 + 3 * j], b[2 + 3 * k]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+    )
     z = np.einsum("vc,nc->vn", cam_T_world[:, 2, :3], corners) + cam_T_world[:, 2, 3:]
     if (z <= 0).any():
         bad = sorted(set(np.nonzero((z <= 0).any(1))[0].tolist()))
@@ -237,9 +309,15 @@ def box_disparity_range(cam_T_world: np.ndarray, bounds: Sequence[float]) -> np.
     return np.stack([1 / z.max(1), 1 / z.min(1)], 1)
 
 
-def read_middlebury_par(path: PathLike, *, views: Sequence[int | str] | None = None, load_depth: bool = False,
-                        bounds: Sequence[float] | None = None, turn_back: bool = False,
-                        dtype: torch.dtype = torch.float32) -> Scene:
+def read_middlebury_par(
+    path: PathLike,
+    *,
+    views: Sequence[int | str] | None = None,
+    load_depth: bool = False,
+    bounds: Sequence[float] | None = None,
+    turn_back: bool = False,
+    dtype: torch.dtype = torch.float32,
+) -> Scene:
     """A Middlebury multi-view set (``*_par.txt`` and the images beside it) as a :class:`Scene`
     without depth (none is published); ``views``: names or indices in file order. ``bounds``: the
     object's world box ``(x0, y0, z0, x1, y1, z1)`` (each set's README publishes a tight one) gives
@@ -252,8 +330,19 @@ def read_middlebury_par(path: PathLike, *, views: Sequence[int | str] | None = N
     par, names, K, T = _read_par(path)
     idx = resolve_views(names, views, par)
     turns = _turns(par, [names[i] for i in idx]) if turn_back else [0] * len(idx)
-    images = stack_images([torch.rot90(read_image(par.parent / names[i], dtype=dtype), k, (-2, -1))
-                           for i, k in zip(idx, turns)], par.parent)
+    images = stack_images(
+        [
+            torch.rot90(read_image(par.parent / names[i], dtype=dtype), k, (-2, -1))
+            for i, k in zip(idx, turns)
+        ],
+        par.parent,
+    )
     rng = None if bounds is None else torch.tensor(box_disparity_range(T[idx], bounds), dtype=dtype)
-    return Scene(images, torch.tensor(K[idx], dtype=dtype), torch.tensor(T[idx], dtype=dtype),
-                 disparity_range=rng, names=tuple(names[i] for i in idx), source=str(par))
+    return Scene(
+        images,
+        torch.tensor(K[idx], dtype=dtype),
+        torch.tensor(T[idx], dtype=dtype),
+        disparity_range=rng,
+        names=tuple(names[i] for i in idx),
+        source=str(par),
+    )

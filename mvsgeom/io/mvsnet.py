@@ -32,13 +32,29 @@ import torch
 
 from ..scene import Scene
 from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, find_image
-from ._common import parse_numbers, read_depth_maps, read_image, read_text_lines, resolve_views, stack_images
+from ._common import (
+    parse_numbers,
+    read_depth_maps,
+    read_image,
+    read_text_lines,
+    resolve_views,
+    stack_images,
+)
 from ._common import write_png
 from .cameras import SceneCameras, rescale_file_intrinsics
 from .pfm import read_pfm, write_pfm
 
-__all__ = ["MVSNetCam", "read_mvsnet_cam", "write_mvsnet_cam", "read_pair", "write_pair",
-           "read_mvsnet_cameras", "read_mvsnet", "write_mvsnet", "is_mvsnet"]
+__all__ = [
+    "MVSNetCam",
+    "read_mvsnet_cam",
+    "write_mvsnet_cam",
+    "read_pair",
+    "write_pair",
+    "read_mvsnet_cameras",
+    "read_mvsnet",
+    "write_mvsnet",
+    "is_mvsnet",
+]
 
 DEFAULT_NUM_PLANES = 192  # MVSNet's DTU setting, used when an interval line gives no count
 
@@ -59,8 +75,9 @@ class MVSNetCam:
     form: str | None = None
 
 
-def read_mvsnet_cam(path: PathLike, *, depth_line: str = "auto",
-                    num_planes: int = DEFAULT_NUM_PLANES) -> MVSNetCam:
+def read_mvsnet_cam(
+    path: PathLike, *, depth_line: str = "auto", num_planes: int = DEFAULT_NUM_PLANES
+) -> MVSNetCam:
     """Parse an MVSNet ``*_cam.txt``.
 
     Args:
@@ -84,7 +101,9 @@ def read_mvsnet_cam(path: PathLike, *, depth_line: str = "auto",
     if depth_line not in ("auto", "interval", "min_max"):
         raise ValueError(f"depth_line must be 'auto', 'interval' or 'min_max', got {depth_line!r}")
     p = Path(path)
-    lines = [(i + 1, ln.strip()) for i, ln in enumerate(read_text_lines(p, "camera file")) if ln.strip()]
+    lines = [
+        (i + 1, ln.strip()) for i, ln in enumerate(read_text_lines(p, "camera file")) if ln.strip()
+    ]
     if not lines:
         raise SceneFormatError(p, "empty camera file")
     keys = {ln.lower(): k for k, (_, ln) in enumerate(lines)}
@@ -95,11 +114,19 @@ def read_mvsnet_cam(path: PathLike, *, depth_line: str = "auto",
     rows_e = lines[e + 1 : e + 5]
     rows_k = lines[k + 1 : k + 4]
     if len(rows_e) < 4 or any(not _numeric(ln) for _, ln in rows_e):
-        raise SceneFormatError(p, f"truncated extrinsic: expected 4 rows of 4 numbers after line {lines[e][0]}")
+        raise SceneFormatError(
+            p, f"truncated extrinsic: expected 4 rows of 4 numbers after line {lines[e][0]}"
+        )
     if len(rows_k) < 3 or any(not _numeric(ln) for _, ln in rows_k):
-        raise SceneFormatError(p, f"truncated intrinsic: expected 3 rows of 3 numbers after line {lines[k][0]}")
-    T = np.array([parse_numbers(ln.split(), p, f"extrinsic row (line {no})", count=4) for no, ln in rows_e])
-    K = np.array([parse_numbers(ln.split(), p, f"intrinsic row (line {no})", count=3) for no, ln in rows_k])
+        raise SceneFormatError(
+            p, f"truncated intrinsic: expected 3 rows of 3 numbers after line {lines[k][0]}"
+        )
+    T = np.array(
+        [parse_numbers(ln.split(), p, f"extrinsic row (line {no})", count=4) for no, ln in rows_e]
+    )
+    K = np.array(
+        [parse_numbers(ln.split(), p, f"intrinsic row (line {no})", count=3) for no, ln in rows_k]
+    )
     check_pose(T, p)
     check_intrinsics(K, p)
     used = {e, k, *range(e + 1, e + 5), *range(k + 1, k + 4)}
@@ -122,14 +149,21 @@ def read_mvsnet_cam(path: PathLike, *, depth_line: str = "auto",
         elif vals[1] > d_min:
             form = "min_max"
         else:
-            raise SceneFormatError(p, f"depth line (line {no}): {ln!r} is ambiguous (second value equals "
-                                      "the first); pass depth_line='interval' or 'min_max'")
+            raise SceneFormatError(
+                p,
+                f"depth line (line {no}): {ln!r} is ambiguous (second value equals "
+                "the first); pass depth_line='interval' or 'min_max'",
+            )
     if form == "min_max":
         if len(vals) != 2:
-            raise SceneFormatError(p, f"depth line (line {no}): the min_max form has 2 numbers, got {len(vals)}")
+            raise SceneFormatError(
+                p, f"depth line (line {no}): the min_max form has 2 numbers, got {len(vals)}"
+            )
         d_max = vals[1]
         if not d_max > d_min:
-            raise SceneFormatError(p, f"depth line (line {no}): DEPTH_MAX {d_max} <= DEPTH_MIN {d_min}")
+            raise SceneFormatError(
+                p, f"depth line (line {no}): DEPTH_MAX {d_max} <= DEPTH_MIN {d_min}"
+            )
         return MVSNetCam(T, K, d_min, d_max, None, None, "min_max")
     interval = vals[1]
     if interval <= 0:
@@ -137,12 +171,16 @@ def read_mvsnet_cam(path: PathLike, *, depth_line: str = "auto",
     num = None
     if len(vals) >= 3:
         if vals[2] != int(vals[2]) or vals[2] < 1:
-            raise SceneFormatError(p, f"depth line (line {no}): DEPTH_NUM {vals[2]} is not a positive integer")
+            raise SceneFormatError(
+                p, f"depth line (line {no}): DEPTH_NUM {vals[2]} is not a positive integer"
+            )
         num = int(vals[2])
     if len(vals) == 4:
         d_max = vals[3]
         if not d_max > d_min:
-            raise SceneFormatError(p, f"depth line (line {no}): DEPTH_MAX {d_max} <= DEPTH_MIN {d_min}")
+            raise SceneFormatError(
+                p, f"depth line (line {no}): DEPTH_MAX {d_max} <= DEPTH_MIN {d_min}"
+            )
     else:
         d_max = d_min + ((num or num_planes) - 1) * interval
     return MVSNetCam(T, K, d_min, d_max, interval, num, "interval")
@@ -163,9 +201,16 @@ def _fmt(x: float) -> str:
     return repr(float(x))
 
 
-def write_mvsnet_cam(path: PathLike, K: np.ndarray | torch.Tensor, cam_T_world: np.ndarray | torch.Tensor,
-                     *, depth_min: float | None = None, depth_max: float | None = None,
-                     num_planes: int = DEFAULT_NUM_PLANES, form: str = "interval") -> None:
+def write_mvsnet_cam(
+    path: PathLike,
+    K: np.ndarray | torch.Tensor,
+    cam_T_world: np.ndarray | torch.Tensor,
+    *,
+    depth_min: float | None = None,
+    depth_max: float | None = None,
+    num_planes: int = DEFAULT_NUM_PLANES,
+    form: str = "interval",
+) -> None:
     """Write an MVSNet camera file (full float64 precision, so it reads back exactly).
 
     Args:
@@ -203,7 +248,11 @@ def read_pair(path: PathLike) -> dict[int, list[tuple[int, float]]]:
             (the message names the file and the line).
     """
     p = Path(path)
-    tokens = [(tok, i + 1) for i, line in enumerate(read_text_lines(p, "pair file")) for tok in line.split()]
+    tokens = [
+        (tok, i + 1)
+        for i, line in enumerate(read_text_lines(p, "pair file"))
+        for tok in line.split()
+    ]
     pos = 0
 
     def take(what: str) -> tuple[str, int]:
@@ -218,7 +267,9 @@ def read_pair(path: PathLike) -> dict[int, list[tuple[int, float]]]:
         try:
             v = int(tok)
         except ValueError:
-            raise SceneFormatError(p, f"line {line}: {what} {tok!r} is not an integer (token {pos})") from None
+            raise SceneFormatError(
+                p, f"line {line}: {what} {tok!r} is not an integer (token {pos})"
+            ) from None
         if v < 0:
             raise SceneFormatError(p, f"line {line}: {what} {v} is negative (token {pos})")
         return v, line
@@ -236,19 +287,28 @@ def read_pair(path: PathLike) -> dict[int, list[tuple[int, float]]]:
             if src == ref:
                 raise SceneFormatError(p, f"line {line}: view {ref} is listed as its own source")
             if any(s == src for s, _ in lst):
-                raise SceneFormatError(p, f"line {line}: source {src} is listed twice for view {ref}")
+                raise SceneFormatError(
+                    p, f"line {line}: source {src} is listed twice for view {ref}"
+                )
             tok, line = take(f"score of view {ref}")
             try:
                 score = float(tok)
             except ValueError:
-                raise SceneFormatError(p, f"line {line}: score {tok!r} of view {ref} is not a number") from None
+                raise SceneFormatError(
+                    p, f"line {line}: score {tok!r} of view {ref} is not a number"
+                ) from None
             if not math.isfinite(score):
-                raise SceneFormatError(p, f"line {line}: non-finite score of source {src} of view {ref}")
+                raise SceneFormatError(
+                    p, f"line {line}: non-finite score of source {src} of view {ref}"
+                )
             lst.append((src, score))
         pairs[ref] = lst
     if pos != len(tokens):
-        raise SceneFormatError(p, f"line {tokens[pos][1]}: {len(tokens) - pos} unexpected tokens after {n} views "
-                                  f"(wrong view count or source count?)")
+        raise SceneFormatError(
+            p,
+            f"line {tokens[pos][1]}: {len(tokens) - pos} unexpected tokens after {n} views "
+            f"(wrong view count or source count?)",
+        )
     return pairs
 
 
@@ -302,33 +362,62 @@ def _pair_matrix(root: Path, names: Sequence[str], dtype: torch.dtype) -> torch.
             raise SceneFormatError(f, f"reference view {ref} has no camera file in cams/")
         for src, score in lst:
             if src not in ids:
-                raise SceneFormatError(f, f"source view {src} of view {ref} has no camera file in cams/")
+                raise SceneFormatError(
+                    f, f"source view {src} of view {ref} has no camera file in cams/"
+                )
             S[ids[ref], ids[src]] = score
     return S
 
 
-def read_mvsnet_cameras(path: PathLike, *, depth_line: str = "auto", num_planes: int = DEFAULT_NUM_PLANES,
-                        intrinsics_scale: float = 1.0, intrinsics_rule: str = "naive",
-                        dtype: torch.dtype = torch.float32) -> SceneCameras:
+def read_mvsnet_cameras(
+    path: PathLike,
+    *,
+    depth_line: str = "auto",
+    num_planes: int = DEFAULT_NUM_PLANES,
+    intrinsics_scale: float = 1.0,
+    intrinsics_rule: str = "naive",
+    dtype: torch.dtype = torch.float32,
+) -> SceneCameras:
     """All cameras of an MVSNet scene (no images). Arguments as for :func:`read_mvsnet`."""
     root = Path(path)
     names = _view_names(root)
-    cams = [read_mvsnet_cam(root / "cams" / f"{n}_cam.txt", depth_line=depth_line, num_planes=num_planes)
-            for n in names]
-    K = rescale_file_intrinsics(as_tensor(np.stack([c.K for c in cams]), torch.float64),
-                                intrinsics_scale, intrinsics_rule)
+    cams = [
+        read_mvsnet_cam(
+            root / "cams" / f"{n}_cam.txt", depth_line=depth_line, num_planes=num_planes
+        )
+        for n in names
+    ]
+    K = rescale_file_intrinsics(
+        as_tensor(np.stack([c.K for c in cams]), torch.float64), intrinsics_scale, intrinsics_rule
+    )
     T = as_tensor(np.stack([c.cam_T_world for c in cams]), torch.float64)
     rng = None
     if all(c.depth_min is not None for c in cams):
-        rng = torch.tensor([[1.0 / c.depth_max, 1.0 / c.depth_min] for c in cams], dtype=torch.float64)
-    return SceneCameras(tuple(names), K.to(dtype), T.to(dtype), None if rng is None else rng.to(dtype),
-                        _pair_matrix(root, names, dtype))
+        rng = torch.tensor(
+            [[1.0 / c.depth_max, 1.0 / c.depth_min] for c in cams], dtype=torch.float64
+        )
+    return SceneCameras(
+        tuple(names),
+        K.to(dtype),
+        T.to(dtype),
+        None if rng is None else rng.to(dtype),
+        _pair_matrix(root, names, dtype),
+    )
 
 
-def read_mvsnet(path: PathLike, *, views: Sequence[int | str] | None = None, load_depth: bool = True,
-                depth_line: str = "auto", num_planes: int = DEFAULT_NUM_PLANES, intrinsics_scale: float = 1.0,
-                intrinsics_rule: str = "naive", image_dir: str | None = None, depth_resample: str = "error",
-                dtype: torch.dtype = torch.float32) -> Scene:
+def read_mvsnet(
+    path: PathLike,
+    *,
+    views: Sequence[int | str] | None = None,
+    load_depth: bool = True,
+    depth_line: str = "auto",
+    num_planes: int = DEFAULT_NUM_PLANES,
+    intrinsics_scale: float = 1.0,
+    intrinsics_rule: str = "naive",
+    image_dir: str | None = None,
+    depth_resample: str = "error",
+    dtype: torch.dtype = torch.float32,
+) -> Scene:
     """Read an MVSNet scene folder.
 
     Args:
@@ -360,16 +449,31 @@ def read_mvsnet(path: PathLike, *, views: Sequence[int | str] | None = None, loa
     root = Path(path)
     if not root.is_dir():
         raise SceneFormatError(root, "missing MVSNet scene folder")
-    cams = read_mvsnet_cameras(root, depth_line=depth_line, num_planes=num_planes,
-                               intrinsics_scale=intrinsics_scale, intrinsics_rule=intrinsics_rule, dtype=dtype)
+    cams = read_mvsnet_cameras(
+        root,
+        depth_line=depth_line,
+        num_planes=num_planes,
+        intrinsics_scale=intrinsics_scale,
+        intrinsics_rule=intrinsics_rule,
+        dtype=dtype,
+    )
     idx = resolve_views(cams.names, views, root)
     img_dir = _image_dir(root, image_dir)
-    images = stack_images([read_image(find_image(img_dir, cams.names[i]), dtype=dtype) for i in idx], img_dir)
+    images = stack_images(
+        [read_image(find_image(img_dir, cams.names[i]), dtype=dtype) for i in idx], img_dir
+    )
     H, W = images.shape[-2:]
     depth = None
     if load_depth and (root / "depths").is_dir():
-        depth = read_depth_maps(root / "depths", [cams.names[i] for i in idx], ".pfm", read_pfm, (H, W), dtype=dtype,
-                                resample=depth_resample)
+        depth = read_depth_maps(
+            root / "depths",
+            [cams.names[i] for i in idx],
+            ".pfm",
+            read_pfm,
+            (H, W),
+            dtype=dtype,
+            resample=depth_resample,
+        )
     sel = torch.tensor(idx)
     ps = cams.pair_scores
     return Scene(
@@ -384,8 +488,14 @@ def read_mvsnet(path: PathLike, *, views: Sequence[int | str] | None = None, loa
     )
 
 
-def write_mvsnet(path: PathLike, scene: Scene, *, num_planes: int = DEFAULT_NUM_PLANES, form: str = "interval",
-                 pair_count: int = 10) -> None:
+def write_mvsnet(
+    path: PathLike,
+    scene: Scene,
+    *,
+    num_planes: int = DEFAULT_NUM_PLANES,
+    form: str = "interval",
+    pair_count: int = 10,
+) -> None:
     """Write a Scene as an MVSNet folder (PNG images, cam files, ``pair.txt``, PFM depths).
 
     Views are renamed ``00000000, 00000001, ...`` when their names are not 8-digit ids.
@@ -406,19 +516,32 @@ def write_mvsnet(path: PathLike, scene: Scene, *, num_planes: int = DEFAULT_NUM_
         if scene.disparity_range is not None:
             lo, hi = (float(x) for x in scene.disparity_range[i].double())
             if not (hi > lo > 0):
-                raise ValueError(f"write_mvsnet: view {i} disparity_range ({lo}, {hi}) has no finite depth range")
+                raise ValueError(
+                    f"write_mvsnet: view {i} disparity_range ({lo}, {hi}) has no finite depth range"
+                )
             dmin, dmax = 1.0 / hi, 1.0 / lo
-        write_mvsnet_cam(root / "cams" / f"{n}_cam.txt", scene.K[i], scene.cam_T_world[i], depth_min=dmin,
-                         depth_max=dmax, num_planes=num_planes, form=form)
+        write_mvsnet_cam(
+            root / "cams" / f"{n}_cam.txt",
+            scene.K[i],
+            scene.cam_T_world[i],
+            depth_min=dmin,
+            depth_max=dmax,
+            num_planes=num_planes,
+            form=form,
+        )
     if scene.depth is not None:
         (root / "depths").mkdir(exist_ok=True)
         for i, n in enumerate(names):
-            write_pfm(root / "depths" / f"{n}.pfm", scene.depth[i, 0].detach().cpu().float().numpy())
+            write_pfm(
+                root / "depths" / f"{n}.pfm", scene.depth[i, 0].detach().cpu().float().numpy()
+            )
     pairs = {}
     for i, n in enumerate(names):
         if scene.pair_scores is not None:
             row = scene.pair_scores[i].double()
-            order = sorted((j for j in range(V) if j != i and float(row[j]) > 0), key=lambda j: -float(row[j]))
+            order = sorted(
+                (j for j in range(V) if j != i and float(row[j]) > 0), key=lambda j: -float(row[j])
+            )
             pairs[int(n)] = [(int(names[j]), float(row[j])) for j in order[:pair_count]]
         else:
             pairs[int(n)] = [(int(names[j]), 1.0) for j in range(V) if j != i][:pair_count]

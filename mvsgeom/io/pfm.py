@@ -74,8 +74,11 @@ def read_pfm(path: PathLike) -> np.ndarray:
     expected = width * height * channels * 4
     payload = data[pos:]
     if len(payload) < expected:
-        raise SceneFormatError(p, f"truncated PFM data: {len(payload)} bytes, expected {expected} "
-                                  f"for {width} x {height} x {channels}")
+        raise SceneFormatError(
+            p,
+            f"truncated PFM data: {len(payload)} bytes, expected {expected} "
+            f"for {width} x {height} x {channels}",
+        )
     arr = np.frombuffer(payload[:expected], dtype=endian + "f4").astype(np.float32)
     shape = (height, width, 3) if channels == 3 else (height, width)
     return np.ascontiguousarray(np.flipud(arr.reshape(shape)))

@@ -20,14 +20,26 @@ from pathlib import Path
 
 from ._common import PathLike
 
-__all__ = ["PHOTO_SUFFIXES", "MAX_PHOTO_PIXELS", "PhotoScan", "check_photo", "scan_photos", "exif_camera",
-           "file_digest"]
+__all__ = [
+    "PHOTO_SUFFIXES",
+    "MAX_PHOTO_PIXELS",
+    "PhotoScan",
+    "check_photo",
+    "scan_photos",
+    "exif_camera",
+    "file_digest",
+]
 
 PHOTO_SUFFIXES = (".jpg", ".jpeg", ".png", ".tif", ".tiff", ".bmp")
 #: the most pixels a photo may declare (150 MP: medium-format cameras); a larger header is refused
 #: before anything decodes it (COLMAP aborts the process on a 30000 x 30000 PNG)
 MAX_PHOTO_PIXELS = 150_000_000
-_MM_PER_UNIT = {2: 25.4, 3: 10.0, 4: 1.0, 5: 0.001}  # EXIF FocalPlaneResolutionUnit: inch, cm, mm, um
+_MM_PER_UNIT = {
+    2: 25.4,
+    3: 10.0,
+    4: 1.0,
+    5: 0.001,
+}  # EXIF FocalPlaneResolutionUnit: inch, cm, mm, um
 _DIAGONAL_35MM = math.hypot(36.0, 24.0)  # 43.27 mm
 
 
@@ -47,7 +59,10 @@ def check_photo(path: PathLike) -> str | None:
     """
     from PIL import Image, UnidentifiedImageError
 
-    limit, Image.MAX_IMAGE_PIXELS = Image.MAX_IMAGE_PIXELS, None  # the header is read, then checked here
+    limit, Image.MAX_IMAGE_PIXELS = (
+        Image.MAX_IMAGE_PIXELS,
+        None,
+    )  # the header is read, then checked here
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -124,8 +139,10 @@ def scan_photos(folder: PathLike, *, exclude: tuple[str, ...] = (), least: int =
     scan = PhotoScan(folder, names, bad)
     if len(names) < least:
         skipped = f"; {scan.warning()}" if bad else ""
-        raise ValueError(f"PHOTOS {folder}: found {len(names)} usable photo(s) ({'/'.join(PHOTO_SUFFIXES)}); need at "
-                         f"least {least}{skipped}")
+        raise ValueError(
+            f"PHOTOS {folder}: found {len(names)} usable photo(s) ({'/'.join(PHOTO_SUFFIXES)}); need at "
+            f"least {least}{skipped}"
+        )
     return scan
 
 
@@ -166,18 +183,31 @@ def exif_camera(path: PathLike) -> dict:
         width, height = im.size
         exif = im.getexif()
     sub = exif.get_ifd(0x8769)
-    info = {"make": str(exif.get(0x010F, "")).strip("\x00 "), "model": str(exif.get(0x0110, "")).strip("\x00 "),
-            "width": width, "height": height, "focal_px": None, "focal_from": None}
+    info = {
+        "make": str(exif.get(0x010F, "")).strip("\x00 "),
+        "model": str(exif.get(0x0110, "")).strip("\x00 "),
+        "width": width,
+        "height": height,
+        "focal_px": None,
+        "focal_from": None,
+    }
     f_mm, x_res = _ratio(sub.get(0x920A)), _ratio(sub.get(0xA20E))
     unit = _MM_PER_UNIT.get(int(sub.get(0xA210, 2) or 2))
     if f_mm and x_res and unit:
-        native = _ratio(sub.get(0xA002))  # ExifImageWidth: the width the sensor resolution refers to
+        native = _ratio(
+            sub.get(0xA002)
+        )  # ExifImageWidth: the width the sensor resolution refers to
         resized = width / native if native else 1.0
-        info.update(focal_px=f_mm * x_res / unit * resized, focal_from="FocalLength+FocalPlaneXResolution")
+        info.update(
+            focal_px=f_mm * x_res / unit * resized, focal_from="FocalLength+FocalPlaneXResolution"
+        )
         return info
     f35 = _ratio(sub.get(0xA405))
     if f35:
-        info.update(focal_px=f35 / _DIAGONAL_35MM * math.hypot(width, height), focal_from="FocalLengthIn35mmFilm")
+        info.update(
+            focal_px=f35 / _DIAGONAL_35MM * math.hypot(width, height),
+            focal_from="FocalLengthIn35mmFilm",
+        )
     return info
 
 

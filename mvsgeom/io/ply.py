@@ -91,9 +91,15 @@ def write_ply(path: str | os.PathLike, points, colors=None, *, binary: bool = Tr
     if colors is not None:
         rgb = _colors_u8(_to_numpy(colors, "colors"))
         if rgb.shape[0] != n:
-            raise ShapeError(f"colors: expected shape ({n}, 3) to match points, got {tuple(rgb.shape)}")
+            raise ShapeError(
+                f"colors: expected shape ({n}, 3) to match points, got {tuple(rgb.shape)}"
+            )
         fields += [("red", "u1"), ("green", "u1"), ("blue", "u1")]
-    header = ["ply", f"format {'binary_little_endian' if binary else 'ascii'} 1.0", "comment written by mvsgeom"]
+    header = [
+        "ply",
+        f"format {'binary_little_endian' if binary else 'ascii'} 1.0",
+        "comment written by mvsgeom",
+    ]
     header.append(f"element vertex {n}")
     header += [f"property {'float' if t == '<f4' else 'uchar'} {name}" for name, t in fields]
     header.append("end_header")
@@ -109,7 +115,11 @@ def write_ply(path: str | os.PathLike, points, colors=None, *, binary: bool = Tr
         if binary:
             f.write(record.tobytes())
         else:
-            table = pts.astype(np.float64) if rgb is None else np.concatenate([pts.astype(np.float64), rgb], 1)
+            table = (
+                pts.astype(np.float64)
+                if rgb is None
+                else np.concatenate([pts.astype(np.float64), rgb], 1)
+            )
             fmt = ["%.9g"] * 3 + (["%d"] * 3 if rgb is not None else [])  # 9 digits: float32 exact
             np.savetxt(f, table, fmt=fmt, delimiter=" ")
 
@@ -128,21 +138,29 @@ def _parse_header(f) -> tuple[str, list[tuple[str, int, list]]]:
         if words[0] == "end_header":
             break
         if words[0] == "format":
-            if len(words) < 2 or words[1] not in ("ascii", "binary_little_endian", "binary_big_endian"):
+            if len(words) < 2 or words[1] not in (
+                "ascii",
+                "binary_little_endian",
+                "binary_big_endian",
+            ):
                 raise PLYError(f"unknown format line: {line!r}")
             fmt = words[1]
         elif words[0] == "element":
             if len(words) != 3:
                 raise PLYError(f"element line must be 'element NAME COUNT', got {line!r}")
             if not words[2].isdigit():  # rejects signs, decimals, words
-                raise PLYError(f"element {words[1]!r}: count must be a non-negative integer, got {words[2]!r}")
+                raise PLYError(
+                    f"element {words[1]!r}: count must be a non-negative integer, got {words[2]!r}"
+                )
             elements.append((words[1], int(words[2]), []))
         elif words[0] == "property":
             if not elements:
                 raise PLYError("property before any element")
             if len(words) < (5 if len(words) > 1 and words[1] == "list" else 3):
-                raise PLYError(f"short property line (expected 'property TYPE NAME' or "
-                               f"'property list COUNT_TYPE ITEM_TYPE NAME'): {line!r}")
+                raise PLYError(
+                    f"short property line (expected 'property TYPE NAME' or "
+                    f"'property list COUNT_TYPE ITEM_TYPE NAME'): {line!r}"
+                )
             if words[1] == "list":
                 elements[-1][2].append((words[4], None))
             else:
@@ -194,7 +212,9 @@ def read_ply(path: str | os.PathLike) -> tuple[torch.Tensor, torch.Tensor | None
         raise PLYError(f"{os.fspath(path)}: {exc}") from None
 
 
-def _read_vertices(fmt: str, elements: list, body: bytes) -> tuple[torch.Tensor, torch.Tensor | None]:
+def _read_vertices(
+    fmt: str, elements: list, body: bytes
+) -> tuple[torch.Tensor, torch.Tensor | None]:
     vertex = None
     offset = 0
     lines = body.decode("ascii", errors="replace").splitlines() if fmt == "ascii" else None
@@ -223,7 +243,9 @@ def _read_vertices(fmt: str, elements: list, body: bytes) -> tuple[torch.Tensor,
         fields = [r.split()[: len(names)] for r in rows]
         short = next((i for i, f in enumerate(fields) if len(f) < len(names)), None)
         if short is not None:
-            raise PLYError(f"vertex line {short}: expected {len(names)} values, got {len(fields[short])}")
+            raise PLYError(
+                f"vertex line {short}: expected {len(names)} values, got {len(fields[short])}"
+            )
         try:
             table = np.array(fields, dtype=np.float64).reshape(count, len(names))
         except ValueError as exc:
@@ -240,7 +262,9 @@ def _read_vertices(fmt: str, elements: list, body: bytes) -> tuple[torch.Tensor,
     colors = None
     if {"red", "green", "blue"} <= set(names):
         types = dict(props)
-        colors = torch.from_numpy(np.stack([_color_u8(cols[c], types[c], c) for c in ("red", "green", "blue")], 1))
+        colors = torch.from_numpy(
+            np.stack([_color_u8(cols[c], types[c], c) for c in ("red", "green", "blue")], 1)
+        )
     return points, colors
 
 
@@ -249,8 +273,12 @@ def _color_u8(values: np.ndarray, kind: str, name: str) -> np.ndarray:
     v = np.asarray(values, dtype=np.float64)
     if kind.startswith("f"):  # float colours: the [0, 1] convention of write_ply
         if v.size and not (np.isfinite(v).all() and v.min() >= 0 and v.max() <= 1):
-            raise PLYError(f"colour {name!r} (float) has values outside [0, 1] (range {v.min()!r} .. {v.max()!r})")
+            raise PLYError(
+                f"colour {name!r} (float) has values outside [0, 1] (range {v.min()!r} .. {v.max()!r})"
+            )
         return np.rint(v * 255.0).astype(np.uint8)
     if v.size and not (v.min() >= 0 and v.max() <= 255 and (v == np.rint(v)).all()):
-        raise PLYError(f"colour {name!r} has values outside the integers 0..255 (range {v.min()!r} .. {v.max()!r})")
+        raise PLYError(
+            f"colour {name!r} has values outside the integers 0..255 (range {v.min()!r} .. {v.max()!r})"
+        )
     return v.astype(np.uint8)

@@ -26,8 +26,14 @@ from .atomic import atomic_write
 from .pfm import read_pfm, write_pfm
 from .ply import write_ply
 
-__all__ = ["write_prediction", "has_prediction", "prediction_record", "read_predictions", "fuse_predictions",
-           "PREDICTION_FILES"]
+__all__ = [
+    "write_prediction",
+    "has_prediction",
+    "prediction_record",
+    "read_predictions",
+    "fuse_predictions",
+    "PREDICTION_FILES",
+]
 
 #: the files of one view's prediction, under the folder (NAME is the view's name)
 PREDICTION_FILES = ("depth/{}.pfm", "confidence/{}.pfm", "depth/{}.json")
@@ -37,8 +43,14 @@ def _record_path(folder: PathLike, name: str) -> Path:
     return Path(folder) / "depth" / f"{name}.json"
 
 
-def write_prediction(folder: PathLike, name: str, depth: torch.Tensor, confidence: torch.Tensor, *,
-                     record: dict[str, Any] | None = None) -> None:
+def write_prediction(
+    folder: PathLike,
+    name: str,
+    depth: torch.Tensor,
+    confidence: torch.Tensor,
+    *,
+    record: dict[str, Any] | None = None,
+) -> None:
     """Write ``(H, W)`` maps as ``folder/depth/NAME.pfm`` and ``folder/confidence/NAME.pfm`` (float32,
     atomically), and ``record`` as ``folder/depth/NAME.json``. An older record goes first and the new
     one is written last, so maps cut off half-way are never taken for the new ones.
@@ -72,7 +84,9 @@ def prediction_record(folder: PathLike, name: str) -> dict[str, Any] | None:
 
 
 def _same(record: dict[str, Any], wanted: dict[str, Any]) -> bool:
-    return json.loads(json.dumps(record)) == json.loads(json.dumps(wanted))  # JSON values (tuples = lists)
+    return json.loads(json.dumps(record)) == json.loads(
+        json.dumps(wanted)
+    )  # JSON values (tuples = lists)
 
 
 def has_prediction(folder: PathLike, name: str, *, record: dict[str, Any] | None = None) -> bool:
@@ -88,13 +102,21 @@ def has_prediction(folder: PathLike, name: str, *, record: dict[str, Any] | None
 def _differences(found: dict[str, Any] | None, wanted: dict[str, Any]) -> str:
     if found is None:
         return "no record of how it was made"
-    keys = sorted(k for k in set(found) | set(wanted) if not _same({k: found.get(k)}, {k: wanted.get(k)}))
+    keys = sorted(
+        k for k in set(found) | set(wanted) if not _same({k: found.get(k)}, {k: wanted.get(k)})
+    )
     return ", ".join(f"{k} {found.get(k)!r} (wanted {wanted.get(k)!r})" for k in keys[:3]) + (
-        " ..." if len(keys) > 3 else "")
+        " ..." if len(keys) > 3 else ""
+    )
 
 
-def read_predictions(folder: PathLike, names: Sequence[str], *, size: tuple[int, int] | None = None,
-                     record: dict[str, Any] | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+def read_predictions(
+    folder: PathLike,
+    names: Sequence[str],
+    *,
+    size: tuple[int, int] | None = None,
+    record: dict[str, Any] | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The depths and confidences ``(V, 1, H, W)`` (float32) of views ``names``; a missing confidence
     file reads as ones. ``size``: the ``(H, W)`` every map must have; ``record``: the record every
     map must have (else ValueError naming the file: maps made differently are never mixed)."""
@@ -102,19 +124,33 @@ def read_predictions(folder: PathLike, names: Sequence[str], *, size: tuple[int,
     depths, confs = [], []
     for n in names:
         if record is not None and not has_prediction(folder, n, record=record):
-            raise ValueError(f"{folder / 'depth' / (n + '.pfm')}: made differently from the other maps "
-                             f"({_differences(prediction_record(folder, n), record)}); recompute it")
+            raise ValueError(
+                f"{folder / 'depth' / (n + '.pfm')}: made differently from the other maps "
+                f"({_differences(prediction_record(folder, n), record)}); recompute it"
+            )
         d = torch.from_numpy(read_pfm(folder / "depth" / f"{n}.pfm").copy())
         if size is not None and tuple(d.shape) != tuple(size):
-            raise ValueError(f"{folder / 'depth' / (n + '.pfm')}: {tuple(d.shape)} but the scene's images are {size}")
+            raise ValueError(
+                f"{folder / 'depth' / (n + '.pfm')}: {tuple(d.shape)} but the scene's images are {size}"
+            )
         c = folder / "confidence" / f"{n}.pfm"
         depths.append(d[None])
-        confs.append(torch.from_numpy(read_pfm(c).copy())[None] if c.exists() else torch.ones_like(d)[None])
+        confs.append(
+            torch.from_numpy(read_pfm(c).copy())[None] if c.exists() else torch.ones_like(d)[None]
+        )
     return torch.stack(depths), torch.stack(confs)
 
 
-def fuse_predictions(scene: Scene, folder: PathLike, ply: PathLike, *, preview: PathLike | None = None,
-                     binary: bool = True, record: dict[str, Any] | None = None, **thresholds: Any) -> FusedCloud:
+def fuse_predictions(
+    scene: Scene,
+    folder: PathLike,
+    ply: PathLike,
+    *,
+    preview: PathLike | None = None,
+    binary: bool = True,
+    record: dict[str, Any] | None = None,
+    **thresholds: Any,
+) -> FusedCloud:
     """Fuse the predictions in ``folder`` of every view of ``scene`` (by ``scene.names``) into ``ply``;
     given ``record``, every map must carry it (:func:`read_predictions`).
 
@@ -135,12 +171,23 @@ def fuse_predictions(scene: Scene, folder: PathLike, ply: PathLike, *, preview: 
     """
     depths, confs = read_predictions(folder, scene.names, size=scene.size, record=record)
     images = scene.images.double()
-    cloud = fuse_depth_maps(depths.double(), scene.K.double(), scene.cam_T_world.double(), confidence=confs.double(),
-                            images=images, **thresholds)
+    cloud = fuse_depth_maps(
+        depths.double(),
+        scene.K.double(),
+        scene.cam_T_world.double(),
+        confidence=confs.double(),
+        images=images,
+        **thresholds,
+    )
     Path(ply).parent.mkdir(parents=True, exist_ok=True)
     write_ply(ply, cloud.points, cloud.colors, binary=binary)
     if preview is not None:
-        img, _ = splat_points(cloud.points, cloud.colors, scene.K[0].double(), scene.cam_T_world[0].double(),
-                              scene.size)
+        img, _ = splat_points(
+            cloud.points,
+            cloud.colors,
+            scene.K[0].double(),
+            scene.cam_T_world[0].double(),
+            scene.size,
+        )
         write_png(preview, torch.cat([images[0], img], -1))
     return cloud

@@ -14,8 +14,12 @@ from ..scene import Scene
 __all__ = ["colorize", "error_map", "to_uint8", "tile_grid", "depth_panel", "preview_panel"]
 
 
-def colorize(disparity: torch.Tensor, lo: float | None = None, hi: float | None = None,
-             colormap: str = "turbo") -> torch.Tensor:
+def colorize(
+    disparity: torch.Tensor,
+    lo: float | None = None,
+    hi: float | None = None,
+    colormap: str = "turbo",
+) -> torch.Tensor:
     """``(H, W)`` (or ``(1, H, W)``) inverse depth -> ``(3, H, W)`` RGB in [0, 1] with a Kornia
     colour map; values are scaled from ``lo`` to ``hi`` (default the 1st / 99th percentile of
     the valid ones); invalid (<= 0) pixels are black.
@@ -81,7 +85,9 @@ def tile_grid(rows: Sequence[Sequence[np.ndarray]], *, gap: int = 4) -> np.ndarr
     return grid
 
 
-def depth_panel(rows: list[dict[str, torch.Tensor]], path: str | Path, *, zoom: int = 3) -> np.ndarray:
+def depth_panel(
+    rows: list[dict[str, torch.Tensor]], path: str | Path, *, zoom: int = 3
+) -> np.ndarray:
     """Write a ``len(rows) x 4`` picture panel (reference, GT, prediction, error) to ``path``.
 
     GT and prediction share one colour scale (the 1st / 99th percentile of the GT inverse depth).
@@ -104,8 +110,17 @@ def depth_panel(rows: list[dict[str, torch.Tensor]], path: str | Path, *, zoom: 
         gt_disp, pred_disp = (depth_to_disparity(r[k])[0] for k in ("gt", "pred"))
         v = gt_disp[gt_disp > 0]
         lo, hi = float(torch.quantile(v, 0.01)), float(torch.quantile(v, 0.99))
-        tiles.append([to_uint8(t, zoom) for t in (r["image"], colorize(gt_disp, lo, hi), colorize(pred_disp, lo, hi),
-                                                   error_map(r["pred"], r["gt"]))])
+        tiles.append(
+            [
+                to_uint8(t, zoom)
+                for t in (
+                    r["image"],
+                    colorize(gt_disp, lo, hi),
+                    colorize(pred_disp, lo, hi),
+                    error_map(r["pred"], r["gt"]),
+                )
+            ]
+        )
     gap, head, foot, bar = 4, 18, 40, 10
     grid = tile_grid(tiles, gap=gap)
     panel = np.full((head + grid.shape[0] + gap + foot, grid.shape[1], 3), 255, np.uint8)
@@ -116,13 +131,19 @@ def depth_panel(rows: list[dict[str, torch.Tensor]], path: str | Path, *, zoom: 
     ramp = torch.linspace(0, 1, 2 * w + gap)[None].expand(bar, -1)
     panel[yb : yb + bar, w + gap : 3 * w + 2 * gap] = to_uint8(colorize(ramp + 1, 1.0, 2.0), 1)
     err_ramp = torch.linspace(0, 1, w)[None].expand(bar, -1)
-    panel[yb : yb + bar, 3 * (w + gap) :] = to_uint8(error_map(1 + 0.3 * err_ramp, torch.ones(bar, w)), 1)
+    panel[yb : yb + bar, 3 * (w + gap) :] = to_uint8(
+        error_map(1 + 0.3 * err_ramp, torch.ones(bar, w)), 1
+    )
     img = Image.fromarray(panel)
     draw = ImageDraw.Draw(img)
     for j, t in enumerate(titles):
         draw.text((j * (w + gap) + 2, 3), t, fill=(0, 0, 0))
-    legend = [(w + gap, "far (per-row 1st pct)"), (3 * w + gap - 110, "near (99th pct)"), (3 * (w + gap), "0%"),
-              (4 * w + 3 * gap - 42, ">=30%")]
+    legend = [
+        (w + gap, "far (per-row 1st pct)"),
+        (3 * w + gap - 110, "near (99th pct)"),
+        (3 * (w + gap), "0%"),
+        (4 * w + 3 * gap - 42, ">=30%"),
+    ]
     for x, t in legend:
         draw.text((x + 2, yb + bar + 2), t, fill=(0, 0, 0))
     draw.text((2, yb + 2), "error: grey = no estimate", fill=(0, 0, 0))
@@ -131,7 +152,9 @@ def depth_panel(rows: list[dict[str, torch.Tensor]], path: str | Path, *, zoom: 
     return np.asarray(img)
 
 
-def preview_panel(scenes: Sequence[Scene], *, path: str | Path | None = None, gap: int = 4) -> np.ndarray:
+def preview_panel(
+    scenes: Sequence[Scene], *, path: str | Path | None = None, gap: int = 4
+) -> np.ndarray:
     """One row pair per scene: its views, then their colour-mapped inverse depth.
 
     Args:
@@ -152,8 +175,12 @@ def preview_panel(scenes: Sequence[Scene], *, path: str | Path | None = None, ga
     for s in scenes:
         disp = s.disparity
         rows.append([to_uint8(im.double()) for im in s.images])
-        rows.append([to_uint8(colorize(d[0])) if disp is not None else np.zeros((H, W, 3), np.uint8)
-                     for d in (disp if disp is not None else s.images)])
+        rows.append(
+            [
+                to_uint8(colorize(d[0])) if disp is not None else np.zeros((H, W, 3), np.uint8)
+                for d in (disp if disp is not None else s.images)
+            ]
+        )
     panel = tile_grid(rows, gap=gap)
     if path is not None:
         from PIL import Image

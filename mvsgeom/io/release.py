@@ -21,11 +21,25 @@ import numpy as np
 import torch
 
 from ..scene import Scene
-from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, clean_depth, find_image
+from ._common import (
+    PathLike,
+    SceneFormatError,
+    as_tensor,
+    check_intrinsics,
+    check_pose,
+    clean_depth,
+    find_image,
+)
 from ._common import read_image, resolve_views, stack_images
 from .cameras import SceneCameras, rescale_file_intrinsics
 
-__all__ = ["read_release_cam", "read_release_cameras", "read_release", "write_release", "is_release"]
+__all__ = [
+    "read_release_cam",
+    "read_release_cameras",
+    "read_release",
+    "write_release",
+    "is_release",
+]
 
 RELEASE_NUM_PLANES = 128
 
@@ -44,7 +58,9 @@ def _load_npy(path: Path, what: str) -> np.ndarray:
         raise SceneFormatError(path, f"unreadable or truncated .npy {what} ({exc})") from None
 
 
-def read_release_cam(path: PathLike, *, num_planes: int = RELEASE_NUM_PLANES) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
+def read_release_cam(
+    path: PathLike, *, num_planes: int = RELEASE_NUM_PLANES
+) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
     """``(cam_T_world (4, 4), K_quarter (3, 3), (d_min, d_max))`` from one ``i_cam.npy``."""
     p = Path(path)
     cam = _load_npy(p, "camera array")
@@ -55,34 +71,53 @@ def read_release_cam(path: PathLike, *, num_planes: int = RELEASE_NUM_PLANES) ->
     K = check_intrinsics(cam[1, :3, :3].copy(), p, "intrinsic")
     d_min, interval, num = float(cam[1, 3, 0]), float(cam[1, 3, 1]), float(cam[1, 3, 2])
     if not (math.isfinite(d_min) and math.isfinite(interval)) or d_min < 0 or interval <= 0:
-        raise SceneFormatError(p, f"row 3 must hold (disparity min >= 0, interval > 0), got ({d_min}, {interval})")
+        raise SceneFormatError(
+            p, f"row 3 must hold (disparity min >= 0, interval > 0), got ({d_min}, {interval})"
+        )
     n = int(num) if num >= 1 and num == int(num) else num_planes
     return T, K, (d_min, d_min + n * interval)
 
 
 def _names(root: Path) -> list[str]:
-    names = sorted((m.group(1) for f in root.iterdir() if (m := re.fullmatch(r"(\d+)_cam\.npy", f.name))), key=int)
+    names = sorted(
+        (m.group(1) for f in root.iterdir() if (m := re.fullmatch(r"(\d+)_cam\.npy", f.name))),
+        key=int,
+    )
     if not names:
         raise SceneFormatError(root, "no <i>_cam.npy camera files")
     return names
 
 
-def read_release_cameras(path: PathLike, *, num_planes: int = RELEASE_NUM_PLANES, intrinsics_scale: float = 4.0,
-                         intrinsics_rule: str = "naive", dtype: torch.dtype = torch.float32) -> SceneCameras:
+def read_release_cameras(
+    path: PathLike,
+    *,
+    num_planes: int = RELEASE_NUM_PLANES,
+    intrinsics_scale: float = 4.0,
+    intrinsics_rule: str = "naive",
+    dtype: torch.dtype = torch.float32,
+) -> SceneCameras:
     """All cameras of a release example folder; K brought to the image resolution."""
     root = Path(path)
     names = _names(root)
     cams = [read_release_cam(root / f"{n}_cam.npy", num_planes=num_planes) for n in names]
-    K = rescale_file_intrinsics(as_tensor(np.stack([c[1] for c in cams]), torch.float64), intrinsics_scale,
-                                intrinsics_rule)
+    K = rescale_file_intrinsics(
+        as_tensor(np.stack([c[1] for c in cams]), torch.float64), intrinsics_scale, intrinsics_rule
+    )
     T = as_tensor(np.stack([c[0] for c in cams]), torch.float64)
     rng = torch.tensor([c[2] for c in cams], dtype=torch.float64)
     return SceneCameras(tuple(names), K.to(dtype), T.to(dtype), rng.to(dtype), None)
 
 
-def read_release(path: PathLike, *, views: Sequence[int | str] | None = None, load_depth: bool = True,
-                 num_planes: int = RELEASE_NUM_PLANES, intrinsics_scale: float = 4.0, intrinsics_rule: str = "naive",
-                 dtype: torch.dtype = torch.float32) -> Scene:
+def read_release(
+    path: PathLike,
+    *,
+    views: Sequence[int | str] | None = None,
+    load_depth: bool = True,
+    num_planes: int = RELEASE_NUM_PLANES,
+    intrinsics_scale: float = 4.0,
+    intrinsics_rule: str = "naive",
+    dtype: torch.dtype = torch.float32,
+) -> Scene:
     """Read a release example folder.
 
     Args:
@@ -111,8 +146,13 @@ def read_release(path: PathLike, *, views: Sequence[int | str] | None = None, lo
     root = Path(path)
     if not root.is_dir():
         raise SceneFormatError(root, "missing example folder")
-    cams = read_release_cameras(root, num_planes=num_planes, intrinsics_scale=intrinsics_scale,
-                                intrinsics_rule=intrinsics_rule, dtype=dtype)
+    cams = read_release_cameras(
+        root,
+        num_planes=num_planes,
+        intrinsics_scale=intrinsics_scale,
+        intrinsics_rule=intrinsics_rule,
+        dtype=dtype,
+    )
     idx = resolve_views(cams.names, views, root)
     images = [read_image(find_image(root, cams.names[i]), dtype=dtype) for i in idx]
     images = stack_images(images, root)
@@ -129,7 +169,9 @@ def read_release(path: PathLike, *, views: Sequence[int | str] | None = None, lo
             if d.ndim == 3 and d.shape[2] == 1:
                 d = d[..., 0]
             if d.ndim != 2 or d.shape != (H, W):
-                raise SceneFormatError(f, f"depth must be ({H}, {W}, 1) like its image, got {d.shape}")
+                raise SceneFormatError(
+                    f, f"depth must be ({H}, {W}, 1) like its image, got {d.shape}"
+                )
             if not np.issubdtype(d.dtype, np.floating):
                 raise SceneFormatError(f, f"depth must be floating, got {d.dtype}")
             dt = torch.from_numpy(d.astype(np.float64)).to(dtype)
@@ -137,12 +179,24 @@ def read_release(path: PathLike, *, views: Sequence[int | str] | None = None, lo
             maps.append(dt[None])
         depth = torch.stack(maps)
     sel = torch.tensor(idx)
-    return Scene(images, cams.K[sel], cams.cam_T_world[sel], depth=depth,
-                 disparity_range=cams.disparity_range[sel], names=tuple(cams.names[i] for i in idx),
-                 source=str(root))
+    return Scene(
+        images,
+        cams.K[sel],
+        cams.cam_T_world[sel],
+        depth=depth,
+        disparity_range=cams.disparity_range[sel],
+        names=tuple(cams.names[i] for i in idx),
+        source=str(root),
+    )
 
 
-def write_release(path: PathLike, scene: Scene, *, num_planes: int = RELEASE_NUM_PLANES, intrinsics_scale: float = 4.0) -> None:
+def write_release(
+    path: PathLike,
+    scene: Scene,
+    *,
+    num_planes: int = RELEASE_NUM_PLANES,
+    intrinsics_scale: float = 4.0,
+) -> None:
     """Write a Scene as a release example folder (``i.png``, ``i_cam.npy``, ``i_gt.npy``).
 
     K is stored at ``1 / intrinsics_scale`` of the image (naive rule, as the release does);
@@ -167,4 +221,6 @@ def write_release(path: PathLike, scene: Scene, *, num_planes: int = RELEASE_NUM
         np.save(root / f"{i}_cam.npy", cam)
         write_png(root / f"{i}.png", scene.images[i])
         if scene.depth is not None and bool((scene.depth[i] > 0).any()):
-            np.save(root / f"{i}_gt.npy", scene.depth[i, 0].detach().cpu().float().numpy()[..., None])
+            np.save(
+                root / f"{i}_gt.npy", scene.depth[i, 0].detach().cpu().float().numpy()[..., None]
+            )

@@ -41,8 +41,18 @@ from .middlebury import find_middlebury_par, read_middlebury_par_cameras
 from .mvsnet import read_mvsnet_cameras, write_mvsnet_cam, write_pair
 from .photos import PHOTO_SUFFIXES, check_photo, exif_camera, file_digest, scan_photos
 
-__all__ = ["EXHAUSTIVE_MAX", "PHOTO_SUFFIXES", "CAMERA_MODELS", "PhotoCameras", "list_photos", "parse_intrinsics",
-           "sfm_cameras", "photo_cameras", "write_photo_scene", "colmap_log"]
+__all__ = [
+    "EXHAUSTIVE_MAX",
+    "PHOTO_SUFFIXES",
+    "CAMERA_MODELS",
+    "PhotoCameras",
+    "list_photos",
+    "parse_intrinsics",
+    "sfm_cameras",
+    "photo_cameras",
+    "write_photo_scene",
+    "colmap_log",
+]
 
 EXHAUSTIVE_MAX = 60  # photos up to which every pair is matched
 #: lens models SfM may estimate (COLMAP's names); "auto" is SIMPLE_RADIAL (one focal length and k1), or
@@ -64,8 +74,10 @@ def _pycolmap():
     try:
         import pycolmap
     except ImportError as exc:
-        raise MissingExtraError("structure from motion needs the optional package 'pycolmap': "
-                                "pip install mvsgeom-atvsnet[sfm] (or pass --cameras)") from exc
+        raise MissingExtraError(
+            "structure from motion needs the optional package 'pycolmap': "
+            "pip install mvsgeom-atvsnet[sfm] (or pass --cameras)"
+        ) from exc
     return pycolmap
 
 
@@ -137,19 +149,31 @@ def parse_intrinsics(text: str | None) -> dict[str, Any]:
         focal = None
     if focal is not None:
         if not (np.isfinite(focal) and focal > 0):
-            raise ValueError(f"--intrinsics: a focal length must be finite and > 0 pixels, got {text}")
+            raise ValueError(
+                f"--intrinsics: a focal length must be finite and > 0 pixels, got {text}"
+            )
         return {"kind": "focal", "focal": focal, "K": None}
     path = Path(text)
     if not path.is_file():
-        raise FileNotFoundError(f"--intrinsics {text}: not 'auto', 'exif', a focal length in pixels or a K file")
+        raise FileNotFoundError(
+            f"--intrinsics {text}: not 'auto', 'exif', a focal length in pixels or a K file"
+        )
     try:
         K = np.loadtxt(path, dtype=np.float64, ndmin=2)
     except ValueError as exc:
         raise ValueError(f"--intrinsics {path}: not a 3 x 3 matrix of numbers ({exc})") from None
-    if K.shape != (3, 3) or not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0 \
-            or not np.allclose(K[2], [0, 0, 1]) or K[1, 0] != 0:
-        raise ValueError(f"--intrinsics {path}: expected a 3 x 3 K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with "
-                         f"fx, fy > 0, got {K.tolist()}")
+    if (
+        K.shape != (3, 3)
+        or not np.isfinite(K).all()
+        or K[0, 0] <= 0
+        or K[1, 1] <= 0
+        or not np.allclose(K[2], [0, 0, 1])
+        or K[1, 0] != 0
+    ):
+        raise ValueError(
+            f"--intrinsics {path}: expected a 3 x 3 K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with "
+            f"fx, fy > 0, got {K.tolist()}"
+        )
     return {"kind": "K", "focal": None, "K": K.tolist()}
 
 
@@ -162,8 +186,10 @@ def _lens_model(camera_model: str, intrinsics: dict[str, Any]) -> str:
     if camera_model == "auto":
         return "SIMPLE_RADIAL" if square else "OPENCV"
     if not square and camera_model in _SINGLE_FOCAL:
-        raise ValueError(f"--intrinsics gives fx {K[0][0]} != fy {K[1][1]}, which --camera-model {camera_model} "
-                         f"(one focal length) cannot hold; use PINHOLE or OPENCV")
+        raise ValueError(
+            f"--intrinsics gives fx {K[0][0]} != fy {K[1][1]}, which --camera-model {camera_model} "
+            f"(one focal length) cannot hold; use PINHOLE or OPENCV"
+        )
     return camera_model
 
 
@@ -180,7 +206,9 @@ def _colmap_params(model: str, width: int, height: int, focal: float | None, K: 
     return ",".join(f"{v:.10g}" for v in [*head, cx, cy] + [0.0] * _EXTRA_PARAMS[model])
 
 
-def _camera_groups(photos: Path, names: list[str], intrinsics: dict[str, Any]) -> list[dict[str, Any]]:
+def _camera_groups(
+    photos: Path, names: list[str], intrinsics: dict[str, Any]
+) -> list[dict[str, Any]]:
     """The photos by physical camera (EXIF make, model, image size and EXIF focal), each with its
     focal prior and where it came from."""
     groups: dict[tuple, dict[str, Any]] = {}
@@ -194,20 +222,41 @@ def _camera_groups(photos: Path, names: list[str], intrinsics: dict[str, Any]) -
             focal, source = intrinsics["focal"], "--intrinsics"
         elif intrinsics["kind"] == "K":
             focal, source = None, "--intrinsics (K file)"
-        key = (ex["make"], ex["model"], ex["width"], ex["height"], None if focal is None else round(focal, 3))
-        g = groups.setdefault(key, {"make": ex["make"], "model": ex["model"], "width": ex["width"],
-                                    "height": ex["height"], "focal_prior": focal,
-                                    "focal_from": source or "COLMAP's prior (1.2 x the longer side)", "names": []})
+        key = (
+            ex["make"],
+            ex["model"],
+            ex["width"],
+            ex["height"],
+            None if focal is None else round(focal, 3),
+        )
+        g = groups.setdefault(
+            key,
+            {
+                "make": ex["make"],
+                "model": ex["model"],
+                "width": ex["width"],
+                "height": ex["height"],
+                "focal_prior": focal,
+                "focal_from": source or "COLMAP's prior (1.2 x the longer side)",
+                "names": [],
+            },
+        )
         g["names"].append(n)
     if missing:
-        raise ValueError(f"--intrinsics exif: no EXIF focal length (FocalLength with FocalPlaneXResolution, or "
-                         f"FocalLengthIn35mmFilm) in {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}")
+        raise ValueError(
+            f"--intrinsics exif: no EXIF focal length (FocalLength with FocalPlaneXResolution, or "
+            f"FocalLengthIn35mmFilm) in {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''}"
+        )
     return list(groups.values())
 
 
 def _inputs_record(photos: Path, names: list[str], **settings: Any) -> dict[str, Any]:
     """What an SfM run depends on: the photos' content and the settings."""
-    return {"version": _RECORD_VERSION, "photos": {n: file_digest(photos / n) for n in names}, **settings}
+    return {
+        "version": _RECORD_VERSION,
+        "photos": {n: file_digest(photos / n) for n in names},
+        **settings,
+    }
 
 
 def _database_summary(db: Path, names: list[str]) -> str:
@@ -215,13 +264,17 @@ def _database_summary(db: Path, names: list[str]) -> str:
     try:
         with contextlib.closing(sqlite3.connect(db)) as con:
             feats = [r[0] for r in con.execute("SELECT rows FROM keypoints")]
-            pairs = con.execute("SELECT COUNT(*) FROM two_view_geometries WHERE rows > 0").fetchone()[0]
+            pairs = con.execute(
+                "SELECT COUNT(*) FROM two_view_geometries WHERE rows > 0"
+            ).fetchone()[0]
     except sqlite3.Error:
         return ""
     f = sorted(feats) or [0]
     total = len(names) * (len(names) - 1) // 2
-    return (f"; SIFT features per photo: min {f[0]}, median {f[len(f) // 2]}; image pairs with verified matches: "
-            f"{pairs} of {total}")
+    return (
+        f"; SIFT features per photo: min {f[0]}, median {f[len(f) // 2]}; image pairs with verified matches: "
+        f"{pairs} of {total}"
+    )
 
 
 def _clear(work: Path) -> None:
@@ -233,9 +286,19 @@ def _clear(work: Path) -> None:
             p.unlink()
 
 
-def sfm_cameras(photos: PathLike, work: PathLike, *, names: list[str] | None = None, camera_model: str = "auto",
-                intrinsics: str | None = "auto", refine_intrinsics: bool | None = None, progress: bool = True,
-                verbose: bool = False, num_threads: int = 1, seed: int = 0) -> Path:
+def sfm_cameras(
+    photos: PathLike,
+    work: PathLike,
+    *,
+    names: list[str] | None = None,
+    camera_model: str = "auto",
+    intrinsics: str | None = "auto",
+    refine_intrinsics: bool | None = None,
+    progress: bool = True,
+    verbose: bool = False,
+    num_threads: int = 1,
+    seed: int = 0,
+) -> Path:
     """Structure from motion on a folder of photos; returns the undistorted model folder.
 
     Writes ``work/database.db``, ``work/sparse/`` (every model), ``work/best/`` (binary, the
@@ -278,14 +341,21 @@ def sfm_cameras(photos: PathLike, work: PathLike, *, names: list[str] | None = N
     intr = parse_intrinsics(intrinsics)
     model = _lens_model(camera_model, intr)
     fixed = intr["kind"] in ("focal", "K") if refine_intrinsics is None else not refine_intrinsics
-    record = _inputs_record(photos, names, camera_model=model, intrinsics=intr, fixed=fixed, seed=seed)
+    record = _inputs_record(
+        photos, names, camera_model=model, intrinsics=intr, fixed=fixed, seed=seed
+    )
     dense = work / "dense"
     done = work / "sfm.json"
-    if (dense / "sparse" / "images.bin").is_file() and done.is_file() \
-            and json.loads(done.read_text()).get("inputs") == record:
+    if (
+        (dense / "sparse" / "images.bin").is_file()
+        and done.is_file()
+        and json.loads(done.read_text()).get("inputs") == record
+    ):
         return dense
     pycolmap = _pycolmap()
-    groups = _camera_groups(photos, names, intr)  # may refuse (--intrinsics exif): before the old work goes
+    groups = _camera_groups(
+        photos, names, intr
+    )  # may refuse (--intrinsics exif): before the old work goes
     _clear(work)
     work.mkdir(parents=True, exist_ok=True)
     log = work / "colmap.log"
@@ -305,11 +375,21 @@ def sfm_cameras(photos: PathLike, work: PathLike, *, names: list[str] | None = N
         bar.update()
         bar.set_postfix_str(steps[2])
         with colmap_log(log, verbose=verbose):
-            models = _map(pycolmap, db, photos, work / "sparse", fixed=fixed, num_threads=num_threads, seed=seed)
+            models = _map(
+                pycolmap,
+                db,
+                photos,
+                work / "sparse",
+                fixed=fixed,
+                num_threads=num_threads,
+                seed=seed,
+            )
         if not models:
-            raise ValueError(f"PHOTOS {photos}: structure from motion registered no images of the {len(names)} photos "
-                             f"tried ({_shorten(names)}; {model} cameras){_database_summary(db, names)}; "
-                             f"too little overlap or texture? COLMAP's log: {log}")
+            raise ValueError(
+                f"PHOTOS {photos}: structure from motion registered no images of the {len(names)} photos "
+                f"tried ({_shorten(names)}; {model} cameras){_database_summary(db, names)}; "
+                f"too little overlap or texture? COLMAP's log: {log}"
+            )
         best = max(models.values(), key=lambda r: r.num_reg_images())
         best_dir = work / "best"
         best_dir.mkdir(exist_ok=True)
@@ -319,29 +399,53 @@ def sfm_cameras(photos: PathLike, work: PathLike, *, names: list[str] | None = N
         with colmap_log(log, verbose=verbose):
             _undistort(work, best_dir, photos)
         bar.update()
-    report = {"tried": names, "registered": sorted(im.name for im in best.images.values() if im.has_pose),
-              "cameras": _camera_report(best, groups, fixed), "log": str(log)}
+    report = {
+        "tried": names,
+        "registered": sorted(im.name for im in best.images.values() if im.has_pose),
+        "cameras": _camera_report(best, groups, fixed),
+        "log": str(log),
+    }
     done.write_text(json.dumps({"inputs": record, "report": report}, indent=1) + "\n")
     return dense
 
 
 def _shorten(names: list[str]) -> str:
-    return ", ".join(names) if len(names) <= 6 else f"{', '.join(names[:3])}, ..., {', '.join(names[-2:])}"
+    return (
+        ", ".join(names)
+        if len(names) <= 6
+        else f"{', '.join(names[:3])}, ..., {', '.join(names[-2:])}"
+    )
 
 
-def _extract(pycolmap, db: Path, photos: Path, group: dict[str, Any], model: str, intr: dict[str, Any],
-             num_threads: int) -> None:
+def _extract(
+    pycolmap,
+    db: Path,
+    photos: Path,
+    group: dict[str, Any],
+    model: str,
+    intr: dict[str, Any],
+    num_threads: int,
+) -> None:
     """SIFT features of one physical camera's photos, as one COLMAP camera with its prior (small photos:
     a lower peak threshold, :data:`SMALL_PHOTO_SIDE`)."""
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = model
-    reader.camera_params = _colmap_params(model, group["width"], group["height"], group["focal_prior"], intr["K"])
+    reader.camera_params = _colmap_params(
+        model, group["width"], group["height"], group["focal_prior"], intr["K"]
+    )
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = num_threads
     if max(group["width"], group["height"]) <= SMALL_PHOTO_SIDE:
         extraction.sift.peak_threshold = SMALL_PHOTO_PEAK_THRESHOLD
-    pycolmap.extract_features(db, photos, image_names=group["names"], camera_mode=pycolmap.CameraMode.SINGLE,
-                              reader_options=reader, extraction_options=extraction, device=pycolmap.Device.cpu)
+    pycolmap.extract_features(
+        db,
+        photos,
+        image_names=group["names"],
+        camera_mode=pycolmap.CameraMode.SINGLE,
+        reader_options=reader,
+        extraction_options=extraction,
+        device=pycolmap.Device.cpu,
+    )
 
 
 def _match(pycolmap, db: Path, num_photos: int, num_threads: int) -> None:
@@ -353,12 +457,16 @@ def _match(pycolmap, db: Path, num_photos: int, num_threads: int) -> None:
         pycolmap.match_sequential(db, matching_options=matching, device=pycolmap.Device.cpu)
 
 
-def _map(pycolmap, db: Path, photos: Path, sparse: Path, *, fixed: bool, num_threads: int, seed: int) -> dict:
+def _map(
+    pycolmap, db: Path, photos: Path, sparse: Path, *, fixed: bool, num_threads: int, seed: int
+) -> dict:
     opts = pycolmap.IncrementalPipelineOptions()
     opts.random_seed = seed
     opts.num_threads = num_threads
     opts.mapper.init_min_tri_angle = 4.0  # photo sets with short baselines still initialise
-    if fixed:  # the given focal length (and principal point) stays; the distortion is still estimated
+    if (
+        fixed
+    ):  # the given focal length (and principal point) stays; the distortion is still estimated
         opts.ba_refine_focal_length = False
         opts.ba_refine_principal_point = False
         opts.mapper.abs_pose_refine_focal_length = False
@@ -375,11 +483,24 @@ def _camera_report(rec, groups: list[dict[str, Any]], fixed: bool) -> list[dict[
         for cid in sorted(ids):
             cam = rec.cameras[cid]
             fx, fy = float(cam.focal_length_x), float(cam.focal_length_y)
-            out.append({"camera_id": int(cid), "model": cam.model_name, "params": [float(v) for v in cam.params],
-                        "params_info": cam.params_info, "fx": fx, "fy": fy, "width": int(cam.width),
-                        "height": int(cam.height), "make": g["make"], "model_name": g["model"],
-                        "focal_prior": g["focal_prior"], "focal_from": g["focal_from"],
-                        "intrinsics": "held fixed" if fixed else "refined", "photos": len(g["names"])})
+            out.append(
+                {
+                    "camera_id": int(cid),
+                    "model": cam.model_name,
+                    "params": [float(v) for v in cam.params],
+                    "params_info": cam.params_info,
+                    "fx": fx,
+                    "fy": fy,
+                    "width": int(cam.width),
+                    "height": int(cam.height),
+                    "make": g["make"],
+                    "model_name": g["model"],
+                    "focal_prior": g["focal_prior"],
+                    "focal_from": g["focal_from"],
+                    "intrinsics": "held fixed" if fixed else "refined",
+                    "photos": len(g["names"]),
+                }
+            )
     return out
 
 
@@ -430,25 +551,35 @@ class PhotoCameras:
         return len(self.names)
 
 
-def _colmap_cameras(model: Path, image_dir: Path, report: dict[str, Any] | None = None) -> PhotoCameras:
+def _colmap_cameras(
+    model: Path, image_dir: Path, report: dict[str, Any] | None = None
+) -> PhotoCameras:
     """Cameras and sparse points of an undistorted (pinhole) COLMAP model, text or binary; images
     missing from ``image_dir`` (left out of the undistortion) are left out."""
     pycolmap = _pycolmap()
     rec = pycolmap.Reconstruction(model)
-    images = sorted((im for im in rec.images.values() if im.has_pose and (image_dir / im.name).is_file()),
-                    key=lambda im: im.name)
+    images = sorted(
+        (im for im in rec.images.values() if im.has_pose and (image_dir / im.name).is_file()),
+        key=lambda im: im.name,
+    )
     if len(images) < 2:
-        raise ValueError(f"COLMAP model {model}: {len(images)} registered image(s) with a readable photo; "
-                         f"need at least 2")
+        raise ValueError(
+            f"COLMAP model {model}: {len(images)} registered image(s) with a readable photo; "
+            f"need at least 2"
+        )
     Ks, Ts = [], []
     for im in images:
         cam = im.camera
         if cam.model_name not in ("PINHOLE", "SIMPLE_PINHOLE"):
-            raise ValueError(f"COLMAP model {model}: camera {cam.camera_id} is {cam.model_name}, not pinhole (undistort first)")
+            raise ValueError(
+                f"COLMAP model {model}: camera {cam.camera_id} is {cam.model_name}, not pinhole (undistort first)"
+            )
         K = np.array(cam.calibration_matrix(), dtype=np.float64)
         K[:2, 2] -= 0.5  # COLMAP's top-left pixel centre is (0.5, 0.5); ours is (0, 0)
         Ks.append(K)
-        Ts.append(np.vstack([np.asarray(im.cam_from_world().matrix(), dtype=np.float64), [0, 0, 0, 1]]))
+        Ts.append(
+            np.vstack([np.asarray(im.cam_from_world().matrix(), dtype=np.float64), [0, 0, 0, 1]])
+        )
     row = {im.image_id: i for i, im in enumerate(images)}
     pts, hits = [], []
     for col, (pid, p) in enumerate(rec.points3D.items()):
@@ -458,9 +589,15 @@ def _colmap_cameras(model: Path, image_dir: Path, report: dict[str, Any] | None 
     if hits:
         rc = torch.tensor(hits)
         vis[rc[:, 0], rc[:, 1]] = True
-    return PhotoCameras([im.name for im in images], [image_dir / im.name for im in images],
-                        torch.tensor(np.stack(Ks)), torch.tensor(np.stack(Ts)),
-                        torch.tensor(np.array(pts).reshape(-1, 3)), vis, report=report or {})
+    return PhotoCameras(
+        [im.name for im in images],
+        [image_dir / im.name for im in images],
+        torch.tensor(np.stack(Ks)),
+        torch.tensor(np.stack(Ts)),
+        torch.tensor(np.array(pts).reshape(-1, 3)),
+        vis,
+        report=report or {},
+    )
 
 
 def _photo_size(path: Path) -> tuple[int, int]:
@@ -475,7 +612,9 @@ def _keep_readable(paths: list[Path]) -> dict[str, str]:
     return {str(p): why for p in paths if (why := check_photo(p)) is not None}
 
 
-def _matched_size(K: torch.Tensor, photo: Path, reference: Path | None, flag: str) -> tuple[torch.Tensor, str | None]:
+def _matched_size(
+    K: torch.Tensor, photo: Path, reference: Path | None, flag: str
+) -> tuple[torch.Tensor, str | None]:
     """K for ``photo``'s size: rescaled (and a note saying so) when ``reference`` (the image the cam
     file was written for) has another size by one factor; a principal point outside the photo is refused."""
     w, h = _photo_size(photo)
@@ -484,20 +623,28 @@ def _matched_size(K: torch.Tensor, photo: Path, reference: Path | None, flag: st
         if (rw, rh) != (w, h):
             sx, sy = w / rw, h / rh
             if abs(sx - sy) > 0.01 * max(sx, sy):
-                raise ValueError(f"{flag}: photo {photo} is {w}x{h} but the camera was made for {reference} at "
-                                 f"{rw}x{rh}, a different aspect ratio; give the photos the cameras were made for")
-            return (scale_intrinsics(K[None], sx, sy)[0],
-                    f"{photo.name}: {w}x{h}, the cameras' images are {rw}x{rh}: K rescaled by {sx:.4g} x {sy:.4g}")
+                raise ValueError(
+                    f"{flag}: photo {photo} is {w}x{h} but the camera was made for {reference} at "
+                    f"{rw}x{rh}, a different aspect ratio; give the photos the cameras were made for"
+                )
+            return (
+                scale_intrinsics(K[None], sx, sy)[0],
+                f"{photo.name}: {w}x{h}, the cameras' images are {rw}x{rh}: K rescaled by {sx:.4g} x {sy:.4g}",
+            )
     cx, cy = float(K[0, 2]), float(K[1, 2])
     if not (0 <= cx < w and 0 <= cy < h):
-        raise ValueError(f"{flag}: photo {photo} is {w}x{h} but its camera's principal point ({cx:.1f}, {cy:.1f}) "
-                         f"lies outside it; are the photos at the size the cameras were made for?")
+        raise ValueError(
+            f"{flag}: photo {photo} is {w}x{h} but its camera's principal point ({cx:.1f}, {cy:.1f}) "
+            f"lies outside it; are the photos at the size the cameras were made for?"
+        )
     off = max(abs(cx - (w - 1) / 2) / w, abs(cy - (h - 1) / 2) / h)
     off_turned = max(abs(cx - (h - 1) / 2) / h, abs(cy - (w - 1) / 2) / w)
     if w != h and off > ROTATED_OFF_CENTRE and off_turned < ROTATED_OFF_CENTRE / 2:
-        raise ValueError(f"{flag}: photo {photo} is {w}x{h} but its camera's principal point ({cx:.1f}, {cy:.1f}) is "
-                         f"{off:.0%} off its centre and fits a {h}x{w} image; are the photos turned by 90 degrees "
-                         f"from the ones the cameras were made for? (turn them back)")
+        raise ValueError(
+            f"{flag}: photo {photo} is {w}x{h} but its camera's principal point ({cx:.1f}, {cy:.1f}) is "
+            f"{off:.0%} off its centre and fits a {h}x{w} image; are the photos turned by 90 degrees "
+            f"from the ones the cameras were made for? (turn them back)"
+        )
     return K, None
 
 
@@ -505,29 +652,50 @@ def _mvsnet_cameras(root: Path, photos: Path) -> PhotoCameras:
     cams = read_mvsnet_cameras(root, dtype=torch.float64)
     found = {}
     for n in cams.names:
-        cand = [d / f"{n}{s}" for d in (photos, root / "images") for s in PHOTO_SUFFIXES if (d / f"{n}{s}").is_file()]
+        cand = [
+            d / f"{n}{s}"
+            for d in (photos, root / "images")
+            for s in PHOTO_SUFFIXES
+            if (d / f"{n}{s}").is_file()
+        ]
         if not cand:
-            raise FileNotFoundError(f"--cameras {root}: no image for view {n} in {photos} or {root / 'images'}")
+            raise FileNotFoundError(
+                f"--cameras {root}: no image for view {n} in {photos} or {root / 'images'}"
+            )
         found[n] = cand[0]
     skipped = _keep_readable(list(found.values()))
     keep = [i for i, n in enumerate(cams.names) if str(found[n]) not in skipped]
     if len(keep) < 2:
-        raise ValueError(f"--cameras {root}: {len(keep)} view(s) with a readable photo; need at least 2 (skipped: "
-                         f"{'; '.join(f'{p}: {w}' for p, w in skipped.items())})")
+        raise ValueError(
+            f"--cameras {root}: {len(keep)} view(s) with a readable photo; need at least 2 (skipped: "
+            f"{'; '.join(f'{p}: {w}' for p, w in skipped.items())})"
+        )
     Ks, notes = [], []
     for i in keep:
         n = cams.names[i]
-        refs = [root / "images" / f"{n}{s}" for s in PHOTO_SUFFIXES if (root / "images" / f"{n}{s}").is_file()]
+        refs = [
+            root / "images" / f"{n}{s}"
+            for s in PHOTO_SUFFIXES
+            if (root / "images" / f"{n}{s}").is_file()
+        ]
         K, note = _matched_size(cams.K[i], found[n], refs[0] if refs else None, f"--cameras {root}")
         Ks.append(K)
         notes += [note] if note else []
     rng = None
     if cams.disparity_range is not None:
-        rng = depth_to_disparity(cams.disparity_range[keep].flip(-1))[0]  # (max, min) disparity -> (min, max) depth
+        rng = depth_to_disparity(cams.disparity_range[keep].flip(-1))[
+            0
+        ]  # (max, min) disparity -> (min, max) depth
     scores = cams.pair_scores[keep][:, keep] if cams.pair_scores is not None else None
-    return PhotoCameras([cams.names[i] for i in keep], [found[cams.names[i]] for i in keep], torch.stack(Ks),
-                        cams.cam_T_world[keep], depth_range=rng, pair_scores=scores,
-                        report={"skipped": skipped, "rescaled": notes})
+    return PhotoCameras(
+        [cams.names[i] for i in keep],
+        [found[cams.names[i]] for i in keep],
+        torch.stack(Ks),
+        cams.cam_T_world[keep],
+        depth_range=rng,
+        pair_scores=scores,
+        report={"skipped": skipped, "rescaled": notes},
+    )
 
 
 def _par_cameras(par: Path, photos: Path) -> PhotoCameras:
@@ -542,11 +710,18 @@ def _par_cameras(par: Path, photos: Path) -> PhotoCameras:
     skipped = _keep_readable(paths)
     keep = [i for i, p in enumerate(paths) if str(p) not in skipped]
     if len(keep) < 2:
-        raise ValueError(f"--cameras {par}: {len(keep)} view(s) with a readable photo; need at least 2")
+        raise ValueError(
+            f"--cameras {par}: {len(keep)} view(s) with a readable photo; need at least 2"
+        )
     for i in keep:
         _matched_size(cams.K[i], paths[i], None, f"--cameras {par}")
-    return PhotoCameras([cams.names[i] for i in keep], [paths[i] for i in keep], cams.K[keep], cams.cam_T_world[keep],
-                        report={"skipped": skipped, "rescaled": []})
+    return PhotoCameras(
+        [cams.names[i] for i in keep],
+        [paths[i] for i in keep],
+        cams.K[keep],
+        cams.cam_T_world[keep],
+        report={"skipped": skipped, "rescaled": []},
+    )
 
 
 def _checked_colmap_model(model: Path, photos: Path) -> tuple[list[str], dict[str, str]]:
@@ -557,7 +732,9 @@ def _checked_colmap_model(model: Path, photos: Path) -> tuple[list[str], dict[st
     try:
         rec = pycolmap.Reconstruction(model)
     except Exception as exc:  # noqa: BLE001 - COLMAP's own reader; re-raised naming the folder
-        raise ValueError(f"--cameras {model}: COLMAP cannot read this model ({type(exc).__name__}: {exc})") from None
+        raise ValueError(
+            f"--cameras {model}: COLMAP cannot read this model ({type(exc).__name__}: {exc})"
+        ) from None
     good, skipped = [], {}
     for im in sorted(rec.images.values(), key=lambda im: im.name):
         if not im.has_pose:
@@ -570,18 +747,31 @@ def _checked_colmap_model(model: Path, photos: Path) -> tuple[list[str], dict[st
         w, h = _photo_size(path)
         cam = im.camera
         if (w, h) != (cam.width, cam.height):
-            raise ValueError(f"--cameras {model}: photo {path} is {w}x{h} but its camera {cam.camera_id} in the model "
-                             f"is {cam.width}x{cam.height}; give the photos the model was made from")
+            raise ValueError(
+                f"--cameras {model}: photo {path} is {w}x{h} but its camera {cam.camera_id} in the model "
+                f"is {cam.width}x{cam.height}; give the photos the model was made from"
+            )
         good.append(im.name)
     if len(good) < 2:
-        raise ValueError(f"--cameras {model}: {len(good)} registered image(s) with a readable photo in {photos}; "
-                         f"need at least 2 (skipped: {'; '.join(f'{p}: {w}' for p, w in skipped.items()) or 'none'})")
+        raise ValueError(
+            f"--cameras {model}: {len(good)} registered image(s) with a readable photo in {photos}; "
+            f"need at least 2 (skipped: {'; '.join(f'{p}: {w}' for p, w in skipped.items()) or 'none'})"
+        )
     return good, skipped
 
 
-def photo_cameras(photos: PathLike, work: PathLike, *, cameras: PathLike | None = None, names: list[str] | None = None,
-                  progress: bool = True, verbose: bool = False, num_threads: int = 1, seed: int = 0,
-                  **sfm: Any) -> PhotoCameras:
+def photo_cameras(
+    photos: PathLike,
+    work: PathLike,
+    *,
+    cameras: PathLike | None = None,
+    names: list[str] | None = None,
+    progress: bool = True,
+    verbose: bool = False,
+    num_threads: int = 1,
+    seed: int = 0,
+    **sfm: Any,
+) -> PhotoCameras:
     """The cameras of the photos in ``photos``: by :func:`sfm_cameras` in ``work`` (``cameras=None``;
     ``names``, ``num_threads``, ``seed`` and ``**sfm`` are its), from a COLMAP model folder
     (checked, then undistorted into ``work/dense``), from an MVSNet folder (``cams/``) or from a
@@ -601,11 +791,22 @@ def photo_cameras(photos: PathLike, work: PathLike, *, cameras: PathLike | None 
     """
     photos, work = Path(photos), Path(work)
     if cameras is None:
-        dense = sfm_cameras(photos, work, names=names, progress=progress, verbose=verbose, num_threads=num_threads,
-                            seed=seed, **sfm)
+        dense = sfm_cameras(
+            photos,
+            work,
+            names=names,
+            progress=progress,
+            verbose=verbose,
+            num_threads=num_threads,
+            seed=seed,
+            **sfm,
+        )
         record = json.loads((work / "sfm.json").read_text())
-        return _colmap_cameras(dense / "sparse", dense / "images", {"sfm": record["report"], "skipped": {},
-                                                                  "rescaled": []})
+        return _colmap_cameras(
+            dense / "sparse",
+            dense / "images",
+            {"sfm": record["report"], "skipped": {}, "rescaled": []},
+        )
     cam_path = Path(cameras)
     if (cam_path / "cams").is_dir():
         return _mvsnet_cameras(cam_path, photos)
@@ -613,19 +814,29 @@ def photo_cameras(photos: PathLike, work: PathLike, *, cameras: PathLike | None 
     if par is not None:
         return _par_cameras(par, photos)
     if not cam_path.is_dir():
-        raise FileNotFoundError(f"--cameras {cam_path}: not a folder (a COLMAP model or an MVSNet scene) or a "
-                                f"Middlebury *_par.txt")
+        raise FileNotFoundError(
+            f"--cameras {cam_path}: not a folder (a COLMAP model or an MVSNet scene) or a "
+            f"Middlebury *_par.txt"
+        )
     _pycolmap()
     good, skipped = _checked_colmap_model(cam_path, photos)
-    record = {"model": str(cam_path.resolve()), "photos": {n: file_digest(photos / n) for n in good},
-              "model_files": {p.name: file_digest(p) for p in sorted(cam_path.iterdir()) if p.is_file()}}
+    record = {
+        "model": str(cam_path.resolve()),
+        "photos": {n: file_digest(photos / n) for n in good},
+        "model_files": {p.name: file_digest(p) for p in sorted(cam_path.iterdir()) if p.is_file()},
+    }
     stamp = work / "model.json"
-    if not ((work / "dense" / "sparse" / "images.bin").is_file() and stamp.is_file()
-            and json.loads(stamp.read_text()) == record):
+    if not (
+        (work / "dense" / "sparse" / "images.bin").is_file()
+        and stamp.is_file()
+        and json.loads(stamp.read_text()) == record
+    ):
         with colmap_log(work / "colmap.log", verbose=verbose):
             _undistort(work, cam_path, photos, good)
         stamp.write_text(json.dumps(record, indent=1) + "\n")
-    return _colmap_cameras(work / "dense" / "sparse", work / "dense" / "images", {"skipped": skipped, "rescaled": []})
+    return _colmap_cameras(
+        work / "dense" / "sparse", work / "dense" / "images", {"skipped": skipped, "rescaled": []}
+    )
 
 
 def _pairs(scores: torch.Tensor | None, V: int) -> dict[int, list[tuple[int, float]]]:
@@ -633,15 +844,25 @@ def _pairs(scores: torch.Tensor | None, V: int) -> dict[int, list[tuple[int, flo
     pairs = {}
     for i in range(V):
         if scores is not None and bool((scores[i] > 0).any()):
-            order = [j for j in torch.argsort(scores[i], descending=True).tolist() if j != i and scores[i, j] > 0]
+            order = [
+                j
+                for j in torch.argsort(scores[i], descending=True).tolist()
+                if j != i and scores[i, j] > 0
+            ]
             pairs[i] = [(j, float(scores[i, j])) for j in order[:10]]
         else:
             pairs[i] = [(j, 1.0) for j in sorted(range(V), key=lambda j: abs(j - i)) if j != i][:10]
     return pairs
 
 
-def write_photo_scene(cams: PhotoCameras, scene: PathLike, *, max_size: int = 640, num_planes: int = 96,
-                      depth_range: tuple[float, float] | None = None) -> None:
+def write_photo_scene(
+    cams: PhotoCameras,
+    scene: PathLike,
+    *,
+    max_size: int = 640,
+    num_planes: int = 96,
+    depth_range: tuple[float, float] | None = None,
+) -> None:
     """``scene/`` in MVSNet layout at the processing size (longest side at most ``max_size``).
 
     Sources per view by MVSNet's view-selection score (``mvsgeom.view_selection_scores``), depth
@@ -688,26 +909,36 @@ def write_photo_scene(cams: PhotoCameras, scene: PathLike, *, max_size: int = 64
         ranges = torch.tensor([list(depth_range)], dtype=torch.float64).expand(V, 2)
     if ranges is not None:
         ok = (ranges[:, 1] > ranges[:, 0]) & (ranges[:, 0] > 0)
-        if bool(ok.any()) and not bool(ok.all()):  # views that see no sparse point: the range of all others
+        if bool(ok.any()) and not bool(
+            ok.all()
+        ):  # views that see no sparse point: the range of all others
             union = torch.stack([ranges[ok, 0].min(), ranges[ok, 1].max()])
             ranges = torch.where(ok[:, None], ranges, union)
     if ranges is None or not bool((ranges[:, 1] > ranges[:, 0]).all() and (ranges[:, 0] > 0).all()):
-        raise ValueError("no depth range: the cameras carry no sparse points seen in front of them and no depth "
-                         "line (give MVSNet cam files with a depth range, or --depth-range MIN,MAX)")
+        raise ValueError(
+            "no depth range: the cameras carry no sparse points seen in front of them and no depth "
+            "line (give MVSNet cam files with a depth range, or --depth-range MIN,MAX)"
+        )
     (scene / "images").mkdir(parents=True, exist_ok=True)
     (scene / "cams").mkdir(exist_ok=True)
     for i, (vid, path) in enumerate(zip(ids, cams.paths)):
         im = Image.open(path).convert("RGB")
         W, H = im.size
         s = min(1.0, max_size / max(W, H))
-        K = cams.K[i:i + 1]
+        K = cams.K[i : i + 1]
         if s < 1:
             w, h = max(1, round(W * s)), max(1, round(H * s))
             im = im.resize((w, h), Image.Resampling.LANCZOS)
             K = scale_intrinsics(K, w / W, h / H)
         im.save(scene / "images" / f"{vid}.png")
-        write_mvsnet_cam(scene / "cams" / f"{vid}_cam.txt", K[0], cams.cam_T_world[i],
-                         depth_min=float(ranges[i, 0]), depth_max=float(ranges[i, 1]),
-                         num_planes=num_planes, form="interval")
+        write_mvsnet_cam(
+            scene / "cams" / f"{vid}_cam.txt",
+            K[0],
+            cams.cam_T_world[i],
+            depth_min=float(ranges[i, 0]),
+            depth_max=float(ranges[i, 1]),
+            num_planes=num_planes,
+            form="interval",
+        )
     (scene / "names.json").write_text(json.dumps(dict(zip(ids, cams.names)), indent=1) + "\n")
     write_pair(scene / "pair.txt", _pairs(scores, V))

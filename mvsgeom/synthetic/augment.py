@@ -35,11 +35,16 @@ def standardize_images(images: torch.Tensor) -> torch.Tensor:
     return (images - mean) / std.clamp(min=n**-0.5)
 
 
-def photometric_augment(images: torch.Tensor, *, generator: torch.Generator | None = None,
-                        gamma: tuple[float, float] | None = (0.8, 1.2),
-                        brightness: tuple[float, float] | None = (0.5, 1.5),
-                        color: float | None = 0.1, per_view: bool = True,
-                        standardize: bool = False) -> torch.Tensor:
+def photometric_augment(
+    images: torch.Tensor,
+    *,
+    generator: torch.Generator | None = None,
+    gamma: tuple[float, float] | None = (0.8, 1.2),
+    brightness: tuple[float, float] | None = (0.5, 1.5),
+    color: float | None = 0.1,
+    per_view: bool = True,
+    standardize: bool = False,
+) -> torch.Tensor:
     """Augment ``images (V, 3, H, W)`` in [0, 1] (see the module docstring).
 
     Args:
@@ -95,6 +100,14 @@ class PhotometricAugment:
     standardize: bool = False
 
     def __call__(self, scene: Scene, *, generator: torch.Generator | None = None) -> Scene:
-        return scene.replace(images=photometric_augment(
-            scene.images, generator=generator, gamma=self.gamma, brightness=self.brightness, color=self.color,
-            per_view=self.per_view, standardize=self.standardize))
+        return scene.replace(
+            images=photometric_augment(
+                scene.images,
+                generator=generator,
+                gamma=self.gamma,
+                brightness=self.brightness,
+                color=self.color,
+                per_view=self.per_view,
+                standardize=self.standardize,
+            )
+        )

@@ -56,8 +56,12 @@ def _texture(a: torch.Tensor, b: torch.Tensor, patch: Patch) -> torch.Tensor:
 def as_plane(patch: Patch, dtype: torch.dtype = torch.float64) -> Plane:
     """The patch as a renderer :class:`~mvsgeom.synthetic.render.Plane` (bounded where ``half`` is finite)."""
     o, e1, e2 = (torch.tensor(x, dtype=dtype) for x in (patch.origin, patch.e1, patch.e2))
-    bounds = tuple((sign * e, float(h + sign * (e @ o))) for e, h in ((e1, patch.half[0]), (e2, patch.half[1]))
-                   if math.isfinite(h) for sign in (1.0, -1.0))
+    bounds = tuple(
+        (sign * e, float(h + sign * (e @ o)))
+        for e, h in ((e1, patch.half[0]), (e2, patch.half[1]))
+        if math.isfinite(h)
+        for sign in (1.0, -1.0)
+    )
     return Plane(o, torch.stack([e1, e2, torch.linalg.cross(e1, e2)], 1), bounds)
 
 
@@ -104,22 +108,50 @@ def default_scene(
     Ts = [look_at((0.0, 0.0, 0.0), (0.0, 0.0, 4.0), dtype)]
     for i in range(1, num_views):
         ang = 2 * math.pi * (i - 1) / max(1, num_views - 1)
-        Ts.append(look_at((baseline * math.cos(ang), baseline * math.sin(ang), 0.0), (0.0, 0.0, 4.0), dtype))
+        Ts.append(
+            look_at(
+                (baseline * math.cos(ang), baseline * math.sin(ang), 0.0), (0.0, 0.0, 4.0), dtype
+            )
+        )
     tilt = 0.35
     wl = 4.0 * 4.0 / f  # shortest wavelength ~4 px at the background's depth
-    patches = [Patch((0.0, 0.0, 4.5), (1.0, 0.0, 0.0), (0.0, math.cos(tilt), math.sin(tilt)), seed=1, wavelength=wl)]
+    patches = [
+        Patch(
+            (0.0, 0.0, 4.5),
+            (1.0, 0.0, 0.0),
+            (0.0, math.cos(tilt), math.sin(tilt)),
+            seed=1,
+            wavelength=wl,
+        )
+    ]
     if card:
         patches.append(
-            Patch((0.3, 0.1, 3.2), (math.cos(0.3), 0.0, -math.sin(0.3)), (0.0, 1.0, 0.0), (0.55, 0.45), seed=2, wavelength=0.8 * wl)
+            Patch(
+                (0.3, 0.1, 3.2),
+                (math.cos(0.3), 0.0, -math.sin(0.3)),
+                (0.0, 1.0, 0.0),
+                (0.55, 0.45),
+                seed=2,
+                wavelength=0.8 * wl,
+            )
         )
     images, depth = render(patches, K.expand(num_views, 3, 3), torch.stack(Ts), height, width)
-    return {"images": images, "depth": depth, "K": K.expand(num_views, 3, 3).clone(), "cam_T_world": torch.stack(Ts), "patches": patches}
+    return {
+        "images": images,
+        "depth": depth,
+        "K": K.expand(num_views, 3, 3).clone(),
+        "cam_T_world": torch.stack(Ts),
+        "patches": patches,
+    }
 
 
 def plane_distance(points: torch.Tensor, patches: list[Patch]) -> torch.Tensor:
     """``(N,)`` distance of each ``(N, 3)`` point to the nearest patch's (infinite) plane."""
     dists = []
     for p in patches:
-        o, e1, e2 = (torch.tensor(x, dtype=points.dtype, device=points.device) for x in (p.origin, p.e1, p.e2))
+        o, e1, e2 = (
+            torch.tensor(x, dtype=points.dtype, device=points.device)
+            for x in (p.origin, p.e1, p.e2)
+        )
         dists.append(((points - o) @ torch.linalg.cross(e1, e2)).abs())
     return torch.stack(dists).amin(0)

@@ -44,8 +44,18 @@ from .render import Hits, occluded
 from .sensor import SensorEffects
 from .textures import ImageTexture
 
-__all__ = ["PhotoSceneOptions", "RIGS", "PLANE_CHOICES", "photo_texture", "lambert_shading", "thin_structures",
-           "rig_poses", "rig_reach", "protocol_ranges", "point_band_limit"]
+__all__ = [
+    "PhotoSceneOptions",
+    "RIGS",
+    "PLANE_CHOICES",
+    "photo_texture",
+    "lambert_shading",
+    "thin_structures",
+    "rig_poses",
+    "rig_reach",
+    "protocol_ranges",
+    "point_band_limit",
+]
 
 RIGS = ("default", "demon", "eth3d")
 SHADOW_SAMPLES = 6  # shadow rays per light and point (an area light)
@@ -59,7 +69,9 @@ def _pair(name: str, v, *, positive: bool = True) -> None:
         return
     lo, hi = v
     if not (lo <= hi and (lo > 0 if positive else lo >= 0)):
-        raise ValueError(f"{name}: expected (lo, hi) with {'0 <' if positive else '0 <='} lo <= hi, got {v!r}")
+        raise ValueError(
+            f"{name}: expected (lo, hi) with {'0 <' if positive else '0 <='} lo <= hi, got {v!r}"
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -113,8 +125,15 @@ class PhotoSceneOptions:
     thin_structures: tuple[int, int] | None = (1, 4)
     rig: str | None = "mixed"
     scale: tuple[float, float] | None = (0.4, 8.0)
-    sensor: SensorEffects = SensorEffects(exposure=0.25, white_balance=0.06, gamma=0.1, blur=1.0,
-                                          noise=(0.002, 0.02), jpeg=(40, 95), jpeg_probability=0.5)
+    sensor: SensorEffects = SensorEffects(
+        exposure=0.25,
+        white_balance=0.06,
+        gamma=0.1,
+        blur=1.0,
+        noise=(0.002, 0.02),
+        jpeg=(40, 95),
+        jpeg_probability=0.5,
+    )
     planes: str | None = "mixed"
     sparse_points: int = 600
     per_point_band_limit: bool = True
@@ -122,19 +141,27 @@ class PhotoSceneOptions:
 
     def __post_init__(self) -> None:
         if self.photo_textures is not None and not 0 <= self.photo_textures <= 1:
-            raise ValueError(f"photo_textures: expected a share in [0, 1] or None, got {self.photo_textures!r}")
+            raise ValueError(
+                f"photo_textures: expected a share in [0, 1] or None, got {self.photo_textures!r}"
+            )
         _pair("texture_scale", self.texture_scale)
         _pair("texture_saturation", self.texture_saturation, positive=False)
         _pair("ambient", self.ambient, positive=False)
         _pair("scale", self.scale)
         if self.lights is not None and not (1 <= self.lights[0] <= self.lights[1]):
             raise ValueError(f"lights: expected (lo, hi) with 1 <= lo <= hi, got {self.lights!r}")
-        if self.thin_structures is not None and not (0 <= self.thin_structures[0] <= self.thin_structures[1]):
-            raise ValueError(f"thin_structures: expected (lo, hi) with 0 <= lo <= hi, got {self.thin_structures!r}")
+        if self.thin_structures is not None and not (
+            0 <= self.thin_structures[0] <= self.thin_structures[1]
+        ):
+            raise ValueError(
+                f"thin_structures: expected (lo, hi) with 0 <= lo <= hi, got {self.thin_structures!r}"
+            )
         if self.rig is not None and self.rig not in RIGS + ("mixed",):
             raise ValueError(f"rig: expected one of {RIGS + ('mixed',)} or None, got {self.rig!r}")
         if self.planes is not None and self.planes not in PLANE_CHOICES + ("mixed",):
-            raise ValueError(f"planes: expected one of {PLANE_CHOICES + ('mixed',)} or None, got {self.planes!r}")
+            raise ValueError(
+                f"planes: expected one of {PLANE_CHOICES + ('mixed',)} or None, got {self.planes!r}"
+            )
         if self.sparse_points < 10:
             raise ValueError(f"sparse_points: expected at least 10, got {self.sparse_points!r}")
 
@@ -155,17 +182,32 @@ class PhotoSceneOptions:
             if key not in known:
                 raise ValueError(f"unknown PhotoSceneOptions field {key!r}; known: {sorted(known)}")
             if key == "sensor":
-                value = (SensorEffects() if value is None else value if isinstance(value, SensorEffects)
-                         else dataclasses.replace(cls().sensor, **{k: _tuple(v) for k, v in dict(value).items()}))
+                value = (
+                    SensorEffects()
+                    if value is None
+                    else value
+                    if isinstance(value, SensorEffects)
+                    else dataclasses.replace(
+                        cls().sensor, **{k: _tuple(v) for k, v in dict(value).items()}
+                    )
+                )
             values[key] = _tuple(value)
         return dataclasses.replace(cls(), **values)
 
     @classmethod
     def off(cls) -> PhotoSceneOptions:
         """Every option off: ``synthetic_scene(seed, photo=PhotoSceneOptions.off())`` is the default scene."""
-        return cls(photo_textures=None, lights=None, thin_structures=None, rig=None, scale=None,
-                   sensor=SensorEffects(), planes=None, per_point_band_limit=False,
-                   shadows=False)
+        return cls(
+            photo_textures=None,
+            lights=None,
+            thin_structures=None,
+            rig=None,
+            scale=None,
+            sensor=SensorEffects(),
+            planes=None,
+            per_point_band_limit=False,
+            shadows=False,
+        )
 
     @property
     def enabled(self) -> bool:
@@ -182,7 +224,9 @@ def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
     return axis_angle_to_rotation_matrix(aa)[0].numpy()
 
 
-def photo_texture(rng: np.random.Generator, bank: PhotoBank, size: float, opts: PhotoSceneOptions) -> ImageTexture:
+def photo_texture(
+    rng: np.random.Generator, bank: PhotoBank, size: float, opts: PhotoSceneOptions
+) -> ImageTexture:
     """A random photograph of ``bank`` for a surface about ``size`` world units wide.
 
     Draws the photo, its world width ``size * s`` (``s`` log-uniform in ``opts.texture_scale``),
@@ -202,12 +246,27 @@ def photo_texture(rng: np.random.Generator, bank: PhotoBank, size: float, opts: 
     tint = tuple(float(v) for v in np.exp(rng.normal(0, opts.texture_colour, 3)))
     saturation = float(rng.uniform(*opts.texture_saturation))
     gamma = float(np.exp(rng.normal(0, opts.texture_gamma)))
-    return ImageTexture(bank.image(idx), size=width, offset=offset, angle=angle, tint=tint,
-                        pyramid_levels=bank.pyramid(idx), saturation=saturation, gamma=gamma)
+    return ImageTexture(
+        bank.image(idx),
+        size=width,
+        offset=offset,
+        angle=angle,
+        tint=tint,
+        pyramid_levels=bank.pyramid(idx),
+        saturation=saturation,
+        gamma=gamma,
+    )
 
 
-def point_band_limit(hits: Hits, sel: torch.Tensor, cam_T_rig: torch.Tensor, K: torch.Tensor, prim,
-                     *, min_cosine: float = 0.1) -> torch.Tensor:
+def point_band_limit(
+    hits: Hits,
+    sel: torch.Tensor,
+    cam_T_rig: torch.Tensor,
+    K: torch.Tensor,
+    prim,
+    *,
+    min_cosine: float = 0.1,
+) -> torch.Tensor:
     """``(N,)`` worst pixel footprint over all views of the surface points hit at ``sel``.
 
     For a point ``X`` with normal ``n`` and every camera ``u`` (centre ``C_u``, focal ``f_u``):
@@ -226,8 +285,15 @@ def point_band_limit(hits: Hits, sel: torch.Tensor, cam_T_rig: torch.Tensor, K: 
     return (dist / f / cos).amax(1)
 
 
-def lambert_shading(rng: np.random.Generator, hits: Hits, cam_T_rig: torch.Tensor, opts: PhotoSceneOptions,
-                    room: dict, scale: float, primitives: list | None = None) -> torch.Tensor:
+def lambert_shading(
+    rng: np.random.Generator,
+    hits: Hits,
+    cam_T_rig: torch.Tensor,
+    opts: PhotoSceneOptions,
+    room: dict,
+    scale: float,
+    primitives: list | None = None,
+) -> torch.Tensor:
     """``(V, H, W, 3)`` shading: ambient plus ``opts.lights`` Lambertian lights, coloured.
 
     ``shade(X) = a c_a + sum_k w_k c_k f_k(X) max(0, <n(X), l_k(X)>)`` with ``l_k`` the unit
@@ -242,16 +308,24 @@ def lambert_shading(rng: np.random.Generator, hits: Hits, cam_T_rig: torch.Tenso
     amb_col = np.exp(rng.normal(0, 0.05, 3))
     weights = rng.dirichlet(np.ones(n_lights)) * (1 - ambient) * rng.uniform(1.1, 1.5)
     R_rc = cam_T_rig[:, :3, :3]
-    centres = -(R_rc.transpose(1, 2) @ cam_T_rig[:, :3, 3:])[..., 0]  # (V, 3) camera centres in the rig frame
+    centres = -(R_rc.transpose(1, 2) @ cam_T_rig[:, :3, 3:])[
+        ..., 0
+    ]  # (V, 3) camera centres in the rig frame
     X = centres[:, None, None, :] + hits.depth[..., None] * hits.ray  # (V, H, W, 3) surface points
     n = hits.normal
-    shade = torch.tensor(ambient * amb_col, dtype=dtype, device=dev).expand(*hits.depth.shape, 3).clone()
+    shade = (
+        torch.tensor(ambient * amb_col, dtype=dtype, device=dev)
+        .expand(*hits.depth.shape, 3)
+        .clone()
+    )
     rc, rR, rh = room["centre"], room["rotation"], room["half"]
     d0 = 0.5 * float(np.linalg.norm(rh)) * scale
     for k in range(n_lights):
         col = torch.tensor(np.exp(rng.normal(0, 0.08, 3)), dtype=dtype, device=dev)
         point = rng.uniform() < opts.point_lights
-        loc = np.array([rng.uniform(-0.8, 0.8), -rng.uniform(0.5, 0.95), rng.uniform(-0.6, 0.9)]) * rh
+        loc = (
+            np.array([rng.uniform(-0.8, 0.8), -rng.uniform(0.5, 0.95), rng.uniform(-0.6, 0.9)]) * rh
+        )
         direction = rng.normal(0, 0.6, 3) + np.array([0.0, -1.5, -0.6])
         if point:
             pos = torch.tensor((rc + rR @ loc) * scale, dtype=dtype, device=dev)
@@ -261,26 +335,36 @@ def lambert_shading(rng: np.random.Generator, hits: Hits, cam_T_rig: torch.Tenso
         else:
             lt = torch.tensor(direction / np.linalg.norm(direction), dtype=dtype, device=dev)
             cos = (n @ lt).clamp(min=0)
-        jitter = rng.normal(size=(SHADOW_SAMPLES, 3))  # drawn whatever the options (fixed stream use)
+        jitter = rng.normal(
+            size=(SHADOW_SAMPLES, 3)
+        )  # drawn whatever the options (fixed stream use)
         if primitives is not None and opts.shadows:
             lit = cos > 0
             Xl, vis = X[lit], torch.zeros(int(lit.sum()), dtype=dtype, device=dev)
             own = hits.obj[lit]  # convex primitives do not shadow their own lit side
             for j in range(SHADOW_SAMPLES):  # an area light: soft shadows
                 if point:
-                    Lj = pos + torch.tensor(jitter[j] * SHADOW_SPREAD * d0, dtype=dtype, device=dev) - Xl
+                    Lj = (
+                        pos
+                        + torch.tensor(jitter[j] * SHADOW_SPREAD * d0, dtype=dtype, device=dev)
+                        - Xl
+                    )
                     reach_j = Lj.norm(dim=-1).clamp(min=1e-9)
                     dj = Lj / reach_j[:, None]
                 else:
                     dj = lt + torch.tensor(jitter[j] * SHADOW_SPREAD, dtype=dtype, device=dev)
                     dj, reach_j = (dj / dj.norm()).expand_as(Xl), None
-                vis += (~occluded(primitives, Xl, dj, reach_j, ignore=own, eps=1e-6 * scale)).to(dtype)
+                vis += (~occluded(primitives, Xl, dj, reach_j, ignore=own, eps=1e-6 * scale)).to(
+                    dtype
+                )
             cos = cos.masked_scatter(lit, cos[lit] * vis / SHADOW_SAMPLES)
         shade = shade + float(weights[k]) * cos[..., None] * col
     return shade
 
 
-def thin_structures(rng: np.random.Generator, room: dict, count: tuple[int, int], texture) -> list[tuple[str, dict, list]]:
+def thin_structures(
+    rng: np.random.Generator, room: dict, count: tuple[int, int], texture
+) -> list[tuple[str, dict, list]]:
     """Poles (vertical, standing on the floor) and bars (horizontal), each a thin box a few pixels wide.
 
     Args:
@@ -313,8 +397,11 @@ def thin_structures(rng: np.random.Generator, room: dict, count: tuple[int, int]
                 y = rng.uniform(-0.8, 0.8) * tan_half / aspect * z
                 length = rng.uniform(0.5, 2.0) * tan_half * z
                 p = np.array([x, y, z])
-                R = rR @ _rot(np.array([0.0, 1.0, 0.0]), rng.uniform(-0.8, 0.8)) @ _rot(np.array([0.0, 0.0, 1.0]),
-                                                                                        rng.uniform(-0.3, 0.3))
+                R = (
+                    rR
+                    @ _rot(np.array([0.0, 1.0, 0.0]), rng.uniform(-0.8, 0.8))
+                    @ _rot(np.array([0.0, 0.0, 1.0]), rng.uniform(-0.3, 0.3))
+                )
                 half = np.array([length / 2, r, r * rng.uniform(0.6, 1.6)])
                 axis = R[:, 0]
             # distance of the rig origin to the structure's axis segment: all cameras lie within cam_radius
@@ -337,7 +424,9 @@ def rig_reach(kind: str, views: int, baseline: tuple[float, float]) -> float:
     return baseline[1]
 
 
-def rig_poses(rng: np.random.Generator, kind: str, views: int, target: np.ndarray, room: dict) -> np.ndarray:
+def rig_poses(
+    rng: np.random.Generator, kind: str, views: int, target: np.ndarray, room: dict
+) -> np.ndarray:
     """Rig-frame ``cam_T_rig (V, 4, 4)`` of a ``"demon"`` or ``"eth3d"`` rig (view 0 at the origin).
 
     ``"demon"``: the cameras follow one motion, mostly forward (towards the target; lateral
@@ -350,7 +439,9 @@ def rig_poses(rng: np.random.Generator, kind: str, views: int, target: np.ndarra
     poses = [np.eye(4)]
     rc, rR, rh = room["centre"], room["rotation"], room["half"]
     if kind == "demon":
-        d = np.array([0.0, 0.0, 1.0]) + rng.normal(size=3) * np.array([1.0, 0.4, 0.0]) * rng.uniform(0.1, 1.0)
+        d = np.array([0.0, 0.0, 1.0]) + rng.normal(size=3) * np.array(
+            [1.0, 0.4, 0.0]
+        ) * rng.uniform(0.1, 1.0)
         d /= np.linalg.norm(d)
         step = rng.uniform(0.03, 0.12) * dist
     for k in range(1, views):
@@ -373,8 +464,14 @@ def rig_poses(rng: np.random.Generator, kind: str, views: int, target: np.ndarra
     return np.stack(poses)
 
 
-def protocol_ranges(rng: np.random.Generator, protocol: str, depth: torch.Tensor, K: torch.Tensor,
-                    cam_T_world: torch.Tensor, num_points: int):
+def protocol_ranges(
+    rng: np.random.Generator,
+    protocol: str,
+    depth: torch.Tensor,
+    K: torch.Tensor,
+    cam_T_world: torch.Tensor,
+    num_points: int,
+):
     """Plane ranges ``(V, 2)`` of every view drawn by a test-time protocol (``mvsgeom.ranges``).
 
     ``"demon_gt"``: ``range_from_gt_percentiles`` of each view's depth. ``"eth3d_sparse"``:
@@ -393,7 +490,9 @@ def protocol_ranges(rng: np.random.Generator, protocol: str, depth: torch.Tensor
     rays = pixel_rays(K, H, W)  # (V, H*W, 3), z = 1
     pts = []
     for v in range(V):
-        idx = torch.from_numpy(rng.choice(H * W, size=min(per_view, H * W), replace=False)).to(depth.device)
+        idx = torch.from_numpy(rng.choice(H * W, size=min(per_view, H * W), replace=False)).to(
+            depth.device
+        )
         Xc = rays[v][idx].T * depth[v, 0].reshape(-1)[idx]  # (3, m) camera frame
         R, t = cam_T_world[v, :3, :3], cam_T_world[v, :3, 3:]
         pts.append((R.T @ (Xc - t)).T)
@@ -408,5 +507,10 @@ def protocol_ranges(rng: np.random.Generator, protocol: str, depth: torch.Tensor
         gt = depth[v, 0][w.clamp(0, H - 1), u.clamp(0, W - 1)]
         vis.append(inside & ((z - gt).abs() <= 0.01 * gt))
     visibility = torch.stack(vis)
-    ranges = torch.stack([range_from_sparse_points(points, cam_T_world[v], visibility=visibility[v]) for v in range(V)])
+    ranges = torch.stack(
+        [
+            range_from_sparse_points(points, cam_T_world[v], visibility=visibility[v])
+            for v in range(V)
+        ]
+    )
     return ranges, points, visibility

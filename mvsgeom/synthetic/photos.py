@@ -23,14 +23,35 @@ import torch
 import torch.nn.functional as F
 from kornia.geometry.transform import warp_affine
 
-__all__ = ["SKIMAGE_PHOTOS", "EXCLUDED", "PHOTO_SUFFIXES", "PhotoBank", "photo_patch", "random_photo_patch",
-           "image_pyramid", "load_photo"]
+__all__ = [
+    "SKIMAGE_PHOTOS",
+    "EXCLUDED",
+    "PHOTO_SUFFIXES",
+    "PhotoBank",
+    "photo_patch",
+    "random_photo_patch",
+    "image_pyramid",
+    "load_photo",
+]
 
 #: scikit-image's bundled photographs of real things (no charts, masks or renderings).
 SKIMAGE_PHOTOS = (
-    "astronaut.png", "brick.png", "camera.png", "cell.png", "chelsea.png", "clock_motion.png", "coffee.png",
-    "coins.png", "grass.png", "gravel.png", "hubble_deep_field.jpg", "ihc.png", "moon.png", "page.png",
-    "retina.jpg", "rocket.jpg",
+    "astronaut.png",
+    "brick.png",
+    "camera.png",
+    "cell.png",
+    "chelsea.png",
+    "clock_motion.png",
+    "coffee.png",
+    "coins.png",
+    "grass.png",
+    "gravel.png",
+    "hubble_deep_field.jpg",
+    "ihc.png",
+    "moon.png",
+    "page.png",
+    "retina.jpg",
+    "rocket.jpg",
 )
 #: Never used as textures: evaluation images.
 EXCLUDED = ("motorcycle_left.png", "motorcycle_right.png")
@@ -62,7 +83,9 @@ class PhotoBank:
         (3, True, True)
     """
 
-    def __init__(self, folders: Iterable[str | Path] = (), *, skimage: bool = True, max_size: int = 512) -> None:
+    def __init__(
+        self, folders: Iterable[str | Path] = (), *, skimage: bool = True, max_size: int = 512
+    ) -> None:
         if not isinstance(max_size, int) or max_size < 8:
             raise ValueError(f"max_size: expected an int >= 8, got {max_size!r}")
         self.max_size = max_size
@@ -75,11 +98,15 @@ class PhotoBank:
             folder = Path(folder)
             if not folder.is_dir():
                 raise ValueError(f"folders: {str(folder)!r} is not a folder")
-            found = sorted(p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in PHOTO_SUFFIXES)
+            found = sorted(
+                p for p in folder.rglob("*") if p.is_file() and p.suffix.lower() in PHOTO_SUFFIXES
+            )
             paths += [p for p in found if p.name not in EXCLUDED]
         if not paths:
-            raise ValueError("PhotoBank: no photos (scikit-image's data folder is missing and no folder has "
-                             f"files ending in {', '.join(PHOTO_SUFFIXES)})")
+            raise ValueError(
+                "PhotoBank: no photos (scikit-image's data folder is missing and no folder has "
+                f"files ending in {', '.join(PHOTO_SUFFIXES)})"
+            )
         self.paths: tuple[Path, ...] = tuple(paths)
         self._cache: dict[int, torch.Tensor] = {}
         self._pyramids: dict[int, tuple[torch.Tensor, ...]] = {}
@@ -153,14 +180,30 @@ def image_pyramid(image: torch.Tensor, *, min_size: int = 8) -> tuple[torch.Tens
     levels = [image]
     while min(levels[-1].shape[-2:]) >= 2 * min_size:
         h, w = levels[-1].shape[-2:]
-        levels.append(F.interpolate(levels[-1][None], size=(h // 2, w // 2), mode="bilinear",
-                                    align_corners=False, antialias=True)[0])
+        levels.append(
+            F.interpolate(
+                levels[-1][None],
+                size=(h // 2, w // 2),
+                mode="bilinear",
+                align_corners=False,
+                antialias=True,
+            )[0]
+        )
     return tuple(levels)
 
 
-def photo_patch(image: torch.Tensor, size: tuple[int, int], *, center: Sequence[float], scale: float = 1.0,
-                angle: float = 0.0, flip: bool = False, gains: Sequence[float] = (1.0, 1.0, 1.0),
-                saturation: float = 1.0, gamma: float = 1.0) -> torch.Tensor:
+def photo_patch(
+    image: torch.Tensor,
+    size: tuple[int, int],
+    *,
+    center: Sequence[float],
+    scale: float = 1.0,
+    angle: float = 0.0,
+    flip: bool = False,
+    gains: Sequence[float] = (1.0, 1.0, 1.0),
+    saturation: float = 1.0,
+    gamma: float = 1.0,
+) -> torch.Tensor:
     """An ``(h, w)`` patch of ``image``: output pixel ``(x, y)`` shows the image at
     ``center + R(angle) ((x, y) - c) / scale`` (``c = ((w - 1) / 2, (h - 1) / 2)``, pixel centres
     at integers, bilinear, reflected at the borders), mirrored left-right first if ``flip``;
@@ -204,11 +247,20 @@ def photo_patch(image: torch.Tensor, size: tuple[int, int], *, center: Sequence[
     fx = -1.0 if flip else 1.0
     # source = M_src_out @ (x, y, 1): rotate/scale about the patch centre, then move to `center`
     m = torch.tensor([[fx * cos, -sin, 0.0], [fx * sin, cos, 0.0]], dtype=torch.float64)
-    m[:, 2] = torch.tensor([float(center[0]), float(center[1])], dtype=torch.float64) - m[:, :2] @ torch.tensor(
-        [cx, cy], dtype=torch.float64)
-    out_T_src = torch.linalg.inv(torch.cat([m, torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)]))[:2]
-    patch = warp_affine(image[None], out_T_src[None].to(dtype=dtype, device=dev), (h, w), mode="bilinear",
-                        padding_mode="reflection", align_corners=True)[0]
+    m[:, 2] = torch.tensor([float(center[0]), float(center[1])], dtype=torch.float64) - m[
+        :, :2
+    ] @ torch.tensor([cx, cy], dtype=torch.float64)
+    out_T_src = torch.linalg.inv(
+        torch.cat([m, torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)])
+    )[:2]
+    patch = warp_affine(
+        image[None],
+        out_T_src[None].to(dtype=dtype, device=dev),
+        (h, w),
+        mode="bilinear",
+        padding_mode="reflection",
+        align_corners=True,
+    )[0]
     C = image.shape[0]
     if C == 3 and saturation != 1.0:
         grey = (0.299 * patch[0] + 0.587 * patch[1] + 0.114 * patch[2])[None]
@@ -218,10 +270,19 @@ def photo_patch(image: torch.Tensor, size: tuple[int, int], *, center: Sequence[
     return patch if gamma == 1.0 else patch.pow(gamma)
 
 
-def random_photo_patch(bank: PhotoBank, size: tuple[int, int], generator: torch.Generator, *,
-                       scale: tuple[float, float] = (0.5, 2.0), rotation: float = 180.0, flip: float = 0.5,
-                       gain: float = 0.2, white_balance: float = 0.1, saturation: tuple[float, float] = (0.6, 1.4),
-                       gamma: float = 0.15) -> tuple[torch.Tensor, dict]:
+def random_photo_patch(
+    bank: PhotoBank,
+    size: tuple[int, int],
+    generator: torch.Generator,
+    *,
+    scale: tuple[float, float] = (0.5, 2.0),
+    rotation: float = 180.0,
+    flip: float = 0.5,
+    gain: float = 0.2,
+    white_balance: float = 0.1,
+    saturation: tuple[float, float] = (0.6, 1.4),
+    gamma: float = 0.15,
+) -> tuple[torch.Tensor, dict]:
     """A random patch of a random photo of ``bank`` and the parameters drawn.
 
     Draws (all from ``generator``): the photo; ``scale`` log-uniform in the range; the angle
@@ -264,7 +325,15 @@ def random_photo_patch(bank: PhotoBank, size: tuple[int, int], generator: torch.
     params["gains"] = tuple(exposure * math.exp(white_balance * n()) for _ in range(3))
     params["saturation"] = saturation[0] + u() * (saturation[1] - saturation[0])
     params["gamma"] = math.exp(gamma * n())
-    patch = photo_patch(img, size, center=params["center"], scale=params["scale"], angle=params["angle"],
-                        flip=params["flip"], gains=params["gains"], saturation=params["saturation"],
-                        gamma=params["gamma"])
+    patch = photo_patch(
+        img,
+        size,
+        center=params["center"],
+        scale=params["scale"],
+        angle=params["angle"],
+        flip=params["flip"],
+        gains=params["gains"],
+        saturation=params["saturation"],
+        gamma=params["gamma"],
+    )
     return patch, params

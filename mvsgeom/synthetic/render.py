@@ -75,7 +75,9 @@ class Hits:
     ray: torch.Tensor
 
 
-def _rays(K: torch.Tensor, cam_T_world: torch.Tensor, height: int, width: int) -> tuple[torch.Tensor, torch.Tensor]:
+def _rays(
+    K: torch.Tensor, cam_T_world: torch.Tensor, height: int, width: int
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Origins ``(V, 3)`` and directions ``(V, H*W, 3)`` (unit z in the camera) in world."""
     R = cam_T_world[:, :3, :3]
     t = cam_T_world[:, :3, 3]
@@ -84,8 +86,15 @@ def _rays(K: torch.Tensor, cam_T_world: torch.Tensor, height: int, width: int) -
     return origin, (R.transpose(1, 2) @ cam_dir).transpose(1, 2).contiguous()  # world dir (V, P, 3)
 
 
-def cast_rays(primitives: list[Sphere | Box | Plane], K: torch.Tensor, cam_T_world: torch.Tensor, height: int,
-              width: int, *, eps: float = 1e-9) -> Hits:
+def cast_rays(
+    primitives: list[Sphere | Box | Plane],
+    K: torch.Tensor,
+    cam_T_world: torch.Tensor,
+    height: int,
+    width: int,
+    *,
+    eps: float = 1e-9,
+) -> Hits:
     """Nearest hit of every pixel ray of every view.
 
     Args:
@@ -189,10 +198,14 @@ def cast_rays(primitives: list[Sphere | Box | Plane], K: torch.Tensor, cam_T_wor
     C = torch.stack([p.center for p in primitives]).to(device, dtype)  # (O, 3)
     Rs = torch.stack([p.rotation for p in primitives]).to(device, dtype)  # (O, 3, 3)
     is_sphere = torch.tensor([isinstance(p, Sphere) for p in primitives], device=device)
-    radius = torch.tensor([p.radius if isinstance(p, Sphere) else 1.0 for p in primitives], dtype=dtype,
-                          device=device)
-    flip = torch.tensor([-1.0 if getattr(p, "inside", False) else 1.0 for p in primitives], dtype=dtype,
-                        device=device)
+    radius = torch.tensor(
+        [p.radius if isinstance(p, Sphere) else 1.0 for p in primitives], dtype=dtype, device=device
+    )
+    flip = torch.tensor(
+        [-1.0 if getattr(p, "inside", False) else 1.0 for p in primitives],
+        dtype=dtype,
+        device=device,
+    )
     o = best_obj.clamp(min=0)
     rel = point - C[o]  # (V, P, 3)
     R_o = Rs[o]  # (V, P, 3, 3)
@@ -204,13 +217,26 @@ def cast_rays(primitives: list[Sphere | Box | Plane], K: torch.Tensor, cam_T_wor
     unit = dirs / dirs.norm(dim=-1, keepdim=True)
     cosine = (normal * unit).sum(-1).abs()
     shape = (V, height, width)
-    return Hits(best_t.reshape(shape), best_obj.reshape(shape), best_face.reshape(shape),
-                local.reshape(*shape, 3), normal.reshape(*shape, 3), cosine.reshape(shape), dirs.reshape(*shape, 3))
+    return Hits(
+        best_t.reshape(shape),
+        best_obj.reshape(shape),
+        best_face.reshape(shape),
+        local.reshape(*shape, 3),
+        normal.reshape(*shape, 3),
+        cosine.reshape(shape),
+        dirs.reshape(*shape, 3),
+    )
 
 
-def occluded(primitives: list[Sphere | Box | Plane], points: torch.Tensor, directions: torch.Tensor,
-             max_t: torch.Tensor | None = None, *, ignore: torch.Tensor | None = None,
-             eps: float = 1e-6) -> torch.Tensor:
+def occluded(
+    primitives: list[Sphere | Box | Plane],
+    points: torch.Tensor,
+    directions: torch.Tensor,
+    max_t: torch.Tensor | None = None,
+    *,
+    ignore: torch.Tensor | None = None,
+    eps: float = 1e-6,
+) -> torch.Tensor:
     """Whether the segment ``points + t directions``, ``eps < t < max_t``, hits a sphere or an
     outside box (shadow rays; ``inside`` boxes and planes are ignored: lights are in the room).
 
@@ -266,8 +292,9 @@ def occluded(primitives: list[Sphere | Box | Plane], points: torch.Tensor, direc
     return blocked
 
 
-def footprint_covariance(hits: Hits, K: torch.Tensor, index: torch.Tensor | None = None, *,
-                         min_cosine: float = 0.1) -> tuple[torch.Tensor, torch.Tensor]:
+def footprint_covariance(
+    hits: Hits, K: torch.Tensor, index: torch.Tensor | None = None, *, min_cosine: float = 0.1
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Covariance of pixel footprints on the surfaces they see (world frame), and ``w^2``.
 
     A pixel subtends about ``1 / f`` radians (``f = sqrt(fx fy)``), i.e. a width ``w = l / f`` at
@@ -284,8 +311,18 @@ def footprint_covariance(hits: Hits, K: torch.Tensor, index: torch.Tensor | None
     dtype = hits.depth.dtype
     V, H, W = hits.depth.shape
     f = torch.sqrt(K[:, 0, 0] * K[:, 1, 1]).to(dtype)[:, None, None].expand(V, H, W)
-    pick = (lambda t: t.reshape(V * H * W, *t.shape[3:])[index]) if index is not None else (lambda t: t)
-    n, ray, depth, cos, f = pick(hits.normal), pick(hits.ray), pick(hits.depth), pick(hits.cosine), pick(f)
+    pick = (
+        (lambda t: t.reshape(V * H * W, *t.shape[3:])[index])
+        if index is not None
+        else (lambda t: t)
+    )
+    n, ray, depth, cos, f = (
+        pick(hits.normal),
+        pick(hits.ray),
+        pick(hits.depth),
+        pick(hits.cosine),
+        pick(f),
+    )
     norm = ray.norm(dim=-1)
     unit = ray / norm[..., None]
     w2 = (depth * norm / f) ** 2

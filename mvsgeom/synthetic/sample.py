@@ -41,8 +41,15 @@ def sample_memory(*, views: int, height: int, width: int) -> int:
     return render_memory(views=views, height=height, width=width)
 
 
-def check_sample(out: str | Path, *, seed: int = 3, views: int = 12, height: int = 240, width: int = 320,
-                 jpeg_quality: int = 95) -> Path:
+def check_sample(
+    out: str | Path,
+    *,
+    seed: int = 3,
+    views: int = 12,
+    height: int = 240,
+    width: int = 320,
+    jpeg_quality: int = 95,
+) -> Path:
     """Refuse what :func:`write_sample` cannot do well, naming the ``atvsnet sample`` flag: counts that
     are no ints, ``views < 2``, a size below 8x8, a negative seed, a render that would not fit in
     the available memory (with the estimate), or an ``out`` that is a file or a non-empty folder.
@@ -53,29 +60,50 @@ def check_sample(out: str | Path, *, seed: int = 3, views: int = 12, height: int
         Traceback (most recent call last):
         ValueError: --views must be an int >= 2, got 1
     """
-    for flag, value, least in (("--views", views, 2), ("--size", height, 8), ("--size", width, 8),
-                               ("--seed", seed, 0), ("jpeg_quality", jpeg_quality, 1)):
+    for flag, value, least in (
+        ("--views", views, 2),
+        ("--size", height, 8),
+        ("--size", width, 8),
+        ("--seed", seed, 0),
+        ("jpeg_quality", jpeg_quality, 1),
+    ):
         if not isinstance(value, int) or isinstance(value, bool) or value < least:
             what = f"{height}x{width}" if flag == "--size" else repr(value)
-            raise ValueError(f"{flag} must be {'at least 8x8' if flag == '--size' else f'an int >= {least}'}, "
-                             f"got {what}")
+            raise ValueError(
+                f"{flag} must be {'at least 8x8' if flag == '--size' else f'an int >= {least}'}, "
+                f"got {what}"
+            )
     if jpeg_quality > 100:
         raise ValueError(f"jpeg_quality must be in 1..100, got {jpeg_quality}")
-    check_memory(sample_memory(views=views, height=height, width=width),
-                 what=f"rendering {views} views of {height}x{width}", flag="--size / --views")
+    check_memory(
+        sample_memory(views=views, height=height, width=width),
+        what=f"rendering {views} views of {height}x{width}",
+        flag="--size / --views",
+    )
     out = Path(out)
     if out.is_symlink() and not out.exists():
-        raise ValueError(f"--out {out}: is a dangling symlink (to {os.readlink(out)}); pick a folder")
+        raise ValueError(
+            f"--out {out}: is a dangling symlink (to {os.readlink(out)}); pick a folder"
+        )
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out}: is a file, but a folder is needed")
     if out.is_dir() and any(out.iterdir()):
-        raise ValueError(f"--out {out}: is not empty; a sample is written into a new or empty folder "
-                         "(so no older sample's views mix in): pick another --out or remove it")
+        raise ValueError(
+            f"--out {out}: is not empty; a sample is written into a new or empty folder "
+            "(so no older sample's views mix in): pick another --out or remove it"
+        )
     return out
 
 
-def write_sample(out: str | Path, *, seed: int = 3, views: int = 12, height: int = 240, width: int = 320,
-                 jpeg_quality: int = 95) -> dict[str, Any]:
+def write_sample(
+    out: str | Path,
+    *,
+    seed: int = 3,
+    views: int = 12,
+    height: int = 240,
+    width: int = 320,
+    jpeg_quality: int = 95,
+) -> dict[str, Any]:
     """Render a sample scene and write ``scene/``, ``photos/`` and ``gt_points.ply`` under ``out``.
 
     ``out`` must be new or an empty folder (a sample is written whole, never mixed with an older
@@ -93,8 +121,12 @@ def write_sample(out: str | Path, *, seed: int = 3, views: int = 12, height: int
     """
     from PIL import Image
 
-    out = check_sample(out, seed=seed, views=views, height=height, width=width, jpeg_quality=jpeg_quality)
-    scene = synthetic_scene(seed, views=views, height=height, width=width, dtype=torch.float64, **SAMPLE_OPTIONS)
+    out = check_sample(
+        out, seed=seed, views=views, height=height, width=width, jpeg_quality=jpeg_quality
+    )
+    scene = synthetic_scene(
+        seed, views=views, height=height, width=width, dtype=torch.float64, **SAMPLE_OPTIONS
+    )
     write_mvsnet(out / "scene", scene.replace(extras={}))
     photos = out / "photos"
     photos.mkdir(parents=True, exist_ok=True)
@@ -103,8 +135,26 @@ def write_sample(out: str | Path, *, seed: int = 3, views: int = 12, height: int
         Image.fromarray(rgb).save(photos / f"view_{i:03d}.jpg", quality=jpeg_quality)
     # every pixel at its exact depth, in world coordinates (one view at a time: fusion that keeps
     # every estimate and has no other view to test against)
-    parts = [fuse_depth_maps(scene.depth[i:i + 1], scene.K[i:i + 1], scene.cam_T_world[i:i + 1],
-                                     images=scene.images[i:i + 1], min_consistent=0) for i in range(views)]
-    write_ply(out / "gt_points.ply", torch.cat([p.points for p in parts]), torch.cat([p.colors for p in parts]))
-    return {"scene": str(out / "scene"), "photos": str(photos), "gt_points": str(out / "gt_points.ply"),
-            "views": views, "size": [height, width], "seed": seed}
+    parts = [
+        fuse_depth_maps(
+            scene.depth[i : i + 1],
+            scene.K[i : i + 1],
+            scene.cam_T_world[i : i + 1],
+            images=scene.images[i : i + 1],
+            min_consistent=0,
+        )
+        for i in range(views)
+    ]
+    write_ply(
+        out / "gt_points.ply",
+        torch.cat([p.points for p in parts]),
+        torch.cat([p.colors for p in parts]),
+    )
+    return {
+        "scene": str(out / "scene"),
+        "photos": str(photos),
+        "gt_points": str(out / "gt_points.ply"),
+        "views": views,
+        "size": [height, width],
+        "seed": seed,
+    }

@@ -40,8 +40,19 @@ from ..checks import check_memory
 
 from .render import Box, Sphere, cast_rays, footprint_covariance
 from ..scene import Scene
-from .photo_style import (PLANE_CHOICES, RIG_P, RIGS, PhotoSceneOptions, lambert_shading, photo_texture,
-                          point_band_limit, protocol_ranges, rig_poses, rig_reach, thin_structures)
+from .photo_style import (
+    PLANE_CHOICES,
+    RIG_P,
+    RIGS,
+    PhotoSceneOptions,
+    lambert_shading,
+    photo_texture,
+    point_band_limit,
+    protocol_ranges,
+    rig_poses,
+    rig_reach,
+    thin_structures,
+)
 from .photos import PhotoBank
 from .sensor import apply_sensor
 from .textures import ImageTexture, TextureBank, WaveTexture, random_wave_texture
@@ -70,13 +81,25 @@ def _random_rotation(rng: np.random.Generator) -> np.ndarray:
 
 def _look_at(center: np.ndarray, target: np.ndarray, roll: float) -> np.ndarray:
     """World-to-camera 4x4 of a camera at ``center`` looking at ``target`` (``mvsgeom.look_at``)."""
-    return look_at(torch.from_numpy(np.asarray(center, float)), torch.from_numpy(np.asarray(target, float)),
-                   roll=roll).numpy()
+    return look_at(
+        torch.from_numpy(np.asarray(center, float)),
+        torch.from_numpy(np.asarray(target, float)),
+        roll=roll,
+    ).numpy()
 
 
-def _layout(rng: np.random.Generator, tan_half: float, aspect: float, num_objects: tuple[int, int],
-            max_baseline: float, natural: float, bank: PhotoBank | None, *,
-            scale_range: tuple[float, float] = (0.5, 10.0), surface_texture=None):
+def _layout(
+    rng: np.random.Generator,
+    tan_half: float,
+    aspect: float,
+    num_objects: tuple[int, int],
+    max_baseline: float,
+    natural: float,
+    bank: PhotoBank | None,
+    *,
+    scale_range: tuple[float, float] = (0.5, 10.0),
+    surface_texture=None,
+):
     """Primitives, their materials (per face), the look-at target and the room, in the rig frame.
 
     ``surface_texture`` (``size -> texture``) replaces the default texture draws (which use ``rng``).
@@ -89,10 +112,14 @@ def _layout(rng: np.random.Generator, tan_half: float, aspect: float, num_object
     half_x = rng.uniform(3.0, 7.0)
     centre = np.array([rng.uniform(-0.5, 0.5), (floor + ceil) / 2, (back + front) / 2])
     half = np.array([half_x, (floor - ceil) / 2, (back - front) / 2])
-    room_R = _rot(np.array([0.0, 1.0, 0.0]), rng.uniform(-0.4, 0.4)) @ _rot(rng.normal(size=3), rng.uniform(0, 0.06))
+    room_R = _rot(np.array([0.0, 1.0, 0.0]), rng.uniform(-0.4, 0.4)) @ _rot(
+        rng.normal(size=3), rng.uniform(0, 0.06)
+    )
     target_z = rng.uniform(0.35, 0.65) * back
     target = np.array([0.0, 0.0, target_z])
-    cam_radius = max_baseline * target_z * 1.05 + 0.05  # every camera lies within this of the origin
+    cam_radius = (
+        max_baseline * target_z * 1.05 + 0.05
+    )  # every camera lies within this of the origin
 
     def inside_room(p: np.ndarray, r: float) -> bool:
         loc = np.abs(room_R.T @ (p - centre))
@@ -107,9 +134,14 @@ def _layout(rng: np.random.Generator, tan_half: float, aspect: float, num_object
         if bank is not None and rng.uniform() < natural:
             idx = int(rng.integers(len(bank)))
             tint = tuple(float(v) for v in np.clip(rng.normal(1.0, 0.12, 3), 0.6, 1.3))
-            return ImageTexture(bank.image(idx), size=size * float(rng.uniform(0.6, 2.0)),
-                                offset=(float(rng.uniform(0, 50)), float(rng.uniform(0, 50))),
-                                angle=float(rng.uniform(-0.3, 0.3)), tint=tint, pyramid_levels=bank.pyramid(idx))
+            return ImageTexture(
+                bank.image(idx),
+                size=size * float(rng.uniform(0.6, 2.0)),
+                offset=(float(rng.uniform(0, 50)), float(rng.uniform(0, 50))),
+                angle=float(rng.uniform(-0.3, 0.3)),
+                tint=tint,
+                pyramid_levels=bank.pyramid(idx),
+            )
         return random_wave_texture(rng, dim=3)
 
     room_faces = [texture(float(2 * half[(k // 2 + 1) % 3])) for k in range(6)]
@@ -157,13 +189,27 @@ def _layout(rng: np.random.Generator, tan_half: float, aspect: float, num_object
             materials.append([texture(2 * extent) for _ in range(6)])
         else:
             materials.append([tex] * (1 if kind == "sphere" else 6))
-    room = dict(centre=centre, rotation=room_R, half=half, back=back, tan_half=tan_half, aspect=aspect,
-                cam_radius=cam_radius)
+    room = dict(
+        centre=centre,
+        rotation=room_R,
+        half=half,
+        back=back,
+        tan_half=tan_half,
+        aspect=aspect,
+        cam_radius=cam_radius,
+    )
     return scale, prims, materials, target, room
 
 
-def _rig(rng: np.random.Generator, hfov: float, views: int, target: np.ndarray, baseline: tuple[float, float],
-         height: int, width: int):
+def _rig(
+    rng: np.random.Generator,
+    hfov: float,
+    views: int,
+    target: np.ndarray,
+    baseline: tuple[float, float],
+    height: int,
+    width: int,
+):
     """Shared K (V, 3, 3) and rig-frame poses (V, 4, 4) of the reference and its sources."""
     fx = (width / 2) / math.tan(hfov / 2)
     fy = fx * rng.uniform(0.98, 1.02)
@@ -181,7 +227,9 @@ def _rig(rng: np.random.Generator, hfov: float, views: int, target: np.ndarray, 
     return np.repeat(K[None], views, 0), np.stack(poses)
 
 
-_BYTES_PER_PIXEL = 800  # measured peak of the float64 render per pixel and view (740-1010 at 240x320)
+_BYTES_PER_PIXEL = (
+    800  # measured peak of the float64 render per pixel and view (740-1010 at 240x320)
+)
 _BYTES_FIXED = 150 * 2**20  # textures and their pyramids
 
 
@@ -195,8 +243,17 @@ def render_memory(*, views: int, height: int, width: int) -> int:
     return _BYTES_FIXED + _BYTES_PER_PIXEL * views * height * width
 
 
-def _redraw_outside(seed: int, poses: np.ndarray, outside: np.ndarray, target: np.ndarray,
-                    baseline: tuple[float, float], room: dict, scale: float, *, tries: int = 1000) -> np.ndarray:
+def _redraw_outside(
+    seed: int,
+    poses: np.ndarray,
+    outside: np.ndarray,
+    target: np.ndarray,
+    baseline: tuple[float, float],
+    room: dict,
+    scale: float,
+    *,
+    tries: int = 1000,
+) -> np.ndarray:
     """``poses`` (V, 4, 4, scaled) with the views marked ``outside`` drawn again, as :func:`_rig` draws
     them, from a stream of their own, until their centre lies inside the room with a margin.
 
@@ -215,14 +272,18 @@ def _redraw_outside(seed: int, poses: np.ndarray, outside: np.ndarray, target: n
             if np.all(np.abs(R.T @ (c - centre)) + margin < half):
                 break
         else:  # pragma: no cover - the reference's neighbourhood is inside the room
-            raise ValueError(f"synthetic_scene({seed}): no camera position inside the room for view {v}")
+            raise ValueError(
+                f"synthetic_scene({seed}): no camera position inside the room for view {v}"
+            )
         pose = _look_at(c, target + rng.normal(size=3) * 0.05 * dist, rng.uniform(-0.08, 0.08))
         pose[:3, 3] *= scale
         poses[v] = pose
     return poses
 
 
-def _materials_table(materials: list[list[object]]) -> tuple[list[object], list[list[int]], list[int]]:
+def _materials_table(
+    materials: list[list[object]],
+) -> tuple[list[object], list[list[int]], list[int]]:
     """Distinct textures, per-object face -> texture index rows, and each texture's object."""
     flat: list[object] = []
     table = []
@@ -315,17 +376,24 @@ def synthetic_scene(
         raise ValueError(f"seed must be >= 0, got {seed}")
     if views < 1:
         raise ValueError(f"views must be >= 1, got {views}")
-    check_memory(render_memory(views=views, height=height, width=width),
-                 what=f"rendering {views} views of {height}x{width}", flag="synthetic_scene(views, height, width)",
-                 device=device)
+    check_memory(
+        render_memory(views=views, height=height, width=width),
+        what=f"rendering {views} views of {height}x{width}",
+        flag="synthetic_scene(views, height, width)",
+        device=device,
+    )
     if style not in STYLES:
         raise ValueError(f"style must be one of {STYLES}, got {style!r}")
     if isinstance(photo, Mapping):
         photo = PhotoSceneOptions.from_mapping(photo)
     if photo is not None and not isinstance(photo, PhotoSceneOptions):
-        raise ValueError(f"photo must be a PhotoSceneOptions, a mapping of its fields or None, "
-                         f"got {type(photo).__name__}")
-    if style == "mixed":  # an own stream of the seed: the other streams stay those of the chosen style
+        raise ValueError(
+            f"photo must be a PhotoSceneOptions, a mapping of its fields or None, "
+            f"got {type(photo).__name__}"
+        )
+    if (
+        style == "mixed"
+    ):  # an own stream of the seed: the other streams stay those of the chosen style
         photo_seed = np.random.default_rng([int(seed), 0x5717E]).uniform() < MIXED_PHOTO_SHARE
         style, photo = ("photo", photo) if photo_seed else ("default", None)
     if photo is None and style == "photo":
@@ -334,14 +402,21 @@ def synthetic_scene(
     streams = np.random.SeedSequence(int(seed)).spawn(4 if photo is None else 9)
     rng_layout, rng_rig, rng_photo, rng_noise = (np.random.default_rng(s) for s in streams[:4])
     if photo is not None:
-        rng_style, rng_tex, rng_light, rng_sensor, rng_planes = (np.random.default_rng(s) for s in streams[4:])
+        rng_style, rng_tex, rng_light, rng_sensor, rng_planes = (
+            np.random.default_rng(s) for s in streams[4:]
+        )
     else:
         photo = PhotoSceneOptions.off()
     bank = None
     surface_texture = None
     if photo.photo_textures is not None:
-        pbank = photo.photos if photo.photos is not None else (textures if isinstance(textures, PhotoBank)
-                                                               and textures.available else PhotoBank())
+        pbank = (
+            photo.photos
+            if photo.photos is not None
+            else (
+                textures if isinstance(textures, PhotoBank) and textures.available else PhotoBank()
+            )
+        )
         share = photo.photo_textures
 
         def surface_texture(size: float) -> object:
@@ -351,8 +426,10 @@ def synthetic_scene(
     elif natural_textures > 0:
         bank = textures if textures is not None else TextureBank()
         if not bank.available:
-            raise ImportError("synthetic_scene(natural_textures > 0) needs scikit-image's sample images: "
-                              "pip install mvsgeom-atvsnet[data], or pass natural_textures=0")
+            raise ImportError(
+                "synthetic_scene(natural_textures > 0) needs scikit-image's sample images: "
+                "pip install mvsgeom-atvsnet[data], or pass natural_textures=0"
+            )
     rig = None
     if photo.rig is not None:
         rig = str(rng_style.choice(RIGS, p=RIG_P)) if photo.rig == "mixed" else photo.rig
@@ -360,8 +437,16 @@ def synthetic_scene(
     reach = baseline[1] if rig is None else rig_reach(rig, views, baseline)
     hfov = math.radians(rng_rig.uniform(*fov))  # the layout fills the reference's frustum
     scale, prims, materials, target, room = _layout(
-        rng_layout, math.tan(hfov / 2), width / height, num_objects, reach, natural_textures, bank,
-        scale_range=photo.scale or (0.5, 10.0), surface_texture=surface_texture)
+        rng_layout,
+        math.tan(hfov / 2),
+        width / height,
+        num_objects,
+        reach,
+        natural_textures,
+        bank,
+        scale_range=photo.scale or (0.5, 10.0),
+        surface_texture=surface_texture,
+    )
     if photo.thin_structures is not None:
         texture = surface_texture or (lambda size: random_wave_texture(rng_style, dim=3))
         for kind, params, faces in thin_structures(rng_style, room, photo.thin_structures, texture):
@@ -380,24 +465,39 @@ def synthetic_scene(
         if kind == "sphere":
             prim_objs.append(Sphere(c, float(p["radius"] * scale), R))
         else:
-            prim_objs.append(Box(c, R, torch.tensor(p["half"] * scale, dtype=f64, device=dev), inside=(kind == "room")))
+            prim_objs.append(
+                Box(
+                    c,
+                    R,
+                    torch.tensor(p["half"] * scale, dtype=f64, device=dev),
+                    inside=(kind == "room"),
+                )
+            )
     poses = poses.copy()
     poses[:, :3, 3] *= scale
     K = torch.tensor(Kn, dtype=f64, device=dev)
     cam_T_rig = torch.tensor(poses, dtype=f64, device=dev)
     hits = cast_rays(prim_objs, K, cam_T_rig, height, width)
-    escaped = (~torch.isfinite(hits.depth)).flatten(1).any(1)  # (V,): a source drawn outside the room
-    if bool(escaped.any()):  # only then: every scene whose rays all close stays bit for bit the same
+    escaped = (
+        (~torch.isfinite(hits.depth)).flatten(1).any(1)
+    )  # (V,): a source drawn outside the room
+    if bool(
+        escaped.any()
+    ):  # only then: every scene whose rays all close stays bit for bit the same
         poses = _redraw_outside(seed, poses, escaped.cpu().numpy(), target, baseline, room, scale)
         cam_T_rig = torch.tensor(poses, dtype=f64, device=dev)
         hits = cast_rays(prim_objs, K, cam_T_rig, height, width)
-        if not bool(torch.isfinite(hits.depth).all()):  # pragma: no cover - the redrawn centres are inside
+        if not bool(
+            torch.isfinite(hits.depth).all()
+        ):  # pragma: no cover - the redrawn centres are inside
             raise RuntimeError(f"synthetic_scene({seed}): a ray escaped the room")
 
     # materials, band limits (per material, worst footprint over all views), shading
     flat, table, mat_obj = _materials_table(materials)
     max_faces = max(len(r) for r in table)
-    lut = torch.tensor([r + [r[-1]] * (max_faces - len(r)) for r in table], dtype=torch.long, device=dev)
+    lut = torch.tensor(
+        [r + [r[-1]] * (max_faces - len(r)) for r in table], dtype=torch.long, device=dev
+    )
     face = hits.face.clamp(max=max_faces - 1)
     mat = lut[hits.obj, face]  # spheres report face 0
     albedo = torch.zeros(*hits.depth.shape, 3, dtype=f64, device=dev)
@@ -410,7 +510,9 @@ def synthetic_scene(
         if n_sel == 0:
             continue
         take = torch.arange(0, n_sel, max(1, n_sel // FOOTPRINT_SAMPLES), device=dev)
-        cov, w2 = footprint_covariance(hits, K, where[take])  # pixel footprints on this surface, world frame
+        cov, w2 = footprint_covariance(
+            hits, K, where[take]
+        )  # pixel footprints on this surface, world frame
         R = prim_objs[mat_obj[m]].rotation
         c_loc = R.T @ cov @ R * (band_limit / scale) ** 2  # texture frame, rig units
         sigma0 = band_limit * float(torch.quantile(w2, FOOTPRINT_QUANTILE).sqrt()) / scale
@@ -419,15 +521,21 @@ def synthetic_scene(
             albedo[sel] = tex.evaluate(loc, sigma0, c_loc, FOOTPRINT_QUANTILE)
         elif photo.per_point_band_limit:
             keep = keep_dims[hits.face[sel] // 2]
-            albedo[sel] = tex.evaluate_per_point(loc.gather(1, keep), point_band_limit(
-                hits, sel, cam_T_rig, K, prim_objs[mat_obj[m]]) * band_limit / scale)
+            albedo[sel] = tex.evaluate_per_point(
+                loc.gather(1, keep),
+                point_band_limit(hits, sel, cam_T_rig, K, prim_objs[mat_obj[m]])
+                * band_limit
+                / scale,
+            )
         else:
             keep = keep_dims[hits.face[sel] // 2]  # the two in-face axes (spheres: y, z)
             ks = keep[take]
             ar = torch.arange(ks.shape[0], device=dev)[:, None, None]
             c_uv = c_loc[ar, ks[:, :, None], ks[:, None, :]]
             albedo[sel] = tex.evaluate(loc.gather(1, keep), sigma0, c_uv, FOOTPRINT_QUANTILE)
-    light = 0.6 * rng_layout.normal(size=3) + np.array([0.0, 1.5, 0.6])  # direction of travel: down, forward
+    light = 0.6 * rng_layout.normal(size=3) + np.array(
+        [0.0, 1.5, 0.6]
+    )  # direction of travel: down, forward
     light /= np.linalg.norm(light)
     ambient = rng_layout.uniform(0.35, 0.6)
     lt = torch.tensor(light, dtype=f64, device=dev)
@@ -442,7 +550,9 @@ def synthetic_scene(
         gain = np.exp(rng_photo.normal(0, 0.2 * photometric, (views, 1, 1, 1)))
         wb = np.exp(rng_photo.normal(0, 0.05 * photometric, (views, 3, 1, 1)))
         gamma = np.exp(rng_photo.normal(0, 0.1 * photometric, (views, 1, 1, 1)))
-        images = (images * torch.tensor(gain * wb, dtype=f64, device=dev)).clamp(0, 1) ** torch.tensor(gamma, dtype=f64, device=dev)
+        images = (images * torch.tensor(gain * wb, dtype=f64, device=dev)).clamp(
+            0, 1
+        ) ** torch.tensor(gamma, dtype=f64, device=dev)
     if noise > 0:
         n = rng_noise.standard_normal(size=tuple(images.shape))
         images = (images + noise * torch.tensor(n, dtype=f64, device=dev)).clamp(0, 1)
@@ -450,22 +560,44 @@ def synthetic_scene(
         images = apply_sensor(images, photo.sensor, rng_sensor)
 
     depth = hits.depth[:, None]
-    world_T_rig = np.vstack([np.hstack([_random_rotation(rng_layout), rng_layout.normal(0, 3.0 * scale, (3, 1))]),
-                             [[0, 0, 0, 1]]])
-    rig_T_world = inverse_transformation(torch.tensor(world_T_rig, dtype=f64, device=dev)[None])[0]  # rigid inverse
+    world_T_rig = np.vstack(
+        [
+            np.hstack([_random_rotation(rng_layout), rng_layout.normal(0, 3.0 * scale, (3, 1))]),
+            [[0, 0, 0, 1]],
+        ]
+    )
+    rig_T_world = inverse_transformation(torch.tensor(world_T_rig, dtype=f64, device=dev)[None])[
+        0
+    ]  # rigid inverse
     cam_T_world = cam_T_rig @ rig_T_world
     flat_depth = depth.flatten(1)
     rng_d = torch.stack([1.0 / flat_depth.max(1).values, 1.0 / flat_depth.min(1).values], -1)
     planar = torch.tensor([kind != "sphere" for kind, _ in prims], device=dev)[hits.obj]
-    extras = {"object_id": hits.obj[:, None].clone(), "surface_id": (hits.obj * 6 + hits.face)[:, None],
-              "planar": planar[:, None]}
+    extras = {
+        "object_id": hits.obj[:, None].clone(),
+        "surface_id": (hits.obj * 6 + hits.face)[:, None],
+        "planar": planar[:, None],
+    }
     if photometric > 0 or noise > 0 or photo.sensor.enabled:
         extras["images_clean"] = clean.to(dtype)
     points = visibility = None
     if photo.planes is not None:
-        protocol = str(rng_planes.choice(PLANE_CHOICES)) if photo.planes == "mixed" else photo.planes
-        rng_d, points, visibility = protocol_ranges(rng_planes, protocol, depth, K, cam_T_world, photo.sparse_points)
+        protocol = (
+            str(rng_planes.choice(PLANE_CHOICES)) if photo.planes == "mixed" else photo.planes
+        )
+        rng_d, points, visibility = protocol_ranges(
+            rng_planes, protocol, depth, K, cam_T_world, photo.sparse_points
+        )
         points = None if points is None else points.to(dtype)
-    return Scene(images=images.to(dtype), K=K.to(dtype), cam_T_world=cam_T_world.to(dtype), depth=depth.to(dtype),
-                 disparity_range=rng_d.to(dtype), names=tuple(str(i) for i in range(views)), extras=extras,
-                 points=points, point_visibility=visibility, source=f"synthetic:{seed}")
+    return Scene(
+        images=images.to(dtype),
+        K=K.to(dtype),
+        cam_T_world=cam_T_world.to(dtype),
+        depth=depth.to(dtype),
+        disparity_range=rng_d.to(dtype),
+        names=tuple(str(i) for i in range(views)),
+        extras=extras,
+        points=points,
+        point_visibility=visibility,
+        source=f"synthetic:{seed}",
+    )

@@ -55,15 +55,25 @@ class SensorEffects:
         if self.noise is not None and not (0 <= self.noise[0] <= self.noise[1]):
             raise ValueError(f"noise: expected (lo, hi) with 0 <= lo <= hi, got {self.noise!r}")
         if self.jpeg is not None and not (1 <= self.jpeg[0] <= self.jpeg[1] <= 95):
-            raise ValueError(f"jpeg: expected (lo, hi) qualities with 1 <= lo <= hi <= 95, got {self.jpeg!r}")
+            raise ValueError(
+                f"jpeg: expected (lo, hi) qualities with 1 <= lo <= hi <= 95, got {self.jpeg!r}"
+            )
         if not 0 <= self.jpeg_probability <= 1:
-            raise ValueError(f"jpeg_probability: expected a value in [0, 1], got {self.jpeg_probability!r}")
+            raise ValueError(
+                f"jpeg_probability: expected a value in [0, 1], got {self.jpeg_probability!r}"
+            )
 
     @property
     def enabled(self) -> bool:
         """Whether any effect is on."""
-        return bool(self.exposure or self.white_balance or self.gamma or self.blur or self.noise is not None
-                    or (self.jpeg is not None and self.jpeg_probability > 0))
+        return bool(
+            self.exposure
+            or self.white_balance
+            or self.gamma
+            or self.blur
+            or self.noise is not None
+            or (self.jpeg is not None and self.jpeg_probability > 0)
+        )
 
 
 def _jpeg(image: torch.Tensor, quality: int) -> torch.Tensor:
@@ -79,7 +89,9 @@ def _jpeg(image: torch.Tensor, quality: int) -> torch.Tensor:
     return torch.from_numpy(b.transpose(2, 0, 1).copy()).to(image.device, image.dtype)
 
 
-def apply_sensor(images: torch.Tensor, effects: SensorEffects, rng: np.random.Generator) -> torch.Tensor:
+def apply_sensor(
+    images: torch.Tensor, effects: SensorEffects, rng: np.random.Generator
+) -> torch.Tensor:
     """``images (V, 3, H, W)`` in [0, 1] through the camera pipeline (module docstring).
 
     Args:
@@ -112,14 +124,18 @@ def apply_sensor(images: torch.Tensor, effects: SensorEffects, rng: np.random.Ge
         x = images[v : v + 1]
         gain = math.exp(effects.exposure * z[0]) * np.exp(effects.white_balance * z[1:4])
         if effects.exposure or effects.white_balance:
-            x = (x * torch.tensor(gain, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)).clamp(0, 1)
+            x = (x * torch.tensor(gain, dtype=x.dtype, device=x.device).view(1, 3, 1, 1)).clamp(
+                0, 1
+            )
         sigma = effects.blur * u[0]
         if sigma > 0.05:
             k = 2 * int(math.ceil(3 * sigma)) + 1
             x = gaussian_blur2d(x, (k, k), (sigma, sigma), border_type="reflect")
         if effects.noise is not None:
             s = effects.noise[0] + (effects.noise[1] - effects.noise[0]) * u[1]
-            n = torch.from_numpy(noise_rng.standard_normal(size=tuple(x.shape))).to(x.device, x.dtype)
+            n = torch.from_numpy(noise_rng.standard_normal(size=tuple(x.shape))).to(
+                x.device, x.dtype
+            )
             x = (x + s * torch.sqrt(1 + 3 * x.clamp(0, 1)) * n).clamp(0, 1)
         if effects.gamma:
             x = x.clamp(0, 1) ** math.exp(effects.gamma * z[4])

@@ -31,14 +31,33 @@ from kornia.geometry.transform import remap
 
 from .photos import PhotoBank, image_pyramid
 
-__all__ = ["WaveTexture", "ImageTexture", "TextureBank", "random_wave_texture", "image_pyramid", "NATURAL_IMAGES"]
+__all__ = [
+    "WaveTexture",
+    "ImageTexture",
+    "TextureBank",
+    "random_wave_texture",
+    "image_pyramid",
+    "NATURAL_IMAGES",
+]
 
 # scikit-image's bundled sample images used as natural textures (colour and grey); never the
 # Middlebury motorcycle pair, which is a real-data evaluation scene
 NATURAL_IMAGES = (
-    "astronaut.png", "brick.png", "camera.png", "chelsea.png", "coffee.png", "coins.png", "color.png",
-    "grass.png", "gravel.png", "hubble_deep_field.jpg", "ihc.png", "moon.png",
-    "rocket.jpg", "retina.jpg", "page.png",
+    "astronaut.png",
+    "brick.png",
+    "camera.png",
+    "chelsea.png",
+    "coffee.png",
+    "coins.png",
+    "color.png",
+    "grass.png",
+    "gravel.png",
+    "hubble_deep_field.jpg",
+    "ihc.png",
+    "moon.png",
+    "rocket.jpg",
+    "retina.jpg",
+    "page.png",
 )
 WAVE_KINDS = ("fractal", "mixed", "stripes", "checker")
 _WAVE_P = (0.35, 0.3, 0.15, 0.2)
@@ -63,8 +82,13 @@ class WaveTexture:
     phase: torch.Tensor
     amp: torch.Tensor
 
-    def evaluate(self, points: torch.Tensor, sigma: float, footprints: torch.Tensor | None = None,
-                 quantile: float = 0.9) -> torch.Tensor:
+    def evaluate(
+        self,
+        points: torch.Tensor,
+        sigma: float,
+        footprints: torch.Tensor | None = None,
+        quantile: float = 0.9,
+    ) -> torch.Tensor:
         """Colours ``(N, 3)`` at ``points (N, D)``.
 
         Args:
@@ -104,8 +128,13 @@ def _square_harmonics(rng: np.random.Generator, f0: float, n: int) -> list[tuple
     return [(k * f0, 4.0 / (math.pi * k)) for k in range(1, 2 * n, 2)]
 
 
-def random_wave_texture(rng: np.random.Generator, *, dim: int = 3, kind: str | None = None,
-                        contrast: float | None = None) -> WaveTexture:
+def random_wave_texture(
+    rng: np.random.Generator,
+    *,
+    dim: int = 3,
+    kind: str | None = None,
+    contrast: float | None = None,
+) -> WaveTexture:
     """A random :class:`WaveTexture` (frequencies in cutoff units, up to 1.2).
 
     Args:
@@ -227,11 +256,18 @@ class ImageTexture:
     def texture_frame(self, uv_covariances: torch.Tensor) -> torch.Tensor:
         """Footprint covariances ``(M, 2, 2)`` in uv rotated into the image's axes."""
         c, s = math.cos(self.angle), math.sin(self.angle)
-        R = torch.tensor([[c, -s], [s, c]], dtype=uv_covariances.dtype, device=uv_covariances.device)
+        R = torch.tensor(
+            [[c, -s], [s, c]], dtype=uv_covariances.dtype, device=uv_covariances.device
+        )
         return R @ uv_covariances @ R.T
 
-    def evaluate(self, uv: torch.Tensor, sigma: float, footprints: torch.Tensor | None = None,
-                 quantile: float = 0.9) -> torch.Tensor:
+    def evaluate(
+        self,
+        uv: torch.Tensor,
+        sigma: float,
+        footprints: torch.Tensor | None = None,
+        quantile: float = 0.9,
+    ) -> torch.Tensor:
         """Colours ``(N, 3)`` at ``uv (N, 2)`` (world units).
 
         The band limit is ``sigma`` (isotropic), or with ``footprints (M, 2, 2)`` (uv
@@ -283,7 +319,9 @@ class ImageTexture:
         v = (s * uv[:, 0] + c * uv[:, 1] + self.offset[1]) / texel
         u, v = _mirror(u, w), _mirror(v, h)
         # texel lookup at pixel coordinates (Kornia's remap: integer texel centres, corners aligned)
-        out = remap(img[None], u.to(img.dtype)[None, None], v.to(img.dtype)[None, None], align_corners=True)[0, :, 0].T
+        out = remap(
+            img[None], u.to(img.dtype)[None, None], v.to(img.dtype)[None, None], align_corners=True
+        )[0, :, 0].T
         return out.to(uv.dtype)
 
     def _colour(self, out: torch.Tensor) -> torch.Tensor:
@@ -321,12 +359,20 @@ def _blur(img: torch.Tensor, sigma_x: float, sigma_y: float | None = None) -> to
         out = out.mean(-1, keepdim=True).expand(1, C, h, w)
     else:
         k, r = _kernel(sigma_x, img.dtype)
-        out = F.conv2d(F.pad(out, (r, r, 0, 0), mode="reflect"), k.view(1, 1, 1, -1).repeat(C, 1, 1, 1), groups=C)
+        out = F.conv2d(
+            F.pad(out, (r, r, 0, 0), mode="reflect"),
+            k.view(1, 1, 1, -1).repeat(C, 1, 1, 1),
+            groups=C,
+        )
     if 4 * sigma_y > h:
         out = out.mean(-2, keepdim=True).expand(1, C, h, w)
     else:
         k, r = _kernel(sigma_y, img.dtype)
-        out = F.conv2d(F.pad(out, (0, 0, r, r), mode="reflect"), k.view(1, 1, -1, 1).repeat(C, 1, 1, 1), groups=C)
+        out = F.conv2d(
+            F.pad(out, (0, 0, r, r), mode="reflect"),
+            k.view(1, 1, -1, 1).repeat(C, 1, 1, 1),
+            groups=C,
+        )
     return out[0].contiguous()
 
 
@@ -352,8 +398,13 @@ class TextureBank(PhotoBank):
         3
     """
 
-    def __init__(self, names: tuple[str, ...] = NATURAL_IMAGES, *, folder: str | Path | None = None,
-                 max_size: int = 512) -> None:
+    def __init__(
+        self,
+        names: tuple[str, ...] = NATURAL_IMAGES,
+        *,
+        folder: str | Path | None = None,
+        max_size: int = 512,
+    ) -> None:
         self.names = tuple(names)
         self.max_size = max_size
         if folder is None:
@@ -373,6 +424,8 @@ class TextureBank(PhotoBank):
     def image(self, index: int) -> torch.Tensor:
         """Image ``index`` as float32 ``(3, h, w)`` in [0, 1]."""
         if not self.available:
-            raise ImportError("natural textures need scikit-image's sample images: "
-                              "pip install mvsgeom-atvsnet[data] (or pass natural_textures=0)")
+            raise ImportError(
+                "natural textures need scikit-image's sample images: "
+                "pip install mvsgeom-atvsnet[data] (or pass natural_textures=0)"
+            )
         return super().image(index)
