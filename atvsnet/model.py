@@ -13,9 +13,9 @@ import torch.nn.functional as F
 from torch import nn
 
 import mvsgeom
-import mvsgeom.checks
+import mvsgeom.core.checks
 from mvsgeom import check_choice
-from mvsgeom.checks import check_floating
+from mvsgeom.core.checks import check_floating
 from atvsnet.aggregation import AttentionalAggregation
 from atvsnet.config import ATVSNetConfig
 from atvsnet.features import FeatureExtractor
@@ -322,8 +322,8 @@ def _check_memory(
     if total is not None and needed > total:
         raise ValueError(
             f"planes: D = {D} at {H}x{W} (B = {B}, V = {V}) needs at least "
-            f"{mvsgeom.checks.format_bytes(needed)} for the cost volumes, more than the "
-            f"{mvsgeom.checks.format_bytes(total)} of {device}; use fewer planes or a smaller size"
+            f"{mvsgeom.core.checks.format_bytes(needed)} for the cost volumes, more than the "
+            f"{mvsgeom.core.checks.format_bytes(total)} of {device}; use fewer planes or a smaller size"
         )
 
 

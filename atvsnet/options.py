@@ -645,7 +645,7 @@ def check_planes_memory(
         ValueError: --num-planes 1000000000: the network at 64x96 with 2 views needs about ... available ...
     """
     from atvsnet.model import inference_memory
-    from mvsgeom.checks import check_memory
+    from mvsgeom.core.checks import check_memory
 
     needed = inference_memory(
         config, batch=batch, views=views, height=size[0], width=size[1], num_planes=num_planes

@@ -28,7 +28,7 @@ import _util  # noqa: E402
 
 import mvsgeom  # noqa: E402
 from mvsgeom.synthetic import patches  # noqa: E402
-from mvsgeom.classical import NAIVE_ZNCC, classical_mvs  # noqa: E402
+from mvsgeom.core.classical import NAIVE_ZNCC, classical_mvs  # noqa: E402
 
 ROOT = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "demon-pairs")
 SCENES = ("mvs_test_00000", "sun3d_train_00000")
@@ -136,7 +136,7 @@ def speed(rounds: int) -> None:
 
     # the sweep inside classical_mvs against mvsgeom.plane_sweep (same values; the bounds test
     # may differ for samples within ~1e-3 px of the image border)
-    from mvsgeom import _costs
+    from mvsgeom.core import _costs
 
     h, w = H // 2, W // 2
     grey = torch.randn(1, 1, h, w)

@@ -34,9 +34,9 @@ import _util  # noqa: E402
 
 import mvsgeom  # noqa: E402
 from mvsgeom.synthetic import patches  # noqa: E402
-from mvsgeom.fusion import fuse_depth_maps  # noqa: E402
+from mvsgeom.core.fusion import fuse_depth_maps  # noqa: E402
 from mvsgeom.io import read_ply, write_ply  # noqa: E402
-from mvsgeom.pointcloud import pointcloud_metrics  # noqa: E402
+from mvsgeom.core.pointcloud import pointcloud_metrics  # noqa: E402
 
 
 def backproject_all(depth, K, T):

@@ -9,46 +9,46 @@ Subpackages: ``mvsgeom.io`` (file formats, ``read_scene``), ``mvsgeom.synthetic`
 ``synthetic_scene``), ``mvsgeom.testing`` (hypothesis strategies). The core never imports them.
 """
 
-from .checks import ShapeError, check_choice, check_intrinsics, check_rigid, check_shapes
-from .batch import SceneBatch, collate_scenes
-from .camera import look_at, pixel_rays, relative_pose, scale_intrinsics
-from .align import Similarity, similarity_align
-from .classical import NAIVE_ZNCC, classical_mvs
-from .consistency import geometric_cost_volume, geometric_error, photometric_error
-from .disparity import depth_to_disparity, usable
-from .fusion import FUSION_PRESETS, FusedCloud, fuse_depth_maps
-from .hull import visual_hull
-from .metrics import METRIC_NAMES, depth_metrics
-from .planes import disparity_planes, disparity_planes_from_depth, plane_span
-from .pointcloud import nearest_distances, pointcloud_metrics
-from .projection import project_disparity
-from .ranges import PLANE_PROTOCOLS, plane_range, planes_from_range, with_plane_range
-from .regression import confidence, expected_disparity
-from .scene import Scene
-from .splat import splat_points
-from .selfsup import (
+from .core.checks import ShapeError, check_choice, check_intrinsics, check_rigid, check_shapes
+from .core.batch import SceneBatch, collate_scenes
+from .core.camera import look_at, pixel_rays, relative_pose, scale_intrinsics
+from .core.align import Similarity, similarity_align
+from .core.classical import NAIVE_ZNCC, classical_mvs
+from .core.consistency import geometric_cost_volume, geometric_error, photometric_error
+from .core.disparity import depth_to_disparity, usable
+from .core.fusion import FUSION_PRESETS, FusedCloud, fuse_depth_maps
+from .core.hull import visual_hull
+from .core.metrics import METRIC_NAMES, depth_metrics
+from .core.planes import disparity_planes, disparity_planes_from_depth, plane_span
+from .core.pointcloud import nearest_distances, pointcloud_metrics
+from .core.projection import project_disparity
+from .core.ranges import PLANE_PROTOCOLS, plane_range, planes_from_range, with_plane_range
+from .core.regression import confidence, expected_disparity
+from .core.scene import Scene
+from .core.splat import splat_points
+from .core.selfsup import (
     SelfSupervisedLoss,
     disparity_smoothness,
     geometric_consistency,
     photometric_reconstruction,
     self_supervised_loss,
 )
-from .sweep import plane_sweep
-from .transforms import CenterCrop, Compose, RandomCrop, Resize, crop_scene, resize_scene
-from .views import (
+from .core.sweep import plane_sweep
+from .core.transforms import CenterCrop, Compose, RandomCrop, Resize, crop_scene, resize_scene
+from .core.views import (
     SOURCE_RULES,
     select_by_baseline,
     select_by_scores,
     select_nearest,
     select_sources,
 )
-from .volumes import concat_volume, groupwise_correlation, variance_volume
-from .viewselect import (
+from .core.volumes import concat_volume, groupwise_correlation, variance_volume
+from .core.viewselect import (
     depth_ranges_from_points,
     view_selection_scores,
     view_selection_scores_from_depth,
 )
-from .warp import rescale_disparity, warp_by_disparity
+from .core.warp import rescale_disparity, warp_by_disparity
 
 __version__ = "0.1.0"
 

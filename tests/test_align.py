@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from mvsgeom import similarity_align
-from mvsgeom.checks import ShapeError
+from mvsgeom.core.checks import ShapeError
 
 
 def _rotation(rng):

@@ -11,9 +11,9 @@ import pytest
 import torch
 
 import mvsgeom
-from mvsgeom import _costs
+from mvsgeom.core import _costs
 from mvsgeom.synthetic import patches
-from mvsgeom.classical import NAIVE_ZNCC, _winner, classical_mvs
+from mvsgeom.core.classical import NAIVE_ZNCC, _winner, classical_mvs
 
 DEMON = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "demon-pairs")
 

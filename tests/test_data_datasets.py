@@ -26,7 +26,7 @@ from mvsgeom import (
     with_plane_range,
 )
 from mvsgeom.io import write_mvsnet
-from mvsgeom.ranges import range_from_gt_percentiles, range_from_sparse_points
+from mvsgeom.core.ranges import range_from_gt_percentiles, range_from_sparse_points
 from mvsgeom.synthetic import (
     PhotometricAugment,
     photometric_augment,

@@ -12,8 +12,8 @@ from kornia.geometry.linalg import inverse_transformation, transform_points
 
 import mvsgeom
 from mvsgeom.synthetic import patches
-from mvsgeom.fusion import FUSION_PRESETS, FusedCloud, fuse_depth_maps
-from mvsgeom.pointcloud import pointcloud_metrics
+from mvsgeom.core.fusion import FUSION_PRESETS, FusedCloud, fuse_depth_maps
+from mvsgeom.core.pointcloud import pointcloud_metrics
 
 DEMON = os.path.join(os.path.dirname(__file__), "..", "..", "shared", "data", "demon-pairs")
 SCENES = ("mvs_test_00000", "sun3d_train_00000")
@@ -147,7 +147,7 @@ def _load_demon(name: str):
 )
 @pytest.mark.parametrize("name", SCENES)
 def test_real_gt_depth_outliers_gone_surface_kept(name):
-    from mvsgeom.pointcloud import nearest_distances
+    from mvsgeom.core.pointcloud import nearest_distances
 
     depth, K, T, img = _load_demon(name)
     clean = fuse_depth_maps(depth, K, T, images=img, min_consistent=1)
@@ -269,8 +269,8 @@ def test_errors(scene):
 
 
 def test_nearest_gather_matches_core_sampling():
-    from mvsgeom._sampling import sample_map
-    from mvsgeom.fusion import _sample_nearest
+    from mvsgeom.core._sampling import sample_map
+    from mvsgeom.core.fusion import _sample_nearest
 
     g = torch.Generator().manual_seed(0)
     S, H, W, P = 3, 7, 9, 500

@@ -9,8 +9,8 @@ import pytest
 import torch
 
 import mvsgeom
-from mvsgeom import pointcloud
-from mvsgeom.pointcloud import nearest_distances, pointcloud_metrics
+from mvsgeom.core import pointcloud
+from mvsgeom.core.pointcloud import nearest_distances, pointcloud_metrics
 
 
 def reference_metrics(points: np.ndarray, gt: np.ndarray, tolerances) -> dict:

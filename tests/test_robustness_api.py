@@ -492,7 +492,7 @@ def test_inference_memory_is_a_lower_bound_of_the_cost_volume():
 def test_the_sync_free_path_of_other_devices_gives_the_same_sweep(monkeypatch, hole):
     """On CUDA the hole indicator is always sampled (no host sync); forced here on the CPU, it gives
     bit for bit what the CPU's finite shortcut gives, with and without a hole."""
-    import mvsgeom._sampling as sampling
+    import mvsgeom.core._sampling as sampling
 
     src = _with_hole(_src(), NAN) if hole else _src()
     a = mvsgeom.plane_sweep(src, _planes(), _K(), _K(), _T())

@@ -1,4 +1,4 @@
-"""Self-supervised losses (mvsgeom.selfsup): exact synthetic scenes, gradients, masks, degenerate rigs."""
+"""Self-supervised losses (mvsgeom.core.selfsup): exact synthetic scenes, gradients, masks, degenerate rigs."""
 
 from __future__ import annotations
 

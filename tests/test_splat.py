@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from mvsgeom import splat_points
-from mvsgeom.checks import ShapeError
+from mvsgeom.core.checks import ShapeError
 
 
 @pytest.mark.parametrize("seed", [0, 1])

@@ -1,7 +1,7 @@
 """Photo-like synthetic scenes (``synthetic_scene(style="photo")``): the ground truth stays exact
 (GT-disparity warps reproduce the reference before the camera pipeline, lit or not), the camera
 pipeline touches images only, all options off is the default scene bit for bit, plane ranges are the
-test-time protocols' (recomputed with ``mvsgeom.ranges``), rigs and thin structures are what they say."""
+test-time protocols' (recomputed with ``mvsgeom.core.ranges``), rigs and thin structures are what they say."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import pytest
 import torch
 
 import mvsgeom
-from mvsgeom.ranges import plane_range, range_from_gt_minmax, range_from_gt_percentiles
+from mvsgeom.core.ranges import plane_range, range_from_gt_minmax, range_from_gt_percentiles
 from mvsgeom.synthetic import PhotoSceneOptions, SensorEffects, synthetic_scene
 from mvsgeom.synthetic.photo_style import rig_poses
 
@@ -287,7 +287,7 @@ def test_shadow_rays_against_an_independent_sampling():
 def test_shading_with_shadows_is_a_function_of_the_point():
     """The same surface points reached through two cameras get the same shading (lights, point
     lights, soft shadows), exactly; and the shadows do darken some of them."""
-    from mvsgeom.camera import look_at
+    from mvsgeom.core.camera import look_at
     from mvsgeom.synthetic.photo_style import lambert_shading
     from mvsgeom.synthetic.render import Box, Hits, Sphere, cast_rays
 

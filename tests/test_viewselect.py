@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from mvsgeom import depth_ranges_from_points, view_selection_scores
-from mvsgeom.checks import ShapeError
+from mvsgeom.core.checks import ShapeError
 
 
 def _look_at(center, target):

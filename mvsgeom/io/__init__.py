@@ -31,7 +31,7 @@ from typing import Any
 
 import torch
 
-from ..scene import Scene
+from ..core.scene import Scene
 from ._common import MissingExtraError, PathLike, SceneFormatError, read_image, write_png
 from .atomic import atomic_write, remove_stale_temporaries
 from .cameras import SceneCameras, rescale_file_intrinsics

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..disparity import usable
+from ..core.disparity import usable
 
 __all__ = [
     "SceneFormatError",

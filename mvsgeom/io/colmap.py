@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from kornia.geometry.conversions import quaternion_to_rotation_matrix
 
-from ..scene import Scene
+from ..core.scene import Scene
 from ._common import PathLike, SceneFormatError, as_tensor, check_matrix, parse_numbers, read_image
 from ._common import read_text_lines, resolve_views, stack_images
 from .cameras import SceneCameras

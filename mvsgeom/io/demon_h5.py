@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..camera import pixel_rays
-from ..scene import Scene
+from ..core.camera import pixel_rays
+from ..core.scene import Scene
 from ._common import (
     PathLike,
     SceneFormatError,

@@ -23,8 +23,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..scene import Scene
-from ..viewselect import view_selection_scores_from_depth
+from ..core.scene import Scene
+from ..core.viewselect import view_selection_scores_from_depth
 from ._common import PathLike, SceneFormatError, as_tensor, check_pose, clean_depth, parse_numbers
 from ._common import read_image, read_intrinsics_file, read_text_lines, resolve_views, stack_images
 from .cameras import SceneCameras

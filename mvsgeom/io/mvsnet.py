@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..scene import Scene
+from ..core.scene import Scene
 from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, find_image
 from ._common import (
     parse_numbers,

@@ -31,7 +31,7 @@ import os
 import numpy as np
 import torch
 
-from ..checks import ShapeError
+from ..core.checks import ShapeError
 from .atomic import atomic_write
 
 __all__ = ["write_ply", "read_ply", "PLYError"]

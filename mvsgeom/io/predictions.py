@@ -18,9 +18,9 @@ import json
 
 import torch
 
-from ..fusion import FusedCloud, fuse_depth_maps
-from ..scene import Scene
-from ..splat import splat_points
+from ..core.fusion import FusedCloud, fuse_depth_maps
+from ..core.scene import Scene
+from ..core.splat import splat_points
 from ._common import PathLike, write_png
 from .atomic import atomic_write
 from .pfm import read_pfm, write_pfm

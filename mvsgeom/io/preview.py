@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..disparity import usable
-from ..scene import Scene
+from ..core.disparity import usable
+from ..core.scene import Scene
 
 __all__ = ["colorize", "error_map", "to_uint8", "tile_grid", "depth_panel", "preview_panel"]
 
@@ -102,7 +102,7 @@ def depth_panel(
     """
     from PIL import Image, ImageDraw
 
-    from ..disparity import depth_to_disparity
+    from ..core.disparity import depth_to_disparity
 
     titles = ["reference", "GT inverse depth", "prediction", "|pred - gt| / gt (0..30%)"]
     tiles = []

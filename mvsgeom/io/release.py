@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..scene import Scene
+from ..core.scene import Scene
 from ._common import (
     PathLike,
     SceneFormatError,

@@ -32,9 +32,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..camera import scale_intrinsics
-from ..disparity import depth_to_disparity
-from ..viewselect import depth_ranges_from_points, view_selection_scores
+from ..core.camera import scale_intrinsics
+from ..core.disparity import depth_to_disparity
+from ..core.viewselect import depth_ranges_from_points, view_selection_scores
 from ._common import MissingExtraError, PathLike
 from .colmap import check_colmap_model
 from .middlebury import find_middlebury_par, read_middlebury_par_cameras

@@ -16,7 +16,7 @@ import dataclasses
 
 import torch
 
-from ..scene import Scene
+from ..core.scene import Scene
 
 __all__ = ["PhotometricAugment", "photometric_augment", "standardize_images"]
 

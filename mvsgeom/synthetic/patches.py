@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import torch
 
-from ..camera import look_at as _look_at
+from ..core.camera import look_at as _look_at
 from .render import Plane, cast_rays
 
 __all__ = ["Patch", "look_at", "as_plane", "render", "default_scene", "plane_distance"]

@@ -17,7 +17,7 @@ each separately:
   the DeMoN / SUN3D / RGB-D video pairs), ``"eth3d"`` (wide baselines looking at a common target,
   ETH3D-like photo collections) or ``"default"`` (the renderer's own), or ``"mixed"``;
 * a depth scale range (the room's units times a log-uniform factor: depths ~0.5 to ~100);
-* plane ranges the way test-time protocols draw them (:func:`protocol_ranges`, ``mvsgeom.ranges``):
+* plane ranges the way test-time protocols draw them (:func:`protocol_ranges`, ``mvsgeom.core.ranges``):
   ``"eth3d_sparse"`` from sparse points seen in each view (1st / 99th percentile, padded by
   1.333), ``"demon_gt"`` from GT percentiles (10th / 90th, padded by 1.3), or ``"mixed"``.
 
@@ -37,8 +37,8 @@ import numpy as np
 import torch
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
-from ..camera import look_at, pixel_rays
-from ..ranges import range_from_gt_percentiles, range_from_sparse_points
+from ..core.camera import look_at, pixel_rays
+from ..core.ranges import range_from_gt_percentiles, range_from_sparse_points
 from .photos import PhotoBank
 from .render import Hits, occluded
 from .sensor import SensorEffects
@@ -472,7 +472,7 @@ def protocol_ranges(
     cam_T_world: torch.Tensor,
     num_points: int,
 ):
-    """Plane ranges ``(V, 2)`` of every view drawn by a test-time protocol (``mvsgeom.ranges``).
+    """Plane ranges ``(V, 2)`` of every view drawn by a test-time protocol (``mvsgeom.core.ranges``).
 
     ``"demon_gt"``: ``range_from_gt_percentiles`` of each view's depth. ``"eth3d_sparse"``:
     ``num_points`` pixels drawn uniformly over all views become world points (the GT depth

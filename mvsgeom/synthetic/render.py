@@ -16,7 +16,7 @@ import math
 
 import torch
 
-from ..camera import pixel_rays
+from ..core.camera import pixel_rays
 
 __all__ = ["Sphere", "Box", "Plane", "Hits", "cast_rays", "occluded", "footprint_covariance"]
 

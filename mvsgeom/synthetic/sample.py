@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..checks import check_memory
-from ..fusion import fuse_depth_maps
+from ..core.checks import check_memory
+from ..core.fusion import fuse_depth_maps
 from ..io import write_mvsnet, write_ply
 from .scenes import render_memory, synthetic_scene
 

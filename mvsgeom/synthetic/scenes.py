@@ -35,11 +35,11 @@ import torch
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix, quaternion_to_rotation_matrix
 from kornia.geometry.linalg import inverse_transformation
 
-from ..camera import look_at
-from ..checks import check_memory
+from ..core.camera import look_at
+from ..core.checks import check_memory
 
 from .render import Box, Sphere, cast_rays, footprint_covariance
-from ..scene import Scene
+from ..core.scene import Scene
 from .photo_style import (
     PLANE_CHOICES,
     RIG_P,

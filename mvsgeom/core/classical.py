@@ -4,7 +4,7 @@ Pipeline for view 0 (the reference), at ``scale`` times the input resolution:
 
 1. grey images, standardised per image; intrinsics by :func:`mvsgeom.scale_intrinsics`;
 2. per source view, a plane sweep of the source onto the reference's planes (the core
-   projection of :mod:`mvsgeom.projection`, a no-gradient variant of
+   projection of :mod:`mvsgeom.core.projection`, a no-gradient variant of
    :func:`mvsgeom.plane_sweep`) and a ``window x window`` ZNCC cost ``1 - ZNCC`` from
    box-filtered window statistics of the swept volume (integral images); a voxel that a
    source does not see costs 1 (an uncorrelated match);

@@ -2,7 +2,7 @@
 
 Convention:
     Every view in turn is the reference. A reference pixel ``u`` with depth ``z`` is projected
-    into each other view ``s`` (the projection of :mod:`mvsgeom.projection`) and a source
+    into each other view ``s`` (the projection of :mod:`mvsgeom.core.projection`) and a source
     point is reprojected into the reference: with ``mode="nearest"`` (default) the point of
     the source pixel nearest to the projection (its centre at its depth: the source map
     rescaled into the reference camera, paper Eq. 3, sampled there); with
@@ -316,7 +316,7 @@ def _fuse_reference(r, disp, valid, K, cam_T_world, reproj_px, rel_depth, mode):
 def _nearest_index(xy, ok, H, W):
     """Flat index ``(S, P)`` of the pixel nearest to ``xy (S, P, 2)`` and whether it is usable.
 
-    The same rounding (half to even) and bounds as :func:`mvsgeom._sampling.sample` with
+    The same rounding (half to even) and bounds as :func:`mvsgeom.core._sampling.sample` with
     ``mode="nearest"``; unusable entries point at pixel 0.
     """
     inside = ok & in_bounds(xy, H, W, "nearest")

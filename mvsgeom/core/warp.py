@@ -87,7 +87,7 @@ def rescale_disparity(
 
     For a source pixel ``u_s`` with disparity ``d_s``, the 3-D point it sees has reference
     disparity ``d_s / h'_z`` with ``h' = K_ref R' K_src^-1 u_s + d_s K_ref t'`` and
-    ``[R' | t'] = ref_T_src``: the projection of :mod:`mvsgeom.projection` with the roles of
+    ``[R' | t'] = ref_T_src``: the projection of :mod:`mvsgeom.core.projection` with the roles of
     the cameras swapped (the paper's ``(u^T, 1)^T`` read as ``(x, y, 1, d_s)``).
 
     Args:

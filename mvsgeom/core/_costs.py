@@ -1,4 +1,4 @@
-"""Plane-sweep matching costs and semi-global cost aggregation for :mod:`mvsgeom.classical` (private).
+"""Plane-sweep matching costs and semi-global cost aggregation for :mod:`mvsgeom.core.classical` (private).
 
 Layouts: a cost volume here is ``(D, H, W)`` (one reference image, no batch), costs lower
 is better. Window sums use integral images (two cumulative sums), which costs the same for
@@ -48,8 +48,8 @@ def box_sum(x: torch.Tensor, radius: int) -> torch.Tensor:
 class GreySweep:
     """:func:`mvsgeom.plane_sweep` of one source image, with ``A u`` and ``b`` computed once.
 
-    The geometry and the sampling are the core's (:func:`mvsgeom.projection.ray_terms`,
-    :func:`mvsgeom.projection.project_planes`, :func:`mvsgeom._sampling.sample`), so masks
+    The geometry and the sampling are the core's (:func:`mvsgeom.core.projection.ray_terms`,
+    :func:`mvsgeom.core.projection.project_planes`, :func:`mvsgeom.core._sampling.sample`), so masks
     and values equal :func:`mvsgeom.plane_sweep`'s; the tests pin it to it.
     """
 

@@ -1,4 +1,4 @@
-"""A batch of scenes: ``collate_scenes`` stacks :class:`~mvsgeom.scene.Scene` s into ``(B, V, ...)``."""
+"""A batch of scenes: ``collate_scenes`` stacks :class:`~mvsgeom.core.scene.Scene` s into ``(B, V, ...)``."""
 
 from __future__ import annotations
 

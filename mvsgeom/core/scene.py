@@ -7,7 +7,7 @@ Convention:
     * ``cam_T_world (V, 4, 4)`` world to camera, OpenCV axes (x right, y down, z forward);
     * ``depth (V, 1, H, W)`` z along each camera's optical axis, ``0`` = unknown;
     * ``disparity_range (V, 2)`` the plane range ``(d_min, d_max)`` in inverse depth of each
-      view, as a plane protocol (``mvsgeom.ranges``) or the file gave it;
+      view, as a plane protocol (``mvsgeom.core.ranges``) or the file gave it;
     * view 0 is the reference wherever a scene is a training / evaluation sample.
 """
 

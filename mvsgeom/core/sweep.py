@@ -26,8 +26,8 @@ def plane_sweep(
     """Warp source features onto the reference camera's planes of constant disparity.
 
     For every reference pixel ``u`` and plane ``d_i`` the output holds
-    ``src(pi_src(u, d_i))`` (see :mod:`mvsgeom.projection`), sampled bilinearly with
-    integer pixel centres (the bounds and sampling rules of :mod:`mvsgeom.warp`). One
+    ``src(pi_src(u, d_i))`` (see :mod:`mvsgeom.core.projection`), sampled bilinearly with
+    integer pixel centres (the bounds and sampling rules of :mod:`mvsgeom.core.warp`). One
     ``grid_sample`` call per chunk writes straight into the ``(B, C, D, H, W)`` layout, so
     nothing is permuted or copied afterwards.
 
