@@ -1,19 +1,26 @@
 """atvsnet: A-TVSNet (attentional aggregation of two-view stereo networks) on mvsgeom.
 
-One model for two and for many views (``ATVSNet``, configured by ``ATVSNetConfig``), its modules,
-the paper's loss, stage-2 freezing helpers, and ``atvsnet.data`` (datasets over ``mvsgeom.Scene``).
+Layers, each importing only those below it: ``atvsnet.cli`` (the command line) >
+``atvsnet.pipelines`` (train, evaluate, predict, adapt, reconstruct, ...: plain functions) >
+``atvsnet.nn`` (the network of the paper) > mvsgeom. The network's names are re-exported here.
 """
 
-from atvsnet import precision, threads
-from atvsnet.aggregation import AttentionalAggregation
-from atvsnet.config import ATVSNetConfig
-from atvsnet.features import FeatureExtractor
-from atvsnet.freeze import aggregation_parameters, freeze_two_view, unfreeze
-from atvsnet.loss import atvsnet_loss, masked_l1
-from atvsnet.model import ATVSNet, ATVSNetOutput
-from atvsnet.refinement import Refinement
-from atvsnet.regularization import CostRegularization
-from atvsnet.checkpoint import load_pretrained
+from atvsnet.nn import (
+    ATVSNet,
+    ATVSNetConfig,
+    ATVSNetOutput,
+    AttentionalAggregation,
+    CostRegularization,
+    FeatureExtractor,
+    Refinement,
+    aggregation_parameters,
+    atvsnet_loss,
+    freeze_two_view,
+    masked_l1,
+    unfreeze,
+)
+from atvsnet.pipelines import precision, threads
+from atvsnet.pipelines.checkpoint import load_pretrained
 
 __version__ = "0.1.0"
 

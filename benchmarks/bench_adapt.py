@@ -4,14 +4,14 @@
         --demon-pairs ../shared/data/demon-pairs
 
 Per scene: the shipped model's metrics (``mvsgeom.depth_metrics`` at the input size, every view
-with ground truth once the reference, as ``atvsnet evaluate``), then ``atvsnet.adapt.adapt_scene``
+with ground truth once the reference, as ``atvsnet evaluate``), then ``atvsnet.pipelines.adapt.adapt_scene``
 with the given budget (the loss never sees the ground truth), then the adapted model's metrics,
 the time taken and the self-supervised loss at the first / last step. Scenes: the demon pairs
 (``--planes demon_gt``, network at 96x128) and the Middlebury Motorcycle pair (its camera range:
 pixel disparities 0..64, network at 128x192).
 
 ``--synthetic N`` runs the same protocol on the first N synthetic test scenes instead
-(``atvsnet.data.open_source("synthetic:test")``, the shipped model's training options:
+(``atvsnet.pipelines.data.open_source("synthetic:test")``, the shipped model's training options:
 ``natural_textures=0``, 64x96 = the network size, ``--synthetic-views`` views, planes ``camera``)
 and prints the worst relative L1_rel change. ``--curve SCENE`` records, after every step of
 that one scene's adaptation, the current model's metrics (the loss still never sees them) and
@@ -34,12 +34,12 @@ from pathlib import Path
 import torch
 
 import mvsgeom
-from atvsnet.adapt import adapt_scene
+from atvsnet.pipelines.adapt import adapt_scene
 from mvsgeom.io import read_middlebury_motorcycle, read_scene
-from atvsnet.predict import predict_scene
+from atvsnet.pipelines.predict import predict_scene
 from mvsgeom import select_nearest
-from atvsnet.checkpoint import load_model, load_pretrained
-from atvsnet.data import open_source, parse_size
+from atvsnet.pipelines.checkpoint import load_model, load_pretrained
+from atvsnet.pipelines.data import open_source, parse_size
 
 ROOT = Path(__file__).resolve().parents[1]
 KEYS = ("L1_rel", "inlier_3", "inlier_10")
@@ -156,7 +156,7 @@ def main() -> None:
         type=json.loads,
         default=None,
         metavar="JSON",
-        help='atvsnet.adapt.adapt_scene options, e.g. \'{"outlier_percentile": 90, "prior_weight": 0.3}\'',
+        help='atvsnet.pipelines.adapt.adapt_scene options, e.g. \'{"outlier_percentile": 90, "prior_weight": 0.3}\'',
     )
     ap.add_argument(
         "--synthetic-ids",

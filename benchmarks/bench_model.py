@@ -30,10 +30,10 @@ sys.path.insert(0, os.path.dirname(__file__))
 import _util  # noqa: E402
 
 import mvsgeom  # noqa: E402
-from atvsnet.config import ATVSNetConfig  # noqa: E402
-from atvsnet.loss import atvsnet_loss  # noqa: E402
-from atvsnet.model import ATVSNet  # noqa: E402
-from atvsnet.precision import autocast  # noqa: E402
+from atvsnet.nn.config import ATVSNetConfig  # noqa: E402
+from atvsnet.nn.loss import atvsnet_loss  # noqa: E402
+from atvsnet.nn.model import ATVSNet  # noqa: E402
+from atvsnet.pipelines.precision import autocast  # noqa: E402
 
 GiB = 1024**3
 MMAP_THRESHOLD = str(256 * 1024)

@@ -25,7 +25,7 @@ Data sets (columns of the run; one table each):
 * the Middlebury 2014 *Motorcycle* pair scikit-image ships, if a reader is importable (left view
   the reference; the right one has no GT), else the row is skipped with the reason;
 * ``hololens-dev`` / ``hololens-test``: the shared HoloLens walk (``--hololens``), the frames of
-  ``atvsnet.evaluate.HOLOLENS_SPLITS``, every ``--every``-th frame the reference, its source the
+  ``atvsnet.pipelines.evaluate.HOLOLENS_SPLITS``, every ``--every``-th frame the reference, its source the
   best-scoring frame of the same part (``mvsgeom.view_selection_scores_from_depth``), V = 2, the
   sensor depth the GT. Its ``camera`` range is the reader's: the frame's sensor-depth 1 % / 99 %
   quantiles times 0.75 / 1.25.
@@ -66,11 +66,16 @@ import torch
 
 import mvsgeom
 from atvsnet import weights
-from atvsnet.checkpoint import load_checkpoint, load_model, load_pretrained, training_planes
-from atvsnet.evaluate import HOLOLENS_SPLITS, TABLE, median_depth
-from atvsnet.data import network_size, open_source, parse_size
-from atvsnet.model import ATVSNet
-from atvsnet.predict import predict_scene
+from atvsnet.pipelines.checkpoint import (
+    load_checkpoint,
+    load_model,
+    load_pretrained,
+    training_planes,
+)
+from atvsnet.pipelines.evaluate import HOLOLENS_SPLITS, TABLE, median_depth
+from atvsnet.pipelines.data import network_size, open_source, parse_size
+from atvsnet.nn.model import ATVSNet
+from atvsnet.pipelines.predict import predict_scene
 from mvsgeom import planes_from_range, select_nearest, with_plane_range
 from mvsgeom.io import read_hololens_cameras, read_middlebury_motorcycle, read_scene
 

@@ -72,10 +72,10 @@ def _sync(dev: torch.device) -> None:
 
 
 def train_steps(steps: int, dev: torch.device, size=(256, 384, 64)) -> str:
-    from atvsnet.config import ATVSNetConfig
-    from atvsnet.loss import atvsnet_loss
-    from atvsnet.model import ATVSNet
-    from atvsnet.precision import autocast, describe
+    from atvsnet.nn.config import ATVSNetConfig
+    from atvsnet.nn.loss import atvsnet_loss
+    from atvsnet.nn.model import ATVSNet
+    from atvsnet.pipelines.precision import autocast, describe
     from bench_model import make_inputs
 
     torch.manual_seed(0)
@@ -111,9 +111,9 @@ def train_steps(steps: int, dev: torch.device, size=(256, 384, 64)) -> str:
 
 
 def paper_inference(dev: torch.device, size=(640, 960, 128)) -> list[tuple[str, str]]:
-    from atvsnet.config import ATVSNetConfig
-    from atvsnet.model import ATVSNet
-    from atvsnet.precision import autocast, describe
+    from atvsnet.nn.config import ATVSNetConfig
+    from atvsnet.nn.model import ATVSNet
+    from atvsnet.pipelines.precision import autocast, describe
     from bench_model import make_inputs
 
     torch.manual_seed(0)

@@ -58,6 +58,6 @@ if [[ $what == all || $what == ft2 ]]; then  # re-fit AAM1 + AAM2 to the fine-tu
       --batch-size 2 --size 256x320 "${COMMON[@]}" --out "$RUNS/ft2-256x320"
 fi
 if [[ $what == all || $what == export ]]; then  # the inference part only (config, weights, options)
-  run "$PY" -c "from atvsnet.checkpoint import export_weights; \
+  run "$PY" -c "from atvsnet.pipelines.checkpoint import export_weights; \
 export_weights('$RUNS/ft2-256x320', '$RUNS/small-real.pt')"
 fi

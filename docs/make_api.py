@@ -12,7 +12,7 @@ import inspect
 import sys
 from pathlib import Path
 
-PACKAGES = ("mvsgeom", "mvsgeom.io", "mvsgeom.synthetic", "atvsnet", "atvsnet.data")
+PACKAGES = ("mvsgeom", "mvsgeom.io", "mvsgeom.synthetic", "atvsnet", "atvsnet.pipelines.data")
 HEADER = """# API
 
 Every public name, importable from its package. Generated from the docstrings by

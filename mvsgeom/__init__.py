@@ -7,15 +7,29 @@ pixels with integer pixel centres, extrinsics ``cam_T_world`` (world to camera, 
 
 Subpackages: ``mvsgeom.io`` (file formats, ``read_scene``), ``mvsgeom.synthetic`` (the renderer,
 ``synthetic_scene``), ``mvsgeom.testing`` (hypothesis strategies). The core never imports them.
+
+Validation: every op checks its inputs' shapes, dtypes and devices, and the values that would make
+it silently wrong (non-pinhole ``K``, non-rigid poses), naming the argument. The value checks cost
+a host synchronisation each; ``mvsgeom.checks`` turns them off (``MVSGEOM_CHECKS=0``, or
+``with mvsgeom.checks.disabled(): ...``) where the inputs were validated once already.
 """
 
-from .core.checks import ShapeError, check_choice, check_intrinsics, check_rigid, check_shapes
+from .core import checks
+from .core.checks import (
+    DTypeError,
+    ShapeError,
+    check_choice,
+    check_intrinsics,
+    check_planes,
+    check_rigid,
+    check_shapes,
+)
 from .core.batch import SceneBatch, collate_scenes
 from .core.camera import look_at, pixel_rays, relative_pose, scale_intrinsics
 from .core.align import Similarity, similarity_align
 from .core.classical import NAIVE_ZNCC, classical_mvs
 from .core.consistency import geometric_cost_volume, geometric_error, photometric_error
-from .core.disparity import depth_to_disparity, usable
+from .core.disparity import depth_to_disparity, usable, valid_planes
 from .core.fusion import FUSION_PRESETS, FusedCloud, fuse_depth_maps
 from .core.hull import visual_hull
 from .core.metrics import METRIC_NAMES, depth_metrics
@@ -53,16 +67,20 @@ from .core.warp import rescale_disparity, warp_by_disparity
 __version__ = "0.1.0"
 
 __all__ = [
+    "checks",
     "ShapeError",
+    "DTypeError",
     "check_shapes",
     "check_choice",
     "check_intrinsics",
     "check_rigid",
+    "check_planes",
     "Scene",
     "SceneBatch",
     "collate_scenes",
     "depth_to_disparity",
     "usable",
+    "valid_planes",
     "relative_pose",
     "scale_intrinsics",
     "look_at",

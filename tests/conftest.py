@@ -52,8 +52,8 @@ settings.load_profile(
     os.environ.get("HYPOTHESIS_PROFILE", "ci" if os.environ.get("CI") else "default")
 )
 
-# torch threads: the cores available to this process divided among the xdist workers (atvsnet.threads)
-from atvsnet.threads import set_threads  # noqa: E402
+# torch threads: the cores available to this process divided among the xdist workers (atvsnet.pipelines.threads)
+from atvsnet.pipelines.threads import set_threads  # noqa: E402
 
 set_threads()
 

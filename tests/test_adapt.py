@@ -1,4 +1,4 @@
-"""Test-time adaptation (atvsnet.adapt) and its command line (atvsnet adapt, predict --adapt)."""
+"""Test-time adaptation (atvsnet.pipelines.adapt) and its command line (atvsnet adapt, predict --adapt)."""
 
 from __future__ import annotations
 
@@ -11,14 +11,14 @@ import pytest
 import torch
 from mvsgeom import self_supervised_loss
 
-from atvsnet.adapt import adapt_scene, adaptable_parameters
-from atvsnet.checkpoint import FORMAT, config_to_dict, load_model, save_atomic
+from atvsnet.pipelines.adapt import adapt_scene, adaptable_parameters
+from atvsnet.pipelines.checkpoint import FORMAT, config_to_dict, load_model, save_atomic
 from atvsnet.cli import main
-from atvsnet.config import ATVSNetConfig
-from atvsnet.data import collate
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.pipelines.data import collate
 from mvsgeom.io import read_pfm
 from mvsgeom.synthetic import synthetic_scene
-from atvsnet.model import ATVSNet
+from atvsnet.nn.model import ATVSNet
 
 
 @pytest.fixture(scope="module")
@@ -259,10 +259,10 @@ def test_default_adaptation_keeps_a_synthetic_scene_the_model_gets_right():
     loss's geometric-consistency term on (weight 0.5) 20 steps made its L1_rel 16 % worse; the
     default (``ADAPT_LOSS``, the term off) must not worsen it by more than 2 %."""
     import mvsgeom
-    from atvsnet.adapt import ADAPT_LOSS
-    from atvsnet.checkpoint import load_pretrained
-    from atvsnet.data import open_source
-    from atvsnet.predict import predict_scene
+    from atvsnet.pipelines.adapt import ADAPT_LOSS
+    from atvsnet.pipelines.checkpoint import load_pretrained
+    from atvsnet.pipelines.data import open_source
+    from atvsnet.pipelines.predict import predict_scene
 
     shipped = load_pretrained()
     scene = open_source(
@@ -309,7 +309,7 @@ def test_pseudo_labels_are_classical_depth_where_it_is_consistent(seed):
     """The label is classical_mvs's estimate where the left-right check keeps it: many pixels, and
     clearly better ones than those it drops (median relative depth error at most 3/4 of theirs)."""
     import mvsgeom
-    from atvsnet.adapt import pseudo_disparity
+    from atvsnet.pipelines.adapt import pseudo_disparity
     from mvsgeom import planes_from_range, with_plane_range
 
     s = with_plane_range(synthetic_scene(seed, views=2, height=96, width=128), "camera")
@@ -327,7 +327,7 @@ def test_pseudo_labels_are_classical_depth_where_it_is_consistent(seed):
 
 
 def test_pseudo_label_term_pulls_towards_the_label(model, scene):
-    from atvsnet.adapt import pseudo_disparity
+    from atvsnet.pipelines.adapt import pseudo_disparity
     from mvsgeom import resize_scene, with_plane_range
 
     sample = with_plane_range(scene, "camera")
@@ -343,7 +343,7 @@ def test_pseudo_label_term_pulls_towards_the_label(model, scene):
 
 @pytest.mark.parametrize("lr", [1e30, 1e12])
 def test_divergence_stops_and_keeps_the_last_finite_weights(model, scene, lr):
-    from atvsnet.adapt import AdaptDiverged
+    from atvsnet.pipelines.adapt import AdaptDiverged
 
     with pytest.raises(AdaptDiverged, match="diverged at step") as e:
         adapt_scene(model, scene, steps=20, num_planes=8, lr=lr, progress=False)
@@ -352,7 +352,7 @@ def test_divergence_stops_and_keeps_the_last_finite_weights(model, scene, lr):
 
 
 def test_non_finite_images_do_not_leave_non_finite_weights(model, scene):
-    from atvsnet.adapt import AdaptDiverged
+    from atvsnet.pipelines.adapt import AdaptDiverged
 
     images = scene.images.clone()
     images[1, :, 3, 4] = float("nan")
@@ -381,7 +381,7 @@ def test_bad_numbers_are_named(model, scene, kw, match):
 
 def test_cli_adapt_precision_fp32_runs_in_float32(checkpoint, scene_dir, tmp_path, monkeypatch):
     """``adapt --precision fp32``: no autocast in adaptation nor in the prediction after it."""
-    import atvsnet.precision as precision
+    import atvsnet.pipelines.precision as precision
 
     seen = []
     real = precision.resolve

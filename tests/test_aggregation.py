@@ -8,7 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from atvsnet.aggregation import AttentionalAggregation
+from atvsnet.nn.aggregation import AttentionalAggregation
 
 KINDS = ("aam", "attsets", "mean")
 

@@ -6,11 +6,11 @@ from __future__ import annotations
 import pytest
 import torch
 
-from atvsnet.checkpoint import load_pretrained
-from atvsnet.evaluate import evaluate
-from atvsnet.model import ATVSNet
+from atvsnet.pipelines.checkpoint import load_pretrained
+from atvsnet.pipelines.evaluate import evaluate
+from atvsnet.nn.model import ATVSNet
 from conftest import load_benchmark
-from atvsnet.data import open_source
+from atvsnet.pipelines.data import open_source
 
 
 @pytest.fixture(scope="module")

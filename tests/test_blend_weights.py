@@ -1,4 +1,4 @@
-"""benchmarks/blend_weights.py: the blend of two checkpoints is the weighted mean of their tensors."""
+"""atvsnet/pipelines/blend.py: the blend of two checkpoints is the weighted mean of their tensors."""
 
 from __future__ import annotations
 
@@ -7,15 +7,11 @@ import dataclasses
 import pytest
 import torch
 
-from atvsnet.checkpoint import load_model, save_weights
-from atvsnet.config import ATVSNetConfig
-from atvsnet.model import ATVSNet
-from conftest import load_benchmark
-
-
-@pytest.fixture(scope="module")
-def tool():
-    return load_benchmark("blend_weights")
+from atvsnet.cli import main
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.model import ATVSNet
+from atvsnet.pipelines.blend import blend, blend_checkpoints
+from atvsnet.pipelines.checkpoint import load_model, save_weights
 
 
 def _weights(tmp_path, seed, name, config=None):
@@ -26,13 +22,13 @@ def _weights(tmp_path, seed, name, config=None):
     )
 
 
-def test_blend_is_the_weighted_mean_and_its_ends_are_the_inputs(tool, tmp_path):
+def test_blend_is_the_weighted_mean_and_its_ends_are_the_inputs(tmp_path):
     a, pa = _weights(tmp_path, 1, "a.pt")
     b, pb = _weights(tmp_path, 2, "b.pt")
     for t in (0.0, 0.3, 1.0):
         out = tmp_path / f"blend{t}.pt"
         assert (
-            tool.main([str(pa), str(pb), "--t", str(t), "--out", str(out), "--max-side", "320"])
+            main(["blend", str(pa), str(pb), "--t", str(t), "--out", str(out), "--max-side", "320"])
             == 0
         )
         model, config, ckpt = load_model(out)
@@ -46,14 +42,15 @@ def test_blend_is_the_weighted_mean_and_its_ends_are_the_inputs(tool, tmp_path):
                 assert torch.equal(v, want), k  # the ends are the inputs bit for bit
 
 
-def test_blend_refuses_other_networks_and_bad_weights(tool, tmp_path, capsys):
+def test_blend_refuses_other_networks_and_bad_weights(tmp_path, capsys):
     _, pa = _weights(tmp_path, 1, "a.pt")
     _, pc = _weights(tmp_path, 3, "c.pt", dataclasses.replace(ATVSNetConfig.tiny(), crm_channels=6))
-    with pytest.raises(SystemExit):
-        tool.main([str(pa), str(pc), "--t", "0.5", "--out", str(tmp_path / "x.pt")])
+    assert main(["blend", str(pa), str(pc), "--t", "0.5", "--out", str(tmp_path / "x.pt")]) == 2
     assert "different configs" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="different configs"):
+        blend_checkpoints(pa, pc, t=0.5, out=tmp_path / "x.pt")
     with pytest.raises(ValueError, match="t: expected"):
-        tool.blend({}, {}, 1.5)
+        blend({}, {}, 1.5)
     with pytest.raises(ValueError, match="shapes"):
-        tool.blend({"w": torch.zeros(2)}, {"w": torch.zeros(3)}, 0.5)
+        blend({"w": torch.zeros(2)}, {"w": torch.zeros(3)}, 0.5)
     assert not (tmp_path / "x.pt").exists()

@@ -9,11 +9,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from atvsnet import checkpoint as ckpt_io
+from atvsnet.pipelines import checkpoint as ckpt_io
 from atvsnet import weights
 from atvsnet.cli import main
-from atvsnet.config import ATVSNetConfig
-from atvsnet.model import ATVSNet
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.model import ATVSNet
 
 
 class _Payload:
@@ -255,7 +255,7 @@ def test_export_keeps_the_weights_and_sets_max_side(tmp_path):
 
 
 def test_a_training_checkpoint_is_plain_data(tmp_path):
-    from atvsnet.train import TrainOptions, train
+    from atvsnet.pipelines.train import TrainOptions, train
 
     train(
         TrainOptions(

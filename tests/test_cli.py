@@ -13,7 +13,17 @@ import pytest
 
 from atvsnet.cli import build_parser, main
 
-COMMANDS = ["train", "evaluate", "predict", "adapt", "fuse", "demo", "reconstruct", "sample"]
+COMMANDS = [
+    "train",
+    "evaluate",
+    "predict",
+    "adapt",
+    "fuse",
+    "demo",
+    "reconstruct",
+    "sample",
+    "blend",
+]
 
 
 @pytest.mark.parametrize("command", COMMANDS)

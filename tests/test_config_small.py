@@ -8,10 +8,10 @@ import dataclasses
 import pytest
 import torch
 
-from atvsnet.config import ATVSNetConfig
-from atvsnet.loss import atvsnet_loss
-from atvsnet.model import ATVSNet
-from atvsnet.options import CONFIGS, TrainOptions, build_config
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.loss import atvsnet_loss
+from atvsnet.nn.model import ATVSNet
+from atvsnet.pipelines.options import CONFIGS, TrainOptions, build_config
 from tests.test_model import make_inputs
 
 SIZES = (

@@ -8,7 +8,7 @@ import torch
 from torch.utils.data import DataLoader
 
 import mvsgeom
-from atvsnet.data import SceneDataset, SyntheticDataset, SyntheticStream, synthetic_seed
+from atvsnet.pipelines.data import SceneDataset, SyntheticDataset, SyntheticStream, synthetic_seed
 from mvsgeom import (
     PLANE_PROTOCOLS,
     CenterCrop,

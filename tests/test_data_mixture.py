@@ -1,5 +1,5 @@
 """Training on several sources at once: ``--data SPEC@W,...``, per-source reader options, and
-pseudo-labelled scenes (``atvsnet.data``)."""
+pseudo-labelled scenes (``atvsnet.pipelines.data``)."""
 
 from __future__ import annotations
 
@@ -10,8 +10,14 @@ import numpy as np
 import pytest
 import torch
 
-from atvsnet.data import PseudoLabelled, SceneDataset, mixture_choice, open_source, parse_mixture
-from atvsnet.options import TrainOptions
+from atvsnet.pipelines.data import (
+    PseudoLabelled,
+    SceneDataset,
+    mixture_choice,
+    open_source,
+    parse_mixture,
+)
+from atvsnet.pipelines.options import TrainOptions
 from mvsgeom import with_plane_range
 from mvsgeom.io import write_mvsnet
 from mvsgeom.synthetic import synthetic_scene
@@ -71,7 +77,7 @@ def test_pseudo_labels_are_classical_depth_cached_once(scene_dir, tmp_path):
 
 def test_train_mixes_sources_and_pseudo_labels(scene_dir, tmp_path):
     """Two steps of a three-source mixture: finite losses, pseudo-labels cached in the run folder."""
-    from atvsnet.train import train
+    from atvsnet.pipelines.train import train
 
     out = tmp_path / "run"
     spec = f"synthetic@1,mvsnet:{scene_dir}@1,pseudo:mvsnet:{scene_dir}@2"

@@ -13,7 +13,7 @@ import pytest
 import torch
 
 import mvsgeom
-from atvsnet.data import SceneDataset
+from atvsnet.pipelines.data import SceneDataset
 from mvsgeom.io import read_scene, write_mvsnet, write_release
 
 ROOT = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "demon-pairs"

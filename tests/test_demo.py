@@ -8,7 +8,7 @@ import json
 import pytest
 
 from atvsnet import weights
-from atvsnet.checkpoint import load_pretrained
+from atvsnet.pipelines.checkpoint import load_pretrained
 from atvsnet.cli import main
 
 

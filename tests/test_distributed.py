@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from atvsnet import checkpoint as ckpt_io
+from atvsnet.pipelines import checkpoint as ckpt_io
 
 
 def test_torchrun_two_cpu_processes(tmp_path):
@@ -113,11 +113,11 @@ def test_ddp_gets_gradients_in_the_parameters_strides(tmp_path):
     import torch
     import torch.distributed as dist
 
-    from atvsnet.config import ATVSNetConfig
-    from atvsnet.data import collate
-    from atvsnet.distributed import match_grad_strides
-    from atvsnet.loss import atvsnet_loss
-    from atvsnet.model import ATVSNet
+    from atvsnet.nn.config import ATVSNetConfig
+    from atvsnet.pipelines.data import collate
+    from atvsnet.pipelines.distributed import match_grad_strides
+    from atvsnet.nn.loss import atvsnet_loss
+    from atvsnet.nn.model import ATVSNet
     from mvsgeom.synthetic import synthetic_scene
 
     batch = collate(

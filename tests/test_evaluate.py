@@ -9,12 +9,12 @@ import pytest
 import torch
 
 import mvsgeom
-from atvsnet.checkpoint import FORMAT, config_to_dict, save_atomic
+from atvsnet.pipelines.checkpoint import FORMAT, config_to_dict, save_atomic
 from atvsnet.cli import main
-from atvsnet.config import ATVSNetConfig
-from atvsnet.evaluate import evaluate, median_depth
-from atvsnet.model import ATVSNet
-from atvsnet.data import open_source
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.pipelines.evaluate import evaluate, median_depth
+from atvsnet.nn.model import ATVSNet
+from atvsnet.pipelines.data import open_source
 
 KEYS = ["L1", "L1_inv", "L1_rel", "sc_inv", "inlier_1", "inlier_3", "inlier_5", "inlier_10"]
 SYNTH = ["--synthetic", "num_objects=1,2", "--synthetic", "natural_textures=0"]
@@ -78,7 +78,7 @@ def test_the_synthetic_split_does_not_depend_on_what_the_checkpoint_trained_on(
     checkpoint, tmp_path, capsys
 ):
     """Same weights, but trained (says the checkpoint) photo-style at 128x160: the same scenes, the same numbers."""
-    from atvsnet.checkpoint import load_checkpoint
+    from atvsnet.pipelines.checkpoint import load_checkpoint
 
     ckpt = load_checkpoint(checkpoint)
     other = tmp_path / "photo.pt"

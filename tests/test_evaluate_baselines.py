@@ -2,7 +2,7 @@
 
 import torch
 
-from atvsnet.evaluate import median_depth
+from atvsnet.pipelines.evaluate import median_depth
 
 
 def test_median_depth_is_the_median_of_the_valid_pixels():

@@ -1,12 +1,12 @@
-"""atvsnet.loss: masked L1 on disparity and the paper's Eq. 8 weights."""
+"""atvsnet.nn.loss: masked L1 on disparity and the paper's Eq. 8 weights."""
 
 from __future__ import annotations
 
 import pytest
 import torch
 
-from atvsnet.loss import REFINED_WEIGHT, STACK_WEIGHTS, atvsnet_loss, masked_l1
-from atvsnet.model import ATVSNetOutput
+from atvsnet.nn.loss import REFINED_WEIGHT, STACK_WEIGHTS, atvsnet_loss, masked_l1
+from atvsnet.nn.model import ATVSNetOutput
 
 
 def _output(disparity, stacks, *, requires_grad=False):

@@ -13,12 +13,12 @@ import pytest
 import torch
 
 import mvsgeom
-from atvsnet.config import ATVSNetConfig
-from atvsnet.freeze import aggregation_parameters, freeze_two_view, unfreeze
-from atvsnet.loss import atvsnet_loss
-from atvsnet.model import ATVSNet
-from atvsnet.refinement import Refinement
-from atvsnet.regularization import CostRegularization
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.freeze import aggregation_parameters, freeze_two_view, unfreeze
+from atvsnet.nn.loss import atvsnet_loss
+from atvsnet.nn.model import ATVSNet
+from atvsnet.nn.refinement import Refinement
+from atvsnet.nn.regularization import CostRegularization
 
 TINY = ATVSNetConfig.tiny()
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import pytest
 
-from atvsnet.config import ATVSNetConfig
-from atvsnet.model import ATVSNet
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.model import ATVSNet
 
 
 def conv(k: int, c_in: int, c_out: int) -> int:

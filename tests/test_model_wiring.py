@@ -18,8 +18,8 @@ import torch
 from scipy.spatial.transform import Rotation
 
 import mvsgeom
-from atvsnet.config import ATVSNetConfig
-from atvsnet.model import ATVSNet
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.model import ATVSNet
 
 V, H, W, D = 3, 64, 96, 8
 WRAPPED = (

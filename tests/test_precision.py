@@ -1,4 +1,4 @@
-"""atvsnet.precision (detection, resolution, autocast) and atvsnet.threads (defaults)."""
+"""atvsnet.pipelines.precision (detection, resolution, autocast) and atvsnet.pipelines.threads (defaults)."""
 
 from __future__ import annotations
 
@@ -6,10 +6,10 @@ import pytest
 import torch
 
 import mvsgeom
-from atvsnet import precision as P
-from atvsnet import threads as T
-from atvsnet.config import ATVSNetConfig
-from atvsnet.model import ATVSNet
+from atvsnet.pipelines import precision as P
+from atvsnet.pipelines import threads as T
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.model import ATVSNet
 
 
 def test_cpuinfo_flags_are_read_not_assumed():

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from atvsnet.checkpoint import FORMAT, config_to_dict, save_atomic
+from atvsnet.pipelines.checkpoint import FORMAT, config_to_dict, save_atomic
 from atvsnet.cli import main
-from atvsnet.config import ATVSNetConfig
-from atvsnet.model import ATVSNet
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.model import ATVSNet
 from conftest import DEMON_PAIRS
 
 
@@ -149,7 +149,7 @@ def test_the_configs_max_side_is_the_default_size_and_an_explicit_size_wins():
     multiples of 32; the prediction is the one at that explicit size, brought back to 96x128."""
     import dataclasses
 
-    from atvsnet.predict import predict_scene
+    from atvsnet.pipelines.predict import predict_scene
     from mvsgeom.synthetic import synthetic_scene
 
     scene = synthetic_scene(

@@ -21,6 +21,7 @@ import torch
 from kornia.geometry.linalg import inverse_transformation
 
 import mvsgeom
+import atvsnet.pipelines.sfm
 import mvsgeom.io
 from atvsnet.cli import main
 from mvsgeom.io import read_mvsnet_cameras
@@ -110,13 +111,13 @@ def test_photos_to_dense_cloud_acceptance(sample, sfm_run):
 @needs_textures
 def test_structure_from_motion_is_deterministic(sample, sfm_run, tmp_path):
     """Same photos, default seed and one thread: a second run writes a byte-identical model."""
-    mvsgeom.io.sfm_cameras(sample[0] / "photos", tmp_path / "sfm", progress=False)
+    atvsnet.pipelines.sfm.sfm_cameras(sample[0] / "photos", tmp_path / "sfm", progress=False)
     for f in ("cameras.bin", "images.bin", "points3D.bin"):
         assert (tmp_path / "sfm" / "best" / f).read_bytes() == (
             sfm_run / "sfm" / "best" / f
         ).read_bytes(), f
     with pytest.raises(ValueError, match="num_threads"):
-        mvsgeom.io.sfm_cameras(sample[0] / "photos", tmp_path / "other", num_threads=0)
+        atvsnet.pipelines.sfm.sfm_cameras(sample[0] / "photos", tmp_path / "other", num_threads=0)
 
 
 @needs_pycolmap
@@ -255,7 +256,7 @@ def test_cameras_from_an_mvsnet_scene_give_a_cloud_in_the_world_frame(small, tmp
 def test_torchrun_ranks_split_the_reference_views(small, tmp_path, monkeypatch):
     """WORLD_SIZE=2 without a process group (two sequential calls, rank 1 then rank 0): rank r
     computes views r, r + 2, ...; rank 0 fuses; every map is written once and none twice."""
-    from atvsnet.reconstruct import ReconstructOptions, reconstruct
+    from atvsnet.pipelines.reconstruct import ReconstructOptions, reconstruct
 
     out = tmp_path / "out"
     opts = ReconstructOptions(
@@ -290,7 +291,7 @@ def test_missing_pycolmap_names_the_extra(tmp_path, monkeypatch):
         Image.new("RGB", (32, 24)).save(photos / f"{i}.jpg")
     monkeypatch.setitem(sys.modules, "pycolmap", None)
     with pytest.raises(ImportError, match=r"mvsgeom-atvsnet\[sfm\]"):
-        from atvsnet.reconstruct import reconstruct
+        from atvsnet.pipelines.reconstruct import reconstruct
 
         reconstruct(photos, tmp_path / "out")
 
@@ -309,7 +310,7 @@ def test_bad_input_is_reported_before_any_work(tmp_path, capsys):
 
 def test_cli_defaults_are_the_options_defaults():
     from atvsnet.cli import build_parser
-    from atvsnet.reconstruct import ReconstructOptions
+    from atvsnet.pipelines.reconstruct import ReconstructOptions
 
     args = vars(build_parser().parse_args(["reconstruct", "photos", "--out", "out"]))
     d = {f.name: f.default for f in dataclasses.fields(ReconstructOptions)}
@@ -319,17 +320,17 @@ def test_cli_defaults_are_the_options_defaults():
 @needs_textures
 def test_adapt_fine_tunes_on_the_whole_scene_before_the_depth_maps(small, tmp_path, monkeypatch):
     """``--adapt STEPS`` adapts once on every view of the scene, and the maps come from the adapted copy."""
-    import atvsnet.adapt
+    import atvsnet.pipelines.adapt
     from mvsgeom.io import read_pfm
 
     seen = []
-    original = atvsnet.adapt.adapt_scene
+    original = atvsnet.pipelines.adapt.adapt_scene
 
     def spy(model, scene, **kw):
         seen.append((scene.num_views, kw["steps"]))
         return original(model, scene, **kw)
 
-    monkeypatch.setattr(atvsnet.adapt, "adapt_scene", spy)
+    monkeypatch.setattr(atvsnet.pipelines.adapt, "adapt_scene", spy)
     args = [
         "--cameras",
         str(small / "scene"),

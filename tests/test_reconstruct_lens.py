@@ -22,10 +22,11 @@ import torch.nn.functional as F
 from kornia.geometry.linalg import inverse_transformation
 
 import mvsgeom
+import atvsnet.pipelines.sfm
 import mvsgeom.io
-from atvsnet.reconstruct import ReconstructOptions, reconstruct
+from atvsnet.pipelines.reconstruct import ReconstructOptions, reconstruct
 from mvsgeom.synthetic import TextureBank, synthetic_scene
-from mvsgeom.synthetic.sample import SAMPLE_OPTIONS
+from atvsnet.pipelines.sample import SAMPLE_OPTIONS
 
 try:
     import pycolmap  # noqa: F401
@@ -258,7 +259,7 @@ def test_one_camera_per_physical_camera_and_exif_priors(tmp_path):
         exif = im.getexif()
         exif[0x0110] = "other"
         im.save(p, quality=95, exif=exif)
-    mvsgeom.io.sfm_cameras(tmp_path / "photos", tmp_path / "sfm", progress=False)
+    atvsnet.pipelines.sfm.sfm_cameras(tmp_path / "photos", tmp_path / "sfm", progress=False)
     cams = json.loads((tmp_path / "sfm" / "sfm.json").read_text())["report"]["cameras"]
     assert sorted(c["model_name"] for c in cams) == ["other", "renderer"] and [
         c["photos"] for c in cams

@@ -13,11 +13,14 @@ from pathlib import Path
 import pytest
 import torch
 
+import atvsnet.pipelines.sfm
 import mvsgeom.io
 from atvsnet.cli import main
-from mvsgeom.io import fuse_predictions, read_mvsnet, read_mvsnet_cameras, read_pfm
-from mvsgeom.io.predictions import prediction_record
-from mvsgeom.synthetic import TextureBank, write_sample
+from atvsnet.pipelines.predictions import fuse_predictions
+from mvsgeom.io import read_mvsnet, read_mvsnet_cameras, read_pfm
+from atvsnet.pipelines.predictions import prediction_record
+from atvsnet.pipelines.sample import write_sample
+from mvsgeom.synthetic import TextureBank
 
 try:
     import pycolmap
@@ -242,11 +245,11 @@ def test_bad_files_are_named_before_structure_from_motion(
         calls.append(kwargs.get("names"))
         raise RuntimeError("stop before structure from motion")
 
-    import atvsnet.reconstruct
+    import atvsnet.pipelines.reconstruct
 
-    monkeypatch.setattr(atvsnet.reconstruct, "photo_cameras", no_sfm)
+    monkeypatch.setattr(atvsnet.pipelines.reconstruct, "photo_cameras", no_sfm)
     with pytest.raises(RuntimeError, match="stop before"):
-        atvsnet.reconstruct.reconstruct(photos, tmp_path / "out")
+        atvsnet.pipelines.reconstruct.reconstruct(photos, tmp_path / "out")
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "skipped 3 file(s)" in err
     for name, why in bad.items():
@@ -276,7 +279,7 @@ def test_registered_none_says_what_was_tried(tmp_path):
         match=r"registered no images of the 3 photos tried \(flat0\.png, flat1\.png, "
         r"flat2\.png; SIMPLE_RADIAL.*features per photo: min 0.*colmap\.log",
     ):
-        mvsgeom.io.sfm_cameras(tmp_path, tmp_path / "work", progress=False)
+        atvsnet.pipelines.sfm.sfm_cameras(tmp_path, tmp_path / "work", progress=False)
 
 
 def test_cameras_with_bad_photos_skip_those_views(two_scenes, tmp_path):
@@ -445,12 +448,12 @@ def test_leftover_temporaries_of_a_killed_run_are_removed(two_scenes, tmp_path):
 
 
 def test_network_plane_rule_is_checked_before_any_work(tmp_path, monkeypatch, capsys):
-    import atvsnet.reconstruct
+    import atvsnet.pipelines.reconstruct
 
     def fail(*a, **k):
         raise AssertionError("structure from motion started")
 
-    monkeypatch.setattr(atvsnet.reconstruct, "photo_cameras", fail)
+    monkeypatch.setattr(atvsnet.pipelines.reconstruct, "photo_cameras", fail)
     assert (
         main(
             [
@@ -471,7 +474,7 @@ def test_network_plane_rule_is_checked_before_any_work(tmp_path, monkeypatch, ca
 
 
 def test_intrinsics_values_are_checked_before_any_work(tmp_path, capsys):
-    from mvsgeom.io.sfm import _colmap_params, _lens_model, parse_intrinsics
+    from atvsnet.pipelines.sfm import _colmap_params, _lens_model, parse_intrinsics
 
     k = tmp_path / "K.txt"
     k.write_text("1500 0 319.5\n0 1490 239.5\n0 0 1\n")

@@ -152,7 +152,7 @@ def test_turned_photos_are_refused_naming_the_photo(tmp_path, capsys):
 def _temple_with_cameras(tmp: Path, views: list[int], max_size: int) -> dict:
     """Classical maps; on the black background the sweep's textureless pixels need a confidence
     threshold (0.2 of the peak-ratio confidence) and 3 agreeing views."""
-    from atvsnet.reconstruct import ReconstructOptions, reconstruct
+    from atvsnet.pipelines.reconstruct import ReconstructOptions, reconstruct
 
     par = _subset_par(tmp / "cams", views)
     out = tmp / "out"
@@ -193,7 +193,7 @@ def test_temple_with_calibrated_cameras_more_views(tmp_path):
 @pytest.mark.slow
 @pytest.mark.skipif(not HAVE_PYCOLMAP, reason="structure from motion needs pycolmap")
 def test_temple_structure_from_motion_matches_the_calibration(tmp_path):
-    from mvsgeom.io import photo_cameras
+    from atvsnet.pipelines.sfm import photo_cameras
 
     views = list(range(0, 47, 2))
     cal = read_middlebury_par_cameras(ROOT, dtype=torch.float64)

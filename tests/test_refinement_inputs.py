@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from atvsnet.refinement import geometric_inputs
+from atvsnet.nn.refinement import geometric_inputs
 from mvsgeom import plane_span
 
 

@@ -7,9 +7,9 @@ import random
 import numpy as np
 import torch
 
-import atvsnet.train
-from atvsnet import checkpoint as ckpt_io
-from atvsnet.train import TrainOptions, train
+import atvsnet.pipelines.train
+from atvsnet.pipelines import checkpoint as ckpt_io
+from atvsnet.pipelines.train import TrainOptions, train
 
 FAST = dict(
     config="tiny",
@@ -26,13 +26,13 @@ FAST = dict(
 def test_resume_restores_the_saved_rng_states(tmp_path, monkeypatch):
     """The states right after the restore (before the data loader draws its seed) equal the saved."""
     restored = []
-    original = atvsnet.train._set_rng_state
+    original = atvsnet.pipelines.train._set_rng_state
 
     def spy(*args, **kwargs):
         original(*args, **kwargs)
         restored.append((torch.get_rng_state(), np.random.get_state(), random.getstate()))
 
-    monkeypatch.setattr(atvsnet.train, "_set_rng_state", spy)
+    monkeypatch.setattr(atvsnet.pipelines.train, "_set_rng_state", spy)
     out = tmp_path / "run"
     train(TrainOptions(**FAST, steps=1, out=str(out)))
     # the states in the checkpoint made distinct from anything a fresh run would seed
@@ -42,7 +42,7 @@ def test_resume_restores_the_saved_rng_states(tmp_path, monkeypatch):
     np.random.rand(3)  # a numpy state mid-stream
     random.seed(777)
     state["rng"] = [
-        atvsnet.train._rng_state(torch.device("cpu"))
+        atvsnet.pipelines.train._rng_state(torch.device("cpu"))
     ]  # the checkpoint's plain-data layout
     ckpt_io.save_atomic(state, out / ckpt_io.LAST)
     saved = ckpt_io.load_checkpoint(out / ckpt_io.LAST)["rng"][0]

@@ -16,8 +16,8 @@ import torch
 
 import mvsgeom
 import mvsgeom.io
-from atvsnet.config import ATVSNetConfig
-from atvsnet.model import ATVSNet
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.model import ATVSNet
 
 F64 = torch.float64
 NAN, INF = float("nan"), float("inf")
@@ -452,7 +452,7 @@ def test_atvsnet_items_do_not_influence_each_other_at_inference(norm):
 
 def test_batch_norm_still_uses_batch_statistics_in_training():
     """Training behaviour is unchanged: norm="batch" in train mode mixes the batch."""
-    from atvsnet._blocks import make_norm
+    from atvsnet.nn.blocks import make_norm
 
     norm = make_norm("batch", 4, dims=2, affine=False)
     x = torch.randn(3, 4, 5, 5)

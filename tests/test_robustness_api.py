@@ -15,9 +15,9 @@ import pytest
 import torch
 
 import mvsgeom
-from atvsnet.config import ATVSNetConfig
-import atvsnet.model
-from atvsnet.model import ATVSNet
+from atvsnet.nn.config import ATVSNetConfig
+import atvsnet.nn.model
+from atvsnet.nn.model import ATVSNet
 
 F64 = torch.float64
 NAN, INF = float("nan"), float("inf")
@@ -481,9 +481,11 @@ def test_atvsnet_refuses_planes_whose_volumes_exceed_the_machine_by_name():
 def test_inference_memory_is_a_lower_bound_of_the_cost_volume():
     """The estimate covers at least the concatenation volume the sweep builds: 2F float32 channels."""
     cfg = TINY
-    est = atvsnet.model.inference_memory(cfg, batch=2, views=3, height=64, width=96, num_planes=32)
+    est = atvsnet.nn.model.inference_memory(
+        cfg, batch=2, views=3, height=64, width=96, num_planes=32
+    )
     concat = 2 * 2 * cfg.feature_channels * 32 * 16 * 24 * 4
-    assert est >= concat and est == 2 * atvsnet.model.inference_memory(
+    assert est >= concat and est == 2 * atvsnet.nn.model.inference_memory(
         cfg, batch=1, views=3, height=64, width=96, num_planes=32
     )
 

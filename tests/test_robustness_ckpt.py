@@ -11,10 +11,10 @@ import pytest
 import torch
 
 import atvsnet
-from atvsnet import checkpoint as ckpt_io
+from atvsnet.pipelines import checkpoint as ckpt_io
 from atvsnet import weights
-from atvsnet.config import ATVSNetConfig
-from atvsnet.model import ATVSNet
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.model import ATVSNet
 
 CheckpointError = ckpt_io.CheckpointError
 

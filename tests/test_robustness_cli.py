@@ -17,11 +17,11 @@ from pathlib import Path
 import pytest
 import torch
 
-from atvsnet import checkpoint as ckpt_io
+from atvsnet.pipelines import checkpoint as ckpt_io
 from atvsnet.cli import main
-from atvsnet.rundir import LOCK, RunLockedError, lock_run
-from mvsgeom.io import MetricsError, keep_metrics, read_metrics
-from atvsnet.train import TrainOptions, train
+from atvsnet.pipelines.rundir import LOCK, RunLockedError, lock_run
+from atvsnet.pipelines.trainlog import MetricsError, keep_metrics, read_metrics
+from atvsnet.pipelines.train import TrainOptions, train
 
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 TINY = [
@@ -61,8 +61,8 @@ def _one_line_error(capsys, argv: list[str], *needles: str) -> str:
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory) -> Path:
     torch.manual_seed(0)
-    from atvsnet.config import ATVSNetConfig
-    from atvsnet.model import ATVSNet
+    from atvsnet.nn.config import ATVSNetConfig
+    from atvsnet.nn.model import ATVSNet
 
     model = ATVSNet(ATVSNetConfig.tiny())
     path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
@@ -208,7 +208,7 @@ def test_two_processes_one_folder(tmp_path):
         [
             sys.executable,
             "-c",
-            "import sys, time; from atvsnet.rundir import lock_run; "
+            "import sys, time; from atvsnet.pipelines.rundir import lock_run; "
             f"lock = lock_run({str(out)!r}); print('locked', flush=True); time.sleep(120)",
         ],
         stdout=subprocess.PIPE,
@@ -407,7 +407,9 @@ def test_kill_during_the_metrics_rewrite_never_loses_lines(tmp_path):
     path = tmp_path / "metrics.jsonl"
     _write_metrics(path, range(1, 100_001))
     original = path.read_bytes()
-    script = f"from mvsgeom.io import keep_metrics; keep_metrics({str(path)!r}, 50_000)"
+    script = (
+        f"from atvsnet.pipelines.trainlog import keep_metrics; keep_metrics({str(path)!r}, 50_000)"
+    )
     caught = 0
     for _ in range(2):
         caught += _kill_when_rewriting([sys.executable, "-c", script], tmp_path)

@@ -11,8 +11,8 @@ import torch
 
 from mvsgeom.io import SceneFormatError, read_scene, write_mvsnet
 from mvsgeom.io.mvsnet import read_pair
-import atvsnet.rundir as rundir
-from atvsnet.rundir import LOCK, lock_run
+import atvsnet.pipelines.rundir as rundir
+from atvsnet.pipelines.rundir import LOCK, lock_run
 
 PRECIOUS = "precious data\n"
 
@@ -169,13 +169,13 @@ def test_read_scene_refuses_a_scene_whose_pair_lists_a_view_as_its_own_source(tm
 
 
 def _check(out, **kw):
-    from mvsgeom.synthetic.sample import check_sample
+    from atvsnet.pipelines.sample import check_sample
 
     return check_sample(out, **kw)
 
 
 def test_write_sample_refuses_a_non_empty_folder_and_touches_nothing(tmp_path):
-    from mvsgeom.synthetic import write_sample
+    from atvsnet.pipelines.sample import write_sample
 
     out = tmp_path / "D"
     write_sample(out, views=2, height=16, width=16, seed=1)
@@ -187,7 +187,7 @@ def test_write_sample_refuses_a_non_empty_folder_and_touches_nothing(tmp_path):
 
 
 def test_write_sample_into_an_empty_existing_folder(tmp_path):
-    from mvsgeom.synthetic import write_sample
+    from atvsnet.pipelines.sample import write_sample
 
     info = write_sample(tmp_path, views=2, height=16, width=16)
     assert len(list((tmp_path / "photos").glob("*.jpg"))) == 2 and info["views"] == 2
@@ -228,7 +228,7 @@ def test_check_sample_refuses_a_file_as_out(tmp_path):
 def test_three_hundred_views_render_and_keep_the_views_that_fit():
     """Views drawn outside the room are drawn again, the others stay as a smaller scene has them."""
     from mvsgeom.synthetic import synthetic_scene
-    from mvsgeom.synthetic.sample import SAMPLE_OPTIONS
+    from atvsnet.pipelines.sample import SAMPLE_OPTIONS
 
     many = synthetic_scene(3, views=300, height=16, width=16, dtype=torch.float64, **SAMPLE_OPTIONS)
     few = synthetic_scene(3, views=12, height=16, width=16, dtype=torch.float64, **SAMPLE_OPTIONS)

@@ -7,9 +7,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from atvsnet import checkpoint as ckpt_io
-from atvsnet.options import TrainOptions
-from atvsnet.train import train
+from atvsnet.pipelines import checkpoint as ckpt_io
+from atvsnet.pipelines.options import TrainOptions
+from atvsnet.pipelines.train import train
 
 FAST = dict(
     config="tiny",
@@ -68,8 +68,8 @@ def test_non_finite_optimizer_state_never_overwrites_the_checkpoint(run):
 def test_num_planes_has_an_upper_bound_before_any_work(cls, kw):
     """``--num-planes 100000`` is refused by the option check, naming the flag and the bound,
     before a single volume is allocated (it was an allocator traceback)."""
-    from atvsnet import options
-    from atvsnet.config import MAX_PLANES
+    from atvsnet.pipelines import options
+    from atvsnet.nn.config import MAX_PLANES
 
     with pytest.raises(ValueError, match=f"--num-planes must be at most {MAX_PLANES}, got 100000"):
         getattr(options, cls)(num_planes=100000, **kw)

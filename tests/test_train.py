@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import torch
 
-from atvsnet import checkpoint as ckpt_io
-from atvsnet.train import TrainOptions, parse_overrides, train
+from atvsnet.pipelines import checkpoint as ckpt_io
+from atvsnet.pipelines.train import TrainOptions, parse_overrides, train
 from conftest import DEMON_PAIRS
 
 # tiny everything: 32x64 images, D = 8, batch 2 -> a step takes a fraction of a second
@@ -186,7 +186,7 @@ def test_train_on_demon_pairs_with_a_gt_plane_protocol(tmp_path):
 def test_amp_trains_under_autocast(tmp_path):
     """--amp (bfloat16 autocast; here on the CPU): the model is autocast-safe, so it trains under
     autocast with finite losses."""
-    from atvsnet.precision import cpu_has_native_bf16
+    from atvsnet.pipelines.precision import cpu_has_native_bf16
 
     try:
         summary = train(TrainOptions(**FAST, steps=2, amp=True, out=str(tmp_path)))
@@ -194,7 +194,7 @@ def test_amp_trains_under_autocast(tmp_path):
         if "weights became non-finite" in str(e) and not cpu_has_native_bf16():
             pytest.xfail(
                 "bf16 on a CPU without AMX: sporadic non-finite weights seen under xdist "
-                "(why `auto` is fp32 there, atvsnet.precision)"
+                "(why `auto` is fp32 there, atvsnet.pipelines.precision)"
             )
         raise
     assert summary["steps"] == 2 and summary["amp"] and all(v == v for _, v in _losses(tmp_path))
@@ -203,8 +203,8 @@ def test_amp_trains_under_autocast(tmp_path):
 def test_stage1_init_fine_tunes_every_weight_from_the_checkpoint(tmp_path):
     """Stage 1 with --init (the recipe's fine-tuning at a larger size): the run starts from the
     checkpoint's weights, not from its own seed, and trains the two-view network too."""
-    from atvsnet.distributed import setup
-    from atvsnet.train import Trainer
+    from atvsnet.pipelines.distributed import setup
+    from atvsnet.pipelines.train import Trainer
 
     first = tmp_path / "s1"
     train(TrainOptions(**FAST, steps=1, out=str(first)))
@@ -225,7 +225,7 @@ def test_stage1_init_fine_tunes_every_weight_from_the_checkpoint(tmp_path):
 def test_also_size_cycles_the_batches_through_the_training_sizes(tmp_path, monkeypatch):
     """--also-size: step s trains on one batch at size s mod n of [--size, --also-size ...]; a resume
     must keep the sizes; a size that is no multiple of 32 is refused naming the flag."""
-    from atvsnet.model import ATVSNet
+    from atvsnet.nn.model import ATVSNet
 
     seen, forward = [], ATVSNet.forward
 

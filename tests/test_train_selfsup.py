@@ -11,9 +11,9 @@ import pytest
 import torch
 
 import mvsgeom
-from atvsnet import checkpoint as ckpt_io
-from atvsnet.data import SceneDataset, collate
-from atvsnet.train import TrainOptions, train
+from atvsnet.pipelines import checkpoint as ckpt_io
+from atvsnet.pipelines.data import SceneDataset, collate
+from atvsnet.pipelines.train import TrainOptions, train
 
 FAST = dict(
     config="tiny",

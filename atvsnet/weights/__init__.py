@@ -1,5 +1,5 @@
 """Weights shipped inside the package, found by name (``--checkpoint tiny-synthetic``): a data-only
-leaf package, ``atvsnet.checkpoint.load_pretrained`` loads them (``docs/training.md``); ``DEFAULT``
+leaf package, ``atvsnet.pipelines.checkpoint.load_pretrained`` loads them (``docs/training.md``); ``DEFAULT``
 is used wherever no checkpoint is named.
 
 Example:

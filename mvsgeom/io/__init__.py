@@ -18,10 +18,9 @@ h5py, lz4, webp) are imported when a format needs them and fail with a
 
 Also: PFM (``read_pfm`` / ``write_pfm``), PLY point clouds (``read_ply`` / ``write_ply``), PNG
 images (``write_png``), scene contact sheets (``preview_panel``), ``atomic_write`` and
-``remove_stale_temporaries``, JSON-lines step logs (``read_metrics`` / ``keep_metrics``). Cameras from plain photos (structure from motion with pycolmap,
-the ``[sfm]`` extra) or a stored model, and the MVSNet ``scene/`` folder built from them: ``sfm``
-(``photo_cameras``, ``write_photo_scene``). Per-view depth predictions (``DIR/depth/NAME.pfm``,
-``DIR/confidence/NAME.pfm``) and their fusion into a PLY: ``predictions``.
+``remove_stale_temporaries``, EXIF and photo checks (``photos``). Nothing here runs a pipeline:
+structure from motion, the per-view prediction folders and their fusion, training logs and the
+sample folder are ``atvsnet.pipelines`` (``sfm``, ``predictions``, ``trainlog``, ``sample``).
 """
 
 from __future__ import annotations
@@ -47,7 +46,6 @@ from .deepmvs import (
 from .demon_h5 import is_demon_h5, list_demon_h5_sequences, read_demon_h5, write_demon_h5_view
 from .demon_pairs import is_demon_pairs, read_demon_pairs, read_demon_pairs_cameras
 from .hololens import is_hololens, parse_frames, read_hololens, read_hololens_cameras
-from .jsonl import MetricsError, keep_metrics, read_metrics
 from .mvsnet import (
     MVSNetCam,
     is_mvsnet,
@@ -63,10 +61,8 @@ from .middlebury import is_middlebury_motorcycle, read_middlebury_motorcycle
 from .middlebury import is_middlebury_par, read_middlebury_par, read_middlebury_par_cameras
 from .pfm import read_pfm, write_pfm
 from .ply import PLYError, read_ply, write_ply
-from .predictions import fuse_predictions, has_prediction, read_predictions, write_prediction
 from .preview import colorize, depth_panel, error_map, preview_panel, tile_grid, to_uint8
 from .release import is_release, read_release, read_release_cameras, write_release
-from .sfm import PhotoCameras, list_photos, photo_cameras, sfm_cameras, write_photo_scene
 
 __all__ = [
     "FORMATS",
@@ -122,18 +118,6 @@ __all__ = [
     "preview_panel",
     "atomic_write",
     "remove_stale_temporaries",
-    "MetricsError",
-    "read_metrics",
-    "keep_metrics",
-    "PhotoCameras",
-    "list_photos",
-    "sfm_cameras",
-    "photo_cameras",
-    "write_photo_scene",
-    "write_prediction",
-    "has_prediction",
-    "read_predictions",
-    "fuse_predictions",
 ]
 
 # name -> (detector, scene reader, cameras reader or None); detection tries them in this order

@@ -10,9 +10,9 @@ import torch
 from torch import Tensor, nn
 
 import mvsgeom
-from atvsnet._blocks import ConvBlock3d, head3d
-from atvsnet.config import ATVSNetConfig
-from atvsnet.regularization import Hourglass
+from atvsnet.nn.blocks import ConvBlock3d, head3d
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.regularization import Hourglass
 
 
 class Refinement(nn.Module):

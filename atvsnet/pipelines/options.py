@@ -21,16 +21,16 @@ from typing import Any
 import torch
 
 from atvsnet import weights
-from atvsnet.adapt import TRAINABLE
-from atvsnet.checkpoint import plain
-from atvsnet.config import MAX_PLANES, ATVSNetConfig
-from atvsnet.data import network_size, parse_mixture, parse_size, parse_value
-from atvsnet.evaluate import BASELINES
-from atvsnet.precision import PRECISIONS
+from atvsnet.pipelines.adapt import TRAINABLE
+from atvsnet.pipelines.checkpoint import plain
+from atvsnet.nn.config import MAX_PLANES, ATVSNetConfig
+from atvsnet.pipelines.data import network_size, parse_mixture, parse_size, parse_value
+from atvsnet.pipelines.evaluate import BASELINES
+from atvsnet.pipelines.precision import PRECISIONS
 from mvsgeom import FUSION_PRESETS, PLANE_PROTOCOLS, check_choice
 from mvsgeom.io import FORMATS
 from mvsgeom.synthetic import PhotoSceneOptions, synthetic_scene
-from mvsgeom.synthetic.sample import check_sample
+from atvsnet.pipelines.sample import check_sample
 
 LOSSES = ("supervised", "self-supervised", "mixed")
 CONFIGS = {"tiny": ATVSNetConfig.tiny, "small": ATVSNetConfig.small, "paper": ATVSNetConfig.paper}
@@ -46,6 +46,7 @@ __all__ = [
     "AdaptOptions",
     "FuseOptions",
     "DemoOptions",
+    "BlendOptions",
     "SampleOptions",
     "ReconstructOptions",
     "flag_of",
@@ -342,7 +343,7 @@ class PredictOptions(_Network):
 
 @dataclasses.dataclass
 class AdaptOptions(PredictOptions):
-    """Test-time adaptation (atvsnet.adapt): self-supervised fine-tuning on the scene itself (every view
+    """Test-time adaptation (atvsnet.pipelines.adapt): self-supervised fine-tuning on the scene itself (every view
     in turn the reference; photometric + geometric + smoothness loss of mvsgeom), then predict's
     outputs with the adapted weights, plus OUT/adapted.pt and OUT/adapt.json (loss per step, time)."""
 
@@ -385,6 +386,24 @@ class FuseOptions(Options):
         "auto",
         _PRECISION + "; fuse runs no network: its geometry is float64",
         choices=list(PRECISIONS),
+    )
+
+
+@dataclasses.dataclass
+class BlendOptions(Options):
+    """Blend the weights of two checkpoints of one network, (1 - t) A + t B per float tensor
+    (atvsnet.pipelines.blend; docs/training.md, "Blending"), and write them as loadable weights."""
+
+    a: str = _opt(None, "checkpoint A (weight 1 - t)", positional=True)
+    b: str = _opt(
+        None,
+        "checkpoint B (weight t; its config, step and training options are kept)",
+        positional=True,
+    )
+    t: float = _opt(None, "weight of B, in [0, 1]", required=True)
+    out: str = _opt(None, "the blended weights (.pt)", required=True, kind="file")
+    max_side: int | None = _opt(
+        None, "set the config's max_side (the default network size)", least=32
     )
 
 
@@ -439,7 +458,7 @@ class ReconstructOptions(Options):
     COLMAP's log to DIR/sfm/colmap.log. Re-running resumes: stages and views made from the same inputs
     and settings are kept, the others made again. Under torchrun the ranks split the reference views."""
 
-    from mvsgeom.io.sfm import CAMERA_MODELS
+    from atvsnet.pipelines.sfm import CAMERA_MODELS
 
     cameras: str | None = _opt(
         None,
@@ -512,7 +531,7 @@ class ReconstructOptions(Options):
                 raise ValueError(f"--num-planes with --method atvsnet: {e}") from None
         _ = self.depth_range_values
         if self.cameras is None:
-            from mvsgeom.io.sfm import _lens_model, parse_intrinsics
+            from atvsnet.pipelines.sfm import _lens_model, parse_intrinsics
 
             _lens_model(
                 self.camera_model, parse_intrinsics(self.intrinsics)
@@ -636,7 +655,7 @@ def check_planes_memory(
     device: Any = None,
     flag: str = "--num-planes",
 ) -> None:
-    """Refuse, naming ``flag``, a plane count whose inference cost volumes (``atvsnet.model.inference_memory``,
+    """Refuse, naming ``flag``, a plane count whose inference cost volumes (``atvsnet.nn.model.inference_memory``,
     a lower bound) would not fit in the memory ``device`` has available now; the message gives the estimate.
 
     Example:
@@ -644,7 +663,7 @@ def check_planes_memory(
         Traceback (most recent call last):
         ValueError: --num-planes 1000000000: the network at 64x96 with 2 views needs about ... available ...
     """
-    from atvsnet.model import inference_memory
+    from atvsnet.nn.model import inference_memory
     from mvsgeom.core.checks import check_memory
 
     needed = inference_memory(

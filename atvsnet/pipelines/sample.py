@@ -20,10 +20,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..core.checks import check_memory
-from ..core.fusion import fuse_depth_maps
-from ..io import write_mvsnet, write_ply
-from .scenes import render_memory, synthetic_scene
+from mvsgeom import fuse_depth_maps
+from mvsgeom.core.checks import check_memory
+from mvsgeom.io import write_mvsnet, write_ply
+from mvsgeom.synthetic import synthetic_scene
+from mvsgeom.synthetic.scenes import render_memory
 
 __all__ = ["write_sample", "check_sample", "sample_memory", "SAMPLE_OPTIONS"]
 

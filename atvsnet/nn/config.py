@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from atvsnet._blocks import NORMS
+from atvsnet.nn.blocks import NORMS
 from mvsgeom import check_choice
 
 AGGREGATIONS = ("aam", "attsets", "mean")

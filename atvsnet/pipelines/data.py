@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
-from atvsnet.model import MULTIPLE
+from atvsnet.nn.model import MULTIPLE
 from mvsgeom import (
     PLANE_PROTOCOLS,
     Scene,

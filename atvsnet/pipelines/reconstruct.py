@@ -21,21 +21,14 @@ import torch.distributed as dist
 from tqdm.auto import tqdm
 
 import mvsgeom
-from atvsnet import adapt, weights
-from atvsnet.checkpoint import load_checkpoint, model_from_checkpoint
-from atvsnet.options import ReconstructOptions
-from atvsnet.predict import predict_scene
-from mvsgeom.io import (
-    atomic_write,
-    fuse_predictions,
-    has_prediction,
-    photo_cameras,
-    read_mvsnet,
-    read_mvsnet_cameras,
-    read_pair,
-    write_photo_scene,
-    write_prediction,
-)
+from atvsnet import weights
+from atvsnet.pipelines import adapt
+from atvsnet.pipelines.checkpoint import load_checkpoint, model_from_checkpoint
+from atvsnet.pipelines.options import ReconstructOptions
+from atvsnet.pipelines.predict import predict_scene
+from atvsnet.pipelines.predictions import fuse_predictions, has_prediction, write_prediction
+from atvsnet.pipelines.sfm import photo_cameras, write_photo_scene
+from mvsgeom.io import atomic_write, read_mvsnet, read_mvsnet_cameras, read_pair
 from mvsgeom.io.photos import file_digest, scan_photos
 
 __all__ = ["ReconstructOptions", "reconstruct", "OUTPUTS"]

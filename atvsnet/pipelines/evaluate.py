@@ -12,10 +12,10 @@ import torch
 from tqdm.auto import tqdm
 
 import mvsgeom
-from atvsnet import rundir
-from atvsnet.data import network_size, open_source
-from atvsnet.model import ATVSNet
-from atvsnet.predict import predict_scene
+from atvsnet.pipelines import rundir
+from atvsnet.pipelines.data import network_size, open_source
+from atvsnet.nn.model import ATVSNet
+from atvsnet.pipelines.predict import predict_scene
 
 TABLE = mvsgeom.METRIC_NAMES  # L1, L1_inv, L1_rel, sc_inv, inlier_1, inlier_3, inlier_5, inlier_10
 BASELINES = ("model", "median", "untrained")
@@ -76,7 +76,7 @@ def eval_source(
     synthetic: dict[str, Any] | None = None,
     read: dict[str, Any] | None = None,
 ):
-    """``(source, size, synthetic options)``: ``atvsnet.data.open_source(spec)`` in a fixed order; ``synthetic``
+    """``(source, size, synthetic options)``: ``atvsnet.pipelines.data.open_source(spec)`` in a fixed order; ``synthetic``
     is the test split, the same scenes for every model: default style, natural textures off, at
     ``SYNTHETIC_SPLIT_SIZE`` (unless ``size``), updated by ``synthetic``.
 
@@ -121,7 +121,7 @@ def evaluate(
 ) -> EvalResult:
     """:class:`EvalResult` of ``model`` (eval mode, on ``device``; unused for ``"median"``) or a
     baseline on the first ``count`` samples of ``source`` (default all; an endless source needs
-    it). ``num_planes``, ``size``, ``protocol``, ``device``, ``precision`` as ``atvsnet.predict.predict_scene``;
+    it). ``num_planes``, ``size``, ``protocol``, ``device``, ``precision`` as ``atvsnet.pipelines.predict.predict_scene``;
     ``describe``: more protocol entries to record (checkpoint, data spec, ...); ``keep``: a list
     that receives ``{"image", "gt", "pred"}`` (reference image, GT and predicted depth) per sample."""
     mvsgeom.check_choice("--baseline", baseline, BASELINES)

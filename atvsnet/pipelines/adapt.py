@@ -17,12 +17,12 @@ from torch import nn
 from torch.utils.checkpoint import checkpoint
 from tqdm.auto import tqdm
 
-from atvsnet.checkpoint import save_weights
-from atvsnet.data import collate, network_size
-from atvsnet.freeze import train_only, unfreeze
-from atvsnet.model import ATVSNet
-from atvsnet.precision import autocast
-from atvsnet.predict import predict_folder
+from atvsnet.pipelines.checkpoint import save_weights
+from atvsnet.pipelines.data import collate, network_size
+from atvsnet.nn.freeze import train_only, unfreeze
+from atvsnet.nn.model import ATVSNet
+from atvsnet.pipelines.precision import autocast
+from atvsnet.pipelines.predict import predict_folder
 from mvsgeom import (
     Scene,
     check_choice,
@@ -58,7 +58,7 @@ def adaptable_parameters(model: ATVSNet, trainable: str = "all") -> list[nn.Para
     another ``trainable`` or one that selects no parameter of this model.
 
     Example:
-        >>> from atvsnet.config import ATVSNetConfig
+        >>> from atvsnet.nn.config import ATVSNetConfig
         >>> len(adaptable_parameters(ATVSNet(ATVSNetConfig.tiny()), "heads"))  # three CRM heads, the refined head
         4
     """
@@ -168,7 +168,7 @@ def adapt_scene(
         pseudo_weight: weight of the pseudo-label term: the L1 distance, relative to the label's
             mean, between the disparity and :func:`pseudo_disparity` (the scene's own
             ``classical_mvs`` depth where its consistency check keeps it; computed once per reference).
-        precision: the network's autocast (``atvsnet.precision``; ``"auto"``: bf16 where the CPU has
+        precision: the network's autocast (``atvsnet.pipelines.precision``; ``"auto"``: bf16 where the CPU has
             bf16 units); geometry and losses stay float32.
         gradient_checkpointing: recompute each per-reference forward in the backward pass instead of
             keeping its activations (peak memory about one forward's, for ~1.3x the time).
@@ -182,7 +182,7 @@ def adapt_scene(
             adapted model of the last finite step is in the exception's ``result``.
 
     Example:
-        >>> from atvsnet.config import ATVSNetConfig
+        >>> from atvsnet.nn.config import ATVSNetConfig
         >>> from mvsgeom.synthetic import synthetic_scene
         >>> model = ATVSNet(ATVSNetConfig.tiny())
         >>> scene = synthetic_scene(3, views=2, height=32, width=64)

@@ -18,13 +18,8 @@ import json
 
 import torch
 
-from ..core.fusion import FusedCloud, fuse_depth_maps
-from ..core.scene import Scene
-from ..core.splat import splat_points
-from ._common import PathLike, write_png
-from .atomic import atomic_write
-from .pfm import read_pfm, write_pfm
-from .ply import write_ply
+from mvsgeom import FusedCloud, Scene, fuse_depth_maps, splat_points
+from mvsgeom.io import PathLike, atomic_write, read_pfm, write_pfm, write_ply, write_png
 
 __all__ = [
     "write_prediction",

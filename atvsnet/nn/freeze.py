@@ -1,5 +1,5 @@
 """Which parameters train: stage 2 (paper Sec. 6.2) trains AAM1 and AAM2 only. No norm layer
-keeps running statistics (``atvsnet._blocks``), so freezing is ``requires_grad = False``."""
+keeps running statistics (``atvsnet.nn.blocks``), so freezing is ``requires_grad = False``."""
 
 from __future__ import annotations
 
@@ -7,14 +7,14 @@ from collections.abc import Iterable
 
 from torch import nn
 
-from atvsnet.model import ATVSNet
+from atvsnet.nn.model import ATVSNet
 
 
 def aggregation_parameters(model: ATVSNet) -> list[nn.Parameter]:
     """The stage-2 parameters: those of the aggregation modules (none for mean pooling).
 
     Example:
-        >>> from atvsnet.config import ATVSNetConfig
+        >>> from atvsnet.nn.config import ATVSNetConfig
         >>> [tuple(p.shape) for p in aggregation_parameters(ATVSNet(ATVSNetConfig.tiny()))]  # W_self, W_others x 2
         [(4, 4, 3, 3, 3), (4, 4, 3, 3, 3), (4, 4, 3, 3, 3), (4, 4, 3, 3, 3)]
     """
@@ -33,7 +33,7 @@ def freeze_two_view(model: ATVSNet) -> list[nn.Parameter]:
     """Freeze everything but the aggregation modules (stage 2); return the parameters left trainable.
 
     Example:
-        >>> from atvsnet.config import ATVSNetConfig
+        >>> from atvsnet.nn.config import ATVSNetConfig
         >>> model = ATVSNet(ATVSNetConfig.tiny())
         >>> trainable = freeze_two_view(model)
         >>> len(trainable), sum(p.requires_grad for p in model.parameters())

@@ -8,8 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from atvsnet import weights
-from atvsnet.checkpoint import load_model, training_planes
-from atvsnet.evaluate import TABLE, eval_source, evaluate
+from atvsnet.pipelines.checkpoint import load_model, training_planes
+from atvsnet.pipelines.evaluate import TABLE, eval_source, evaluate
 from mvsgeom.io import depth_panel
 
 __all__ = ["run_demo"]

@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from atvsnet.config import AGGREGATIONS
+from atvsnet.nn.config import AGGREGATIONS
 from mvsgeom import check_choice
 
 

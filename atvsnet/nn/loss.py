@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 import mvsgeom
-from atvsnet.model import ATVSNetOutput
+from atvsnet.nn.model import ATVSNetOutput
 
 REFINED_WEIGHT = 0.8
 STACK_WEIGHTS = (0.2, 0.3, 0.5)

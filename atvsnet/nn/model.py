@@ -16,11 +16,11 @@ import mvsgeom
 import mvsgeom.core.checks
 from mvsgeom import check_choice
 from mvsgeom.core.checks import check_floating
-from atvsnet.aggregation import AttentionalAggregation
-from atvsnet.config import ATVSNetConfig
-from atvsnet.features import FeatureExtractor
-from atvsnet.refinement import Refinement, geometric_inputs, photometric_inputs
-from atvsnet.regularization import CostRegularization
+from atvsnet.nn.aggregation import AttentionalAggregation
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.features import FeatureExtractor
+from atvsnet.nn.refinement import Refinement, geometric_inputs, photometric_inputs
+from atvsnet.nn.regularization import CostRegularization
 
 STRIDE = 4  # feature maps are at 1/4 resolution
 MULTIPLE = 32  # H and W: 1/4 resolution, then three stride-2 levels in the 3-D U-Nets

@@ -22,8 +22,8 @@ from torch.utils.data import DataLoader, Dataset
 from tqdm.auto import tqdm
 
 import mvsgeom
-from atvsnet import checkpoint as ckpt_io
-from atvsnet.data import (
+from atvsnet.pipelines import checkpoint as ckpt_io
+from atvsnet.pipelines.data import (
     Batch,
     collate,
     mixture_choice,
@@ -31,15 +31,22 @@ from atvsnet.data import (
     parse_mixture,
     sample_generator,
 )
-from atvsnet.distributed import DistContext, match_grad_strides, setup, teardown
-from atvsnet.freeze import freeze_two_view
-from atvsnet.loss import atvsnet_loss, masked_l1
-from atvsnet.model import ATVSNet
-from atvsnet.options import CONFIGS, TrainOptions, build_config, parse_overrides, resume_changes
-from atvsnet.precision import resolve
-from atvsnet.rundir import lock_run, write_json
+from atvsnet.pipelines.distributed import DistContext, match_grad_strides, setup, teardown
+from atvsnet.nn.freeze import freeze_two_view
+from atvsnet.nn.loss import atvsnet_loss, masked_l1
+from atvsnet.nn.model import ATVSNet
+from atvsnet.pipelines.options import (
+    CONFIGS,
+    TrainOptions,
+    build_config,
+    parse_overrides,
+    resume_changes,
+)
+from atvsnet.pipelines.precision import resolve
+from atvsnet.pipelines.rundir import lock_run, write_json
 from mvsgeom import resize_scene, with_plane_range
-from mvsgeom.io import keep_metrics, remove_stale_temporaries
+from atvsnet.pipelines.trainlog import keep_metrics
+from mvsgeom.io import remove_stale_temporaries
 from mvsgeom.synthetic import photometric_augment
 
 METRICS, OPTIONS = "metrics.jsonl", "options.json"
@@ -53,7 +60,7 @@ __all__ = ["TrainOptions", "Trainer", "train", "build_config", "parse_overrides"
 
 class _Samples(Dataset):
     """Index -> a training scene at its batch's training size and from its batch's source (one
-    size and one source of the ``--data`` mixture per batch, see ``atvsnet.data.mixture_choice``),
+    size and one source of the ``--data`` mixture per batch, see ``atvsnet.pipelines.data.mixture_choice``),
     augmented with its own seeded generator."""
 
     def __init__(self, opts: TrainOptions):
@@ -94,7 +101,7 @@ class _Samples(Dataset):
 
 
 def _rng_state(device: torch.device) -> dict[str, Any]:
-    """Every RNG's state as plain data (tensors, ints, lists; see ``atvsnet.checkpoint``)."""
+    """Every RNG's state as plain data (tensors, ints, lists; see ``atvsnet.pipelines.checkpoint``)."""
     name, keys, pos, has_gauss, gauss = np.random.get_state()
     version, internal, py_gauss = random.getstate()
     return {
@@ -133,7 +140,7 @@ def train(opts: TrainOptions) -> dict[str, Any]:
     """Train as ``opts`` says; return a summary (steps, last loss, seconds, checkpoint path).
 
     Raises:
-        atvsnet.rundir.RunLockedError, FileExistsError, ValueError: another process trains in
+        atvsnet.pipelines.rundir.RunLockedError, FileExistsError, ValueError: another process trains in
             ``out``; it holds a checkpoint and ``resume`` is off; bad or changed settings.
     """
     ctx = setup(opts.device)

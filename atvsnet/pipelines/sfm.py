@@ -32,14 +32,23 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..core.camera import scale_intrinsics
-from ..core.disparity import depth_to_disparity
-from ..core.viewselect import depth_ranges_from_points, view_selection_scores
-from ._common import MissingExtraError, PathLike
-from .colmap import check_colmap_model
-from .middlebury import find_middlebury_par, read_middlebury_par_cameras
-from .mvsnet import read_mvsnet_cameras, write_mvsnet_cam, write_pair
-from .photos import PHOTO_SUFFIXES, check_photo, exif_camera, file_digest, scan_photos
+from mvsgeom import (
+    depth_ranges_from_points,
+    depth_to_disparity,
+    scale_intrinsics,
+    view_selection_scores,
+)
+from mvsgeom.io import (
+    MissingExtraError,
+    PathLike,
+    read_middlebury_par_cameras,
+    read_mvsnet_cameras,
+    write_mvsnet_cam,
+    write_pair,
+)
+from mvsgeom.io.colmap import check_colmap_model
+from mvsgeom.io.middlebury import find_middlebury_par
+from mvsgeom.io.photos import PHOTO_SUFFIXES, check_photo, exif_camera, file_digest, scan_photos
 
 __all__ = [
     "EXHAUSTIVE_MAX",

@@ -9,8 +9,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from atvsnet._blocks import ConvNormReLU2d, residual_stage
-from atvsnet.config import ATVSNetConfig
+from atvsnet.nn.blocks import ConvNormReLU2d, residual_stage
+from atvsnet.nn.config import ATVSNetConfig
 
 
 class SpatialPyramidPooling(nn.Module):

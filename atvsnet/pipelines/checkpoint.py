@@ -15,8 +15,8 @@ import torch
 from mvsgeom.io import atomic_write
 
 from atvsnet import weights
-from atvsnet.config import ATVSNetConfig
-from atvsnet.model import ATVSNet
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.model import ATVSNet
 
 FORMAT = "atvsnet-checkpoint/2"
 LAST = "checkpoint-last.pt"
@@ -109,7 +109,7 @@ def check_weights(
         >>> check_weights(m.state_dict(), m.config)  # fits: no error
         >>> check_weights({"features.fem.stem.0.0.weight": torch.zeros(1)}, m.config, path="w.pt")
         Traceback (most recent call last):
-        atvsnet.checkpoint.CheckpointError: checkpoint w.pt: tensor 'features.fem.stem.0.0.weight' has shape (1,), ...
+        atvsnet.pipelines.checkpoint.CheckpointError: checkpoint w.pt: tensor 'features.fem.stem.0.0.weight' has shape (1,), ...
     """
     with torch.device("meta"):  # shapes only, nothing allocated
         state_dict = ATVSNet(config).state_dict()
@@ -160,7 +160,7 @@ def check_stored_sizes(
     Example:
         >>> check_stored_sizes({"ok": torch.zeros(3), "bomb": torch.zeros(1).expand(10**6, 10**6)}, path="x.pt")
         Traceback (most recent call last):
-        atvsnet.checkpoint.CheckpointError: checkpoint x.pt: checkpoint['bomb'] declares shape (1000000, 1000000) ...
+        atvsnet.pipelines.checkpoint.CheckpointError: checkpoint x.pt: checkpoint['bomb'] declares shape (1000000, 1000000) ...
     """
     stack = [(where, obj, 0)]
     while stack:

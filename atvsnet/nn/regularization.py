@@ -7,8 +7,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from atvsnet._blocks import ConvBlock3d, DeconvBlock3d, head3d
-from atvsnet.config import ATVSNetConfig
+from atvsnet.nn.blocks import ConvBlock3d, DeconvBlock3d, head3d
+from atvsnet.nn.config import ATVSNetConfig
 
 Maps = tuple[torch.Tensor, torch.Tensor]
 

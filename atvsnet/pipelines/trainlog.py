@@ -12,7 +12,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from .atomic import atomic_write
+from mvsgeom.io import atomic_write
 
 __all__ = ["MetricsError", "read_metrics", "keep_metrics"]
 

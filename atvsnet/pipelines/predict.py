@@ -13,11 +13,12 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 import mvsgeom
-from atvsnet.data import SceneDataset, collate, network_size
-from atvsnet.model import ATVSNet
-from atvsnet.precision import autocast
+from atvsnet.pipelines.data import SceneDataset, collate, network_size
+from atvsnet.nn.model import ATVSNet
+from atvsnet.pipelines.precision import autocast
 from mvsgeom import Scene, resize_scene, with_plane_range
-from mvsgeom.io import colorize, write_png, write_prediction
+from atvsnet.pipelines.predictions import write_prediction
+from mvsgeom.io import colorize, write_png
 
 __all__ = ["Prediction", "predict_scene", "predict_folder"]
 
@@ -56,7 +57,7 @@ def predict_scene(
         num_planes: D (default ``model.config.num_planes``).
         size: network input size ``(h, w)``, multiples of 32 (default: ``network_size`` with ``model.config.max_side``).
         protocol: plane protocol (``mvsgeom.PLANE_PROTOCOLS``).
-        device, precision: where to run, the ``atvsnet.precision`` mode.
+        device, precision: where to run, the ``atvsnet.pipelines.precision`` mode.
 
     Returns:
         :class:`Prediction` at the scene's size.

@@ -1,7 +1,7 @@
 """The ``atvsnet`` command line: ``train``, ``evaluate``, ``predict``, ``adapt``, ``fuse``, ``demo``,
 ``reconstruct``, ``sample``.
 
-Every subcommand has ``--help``; its flags are the fields of its option class (``atvsnet.options``).
+Every subcommand has ``--help``; its flags are the fields of its option class (``atvsnet.pipelines.options``).
 ``python -m atvsnet`` is the same program.
 
 Examples::
@@ -29,20 +29,22 @@ from pathlib import Path
 import torch
 
 from atvsnet import __version__, weights
-from atvsnet.adapt import adapt_folder
-from atvsnet.checkpoint import (
+from atvsnet.pipelines.adapt import adapt_folder
+from atvsnet.pipelines.blend import blend_checkpoints
+from atvsnet.pipelines.checkpoint import (
     config_from_dict,
     load_checkpoint,
     model_from_checkpoint,
     training_planes,
 )
-from atvsnet.data import parse_size
-from atvsnet.demo import run_demo
-from atvsnet.distributed import select_device, setup, teardown
-from atvsnet.evaluate import eval_source, evaluate, format_table, write_json
-from atvsnet.model import ATVSNet
-from atvsnet.options import (
+from atvsnet.pipelines.data import parse_size
+from atvsnet.pipelines.demo import run_demo
+from atvsnet.pipelines.distributed import select_device, setup, teardown
+from atvsnet.pipelines.evaluate import eval_source, evaluate, format_table, write_json
+from atvsnet.nn.model import ATVSNet
+from atvsnet.pipelines.options import (
     AdaptOptions,
+    BlendOptions,
     DemoOptions,
     EvaluateOptions,
     FuseOptions,
@@ -55,26 +57,30 @@ from atvsnet.options import (
     parse_key_values,
     parse_overrides,
 )
-from atvsnet.predict import predict_folder
-from atvsnet.reconstruct import reconstruct
-from atvsnet.rundir import RunLockedError
-from atvsnet.threads import set_threads
-from atvsnet.train import train
+from atvsnet.pipelines.predict import predict_folder
+from atvsnet.pipelines.reconstruct import reconstruct
+from atvsnet.pipelines.rundir import RunLockedError
+from atvsnet.pipelines.threads import set_threads
+from atvsnet.pipelines.train import train
 from mvsgeom import FUSION_PRESETS
 from mvsgeom import __version__ as mvsgeom_version
-from mvsgeom.io import fuse_predictions, read_scene
-from mvsgeom.synthetic import write_sample
+from atvsnet.pipelines.predictions import fuse_predictions
+from mvsgeom.io import read_scene
+from atvsnet.pipelines.sample import write_sample
 
 __all__ = ["main", "build_parser"]
 
 
 def _add_fields(p: argparse.ArgumentParser, cls) -> None:
-    """One flag per field of the option dataclass ``cls``, from its metadata (``atvsnet.options``);
+    """One flag per field of the option dataclass ``cls``, from its metadata (``atvsnet.pipelines.options``);
     ``height`` (with ``width``) is ``--size HxW``."""
     for f in dataclasses.fields(cls):
         m, flag, default = f.metadata, flag_of(f), getattr(cls, f.name, None)
         text = m.get("help", "")
         if flag is None:
+            continue
+        if m.get("positional"):
+            p.add_argument(f.name, metavar=f.name.upper(), help=text)
             continue
         default = f"{default}x{cls.width}" if f.name == "height" else default
         if (
@@ -305,6 +311,11 @@ def _reconstruct(o: ReconstructOptions, args) -> None:
         )
 
 
+def _blend(o: BlendOptions, args) -> None:
+    out = blend_checkpoints(o.a, o.b, t=o.t, out=o.out, max_side=o.max_side)
+    print(f"wrote {out}")
+
+
 def _sample(o: SampleOptions, args) -> None:
     print(
         json.dumps(write_sample(o.out, seed=o.seed, views=o.views, height=o.height, width=o.width))
@@ -344,6 +355,7 @@ _COMMANDS = {  # name: (options, run, help); the description is the options' doc
         _sample,
         "write a rendered sample: an MVSNet scene and a folder of plain photos",
     ),
+    "blend": (BlendOptions, _blend, "blend the weights of two checkpoints of one network"),
 }
 
 
