@@ -9,7 +9,7 @@ TORCH ?= torch==2.13.0
 OUT ?= out/demo
 JOBS ?= 2
 
-.PHONY: venv demo test test-all mutate bench clean
+.PHONY: venv demo lint test test-all mutate bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -23,8 +23,13 @@ venv: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/python -m atvsnet demo --out $(OUT)
 
-test: $(STAMP)
+# style and layers first (seconds), then the suite
+lint: $(STAMP)
+	$(BIN)/ruff format --check .
+	$(BIN)/ruff check .
 	$(BIN)/lint-imports
+
+test: lint
 	$(BIN)/python -m pytest -q -m "not slow" -n $(JOBS)
 
 test-all: $(STAMP)
