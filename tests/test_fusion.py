@@ -256,8 +256,9 @@ def test_errors(scene):
         fuse_depth_maps(d, K, T, confidence=d[:, :, :3])
     with pytest.raises(mvsgeom.ShapeError, match="images"):
         fuse_depth_maps(d, K, T, images=scene["images"][:2])
-    with pytest.raises(mvsgeom.ShapeError, match="dtype"):
+    with pytest.raises(mvsgeom.DTypeError, match="dtype") as err:  # a TypeError, not a ShapeError
         fuse_depth_maps(d.float(), K, T)
+    assert isinstance(err.value, TypeError) and not isinstance(err.value, mvsgeom.ShapeError)
     with pytest.raises(ValueError, match="rel_depth"):
         fuse_depth_maps(d, K, T, rel_depth=0)
     with pytest.raises(ValueError, match="reproj_px"):

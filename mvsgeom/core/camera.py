@@ -15,6 +15,7 @@ from kornia.geometry.linalg import inverse_transformation
 from kornia.geometry import create_meshgrid
 
 from .checks import ShapeError, check_floating, check_rigid, check_shapes, full_precision
+from .checks import enabled as checks_enabled
 
 __all__ = ["relative_pose", "scale_intrinsics", "look_at", "pixel_rays"]
 
@@ -46,6 +47,11 @@ def relative_pose(ref_T_world: torch.Tensor, src_T_world: torch.Tensor) -> torch
         raise _pose_error(ref_T_world, src_T_world)
     check_floating(ref_T_world=ref_T_world, src_T_world=src_T_world)
     check_rigid(ref_T_world=ref_T_world, src_T_world=src_T_world)
+    return _relative_pose(ref_T_world, src_T_world)
+
+
+def _relative_pose(ref_T_world: torch.Tensor, src_T_world: torch.Tensor) -> torch.Tensor:
+    """:func:`relative_pose` without validation (for poses a public caller checked)."""
     lead = ref_T_world.shape[:-2]
     ref_inv = inverse_transformation(ref_T_world.reshape(-1, 4, 4))
     return (src_T_world.reshape(-1, 4, 4) @ ref_inv).reshape(*lead, 4, 4)
@@ -91,10 +97,13 @@ def scale_intrinsics(
         raise ShapeError(f"K: expected shape (*, 3, 3), got {tuple(K.shape)}")
     check_floating(K=K)
     scale_y = scale_x if scale_y is None else scale_y
+    for s in (scale_x, scale_y):  # numbers always; tensors (a host sync) while the checks are on
+        if isinstance(s, torch.Tensor) and not checks_enabled():
+            continue
+        if bool((torch.as_tensor(s) <= 0).any()):
+            raise ValueError(f"scale_x, scale_y: must be > 0, got {scale_x} and {scale_y}")
     sx = torch.as_tensor(scale_x, dtype=K.dtype, device=K.device)
     sy = torch.as_tensor(scale_y, dtype=K.dtype, device=K.device)
-    if (sx <= 0).any() or (sy <= 0).any():
-        raise ValueError(f"scale_x, scale_y: must be > 0, got {scale_x} and {scale_y}")
     ones = torch.ones_like(sx * sy)
     S = torch.stack(  # (*, 3, 3) maps old homogeneous pixels to new ones
         [
@@ -128,7 +137,8 @@ def look_at(
         >>> T = look_at(torch.tensor([0.0, 0.0, -2.0]), torch.zeros(3))
         >>> torch.allclose(T[:3, :3], torch.eye(3)), T[:3, 3].tolist()
         (True, [0.0, 0.0, 2.0])
-        >>> p = look_at(torch.tensor([1.0, 2.0, 0.5]), torch.tensor([0.0, 0.3, 4.0]), roll=0.2) @ torch.tensor([0.0, 0.3, 4.0, 1.0])
+        >>> target = torch.tensor([0.0, 0.3, 4.0])
+        >>> p = look_at(torch.tensor([1.0, 2.0, 0.5]), target, roll=0.2) @ torch.cat([target, torch.ones(1)])
         >>> torch.allclose(p[:2], torch.zeros(2), atol=1e-6)  # the target is on the optical axis
         True
     """

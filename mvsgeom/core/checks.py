@@ -4,27 +4,111 @@ One small pattern language, in the spirit of einops: a shape is written as a str
 space-separated dimension names or integers (``"B D H W"``, ``"B 3 3"``). Names are bound on
 first use and must agree everywhere after; integers must match exactly. Errors name the
 argument, the pattern, the shape seen and the bindings so far.
+
+The off switch (Kornia-style): the *value* checks, which read tensor values and so cost a host
+synchronisation each (:func:`check_intrinsics`, :func:`check_rigid`, :func:`check_planes` and the
+range checks of the public functions), run only while :func:`enabled` is true. It is true unless
+the environment variable ``MVSGEOM_CHECKS`` is ``0``, ``false``, ``no`` or ``off`` (read at every
+check, not cached at import) or a :func:`disabled` block is active; a ``disabled(False)`` block
+turns the checks back on inside, whatever the variable says. The state is one
+:class:`contextvars.ContextVar`, so a block holds for its thread or task only and is restored on
+exit, also on an exception. Shape, dtype and device checks read only metadata and always run.
+With valid inputs the results are identical with the checks on and off; with invalid ones and
+the checks off, the results are unspecified (NaN, wrong geometry), as in Kornia.
+
+Example:
+    >>> from mvsgeom.core import checks
+    >>> with checks.disabled():
+    ...     checks.check_intrinsics(K=torch.zeros(1, 3, 3))  # not checked: no error
+    ...     checks.enabled()
+    False
+    >>> checks.enabled()
+    True
 """
 
 from __future__ import annotations
 
+import contextlib
+import contextvars
 import os
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 
 import torch
 
+from .disparity import valid_planes
+
 __all__ = [
     "ShapeError",
+    "DTypeError",
+    "ENV_VAR",
+    "enabled",
+    "disabled",
     "check_shapes",
     "check_floating",
     "check_choice",
     "check_intrinsics",
     "check_rigid",
+    "check_planes",
 ]
+
+#: The environment variable that turns the value checks off: ``MVSGEOM_CHECKS=0``.
+ENV_VAR = "MVSGEOM_CHECKS"
+_OFF = ("0", "false", "no", "off")
+# the one piece of state: None follows the environment variable, True / False override it
+_override: contextvars.ContextVar[bool | None] = contextvars.ContextVar(
+    "mvsgeom_checks", default=None
+)
+
+
+def enabled() -> bool:
+    """Whether the value checks run now: a :func:`disabled` block's setting, else the environment
+    variable ``MVSGEOM_CHECKS`` (off for ``0``, ``false``, ``no``, ``off``, in any case; on otherwise
+    and when unset), read at each call.
+
+    Example:
+        >>> enabled()
+        True
+    """
+    override = _override.get()
+    if override is not None:
+        return override
+    return os.environ.get(ENV_VAR, "1").strip().lower() not in _OFF
+
+
+@contextlib.contextmanager
+def disabled(off: bool = True) -> Iterator[None]:
+    """Context manager: the value checks off inside the block (``disabled(False)``: on inside).
+
+    Restores the previous state on exit, also when the block raises; blocks nest. Use it where
+    the inputs were validated once at a boundary (e.g. a network's ``forward``), so the inner
+    calls skip their host synchronisations.
+
+    Example:
+        >>> with disabled():
+        ...     with disabled(False):
+        ...         inner = enabled()
+        ...     outer = enabled()
+        >>> inner, outer, enabled()
+        (True, False, True)
+    """
+    token = _override.set(not off)
+    try:
+        yield
+    finally:
+        _override.reset(token)
 
 
 class ShapeError(ValueError):
-    """Raised when a tensor argument has the wrong shape, dtype or device."""
+    """Raised when a tensor argument has the wrong shape or device (or is not a tensor)."""
+
+
+class DTypeError(TypeError, ValueError):
+    """Raised when a tensor argument has the wrong dtype (e.g. an integer tensor where floating
+    point is needed, or two dtypes that must agree); the message names the argument.
+
+    A ``TypeError``; also a ``ValueError``, so handlers of invalid input (a command line's one-line
+    error, code written when this was a :class:`ShapeError`) still catch it.
+    """
 
 
 def _fmt(shape: tuple[int, ...]) -> str:
@@ -104,6 +188,10 @@ def _match(
 def check_floating(**tensors: torch.Tensor) -> torch.dtype:
     """Check that every tensor is floating point with one common dtype and device; return the dtype.
 
+    Raises:
+        DTypeError: a tensor that is not floating point, or dtypes that differ.
+        ShapeError: devices that differ.
+
     Example:
         >>> check_floating(a=torch.zeros(1), b=torch.zeros(2))
         torch.float32
@@ -112,11 +200,11 @@ def check_floating(**tensors: torch.Tensor) -> torch.dtype:
     first = None
     for name, x in tensors.items():
         if not x.is_floating_point():
-            raise ShapeError(f"{name}: expected a floating-point tensor, got dtype {x.dtype}")
+            raise DTypeError(f"{name}: expected a floating-point tensor, got dtype {x.dtype}")
         if dtype is None:
             dtype, first, device = x.dtype, name, x.device
         elif x.dtype != dtype:
-            raise ShapeError(f"{name}: dtype {x.dtype} differs from {first}'s dtype {dtype}")
+            raise DTypeError(f"{name}: dtype {x.dtype} differs from {first}'s dtype {dtype}")
         elif x.device != device:
             raise ShapeError(f"{name}: on device {x.device}, but {first} is on {device}")
     assert dtype is not None
@@ -178,14 +266,22 @@ def _matrices(tensors: Mapping[str, torch.Tensor], n: int):
 
 
 def _refuse(
-    name: str, M: torch.Tensor, flags: torch.Tensor, what: tuple[str, ...], kind: str
+    found: list[tuple[str, torch.Tensor, torch.Tensor, tuple[str, ...]]], kind: str
 ) -> None:
-    """Raise for the first failed test ``i`` (``flags (tests, *)``), naming its first matrix."""
-    any_bad = flags.flatten(1).any(1).tolist()
-    if any(any_bad):
-        i = any_bad.index(True)
-        idx = tuple(int(j) for j in torch.nonzero(flags[i])[0])
-        raise ValueError(f"{name}: matrix {idx} is not {kind}: {what[i]}; got {M[idx].tolist()}")
+    """Raise for the first failed test of the first argument that fails one, naming its first
+    matrix. ``found``: ``(name, M, flags (tests, *), what)`` per argument; one host sync in all."""
+    if not found:
+        return
+    any_bad = torch.cat([f.reshape(len(f), -1).any(1) for _, _, f, _ in found]).tolist()
+    if not any(any_bad):
+        return
+    j = any_bad.index(True)
+    for name, M, flags, what in found:
+        if j >= len(what):
+            j -= len(what)
+            continue
+        idx = tuple(int(i) for i in torch.nonzero(flags[j])[0])
+        raise ValueError(f"{name}: matrix {idx} is not {kind}: {what[j]}; got {M[idx].tolist()}")
 
 
 @full_precision
@@ -195,8 +291,8 @@ def check_intrinsics(**tensors: torch.Tensor) -> None:
     A pinhole ``K`` is finite, has the last row ``(0, 0, 1)`` (to ``max(1e-5, 8 eps)``), positive focal
     lengths ``K[0, 0], K[1, 1]`` and an invertible upper ``2 x 2`` block (``det`` above
     ``sqrt(eps)`` times its squared Frobenius norm): so ``K^-1`` exists and is accurate.
-    One host synchronisation per call; the ``ValueError`` names the argument, the first offending
-    matrix and what is wrong.
+    One host synchronisation per call (none while :func:`enabled` is false: then nothing is
+    checked); the ``ValueError`` names the argument, the first offending matrix and what is wrong.
 
     Example:
         >>> check_intrinsics(K=torch.eye(3)[None])
@@ -204,6 +300,9 @@ def check_intrinsics(**tensors: torch.Tensor) -> None:
         Traceback (most recent call last):
         ValueError: K: matrix (0,) is not a pinhole intrinsic matrix: last row must be (0, 0, 1); ...
     """
+    if not enabled():
+        return
+    found = []
     for name, K, k, finite in _matrices(tensors, 3):
         row_tol = max(1e-5, 8 * float(torch.finfo(K.dtype).eps))
         row = (k[..., 2, :] - k.new_tensor([0.0, 0.0, 1.0])).abs().amax(-1) > row_tol
@@ -217,13 +316,8 @@ def check_intrinsics(**tensors: torch.Tensor) -> None:
             "focal lengths K[0, 0], K[1, 1] must be > 0",
             "is singular (det of its upper 2 x 2 block ~ 0)",
         )
-        _refuse(
-            name,
-            K,
-            torch.stack([~finite, row, focal, singular]),
-            what,
-            "a pinhole intrinsic matrix",
-        )
+        found.append((name, K, torch.stack([~finite, row, focal, singular]), what))
+    _refuse(found, "a pinhole intrinsic matrix")
 
 
 @full_precision
@@ -233,8 +327,8 @@ def check_rigid(**tensors: torch.Tensor) -> None:
     A rigid ``T = [[R, t], [0, 1]]`` is finite, has the bottom row ``(0, 0, 0, 1)`` and a
     rotation block with ``|R^T R - I| <= tol`` and ``det R > 0``; ``tol = max(1e-3,
     sqrt(eps))`` (poses stored with a few decimals pass; a scaled or sheared ``R`` does not).
-    One host synchronisation per call; the ``ValueError`` names the argument, the first offending
-    matrix and what is wrong.
+    One host synchronisation per call (none while :func:`enabled` is false: then nothing is
+    checked); the ``ValueError`` names the argument, the first offending matrix and what is wrong.
 
     Example:
         >>> check_rigid(T=torch.eye(4)[None])
@@ -242,6 +336,9 @@ def check_rigid(**tensors: torch.Tensor) -> None:
         Traceback (most recent call last):
         ValueError: T: matrix (0,) is not a rigid transform: bottom row must be (0, 0, 0, 1); ...
     """
+    if not enabled():
+        return
+    found = []
     for name, T, t, finite in _matrices(tensors, 4):
         tol = _tolerance(T.dtype, 1e-3)
         bottom = (t[..., 3, :] - t.new_tensor([0.0, 0.0, 0.0, 1.0])).abs().amax(-1) > tol
@@ -255,7 +352,36 @@ def check_rigid(**tensors: torch.Tensor) -> None:
             f"rotation block is not orthonormal (|R^T R - I| > {tol:.3g})",
             "rotation block has det <= 0 (a reflection)",
         )
-        _refuse(name, T, torch.stack([~finite, bottom, ortho, det <= 0]), what, "a rigid transform")
+        found.append((name, T, torch.stack([~finite, bottom, ortho, det <= 0]), what))
+    _refuse(found, "a rigid transform")
+
+
+def check_planes(**tensors: torch.Tensor) -> None:
+    """Refuse plane hypotheses that are not all valid (:func:`mvsgeom.valid_planes`: finite and
+    ``>= 0``), naming the argument, how many entries are not and the first of them.
+
+    For a caller that needs every plane to be a hypothesis (a network's input); the geometry ops
+    themselves take any planes and mask the invalid ones. One host synchronisation per call (none
+    while :func:`enabled` is false).
+
+    Example:
+        >>> check_planes(planes=torch.tensor([[0.0, 0.5]]))
+        >>> check_planes(planes=torch.tensor([[0.5, -1.0]]))
+        Traceback (most recent call last):
+        ValueError: planes: expected finite disparities >= 0, got 1 other entries (e.g. -1.0)
+    """
+    if not enabled():
+        return
+    bad = {name: ~valid_planes(p) for name, p in tensors.items()}
+    if not bad:
+        return
+    counts = torch.stack([b.sum() for b in bad.values()]).tolist()
+    for (name, b), n in zip(bad.items(), counts):
+        if n:
+            raise ValueError(
+                f"{name}: expected finite disparities >= 0, got {n} other entries "
+                f"(e.g. {float(tensors[name][b][0])})"
+            )
 
 
 def check_nonempty(**sizes: int) -> None:

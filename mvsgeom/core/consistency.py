@@ -4,25 +4,30 @@ from __future__ import annotations
 
 import torch
 
-from .checks import ShapeError, check_choice, check_floating, check_shapes, full_precision
+from .checks import DTypeError, check_choice, check_shapes, full_precision
 from .disparity import usable as valid_disparity
+from .disparity import valid_planes
 from .projection import check_two_view, project, ray_terms
 from .warp import project_map, sample_rescaled, warp_by_disparity
 
 __all__ = ["geometric_cost_volume", "photometric_error", "geometric_error"]
 
 
-def _check_maps(disparity_ref, disparity_src, K_ref, K_src, src_T_ref, mode):
-    dims = check_shapes(
-        {"disparity_ref": (disparity_ref, "B 1 H W"), "disparity_src": (disparity_src, "B 1 Hs Ws")}
-    )
-    check_two_view(K_ref, K_src, src_T_ref, dims)
-    check_floating(
+def _check_maps(disparity_ref, disparity_src, K_ref, K_src, src_T_ref, mode, **planes):
+    specs = {
+        "disparity_ref": (disparity_ref, "B 1 H W"),
+        "disparity_src": (disparity_src, "B 1 Hs Ws"),
+    }
+    specs.update({name: (p, "B D") for name, p in planes.items()})
+    dims = check_shapes(specs)
+    check_two_view(
+        K_ref,
+        K_src,
+        src_T_ref,
+        dims,
         disparity_ref=disparity_ref,
         disparity_src=disparity_src,
-        K_ref=K_ref,
-        K_src=K_src,
-        src_T_ref=src_T_ref,
+        **planes,
     )
     check_choice("mode", mode, ("nearest", "bilinear"))
 
@@ -74,15 +79,11 @@ def geometric_cost_volume(
         >>> vol.shape, int(vol[0, 1, :, 0, 0].argmin())
         (torch.Size([1, 2, 9, 24, 32]), 4)
     """
-    _check_maps(disparity_ref, disparity_src, K_ref, K_src, src_T_ref, mode)
-    check_shapes({"planes": (planes, "B D")}, dims={"B": disparity_ref.shape[0]})
-    check_floating(planes=planes, disparity_ref=disparity_ref)
+    _check_maps(disparity_ref, disparity_src, K_ref, K_src, src_T_ref, mode, planes=planes)
     check_choice("sample_at", sample_at, ("estimate", "plane"))
     B, _, H, W = disparity_ref.shape
     D = planes.shape[1]
-    usable = torch.isfinite(planes) & (
-        planes >= 0
-    )  # (B, D): negative / non-finite planes are no hypotheses
+    usable = valid_planes(planes)  # (B, D): negative / non-finite planes are no hypotheses
     plane_ok = usable[:, :, None, None]  # (B, D, 1, 1)
     d_i = torch.where(
         plane_ok, planes[:, :, None, None], torch.zeros_like(planes[:, :, None, None])
@@ -148,7 +149,7 @@ def photometric_error(
         >>> bool(e.max() < 1e-5)
         True
     """
-    dims = check_shapes(
+    check_shapes(
         {
             "ref": (ref, "B C H W"),
             "src": (src, "B C Hs Ws"),
@@ -156,7 +157,7 @@ def photometric_error(
         }
     )
     if ref.dtype != src.dtype:
-        raise ShapeError(f"ref, src: dtypes differ ({ref.dtype} vs {src.dtype})")
+        raise DTypeError(f"ref, src: dtypes differ ({ref.dtype} vs {src.dtype})")
     warped, mask = warp_by_disparity(src, disparity_ref, K_ref, K_src, src_T_ref, mode=mode)
     finite = torch.isfinite(
         ref

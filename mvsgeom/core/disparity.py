@@ -1,15 +1,16 @@
-"""Depth <-> disparity: the one safe inverse, and the one "usable value" predicate.
+"""Depth <-> disparity: the one safe inverse, and the two validity predicates.
 
 Convention: a per-pixel depth or disparity is *usable* where it is finite and ``> 0``; anywhere
 else it means "no estimate" and maps to 0. Depth ``z`` and disparity ``1 / z`` are each other's
-inverse, so one function converts both ways.
+inverse, so one function converts both ways. A plane hypothesis (a disparity ``d_i``) is *valid*
+where it is finite and ``>= 0``: ``d = 0`` is the plane at infinity, a hypothesis like any other.
 """
 
 from __future__ import annotations
 
 import torch
 
-__all__ = ["usable", "depth_to_disparity"]
+__all__ = ["usable", "valid_planes", "depth_to_disparity"]
 
 
 def usable(values: torch.Tensor) -> torch.Tensor:
@@ -20,6 +21,19 @@ def usable(values: torch.Tensor) -> torch.Tensor:
         [True, False, False, False, False]
     """
     return torch.isfinite(values) & (values > 0)
+
+
+def valid_planes(planes: torch.Tensor) -> torch.Tensor:
+    """Bool mask of valid plane hypotheses: finite and ``>= 0`` (0 is the plane at infinity).
+
+    The rule every plane-sweep op applies: an invalid plane gives masked zeros, never an error
+    (use :func:`mvsgeom.core.checks.check_planes` to refuse them). Any shape, e.g. ``(B, D)``.
+
+    Example:
+        >>> valid_planes(torch.tensor([0.5, 0.0, -0.1, float("inf"), float("nan")])).tolist()
+        [True, True, False, False, False]
+    """
+    return torch.isfinite(planes) & (planes >= 0)
 
 
 def depth_to_disparity(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -13,7 +13,8 @@ from .checks import (
     full_precision,
 )
 from .disparity import usable as valid_disparity
-from .camera import relative_pose
+from .disparity import valid_planes
+from .camera import _relative_pose
 from .projection import project, ray_terms
 from .warp import sample_rescaled
 
@@ -90,7 +91,7 @@ def visual_hull(
         raise ValueError(f"temperature: expected None or a positive float, got {temperature!r}")
     B, V, _, H, W = disparities.shape
     D = dims["D"]
-    usable = (torch.isfinite(planes) & (planes >= 0))[..., None]  # (B, D, 1)
+    usable = valid_planes(planes)[..., None]  # (B, D, 1)
     # negative / non-finite planes are no hypotheses: 0 in every view, and no NaN through step()
     d_i = torch.where(usable, planes[..., None], torch.zeros_like(planes[..., None]))[
         ..., None
@@ -106,7 +107,7 @@ def visual_hull(
     total = torch.where(ok, step(d_clean - d_i), torch.zeros_like(d_clean))  # (B, D, H, W)
     count = ok.to(planes.dtype)
     for n in range(1, V):  # streams over views: one (B, D, H, W) sample alive at a time
-        n_T_ref = relative_pose(cam_T_world[:, 0], cam_T_world[:, n])
+        n_T_ref = _relative_pose(cam_T_world[:, 0], cam_T_world[:, n])  # checked above
         Au, b = ray_terms(K[:, 0], K[:, n], n_T_ref, H, W)
         xy, _, front = project(Au, b, planes[..., None], usable)  # (B, D, H*W, 2)
         s, seen = sample_rescaled(

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import torch
 
+from .checks import enabled as checks_enabled
+
 __all__ = ["disparity_planes", "disparity_planes_from_depth", "plane_span"]
 
 
@@ -27,7 +29,8 @@ def _as_batch(x: float | torch.Tensor, name: str, like: torch.Tensor | None) -> 
 def _as_batches(
     a: float | torch.Tensor, b: float | torch.Tensor, names: tuple[str, str], num: int, least: int
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``num`` checked (an int >= ``least``); ``a``, ``b`` as ``(B,)`` tensors of the first tensor's dtype and device."""
+    """``num`` checked (an int >= ``least``); ``a``, ``b`` as ``(B,)`` tensors of the first tensor's
+    dtype and device."""
     if not isinstance(num, int) or num < least:
         raise ValueError(
             f"num: expected {'a positive int' if least == 1 else f'an int >= {least}'}, got {num!r}"
@@ -78,9 +81,9 @@ def disparity_planes_from_depth(
         tensor([[0.2500, 0.5000, 0.7500, 1.0000]])
     """
     near, far = _as_batches(depth_min, depth_max, ("depth_min", "depth_max"), num, 2)
-    if not (near > 0).all():
+    if checks_enabled() and not (near > 0).all():
         raise ValueError(f"depth_min: must be > 0, got {near.tolist()}")
-    if not (far > near).all():
+    if checks_enabled() and not (far > near).all():
         raise ValueError(f"depth_max: must exceed depth_min, got {far.tolist()} vs {near.tolist()}")
     lo, hi = 1.0 / far, 1.0 / near
     return disparity_planes(lo, (hi - lo) / (num - 1), num)

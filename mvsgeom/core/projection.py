@@ -19,6 +19,7 @@ import torch
 from kornia.geometry import create_meshgrid
 
 from .checks import (
+    DTypeError,
     ShapeError,
     check_choice,
     check_floating,
@@ -27,6 +28,7 @@ from .checks import (
     check_shapes,
     full_precision,
 )
+from .disparity import valid_planes
 
 __all__ = ["project_disparity"]
 
@@ -109,13 +111,20 @@ def check_two_view(
     K_src: torch.Tensor,
     src_T_ref: torch.Tensor,
     dims: dict[str, int] | None = None,
+    **tensors: torch.Tensor,
 ) -> dict[str, int]:
-    """Validate the ``(K_ref, K_src, src_T_ref)`` triple shared by every two-view op."""
+    """Validate the ``(K_ref, K_src, src_T_ref)`` triple shared by every two-view op.
+
+    Shapes (``B`` bound with ``dims``), one floating dtype and device over the triple and the
+    other ``tensors`` of the op (shapes checked by the caller), and the values: pinhole
+    intrinsics, a rigid pose (two host syncs; skipped while the checks are off, see
+    :mod:`mvsgeom.core.checks`).
+    """
     dims = check_shapes(
         {"K_ref": (K_ref, "B 3 3"), "K_src": (K_src, "B 3 3"), "src_T_ref": (src_T_ref, "B 4 4")},
         dims=dims,
     )
-    check_floating(K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
+    check_floating(K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref, **tensors)
     check_intrinsics(K_ref=K_ref, K_src=K_src)
     check_rigid(src_T_ref=src_T_ref)
     return dims
@@ -129,14 +138,13 @@ def check_warp(
     mode: str,
     **by: tuple[torch.Tensor, str],
 ) -> dict[str, int]:
-    """Validate a warp of ``src (B, C, Hs, Ws)`` by ``by`` (name: (tensor, pattern)), e.g. the planes of a sweep."""
+    """Validate a warp of ``src (B, C, Hs, Ws)`` by ``by`` (name: (tensor, pattern)), e.g. the
+    planes of a sweep: their shapes, then :func:`check_two_view` (``src`` may have its own
+    floating dtype: half-precision features are sampled in float32)."""
     dims = check_shapes({"src": (src, "B C Hs Ws"), **by})
-    check_two_view(K_ref, K_src, src_T_ref, dims)
-    check_floating(
-        **{name: x for name, (x, _) in by.items()}, K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref
-    )
+    check_two_view(K_ref, K_src, src_T_ref, dims, **{name: x for name, (x, _) in by.items()})
     if not src.is_floating_point():
-        raise ShapeError(f"src: expected a floating-point tensor, got dtype {src.dtype}")
+        raise DTypeError(f"src: expected a floating-point tensor, got dtype {src.dtype}")
     check_choice("mode", mode, ("bilinear", "nearest"))
     return dims
 
@@ -195,10 +203,9 @@ def project_disparity(
         raise ShapeError(
             f"disparity: expected shape (B, D) or (B, D, H, W), got {tuple(disparity.shape)}"
         )
-    check_two_view(K_ref, K_src, src_T_ref, dims)
-    check_floating(disparity=disparity, K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
+    check_two_view(K_ref, K_src, src_T_ref, dims, disparity=disparity)
     Au, b = ray_terms(K_ref, K_src, src_T_ref, H, W)
-    usable = torch.isfinite(d) & (d >= 0)
+    usable = valid_planes(d)
     xy, d_src, front = project(Au, b, d, usable)
     B, D = disparity.shape[:2]
     if disparity.ndim == 2:  # planes: broadcast the validity of each hypothesis over pixels

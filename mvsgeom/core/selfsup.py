@@ -31,8 +31,15 @@ import torch
 from kornia.losses import inverse_depth_smoothness_loss
 from kornia.metrics import ssim
 
-from .checks import ShapeError, check_floating, check_shapes
-from .camera import relative_pose
+from .checks import (
+    ShapeError,
+    check_floating,
+    check_intrinsics,
+    check_rigid,
+    check_shapes,
+    disabled,
+)
+from .camera import _relative_pose
 from .consistency import geometric_error
 from .warp import warp_by_disparity
 
@@ -356,11 +363,26 @@ def self_supervised_loss(
                 f"initial_disparities: expected the shape of disparities {tuple(disparities.shape)}, "
                 f"got {tuple(initial_disparities.shape)}"
             )
+    check_intrinsics(K=K)
+    check_rigid(cam_T_world=cam_T_world)
+    with disabled():  # validated once here: the per-pair ops below skip their value checks
+        return _self_supervised_loss(
+            images, disparities, K, cam_T_world, P, V, alpha, window_size, auto_mask,
+            initial_disparities, outlier_percentile, outlier_prior_weight,
+            photometric_weight, geometric_weight, smoothness_weight,
+        )  # fmt: skip
+
+
+def _self_supervised_loss(
+    images, disparities, K, cam_T_world, P, V, alpha, window_size, auto_mask,
+    initial_disparities, outlier_percentile, outlier_prior_weight,
+    photometric_weight, geometric_weight, smoothness_weight,
+) -> SelfSupervisedLoss:  # fmt: skip
     photo, photo_mask, geo, geo_mask, smooth, prior = [], [], [], [], [], []
     for p in range(P):
         others = [n for n in range(V) if n != p]
         src_T_ref = torch.stack(
-            [relative_pose(cam_T_world[:, p], cam_T_world[:, n]) for n in others], 1
+            [_relative_pose(cam_T_world[:, p], cam_T_world[:, n]) for n in others], 1
         )
         loss, mask = photometric_reconstruction(
             images[:, p], images[:, others], disparities[:, p], K[:, p], K[:, others], src_T_ref,

@@ -6,6 +6,7 @@ import torch
 
 from .checks import full_precision, is_empty
 from ._sampling import sample
+from .disparity import valid_planes
 from .projection import check_warp, project_planes, ray_terms
 
 __all__ = ["plane_sweep"]
@@ -75,7 +76,7 @@ def plane_sweep(
             B, D, H, W, dtype=torch.bool, device=src.device
         )
     Au, b = ray_terms(K_ref, K_src, src_T_ref, H, W)
-    usable = torch.isfinite(planes) & (planes >= 0)
+    usable = valid_planes(planes)
     if chunk is None or chunk >= D:
         return _sweep(src, planes, usable, Au, b, H, W, mode)
     warped = src.new_empty(B, C, D, H, W)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from kornia.geometry.linalg import inverse_transformation
 
-from .checks import check_floating, check_shapes, full_precision, is_empty
+from .checks import check_shapes, full_precision, is_empty
 from ._sampling import sample, sample_map
 from .disparity import usable as valid_disparity
 from .projection import check_two_view, check_warp, project, ray_terms
@@ -111,9 +111,13 @@ def rescale_disparity(
         >>> round(float(d[0, 0, 0, 0]), 6)  # z_src = 4 -> z_ref = 5
         0.2
     """
-    check_shapes({"disparity_src": (disparity_src, "B 1 Hs Ws")})
-    check_two_view(K_ref, K_src, src_T_ref, {"B": disparity_src.shape[0]})
-    check_floating(disparity_src=disparity_src, K_ref=K_ref, K_src=K_src, src_T_ref=src_T_ref)
+    dims = check_shapes({"disparity_src": (disparity_src, "B 1 Hs Ws")})
+    check_two_view(K_ref, K_src, src_T_ref, dims, disparity_src=disparity_src)
+    return _rescale(disparity_src, K_ref, K_src, src_T_ref)
+
+
+def _rescale(disparity_src, K_ref, K_src, src_T_ref):
+    """:func:`rescale_disparity` without validation (for inputs a public caller checked)."""
     ref_T_src = inverse_transformation(src_T_ref)
     _, d_ref, ok = project_map(disparity_src, K_src, K_ref, ref_T_src)
     return d_ref, ok[:, None]
@@ -129,6 +133,7 @@ def sample_rescaled(
     *,
     mode: str,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """``d*_src`` sampled at source pixels ``xy (B, N, M, 2)``: ``(B, 1, N, M)`` and mask ``(B, N, M)``."""
-    d_star, d_ok = rescale_disparity(disparity_src, K_ref, K_src, src_T_ref)
+    """``d*_src`` sampled at source pixels ``xy (B, N, M, 2)``: ``(B, 1, N, M)`` and mask ``(B, N, M)``
+    (unvalidated: the public caller checked the cameras)."""
+    d_star, d_ok = _rescale(disparity_src, K_ref, K_src, src_T_ref)
     return sample_map(d_star, d_ok, xy, ok, mode=mode)
