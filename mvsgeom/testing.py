@@ -38,7 +38,8 @@ import numpy as np
 import torch
 from kornia.geometry.conversions import axis_angle_to_rotation_matrix
 
-import mvsgeom
+from mvsgeom.core.camera import look_at as _look_at_tensors
+from mvsgeom.core.camera import pixel_rays
 from mvsgeom.synthetic.render import Plane, cast_rays
 
 try:
@@ -115,8 +116,11 @@ def look_at(
         >>> np.allclose(T, np.eye(4))
         True
     """
-    as_t = lambda v: torch.from_numpy(np.asarray(v, float))  # noqa: E731
-    return mvsgeom.look_at(as_t(centre), as_t(target), down=as_t(down), roll=roll).numpy()
+
+    def as_t(v):
+        return torch.from_numpy(np.asarray(v, float))
+
+    return _look_at_tensors(as_t(centre), as_t(target), down=as_t(down), roll=roll).numpy()
 
 
 def _rigid_inverse(T: np.ndarray) -> np.ndarray:
@@ -549,11 +553,7 @@ class ScenePlane:
 def _pixel_rays(K: np.ndarray, T: np.ndarray, size: tuple[int, int]):
     """Centre ``(3,)`` and world ray directions ``(H, W, 3)`` with camera-z component 1."""
     H, W = size
-    cam = (
-        mvsgeom.pixel_rays(torch.from_numpy(np.asarray(K, float))[None], H, W)[0]
-        .numpy()
-        .reshape(H, W, 3)
-    )
+    cam = pixel_rays(torch.from_numpy(np.asarray(K, float))[None], H, W)[0].numpy().reshape(H, W, 3)
     R, t = T[:3, :3], T[:3, 3]
     return -R.T @ t, cam @ R  # world direction = R^T cam
 

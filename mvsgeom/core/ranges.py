@@ -20,6 +20,7 @@ from __future__ import annotations
 import torch
 
 from .disparity import usable
+from .planes import disparity_planes
 from .scene import Scene
 
 __all__ = [
@@ -204,9 +205,7 @@ def planes_from_range(
         >>> planes_from_range(torch.tensor([0.1, 0.5], dtype=torch.float64), 5).tolist()
         [[0.1, 0.2, 0.30000000000000004, 0.4, 0.5]]
     """
-    import mvsgeom
-
     r = disparity_range if disparity_range.ndim == 2 else disparity_range[None]
     d_min, d_max = r[:, 0], r[:, 1]
     interval = (d_max - d_min) / (max(num - 1, 1) if endpoint else num)
-    return mvsgeom.disparity_planes(d_min, interval, num)
+    return disparity_planes(d_min, interval, num)

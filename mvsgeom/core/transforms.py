@@ -19,6 +19,7 @@ from collections.abc import Sequence
 import torch
 import torch.nn.functional as F
 
+from .camera import scale_intrinsics
 from .scene import Scene
 
 __all__ = ["resize_scene", "crop_scene", "Resize", "RandomCrop", "CenterCrop", "Compose"]
@@ -47,8 +48,6 @@ def resize_scene(
         >>> resize_scene(s, (16, 20)).images.shape
         torch.Size([2, 3, 16, 20])
     """
-    import mvsgeom
-
     H, W = scene.size
     if (size is None) == (scale is None):
         raise ValueError("resize_scene: give exactly one of size and scale")
@@ -57,7 +56,7 @@ def resize_scene(
     size = (int(size[0]), int(size[1]))
     if size == (H, W):
         return scene
-    K = mvsgeom.scale_intrinsics(scene.K, size[1] / W, size[0] / H)
+    K = scale_intrinsics(scene.K, size[1] / W, size[0] / H)
     extras = {}
     for k, v in scene.extras.items():
         extras[k] = (

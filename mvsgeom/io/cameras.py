@@ -6,6 +6,8 @@ import dataclasses
 
 import torch
 
+from ..core.camera import scale_intrinsics
+
 __all__ = ["SceneCameras", "rescale_file_intrinsics"]
 
 
@@ -50,8 +52,6 @@ def rescale_file_intrinsics(K: torch.Tensor, scale: float, rule: str) -> torch.T
         K[..., :2, :] *= scale
         return K
     if rule == "area":
-        import mvsgeom
-
         flat = K.reshape(-1, 3, 3)
-        return mvsgeom.scale_intrinsics(flat, float(scale)).reshape(K.shape)
+        return scale_intrinsics(flat, float(scale)).reshape(K.shape)
     raise ValueError(f"intrinsics rule must be 'naive' or 'area', got {rule!r}")
