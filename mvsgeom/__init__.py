@@ -49,16 +49,14 @@ from .core.selfsup import (
 )
 from .core.sweep import plane_sweep
 from .core.transforms import CenterCrop, Compose, RandomCrop, Resize, crop_scene, resize_scene
-from .core.views import (
+from .core.volumes import concat_volume, groupwise_correlation, variance_volume
+from .core.viewselect import (
     SOURCE_RULES,
+    depth_ranges_from_points,
     select_by_baseline,
     select_by_scores,
     select_nearest,
     select_sources,
-)
-from .core.volumes import concat_volume, groupwise_correlation, variance_volume
-from .core.viewselect import (
-    depth_ranges_from_points,
     view_selection_scores,
     view_selection_scores_from_depth,
 )

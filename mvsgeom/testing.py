@@ -53,19 +53,17 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
 __all__ = [
     "CameraRig",
     "ScenePlane",
-    "Scene",
+    "PlanarScene",
     "DEGENERATE_KINDS",
     "image_sizes",
     "intrinsics",
     "rotations",
     "camera_rigs",
-    "rigs_with_other_source_size",
     "near_identity_rigs",
     "degenerate_rigs",
     "planar_scenes",
     "piecewise_planar_scenes",
     "images",
-    "smooth_textures",
     "projective_textures",
     "holes",
     "look_at",
@@ -395,13 +393,6 @@ def camera_rigs(
     return _stack_rig(Ks, Ts, sizes, near, far, targets, "overlap")
 
 
-def rigs_with_other_source_size(
-    num_views: int = 2, batch_size: int = 1, **kwargs
-) -> st.SearchStrategy[CameraRig]:
-    """:func:`camera_rigs` where every source image has a size other than the reference's."""
-    return camera_rigs(num_views, batch_size, different_sizes=True, **kwargs)
-
-
 @st.composite
 def near_identity_rigs(
     draw,
@@ -616,8 +607,10 @@ def exact_disparity(
 
 
 @dataclass(frozen=True)
-class Scene:
-    """A piecewise-planar scene and its exact disparity in every view of a rig.
+class PlanarScene:
+    """A piecewise-planar scene and its exact disparity in every view of a rig: what
+    :func:`planar_scenes` and :func:`piecewise_planar_scenes` draw (a test fixture of planes and
+    maps per view, each view at its own size; the library's scene type is :class:`mvsgeom.Scene`).
 
     Attributes:
         rig: the cameras.
@@ -659,13 +652,13 @@ class Scene:
         return img.permute(0, 3, 1, 2).contiguous()
 
 
-def _scene(rig: CameraRig, planes: Sequence[ScenePlane]) -> Scene:
+def _scene(rig: CameraRig, planes: Sequence[ScenePlane]) -> PlanarScene:
     disp, index = [], []
     for v in range(rig.num_views):
         d, i = exact_disparity(rig.K[:, v], rig.cam_T_world[:, v], rig.sizes[v], planes)
         disp.append(d)
         index.append(i)
-    return Scene(rig, tuple(planes), tuple(disp), tuple(index))
+    return PlanarScene(rig, tuple(planes), tuple(disp), tuple(index))
 
 
 def _draw_plane(
@@ -704,7 +697,7 @@ def planar_scenes(
     *,
     fronto_parallel: bool = False,
     max_tilt: float = 0.6,
-) -> Scene:
+) -> PlanarScene:
     """One unbounded plane ``n . X = c`` in front of every camera of a drawn rig, exact maps.
 
     The plane passes within ``0.15 r`` of the rig's target; its normal is the reference optical
@@ -743,7 +736,7 @@ def piecewise_planar_scenes(
     num_patches: tuple[int, int] = (1, 3),
     fronto_parallel: bool = False,
     max_tilt: float = 0.6,
-) -> Scene:
+) -> PlanarScene:
     """An unbounded background plane plus 1-3 bounded planar patches (parallelograms) in front
     of it, nearer to the cameras: depth discontinuities and occlusions, exact maps in every view
     (nearest visible plane per pixel; ``scene.plane_index`` tells which).
@@ -830,36 +823,6 @@ def projective_textures(draw, rig: CameraRig, view: int = 1, channels: int = 2) 
     bias = hnp.arrays(np.float64, (B, channels, 1), elements=_finite_floats(-1.0, 1.0))
     w = np.concatenate([draw(slope) / max(H, W), draw(bias)], -1)
     return projective_texture(rig.K[:, view], rig.cam_T_world[:, view], torch.from_numpy(w))
-
-
-@st.composite
-def smooth_textures(draw, channels: int = 2, batch_size: int = 1, num_waves: int = 3) -> Callable:
-    """A smooth world-space texture: per channel a sum of ``num_waves`` sinusoids with drawn
-    directions, frequencies (1-4 cycles per unit) and phases. Returns ``texture(X) -> (B, H, W, C)``."""
-    params = []
-    for _ in range(batch_size):
-        per_b = []
-        for _c in range(channels):
-            waves = []
-            for _w in range(num_waves):
-                k = draw(_unit_vectors()) * 2 * math.pi * draw(_finite_floats(1.0, 4.0))
-                waves.append(
-                    (k, draw(_finite_floats(0.0, 2 * math.pi)), draw(_finite_floats(0.2, 1.0)))
-                )
-            per_b.append(waves)
-        params.append(per_b)
-
-    def texture(X: torch.Tensor) -> torch.Tensor:
-        out = torch.zeros(*X.shape[:-1], channels, dtype=X.dtype)
-        for b, per_b in enumerate(params):
-            for c, waves in enumerate(per_b):
-                for k, phase, amp in waves:
-                    out[b, ..., c] += amp * torch.sin(
-                        X[b] @ torch.from_numpy(k).to(X.dtype) + phase
-                    )
-        return out
-
-    return texture
 
 
 _BAD_VALUES = (0.0, -0.5, -1e-12, float("nan"), float("inf"), float("-inf"))

@@ -269,31 +269,43 @@ def test_errors(scene):
         fuse_depth_maps(d, K, T, mode="cubic")
 
 
-def test_nearest_gather_matches_core_sampling():
-    from mvsgeom.core._sampling import sample_map
-    from mvsgeom.core.fusion import _sample_nearest
-
+def test_nearest_mode_agrees_with_the_public_nearest_warp():
+    """``mode="nearest"``: a reference pixel is compared with the source pixel nearest to its
+    projection (its own point, i.e. the source map rescaled into the reference camera): the
+    pixel, rounding and bounds of ``warp_by_disparity(mode="nearest")`` of ``rescale_disparity``.
+    Checked on the counts and fused depths of view 0 (two views, no pixel test)."""
     g = torch.Generator().manual_seed(0)
-    S, H, W, P = 3, 7, 9, 500
-    values = torch.rand(S, 1, H, W, generator=g, dtype=torch.float64)
-    ok = torch.rand(S, 1, H, W, generator=g) < 0.8
-    xy = (
-        torch.rand(S, 1, P, 2, generator=g, dtype=torch.float64)
-        * torch.tensor([W + 2.0, H + 2.0], dtype=torch.float64)
-        - 1.5
-    )
-    # near half-pixel ties (exact ties round by float noise in grid_sample's normalisation)
-    xy[:, :, :50] = (
-        xy[:, :, :50].round()
-        + 0.5
-        + 1e-6 * torch.where(torch.rand(S, 1, 50, 2, generator=g) < 0.5, -1.0, 1.0).double()
-    )
-    valid = torch.rand(S, 1, P, generator=g) < 0.9
-    want, want_ok = sample_map(values, ok, xy, valid, mode="nearest")
-    got, got_ok = _sample_nearest(
-        values.reshape(S, -1), ok.reshape(S, -1), xy[:, 0], valid[:, 0], H, W
-    )
-    assert torch.equal(got_ok, want_ok[:, 0]) and torch.equal(got, want[:, 0, 0])
+    H, W, rel = 11, 13, 0.03
+    K = torch.tensor([[12.0, 0.3, 6.2], [0, 11.5, 4.9], [0, 0, 1]], dtype=torch.float64)
+    K = torch.stack([K, K * torch.tensor([[1.05], [0.97], [1.0]], dtype=torch.float64)])
+    T = torch.eye(4, dtype=torch.float64).repeat(2, 1, 1)
+    T[1, :3, :3] = mvsgeom.look_at(
+        torch.tensor([0.0, 0, 0], dtype=torch.float64),
+        torch.tensor([0.1, -0.05, 1.0], dtype=torch.float64),
+    )[:3, :3]
+    T[1, :3, 3] = torch.tensor([-0.25, 0.05, 0.02], dtype=torch.float64)
+    depth = 2 + torch.rand(2, 1, H, W, generator=g, dtype=torch.float64)
+    depth[torch.rand(2, 1, H, W, generator=g) < 0.15] = 0.0  # holes
+    cloud = fuse_depth_maps(depth, K, T, reproj_px=math.inf, rel_depth=rel, min_consistent=0)
+
+    d, _ = mvsgeom.depth_to_disparity(depth)
+    src_T_ref = mvsgeom.relative_pose(T[:1], T[1:])
+    d_star, ok_star = mvsgeom.rescale_disparity(d[1:], K[:1], K[1:], src_T_ref)
+    both = torch.cat([d_star, ok_star.double()], 1)  # the rescaled map and its mask, warped alike
+    warped, seen = mvsgeom.warp_by_disparity(both, d[:1], K[:1], K[1:], src_T_ref, mode="nearest")
+    d_back = warped[0, 0]
+    ok_back = seen[0, 0] & (warped[0, 1] > 0.5) & (d_back > 0)
+    agree = ok_back & ((d[0, 0] - d_back).abs() < rel * d_back)  # (H, W)
+    z_back = torch.where(agree, 1 / torch.where(agree, d_back, 1.0), 0.0)
+    fused = (depth[0, 0] + z_back) / (1 + agree.double())
+
+    mine = cloud.view == 0
+    x, y = cloud.pixel[mine, 0], cloud.pixel[mine, 1]
+    assert int(mine.sum()) == int((depth[0] > 0).sum())  # min_consistent=0 keeps every estimate
+    assert 0 < int(agree.sum()) < int(mine.sum())  # both outcomes occur
+    assert torch.equal(cloud.num_consistent[mine], agree[y, x].long())
+    z = cloud.points[mine] @ T[0, 2, :3] + T[0, 2, 3]  # depth in view 0
+    assert torch.allclose(z, fused[y, x], rtol=1e-12, atol=0)
 
 
 # ----------------------------------------------------------------------------------------------

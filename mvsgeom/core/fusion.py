@@ -326,14 +326,6 @@ def _nearest_index(xy, ok, H, W):
     return ij[..., 1] * W + ij[..., 0], inside
 
 
-def _sample_nearest(values, values_ok, xy, ok, H, W):
-    """Nearest samples of flattened maps ``(S, P)`` at ``xy (S, P, 2)``: ``(S, P)`` values and mask."""
-    idx, inside = _nearest_index(xy, ok, H, W)
-    sampled_ok = inside & values_ok.gather(1, idx)
-    sampled = torch.where(sampled_ok, values.gather(1, idx), torch.zeros_like(xy[..., 0]))
-    return sampled, sampled_ok
-
-
 def _nonfinite_colors(parts, images) -> int:
     """Points whose pixel has a NaN/inf colour channel (their colour is given as 0)."""
     bad = ~torch.isfinite(images).all(1).flatten(1)  # (V, P)

@@ -3,12 +3,13 @@
 Every protocol gives a range ``(d_min, d_max)`` in inverse depth; :func:`planes_from_range`
 turns it into ``(B, D)`` planes with ``mvsgeom.disparity_planes``.
 
-| name             | range                                                              | used by |
-|------------------|--------------------------------------------------------------------|---------|
-| ``"camera"``     | what the scene file gives (MVSNet cam ``1/depth_max .. 1/depth_min``, the release's ``i_cam.npy``) | release, ETH3D point clouds |
-| ``"demon_gt"``   | GT inverse depth: 10th percentile / 1.3 .. 90th percentile x 1.3   | release, DeMoN test (uses GT at test time) |
-| ``"eth3d_sparse"``| sparse SfM points seen in the view: 1st percentile / 1.333 .. 99th x 1.333 | release, ETH3D depth evaluation |
-| ``"gt_minmax"``  | exact GT inverse-depth min .. max (synthetic data, oracle)          | this project |
+* ``"camera"``: what the scene file gives (MVSNet cam ``1/depth_max .. 1/depth_min``, the
+  release's ``i_cam.npy``); used by the release and for ETH3D point clouds.
+* ``"demon_gt"``: the GT inverse depth, 10th percentile / 1.3 .. 90th percentile x 1.3; the
+  release's DeMoN test (it uses the GT at test time).
+* ``"eth3d_sparse"``: the sparse SfM points seen in the view, 1st percentile / 1.333 .. 99th x
+  1.333; the release's ETH3D depth evaluation.
+* ``"gt_minmax"``: the exact GT inverse-depth min .. max (synthetic data, an oracle); this project.
 
 Percentiles use linear interpolation (``numpy.percentile``'s default). Percentiles of
 disparity and of depth give the same range (``1 / percentile_q(z) = percentile_{100-q}(1 / z)``),
@@ -37,10 +38,10 @@ __all__ = [
 PLANE_PROTOCOLS = ("camera", "demon_gt", "eth3d_sparse", "gt_minmax")
 
 
-def _valid_disparity(depth: torch.Tensor) -> torch.Tensor:
-    d = depth.reshape(-1)
-    d = d[usable(d)]
-    return 1.0 / d
+def _disparities_of(depth: torch.Tensor) -> torch.Tensor:
+    """``1 / z`` of the usable entries of a depth map, flattened: ``(N,)``."""
+    z = depth.reshape(-1)
+    return 1.0 / z[usable(z)]
 
 
 def range_from_camera(scene: Scene, view: int = 0) -> torch.Tensor:
@@ -73,7 +74,7 @@ def range_from_gt_percentiles(
         >>> bool(r[0] < 1 / 9 and r[1] > 1 / 2)
         True
     """
-    disp = _valid_disparity(depth)
+    disp = _disparities_of(depth)
     if disp.numel() == 0:
         raise ValueError(
             "plane protocol 'demon_gt': the reference view has no valid ground-truth depth"
@@ -86,7 +87,7 @@ def range_from_gt_percentiles(
 
 def range_from_gt_minmax(depth: torch.Tensor) -> torch.Tensor:
     """Oracle range: exact ``(min, max)`` of the GT inverse depth."""
-    disp = _valid_disparity(depth)
+    disp = _disparities_of(depth)
     if disp.numel() == 0:
         raise ValueError(
             "plane protocol 'gt_minmax': the reference view has no valid ground-truth depth"

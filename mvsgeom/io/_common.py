@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import importlib
-import math
 import os
 from collections.abc import Sequence
 from pathlib import Path
@@ -223,10 +222,6 @@ def find_image(folder: Path, stem: str, what: str = "image") -> Path:
 def as_tensor(a: np.ndarray | float, dtype: torch.dtype) -> torch.Tensor:
     """A numpy array as a tensor of ``dtype`` (a copy)."""
     return torch.as_tensor(np.asarray(a, dtype=np.float64)).to(dtype)
-
-
-def finite_positive(x: float) -> bool:
-    return math.isfinite(x) and x > 0
 
 
 def resolve_views(

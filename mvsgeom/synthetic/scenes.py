@@ -571,7 +571,9 @@ def synthetic_scene(
     ]  # rigid inverse
     cam_T_world = cam_T_rig @ rig_T_world
     flat_depth = depth.flatten(1)
-    rng_d = torch.stack([1.0 / flat_depth.max(1).values, 1.0 / flat_depth.min(1).values], -1)
+    disparity_range = torch.stack(
+        [1.0 / flat_depth.max(1).values, 1.0 / flat_depth.min(1).values], -1
+    )
     planar = torch.tensor([kind != "sphere" for kind, _ in prims], device=dev)[hits.obj]
     extras = {
         "object_id": hits.obj[:, None].clone(),
@@ -585,7 +587,7 @@ def synthetic_scene(
         protocol = (
             str(rng_planes.choice(PLANE_CHOICES)) if photo.planes == "mixed" else photo.planes
         )
-        rng_d, points, visibility = protocol_ranges(
+        disparity_range, points, visibility = protocol_ranges(
             rng_planes, protocol, depth, K, cam_T_world, photo.sparse_points
         )
         points = None if points is None else points.to(dtype)
@@ -594,7 +596,7 @@ def synthetic_scene(
         K=K.to(dtype),
         cam_T_world=cam_T_world.to(dtype),
         depth=depth.to(dtype),
-        disparity_range=rng_d.to(dtype),
+        disparity_range=disparity_range.to(dtype),
         names=tuple(str(i) for i in range(views)),
         extras=extras,
         points=points,
