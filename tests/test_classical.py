@@ -225,6 +225,22 @@ def test_grey_input_and_float64(scene):
     assert disp.dtype == torch.float64 and disp.shape == (1, 1, 96, 128)
 
 
+def test_float32_work_matches_the_inputs_dtype_and_chunks_do_not_matter(scene):
+    args = (
+        scene["images"].double(),
+        scene["K"].double(),
+        scene["cam_T_world"].double(),
+        torch.linspace(1 / 6, 1 / 2.5, 24, dtype=torch.float64),
+    )
+    fast, conf = classical_mvs(*args)  # dtype=torch.float32: the default working dtype
+    slow, _ = classical_mvs(*args, dtype=None)  # float64 throughout, as before dtype existed
+    assert fast.dtype == conf.dtype == torch.float64
+    step = float(args[3][1] - args[3][0])
+    assert ((fast - slow).abs() < 1e-3 * step).double().mean() > 0.999
+    for chunk in (1, 5, 24):
+        assert torch.equal(classical_mvs(*args, chunk=chunk)[0], fast)
+
+
 def test_errors(scene):
     img, K, T = scene["images"], scene["K"], scene["cam_T_world"]
     planes = torch.linspace(0.2, 0.4, 8)
@@ -246,6 +262,8 @@ def test_errors(scene):
         (dict(paths=2), "paths"),
         (dict(median=2), "median"),
         (dict(p1=1.0, p2=0.5), "p1"),
+        (dict(chunk=0), "chunk"),
+        (dict(dtype=torch.bfloat16), "dtype"),
     ]:
         with pytest.raises(ValueError, match=name):
             classical_mvs(img, K, T, planes, **kw)

@@ -60,11 +60,16 @@ class GreySweep:
         K_src: torch.Tensor,
         src_T_ref: torch.Tensor,
         size: tuple[int, int],
+        dtype: torch.dtype | None = None,
     ):
-        # src (C, Hs, Ws); K_ref, K_src (1, 3, 3); src_T_ref (1, 4, 4)
+        # src (C, Hs, Ws); K_ref, K_src (1, 3, 3); src_T_ref (1, 4, 4). With a ``dtype``, the
+        # ray terms are computed in the cameras' dtype and then cast (projection and sampling
+        # in ``dtype``).
         self.size = size
-        self.Au, self.b = ray_terms(K_ref, K_src, src_T_ref, *size)  # (1, 3, P), (1, 3)
-        self.src = src[None]  # (1, C, Hs, Ws)
+        Au, b = ray_terms(K_ref, K_src, src_T_ref, *size)  # (1, 3, P), (1, 3)
+        dtype = dtype or src.dtype
+        self.Au, self.b = Au.to(dtype), b.to(dtype)
+        self.src = src[None].to(dtype)  # (1, C, Hs, Ws)
 
     def __call__(self, planes: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """``planes (d,)`` -> ``warped (C, d, H, W)`` and ``valid (d, H, W)``, as plane_sweep: 0 where invalid."""
@@ -123,36 +128,37 @@ def insert_best_k(best: torch.Tensor, cost: torch.Tensor) -> None:
     """Insert ``cost (D, H, W)`` into the ascending buffers ``best (k, D, H, W)`` in place."""
     c = cost
     for j in range(best.shape[0]):
-        lo = torch.minimum(best[j], c)
-        if j + 1 < best.shape[0]:
-            c = torch.maximum(best[j], c)
-        best[j] = lo
+        hi = torch.maximum(best[j], c) if j + 1 < best.shape[0] else None
+        torch.minimum(best[j], c, out=best[j])
+        c = hi
 
 
 def _scan(
     cost: torch.Tensor,
+    out: torch.Tensor,
     guide: torch.Tensor | None,
     diagonal: bool,
     p1: float,
     p2: float,
     gamma: float | None,
-) -> torch.Tensor:
-    """SGM along the last axis, both ways: straight paths, plus the diagonals if asked.
+) -> None:
+    """SGM along the first axis, both ways: straight paths, plus the diagonals if asked.
 
-    ``cost (D, A, L)``: the scan runs over ``L``. On a diagonal path the predecessor of row
-    ``a`` is row ``a -+ 1`` of the previous step; a path that enters from outside the image
-    starts afresh (its predecessor costs are 0). With a ``guide (A, L)`` image and
-    ``gamma``, the jump penalty between two pixels is ``max(p1, p2 / (1 + |g_p - g_q| /
-    gamma))`` (edge-aware). Returns the sum of the ``2`` or ``6`` path costs ``(D, A, L)``.
+    ``cost (L, D, A)`` (step-major; any strides, best with each step's ``(D, A)`` rows
+    contiguous): the scan runs over ``L``; the ``2`` or ``6`` path costs are added into
+    ``out (L, D, A)`` in place. On a diagonal path the predecessor of row ``a`` is row
+    ``a -+ 1`` of the previous step; a path that enters from outside the image starts afresh
+    (its predecessor costs are 0). With a ``guide (L, A)`` image and ``gamma``, the jump
+    penalty between two pixels is ``max(p1, p2 / (1 + |g_p - g_q| / gamma))`` (edge-aware).
 
-    Implementation: the previous step's costs live in a buffer padded by one zero row on
-    each side; one ``as_strided`` view reads, for path ``j`` with row shift ``1 - j``, the
-    shifted rows without copying, so each step is ~9 passes over ``(2, n, D, A)``.
+    Implementation: the two directions run together (index 0 forward from step 0, index 1
+    backward from step ``L - 1``), reading the cost and writing ``out`` at their own step, so
+    nothing is flipped or stacked. The previous step's costs live in a buffer padded by one
+    zero row on each side; one ``as_strided`` view reads, for path ``j`` with row shift
+    ``1 - j``, the shifted rows without copying, so each step is ~9 passes over ``(2, n, D, A)``.
     """
-    D, A, L = cost.shape
+    L, D, A = cost.shape
     n = 3 if diagonal else 1
-    C = torch.stack([cost, cost.flip(-1)]).permute(3, 0, 1, 2).contiguous()  # (L, 2, D, A)
-    out = torch.empty_like(C)
     buf = cost.new_zeros(2, n, D, A + 2)  # previous step, rows padded by zeros
     S0, S1, S2, _ = buf.stride()
     if diagonal:  # path j reads rows a - 1 + j: j = 0 is dy = +1, j = 1 straight, j = 2 dy = -1
@@ -160,10 +166,20 @@ def _scan(
     else:
         prev = buf[..., 1 : A + 1]
     interior = buf[..., 1 : A + 1]
-    interior.copy_(C[0][:, None].expand(2, n, D, A))
-    torch.sum(interior, 1, out=out[0])
+    interior[0].copy_(cost[0].expand(n, D, A))
+    interior[1].copy_(cost[L - 1].expand(n, D, A))
+
+    def accumulate(i: int) -> None:
+        if n == 1:
+            out[i] += interior[0, 0]
+            out[L - 1 - i] += interior[1, 0]
+        else:
+            total = interior.sum(1)  # (2, D, A)
+            out[i] += total[0]
+            out[L - 1 - i] += total[1]
+
+    accumulate(0)
     if gamma is not None:
-        G = torch.stack([guide, guide.flip(-1)]).permute(2, 0, 1).contiguous()  # (L, 2, A)
         gbuf = guide.new_zeros(2, n, A + 2)
         gprev = (
             gbuf.as_strided((2, n, A), (gbuf.stride(0), gbuf.stride(1) + 1, 1))
@@ -173,23 +189,27 @@ def _scan(
         gvalid = torch.zeros_like(gbuf, dtype=torch.bool)
         gvalid[..., 1 : A + 1] = True
         gok = gvalid.as_strided(gprev.shape, gprev.stride()) if diagonal else gvalid[..., 1 : A + 1]
-        gbuf[..., 1 : A + 1] = G[0][:, None]
+        gcur = guide.new_empty(2, 1, A)
+        gbuf[0, :, 1 : A + 1] = guide[0]
+        gbuf[1, :, 1 : A + 1] = guide[L - 1]
     for i in range(1, L):
         m = prev.amin(2, keepdim=True)  # (2, n, 1, A)
         if gamma is not None:
-            jump = torch.where(gok, (G[i][:, None] - gprev).abs(), torch.zeros_like(gprev))
+            gcur[0, 0] = guide[i]
+            gcur[1, 0] = guide[L - 1 - i]
+            jump = torch.where(gok, (gcur - gprev).abs(), torch.zeros_like(gprev))
             pen = (p2 / (1 + jump / gamma)).clamp_min(p1)[:, :, None]  # (2, n, 1, A)
-            gbuf[..., 1 : A + 1] = G[i][:, None]
+            gbuf[..., 1 : A + 1] = gcur
             best = torch.minimum(prev, m + pen)
         else:
             best = torch.minimum(prev, m + p2)
-        torch.minimum(best[:, :, 1:], prev[:, :, :-1] + p1, out=best[:, :, 1:])
-        torch.minimum(best[:, :, :-1], prev[:, :, 1:] + p1, out=best[:, :, :-1])
+        step = prev + p1
+        torch.minimum(best[:, :, 1:], step[:, :, :-1], out=best[:, :, 1:])
+        torch.minimum(best[:, :, :-1], step[:, :, 1:], out=best[:, :, :-1])
         best -= m
-        torch.add(best, C[i][:, None], out=interior)
-        torch.sum(interior, 1, out=out[i])
-    out = out.permute(1, 2, 3, 0)  # (2, D, A, L)
-    return out[0] + out[1].flip(-1)
+        torch.add(best[0], cost[i], out=interior[0])
+        torch.add(best[1], cost[L - 1 - i], out=interior[1])
+        accumulate(i)
 
 
 def sgm(
@@ -207,12 +227,14 @@ def sgm(
     ``p1``, a larger jump ``p2`` (reduced across edges of ``guide (H, W)`` when ``gamma``
     is given). Returns the summed path costs ``(D, H, W)``.
     """
-    g_t = None if guide is None else guide.T
-    horizontal = _scan(cost, guide, paths == 8, p1, p2, gamma)  # paths along W (and the diagonals)
-    vertical = _scan(cost.transpose(1, 2), g_t, False, p1, p2, gamma).transpose(
-        1, 2
-    )  # paths along H
-    return horizontal + vertical
+    # paths along H: each step reads a (D, W) slice of the volume as it is
+    total = torch.zeros_like(cost)
+    _scan(cost.permute(1, 0, 2), total.permute(1, 0, 2), guide, False, p1, p2, gamma)
+    # paths along W (and the diagonals): step-major copy (W, D, H), one transposition each way
+    across = cost.new_zeros(cost.shape[2], cost.shape[0], cost.shape[1])
+    g_t = None if guide is None else guide.T.contiguous()
+    _scan(cost.permute(2, 0, 1).contiguous(), across, g_t, paths == 8, p1, p2, gamma)
+    return total.add_(across.permute(1, 2, 0))
 
 
 def box_mean(cost: torch.Tensor, radius: int) -> torch.Tensor:

@@ -67,6 +67,11 @@ NAIVE_ZNCC = MappingProxyType(
     )
 )
 
+#: Voxels (planes x pixels) per sweep step when ``chunk=None``: the buffers of a step (a few
+#: times this in floats) fit a server CPU's L3 cache; measured best on an AMD EPYC at
+#: 320x240 (16 planes) and 640x480 (4 planes) alike.
+CHUNK_VOXELS = 1_250_000
+
 _INVALID_COST = 1.0  # cost of a voxel that no source sees: that of an uncorrelated match
 
 
@@ -89,7 +94,8 @@ def classical_mvs(
     median: int = 3,
     consistency: bool = False,
     consistency_tol: float = 2.0,
-    chunk: int = 32,
+    chunk: int | None = None,
+    dtype: torch.dtype | None = torch.float32,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Disparity and confidence of view 0 by a classical (training-free) plane sweep.
 
@@ -120,7 +126,15 @@ def classical_mvs(
         consistency: run view 1 as the reference too and keep only the pixels it confirms
             (about doubles the time).
         consistency_tol: largest disagreement, in plane spacings, of the consistency check.
-        chunk: planes swept per step (bounds the working memory).
+        chunk: planes swept per step (bounds the working memory); ``None``: about
+            ``CHUNK_VOXELS`` (1.25 M) voxels per step (16 planes at 320x240), so that a step's
+            buffers stay in the CPU's cache while every source visits them.
+        dtype: the working dtype of the sweep, the costs and the aggregation:
+            ``torch.float32`` (default; the cameras and the returned disparities keep the
+            inputs' dtype) or ``None`` for the inputs' own dtype (the behaviour before
+            ``dtype`` existed: float64 inputs ran in float64, 1.3-1.9x slower with the same
+            maps to ~1e-6 plane spacings). bfloat16 is refused: on a CPU without AMX it was
+            slower than float32 and put only half the pixels within one plane of the truth.
 
     Returns:
         ``disparity`` ``(1, 1, H, W)`` (0 = no estimate) and ``confidence`` ``(1, 1, H, W)``
@@ -173,12 +187,14 @@ def classical_mvs(
         p2,
         box_radius,
         consistency_tol,
+        dtype,
     )
     S = V - 1
     k = math.ceil(S / 2) if best_k is None else (S if best_k == "all" else min(best_k, S))
 
     h, w = max(1, round(H * scale)), max(1, round(W * scale))
-    grey = _grey(images, (h, w))  # (V, 1, h, w)
+    work = images.dtype if dtype is None else dtype
+    grey = _grey(images, (h, w)).to(work)  # (V, 1, h, w)
     Ks = scale_intrinsics(K, w / W, h / H) if (h, w) != (H, W) else K
     opts = dict(
         window=window,
@@ -191,7 +207,7 @@ def classical_mvs(
         box_radius=box_radius,
         subpixel=subpixel,
         median=median,
-        chunk=chunk,
+        chunk=chunk if chunk is not None else max(1, round(CHUNK_VOXELS / (h * w))),
     )
 
     disp, conf = _estimate(grey, Ks, cam_T_world, planes, **opts)  # (1, 1, h, w) each
@@ -208,6 +224,7 @@ def classical_mvs(
         keep = seen & (err <= consistency_tol * spacing)  # verified by view 1
         disp = torch.where(keep, disp, torch.zeros_like(disp))
         conf = torch.where(keep, conf, torch.zeros_like(conf))
+    disp, conf = disp.to(images.dtype), conf.to(images.dtype)
     if (h, w) != (H, W):
         disp, conf = _upsample(disp, conf, (H, W))
     return disp, conf
@@ -225,7 +242,18 @@ def _check_planes(planes: torch.Tensor) -> None:
 
 
 def _check_options(
-    scale, window, best_k, aggregation, paths, median, chunk, p1, p2, box_radius, consistency_tol
+    scale,
+    window,
+    best_k,
+    aggregation,
+    paths,
+    median,
+    chunk,
+    p1,
+    p2,
+    box_radius,
+    consistency_tol,
+    dtype=None,
 ) -> None:
     if not isinstance(scale, (int, float)) or not 0 < scale <= 1:
         raise ValueError(f"scale: expected a number in (0, 1], got {scale!r}")
@@ -241,8 +269,10 @@ def _check_options(
     check_choice("paths", paths, (4, 8))
     if not isinstance(median, int) or median < 0 or (median > 1 and median % 2 == 0):
         raise ValueError(f"median: expected 0, 1 or an odd int, got {median!r}")
-    if not isinstance(chunk, int) or chunk < 1:
-        raise ValueError(f"chunk: expected a positive int, got {chunk!r}")
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
+        raise ValueError(f"chunk: expected None or a positive int, got {chunk!r}")
+    if dtype not in (None, torch.float32, torch.float64):
+        raise ValueError(f"dtype: expected None, torch.float32 or torch.float64, got {dtype!r}")
     if not (p1 >= 0 and p2 >= p1):
         raise ValueError(f"p1, p2: expected 0 <= p1 <= p2, got {p1!r}, {p2!r}")
     if not isinstance(box_radius, int) or box_radius < 0:
@@ -284,21 +314,29 @@ def _estimate(
     D = planes.shape[0]
     S = V - 1
     zncc = _costs.ZNCC(grey[0, 0], window // 2)
-    # per voxel: the k lowest source costs (ascending), or the running sum when k = S
+    sweeps = [
+        _costs.GreySweep(
+            grey[s],
+            K[:1],
+            K[s : s + 1],
+            relative_pose(cam_T_world[:1], cam_T_world[s : s + 1]),
+            (h, w),
+            grey.dtype,
+        )
+        for s in range(1, V)
+    ]
+    # per voxel: the k lowest source costs (ascending), or the running sum when k = S; planes
+    # in chunks outermost, so a chunk's buffers stay in cache while every source visits them
     best = grey.new_full((k, D, h, w), math.inf) if k < S else grey.new_zeros(1, D, h, w)
-    for s in range(1, V):
-        src_T_ref = relative_pose(cam_T_world[:1], cam_T_world[s : s + 1])
-        sweep = _costs.GreySweep(grey[s], K[:1], K[s : s + 1], src_T_ref, (h, w))
-        cost = grey.new_empty(D, h, w)
-        for a in range(0, D, chunk):
-            e = min(a + chunk, D)
+    for a in range(0, D, chunk):
+        e = min(a + chunk, D)
+        for sweep in sweeps:
             warped, valid = sweep(planes[a:e])  # (1, d, h, w), (d, h, w)
-            cost[a:e] = zncc(warped[0]).masked_fill_(~valid, _INVALID_COST)  # unseen: uncorrelated
-        if k < S:
-            _costs.insert_best_k(best, cost)
-        else:
-            best[0] += cost
-        del cost
+            cost = zncc(warped[0]).masked_fill_(~valid, _INVALID_COST)  # unseen: uncorrelated
+            if k < S:
+                _costs.insert_best_k(best[:, a:e], cost)
+            else:
+                best[0, a:e] += cost
     volume = best.mean(0) if k < S else best[0] / S  # (D, h, w)
     del best
     if aggregation == "sgm" and D > 1:
