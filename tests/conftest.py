@@ -1,4 +1,4 @@
-"""Shared test setup: hypothesis profiles, real-data location.
+"""Shared test setup: hypothesis profiles, real-data location, the device and dtype parameters.
 
 ``tests/`` is on the import path through pytest's ``pythonpath`` setting (``pyproject.toml``), so
 test files ``import reference``.
@@ -62,6 +62,54 @@ SHARED = Path(os.environ.get("MVSGEOM_SHARED", TESTS.parents[1] / "shared"))
 DEMON_PAIRS = SHARED / "data" / "demon-pairs"
 
 
+# ----------------------------------------------------------------------------------------------
+# devices and dtypes, in the style of Kornia's BaseTester: a test that takes a ``device`` argument
+# runs on the CPU and, where ``torch.cuda.is_available()``, on CUDA too; one that takes ``dtype``
+# runs in float32 and float64, and also in the dtypes a ``@pytest.mark.dtypes(...)`` marker names
+# instead (e.g. ``@pytest.mark.dtypes(torch.float32, torch.bfloat16)`` for an op that allows half
+# precision). ``MVSGEOM_TEST_DEVICES=cpu`` (comma-separated) restricts the devices.
+
+DEVICES = tuple(
+    os.environ.get("MVSGEOM_TEST_DEVICES", "").split(",")
+    if os.environ.get("MVSGEOM_TEST_DEVICES")
+    else ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+)
+DTYPES = (torch.float32, torch.float64)
+
+
+def pytest_configure(config):
+    config.addinivalue_line(
+        "markers",
+        "dtypes(*dtypes): the dtypes a test's `dtype` argument takes (default float32, float64)",
+    )
+
+
+def pytest_generate_tests(metafunc):
+    if "device" in metafunc.fixturenames:
+        metafunc.parametrize("device", [torch.device(d) for d in DEVICES], ids=str)
+    if "dtype" in metafunc.fixturenames and not _parametrized(metafunc, "dtype"):
+        marker = metafunc.definition.get_closest_marker("dtypes")
+        dtypes = marker.args if marker is not None else DTYPES
+        metafunc.parametrize("dtype", dtypes, ids=lambda d: str(d).removeprefix("torch."))
+
+
+def _parametrized(metafunc, name: str) -> bool:
+    """Whether the test parametrizes ``name`` itself (``@pytest.mark.parametrize("dtype", ...)``)."""
+    for marker in metafunc.definition.iter_markers("parametrize"):
+        names = marker.args[0]
+        names = [n.strip() for n in names.split(",")] if isinstance(names, str) else list(names)
+        if name in names:
+            return True
+    return False
+
+
+def tolerance(dtype: torch.dtype) -> float:
+    """A relative tolerance for comparing an op in ``dtype`` with a float64 reference."""
+    return {torch.float64: 1e-9, torch.float32: 1e-4, torch.bfloat16: 3e-2, torch.float16: 3e-3}[
+        dtype
+    ]
+
+
 @pytest.fixture(autouse=True)
 def _float64_default_untouched():
     """Tests must not leak a changed default dtype into each other."""
@@ -89,13 +137,15 @@ def make_two_view(
     src_size=None,
     num_planes: int = 3,
     dtype=torch.float64,
+    device=None,
 ) -> dict:
     """A seeded, generic two-view setup for gradchecks (hypothesis tests use mvsgeom.testing).
 
     Cameras look at a common point from ~3 units with a ~0.6 baseline; intrinsics differ per
     view; planes and maps lie in the overlap's disparity range, so samples are off the grid
     and mostly in bounds. Returns K_ref, K_src, src_T_ref, planes, disparity_ref (B, 1, H, W),
-    disparity_src (B, 1, Hs, Ws), src (B, 2, Hs, Ws), ref (B, 2, H, W).
+    disparity_src (B, 1, Hs, Ws), src (B, 2, Hs, Ws), ref (B, 2, H, W), in ``dtype`` on ``device``
+    (drawn in float64 on the CPU, then moved: the same values on every device).
     """
     import numpy as np
 
@@ -141,12 +191,13 @@ def make_two_view(
     out["disparity_src"] = torch.tensor(rng.uniform(lo, hi, (batch, 1, *src_size)), dtype=dtype)
     out["src"] = torch.tensor(rng.normal(size=(batch, 2, *src_size)), dtype=dtype)
     out["ref"] = torch.tensor(rng.normal(size=(batch, 2, *size)), dtype=dtype)
-    return out
+    return {k: v.to(device) for k, v in out.items()} if device is not None else out
 
 
 @pytest.fixture
 def two_view():
-    """Factory fixture: ``two_view(seed, batch=1, size=(5, 6), src_size=None, num_planes=3)``."""
+    """Factory fixture: ``two_view(seed, batch=1, size=(5, 6), src_size=None, num_planes=3,
+    dtype=torch.float64, device=None)``."""
     return make_two_view
 
 

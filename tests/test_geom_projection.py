@@ -18,6 +18,14 @@ from mvsgeom import project_disparity
 F64 = torch.float64
 
 
+def _to(device, *tensors):
+    return [x.to(device) for x in tensors]
+
+
+def _cpu(out):
+    return tuple(x.cpu() for x in out)
+
+
 def _compare(got, want, tol=1e-9):
     xy, ds, front = got
     xy_r, ds_r, front_r = want
@@ -28,22 +36,22 @@ def _compare(got, want, tol=1e-9):
 
 
 class TestProjectDisparity:
-    def test_smoke(self, two_view):
-        s = two_view(0)
+    def test_smoke(self, two_view, device, dtype):
+        s = two_view(0, dtype=dtype, device=device)
         xy, ds, front = project_disparity(
             s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"], size=(5, 6)
         )
         assert (
             xy.shape == (1, 3, 5, 6, 2) and ds.shape == (1, 3, 5, 6) and front.shape == (1, 3, 5, 6)
         )
-        assert xy.dtype == F64 and ds.dtype == F64 and front.dtype == torch.bool
+        assert xy.dtype == dtype and ds.dtype == dtype and front.dtype == torch.bool
+        assert xy.device == ds.device == front.device == s["planes"].device
         assert front.all()
 
     @pytest.mark.parametrize("B,D,H,W", [(1, 1, 1, 1), (2, 3, 4, 5), (3, 2, 7, 2)])
     @pytest.mark.parametrize("per_pixel", [False, True])
-    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-    def test_cardinality(self, two_view, B, D, H, W, per_pixel, dtype):
-        s = two_view(1, batch=B, size=(H, W), num_planes=D, dtype=dtype)
+    def test_cardinality(self, two_view, B, D, H, W, per_pixel, dtype, device):
+        s = two_view(1, batch=B, size=(H, W), num_planes=D, dtype=dtype, device=device)
         d = (
             s["planes"][:, :, None, None].expand(B, D, H, W).contiguous()
             if per_pixel
@@ -56,8 +64,8 @@ class TestProjectDisparity:
         )
         assert xy.dtype == dtype and ds.dtype == dtype
 
-    def test_exception(self, two_view):
-        s = two_view(0)
+    def test_exception(self, two_view, device):
+        s = two_view(0, device=device)
         K, Ks, T, p = s["K_ref"], s["K_src"], s["src_T_ref"], s["planes"]
         cases = {
             "disparity": [lambda: project_disparity(p[0], K, Ks, T, size=(5, 6)),
@@ -94,7 +102,7 @@ class TestProjectDisparity:
         per_pixel=st.booleans(),
         data=st.data(),
     )
-    def test_matches_reference(self, rig, D, per_pixel, data):
+    def test_matches_reference(self, rig, D, per_pixel, data, device):
         K_ref, K_src, T = rig.pair(1)
         H, W = rig.sizes[0]
         planes = rig.planes(D, margin=1.5)
@@ -102,10 +110,13 @@ class TestProjectDisparity:
             d = data.draw(
                 mt.holes(planes[:, :, None, None] * torch.linspace(0.8, 1.2, W, dtype=F64))
             )
-            _compare(project_disparity(d, K_ref, K_src, T), R.project_disparity(d, K_ref, K_src, T))
+            _compare(
+                _cpu(project_disparity(*_to(device, d, K_ref, K_src, T))),
+                R.project_disparity(d, K_ref, K_src, T),
+            )
         else:
             _compare(
-                project_disparity(planes, K_ref, K_src, T, size=(H, W)),
+                _cpu(project_disparity(*_to(device, planes, K_ref, K_src, T), size=(H, W))),
                 R.project_disparity(planes, K_ref, K_src, T, size=(H, W)),
             )
 
@@ -126,10 +137,10 @@ class TestProjectDisparity:
         for name in leaves:
             assert_close(out[0][name], out[1][name], 1e-8, name)
 
-    def test_gradcheck(self, two_view):
-        s = two_view(3, size=(3, 4), num_planes=2)
+    def test_gradcheck(self, two_view, device):
+        s = two_view(3, size=(3, 4), num_planes=2, device=device)
         d = (
-            s["planes"][:, :, None, None] + 0.01 * torch.rand(1, 2, 3, 4, dtype=F64)
+            s["planes"][:, :, None, None] + 0.01 * torch.rand(1, 2, 3, 4, dtype=F64).to(device)
         ).requires_grad_()
         Kr, Ks, T = (s[k].clone().requires_grad_() for k in ("K_ref", "K_src", "src_T_ref"))
 
@@ -192,10 +203,10 @@ class TestProjectDisparity:
 
     @settings(max_examples=25)
     @given(rig=mt.camera_rigs(batch_size=2, max_side=8))
-    def test_planes_equal_constant_maps(self, rig):
-        K_ref, K_src, T = rig.pair(1)
+    def test_planes_equal_constant_maps(self, rig, device):
+        K_ref, K_src, T = _to(device, *rig.pair(1))
         H, W = rig.sizes[0]
-        planes = rig.planes(4)
+        planes = rig.planes(4).to(device)
         a = project_disparity(planes, K_ref, K_src, T, size=(H, W))
         b = project_disparity(
             planes[:, :, None, None].expand(2, 4, H, W).contiguous(), K_ref, K_src, T
@@ -204,28 +215,31 @@ class TestProjectDisparity:
 
     @settings(max_examples=25)
     @given(rig=mt.near_identity_rigs(max_perturbation=0.0, batch_size=2))
-    def test_identity_pose_returns_grid(self, rig):
-        K_ref, K_src, T = rig.pair(1)
+    def test_identity_pose_returns_grid(self, rig, device):
+        K_ref, K_src, T = _to(device, *rig.pair(1))
         H, W = rig.sizes[0]
-        planes = torch.cat([torch.zeros(2, 1, dtype=F64), rig.planes(3)], 1)
+        planes = torch.cat([torch.zeros(2, 1, dtype=F64), rig.planes(3)], 1).to(device)
         xy, ds, front = project_disparity(planes, K_ref, K_src, T, size=(H, W))
         ys, xs = torch.meshgrid(
-            torch.arange(H, dtype=F64), torch.arange(W, dtype=F64), indexing="ij"
+            torch.arange(H, dtype=F64, device=device),
+            torch.arange(W, dtype=F64, device=device),
+            indexing="ij",
         )
         grid = torch.stack([xs, ys], -1).expand_as(xy)
         assert front.all()
         assert_close(xy, grid, 1e-12)
         assert_close(ds, planes[:, :, None, None].expand_as(ds), 1e-12)
 
-    def test_invalid_hypotheses_are_masked_zero(self, two_view):
-        s = two_view(0, size=(2, 3), num_planes=1)
+    def test_invalid_hypotheses_are_masked_zero(self, two_view, device, dtype):
+        s = two_view(0, size=(2, 3), num_planes=1, dtype=dtype, device=device)
         d = torch.tensor(
             [[[[0.3, -0.1, float("nan")], [float("inf"), 0.0, float("-inf")]]]],
-            dtype=F64,
+            dtype=dtype,
+            device=device,
             requires_grad=True,
         )
         xy, ds, front = project_disparity(d, s["K_ref"], s["K_src"], s["src_T_ref"])
-        bad = torch.tensor([[[[False, True, True], [True, False, True]]]])
+        bad = torch.tensor([[[[False, True, True], [True, False, True]]]], device=device)
         assert not front[bad].any() and front[~bad].all()
         assert (xy[bad] == 0).all() and (ds[bad] == 0).all()
         (xy.sum() + ds.sum()).backward()

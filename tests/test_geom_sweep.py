@@ -17,6 +17,14 @@ from mvsgeom import plane_sweep
 F64 = torch.float64
 
 
+def _to(device, *tensors):
+    return [x.to(device) for x in tensors]
+
+
+def _cpu(out):
+    return tuple(x.cpu() for x in out)
+
+
 def _check(got, want, tol=1e-9):
     (w, m), (wr, mr) = got, want
     assert m.dtype == torch.bool
@@ -26,12 +34,13 @@ def _check(got, want, tol=1e-9):
 
 
 class TestPlaneSweep:
-    def test_smoke(self, two_view):
-        s = two_view(0, src_size=(6, 8))
+    def test_smoke(self, two_view, device, dtype):
+        s = two_view(0, src_size=(6, 8), dtype=dtype, device=device)
         w, m = plane_sweep(
             s["src"], s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"], ref_size=(5, 6)
         )
         assert w.shape == (1, 2, 3, 5, 6) and m.shape == (1, 3, 5, 6) and m.dtype == torch.bool
+        assert w.dtype == dtype and w.device == m.device == s["src"].device
         assert w.is_contiguous()
         assert m.float().mean() > 0.5
 
@@ -39,9 +48,9 @@ class TestPlaneSweep:
         (1, 1, 1, (1, 1), (1, 1)), (2, 3, 4, (4, 5), (4, 5)), (1, 2, 3, (3, 7), (6, 2)), (3, 1, 2, (5, 1), (2, 3)),
     ])  # fmt: skip
     @pytest.mark.parametrize("chunk", [None, 1, 3])
-    def test_cardinality(self, two_view, B, C, D, size, src_size, chunk):
-        s = two_view(2, batch=B, size=size, src_size=src_size, num_planes=D)
-        src = torch.randn(B, C, *src_size, dtype=F64)
+    def test_cardinality(self, two_view, B, C, D, size, src_size, chunk, device):
+        s = two_view(2, batch=B, size=size, src_size=src_size, num_planes=D, device=device)
+        src = torch.randn(B, C, *src_size, dtype=F64, device=device)
         w, m = plane_sweep(
             src, s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"], ref_size=size, chunk=chunk
         )
@@ -51,17 +60,17 @@ class TestPlaneSweep:
         "size,src_size", [((3, 4), (1, 5)), ((3, 4), (4, 1)), ((2, 3), (1, 1))]
     )
     @pytest.mark.parametrize("mode", ["bilinear", "nearest"])
-    def test_one_pixel_wide_source_matches_reference(self, two_view, size, src_size, mode):
+    def test_one_pixel_wide_source_matches_reference(self, two_view, size, src_size, mode, device):
         """A 1-pixel-wide source only contains the sample x = 0 (bilinear) / x in [-0.5, 0.5) (nearest)."""
         s = two_view(5, size=size, src_size=src_size, num_planes=3)
         args = (s["src"], s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"])
         _check(
-            plane_sweep(*args, ref_size=size, mode=mode),
+            _cpu(plane_sweep(*_to(device, *args), ref_size=size, mode=mode)),
             R.plane_sweep(*args, ref_size=size, mode=mode),
         )
 
-    def test_exception(self, two_view):
-        s = two_view(0)
+    def test_exception(self, two_view, device):
+        s = two_view(0, device=device)
         src, p, K, Ks, T = s["src"], s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"]
         for name, call in {
             "src": lambda: plane_sweep(src[0], p, K, Ks, T),
@@ -85,7 +94,7 @@ class TestPlaneSweep:
         rig=mt.camera_rigs(batch_size=2, different_sizes=True, max_side=7),
         D=st.integers(1, 3), C=st.integers(1, 2), mode=st.sampled_from(["bilinear", "nearest"]), data=st.data(),
     )  # fmt: skip
-    def test_matches_reference(self, rig, D, C, mode, data):
+    def test_matches_reference(self, rig, D, C, mode, data, device):
         K_ref, K_src, T = rig.pair(1)
         src = data.draw(mt.images(2, C, rig.sizes[1]))
         planes = torch.cat(
@@ -94,7 +103,7 @@ class TestPlaneSweep:
         chunk = data.draw(st.sampled_from([None, 1, 2]))
         args = (src, planes, K_ref, K_src, T)
         _check(
-            plane_sweep(*args, ref_size=rig.sizes[0], chunk=chunk, mode=mode),
+            _cpu(plane_sweep(*_to(device, *args), ref_size=rig.sizes[0], chunk=chunk, mode=mode)),
             R.plane_sweep(*args, ref_size=rig.sizes[0], mode=mode),
         )
 
@@ -112,8 +121,8 @@ class TestPlaneSweep:
         for name in leaves:
             assert_close(g[0][name], g[1][name], 1e-8, name)
 
-    def test_gradcheck(self, two_view):
-        s = two_view(7, size=(3, 4), src_size=(4, 5), num_planes=2)
+    def test_gradcheck(self, two_view, device):
+        s = two_view(7, size=(3, 4), src_size=(4, 5), num_planes=2, device=device)
         src = s["src"].clone().requires_grad_()
         planes = s["planes"].clone().requires_grad_()
         Kr, Ks, T = (s[k].clone().requires_grad_() for k in ("K_ref", "K_src", "src_T_ref"))
@@ -123,8 +132,8 @@ class TestPlaneSweep:
 
         assert torch.autograd.gradcheck(f, (src, planes, Kr, Ks, T))
 
-    def test_chunk_is_exact_and_float32_close(self, two_view):
-        s = two_view(4, size=(6, 7), src_size=(8, 9), num_planes=5)
+    def test_chunk_is_exact_and_float32_close(self, two_view, device):
+        s = two_view(4, size=(6, 7), src_size=(8, 9), num_planes=5, device=device)
         args = (s["src"], s["planes"], s["K_ref"], s["K_src"], s["src_T_ref"])
         full = plane_sweep(*args, ref_size=(6, 7))
         for chunk in (1, 2, 4, 5, 99):
@@ -144,10 +153,10 @@ class TestPlaneSweep:
         C=st.integers(1, 3),
         data=st.data(),
     )
-    def test_identity_pose_same_K_returns_input_on_every_plane(self, rig, C, data):
-        K_ref, K_src, T = rig.pair(1)
-        src = data.draw(mt.images(2, C, rig.sizes[0]))
-        planes = torch.cat([torch.zeros(2, 1, dtype=F64), rig.planes(3)], 1)
+    def test_identity_pose_same_K_returns_input_on_every_plane(self, rig, C, data, device):
+        K_ref, K_src, T = _to(device, *rig.pair(1))
+        src = data.draw(mt.images(2, C, rig.sizes[0])).to(device)
+        planes = torch.cat([torch.zeros(2, 1, dtype=F64), rig.planes(3)], 1).to(device)
         for mode in ("bilinear", "nearest"):
             w, m = plane_sweep(src, planes, K_ref, K_src, T, mode=mode)
             assert m.all(), f"{mode}: {int((~m).sum())} identity samples masked (border rounding?)"
@@ -155,10 +164,10 @@ class TestPlaneSweep:
 
     @settings(max_examples=15)
     @given(rig=mt.near_identity_rigs(max_perturbation=0.0), data=st.data())
-    def test_identity_float32(self, rig, data):
-        K_ref, K_src, T = (x.float() for x in rig.pair(1))
-        src = data.draw(mt.images(1, 2, rig.sizes[0])).float()
-        w, m = plane_sweep(src, rig.planes(3).float(), K_ref, K_src, T)
+    def test_identity_float32(self, rig, data, device):
+        K_ref, K_src, T = (x.float().to(device) for x in rig.pair(1))
+        src = data.draw(mt.images(1, 2, rig.sizes[0])).float().to(device)
+        w, m = plane_sweep(src, rig.planes(3).float().to(device), K_ref, K_src, T)
         assert m[:, :, 1:-1, 1:-1].all()
         assert_close(
             w.permute(0, 2, 3, 4, 1)[m],
@@ -190,10 +199,10 @@ class TestPlaneSweep:
 
     @settings(max_examples=20)
     @given(rig=mt.degenerate_rigs("pure_rotation"), data=st.data())
-    def test_pure_rotation_same_warp_on_every_plane(self, rig, data):
-        K_ref, K_src, T = rig.pair(1)
-        src = data.draw(mt.images(1, 2, rig.sizes[1]))
-        w, m = plane_sweep(src, rig.planes(4), K_ref, K_src, T)
+    def test_pure_rotation_same_warp_on_every_plane(self, rig, data, device):
+        K_ref, K_src, T = _to(device, *rig.pair(1))
+        src = data.draw(mt.images(1, 2, rig.sizes[1])).to(device)
+        w, m = plane_sweep(src, rig.planes(4).to(device), K_ref, K_src, T)
         assert (m == m[:, :1]).all()
         assert_close(w, w[:, :, :1].expand_as(w), 1e-9)
 
@@ -208,10 +217,13 @@ class TestPlaneSweep:
         values = set(src.flatten().tolist()) | {0.0}
         assert set(w.flatten().tolist()) <= values
 
-    def test_negative_and_nonfinite_planes_masked(self, two_view):
-        s = two_view(0, num_planes=1)
+    def test_negative_and_nonfinite_planes_masked(self, two_view, device, dtype):
+        s = two_view(0, num_planes=1, dtype=dtype, device=device)
         planes = torch.tensor(
-            [[0.3, -0.2, float("nan"), float("inf")]], dtype=F64, requires_grad=True
+            [[0.3, -0.2, float("nan"), float("inf")]],
+            dtype=dtype,
+            device=device,
+            requires_grad=True,
         )
         src = s["src"].clone().requires_grad_()
         w, m = plane_sweep(src, planes, s["K_ref"], s["K_src"], s["src_T_ref"])
@@ -238,12 +250,12 @@ def test_slow_larger_rigs_match_reference(rig, data):
         )
 
 
-def test_half_precision_features(two_view):
+@pytest.mark.dtypes(torch.float16, torch.bfloat16)
+def test_half_precision_features(two_view, device, dtype):
     """Half / bfloat16 features with float32 geometry: same dtype out, close to float32."""
-    s = two_view(4, size=(6, 7), src_size=(8, 9), num_planes=4)
+    s = two_view(4, size=(6, 7), src_size=(8, 9), num_planes=4, device=device)
     geo = [s[k].float() for k in ("planes", "K_ref", "K_src", "src_T_ref")]
     w32, m32 = plane_sweep(s["src"].float(), *geo, ref_size=(6, 7))
-    for dt in (torch.float16, torch.bfloat16):
-        w, m = plane_sweep(s["src"].to(dt), *geo, ref_size=(6, 7))
-        assert w.dtype == dt and torch.equal(m, m32)
-        assert (w.float() - w32).abs().max() < 0.05
+    w, m = plane_sweep(s["src"].to(dtype), *geo, ref_size=(6, 7))
+    assert w.dtype == dtype and torch.equal(m, m32)
+    assert (w.float() - w32).abs().max() < 0.05

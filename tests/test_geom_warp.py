@@ -15,6 +15,10 @@ from mvsgeom import plane_sweep, warp_by_disparity
 F64 = torch.float64
 
 
+def _to(device, *tensors):
+    return [x.to(device) for x in tensors]
+
+
 def _check(got, want, tol=1e-9):
     (w, m), (wr, mr) = got, want
     assert m.dtype == torch.bool and m.shape == mr.shape
@@ -24,29 +28,29 @@ def _check(got, want, tol=1e-9):
 
 
 class TestWarpByDisparity:
-    def test_smoke(self, two_view):
-        s = two_view(0, src_size=(7, 4))
+    def test_smoke(self, two_view, device, dtype):
+        s = two_view(0, src_size=(7, 4), dtype=dtype, device=device)
         w, m = warp_by_disparity(
             s["src"], s["disparity_ref"], s["K_ref"], s["K_src"], s["src_T_ref"]
         )
         assert w.shape == (1, 2, 5, 6) and m.shape == (1, 1, 5, 6) and m.dtype == torch.bool
+        assert w.dtype == dtype and w.device == m.device == s["src"].device and m.any()
 
     @pytest.mark.parametrize(
         "B,C,size,src_size",
         [(1, 1, (1, 1), (2, 2)), (2, 3, (4, 5), (6, 3)), (3, 2, (2, 9), (2, 9))],
     )
     @pytest.mark.parametrize("mode", ["bilinear", "nearest"])
-    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-    def test_cardinality(self, two_view, B, C, size, src_size, mode, dtype):
-        s = two_view(1, batch=B, size=size, src_size=src_size, dtype=dtype)
-        src = torch.randn(B, C, *src_size, dtype=dtype)
+    def test_cardinality(self, two_view, B, C, size, src_size, mode, dtype, device):
+        s = two_view(1, batch=B, size=size, src_size=src_size, dtype=dtype, device=device)
+        src = torch.randn(B, C, *src_size, dtype=dtype, device=device)
         w, m = warp_by_disparity(
             src, s["disparity_ref"], s["K_ref"], s["K_src"], s["src_T_ref"], mode=mode
         )
         assert w.shape == (B, C, *size) and m.shape == (B, 1, *size) and w.dtype == dtype
 
-    def test_exception(self, two_view):
-        s = two_view(0)
+    def test_exception(self, two_view, device):
+        s = two_view(0, device=device)
         src, d, K, Ks, T = s["src"], s["disparity_ref"], s["K_ref"], s["K_src"], s["src_T_ref"]
         for name, call in {
             "src": lambda: warp_by_disparity(src[:, 0], d, K, Ks, T),
@@ -68,7 +72,7 @@ class TestWarpByDisparity:
         rig=mt.camera_rigs(batch_size=2, different_sizes=True, max_side=8),
         mode=st.sampled_from(["bilinear", "nearest"]), data=st.data(),
     )  # fmt: skip
-    def test_matches_reference(self, rig, mode, data):
+    def test_matches_reference(self, rig, mode, data, device):
         K_ref, K_src, T = rig.pair(1)
         src = data.draw(mt.images(2, 2, rig.sizes[1]))
         H, W = rig.sizes[0]
@@ -76,7 +80,8 @@ class TestWarpByDisparity:
         t = data.draw(mt.images(2, 1, (H, W), lo=0.0, hi=1.0))
         d = data.draw(mt.holes(lo[:, None, None, None] + (hi - lo)[:, None, None, None] * t))
         args = (src, d, K_ref, K_src, T)
-        _check(warp_by_disparity(*args, mode=mode), R.warp_by_disparity(*args, mode=mode))
+        got = warp_by_disparity(*_to(device, *args), mode=mode)
+        _check(tuple(x.cpu() for x in got), R.warp_by_disparity(*args, mode=mode))
 
     @settings(max_examples=10)
     @given(rig=mt.camera_rigs(different_sizes=True, max_side=7), data=st.data())
@@ -95,8 +100,8 @@ class TestWarpByDisparity:
             assert_close(g[0][name], g[1][name], 1e-8, name)
 
     @pytest.mark.parametrize("mode", ["bilinear", "nearest"])
-    def test_gradcheck(self, two_view, mode):
-        s = two_view(11, size=(3, 4), src_size=(5, 4))
+    def test_gradcheck(self, two_view, mode, device):
+        s = two_view(11, size=(3, 4), src_size=(5, 4), device=device)
         args = [
             s[k].clone().requires_grad_()
             for k in ("src", "disparity_ref", "K_ref", "K_src", "src_T_ref")
@@ -105,10 +110,10 @@ class TestWarpByDisparity:
 
     @settings(max_examples=25)
     @given(rig=mt.camera_rigs(batch_size=2, different_sizes=True, max_side=8), data=st.data())
-    def test_constant_map_equals_plane_sweep(self, rig, data):
-        K_ref, K_src, T = rig.pair(1)
-        src = data.draw(mt.images(2, 2, rig.sizes[1]))
-        planes = rig.planes(3)
+    def test_constant_map_equals_plane_sweep(self, rig, data, device):
+        K_ref, K_src, T = _to(device, *rig.pair(1))
+        src = data.draw(mt.images(2, 2, rig.sizes[1])).to(device)
+        planes = rig.planes(3).to(device)
         sw, sm = plane_sweep(src, planes, K_ref, K_src, T, ref_size=rig.sizes[0])
         for i in range(3):
             d = planes[:, i, None, None, None].expand(2, 1, *rig.sizes[0])
@@ -163,22 +168,22 @@ def _same_plane_footprint(xy, ok, src_index, ref_index):
     return out
 
 
-@pytest.mark.parametrize("dtype", [torch.float16, torch.bfloat16])
-def test_half_src_is_sampled_with_a_float32_grid_at_1024_wide(dtype):
+@pytest.mark.dtypes(torch.float16, torch.bfloat16)
+def test_half_src_is_sampled_with_a_float32_grid_at_1024_wide(dtype, device):
     """A half-precision source is sampled exactly as its float32 copy (rounded to the dtype),
     by both warp_by_disparity and plane_sweep: a half grid at W=1024 would misplace samples."""
     g = torch.Generator().manual_seed(0)
     H, W = 64, 1024
-    src = torch.rand(1, 2, H, W, generator=g)
-    K = torch.tensor([[[800.0, 0, (W - 1) / 2], [0, 800.0, (H - 1) / 2], [0, 0, 1]]])
-    T = torch.eye(4)[None].clone()
+    src = torch.rand(1, 2, H, W, generator=g).to(device)
+    K = torch.tensor([[[800.0, 0, (W - 1) / 2], [0, 800.0, (H - 1) / 2], [0, 0, 1]]], device=device)
+    T = torch.eye(4, device=device)[None].clone()
     T[0, 0, 3] = 0.1
-    disp = torch.full((1, 1, H, W), 0.37)
+    disp = torch.full((1, 1, H, W), 0.37, device=device)
     want, want_m = warp_by_disparity(src.to(dtype).float(), disp, K, K, T)
     got, m = warp_by_disparity(src.to(dtype), disp, K, K, T)
     assert got.dtype == dtype and torch.equal(m, want_m) and want_m.float().mean() > 0.5
     assert torch.isfinite(got).all() and torch.equal(got, want.to(dtype))
-    planes = torch.tensor([[0.0, 0.37, 1.0]])
+    planes = torch.tensor([[0.0, 0.37, 1.0]], device=device)
     sw, sm = plane_sweep(src.to(dtype), planes, K, K, T)
     sw32, sm32 = plane_sweep(src.to(dtype).float(), planes, K, K, T)
     assert torch.equal(sm, sm32) and torch.equal(sw, sw32.to(dtype))
@@ -186,17 +191,18 @@ def test_half_src_is_sampled_with_a_float32_grid_at_1024_wide(dtype):
 
 
 @pytest.mark.parametrize("x", [-0.5, -0.25, 0.5, 2.5, 3.4999, 3.5])
-def test_nearest_border_is_half_open_and_mask_agrees_with_value(x):
+def test_nearest_border_is_half_open_and_mask_agrees_with_value(x, device):
     """Nearest samples: in bounds iff -0.5 <= x < W - 0.5, rounded half to even; a sample
     the mask keeps is the pixel it rounds to (never a zero from outside), in both warps."""
     W = 4
-    src = torch.arange(1.0, W + 1, dtype=F64).expand(1, 1, 3, W).contiguous()  # no zero pixel
-    K = torch.tensor([[[10.0, 0, 0], [0, 10.0, 1.0], [0, 0, 1]]], dtype=F64)
-    T = torch.eye(4, dtype=F64)[None].clone()
+    src = torch.arange(1.0, W + 1, dtype=F64, device=device).expand(1, 1, 3, W).contiguous()
+    K = torch.tensor([[[10.0, 0, 0], [0, 10.0, 1.0], [0, 0, 1]]], dtype=F64, device=device)
+    T = torch.eye(4, dtype=F64, device=device)[None].clone()
     T[0, 0, 3] = x / 10.0  # with d = 1 the reference pixel x=0 lands at source x
-    disp = torch.ones(1, 1, 3, 1, dtype=F64)
+    disp = torch.ones(1, 1, 3, 1, dtype=F64, device=device)
     w, m = warp_by_disparity(src, disp, K, K, T, mode="nearest")
-    s, sm = plane_sweep(src, torch.ones(1, 1, dtype=F64), K, K, T, ref_size=(3, 1), mode="nearest")
+    one = torch.ones(1, 1, dtype=F64, device=device)
+    s, sm = plane_sweep(src, one, K, K, T, ref_size=(3, 1), mode="nearest")
     inside = -0.5 <= x < W - 0.5
     assert bool(m.all()) == inside and bool(sm.all()) == inside
     want = float(round(x)) + 1 if inside else 0.0  # Python's round is half to even too
