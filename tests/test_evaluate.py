@@ -177,20 +177,11 @@ def test_overrides_reach_the_model_config(checkpoint, tmp_path, capsys):
     )
     assert ablated["protocol"]["overrides"] == ["refine=false"]
     assert ablated["L1"] != base["L1"]  # the refinement module was really switched off
-    from atvsnet.cli import _load_for_inference, build_parser
+    from atvsnet.pipelines.inference import load_for_inference
 
-    args = build_parser().parse_args(
-        [
-            "evaluate",
-            "--checkpoint",
-            str(checkpoint),
-            "--set",
-            "aggregation=mean",
-            "--set",
-            "refine=false",
-        ]
+    model, config, _, _ = load_for_inference(
+        str(checkpoint), overrides=["aggregation=mean", "refine=false"]
     )
-    model, config, _, _ = _load_for_inference(args)
     assert config.aggregation == "mean" and not config.refine and model.refinement is None
 
 

@@ -256,15 +256,13 @@ def test_cameras_from_an_mvsnet_scene_give_a_cloud_in_the_world_frame(small, tmp
 def test_torchrun_ranks_split_the_reference_views(small, tmp_path, monkeypatch):
     """WORLD_SIZE=2 without a process group (two sequential calls, rank 1 then rank 0): rank r
     computes views r, r + 2, ...; rank 0 fuses; every map is written once and none twice."""
-    from atvsnet.pipelines.reconstruct import ReconstructOptions, reconstruct
+    from atvsnet.pipelines.reconstruct import reconstruct
 
     out = tmp_path / "out"
-    opts = ReconstructOptions(
-        cameras=str(small / "scene"), num_planes=16, max_size=80, progress=False
-    )
+    opts = dict(cameras=str(small / "scene"), num_planes=16, max_size=80, progress=False)
     monkeypatch.setenv("WORLD_SIZE", "2")
     monkeypatch.setenv("RANK", "1")
-    s1 = reconstruct(small / "scene" / "images", out, opts)
+    s1 = reconstruct(small / "scene" / "images", out, **opts)
     ids = list(read_mvsnet_cameras(out / "scene").names)
     assert len(ids) == 6 and sorted(p.stem for p in (out / "depth").glob("*.pfm")) == ids[1::2]
     assert (
@@ -272,7 +270,7 @@ def test_torchrun_ranks_split_the_reference_views(small, tmp_path, monkeypatch):
     )
     stamps = {p.name: p.stat().st_mtime_ns for p in (out / "depth").glob("*.pfm")}
     monkeypatch.setenv("RANK", "0")
-    s0 = reconstruct(small / "scene" / "images", out, opts)
+    s0 = reconstruct(small / "scene" / "images", out, **opts)
     assert s0["depth_maps"]["computed"] == 3 and s0["depth_maps"]["skipped"] == 0
     assert sorted(p.stem for p in (out / "depth").glob("*.pfm")) == ids
     assert sorted(p.stem for p in (out / "confidence").glob("*.pfm")) == ids
@@ -313,7 +311,11 @@ def test_cli_defaults_are_the_options_defaults():
     from atvsnet.pipelines.reconstruct import ReconstructOptions
 
     args = vars(build_parser().parse_args(["reconstruct", "photos", "--out", "out"]))
-    d = {f.name: f.default for f in dataclasses.fields(ReconstructOptions)}
+    d = {
+        f.name: f.default
+        for f in dataclasses.fields(ReconstructOptions)
+        if f.name not in ("photos", "out")
+    }
     assert {k: args[k] for k in d} == d
 
 

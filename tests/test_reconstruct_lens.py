@@ -24,7 +24,7 @@ from kornia.geometry.linalg import inverse_transformation
 import mvsgeom
 import atvsnet.pipelines.sfm
 import mvsgeom.io
-from atvsnet.pipelines.reconstruct import ReconstructOptions, reconstruct
+from atvsnet.pipelines.reconstruct import reconstruct
 from mvsgeom.synthetic import TextureBank, synthetic_scene
 from atvsnet.pipelines.sample import SAMPLE_OPTIONS
 
@@ -180,8 +180,8 @@ def _case(
     if known_focal:
         options["intrinsics"] = f"{truth['focal']:.9f}"
     out = tmp / "out"
-    opts = ReconstructOptions(progress=False, **{"num_planes": 48, "scale": 1.0, **options})
-    reconstruct(tmp / "sample" / "photos", out, opts)
+    opts = {"progress": False, "num_planes": 48, "scale": 1.0, **options}
+    reconstruct(tmp / "sample" / "photos", out, **opts)
     m = score(out, truth)
     m["held"] = json.loads((out / "reconstruct.json").read_text())["cameras"]["cameras"][0][
         "intrinsics"

@@ -152,11 +152,11 @@ def test_turned_photos_are_refused_naming_the_photo(tmp_path, capsys):
 def _temple_with_cameras(tmp: Path, views: list[int], max_size: int) -> dict:
     """Classical maps; on the black background the sweep's textureless pixels need a confidence
     threshold (0.2 of the peak-ratio confidence) and 3 agreeing views."""
-    from atvsnet.pipelines.reconstruct import ReconstructOptions, reconstruct
+    from atvsnet.pipelines.reconstruct import reconstruct
 
     par = _subset_par(tmp / "cams", views)
     out = tmp / "out"
-    opts = ReconstructOptions(
+    opts = dict(
         cameras=str(par),
         depth_range="0.45,0.7",
         max_size=max_size,
@@ -166,7 +166,7 @@ def _temple_with_cameras(tmp: Path, views: list[int], max_size: int) -> dict:
         min_consistent=3,
         progress=False,
     )
-    s = reconstruct(_photos(tmp / "photos", views), out, opts)
+    s = reconstruct(_photos(tmp / "photos", views), out, **opts)
     pts = torch.as_tensor(read_ply(out / "fused.ply")[0], dtype=torch.float64)
     share, share_2pct = inside_box_share(pts), inside_box_share(pts, 0.02)
     print(

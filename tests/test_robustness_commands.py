@@ -150,7 +150,7 @@ def test_predict_planes_that_do_not_fit_are_refused_with_the_estimate(scene, tmp
 
 def test_planes_memory_check_passes_what_fits():
     from atvsnet.nn.config import ATVSNetConfig
-    from atvsnet.pipelines.options import check_planes_memory
+    from atvsnet.pipelines.predict import check_planes_memory
 
     check_planes_memory(
         ATVSNetConfig.tiny(), num_planes=32, size=(64, 96), views=3

@@ -184,12 +184,12 @@ def test_train_on_demon_pairs_with_a_gt_plane_protocol(tmp_path):
 
 
 def test_amp_trains_under_autocast(tmp_path):
-    """--amp (bfloat16 autocast; here on the CPU): the model is autocast-safe, so it trains under
+    """--precision bf16 (bfloat16 autocast; here on the CPU): the model is autocast-safe, so it trains under
     autocast with finite losses."""
     from atvsnet.pipelines.precision import cpu_has_native_bf16
 
     try:
-        summary = train(TrainOptions(**FAST, steps=2, amp=True, out=str(tmp_path)))
+        summary = train(TrainOptions(**FAST, steps=2, precision="bf16", out=str(tmp_path)))
     except FloatingPointError as e:  # the trainer refused to save non-finite weights
         if "weights became non-finite" in str(e) and not cpu_has_native_bf16():
             pytest.xfail(

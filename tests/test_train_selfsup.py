@@ -23,7 +23,7 @@ FAST = dict(
     batch_size=2,
     log_every=1,
     progress=False,
-    amp=False,
+    precision="fp32",
 )
 
 

@@ -1,8 +1,10 @@
 """The ``atvsnet`` command line: ``train``, ``evaluate``, ``predict``, ``adapt``, ``fuse``, ``demo``,
 ``reconstruct``, ``sample``.
 
-Every subcommand has ``--help``; its flags are the fields of its option class (``atvsnet.pipelines.options``).
-``python -m atvsnet`` is the same program.
+Every subcommand has ``--help``; its flags are the fields of its option class
+(``atvsnet.pipelines.options``, where each option, its default and its check are declared once), and
+it is one call of a pipeline (``atvsnet.pipelines``) with them as keywords; this module parses
+arguments and prints. ``python -m atvsnet`` is the same program.
 
 Examples::
 
@@ -13,6 +15,7 @@ Examples::
     atvsnet adapt --scene SCENE_DIR --views 2 --steps 50 --out adapted/
     atvsnet demo --out out/demo
     atvsnet sample --out sample && atvsnet reconstruct sample/photos --out recon
+    atvsnet blend A.pt B.pt --t 0.5 --out blended.pt
 """
 
 from __future__ import annotations
@@ -24,24 +27,16 @@ import json
 import os
 import sys
 from collections.abc import Sequence
-from pathlib import Path
+from typing import Any
 
 import torch
 
-from atvsnet import __version__, weights
-from atvsnet.pipelines.adapt import adapt_folder
+from atvsnet import __version__
 from atvsnet.pipelines.blend import blend_checkpoints
-from atvsnet.pipelines.checkpoint import (
-    config_from_dict,
-    load_checkpoint,
-    model_from_checkpoint,
-    training_planes,
-)
 from atvsnet.pipelines.data import parse_size
 from atvsnet.pipelines.demo import run_demo
-from atvsnet.pipelines.distributed import select_device, setup, teardown
-from atvsnet.pipelines.evaluate import eval_source, evaluate, format_table, write_json
-from atvsnet.nn.model import ATVSNet
+from atvsnet.pipelines.evaluate import format_table
+from atvsnet.pipelines.inference import run_adapt, run_evaluate, run_predict
 from atvsnet.pipelines.options import (
     AdaptOptions,
     BlendOptions,
@@ -52,21 +47,17 @@ from atvsnet.pipelines.options import (
     ReconstructOptions,
     SampleOptions,
     TrainOptions,
-    check_planes_memory,
     flag_of,
     parse_key_values,
     parse_overrides,
 )
-from atvsnet.pipelines.predict import predict_folder
+from atvsnet.pipelines.predictions import fuse_folder
 from atvsnet.pipelines.reconstruct import reconstruct
 from atvsnet.pipelines.rundir import RunLockedError
+from atvsnet.pipelines.sample import write_sample
 from atvsnet.pipelines.threads import set_threads
 from atvsnet.pipelines.train import train
-from mvsgeom import FUSION_PRESETS
 from mvsgeom import __version__ as mvsgeom_version
-from atvsnet.pipelines.predictions import fuse_predictions
-from mvsgeom.io import read_scene
-from atvsnet.pipelines.sample import write_sample
 
 __all__ = ["main", "build_parser"]
 
@@ -128,8 +119,9 @@ def _add_fields(p: argparse.ArgumentParser, cls) -> None:
             )
 
 
-def _options(cls, args: argparse.Namespace):
-    """``cls`` from parsed arguments (checked by the dataclass): ``KEY=VALUE`` lists parsed, ``--size`` split."""
+def _settings(cls, args: argparse.Namespace) -> dict[str, Any]:
+    """The keywords of ``cls``'s pipeline from parsed arguments: ``KEY=VALUE`` lists parsed,
+    ``--size`` split, then checked by ``cls`` (before any work)."""
     fields = {f.name: f for f in dataclasses.fields(cls)}
     values = {name: getattr(args, name) for name in fields if hasattr(args, name)}
     for name, value in values.items():
@@ -144,157 +136,67 @@ def _options(cls, args: argparse.Namespace):
         values.update(
             dict(zip(("height", "width"), size)) if "height" in fields else {"size": size}
         )
-    return cls(**values)
+    cls(**values)  # the checks, before any work
+    return values
 
 
-def _train(o: TrainOptions, args) -> None:
-    select_device(o.device)
-    summary = train(o)
-    if summary.get("world_size", 1) == 1 or os.environ.get("RANK", "0") == "0":
+def _train(**settings: Any) -> None:
+    summary = train(**settings)
+    if summary["rank"] == 0:
         print(json.dumps(summary))
 
 
-def _load_for_inference(args, *, need_model: bool = True):
-    """(model or None, config or None, checkpoint dict or None, device) for evaluate / predict / adapt."""
-    device = select_device(args.device)
-    if args.checkpoint is None and not need_model:
-        return None, None, None, device
-    ckpt = load_checkpoint(weights.DEFAULT if args.checkpoint is None else args.checkpoint)
-    model, config = model_from_checkpoint(
-        ckpt, overrides=parse_overrides(args.overrides, config_from_dict(ckpt["config"]))
-    )
-    if getattr(args, "baseline", "model") == "untrained":
-        torch.manual_seed(args.seed)
-        model = ATVSNet(config).eval()
-    return model.to(device), config, ckpt, device
+def _evaluate(**settings: Any) -> None:
+    result = run_evaluate(**settings)
+    print(format_table(result, per_image=settings["per_image"]))
+    if settings["out"]:
+        print(f"wrote {settings['out']}")
 
 
-def _evaluate(o: EvaluateOptions, args) -> None:
-    model, config, ckpt, device = _load_for_inference(o, need_model=o.baseline != "median")
-    source, size, _ = eval_source(
-        o.data, views=o.views, size=o.size, start=o.start, synthetic=o.synthetic, read=o.read
-    )
-    describe = {
-        "data": o.data,
-        "views": o.views,
-        "checkpoint": ckpt and ckpt["path"],
-        "overrides": o.overrides,
-        "source": source.describe(),
-    }
-    count = o.count if o.count is not None else (20 if o.data.startswith("synthetic") else None)
-    D = o.num_planes or training_planes(ckpt, config)
-    if config is not None and D and size:
-        check_planes_memory(config, num_planes=D, size=size, views=o.views, device=device)
-    result = evaluate(
-        model,
-        source,
-        count=count,
-        baseline=o.baseline,
-        num_planes=D,
-        size=size,
-        protocol=o.planes,
-        device=device,
-        progress=o.progress,
-        describe=describe,
-        precision=o.precision,
-    )
-    print(format_table(result, per_image=o.per_image))
-    if o.out:
-        write_json(result, o.out)
-        print(f"wrote {o.out}")
+def _predict(**settings: Any) -> None:
+    rec = run_predict(**settings)
+    if "history" in rec:  # predict --adapt STEPS
+        _adapted(rec, settings["out"])
+    else:
+        print(f"wrote {len(rec['predictions'])} depth maps to {settings['out']}")
 
 
-def _predict(o: PredictOptions, args) -> None:
-    """``predict``, and ``adapt`` (``predict --adapt STEPS`` as ``adapt --steps STEPS``)."""
-    model, config, ckpt, device = _load_for_inference(o)
-    if o.size is not None and (D := o.num_planes or training_planes(ckpt, config)):
-        check_planes_memory(config, num_planes=D, size=o.size, views=o.views, device=device)
-    common = dict(
-        views=o.views,
-        num_planes=o.num_planes or training_planes(ckpt, config),
-        size=o.size,
-        protocol=o.planes,
-        format=o.format,
-        device=device,
-        progress=o.progress,
-        read_options=o.read,
-    )
-    if not isinstance(o, AdaptOptions) and not o.adapt:
-        summary = predict_folder(model, o.scene, o.out, precision=o.precision, **common)
-        print(f"wrote {len(summary['predictions'])} depth maps to {o.out}")
-        return
-    o = o if isinstance(o, AdaptOptions) else AdaptOptions(**{**vars(o), "steps": o.adapt})
-    rec = adapt_folder(
-        model,
-        o.scene,
-        o.out,
-        steps=o.steps,
-        max_seconds=o.max_seconds,
-        trainable=o.trainable,
-        lr=o.lr,
-        pseudo_weight=o.pseudo_weight,
-        adapt_views=o.adapt_views,
-        precision=o.precision,
-        **common,
-    )
+def _adapt(**settings: Any) -> None:
+    _adapted(run_adapt(**settings), settings["out"])
+
+
+def _adapted(rec: dict[str, Any], out: str) -> None:
     loss = [h["loss"] for h in rec["history"]]
     print(
-        f"adapted {rec['steps']} steps in {rec['seconds']:.1f} s (loss {loss[0]:.4f} -> {loss[-1]:.4f}); "
-        f"wrote {len(rec['predictions'])} depth maps and adapted.pt to {o.out}"
+        f"adapted {rec['steps']} steps in {rec['seconds']:.1f} s (loss {loss[0]:.4f} -> "
+        f"{loss[-1]:.4f}); wrote {len(rec['predictions'])} depth maps and adapted.pt to {out}"
         if loss
-        else f"no adaptation steps; wrote {len(rec['predictions'])} depth maps to {o.out}"
+        else f"no adaptation steps; wrote {len(rec['predictions'])} depth maps to {out}"
     )
 
 
-def _fuse(o: FuseOptions, args) -> None:
-    pred = Path(o.pred)
-    names = sorted(p.stem for p in (pred / "depth").glob("*.pfm"))
-    if not names:
-        raise FileNotFoundError(f"--pred {pred}: no depth/*.pfm (run atvsnet predict first)")
-    scene = read_scene(o.scene, format=o.format, views=names, load_depth=False)
-    th = {
-        **FUSION_PRESETS[o.preset],
-        **{
-            k: getattr(o, k)
-            for k in ("conf_threshold", "min_consistent", "rel_depth", "reproj_px")
-            if getattr(o, k) is not None
-        },
-    }
-    cloud = fuse_predictions(scene, pred, o.out, binary=not o.ascii, **th)
+def _fuse(**settings: Any) -> None:
+    cloud, th, names = fuse_folder(**settings)
     print(
-        f"fused {len(names)} depth maps into {len(cloud)} points ({o.preset}: {th}) -> {o.out}\n"
-        f"rejections: {dict(cloud.report)}"
+        f"fused {len(names)} depth maps into {len(cloud)} points ({settings['preset']}: {th}) -> "
+        f"{settings['out']}\nrejections: {dict(cloud.report)}"
     )
 
 
-def _demo(o: DemoOptions, args) -> None:
-    result = run_demo(
-        o.out,
-        checkpoint=o.checkpoint,
-        scenes=o.scenes,
-        start=o.start,
-        progress=o.progress,
-        device=str(select_device(o.device)),
-        precision=o.precision,
-    )
+def _demo(**settings: Any) -> None:
+    result = run_demo(**settings)
     keys = ("L1", "L1_rel", "sc_inv", "inlier_3")
+    label = result["protocol"]["checkpoint"]
     print(f"{'':<18}" + "".join(f"{k:>10}" for k in keys))
-    for name, label in (("model", o.checkpoint), ("median_baseline", "GT-median const")):
-        print(f"{label[:17]:<18}" + "".join(f"{result[name][k]:>10.4f}" for k in keys))
-    print(f"wrote {o.out}/panel.png and {o.out}/metrics.json in {result['seconds']:.1f} s")
+    for name, row in (("model", label), ("median_baseline", "GT-median const")):
+        print(f"{row[:17]:<18}" + "".join(f"{result[name][k]:>10.4f}" for k in keys))
+    out = settings["out"]
+    print(f"wrote {out}/panel.png and {out}/metrics.json in {result['seconds']:.1f} s")
 
 
-def _reconstruct(o: ReconstructOptions, args) -> None:
-    ctx = setup(o.device)  # under torchrun: a process group; the ranks split the reference views
-    try:
-        s = reconstruct(
-            args.photos,
-            args.out,
-            dataclasses.replace(o, device=str(ctx.device), progress=o.progress and ctx.is_main),
-        )
-    finally:
-        teardown(ctx)
-    if ctx.is_main:
+def _reconstruct(**settings: Any) -> None:
+    s = reconstruct(**settings)
+    if s["depth_maps"]["rank"] == 0:
         d, t = s["depth_maps"], s["seconds"]
         ranks = f" by rank 0 of {d['world_size']}" if d["world_size"] > 1 else ""
         skipped = (
@@ -304,22 +206,20 @@ def _reconstruct(o: ReconstructOptions, args) -> None:
         )
         replaced = f" ({d['replaced']} made otherwise, replaced)" if d["replaced"] else ""
         print(
-            f"registered {s['registered']} of {s['photos']} photos{skipped}; depth maps: {d['computed']} computed"
-            f"{replaced}, {d['skipped']} kept{ranks}; fused {s['fused']['points']} points -> {s['ply']} "
-            f"(preview {s['preview']}, scene {s['scene']}); {t['total']:.0f} s (cameras {t['cameras']:.0f}, "
-            f"depth {t['depth']:.0f}, fusion {t['fusion']:.0f})"
+            f"registered {s['registered']} of {s['photos']} photos{skipped}; depth maps: "
+            f"{d['computed']} computed{replaced}, {d['skipped']} kept{ranks}; fused "
+            f"{s['fused']['points']} points -> {s['ply']} (preview {s['preview']}, scene "
+            f"{s['scene']}); {t['total']:.0f} s (cameras {t['cameras']:.0f}, depth "
+            f"{t['depth']:.0f}, fusion {t['fusion']:.0f})"
         )
 
 
-def _blend(o: BlendOptions, args) -> None:
-    out = blend_checkpoints(o.a, o.b, t=o.t, out=o.out, max_side=o.max_side)
-    print(f"wrote {out}")
+def _sample(**settings: Any) -> None:
+    print(json.dumps(write_sample(**settings)))
 
 
-def _sample(o: SampleOptions, args) -> None:
-    print(
-        json.dumps(write_sample(o.out, seed=o.seed, views=o.views, height=o.height, width=o.width))
-    )
+def _blend(**settings: Any) -> None:
+    print(f"wrote {blend_checkpoints(**settings)}")
 
 
 _COMMANDS = {  # name: (options, run, help); the description is the options' docstring
@@ -336,7 +236,7 @@ _COMMANDS = {  # name: (options, run, help); the description is the options' doc
     ),
     "adapt": (
         AdaptOptions,
-        _predict,
+        _adapt,
         "fine-tune a checkpoint on one scene without labels, then predict it",
     ),
     "fuse": (FuseOptions, _fuse, "fuse predicted depth maps of a scene into a PLY point cloud"),
@@ -373,16 +273,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (cls, run, short) in _COMMANDS.items():
         p = sub.add_parser(name, help=short, description=inspect.getdoc(cls).split("\n\n")[0])
-        if cls is ReconstructOptions:
-            p.add_argument("photos", metavar="PHOTOS", help="folder of photos (jpg, png, tif)")
-            p.add_argument("--out", required=True, help="output folder")
         _add_fields(p, cls)
-        p.add_argument(
-            "--threads",
-            type=int,
-            default=None,
-            help="torch threads (default: the cores available to the process / its xdist or DDP siblings)",
-        )
         p.set_defaults(func=run, options=cls)
     return parser
 
@@ -395,8 +286,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """
     args = build_parser().parse_args(argv)
     try:
-        set_threads(args.threads)
-        return int(args.func(_options(args.options, args), args) or 0)
+        settings = _settings(args.options, args)
+        set_threads(settings.pop("threads"))
+        return int(args.func(**settings) or 0)
     except (
         ValueError,
         FileNotFoundError,

@@ -205,7 +205,7 @@ class ATVSNet(nn.Module):
         stacks = tuple(torch.where(ref[:, None], x, torch.zeros_like(x)) for x in stacks)
         return ATVSNetOutput(
             disparity,
-            mvsgeom.depth_to_disparity(disparity)[0],
+            disparity_to_depth(disparity)[0],
             confidence,
             initial,
             stacks,
@@ -311,6 +311,12 @@ def _total_memory(device: torch.device) -> int | None:
         return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
     except (AttributeError, ValueError, OSError):
         return None
+
+
+def disparity_to_depth(disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Depth ``1 / d`` where the disparity is usable (else 0) and the mask: mvsgeom's safe
+    inverse (``mvsgeom.depth_to_disparity``), which is its own inverse."""
+    return mvsgeom.depth_to_disparity(disparity)
 
 
 def _check_memory(

@@ -29,6 +29,7 @@ __all__ = [
     "LAST",
     "CheckpointError",
     "save_atomic",
+    "checkpoint_name",
     "load_checkpoint",
     "config_to_dict",
     "config_from_dict",
@@ -196,11 +197,23 @@ def _check_tensor_storage(name: str, t: torch.Tensor, path: str | os.PathLike) -
         )
 
 
+def checkpoint_name(name_or_path: str | os.PathLike | None) -> str | os.PathLike:
+    """The checkpoint a command uses: ``name_or_path``, or the shipped ``weights.DEFAULT`` when
+    none is named (the one default-checkpoint rule).
+
+    Example:
+        >>> checkpoint_name(None) == weights.DEFAULT, checkpoint_name("run/x.pt")
+        (True, 'run/x.pt')
+    """
+    return weights.DEFAULT if name_or_path is None else name_or_path
+
+
 def load_checkpoint(
-    name_or_path: str | os.PathLike, *, map_location: Any = "cpu"
+    name_or_path: str | os.PathLike | None = None, *, map_location: Any = "cpu"
 ) -> dict[str, Any]:
     """Load and check the checkpoint dictionary of a file, a training folder (its
-    ``checkpoint-last.pt``) or the name of shipped weights."""
+    ``checkpoint-last.pt``) or the name of shipped weights (``None``: :func:`checkpoint_name`)."""
+    name_or_path = checkpoint_name(name_or_path)
     path = Path(name_or_path)
     path = path / LAST if path.is_dir() else path
     if not path.is_file():
@@ -258,7 +271,7 @@ def model_from_checkpoint(
 
 
 def load_model(
-    name_or_path: str | os.PathLike,
+    name_or_path: str | os.PathLike | None = None,
     *,
     overrides: dict[str, Any] | None = None,
     map_location: Any = "cpu",
@@ -279,7 +292,7 @@ def load_pretrained(name: str | None = None, *, map_location: Any = "cpu") -> AT
         >>> model.config.crm_channels, model.training, load_pretrained().config.max_side
         (4, False, 320)
     """
-    name = weights.DEFAULT if name is None else name
+    name = checkpoint_name(name)
     try:
         file = weights.path(name)  # a plain name only: a path is load_checkpoint's
     except ValueError as e:

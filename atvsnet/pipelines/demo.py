@@ -2,35 +2,37 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Any
 
-from atvsnet import weights
-from atvsnet.pipelines.checkpoint import load_model, training_planes
+from atvsnet.pipelines.checkpoint import checkpoint_name, load_model, training_planes
+from atvsnet.pipelines.distributed import select_device
 from atvsnet.pipelines.evaluate import TABLE, eval_source, evaluate
+from atvsnet.pipelines.options import DemoOptions
+from atvsnet.pipelines.rundir import write_json
 from mvsgeom.io import depth_panel
 
 __all__ = ["run_demo"]
 
 
-def run_demo(
-    out: str | Path,
-    *,
-    checkpoint: str = weights.DEFAULT,
-    scenes: int = 4,
-    start: int = 0,
-    views: int = 2,
-    device: str = "cpu",
-    progress: bool = True,
-    precision: str = "auto",
-) -> dict[str, Any]:
+def run_demo(out: str | Path, *, views: int = 2, **settings: Any) -> dict[str, Any]:
     """Predict scenes ``start ..`` of the synthetic *test* split (never seen in training) at the
     model's training size and write ``out/panel.png`` (per scene the reference, GT and predicted
-    inverse depth, relative depth error) and ``out/metrics.json`` (the model and the GT-median
-    constant per scene and averaged, with the protocol); returns the metrics."""
+    inverse depth, relative depth error) and ``out/metrics.json`` (atomically: the model and the
+    GT-median constant per scene and averaged, with the protocol); returns the metrics.
+    ``settings`` are :class:`DemoOptions` fields (``checkpoint``, ``scenes``, ``start``,
+    ``device``, ``precision``, ``progress``)."""
     t0 = time.perf_counter()
+    o = DemoOptions(out=str(out), **settings)
+    checkpoint, scenes, start, progress, precision = (
+        checkpoint_name(o.checkpoint),
+        o.scenes,
+        o.start,
+        o.progress,
+        o.precision,
+    )
+    device = str(select_device(o.device))
     model, config, ckpt = load_model(checkpoint)
     train = ckpt.get("train") or {}  # the scenes are rendered at the model's training size
     source, size, synth = eval_source(
@@ -81,5 +83,5 @@ def run_demo(
         ],
         "seconds": time.perf_counter() - t0,
     }
-    (out / "metrics.json").write_text(json.dumps(result, indent=2) + "\n")
+    write_json(result, out / "metrics.json")
     return result

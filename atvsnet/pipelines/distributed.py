@@ -25,14 +25,14 @@ class DistContext:
     backend: str | None = None
 
     @property
-    def distributed(self) -> bool:  # more than one process: a process group is initialised
-        return self.world_size > 1
+    def distributed(self) -> bool:  # more than one process in a process group
+        return self.world_size > 1 and self.backend is not None
 
     @property
     def is_main(self) -> bool:  # rank 0, the one that logs and writes checkpoints
         return self.rank == 0
 
-    def barrier(self) -> None:  # wait for every rank (no-op in a single process)
+    def barrier(self) -> None:  # wait for every rank (no-op without a process group)
         if self.distributed:
             dist.barrier()
 
@@ -80,7 +80,9 @@ def select_device(name: str = "auto", local_rank: int = 0) -> torch.device:
 
 
 def setup(device: str = "auto", *, timeout_s: float = 600.0) -> DistContext:
-    """This process's :class:`DistContext`, the process group started if ``torchrun`` runs it."""
+    """This process's :class:`DistContext` (the one rank lookup: ``WORLD_SIZE``, ``RANK``,
+    ``LOCAL_RANK``), the process group started if ``torchrun`` runs it (its rendezvous,
+    ``MASTER_ADDR``, is set); ranks given without one share no group (their barrier is a no-op)."""
     world, rank, local = (
         int(os.environ.get(k, d)) for k, d in (("WORLD_SIZE", 1), ("RANK", 0), ("LOCAL_RANK", 0))
     )
@@ -91,6 +93,8 @@ def setup(device: str = "auto", *, timeout_s: float = 600.0) -> DistContext:
     if dev.type == "cuda":
         torch.cuda.set_device(dev)
     if not dist.is_initialized():
+        if "MASTER_ADDR" not in os.environ:
+            return DistContext(rank, world, local, dev, None)
         dist.init_process_group(backend=backend, timeout=timedelta(seconds=timeout_s))
     return DistContext(rank, world, local, dev, backend)
 

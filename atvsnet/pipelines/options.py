@@ -31,6 +31,7 @@ from mvsgeom import FUSION_PRESETS, PLANE_PROTOCOLS, check_choice
 from mvsgeom.io import FORMATS
 from mvsgeom.synthetic import PhotoSceneOptions, synthetic_scene
 from atvsnet.pipelines.sample import check_sample
+from atvsnet.pipelines.sfm import CAMERA_MODELS, RECONSTRUCT_PLANES, check_lens_options
 
 LOSSES = ("supervised", "self-supervised", "mixed")
 CONFIGS = {"tiny": ATVSNetConfig.tiny, "small": ATVSNetConfig.small, "paper": ATVSNetConfig.paper}
@@ -56,7 +57,6 @@ __all__ = [
     "build_config",
     "check_out_path",
     "check_source_options",
-    "check_planes_memory",
     "resume_changes",
 ]
 
@@ -74,12 +74,19 @@ def flag_of(field: dataclasses.Field) -> str | None:
 @dataclasses.dataclass
 class Options:
     """The base of the option classes: checks every field against its metadata (see the module).
+    ``threads`` is every command's.
 
     Example:
         >>> DemoOptions(out="out/demo", scenes=0)
         Traceback (most recent call last):
         ValueError: --scenes must be >= 1, got 0
     """
+
+    threads: int | None = _opt(
+        None,
+        "torch threads (default: the cores available to the process / its xdist or DDP siblings)",
+        least=1,
+    )
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -103,8 +110,10 @@ class Options:
                 check_out_path(value, kind=m["kind"], flag=flag)
 
 
-_PRECISION = "auto (bf16 autocast on CUDA and on CPUs with bf16 units, else fp32), fp32, bf16, fp16 (CUDA only)"
-_NET_PRECISION = _PRECISION + "; geometry, soft-argmax, losses and metrics stay float32"
+_PRECISION = (
+    "the network's precision: auto (bf16 autocast on CUDA and on CPUs with bf16 units, else fp32), "
+    "fp32, bf16, fp16 (CUDA only); geometry, soft-argmax, losses and metrics stay float32"
+)
 _PLANES = (
     "plane protocol: camera (the scene's range; synthetic: exact GT min..max), demon_gt, eth3d_sparse, "
     "gt_minmax"
@@ -124,7 +133,25 @@ _CHECKPOINT = (
 
 
 @dataclasses.dataclass
-class TrainOptions(Options):
+class _Compute(Options):
+    """Where and how the network runs: the commands that run it (train, evaluate, predict, adapt,
+    demo, reconstruct)."""
+
+    device: str = _opt("auto", _DEVICE)
+    precision: str = _opt("auto", _PRECISION, choices=list(PRECISIONS))
+    progress: bool = _opt(True, "no progress bar")
+
+
+@dataclasses.dataclass
+class _Weights(Options):
+    """The network's weights (:func:`atvsnet.pipelines.checkpoint.checkpoint_name`: none named is
+    the shipped default)."""
+
+    checkpoint: str | None = _opt(None, _CHECKPOINT)
+
+
+@dataclasses.dataclass
+class TrainOptions(_Compute):
     """Train A-TVSNet. Stage 1: the two-view network from scratch (V = 2, loss 0.8 l(d^R) + sum_k w_k
     l(d^k)). Stage 2: only AAM1/AAM2, the rest frozen, V = 3, loss 0.8 l(d^R). RMSProp, lr 1e-3 x 0.9
     every 10K steps. Checkpoints go to OUT/checkpoint-last.pt (atomic), metrics to OUT/metrics.jsonl;
@@ -230,16 +257,6 @@ class TrainOptions(Options):
     log_every: int = _opt(10, "steps per metrics line", least=1)
     checkpoint_every: int = _opt(200, "steps per checkpoint (always one at the end)", least=1)
     workers: int = _opt(0, "DataLoader worker processes (0: load in the training process)", least=0)
-    device: str = _opt("auto", _DEVICE)
-    amp: bool | None = _opt(
-        None,
-        "mixed precision: on (bf16; fp16 on CUDA without bf16) or off (float32); "
-        "default: as --precision says",
-    )
-    precision: str = _opt(
-        "auto", _PRECISION + "; used when --amp/--no-amp is not given", choices=list(PRECISIONS)
-    )
-    progress: bool = _opt(True, "no progress bar")
 
     def __post_init__(self) -> None:
         if self.views is None:
@@ -262,31 +279,28 @@ class TrainOptions(Options):
 
 
 @dataclasses.dataclass
-class _Network(Options):
+class _Network(_Compute, _Weights):
     """The checkpoint, the planes and the speed: shared by evaluate, predict and adapt; the data
     (evaluate's ``--data``, else ``FORMAT:SCENE``) must take the ``--read`` / ``--synthetic`` keys."""
 
-    checkpoint: str | None = _opt(None, _CHECKPOINT)
     views: int = _opt(2, "views per sample, the reference included", least=2)
     size: tuple[int, int] | None = _opt(
         None,
         "network input size HxW, multiples of 32 (default: the nearest "
         "multiples of the input size; synthetic: 64x96)",
     )
-    num_planes: int | None = _opt(None, "D (default: the checkpoint's training D)", multiple=8)
+    num_planes: int | None = _opt(
+        None,
+        f"D, a positive multiple of 8 up to {MAX_PLANES} (default: the checkpoint's training D)",
+        multiple=8,
+        most=MAX_PLANES,
+    )
     planes: str = _opt("camera", _PLANES, choices=list(PLANE_PROTOCOLS), metavar="PROTOCOL")
     read: dict[str, Any] = _opt(help=_READ, factory=dict, metavar="KEY=VALUE")
     overrides: list[str] = _opt(help=_SET, factory=list, flag="--set", metavar="KEY=VALUE")
-    device: str = _opt("auto", _DEVICE)
-    precision: str = _opt("auto", _NET_PRECISION, choices=list(PRECISIONS))
-    progress: bool = _opt(True, "no progress bar")
 
     def __post_init__(self) -> None:
         super().__post_init__()
-        if self.num_planes is not None and self.num_planes > MAX_PLANES:
-            raise ValueError(
-                f"--num-planes must be a positive multiple of 8 up to {MAX_PLANES}, got {self.num_planes}"
-            )
         data = getattr(self, "data", None) or f"{self.format}:{self.scene}"
         check_source_options(data, getattr(self, "synthetic", {}), self.read)
 
@@ -325,7 +339,6 @@ class PredictOptions(_Network):
     of a scene (MVSNet format, or any detected format); sources from pair.txt; images resized to
     multiples of 32 and the depth brought back to the input size."""
 
-    checkpoint: str | None = _opt(None, _CHECKPOINT)
     scene: str = _opt(
         None,
         "scene folder (MVSNet: images/, cams/, pair.txt; or any format read_scene detects)",
@@ -382,11 +395,6 @@ class FuseOptions(Options):
     rel_depth: float | None = _opt(None, "override the preset's relative depth threshold")
     reproj_px: float | None = _opt(None, "override the preset's reprojection threshold")
     ascii: bool = _opt(False, "ASCII PLY (default binary)")
-    precision: str = _opt(
-        "auto",
-        _PRECISION + "; fuse runs no network: its geometry is float64",
-        choices=list(PRECISIONS),
-    )
 
 
 @dataclasses.dataclass
@@ -408,18 +416,14 @@ class BlendOptions(Options):
 
 
 @dataclasses.dataclass
-class DemoOptions(Options):
+class DemoOptions(_Compute, _Weights):
     """Render synthetic test scenes (never seen in training), predict their depth with the shipped
     default weights, and write DIR/panel.png (reference, GT, prediction, error) and
     DIR/metrics.json (model vs the GT-median constant)."""
 
     out: str = _opt(None, "output folder", required=True, kind="dir")
-    checkpoint: str = _opt(weights.DEFAULT, "weights (default: the shipped ones)")
     scenes: int = _opt(4, "number of scenes", least=1)
     start: int = _opt(0, "first test-split scene index", least=0)
-    device: str = _opt("cpu", "cpu, cuda, auto")
-    precision: str = _opt("auto", _NET_PRECISION, choices=list(PRECISIONS))
-    progress: bool = _opt(True, "no progress bar")
 
 
 @dataclasses.dataclass
@@ -449,7 +453,7 @@ class SampleOptions(Options):
 
 
 @dataclasses.dataclass
-class ReconstructOptions(Options):
+class ReconstructOptions(_Compute, _Weights):
     """From a folder of photos to a dense point cloud on the CPU. Cameras by structure from motion
     (pycolmap, pip install mvsgeom-atvsnet[sfm]; lens distortion estimated, focal prior from EXIF, one
     camera per physical camera) or --cameras; sources and depth ranges from the sparse points (MVSNet's
@@ -458,8 +462,8 @@ class ReconstructOptions(Options):
     COLMAP's log to DIR/sfm/colmap.log. Re-running resumes: stages and views made from the same inputs
     and settings are kept, the others made again. Under torchrun the ranks split the reference views."""
 
-    from atvsnet.pipelines.sfm import CAMERA_MODELS
-
+    photos: str = _opt(None, "folder of photos (jpg, png, tif)", positional=True)
+    out: str = _opt(None, "output folder", required=True, kind="dir")
     cameras: str | None = _opt(
         None,
         "an existing COLMAP model (text or binary), MVSNet folder (cams/) or Middlebury "
@@ -493,7 +497,6 @@ class ReconstructOptions(Options):
         "depth maps: classical (mvsgeom.classical_mvs, training-free) or atvsnet (--checkpoint)",
         choices=["classical", "atvsnet"],
     )
-    checkpoint: str | None = _opt(None, "weights for --method atvsnet; " + _CHECKPOINT)
     adapt: int = _opt(
         0,
         "--method atvsnet: first adapt the network to the scene for STEPS steps (self-supervised, "
@@ -504,7 +507,10 @@ class ReconstructOptions(Options):
     max_size: int = _opt(640, "longest image side of the processing size", least=32)
     num_sources: int = _opt(4, "source views per reference", least=1)
     num_planes: int = _opt(
-        96, "depth hypotheses D (--method atvsnet: a multiple of 8)", least=2, most=MAX_PLANES
+        RECONSTRUCT_PLANES,
+        "depth hypotheses D (--method atvsnet: a multiple of 8)",
+        least=2,
+        most=MAX_PLANES,
     )
     scale: float = _opt(0.5, "classical: processing scale of classical_mvs")
     conf_threshold: float | None = _opt(None, "override the preset's (classical: 0)")
@@ -514,8 +520,6 @@ class ReconstructOptions(Options):
         "with SfM cameras and 4+ views)",
     )
     preset: str = _opt("default", "fusion thresholds", choices=list(FUSION_PRESETS))
-    device: str = _opt("cpu", "cpu, cuda, auto")
-    progress: bool = _opt(True, "no progress bars")
     verbose: bool = _opt(False, "print COLMAP's log too (default: only to DIR/sfm/colmap.log)")
 
     def __post_init__(self) -> None:
@@ -531,11 +535,7 @@ class ReconstructOptions(Options):
                 raise ValueError(f"--num-planes with --method atvsnet: {e}") from None
         _ = self.depth_range_values
         if self.cameras is None:
-            from atvsnet.pipelines.sfm import _lens_model, parse_intrinsics
-
-            _lens_model(
-                self.camera_model, parse_intrinsics(self.intrinsics)
-            )  # a bad value: refused before any work
+            check_lens_options(self.camera_model, self.intrinsics)  # refused before any work
 
     @property
     def depth_range_values(self) -> tuple[float, float] | None:
@@ -643,38 +643,6 @@ def check_out_path(path: str | Path, *, kind: str, flag: str = "--out") -> Path:
     if not os.access(parent, os.W_OK | os.X_OK):
         raise ValueError(f"{flag} {p}: the folder {parent} is not writable")
     return p
-
-
-def check_planes_memory(
-    config: ATVSNetConfig,
-    *,
-    num_planes: int,
-    size: tuple[int, int],
-    views: int,
-    batch: int = 1,
-    device: Any = None,
-    flag: str = "--num-planes",
-) -> None:
-    """Refuse, naming ``flag``, a plane count whose inference cost volumes (``atvsnet.nn.model.inference_memory``,
-    a lower bound) would not fit in the memory ``device`` has available now; the message gives the estimate.
-
-    Example:
-        >>> check_planes_memory(ATVSNetConfig.tiny(), num_planes=10**9, size=(64, 96), views=2)
-        Traceback (most recent call last):
-        ValueError: --num-planes 1000000000: the network at 64x96 with 2 views needs about ... available ...
-    """
-    from atvsnet.nn.model import inference_memory
-    from mvsgeom.core.checks import check_memory
-
-    needed = inference_memory(
-        config, batch=batch, views=views, height=size[0], width=size[1], num_planes=num_planes
-    )
-    check_memory(
-        needed,
-        what=f"the network at {size[0]}x{size[1]} with {views} views",
-        flag=f"{flag} {num_planes}",
-        device=device,
-    )
 
 
 def _keywords(fn, drop: tuple[str, ...] = ()) -> set[str] | None:

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 from typing import Any
 
@@ -12,15 +11,17 @@ import torch
 import torch.nn.functional as F
 from tqdm.auto import tqdm
 
-import mvsgeom
 from atvsnet.pipelines.data import SceneDataset, collate, network_size
-from atvsnet.nn.model import ATVSNet
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.model import ATVSNet, disparity_to_depth, inference_memory
 from atvsnet.pipelines.precision import autocast
+from atvsnet.pipelines.rundir import write_json
 from mvsgeom import Scene, resize_scene, with_plane_range
+from mvsgeom.core.checks import check_memory
 from atvsnet.pipelines.predictions import write_prediction
 from mvsgeom.io import colorize, write_png
 
-__all__ = ["Prediction", "predict_scene", "predict_folder"]
+__all__ = ["Prediction", "predict_scene", "predict_folder", "check_planes_memory"]
 
 
 @dataclasses.dataclass
@@ -69,6 +70,9 @@ def predict_scene(
     D = int(num_planes or model.config.num_planes)
     H, W = scene.size
     net_hw = network_size((H, W), size, max_side=model.config.max_side)
+    check_planes_memory(
+        model.config, num_planes=D, size=net_hw, views=scene.num_views, device=device
+    )
     scene = with_plane_range(scene, protocol)
     batch = collate([resize_scene(scene, net_hw)], D).to(device)
     with torch.no_grad(), autocast(precision, device):
@@ -77,7 +81,7 @@ def predict_scene(
     if net_hw != (H, W):
         disparity = F.interpolate(disparity, size=(H, W), mode="bilinear", align_corners=False)
         conf = F.interpolate(conf, size=(H, W), mode="bilinear", align_corners=False)
-    depth, ok = mvsgeom.depth_to_disparity(disparity)
+    depth, ok = disparity_to_depth(disparity)
     r = scene.disparity_range[0].tolist()
     return Prediction(
         depth.cpu(),
@@ -85,6 +89,36 @@ def predict_scene(
         conf.clamp(0, 1).cpu(),
         net_hw,
         (float(r[0]), float(r[1])),
+    )
+
+
+def check_planes_memory(
+    config: ATVSNetConfig,
+    *,
+    num_planes: int,
+    size: tuple[int, int],
+    views: int,
+    batch: int = 1,
+    device: Any = None,
+    flag: str = "--num-planes",
+) -> None:
+    """Refuse, naming ``flag``, a plane count whose inference cost volumes
+    (``atvsnet.nn.model.inference_memory``, a lower bound) would not fit in the memory ``device``
+    has available now; the message gives the estimate.
+
+    Example:
+        >>> check_planes_memory(ATVSNetConfig.tiny(), num_planes=10**9, size=(64, 96), views=2)
+        Traceback (most recent call last):
+        ValueError: --num-planes 1000000000: the network at 64x96 with 2 views needs about ... available ...
+    """
+    needed = inference_memory(
+        config, batch=batch, views=views, height=size[0], width=size[1], num_planes=num_planes
+    )
+    check_memory(
+        needed,
+        what=f"the network at {size[0]}x{size[1]} with {views} views",
+        flag=f"{flag} {num_planes}",
+        device=device,
     )
 
 
@@ -148,5 +182,5 @@ def predict_folder(
         "protocol": protocol,
         "predictions": records,
     }
-    (out / "predictions.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json(summary, out / "predictions.json")
     return summary

@@ -18,8 +18,8 @@ import json
 
 import torch
 
-from mvsgeom import FusedCloud, Scene, fuse_depth_maps, splat_points
-from mvsgeom.io import PathLike, atomic_write, read_pfm, write_pfm, write_ply, write_png
+from mvsgeom import FUSION_PRESETS, FusedCloud, Scene, fuse_depth_maps, splat_points
+from mvsgeom.io import PathLike, read_scene, atomic_write, read_pfm, write_pfm, write_ply, write_png
 
 __all__ = [
     "write_prediction",
@@ -27,6 +27,8 @@ __all__ = [
     "prediction_record",
     "read_predictions",
     "fuse_predictions",
+    "fusion_thresholds",
+    "fuse_folder",
     "PREDICTION_FILES",
 ]
 
@@ -186,3 +188,40 @@ def fuse_predictions(
         )
         write_png(preview, torch.cat([images[0], img], -1))
     return cloud
+
+
+def fusion_thresholds(
+    preset: str = "default", base: dict[str, Any] | None = None, **overrides: Any
+) -> dict[str, Any]:
+    """The fusion thresholds: ``mvsgeom.FUSION_PRESETS[preset]``, then ``base`` (a command's own
+    defaults), then every override that is not ``None`` (the one preset merge).
+
+    Example:
+        >>> fusion_thresholds("default", {"conf_threshold": 0.0}, min_consistent=None)["conf_threshold"]
+        0.0
+    """
+    if preset not in FUSION_PRESETS:
+        raise ValueError(f"--preset must be one of {sorted(FUSION_PRESETS)}, got {preset!r}")
+    given = {k: v for k, v in overrides.items() if v is not None}
+    return {**FUSION_PRESETS[preset], **(base or {}), **given}
+
+
+def fuse_folder(
+    pred: PathLike,
+    scene: PathLike,
+    out: PathLike,
+    *,
+    format: str = "auto",
+    preset: str = "default",
+    ascii: bool = False,
+    **overrides: Any,
+) -> tuple[FusedCloud, dict[str, Any], list[str]]:
+    """``atvsnet fuse``: the maps ``atvsnet predict`` wrote to ``pred`` for the views of ``scene``,
+    fused into the PLY ``out`` with the thresholds of ``preset`` and ``overrides``
+    (:func:`fusion_thresholds`); returns the cloud, the thresholds and the views fused."""
+    names = sorted(p.stem for p in (Path(pred) / "depth").glob("*.pfm"))
+    if not names:
+        raise FileNotFoundError(f"--pred {pred}: no depth/*.pfm (run atvsnet predict first)")
+    views = read_scene(scene, format=format, views=names, load_depth=False)
+    th = fusion_thresholds(preset, **overrides)
+    return fuse_predictions(views, pred, out, binary=not ascii, **th), th, names

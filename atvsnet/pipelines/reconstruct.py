@@ -7,9 +7,9 @@ inputs and settings, resuming and ranks under ``torchrun``: ``docs/reconstruct.m
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
-import os
 import shutil
 import sys
 import time
@@ -17,18 +17,24 @@ from pathlib import Path
 from typing import Any
 
 import torch
-import torch.distributed as dist
 from tqdm.auto import tqdm
 
 import mvsgeom
-from atvsnet import weights
+from atvsnet.nn.model import disparity_to_depth
 from atvsnet.pipelines import adapt
-from atvsnet.pipelines.checkpoint import load_checkpoint, model_from_checkpoint
+from atvsnet.pipelines.checkpoint import checkpoint_name, load_checkpoint, model_from_checkpoint
+from atvsnet.pipelines.distributed import DistContext, setup, teardown
 from atvsnet.pipelines.options import ReconstructOptions
 from atvsnet.pipelines.predict import predict_scene
-from atvsnet.pipelines.predictions import fuse_predictions, has_prediction, write_prediction
+from atvsnet.pipelines.predictions import (
+    fuse_predictions,
+    fusion_thresholds,
+    has_prediction,
+    write_prediction,
+)
+from atvsnet.pipelines.rundir import write_json
 from atvsnet.pipelines.sfm import photo_cameras, write_photo_scene
-from mvsgeom.io import atomic_write, read_mvsnet, read_mvsnet_cameras, read_pair
+from mvsgeom.io import read_mvsnet, read_mvsnet_cameras, read_pair
 from mvsgeom.io.photos import file_digest, scan_photos
 
 __all__ = ["ReconstructOptions", "reconstruct", "OUTPUTS"]
@@ -39,16 +45,6 @@ SFM_MIN_CONSISTENT = 3
 OUTPUTS = ("fused.ply", "preview.png", "reconstruct.json", "sfm", "scene", "depth", "confidence")
 
 
-def _rank() -> tuple[int, int]:  # under torchrun; (0, 1) without it
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    return (int(os.environ.get("RANK", "0")) if world > 1 else 0), max(world, 1)
-
-
-def _barrier() -> None:  # only where a process group is initialised
-    if dist.is_available() and dist.is_initialized():
-        dist.barrier()
-
-
 def _warn(message: str, warnings: list[str]) -> None:
     """One line on stderr, kept for reconstruct.json."""
     warnings.append(message)
@@ -57,9 +53,7 @@ def _warn(message: str, warnings: list[str]) -> None:
 
 def _checkpoint(opts: ReconstructOptions) -> dict[str, Any] | None:
     """``method="atvsnet"``: the checkpoint, loaded and checked before any other work; else None."""
-    if opts.method != "atvsnet":
-        return None
-    return load_checkpoint(weights.DEFAULT if opts.checkpoint is None else opts.checkpoint)
+    return load_checkpoint(opts.checkpoint) if opts.method == "atvsnet" else None
 
 
 def _model(scene: Path, ckpt: dict[str, Any] | None, opts: ReconstructOptions, needed: bool):
@@ -74,6 +68,7 @@ def _model(scene: Path, ckpt: dict[str, Any] | None, opts: ReconstructOptions, n
             steps=opts.adapt,
             num_planes=opts.num_planes,
             device=opts.device,
+            precision=opts.precision,
             progress=opts.progress,
         ).model
     return model
@@ -85,14 +80,18 @@ def _estimate(
     """Depth and confidence ``(H, W)`` of view 0: the network's, or ``classical_mvs``'s over its range."""
     if model is not None:
         pred = predict_scene(
-            model, view.to(dtype=torch.float32), num_planes=opts.num_planes, device=opts.device
+            model,
+            view.to(dtype=torch.float32),
+            num_planes=opts.num_planes,
+            device=opts.device,
+            precision=opts.precision,
         )
         return pred.depth[0, 0], pred.confidence[0, 0]
     planes = mvsgeom.planes_from_range(view.disparity_range[0].double(), opts.num_planes)[0]
     disparity, confidence = mvsgeom.classical_mvs(
         view.images, view.K, view.cam_T_world, planes, scale=opts.scale
     )
-    return mvsgeom.depth_to_disparity(disparity)[0][0, 0], confidence[0, 0]
+    return disparity_to_depth(disparity)[0][0, 0], confidence[0, 0]
 
 
 def _folder_digest(folder: Path) -> str:
@@ -142,7 +141,7 @@ def _scene(cams, out: Path, opts: ReconstructOptions) -> tuple[Path, bool]:
         num_planes=opts.num_planes,
         depth_range=opts.depth_range_values,
     )
-    stamp.write_text(json.dumps(made, indent=1) + "\n")
+    write_json(made, stamp)
     return scene, True
 
 
@@ -161,7 +160,7 @@ def map_record(
         rec["scale"] = opts.scale
     else:
         rec.update(
-            checkpoint=opts.checkpoint or weights.DEFAULT,
+            checkpoint=str(checkpoint_name(opts.checkpoint)),
             checkpoint_sha256=file_digest(ckpt["path"]),
             adapt=opts.adapt,
         )
@@ -169,11 +168,11 @@ def map_record(
 
 
 def _depth_maps(
-    scene: Path, out: Path, ckpt: dict[str, Any] | None, opts: ReconstructOptions
+    scene: Path, out: Path, ckpt: dict[str, Any] | None, opts: ReconstructOptions, ctx: DistContext
 ) -> dict[str, Any]:
     ids = list(read_mvsnet_cameras(scene).names)
     pairs = read_pair(scene / "pair.txt")
-    rank, world = _rank()
+    rank, world = ctx.rank, ctx.world_size
     mine = ids[rank::world]
     record = map_record(scene, ckpt, opts)
     todo = [v for v in mine if not has_prediction(out, v, record=record)]
@@ -202,19 +201,12 @@ def _fuse(
     scene: Path, out: Path, record: dict[str, Any], opts: ReconstructOptions
 ) -> dict[str, Any]:
     full = read_mvsnet(scene, load_depth=False, dtype=torch.float64)
-    th = dict(mvsgeom.FUSION_PRESETS[opts.preset])
-    if opts.method == "classical":
-        th["conf_threshold"] = 0.0
-    if (
-        opts.cameras is None and full.num_views >= 4
-    ):  # cameras from structure from motion: one more agreeing view
-        th["min_consistent"] = max(th["min_consistent"], SFM_MIN_CONSISTENT)
-    th.update(
-        {
-            k: getattr(opts, k)
-            for k in ("conf_threshold", "min_consistent")
-            if getattr(opts, k) is not None
-        }
+    base: dict[str, Any] = {"conf_threshold": 0.0} if opts.method == "classical" else {}
+    if opts.cameras is None and full.num_views >= 4:  # SfM cameras: one more agreeing view
+        least = mvsgeom.FUSION_PRESETS[opts.preset]["min_consistent"]
+        base["min_consistent"] = max(least, SFM_MIN_CONSISTENT)
+    th = fusion_thresholds(
+        opts.preset, base, conf_threshold=opts.conf_threshold, min_consistent=opts.min_consistent
     )
     cloud = fuse_predictions(
         full, out, out / "fused.ply", preview=out / "preview.png", record=record, **th
@@ -258,27 +250,40 @@ def _sfm_options(opts: ReconstructOptions) -> dict[str, Any]:
     }
 
 
-def reconstruct(
-    photos: str | Path, out: str | Path, options: ReconstructOptions | None = None
-) -> dict[str, Any]:
+def reconstruct(photos: str | Path, out: str | Path, **settings: Any) -> dict[str, Any]:
     """Photos to ``out/fused.ply`` (stages in the module docstring); returns the summary (also
-    ``out/reconstruct.json``): photos, skipped files, registered views, cameras, depth maps
-    computed / kept / replaced and how they were made, fused points, seconds per stage.
+    ``out/reconstruct.json``, written atomically): photos, skipped files, registered views,
+    cameras, depth maps computed / kept / replaced and how they were made, fused points, seconds
+    per stage. ``settings`` are the fields of :class:`ReconstructOptions` (``method``,
+    ``checkpoint``, ``num_planes``, ``device``, ``precision``, ``preset``, ...; defaults and checks
+    there), all checked before any work. Under ``torchrun`` the ranks split the reference views.
 
     Example:
         >>> reconstruct("no/such/folder", "out")  # doctest: +ELLIPSIS
         Traceback (most recent call last):
         FileNotFoundError: PHOTOS no/such/folder: not a folder
     """
-    opts = options or ReconstructOptions()
-    photos, out = Path(photos), Path(out)
+    opts = ReconstructOptions(photos=str(photos), out=str(out), **settings)
+    ctx = setup(opts.device)  # under torchrun: a process group; the ranks split the reference views
+    try:
+        opts = dataclasses.replace(
+            opts, device=str(ctx.device), progress=opts.progress and ctx.is_main
+        )
+        return _reconstruct(Path(photos), Path(out), opts, ctx)
+    finally:
+        teardown(ctx)
+
+
+def _reconstruct(
+    photos: Path, out: Path, opts: ReconstructOptions, ctx: DistContext
+) -> dict[str, Any]:
     start, seconds, warnings = time.perf_counter(), {}, []
     ckpt = _checkpoint(opts)
     scan = _photos(photos, out, opts, warnings)
     out.mkdir(parents=True, exist_ok=True)
-    rank, _ = _rank()
+    rank = ctx.rank
     if rank > 0:  # rank 0 makes the cameras and the scene; the others then read them
-        _barrier()
+        ctx.barrier()
     else:
         _remove_temporaries(out)
     t = time.perf_counter()
@@ -305,11 +310,11 @@ def reconstruct(
     scene, _ = _scene(cams, out, opts)  # other ranks (after the barrier) find it made
     seconds["scene"] = time.perf_counter() - t
     if rank == 0:
-        _barrier()
+        ctx.barrier()
     t = time.perf_counter()
-    depth = _depth_maps(scene, out, ckpt, opts)
+    depth = _depth_maps(scene, out, ckpt, opts, ctx)
     seconds["depth"] = time.perf_counter() - t
-    _barrier()
+    ctx.barrier()
     skipped = scan.bad if opts.cameras is None else cams.report.get("skipped", {})
     counts = {
         "photos": len(scan.names) if scan else 0,
@@ -334,6 +339,5 @@ def reconstruct(
         "warnings": warnings,
         "seconds": {k: round(v, 3) for k, v in seconds.items()},
     }
-    with atomic_write(out / "reconstruct.json") as f:
-        f.write((json.dumps(summary, indent=2, default=float) + "\n").encode())
+    write_json(summary, out / "reconstruct.json", default=float)
     return summary

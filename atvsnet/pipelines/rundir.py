@@ -123,8 +123,9 @@ def _open_lock(path: Path) -> int:
     return fd
 
 
-def write_json(obj: Any, path: str | os.PathLike) -> Path:
-    """``obj`` as indented JSON to ``path``, atomically (objects JSON lacks become ``str``)."""
+def write_json(obj: Any, path: str | os.PathLike, *, default: Any = str) -> Path:
+    """``obj`` as indented JSON to ``path``, atomically (objects JSON lacks become
+    ``default(obj)``, ``str`` unless told): every JSON output of the commands goes through here."""
     with atomic_write(path) as f:
-        f.write((json.dumps(obj, indent=2, default=str) + "\n").encode())
+        f.write((json.dumps(obj, indent=2, default=default) + "\n").encode())
     return Path(path)

@@ -66,6 +66,7 @@ __all__ = [
 EXHAUSTIVE_MAX = 60  # photos up to which every pair is matched
 #: lens models SfM may estimate (COLMAP's names); "auto" is SIMPLE_RADIAL (one focal length and k1), or
 #: OPENCV (fx, fy, k1, k2, p1, p2) when a K file gives fx != fy
+RECONSTRUCT_PLANES = 96  # D of a reconstruction (its scene's cams and depth maps) unless told
 CAMERA_MODELS = ("auto", "SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV")
 _SINGLE_FOCAL = {"SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"}
 _EXTRA_PARAMS = {"SIMPLE_PINHOLE": 0, "PINHOLE": 0, "SIMPLE_RADIAL": 1, "RADIAL": 2, "OPENCV": 4}
@@ -184,6 +185,12 @@ def parse_intrinsics(text: str | None) -> dict[str, Any]:
             f"fx, fy > 0, got {K.tolist()}"
         )
     return {"kind": "K", "focal": None, "K": K.tolist()}
+
+
+def check_lens_options(camera_model: str, intrinsics: str | None) -> str:
+    """The COLMAP lens model that ``--camera-model`` and ``--intrinsics`` ask for; ValueError
+    naming the flag for a bad value (so it is refused before any work)."""
+    return _lens_model(camera_model, parse_intrinsics(intrinsics))
 
 
 def _lens_model(camera_model: str, intrinsics: dict[str, Any]) -> str:
@@ -869,7 +876,7 @@ def write_photo_scene(
     scene: PathLike,
     *,
     max_size: int = 640,
-    num_planes: int = 96,
+    num_planes: int = RECONSTRUCT_PLANES,
     depth_range: tuple[float, float] | None = None,
 ) -> None:
     """``scene/`` in MVSNet layout at the processing size (longest side at most ``max_size``).

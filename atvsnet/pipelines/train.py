@@ -136,13 +136,18 @@ def _set_rng_state(state: dict[str, Any], device: torch.device) -> None:
         torch.cuda.set_rng_state(state["cuda"], device)
 
 
-def train(opts: TrainOptions) -> dict[str, Any]:
-    """Train as ``opts`` says; return a summary (steps, last loss, seconds, checkpoint path).
+def train(options: TrainOptions | None = None, /, **settings: Any) -> dict[str, Any]:
+    """Train as ``options`` (a :class:`TrainOptions`) or ``settings`` (its fields, as keywords:
+    ``train(out="runs/x", steps=100)``) say; return a summary (steps, last loss, seconds,
+    checkpoint path, rank and world size).
 
     Raises:
         atvsnet.pipelines.rundir.RunLockedError, FileExistsError, ValueError: another process trains in
             ``out``; it holds a checkpoint and ``resume`` is off; bad or changed settings.
     """
+    if options is not None and settings:
+        raise TypeError("train: pass a TrainOptions or its fields as keywords, not both")
+    opts = options if options is not None else TrainOptions(**settings)
     ctx = setup(opts.device)
     fresh = not Path(opts.out).exists()
     lock = lock_run(opts.out) if ctx.is_main else None
@@ -222,11 +227,7 @@ class Trainer:
         self.scheduler = torch.optim.lr_scheduler.StepLR(
             self.optimizer, step_size=opts.lr_decay_every, gamma=opts.lr_decay
         )
-        # --amp: bfloat16 (float16 on CUDA without it); --no-amp: float32; neither: --precision
-        amp = (
-            opts.precision if opts.amp is None else "auto" if self.device.type == "cuda" else "bf16"
-        )
-        self.dtype = resolve(amp, self.device) if opts.amp is not False else None
+        self.dtype = resolve(opts.precision, self.device)  # None: float32
         self.scaler = torch.amp.GradScaler(self.device.type, enabled=self.dtype == torch.float16)
 
     def restore(self, state: dict[str, Any]) -> None:
@@ -440,6 +441,7 @@ class Trainer:
             "loss": loss,
             "seconds": time.perf_counter() - t_start,
             "checkpoint": str(self.last),
+            "rank": ctx.rank,
             "world_size": ctx.world_size,
             "amp": self.dtype is not None,
             "device": str(self.device),
