@@ -75,6 +75,61 @@ def test_pseudo_labels_are_classical_depth_cached_once(scene_dir, tmp_path):
     assert torch.equal(ds[0].depth, first.depth) and files[0].stat().st_mtime_ns == stamp
 
 
+def test_pseudo_labels_keep_only_confident_consistent_pixels(scene_dir, tmp_path):
+    """min_confidence drops exactly the consistent pixels whose classical_mvs confidence is lower."""
+    from mvsgeom import classical_mvs, planes_from_range
+
+    base = SceneDataset([scene_dir], num_views=2, plane_protocol=None)
+    loose = PseudoLabelled(base, tmp_path / "a", num_planes=32, scale=1.0, min_confidence=0.0)[0]
+    strict = PseudoLabelled(base, tmp_path / "b", num_planes=32, scale=1.0, min_confidence=0.5)[0]
+    ranged = with_plane_range(base[0], "camera")
+    planes = planes_from_range(ranged.disparity_range[0].double(), 32)[0].float()
+    _, conf = classical_mvs(
+        ranged.images, ranged.K, ranged.cam_T_world, planes, scale=1.0, consistency=True
+    )
+    a, b = loose.depth[0, 0], strict.depth[0, 0]
+    c = conf.reshape(a.shape)
+    assert torch.equal(b > 0, (a > 0) & (c >= 0.5)) and torch.equal(b[b > 0], a[b > 0])
+    assert 0 < int((b > 0).sum()) < int((a > 0).sum())
+    with pytest.raises(ValueError, match="min_confidence"):
+        PseudoLabelled(base, tmp_path / "c", min_confidence=1.0)
+
+
+TEMPLE = Path(__file__).resolve().parents[2] / "shared" / "data" / "middlebury-templering"
+
+
+@pytest.mark.skipif(
+    not (TEMPLE / "templeR_par.txt").is_file(), reason="templeRing data not present"
+)
+def test_temple_pseudo_labels_lie_in_its_bounding_box(tmp_path):
+    """Real photos without depth: the confident labels back-project into the published box."""
+    box = (-0.023121, -0.038009, -0.09194, 0.078626, 0.121636, -0.017395)
+    spec = f"middlebury_par:{TEMPLE}?bounds={','.join(map(str, box))}&turn_back=true"
+    shares = {}
+    for t in (0.0, 0.3):
+        ds = PseudoLabelled(
+            open_source(spec, views=2, shuffle=False),
+            tmp_path / str(t),
+            scale=0.25,
+            min_confidence=t,
+        )
+        s = ds[0]
+        z = s.depth[0, 0].double()
+        ys, xs = torch.nonzero(z > 0, as_tuple=True)
+        K, T = s.K[0].double(), s.cam_T_world[0].double()
+        cam = torch.stack(
+            [(xs - K[0, 2]) / K[0, 0] * z[ys, xs], (ys - K[1, 2]) / K[1, 1] * z[ys, xs], z[ys, xs]],
+            1,
+        )
+        world = (cam - T[:3, 3]) @ T[:3, :3]  # R^T (x - t)
+        inside = (
+            (world > torch.tensor(box[:3]) - 3e-3) & (world < torch.tensor(box[3:]) + 3e-3)
+        ).all(1)
+        shares[t] = float(inside.double().mean())
+    # measured 1.000 (0.3) vs 0.866 (0): the unfiltered labels include the black backdrop
+    assert shares[0.3] >= 0.99 and shares[0.0] < shares[0.3] - 0.05, shares
+
+
 def test_train_mixes_sources_and_pseudo_labels(scene_dir, tmp_path):
     """Two steps of a three-source mixture: finite losses, pseudo-labels cached in the run folder."""
     from atvsnet.pipelines.train import train

@@ -19,7 +19,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
-from atvsnet.nn.model import MULTIPLE
+from atvsnet.nn.config import MULTIPLE
+from atvsnet.nn.model import disparity_to_depth
 from mvsgeom import (
     PLANE_PROTOCOLS,
     Scene,
@@ -316,7 +317,10 @@ class SyntheticStream(IterableDataset):
 class PseudoLabelled(_Cycling, Dataset):
     """The samples of ``base`` with the reference's depth replaced by a pseudo-label: the depth of
     ``mvsgeom.classical_mvs`` on the sample itself (its ``protocol`` plane range, ``num_planes``
-    planes, processing ``scale``) where its left-right consistency check keeps it, 0 elsewhere (the
+    planes, processing ``scale``) where its left-right consistency check keeps it and its
+    confidence is at least ``min_confidence`` (textureless pixels such as a black backdrop pass the
+    consistency check at a random depth; on the templeRing, confidence >= 0.3 kept 40-60 % of the
+    consistent pixels and >= 99.9 % of those back-project into the published bounding box), 0 elsewhere (the
     supervised loss ignores those pixels; ``--loss mixed`` adds the self-supervised loss there).
     Labels are computed on first use and cached as ``cache/<scene>-<hash>/<ref>_<sources>.pfm``
     (atomic writes: parallel loaders may race, never corrupt), so each costs its classical run once;
@@ -342,8 +346,14 @@ class PseudoLabelled(_Cycling, Dataset):
         num_planes: int = 64,
         scale: float = 0.5,
         protocol: str = "camera",
+        min_confidence: float = 0.3,
     ) -> None:
         check_choice("protocol", protocol, PLANE_PROTOCOLS)
+        if not 0 <= min_confidence < 1:
+            raise ValueError(
+                f"pseudo-labels: min_confidence must be in [0, 1), got {min_confidence}"
+            )
+        self.min_confidence = float(min_confidence)
         if num_planes < 2 or not 0 < scale <= 1:
             raise ValueError(
                 f"pseudo-labels: num_planes must be >= 2 and 0 < scale <= 1, got {num_planes}, {scale}"
@@ -362,9 +372,10 @@ class PseudoLabelled(_Cycling, Dataset):
 
     def _file(self, scene: Scene) -> Path:
         where = str(Path(str(scene.source)).resolve())
-        key = hashlib.sha1(
-            f"{where}|{self.num_planes}|{self.scale}|{self.protocol}".encode()
-        ).hexdigest()[:10]
+        setting = f"{where}|{self.num_planes}|{self.scale}|{self.protocol}"
+        if self.min_confidence:  # (the cache key of min_confidence 0 is that of the first labels)
+            setting += f"|{self.min_confidence}"
+        key = hashlib.sha1(setting.encode()).hexdigest()[:10]
         return (
             self.cache
             / f"{Path(where).name}-{key}"
@@ -381,10 +392,13 @@ class PseudoLabelled(_Cycling, Dataset):
             planes = planes_from_range(ranged.disparity_range[0].double(), self.num_planes)[0].to(
                 scene.images.dtype
             )
-            disparity, _ = classical_mvs(
+            disparity, conf = classical_mvs(
                 scene.images, scene.K, scene.cam_T_world, planes, scale=self.scale, consistency=True
             )
-            depth = depth_to_disparity(disparity[0, 0])[0]  # its own inverse: 0 where no label
+            disparity = torch.where(
+                conf.reshape(disparity.shape) >= self.min_confidence, disparity, 0
+            )
+            depth = disparity_to_depth(disparity[0, 0])[0]  # 0 where no label
             write_pfm(f, depth.float().numpy())  # atomic
         maps = torch.zeros(scene.num_views, 1, *scene.size, dtype=scene.images.dtype)
         maps[0, 0] = depth
