@@ -26,6 +26,8 @@ _POSITIVE = (
 #: Upper bounds of the sizes (far above every preset: the paper's widths are 32, its units 8, its D 128),
 #: so a config read from a file cannot ask for a network that takes hours to build.
 MAX_CHANNELS, MAX_UNITS, MAX_POOLS, MAX_PLANES, MAX_SIDE = 1024, 64, 8, 4096, 16384
+STRIDE = 4  # feature maps are at 1/4 resolution
+MULTIPLE = 32  # H and W: 1/4 resolution, then three stride-2 levels in the 3-D U-Nets
 
 
 @dataclass(frozen=True)

@@ -17,13 +17,10 @@ import mvsgeom.core.checks
 from mvsgeom import check_choice
 from mvsgeom.core.checks import check_floating
 from atvsnet.nn.aggregation import AttentionalAggregation
-from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.nn.config import MULTIPLE, STRIDE, ATVSNetConfig
 from atvsnet.nn.features import FeatureExtractor
 from atvsnet.nn.refinement import Refinement, geometric_inputs, photometric_inputs
 from atvsnet.nn.regularization import CostRegularization
-
-STRIDE = 4  # feature maps are at 1/4 resolution
-MULTIPLE = 32  # H and W: 1/4 resolution, then three stride-2 levels in the 3-D U-Nets
 
 
 @dataclass

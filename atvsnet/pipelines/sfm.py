@@ -32,9 +32,9 @@ from typing import Any
 import numpy as np
 import torch
 
+from atvsnet.nn.model import disparity_to_depth
 from mvsgeom import (
     depth_ranges_from_points,
-    depth_to_disparity,
     scale_intrinsics,
     view_selection_scores,
 )
@@ -699,9 +699,7 @@ def _mvsnet_cameras(root: Path, photos: Path) -> PhotoCameras:
         notes += [note] if note else []
     rng = None
     if cams.disparity_range is not None:
-        rng = depth_to_disparity(cams.disparity_range[keep].flip(-1))[
-            0
-        ]  # (max, min) disparity -> (min, max) depth
+        rng = disparity_to_depth(cams.disparity_range[keep].flip(-1))[0]  # (min, max) depth
     scores = cams.pair_scores[keep][:, keep] if cams.pair_scores is not None else None
     return PhotoCameras(
         [cams.names[i] for i in keep],

@@ -149,17 +149,16 @@ def train(options: TrainOptions | None = None, /, **settings: Any) -> dict[str, 
         raise TypeError("train: pass a TrainOptions or its fields as keywords, not both")
     opts = options if options is not None else TrainOptions(**settings)
     ctx = setup(opts.device)
-    fresh = not Path(opts.out).exists()
-    lock = lock_run(opts.out) if ctx.is_main else None
-    try:
+    out = Path(opts.out)
+    fresh, lock = not out.exists(), None
+    try:  # a lock refused (RunLockedError, RunFolderError) still tears the process group down
+        lock = lock_run(out) if ctx.is_main else None
         return Trainer(opts, ctx).run()
     finally:
         if lock is not None:
             lock.release()
-            if fresh and not any(
-                Path(opts.out).iterdir()
-            ):  # refused before writing: leave no trace
-                Path(opts.out).rmdir()
+        if ctx.is_main and fresh and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()  # refused before writing: leave no trace
         teardown(ctx)
 
 
