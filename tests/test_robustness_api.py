@@ -17,6 +17,7 @@ import torch
 import mvsgeom
 from atvsnet.nn.config import ATVSNetConfig
 import atvsnet.nn.model
+import atvsnet.pipelines.predict
 from atvsnet.nn.model import ATVSNet
 
 F64 = torch.float64
@@ -470,22 +471,26 @@ def test_atvsnet_float32_inputs_into_a_float64_model_are_cast():
     assert out.disparity.dtype == F64 and torch.isfinite(out.disparity).all()
 
 
-def test_atvsnet_refuses_planes_whose_volumes_exceed_the_machine_by_name():
-    x = _inputs()
+def test_predict_scene_refuses_planes_whose_volumes_cannot_fit_naming_num_planes():
+    """The memory check before the network runs (``predict_scene``, under every command) names the
+    flag a user sets, ``--num-planes``, not the model's argument ``planes``."""
+    from atvsnet.pipelines.predict import predict_scene
+    from mvsgeom.synthetic import synthetic_scene
+
+    scene = synthetic_scene(0, views=2, height=32, width=64, natural_textures=0)
     D = 8 * 10**6  # ~ hundreds of GiB of cost volume at 32x64
-    x["planes"] = torch.linspace(0.1, 0.9, D).expand(1, D)
-    with pytest.raises(ValueError, match=r"^planes: D = 8000000 at 32x64 .* needs at least .*GiB"):
-        _net()(**x)
+    with pytest.raises(ValueError, match=r"^--num-planes 8000000: the network at 32x64 .* GiB"):
+        predict_scene(_net(), scene, num_planes=D, size=(32, 64))
 
 
 def test_inference_memory_is_a_lower_bound_of_the_cost_volume():
     """The estimate covers at least the concatenation volume the sweep builds: 2F float32 channels."""
     cfg = TINY
-    est = atvsnet.nn.model.inference_memory(
+    est = atvsnet.pipelines.predict.inference_memory(
         cfg, batch=2, views=3, height=64, width=96, num_planes=32
     )
     concat = 2 * 2 * cfg.feature_channels * 32 * 16 * 24 * 4
-    assert est >= concat and est == 2 * atvsnet.nn.model.inference_memory(
+    assert est >= concat and est == 2 * atvsnet.pipelines.predict.inference_memory(
         cfg, batch=1, views=3, height=64, width=96, num_planes=32
     )
 

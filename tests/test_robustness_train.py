@@ -69,7 +69,7 @@ def test_num_planes_has_an_upper_bound_before_any_work(cls, kw):
     """``--num-planes 100000`` is refused by the option check, naming the flag and the bound,
     before a single volume is allocated (it was an allocator traceback)."""
     from atvsnet.pipelines import options
-    from atvsnet.nn.config import MAX_PLANES
+    from atvsnet.pipelines.checkpoint import MAX_PLANES
 
     with pytest.raises(ValueError, match=f"--num-planes must be at most {MAX_PLANES}, got 100000"):
         getattr(options, cls)(num_planes=100000, **kw)

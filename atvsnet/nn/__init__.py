@@ -1,10 +1,6 @@
-"""atvsnet.nn: the A-TVSNet network as the paper describes it (``shared/paper/atvsnet.tex``).
-
-``config`` (:class:`ATVSNetConfig`), ``blocks`` (the conv / norm / ReLU units), ``features``
-(FEM, Sec. 4.1), ``regularization`` (CRM, Sec. 4.2), ``refinement`` (Sec. 5.1), ``aggregation``
-(AAM and AttSets, Sec. 5.2), ``model`` (:class:`ATVSNet`), ``loss`` (Eq. 8) and ``freeze``
-(stage 2). It imports only mvsgeom; training, data and files are ``atvsnet.pipelines``.
-"""
+"""atvsnet.nn: the network of the paper: ``config``, ``blocks``, ``features`` (FEM), ``regularization``
+(CRM), ``refinement``, ``aggregation`` (AAM, AttSets), ``model``, ``loss`` (Eq. 8), ``freeze`` (stage 2).
+Only mvsgeom below it; training, data and files are ``atvsnet.pipelines``."""
 
 from atvsnet.nn.aggregation import AttentionalAggregation
 from atvsnet.nn.config import ATVSNetConfig

@@ -35,9 +35,9 @@ class AttentionalAggregation(nn.Module):
         super().__init__()
         check_choice("kind", kind, AGGREGATIONS)
         self.kind = kind
-        conv = lambda: nn.Conv3d(channels, channels, 3, padding=1, bias=False)  # noqa: E731 - W of f(C, W)
-        self.w_self = conv() if kind in ("aam", "attsets") else None
-        self.w_others = conv() if kind == "aam" else None
+        c = channels  # W of f(C, W)
+        self.w_self = nn.Conv3d(c, c, 3, padding=1, bias=False) if kind != "mean" else None
+        self.w_others = nn.Conv3d(c, c, 3, padding=1, bias=False) if kind == "aam" else None
 
     def forward(self, volumes: Sequence[torch.Tensor] | torch.Tensor) -> torch.Tensor:
         volumes = list(volumes.unbind(1)) if isinstance(volumes, torch.Tensor) else list(volumes)
@@ -59,9 +59,8 @@ class AttentionalAggregation(nn.Module):
         if self.kind == "aam":
             others = F.relu(self.w_others(flat)).unflatten(0, stacked.shape[:2])
             scores = scores - others + others.sum(0, keepdim=True)
-        weights = torch.softmax(
-            scores, dim=0, dtype=torch.promote_types(scores.dtype, torch.float32)
-        )  # views; >= float32
+        dtype = torch.promote_types(scores.dtype, torch.float32)  # at least float32
+        weights = torch.softmax(scores, dim=0, dtype=dtype)  # over the views
         return (weights * stacked).sum(0)  # (B, C, D, H, W)
 
     def extra_repr(self) -> str:

@@ -46,10 +46,11 @@ def make_norm(kind: str, channels: int, *, dims: int, affine: bool, groups: int 
     check_choice("norm", kind, NORMS)
     if kind == "group":
         return nn.GroupNorm(math.gcd(groups, channels), channels, affine=affine)
-    cls = {"batch": (BatchNorm2d, BatchNorm3d), "instance": (nn.InstanceNorm2d, nn.InstanceNorm3d)}[
-        kind
-    ][dims - 2]
-    return cls(channels, affine=affine, track_running_stats=False)
+    classes = {
+        "batch": (BatchNorm2d, BatchNorm3d),
+        "instance": (nn.InstanceNorm2d, nn.InstanceNorm3d),
+    }
+    return classes[kind][dims - 2](channels, affine=affine, track_running_stats=False)
 
 
 class ConvNormReLU2d(nn.Sequential):
@@ -69,31 +70,21 @@ class PreActBottleneck(nn.Module):
     """Pre-activation bottleneck unit without channel reduction (the release's FEM unit, ``docs/model.md``),
     ``stride`` and ``dilation`` on its 3x3 conv: ``(B, c_in, H, W) -> (B, c_out, ceil(H / s), ceil(W / s))``."""
 
-    def __init__(
-        self,
-        c_in: int,
-        c_out: int,
-        *,
-        stride: int = 1,
-        dilation: int = 1,
-        norm: str,
-        groups: int = 8,
-    ):
+    def __init__(self, c_in: int, c_out: int, *, stride=1, dilation=1, norm: str, groups=8):
         super().__init__()
-        norm_relu = lambda c: (
-            make_norm(norm, c, dims=2, affine=True, groups=groups),
-            nn.ReLU(inplace=True),
-        )  # noqa: E731
+
+        def norm_relu(c: int) -> tuple[nn.Module, nn.Module]:
+            return make_norm(norm, c, dims=2, affine=True, groups=groups), nn.ReLU(inplace=True)
+
         self.pre = nn.Sequential(
             make_norm(norm, c_in, dims=2, affine=True, groups=groups), nn.ReLU()
         )
+        d = dilation
         self.branch = (
             nn.Sequential(  # created in layer order (the seeded initialisation follows it)
                 nn.Conv2d(c_in, c_out, 1, bias=False),
                 *norm_relu(c_out),
-                nn.Conv2d(
-                    c_out, c_out, 3, stride=stride, padding=dilation, dilation=dilation, bias=False
-                ),
+                nn.Conv2d(c_out, c_out, 3, stride=stride, padding=d, dilation=d, bias=False),
                 *norm_relu(c_out),
                 nn.Conv2d(c_out, c_out, 1, bias=False),
             )
@@ -107,30 +98,11 @@ class PreActBottleneck(nn.Module):
         return shortcut + self.branch(p)
 
 
-def residual_stage(
-    c_in: int,
-    c_out: int,
-    units: int,
-    *,
-    stride: int = 1,
-    dilation: int = 1,
-    norm: str,
-    groups: int = 8,
-) -> nn.Sequential:
-    """``units`` pre-activation units; the first one changes width and applies ``stride``."""
-    return nn.Sequential(
-        *(
-            PreActBottleneck(
-                c_out if i else c_in,
-                c_out,
-                stride=1 if i else stride,
-                dilation=dilation,
-                norm=norm,
-                groups=groups,
-            )
-            for i in range(units)
-        )
-    )
+def residual_stage(c_in: int, c_out: int, units: int, *, stride=1, **kw) -> nn.Sequential:
+    """``units`` pre-activation units (``kw``: ``dilation``, ``norm``, ``groups``); the first one
+    changes width and applies ``stride``."""
+    first = PreActBottleneck(c_in, c_out, stride=stride, **kw)
+    return nn.Sequential(first, *(PreActBottleneck(c_out, c_out, **kw) for _ in range(units - 1)))
 
 
 class ConvBlock3d(nn.Sequential):

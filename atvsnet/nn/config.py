@@ -23,9 +23,6 @@ _POSITIVE = (
     "refine_channels",
     "norm_groups",
 )
-#: Upper bounds of the sizes (far above every preset: the paper's widths are 32, its units 8, its D 128),
-#: so a config read from a file cannot ask for a network that takes hours to build.
-MAX_CHANNELS, MAX_UNITS, MAX_POOLS, MAX_PLANES, MAX_SIDE = 1024, 64, 8, 4096, 16384
 STRIDE = 4  # feature maps are at 1/4 resolution
 MULTIPLE = 32  # H and W: 1/4 resolution, then three stride-2 levels in the 3-D U-Nets
 
@@ -63,43 +60,25 @@ class ATVSNetConfig:
     sweep_chunk: int | None = None
     max_side: int | None = None
 
-    def __post_init__(self):
+    def __post_init__(self):  # what the network can be built from (size bounds: checkpoints')
         for name in _POSITIVE + (() if self.sweep_chunk is None else ("sweep_chunk",)):
-            value = getattr(self, name)
-            if not _is_int(value) or value < 1:
+            if not _is_int(value := getattr(self, name)) or value < 1:
                 raise ValueError(f"{name} must be a positive int, got {value!r}")
-            limit = (
-                MAX_UNITS
-                if name == "low_level_units"
-                else None
-                if name == "sweep_chunk"
-                else MAX_CHANNELS
-            )
-            if limit is not None and value > limit:
-                raise ValueError(f"{name} must be <= {limit}, got {value!r}")
-        if (
-            not _is_int(self.num_planes)
-            or not 0 < self.num_planes <= MAX_PLANES
-            or self.num_planes % 8
-        ):
+        if not _is_int(self.num_planes) or self.num_planes < 8 or self.num_planes % 8:
             raise ValueError(
-                f"num_planes must be a positive multiple of 8 up to {MAX_PLANES}, got {self.num_planes!r}"
+                f"num_planes must be a positive multiple of 8, got {self.num_planes!r}"
             )
-        if (
-            not isinstance(self.fem_units, tuple)
-            or len(self.fem_units) != 4
-            or any(not _is_int(u) or not 1 <= u <= MAX_UNITS for u in self.fem_units)
-        ):
-            raise ValueError(f"fem_units must be 4 ints in 1..{MAX_UNITS}, got {self.fem_units!r}")
-        if (
-            not isinstance(self.spp_pools, tuple)
-            or not 1 <= len(self.spp_pools) <= MAX_POOLS
-            or any(not _is_int(p) or not 1 <= p <= MAX_CHANNELS for p in self.spp_pools)
-        ):
-            raise ValueError(
-                f"spp_pools must be a tuple of 1..{MAX_POOLS} ints in 1..{MAX_CHANNELS}, "
-                f"got {self.spp_pools!r}"
-            )
+        for name, length in (("fem_units", 4), ("spp_pools", None)):
+            value = getattr(self, name)
+            if (
+                not isinstance(value, tuple)
+                or not value
+                or len(value) != (length or len(value))
+                or not all(_is_int(u) and u >= 1 for u in value)
+            ):
+                raise ValueError(
+                    f"{name} must be a tuple of {length or 'some'} ints >= 1, got {value!r}"
+                )
         for name, choices in (
             ("aggregation_points", AGGREGATION_POINTS),
             ("refine_inputs", REFINE_INPUTS),
@@ -118,20 +97,13 @@ class ATVSNetConfig:
             ("hull_invalid", HULL_INVALID),
         ):
             check_choice(name, getattr(self, name), choices)
-        if self.hull_temperature is not None and (
-            not isinstance(self.hull_temperature, (int, float))
-            or isinstance(self.hull_temperature, bool)
-            or not 0 < self.hull_temperature < float("inf")
+        t = self.hull_temperature
+        if t is not None and (
+            isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t < 1e308
         ):
-            raise ValueError(
-                f"hull_temperature must be None or a finite number > 0, got {self.hull_temperature!r}"
-            )
-        if self.max_side is not None and (
-            not _is_int(self.max_side) or not 32 <= self.max_side <= MAX_SIDE
-        ):
-            raise ValueError(
-                f"max_side must be None or an int in 32..{MAX_SIDE}, got {self.max_side!r}"
-            )
+            raise ValueError(f"hull_temperature must be None or a finite number > 0, got {t!r}")
+        if self.max_side is not None and (not _is_int(self.max_side) or self.max_side < 32):
+            raise ValueError(f"max_side must be None or an int >= 32, got {self.max_side!r}")
         if not isinstance(self.refine, bool):
             raise ValueError(f"refine must be a bool, got {self.refine!r}")
 

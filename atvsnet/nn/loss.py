@@ -33,9 +33,8 @@ def masked_l1(
     if mask is not None:
         valid = valid & mask
     valid = valid.expand_as(prediction)
-    diff = torch.where(
-        valid, prediction - torch.where(valid, target, 0.0), 0.0
-    )  # before abs: no NaN grads
+    diff = prediction - torch.where(valid, target, 0.0)
+    diff = torch.where(valid, diff, 0.0)  # before abs: no NaN gradients
     return diff.abs().sum() / valid.sum().clamp_min(1)
 
 

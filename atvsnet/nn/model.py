@@ -4,16 +4,13 @@
 
 from __future__ import annotations
 
-import functools
-import os
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
-from torch import nn
+from torch import Tensor, nn
 
 import mvsgeom
-import mvsgeom.core.checks
 from mvsgeom import check_choice
 from mvsgeom.core.checks import check_floating
 from atvsnet.nn.aggregation import AttentionalAggregation
@@ -54,6 +51,7 @@ class _Pair:
         self.K_ref, self.K_src = K4[:, 0], K4[:, n]  # (B, 3, 3)
         self.src_T_ref = mvsgeom.relative_pose(cam_T_world[:, 0], cam_T_world[:, n])  # (B, 4, 4)
         self.ref_T_src = mvsgeom.relative_pose(cam_T_world[:, n], cam_T_world[:, 0])
+        self.cams = (self.K_ref, self.K_src, self.src_T_ref)  # the two-view ops' camera arguments
 
 
 class ATVSNet(nn.Module):
@@ -90,14 +88,11 @@ class ATVSNet(nn.Module):
         )
         self.set_volume_format(torch.channels_last_3d)
 
-    def set_volume_format(
-        self, memory_format: torch.memory_format = torch.channels_last_3d
-    ) -> ATVSNet:
+    def set_volume_format(self, memory_format=torch.channels_last_3d) -> ATVSNet:
         """Memory format (``torch.channels_last_3d`` or ``contiguous_format``) of the 3-D networks'
         weights and of the cost volumes fed to them; the layers keep it. Values agree to rounding."""
-        check_choice(
-            "memory_format", memory_format, (torch.channels_last_3d, torch.contiguous_format)
-        )
+        formats = (torch.channels_last_3d, torch.contiguous_format)
+        check_choice("memory_format", memory_format, formats)
         for m in self.modules():
             if isinstance(m, (nn.Conv3d, nn.ConvTranspose3d)):
                 m.weight.data = m.weight.data.contiguous(memory_format=memory_format)
@@ -105,48 +100,35 @@ class ATVSNet(nn.Module):
         return self
 
     def forward(
-        self,
-        images: torch.Tensor,
-        K: torch.Tensor,
-        cam_T_world: torch.Tensor,
-        planes: torch.Tensor,
-        *,
-        intermediates: bool | None = None,
+        self, images: Tensor, K: Tensor, cam_T_world: Tensor, planes: Tensor, *, intermediates=None
     ) -> ATVSNetOutput:
         cfg = self.config
         B, V, H, W = _check_inputs(images, K, cam_T_world, planes, cfg.norm)
-        images, K, cam_T_world, planes = _to_dtype(
-            next(self.parameters(), None), images, K, cam_T_world, planes
-        )
-        images, seen = _mask_non_finite(
-            images
-        )  # (B, V, 3, H, W), (B, V, H, W): NaN/inf pixels -> 0
-        _check_memory(cfg, B, V, H, W, planes.shape[1], images.device)
+        param = next(self.parameters(), None)
+        images, K, cam_T_world, planes = _to_dtype(param, images, K, cam_T_world, planes)
+        images, seen = _mask_non_finite(images)  # (B, V, 3, H, W), (B, V, H, W): NaN/inf -> 0
         intermediates = self.training if intermediates is None else intermediates
         size = (H, W)
 
         # 1. per-view features at 1/4 resolution, and the cameras of that grid
         high, low = zip(*(self.features(images[:, v]) for v in range(V)))  # V x (B, F, h, w)
-        K4 = mvsgeom.scale_intrinsics(K.flatten(0, 1), 1 / STRIDE).unflatten(
-            0, (B, V)
-        )  # (B, V, 3, 3)
+        K4 = mvsgeom.scale_intrinsics(K.flatten(0, 1), 1 / STRIDE).unflatten(0, (B, V))
         pairs = [_Pair(n, K4, cam_T_world) for n in range(1, V)]
 
         # 2. per pair: CRM reference -> source, and source -> reference for d~_src
         filtered, stack_logits, disparity_src = [], [], []
         for p in pairs:
+            # (B, b, D, h, w), 3 x (B, D, h, w) or ()
             volume, logits = self._regularize(
-                high[0], high[p.n], planes, p.K_ref, p.K_src, p.src_T_ref, all_logits=intermediates
-            )  # (B, b, D, h, w), 3 x (B, D, h, w) or ()
+                high[0], high[p.n], planes, *p.cams, all_logits=intermediates
+            )
             filtered.append(volume)
             stack_logits.append(logits)
             if cfg.needs_source_disparity:
-                volume, _ = self._regularize(
-                    high[p.n], high[0], planes, p.K_src, p.K_ref, p.ref_T_src
-                )
-                disparity_src.append(
-                    mvsgeom.expected_disparity(self.regularization.logits(volume), planes)
-                )
+                back = (p.K_src, p.K_ref, p.ref_T_src)
+                volume, _ = self._regularize(high[p.n], high[0], planes, *back)
+                logits_src = self.regularization.logits(volume)
+                disparity_src.append(mvsgeom.expected_disparity(logits_src, planes))
             del volume
 
         # 3. AAM1: one volume shared by all pairs; without it each pair keeps its own
@@ -160,69 +142,40 @@ class ATVSNet(nn.Module):
         if self.refinement is None:
             final_logits = self.regularization.logits(self.aam2(volumes))  # (B, D, h, w)
         else:
-            disparity_ref = [
-                mvsgeom.expected_disparity(x, planes) for x in base_logits
-            ]  # (B, 1, h, w)
+            disparity_ref = [mvsgeom.expected_disparity(x, planes) for x in base_logits]
             hulls = [self._hull(d, disparity_src, planes, K4, cam_T_world) for d in disparity_ref]
             refined = []
             for i, p in enumerate(pairs):
-                j = 0 if shared else i
-                refined.append(
-                    self._refine(
-                        p,
-                        volumes[j],
-                        base_logits[j],
-                        disparity_ref[j],
-                        disparity_src[i] if disparity_src else None,
-                        hulls[j],
-                        low,
-                        planes,
-                    )
-                )
+                j, d_src = (0 if shared else i), (disparity_src[i] if disparity_src else None)
+                args = (volumes[j], base_logits[j], disparity_ref[j], d_src, hulls[j], low, planes)
+                refined.append(self._refine(p, *args))
             del volumes
             final_logits = self.refinement.logits(self.aam2(refined))  # (B, D, h, w)
 
-        disparity, probability = self._regress(
-            final_logits, planes, size
-        )  # (B, 1, H, W), (B, D, H, W)
+        disparity, probability = self._regress(final_logits, planes, size)  # (B, 1|D, H, W)
         confidence = mvsgeom.confidence(probability, planes, disparity)
         del probability
         stacks = ()
         if intermediates:
-            stacks = tuple(
-                torch.stack(
-                    [self._regress(logits[k], planes, size)[0] for logits in stack_logits], dim=1
-                )
+            stacks = tuple(  # 3 x (B, N, 1, H, W)
+                torch.stack([self._regress(x[k], planes, size)[0] for x in stack_logits], dim=1)
                 for k in range(len(stack_logits[0]))
-            )  # 3 x (B, N, 1, H, W)
+            )
         ref = seen[:, :1]  # (B, 1, H, W): a reference pixel that was NaN/inf gets no estimate
         disparity, confidence, initial = (
             torch.where(ref, x, torch.zeros_like(x)) for x in (disparity, confidence, initial)
         )
         stacks = tuple(torch.where(ref[:, None], x, torch.zeros_like(x)) for x in stacks)
-        return ATVSNetOutput(
-            disparity,
-            disparity_to_depth(disparity)[0],
-            confidence,
-            initial,
-            stacks,
-            final_logits,
-        )
+        depth = disparity_to_depth(disparity)[0]
+        return ATVSNetOutput(disparity, depth, confidence, initial, stacks, final_logits)
 
     def _regularize(self, ref, src, planes, K_ref, K_src, src_T_ref, *, all_logits=False):
         """Concatenation volume of one ordered pair -> CRM; the 2F-channel volume dies here."""
-        warped, _ = mvsgeom.plane_sweep(
-            src,
-            planes,
-            K_ref,
-            K_src,
-            src_T_ref,
-            ref_size=tuple(ref.shape[-2:]),
-            chunk=self.config.sweep_chunk,
-        )  # (B, F, D, h, w); invalid samples are 0
-        cost = mvsgeom.concat_volume(ref, warped).contiguous(
-            memory_format=self.volume_format
-        )  # (B, 2F, D, h, w)
+        size, chunk = tuple(ref.shape[-2:]), self.config.sweep_chunk
+        cams = (K_ref, K_src, src_T_ref)
+        warped, _ = mvsgeom.plane_sweep(src, planes, *cams, ref_size=size, chunk=chunk)
+        # (B, F, D, h, w); invalid samples are 0 -> (B, 2F, D, h, w)
+        cost = mvsgeom.concat_volume(ref, warped).contiguous(memory_format=self.volume_format)
         del warped
         return self.regularization(cost, all_logits=all_logits)
 
@@ -231,13 +184,9 @@ class ATVSNet(nn.Module):
         if not self.config.uses_hull:
             return None
         views = torch.stack([disparity_ref, *disparity_src], dim=1)  # (B, V, 1, h, w)
+        invalid, temperature = self.config.hull_invalid, self.config.hull_temperature
         return mvsgeom.visual_hull(
-            planes,
-            views,
-            K4,
-            cam_T_world,
-            invalid=self.config.hull_invalid,
-            temperature=self.config.hull_temperature,
+            planes, views, K4, cam_T_world, invalid=invalid, temperature=temperature
         )
 
     def _refine(
@@ -246,31 +195,27 @@ class ATVSNet(nn.Module):
         """Refinement of one pair: build its inputs (mvsgeom), return ``C^R (B, b, D, h, w)``."""
         cfg, inputs = self.config, self.config.refine_inputs
         photometric = geometric = None
-        if cfg.uses_photometric:
+        if cfg.uses_photometric:  # (B, Cp, D, h, w)
             photometric = photometric_inputs(
                 low[0],
                 low[pair.n],
                 planes,
                 disparity_ref,
-                pair.K_ref,
-                pair.K_src,
-                pair.src_T_ref,
+                *pair.cams,
                 volume="V_p" in inputs,
                 error="e_p" in inputs,
                 chunk=cfg.sweep_chunk,
-            )  # (B, Cp, D, h, w)
-        if cfg.uses_geometric:
+            )
+        if cfg.uses_geometric:  # (B, Cg, D, h, w)
             geometric = geometric_inputs(
                 disparity_ref,
                 disparity_src,
                 planes,
-                pair.K_ref,
-                pair.K_src,
-                pair.src_T_ref,
+                *pair.cams,
                 volume="V_g" in inputs,
                 error="e_g" in inputs,
                 sample_at=cfg.sample_at,
-            )  # (B, Cg, D, h, w)
+            )
         return self.refinement(
             volume, logits, photometric=photometric, geometric=geometric, hull=hull
         )
@@ -283,51 +228,10 @@ class ATVSNet(nn.Module):
         return mvsgeom.expected_disparity(logits, planes, return_probability=True)
 
 
-def inference_memory(
-    config: ATVSNetConfig, *, batch: int, views: int, height: int, width: int, num_planes: int
-) -> int:
-    """A lower bound of the bytes an inference of ``ATVSNet(config)`` holds at its peak, float32: one
-    pair's warped source features and concatenation volume (``3 F`` channels), the CRM's first level
-    (``4 c``) and every pair's filtered volume (``c`` each), over ``D x H/4 x W/4`` cells.
-
-    Example:
-        >>> inference_memory(ATVSNetConfig.tiny(), batch=1, views=2, height=64, width=96, num_planes=32) // 1024
-        2112
-    """
-    cells = batch * num_planes * -(-height // STRIDE) * -(-width // STRIDE)
-    f, c = config.feature_channels, config.crm_channels
-    return 4 * cells * (3 * f + 4 * c + (views - 1) * c)
-
-
-@functools.lru_cache(maxsize=None)
-def _total_memory(device: torch.device) -> int | None:
-    """Total bytes of ``device`` (CUDA: the card's, else the host's physical memory), cached: no sync."""
-    if device.type == "cuda":
-        return int(torch.cuda.get_device_properties(device).total_memory)
-    try:
-        return int(os.sysconf("SC_PHYS_PAGES")) * int(os.sysconf("SC_PAGE_SIZE"))
-    except (AttributeError, ValueError, OSError):
-        return None
-
-
 def disparity_to_depth(disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """Depth ``1 / d`` where the disparity is usable (else 0) and the mask: mvsgeom's safe
     inverse (``mvsgeom.depth_to_disparity``), which is its own inverse."""
     return mvsgeom.depth_to_disparity(disparity)
-
-
-def _check_memory(
-    config: ATVSNetConfig, B: int, V: int, H: int, W: int, D: int, device: torch.device
-) -> None:
-    """Refuse, naming ``planes``, an input whose cost volumes alone exceed the device's total memory."""
-    needed = inference_memory(config, batch=B, views=V, height=H, width=W, num_planes=D)
-    total = _total_memory(device)
-    if total is not None and needed > total:
-        raise ValueError(
-            f"planes: D = {D} at {H}x{W} (B = {B}, V = {V}) needs at least "
-            f"{mvsgeom.core.checks.format_bytes(needed)} for the cost volumes, more than the "
-            f"{mvsgeom.core.checks.format_bytes(total)} of {device}; use fewer planes or a smaller size"
-        )
 
 
 def _to_dtype(param, *tensors: torch.Tensor) -> tuple[torch.Tensor, ...]:
@@ -349,23 +253,21 @@ def _check_inputs(images, K, cam_T_world, planes, norm: str) -> tuple[int, int, 
     dims = mvsgeom.check_shapes({"images": (images, "B V 3 H W")})
     B, V, H, W = (dims[k] for k in "BVHW")
     M = MULTIPLE
+    small = norm in ("batch", "instance") and H * W < 2 * M * M
+    size = f"H and W must be positive and divisible by {M} (at least {M}), got {H}x{W}"
+    tiny = f"{H}x{W} is below the minimum size {M}x{2 * M} (or {2 * M}x{M}) for norm={norm!r}: "
+    tiny += f"the deepest 3-D level would hold one cell per channel, which {norm} normalisation "
+    tiny += f"cannot normalise (norm='group' allows {M}x{M})"
+    dtype = "expected floating-point images (standardised per image, see mvsgeom.synthetic."
+    dtype += (
+        f"standardize_images), got dtype {images.dtype}; convert first, e.g. images.float() / 255"
+    )
     for bad, message in (
         (B < 1, f"batch size B must be >= 1, got {tuple(images.shape)}"),
         (V < 2, f"need V >= 2 views (a reference and a source), got V = {V}"),
-        (
-            H < M or W < M or H % M or W % M,
-            f"H and W must be positive and divisible by {M} (at least {M}), got {H}x{W}",
-        ),
-        (
-            norm in ("batch", "instance") and H * W < 2 * M * M,
-            f"{H}x{W} is below the minimum size {M}x{2 * M} (or {2 * M}x{M}) for norm={norm!r}: the deepest 3-D level "
-            f"would hold one cell per channel, which {norm} normalisation cannot normalise (norm='group' allows {M}x{M})",
-        ),
-        (
-            not images.is_floating_point(),
-            f"expected floating-point images (standardised per image, see mvsgeom."
-            f"synthetic.standardize_images), got dtype {images.dtype}; convert first, e.g. images.float() / 255",
-        ),
+        (H < M or W < M or H % M or W % M, size),
+        (small, tiny),
+        (not images.is_floating_point(), dtype),
     ):
         if bad:
             raise mvsgeom.ShapeError(f"images: {message}")

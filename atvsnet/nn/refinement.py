@@ -36,13 +36,11 @@ class Refinement(nn.Module):
         super().__init__()
         b, inputs = config.refine_channels, config.refine_inputs
         kw = dict(norm=config.norm, groups=config.norm_groups)
+        photometric = config.low_level_channels * (1 + ("V_p" in inputs) + ("e_p" in inputs))
+        geometric = 1 + 2 * ("V_g" in inputs) + ("e_g" in inputs)
         stem_inputs = {  # input channels of each stem (0: not built)
-            "photometric": config.low_level_channels * (1 + ("V_p" in inputs) + ("e_p" in inputs))
-            if config.uses_photometric
-            else 0,
-            "geometric": 1 + 2 * ("V_g" in inputs) + ("e_g" in inputs)
-            if config.uses_geometric
-            else 0,
+            "photometric": photometric if config.uses_photometric else 0,
+            "geometric": geometric if config.uses_geometric else 0,
             "logits": 1,
             "hull": 1 if config.uses_hull else 0,
         }
@@ -53,25 +51,17 @@ class Refinement(nn.Module):
         self.head = head3d(config.crm_channels)
 
     def forward(
-        self,
-        volume: Tensor,
-        logits: Tensor,
-        *,
-        photometric: Tensor | None = None,
-        geometric: Tensor | None = None,
-        hull: Tensor | None = None,
+        self, volume: Tensor, logits: Tensor, *, photometric=None, geometric=None, hull=None
     ) -> Tensor:
         given = {"photometric": photometric, "geometric": geometric, "logits": logits, "hull": hull}
         for name, x in given.items():
             if (x is not None) != (name in self.stems):
                 need = "needs" if name in self.stems else "was built without"
                 raise ValueError(
-                    f"Refinement {need} the {name!r} input (refine_inputs of the config)"
+                    f"Refinement {need} the {name!r} input (the config's refine_inputs)"
                 )
         given["logits"] = logits.unsqueeze(1)  # (B, 1, D, h, w), like the other inputs
-        r = torch.cat(
-            [stem(given[name]) for name, stem in self.stems.items()], dim=1
-        )  # (B, n b_r, D, h, w)
+        r = torch.cat([stem(given[name]) for name, stem in self.stems.items()], 1)  # (B, n b_r, ..)
         residual, _, _ = self.unet(r)  # (B, C, D, h, w)
         return volume + residual
 
@@ -111,22 +101,16 @@ def photometric_inputs(
         >>> photometric_inputs(low, low, planes, d, K, K, torch.eye(4)[None]).shape
         torch.Size([1, 12, 8, 8, 16])
     """
-    D = planes.shape[1]
+    D, cams = planes.shape[1], (K_ref, K_src, src_T_ref)
     parts = []
     if volume:
-        warped, mask = mvsgeom.plane_sweep(
-            low_src,
-            planes,
-            K_ref,
-            K_src,
-            src_T_ref,
-            ref_size=tuple(low_ref.shape[-2:]),
-            chunk=chunk,
-        )  # (B, F_l, D, h, w), (B, D, h, w)
+        size = tuple(low_ref.shape[-2:])
+        warped, mask = mvsgeom.plane_sweep(low_src, planes, *cams, ref_size=size, chunk=chunk)
+        # (B, F_l, D, h, w), (B, D, h, w)
         parts.append((warped - low_ref.unsqueeze(2)).abs() * mask.unsqueeze(1))
         del warped
     if error:
-        e_p, _ = mvsgeom.photometric_error(low_ref, low_src, disparity_ref, K_ref, K_src, src_T_ref)
+        e_p, _ = mvsgeom.photometric_error(low_ref, low_src, disparity_ref, *cams)
         parts.append(_tile(e_p, D))  # (B, F_l, D, h, w)
     parts.append(_tile(low_ref, D))
     return torch.cat(parts, dim=1)

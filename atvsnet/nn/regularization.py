@@ -75,13 +75,8 @@ class CostRegularization(nn.Module):
         super().__init__()
         b = config.crm_channels
         kw = dict(norm=config.norm, groups=config.norm_groups)
-        self.hourglasses = nn.ModuleList(
-            [
-                Hourglass(2 * config.feature_channels, b, **kw),
-                Hourglass(b, b, **kw),
-                Hourglass(b, b, **kw),
-            ]
-        )
+        first = Hourglass(2 * config.feature_channels, b, **kw)
+        self.hourglasses = nn.ModuleList([first, Hourglass(b, b, **kw), Hourglass(b, b, **kw)])
         self.heads = nn.ModuleList(head3d(b) for _ in self.hourglasses)
 
     def forward(

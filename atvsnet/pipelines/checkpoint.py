@@ -22,6 +22,17 @@ FORMAT = "atvsnet-checkpoint/2"
 LAST = "checkpoint-last.pt"
 #: The most weights a checkpoint's config may declare (the paper's network has 3.27M).
 MAX_PARAMETERS = 100_000_000
+#: Upper bounds of a config's sizes (far above every preset: the paper's widths are 32, its units 8,
+#: its D 128), so a config read from a file cannot ask for a network that takes hours to build.
+MAX_CHANNELS, MAX_UNITS, MAX_POOLS, MAX_PLANES, MAX_SIDE = 1024, 64, 8, 4096, 16384
+_CHANNEL_FIELDS = (
+    "feature_channels",
+    "fem_width",
+    "low_level_channels",
+    "crm_channels",
+    "refine_channels",
+    "norm_groups",
+)
 _MAX_DEPTH = 32
 
 __all__ = [
@@ -33,6 +44,8 @@ __all__ = [
     "load_checkpoint",
     "config_to_dict",
     "config_from_dict",
+    "check_config_sizes",
+    "MAX_PLANES",
     "check_weights",
     "check_stored_sizes",
     "model_from_checkpoint",
@@ -78,8 +91,32 @@ def config_to_dict(config: ATVSNetConfig) -> dict[str, Any]:
     return plain(dataclasses.asdict(config))
 
 
+def check_config_sizes(config: ATVSNetConfig) -> ATVSNetConfig:
+    """``config`` if every size is within its bound (``MAX_CHANNELS``, ``MAX_UNITS``,
+    ``MAX_POOLS``, ``MAX_PLANES``, ``MAX_SIDE``: far above every preset), else ValueError naming the
+    field: a config read from a file cannot ask for a network that takes hours to build.
+
+    Example:
+        >>> import dataclasses
+        >>> check_config_sizes(dataclasses.replace(ATVSNetConfig.tiny(), feature_channels=10**6))
+        Traceback (most recent call last):
+        ValueError: feature_channels must be <= 1024, got 1000000
+    """
+    c = config
+    sizes = {n: (getattr(c, n), MAX_CHANNELS) for n in _CHANNEL_FIELDS}
+    sizes |= {"low_level_units": (c.low_level_units, MAX_UNITS), "max_side": (c.max_side, MAX_SIDE)}
+    sizes |= {"num_planes": (c.num_planes, MAX_PLANES), "spp_pools": (len(c.spp_pools), MAX_POOLS)}
+    sizes |= {f"fem_units[{i}]": (u, MAX_UNITS) for i, u in enumerate(c.fem_units)}
+    sizes |= {f"spp_pools[{i}]": (p, MAX_CHANNELS) for i, p in enumerate(c.spp_pools)}
+    for name, (value, bound) in sizes.items():
+        if value is not None and value > bound:
+            raise ValueError(f"{name} must be <= {bound}, got {value!r}")
+    return config
+
+
 def config_from_dict(d: dict[str, Any]) -> ATVSNetConfig:
-    """The config of a plain dict; unknown keys are an error naming them.
+    """The config of a plain dict, its sizes bounded (:func:`check_config_sizes`); unknown keys
+    are an error naming them.
 
     Example:
         >>> config_from_dict(config_to_dict(ATVSNetConfig.tiny())) == ATVSNetConfig.tiny()
@@ -88,7 +125,9 @@ def config_from_dict(d: dict[str, Any]) -> ATVSNetConfig:
     fields = {f.name for f in dataclasses.fields(ATVSNetConfig)}
     if unknown := sorted(set(d) - fields):
         raise CheckpointError(f"model config has unknown keys {unknown}; known: {sorted(fields)}")
-    return ATVSNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+    return check_config_sizes(
+        ATVSNetConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in d.items()})
+    )
 
 
 def check_weights(

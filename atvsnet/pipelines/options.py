@@ -22,8 +22,8 @@ import torch
 
 from atvsnet import weights
 from atvsnet.pipelines.adapt import TRAINABLE
-from atvsnet.pipelines.checkpoint import plain
-from atvsnet.nn.config import MAX_PLANES, ATVSNetConfig
+from atvsnet.nn.config import ATVSNetConfig
+from atvsnet.pipelines.checkpoint import MAX_PLANES, plain
 from atvsnet.pipelines.data import network_size, parse_mixture, parse_size, parse_value
 from atvsnet.pipelines.evaluate import BASELINES
 from atvsnet.pipelines.precision import PRECISIONS

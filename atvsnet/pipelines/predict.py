@@ -12,8 +12,8 @@ import torch.nn.functional as F
 from tqdm.auto import tqdm
 
 from atvsnet.pipelines.data import SceneDataset, collate, network_size
-from atvsnet.nn.config import ATVSNetConfig
-from atvsnet.nn.model import ATVSNet, disparity_to_depth, inference_memory
+from atvsnet.nn.config import STRIDE, ATVSNetConfig
+from atvsnet.nn.model import ATVSNet, disparity_to_depth
 from atvsnet.pipelines.precision import autocast
 from atvsnet.pipelines.rundir import write_json
 from mvsgeom import Scene, resize_scene, with_plane_range
@@ -21,7 +21,13 @@ from mvsgeom.core.checks import check_memory
 from atvsnet.pipelines.predictions import write_prediction
 from mvsgeom.io import colorize, write_png
 
-__all__ = ["Prediction", "predict_scene", "predict_folder", "check_planes_memory"]
+__all__ = [
+    "Prediction",
+    "predict_scene",
+    "predict_folder",
+    "inference_memory",
+    "check_planes_memory",
+]
 
 
 @dataclasses.dataclass
@@ -92,6 +98,22 @@ def predict_scene(
     )
 
 
+def inference_memory(
+    config: ATVSNetConfig, *, batch: int, views: int, height: int, width: int, num_planes: int
+) -> int:
+    """A lower bound of the bytes an inference of ``ATVSNet(config)`` holds at its peak, float32: one
+    pair's warped source features and concatenation volume (``3 F`` channels), the CRM's first level
+    (``4 c``) and every pair's filtered volume (``c`` each), over ``D x H/4 x W/4`` cells.
+
+    Example:
+        >>> inference_memory(ATVSNetConfig.tiny(), batch=1, views=2, height=64, width=96, num_planes=32) // 1024
+        2112
+    """
+    cells = batch * num_planes * -(-height // STRIDE) * -(-width // STRIDE)
+    f, c = config.feature_channels, config.crm_channels
+    return 4 * cells * (3 * f + 4 * c + (views - 1) * c)
+
+
 def check_planes_memory(
     config: ATVSNetConfig,
     *,
@@ -103,7 +125,7 @@ def check_planes_memory(
     flag: str = "--num-planes",
 ) -> None:
     """Refuse, naming ``flag``, a plane count whose inference cost volumes
-    (``atvsnet.nn.model.inference_memory``, a lower bound) would not fit in the memory ``device``
+    (:func:`inference_memory`, a lower bound) would not fit in the memory ``device``
     has available now; the message gives the estimate.
 
     Example:
