@@ -67,10 +67,11 @@ NAIVE_ZNCC = MappingProxyType(
     )
 )
 
-#: Voxels (planes x pixels) per sweep step when ``chunk=None``: the buffers of a step (a few
-#: times this in floats) fit a server CPU's L3 cache; measured best on an AMD EPYC at
-#: 320x240 (16 planes) and 640x480 (4 planes) alike.
-CHUNK_VOXELS = 1_250_000
+#: Voxels (planes x pixels) per sweep step when ``chunk=None``: small enough that a step's
+#: buffers stay in a server CPU's cache, large enough that the per-step overhead is small;
+#: measured best (float32, one thread, AMD EPYC) at 160x120, 320x240 and 640x480 alike
+#: (32, 8 and 2 planes), 1.1-1.6x faster than twice or half as many.
+CHUNK_VOXELS = 600_000
 
 _INVALID_COST = 1.0  # cost of a voxel that no source sees: that of an uncorrelated match
 
@@ -127,7 +128,7 @@ def classical_mvs(
             (about doubles the time).
         consistency_tol: largest disagreement, in plane spacings, of the consistency check.
         chunk: planes swept per step (bounds the working memory); ``None``: about
-            ``CHUNK_VOXELS`` (1.25 M) voxels per step (16 planes at 320x240), so that a step's
+            ``CHUNK_VOXELS`` (600 k) voxels per step (8 planes at 320x240), so that a step's
             buffers stay in the CPU's cache while every source visits them.
         dtype: the working dtype of the sweep, the costs and the aggregation:
             ``torch.float32`` (default; the cameras and the returned disparities keep the
