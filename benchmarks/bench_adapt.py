@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import time
 from pathlib import Path
 
 import torch
@@ -98,7 +97,12 @@ def plot_curve(rec, path: Path) -> None:
     ax.xaxis.set_major_locator(matplotlib.ticker.MaxNLocator(integer=True))
     lines = ax.get_lines() + ax2.get_lines()
     fig.legend(
-        lines, [l.get_label() for l in lines], loc="lower center", ncol=3, fontsize=8, frameon=False
+        lines,
+        [ln.get_label() for ln in lines],
+        loc="lower center",
+        ncol=3,
+        fontsize=8,
+        frameon=False,
     )
     ax.set_title(
         f"test-time adaptation on {rec['scene']} ({rec['size'][0]}x{rec['size'][1]}, lr {rec['lr']:g})",
@@ -240,7 +244,6 @@ def main() -> None:
                 flush=True,
             )
 
-        t0 = time.perf_counter()
         r = adapt_scene(
             model,
             scene,

@@ -139,7 +139,8 @@ def training_step(config: ATVSNetConfig, V: int, H: int, W: int, D: int) -> str:
 
     peak = _util.peak_extra_bytes(step)
     t = _util.interleaved({"step": step}, rounds=3, warmup=0)["step"]
-    line = f"Training step (forward + backward), tiny config, V = {V}, {W} x {H}, D = {D}: {t:.2f} s, peak {peak / 2**20:.0f} MiB."
+    line = f"Training step (forward + backward), tiny config, V = {V}, {W} x {H}, D = {D}: "
+    line += f"{t:.2f} s, peak {peak / 2**20:.0f} MiB."
     print(line, flush=True)
     return line + "\n"
 
@@ -296,7 +297,8 @@ def main() -> None:
 
     parts = [
         f"`{' '.join(['python', *sys.argv])}` on {platform.processor() or platform.machine()}, "
-        f"{args.threads} threads, torch {torch.__version__}, batch 1; float32 and inference mode unless a row says otherwise.\n"
+        f"{args.threads} threads, torch {torch.__version__}, batch 1; float32 and inference mode "
+        "unless a row says otherwise.\n"
     ]
     tiny, paper = "tiny", "paper"
     if args.only in (None, "tiny"):

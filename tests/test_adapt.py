@@ -144,7 +144,10 @@ def test_prior_keeps_the_disparity_near_the_start_and_robust_mask_runs(model, sc
     held = adapt_scene(
         model, scene, steps=6, num_planes=8, lr=1e-2, prior_weight=100.0, progress=False
     )
-    move = lambda r: float((_disparities(r.model, scene) - start).abs().mean())
+
+    def move(r):
+        return float((_disparities(r.model, scene) - start).abs().mean())
+
     assert move(held) < 0.5 * move(free), (move(held), move(free))
     before = _params(model)
     robust = adapt_scene(
@@ -319,7 +322,10 @@ def test_pseudo_labels_are_classical_depth_where_it_is_consistent(seed):
     gt = 1 / s.depth[0, 0]
     kept, dropped = label > 0, (label <= 0) & (raw > 0)
     assert torch.equal(label[kept], raw[kept])
-    err = lambda d, m: float(((d - gt).abs() / gt)[m].median())
+
+    def err(d, m):
+        return float(((d - gt).abs() / gt)[m].median())
+
     assert kept.float().mean() > 0.3 and err(label, kept) < 0.75 * err(raw, dropped), (
         err(label, kept),
         err(raw, dropped),
@@ -333,7 +339,10 @@ def test_pseudo_label_term_pulls_towards_the_label(model, scene):
     sample = with_plane_range(scene, "camera")
     label = pseudo_disparity(resize_scene(sample, (32, 64)), 8)[0, 0]
     kept = label > 0
-    gap = lambda r: float((_disparities(r.model, scene)[0, 0] - label).abs()[kept].mean())
+
+    def gap(r):
+        return float((_disparities(r.model, scene)[0, 0] - label).abs()[kept].mean())
+
     free = adapt_scene(model, scene, steps=6, num_planes=8, lr=1e-2, views=3, progress=False)
     pulled = adapt_scene(
         model, scene, steps=6, num_planes=8, lr=1e-2, views=3, pseudo_weight=10.0, progress=False

@@ -149,7 +149,7 @@ def check_weights(
         >>> check_weights(m.state_dict(), m.config)  # fits: no error
         >>> check_weights({"features.fem.stem.0.0.weight": torch.zeros(1)}, m.config, path="w.pt")
         Traceback (most recent call last):
-        atvsnet.pipelines.checkpoint.CheckpointError: checkpoint w.pt: tensor 'features.fem.stem.0.0.weight' has shape (1,), ...
+        atvsnet.pipelines.checkpoint.CheckpointError: checkpoint w.pt: tensor '...' has shape (1,), ...
     """
     with torch.device("meta"):  # shapes only, nothing allocated
         state_dict = ATVSNet(config).state_dict()
@@ -200,7 +200,7 @@ def check_stored_sizes(
     Example:
         >>> check_stored_sizes({"ok": torch.zeros(3), "bomb": torch.zeros(1).expand(10**6, 10**6)}, path="x.pt")
         Traceback (most recent call last):
-        atvsnet.pipelines.checkpoint.CheckpointError: checkpoint x.pt: checkpoint['bomb'] declares shape (1000000, 1000000) ...
+        atvsnet.pipelines.checkpoint.CheckpointError: checkpoint x.pt: checkpoint['bomb'] declares ...
     """
     stack = [(where, obj, 0)]
     while stack:

@@ -286,7 +286,8 @@ class SyntheticDataset(_Cycling, Dataset):
 
 
 class SyntheticStream(IterableDataset):
-    """Endless synthetic scenes of one split, indices ``start, start + 1, ...`` (worker w of n takes ``start + w + k n``).
+    """Endless synthetic scenes of one split, indices ``start, start + 1, ...`` (worker w of n
+    takes ``start + w + k n``).
 
     Example:
         >>> it = iter(SyntheticStream("train", views=2, height=16, width=16, natural_textures=0))

@@ -76,9 +76,9 @@ def eval_source(
     synthetic: dict[str, Any] | None = None,
     read: dict[str, Any] | None = None,
 ):
-    """``(source, size, synthetic options)``: ``atvsnet.pipelines.data.open_source(spec)`` in a fixed order; ``synthetic``
-    is the test split, the same scenes for every model: default style, natural textures off, at
-    ``SYNTHETIC_SPLIT_SIZE`` (unless ``size``), updated by ``synthetic``.
+    """``(source, size, synthetic options)``: ``atvsnet.pipelines.data.open_source(spec)`` in a
+    fixed order; ``synthetic`` is the test split, the same scenes for every model: default style,
+    natural textures off, at ``SYNTHETIC_SPLIT_SIZE`` (unless ``size``), updated by ``synthetic``.
 
     Example:
         >>> source, size, options = eval_source("synthetic", views=2)
@@ -121,7 +121,8 @@ def evaluate(
 ) -> EvalResult:
     """:class:`EvalResult` of ``model`` (eval mode, on ``device``; unused for ``"median"``) or a
     baseline on the first ``count`` samples of ``source`` (default all; an endless source needs
-    it). ``num_planes``, ``size``, ``protocol``, ``device``, ``precision`` as ``atvsnet.pipelines.predict.predict_scene``;
+    it). ``num_planes``, ``size``, ``protocol``, ``device``, ``precision`` as
+    ``atvsnet.pipelines.predict.predict_scene``;
     ``describe``: more protocol entries to record (checkpoint, data spec, ...); ``keep``: a list
     that receives ``{"image", "gt", "pred"}`` (reference image, GT and predicted depth) per sample."""
     mvsgeom.check_choice("--baseline", baseline, BASELINES)

@@ -12,9 +12,9 @@ h5py, lz4, webp) are imported when a format needs them and fail with a
 | ``deepmvs``    | ``images/*.png``, ``depths/*.exr``, ``poses/*.json``             | ``deepmvs``   |
 | ``colmap``     | ``cameras.txt``, ``images.txt``, ``points3D.txt`` (ETH3D)        | ``colmap``    |
 | ``demon_h5``   | DeMoN ``.h5`` (webp, lz4 float16 depth)                         | ``demon_h5``  |
-| ``hololens``   | ``images/``, ``depth/`` (16-bit mm), ``K.txt``, camera-to-world ``poses.txt`` (RGB-D walks) | ``hololens`` |
-| ``middlebury_motorcycle`` | ``motorcycle_{left,right}.png``, ``motorcycle_disp.npz`` (scikit-image's copy) | ``middlebury`` |
-| ``middlebury_par`` | multi-view ``*_par.txt`` (K, world-to-camera R, t per image) and the images beside it | ``middlebury`` |
+| ``hololens``   | ``images/``, ``depth/`` (mm), ``K.txt``, camera-to-world ``poses.txt`` | ``hololens`` |
+| ``middlebury_motorcycle`` | ``motorcycle_{left,right}.png``, ``motorcycle_disp.npz`` | ``middlebury`` |
+| ``middlebury_par`` | multi-view ``*_par.txt`` (K, world-to-camera R, t) and its images | ``middlebury`` |
 
 Also: PFM (``read_pfm`` / ``write_pfm``), PLY point clouds (``read_ply`` / ``write_ply``), PNG
 images (``write_png``), scene contact sheets (``preview_panel``), ``atomic_write`` and
