@@ -150,8 +150,13 @@ def test_turned_photos_are_refused_naming_the_photo(tmp_path, capsys):
 
 
 def _temple_with_cameras(tmp: Path, views: list[int], max_size: int) -> dict:
-    """Classical maps; on the black background the sweep's textureless pixels need a confidence
-    threshold (0.2 of the peak-ratio confidence) and 3 agreeing views."""
+    """Classical maps, fused with a floor on their photometric (peak-ratio) confidence and 3
+    agreeing views. The floor, 0.3 (the best matching cost at most 0.7 of the runner-up more than
+    a plane away), masks the background by its matching confidence: on the black backdrop the
+    sweep's textureless pixels, and at 320 px the dark cloth the temple stands on, a real surface
+    outside the object's box that is matched with low contrast (median 5x5 grey std 0.021 against
+    0.077 on the temple, confidence 0.40 against 0.75). Measured (docs/reconstruct.md): inside the
+    box 96.4 / 96.0 % at 160 px and 93.5 / 96.3 % at 320 px with a floor of 0.2 / 0.3."""
     from atvsnet.pipelines.reconstruct import reconstruct
 
     par = _subset_par(tmp / "cams", views)
@@ -162,7 +167,7 @@ def _temple_with_cameras(tmp: Path, views: list[int], max_size: int) -> dict:
         max_size=max_size,
         num_planes=64,
         scale=1.0,
-        conf_threshold=0.2,
+        conf_threshold=0.3,
         min_consistent=3,
         progress=False,
     )
@@ -183,11 +188,11 @@ def test_temple_with_calibrated_cameras_lands_in_the_bounding_box(tmp_path):
 
 @pytest.mark.slow
 def test_temple_with_calibrated_cameras_more_views(tmp_path):
-    """At 320 px the dark cloth the temple stands on is reconstructed too: real surface outside the
-    object's box (measured: 93.5 % inside, the rest dark points 13-24 % of the box's diagonal away),
-    so the box grown by 2 % of its diagonal must hold 95 %."""
+    """At 320 px the dark cloth the temple stands on is matched too: a real surface outside the
+    object's box (with a confidence floor of 0.2: 93.5 % inside, the rest dark points 13-24 % of
+    the box's diagonal away); the floor of 0.3 leaves 96.3 % inside (measured)."""
     r = _temple_with_cameras(tmp_path, list(range(0, 47, 2)), 320)
-    assert r["points"] > 100_000 and r["share"] >= 0.9 and r["share_2pct"] >= 0.95, r
+    assert r["points"] > 100_000 and r["share"] >= 0.95 and r["share_2pct"] >= 0.97, r
 
 
 @pytest.mark.slow
