@@ -61,6 +61,9 @@ def peak_extra_bytes(fn: Callable[[], object]) -> int:
 
 def run_isolated(module: str, func: str, *args: str) -> dict:
     """Run ``module.func(*args)`` in a fresh interpreter and return the JSON it prints."""
-    code = f"import json, sys; sys.path.insert(0, {os.path.dirname(__file__)!r}); import {module} as m; print(json.dumps(m.{func}(*{args!r})))"
+    code = (
+        f"import json, sys; sys.path.insert(0, {os.path.dirname(__file__)!r}); "
+        f"import {module} as m; print(json.dumps(m.{func}(*{args!r})))"
+    )
     out = subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, text=True)
     return json.loads(out.stdout.strip().splitlines()[-1])

@@ -60,7 +60,8 @@ def main() -> None:
     s = patches.default_scene(V, H, W, dtype=torch.float32)
     d, K, T, img = s["depth"], s["K"], s["cam_T_world"], s["images"]
     print(
-        f"setting: {V} views {W}x{H} float32, threads={torch.get_num_threads()}, scene rendered in {time.perf_counter() - t0:.1f} s"
+        f"setting: {V} views {W}x{H} float32, threads={torch.get_num_threads()}, scene rendered "
+        f"in {time.perf_counter() - t0:.1f} s"
     )
 
     src = img[1:2]
@@ -97,11 +98,13 @@ def main() -> None:
         f"\nfilter on exact depth + 10 % outliers (5 %..40 % off), default thresholds (>= 2 of {V - 1} sources):"
     )
     print(
-        f"  valid pixels {int((d > 0).sum())}, clean fused {len(clean)}, noisy fused {len(cloud)} ({len(cloud) / len(clean):.3f} of clean)"
+        f"  valid pixels {int((d > 0).sum())}, clean fused {len(clean)}, noisy fused "
+        f"{len(cloud)} ({len(cloud) / len(clean):.3f} of clean)"
     )
     print(f"  injected outliers {int(bad.sum())}, surviving {survived}")
     print(
-        f"  point-to-surface distance: max {dist.max():.4f}, 99th pct {dist.quantile(0.99):.4f} (pixel footprint ~{4.5 / (0.9 * W):.4f})"
+        f"  point-to-surface distance: max {dist.max():.4f}, 99th pct {dist.quantile(0.99):.4f} "
+        f"(pixel footprint ~{4.5 / (0.9 * W):.4f})"
     )
 
     # ETH3D-style scoring of millions of points
@@ -123,7 +126,8 @@ def main() -> None:
             f"  tau={tau:<6} accuracy {v['accuracy']:.4f}  completeness {v['completeness']:.4f}  F1 {v['f1']:.4f}"
         )
     print(
-        f"  1/200 subsample ({len(cloud.points[sub])} vs {len(gt[sub])}): kdtree {t_kd_sub:.3f} s, torch brute force {t_bf_sub:.3f} s (x{t_bf_sub / t_kd_sub:.0f})"
+        f"  1/200 subsample ({len(cloud.points[sub])} vs {len(gt[sub])}): kdtree {t_kd_sub:.3f} "
+        f"s, torch brute force {t_bf_sub:.3f} s (x{t_bf_sub / t_kd_sub:.0f})"
     )
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -113,7 +113,8 @@ def main() -> None:
     for chunk in ("none", "8"):
         r = _util.run_isolated("bench_sweep", "memory", chunk)
         print(
-            f"  chunk={chunk:5s} {r['peak_extra'] / 2**20:7.1f} MiB  x{r['peak_extra'] / r['output']:.2f} of {r['output'] / 2**20:.1f} MiB"
+            f"  chunk={chunk:5s} {r['peak_extra'] / 2**20:7.1f} MiB  "
+            f"x{r['peak_extra'] / r['output']:.2f} of {r['output'] / 2**20:.1f} MiB"
         )
     print("  (chunk=8: <= 1.2 required)")
 

@@ -119,7 +119,8 @@ def main() -> None:
             fill="black",
         )
         print(
-            f"  plane {i}: d = {planes[0, i]:.4f}  median error {err[0, i][mask[0, i]].median():.4f}  valid {mask[0, i].float().mean():.0%}"
+            f"  plane {i}: d = {planes[0, i]:.4f}  median error "
+            f"{err[0, i][mask[0, i]].median():.4f}  valid {mask[0, i].float().mean():.0%}"
         )
     args.out.mkdir(parents=True, exist_ok=True)
     canvas.save(args.out / "sweep.png")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -559,7 +558,10 @@ def test_deepmvs_malformed(tmp_path, small_scene, break_it, name, match):
 # ----------------------------------------------------------------------------------------------
 # COLMAP text models
 
-IMAGES_HEADER = "# Image list with two lines of data per image:\n#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n"
+IMAGES_HEADER = (
+    "# Image list with two lines of data per image:\n"
+    "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n"
+)
 
 
 def _colmap(

@@ -116,7 +116,8 @@ def test_reads_foreign_files(tmp_path):
     assert pts.tolist() == [[1.5, -2.0, 3.25]] and rgb.tolist() == [[7, 8, 9]]
     # ASCII with a scalar element before the vertices
     path.write_text(
-        "ply\nformat ascii 1.0\nelement camera 1\nproperty float f\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n500\n1 2 3\n4 5 6\n"
+        "ply\nformat ascii 1.0\nelement camera 1\nproperty float f\nelement vertex 2\nproperty "
+        "float x\nproperty float y\nproperty float z\nend_header\n500\n1 2 3\n4 5 6\n"
     )
     pts, rgb = read_ply(path)
     assert pts.tolist() == [[1, 2, 3], [4, 5, 6]] and rgb is None
@@ -129,7 +130,8 @@ def test_reads_foreign_files(tmp_path):
         ("ply\nelement vertex 1\nproperty float x\nend_header\n", "format"),
         ("ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nend_header\n1\n", "x, y, z"),
         (
-            "ply\nformat binary_little_endian 1.0\nelement vertex 9\nproperty float x\nproperty float y\nproperty float z\nend_header\n",
+            "ply\nformat binary_little_endian 1.0\nelement vertex 9\nproperty float x\nproperty "
+            "float y\nproperty float z\nend_header\n",
             "too short",
         ),
         ("ply\nformat ascii 1.0\nelement vertex 1\n", "end_header"),

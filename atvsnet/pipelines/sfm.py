@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from atvsnet.nn.model import disparity_to_depth
+from atvsnet.pipelines.rundir import write_json
 from mvsgeom import (
     depth_ranges_from_points,
     scale_intrinsics,
@@ -421,7 +422,7 @@ def sfm_cameras(
         "cameras": _camera_report(best, groups, fixed),
         "log": str(log),
     }
-    done.write_text(json.dumps({"inputs": record, "report": report}, indent=1) + "\n")
+    write_json({"inputs": record, "report": report}, done)
     return dense
 
 
@@ -847,7 +848,7 @@ def photo_cameras(
     ):
         with colmap_log(work / "colmap.log", verbose=verbose):
             _undistort(work, cam_path, photos, good)
-        stamp.write_text(json.dumps(record, indent=1) + "\n")
+        write_json(record, stamp)
     return _colmap_cameras(
         work / "dense" / "sparse", work / "dense" / "images", {"skipped": skipped, "rescaled": []}
     )
@@ -954,5 +955,5 @@ def write_photo_scene(
             num_planes=num_planes,
             form="interval",
         )
-    (scene / "names.json").write_text(json.dumps(dict(zip(ids, cams.names)), indent=1) + "\n")
+    write_json(dict(zip(ids, cams.names)), scene / "names.json")
     write_pair(scene / "pair.txt", _pairs(scores, V))

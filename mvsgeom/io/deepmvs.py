@@ -188,7 +188,8 @@ def read_deepmvs(
         >>> d = tempfile.mkdtemp()
         >>> for sub in ("images", "poses"):
         ...     os.makedirs(os.path.join(d, sub))
-        >>> pose = {"f_x": 50, "f_y": 50, "c_x": 16, "c_y": 12, "extrinsic": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]}
+        >>> pose = {"f_x": 50, "f_y": 50, "c_x": 16, "c_y": 12}
+        >>> pose["extrinsic"] = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
         >>> for i in range(2):
         ...     Image.new("RGB", (32, 24)).save(os.path.join(d, "images", f"{i:04d}.png"))
         ...     _ = open(os.path.join(d, "poses", f"{i:04d}.json"), "w").write(json.dumps(pose))
