@@ -29,8 +29,8 @@ def _maps(rig, data, holes=True):
 
 
 class TestGeometricCostVolume:
-    def test_smoke(self, two_view):
-        s = two_view(0, src_size=(6, 4))
+    def test_smoke(self, two_view, device, dtype):
+        s = two_view(0, src_size=(6, 4), dtype=dtype, device=device)
         vol, m = geometric_cost_volume(
             s["disparity_ref"],
             s["disparity_src"],
@@ -40,6 +40,7 @@ class TestGeometricCostVolume:
             s["src_T_ref"],
         )
         assert vol.shape == (1, 2, 3, 5, 6) and m.shape == (1, 2, 3, 5, 6) and m.dtype == torch.bool
+        assert vol.dtype == dtype and vol.device == m.device == s["planes"].device
         assert m[:, 0].all()
 
     @pytest.mark.parametrize(
@@ -48,8 +49,8 @@ class TestGeometricCostVolume:
     )
     @pytest.mark.parametrize("sample_at", SAMPLE_AT)
     @pytest.mark.parametrize("mode", MODES)
-    def test_cardinality(self, two_view, B, D, size, src_size, sample_at, mode):
-        s = two_view(3, batch=B, size=size, src_size=src_size, num_planes=D)
+    def test_cardinality(self, two_view, B, D, size, src_size, sample_at, mode, device):
+        s = two_view(3, batch=B, size=size, src_size=src_size, num_planes=D, device=device)
         vol, m = geometric_cost_volume(
             s["disparity_ref"],
             s["disparity_src"],
@@ -62,8 +63,8 @@ class TestGeometricCostVolume:
         )
         assert vol.shape == (B, 2, D, *size) and m.shape == (B, 2, D, *size)
 
-    def test_exception(self, two_view):
-        s = two_view(0)
+    def test_exception(self, two_view, device):
+        s = two_view(0, device=device)
         dr, ds, p, K, Ks, T = (
             s[k]
             for k in ("disparity_ref", "disparity_src", "planes", "K_ref", "K_src", "src_T_ref")
@@ -87,12 +88,15 @@ class TestGeometricCostVolume:
         rig=mt.camera_rigs(batch_size=2, different_sizes=True, max_side=6),
         sample_at=st.sampled_from(SAMPLE_AT), mode=st.sampled_from(MODES), D=st.integers(1, 3), data=st.data(),
     )  # fmt: skip
-    def test_matches_reference(self, rig, sample_at, mode, D, data):
+    def test_matches_reference(self, rig, sample_at, mode, D, data, device):
         K_ref, K_src, T = rig.pair(1)
         d_ref, d_src = _maps(rig, data)
         planes = rig.planes(D, margin=1.3)
         args = (d_ref, d_src, planes, K_ref, K_src, T)
-        vol, m = geometric_cost_volume(*args, sample_at=sample_at, mode=mode)
+        vol, m = geometric_cost_volume(
+            *(x.to(device) for x in args), sample_at=sample_at, mode=mode
+        )
+        vol, m = vol.cpu(), m.cpu()
         vr, mr = R.geometric_cost_volume(*args, sample_at=sample_at, mode=mode)
         assert torch.equal(m, mr), f"masks differ at {(m != mr).nonzero()[:5].tolist()}"
         assert_close(vol, vr)
@@ -130,10 +134,10 @@ class TestGeometricCostVolume:
 
     @pytest.mark.parametrize("sample_at", SAMPLE_AT)
     @pytest.mark.parametrize("mode", MODES)
-    def test_gradcheck(self, two_view, sample_at, mode):
-        s = two_view(21, size=(3, 4), src_size=(4, 4), num_planes=2)
+    def test_gradcheck(self, two_view, sample_at, mode, device):
+        s = two_view(21, size=(3, 4), src_size=(4, 4), num_planes=2, device=device)
         # keep |d - d_i| away from its kink at 0
-        s["planes"] = torch.tensor([[0.05, 0.9]], dtype=F64)
+        s["planes"] = torch.tensor([[0.05, 0.9]], dtype=F64, device=device)
         args = [
             s[k].clone().requires_grad_()
             for k in ("disparity_ref", "disparity_src", "planes", "K_ref", "K_src", "src_T_ref")

@@ -9,11 +9,20 @@ from conftest import assert_close, camera_leaves, cameras_from, grads_of, weight
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
+import mvsgeom
 import mvsgeom.testing as mt
 from mvsgeom import geometric_error, photometric_error
 
 F64 = torch.float64
 MODES = ["nearest", "bilinear"]
+
+
+def _to(device, *tensors):
+    return [x.to(device) for x in tensors]
+
+
+def _cpu(out):
+    return tuple(x.cpu() for x in out)
 
 
 def _map(rig, view, data, holes=True):
@@ -43,8 +52,8 @@ def _footprint_same_plane(xy, ok, src_index, ref_index, mode):
 
 
 class TestPhotometricError:
-    def test_smoke(self, two_view):
-        s = two_view(0, src_size=(7, 7))
+    def test_smoke(self, two_view, device, dtype):
+        s = two_view(0, src_size=(7, 7), dtype=dtype, device=device)
         e, m = photometric_error(
             s["ref"], s["src"], s["disparity_ref"], s["K_ref"], s["K_src"], s["src_T_ref"]
         )
@@ -54,34 +63,35 @@ class TestPhotometricError:
             and m.dtype == torch.bool
             and (e >= 0).all()
         )
+        assert e.dtype == dtype and e.device == m.device == s["ref"].device
 
     @pytest.mark.parametrize("B,C,size,src_size", [(1, 1, (1, 1), (1, 1)), (2, 3, (4, 5), (5, 2))])
     @pytest.mark.parametrize("mode", MODES)
-    def test_cardinality(self, two_view, B, C, size, src_size, mode):
-        s = two_view(1, batch=B, size=size, src_size=src_size)
-        ref, src = torch.randn(B, C, *size, dtype=F64), torch.randn(B, C, *src_size, dtype=F64)
+    def test_cardinality(self, two_view, B, C, size, src_size, mode, device):
+        s = two_view(1, batch=B, size=size, src_size=src_size, device=device)
+        ref = torch.randn(B, C, *size, dtype=F64, device=device)
+        src = torch.randn(B, C, *src_size, dtype=F64, device=device)
         e, m = photometric_error(
             ref, src, s["disparity_ref"], s["K_ref"], s["K_src"], s["src_T_ref"], mode=mode
         )
         assert e.shape == (B, C, *size) and m.shape == (B, 1, *size)
 
-    def test_exception(self, two_view):
-        s = two_view(0)
+    def test_exception(self, two_view, device):
+        s = two_view(0, device=device)
         ref, src, d, K, Ks, T = (
             s[k] for k in ("ref", "src", "disparity_ref", "K_ref", "K_src", "src_T_ref")
         )
-        for name, call in {
-            "src": lambda: photometric_error(
-                ref[:, :1], src, d, K, Ks, T
-            ),  # channel mismatch (names the 2nd)
-            "src": lambda: photometric_error(ref, src[0], d, K, Ks, T),
-            "disparity_ref": lambda: photometric_error(ref, src, d[:, :, :3], K, Ks, T),
-            "K_src": lambda: photometric_error(ref, src, d, K, Ks[:, :2], T),
-            "mode": lambda: photometric_error(ref, src, d, K, Ks, T, mode="x"),
-        }.items():
+        # (a list: a dict literal's repeated "src" key silently dropped the channel-mismatch case)
+        for name, call in [
+            ("^src: .*dimension C", lambda: photometric_error(ref[:, :1], src, d, K, Ks, T)),
+            ("^src", lambda: photometric_error(ref, src[0], d, K, Ks, T)),
+            ("^disparity_ref", lambda: photometric_error(ref, src, d[:, :, :3], K, Ks, T)),
+            ("^K_src", lambda: photometric_error(ref, src, d, K, Ks[:, :2], T)),
+            ("^mode", lambda: photometric_error(ref, src, d, K, Ks, T, mode="x")),
+        ]:
             with pytest.raises(ValueError, match=name):
                 call()
-        with pytest.raises(ValueError):
+        with pytest.raises(mvsgeom.DTypeError, match="ref, src: dtypes differ"):
             photometric_error(ref.float(), src, d, K, Ks, T)
 
     @settings(max_examples=25)
@@ -90,7 +100,7 @@ class TestPhotometricError:
         mode=st.sampled_from(MODES),
         data=st.data(),
     )
-    def test_matches_reference(self, rig, mode, data):
+    def test_matches_reference(self, rig, mode, data, device):
         K_ref, K_src, T = rig.pair(1)
         ref, src = (
             data.draw(mt.images(2, 2, rig.sizes[0])),
@@ -98,7 +108,7 @@ class TestPhotometricError:
         )
         args = (ref, src, _map(rig, 0, data), K_ref, K_src, T)
         (e, m), (er, mr) = (
-            photometric_error(*args, mode=mode),
+            _cpu(photometric_error(*_to(device, *args), mode=mode)),
             R.photometric_error(*args, mode=mode),
         )
         assert torch.equal(m, mr)
@@ -120,8 +130,8 @@ class TestPhotometricError:
         for name in leaves:
             assert_close(g[0][name], g[1][name], 1e-8, name)
 
-    def test_gradcheck(self, two_view):
-        s = two_view(13, size=(3, 4), src_size=(4, 5))
+    def test_gradcheck(self, two_view, device):
+        s = two_view(13, size=(3, 4), src_size=(4, 5), device=device)
         s["ref"] = s["ref"] + 5.0  # away from |.|'s kink
         args = [
             s[k].clone().requires_grad_()
@@ -154,8 +164,8 @@ class TestPhotometricError:
 
 
 class TestGeometricError:
-    def test_smoke(self, two_view):
-        s = two_view(0, src_size=(4, 8))
+    def test_smoke(self, two_view, device, dtype):
+        s = two_view(0, src_size=(4, 8), dtype=dtype, device=device)
         e, m = geometric_error(
             s["disparity_ref"], s["disparity_src"], s["K_ref"], s["K_src"], s["src_T_ref"]
         )
@@ -165,11 +175,12 @@ class TestGeometricError:
             and m.dtype == torch.bool
             and (e >= 0).all()
         )
+        assert e.dtype == dtype and e.device == m.device == s["K_ref"].device
 
     @pytest.mark.parametrize("B,size,src_size", [(1, (1, 1), (1, 1)), (3, (4, 5), (5, 2))])
     @pytest.mark.parametrize("mode", MODES)
-    def test_cardinality(self, two_view, B, size, src_size, mode):
-        s = two_view(1, batch=B, size=size, src_size=src_size)
+    def test_cardinality(self, two_view, B, size, src_size, mode, device):
+        s = two_view(1, batch=B, size=size, src_size=src_size, device=device)
         e, m = geometric_error(
             s["disparity_ref"],
             s["disparity_src"],
@@ -180,8 +191,8 @@ class TestGeometricError:
         )
         assert e.shape == (B, 1, *size) and m.shape == (B, 1, *size)
 
-    def test_exception(self, two_view):
-        s = two_view(0)
+    def test_exception(self, two_view, device):
+        s = two_view(0, device=device)
         dr, ds, K, Ks, T = (
             s[k] for k in ("disparity_ref", "disparity_src", "K_ref", "K_src", "src_T_ref")
         )
@@ -203,10 +214,13 @@ class TestGeometricError:
         mode=st.sampled_from(MODES),
         data=st.data(),
     )
-    def test_matches_reference(self, rig, mode, data):
+    def test_matches_reference(self, rig, mode, data, device):
         K_ref, K_src, T = rig.pair(1)
         args = (_map(rig, 0, data), _map(rig, 1, data), K_ref, K_src, T)
-        (e, m), (er, mr) = geometric_error(*args, mode=mode), R.geometric_error(*args, mode=mode)
+        (e, m), (er, mr) = (
+            _cpu(geometric_error(*_to(device, *args), mode=mode)),
+            R.geometric_error(*args, mode=mode),
+        )
         assert torch.equal(m, mr)
         assert_close(e, er)
 
@@ -230,8 +244,8 @@ class TestGeometricError:
             assert_close(g[0][name], g[1][name], 1e-8, name)
 
     @pytest.mark.parametrize("mode", MODES)
-    def test_gradcheck(self, two_view, mode):
-        s = two_view(17, size=(3, 4), src_size=(4, 4))
+    def test_gradcheck(self, two_view, mode, device):
+        s = two_view(17, size=(3, 4), src_size=(4, 4), device=device)
         args = [
             s[k].clone().requires_grad_()
             for k in ("disparity_ref", "disparity_src", "K_ref", "K_src", "src_T_ref")
@@ -240,9 +254,11 @@ class TestGeometricError:
 
     @settings(max_examples=30)
     @given(
-        scene=mt.piecewise_planar_scenes(mt.camera_rigs(batch_size=2, different_sizes=True, max_side=10), fronto_parallel=True),
+        scene=mt.piecewise_planar_scenes(
+            mt.camera_rigs(batch_size=2, different_sizes=True, max_side=10), fronto_parallel=True
+        ),
         mode=st.sampled_from(MODES),
-    )  # fmt: skip
+    )
     def test_vanishes_on_exact_scenes(self, scene, mode):
         """Planes parallel to the reference image: d*_src is piecewise constant, so e_g = 0 exactly
         where the sampled source pixels see the reference pixel's plane (co-visible)."""
@@ -258,17 +274,35 @@ class TestGeometricError:
     @settings(max_examples=30)
     @given(scene=mt.planar_scenes(mt.camera_rigs(batch_size=2, different_sizes=True, max_side=10)))
     def test_small_on_slanted_planes(self, scene):
-        """One slanted plane: bilinear e_g is only the interpolation error of a smooth map
-        (relative 2e-2 at most: the map is projective, not affine, in the source pixels; the
-        largest seen is 1.01e-2, on a 10 px rig, so the bound keeps a 2x margin), nearest at
-        most the map's change over half a pixel."""
+        """One slanted plane: bilinear e_g is only the interpolation error of a smooth map, at
+        most the spread (max - min) of ``d*_src`` over the 2 x 2 source pixels it reads; nearest
+        at most the map's spread. The bound is exact, not a drawn tolerance: on a plane ``d*_src``
+        is linear-fractional in the source pixel (an affine function of the reference pixel, seen
+        through a homography), so its extrema over a pixel cell lie at the cell's corners, where
+        bilinear interpolation is bounded too. (A relative bound of 2e-2 failed by chance: a
+        targeted search finds relative errors of 0.12 on 4 px wide rigs.)"""
         K_ref, K_src, T = scene.rig.pair(1)
         d_ref = scene.disparity[0]
         e, m = geometric_error(d_ref, scene.disparity[1], K_ref, K_src, T, mode="bilinear")
-        if m.any():
-            assert (e[m] / d_ref[m]).max() < 2e-2
+        d_star, _ = R.rescale_disparity(scene.disparity[1], K_ref, K_src, T)  # (B, 1, Hs, Ws)
+        xy, _, _ = R.project_disparity(d_ref, K_ref, K_src, T)  # (B, 1, H, W, 2)
+        Hs, Ws = d_star.shape[-2:]
+        x0, y0 = xy[:, 0, ..., 0].floor().long(), xy[:, 0, ..., 1].floor().long()
+        corners = torch.stack(
+            [
+                torch.stack(
+                    [
+                        d_star[b, 0][(y0[b] + dy).clamp(0, Hs - 1), (x0[b] + dx).clamp(0, Ws - 1)]
+                        for dy in (0, 1)
+                        for dx in (0, 1)
+                    ]
+                )
+                for b in range(d_ref.shape[0])
+            ]
+        )  # (B, 4, H, W)
+        spread = (corners.amax(1) - corners.amin(1))[:, None]  # (B, 1, H, W)
+        assert (e[m] <= spread[m] + 1e-12 * d_ref[m]).all()
         en, mn = geometric_error(d_ref, scene.disparity[1], K_ref, K_src, T, mode="nearest")
-        d_star, _ = R.rescale_disparity(scene.disparity[1], K_ref, K_src, T)
         spread = (d_star.amax() - d_star.amin()).item()
         if mn.any():
             assert en[mn].max() <= spread + 1e-12
