@@ -26,6 +26,12 @@ from mvsgeom.synthetic import synthetic_scene
 def test_parse_mixture_weights_and_errors():
     assert parse_mixture("synthetic") == [("synthetic", 1.0)]
     assert parse_mixture("a@2, mvsnet:b?x=1@0.5") == [("a", 2.0), ("mvsnet:b?x=1", 0.5)]
+    # numbers lists inside a source's options stay in it
+    assert parse_mixture("h:D?frames=0:260@2,pseudo:m:T?bounds=-0.02,-0.03,.1,4@1,./x@3") == [
+        ("h:D?frames=0:260", 2.0),
+        ("pseudo:m:T?bounds=-0.02,-0.03,.1,4", 1.0),
+        ("./x", 3.0),
+    ]
     for bad in ("a@0", "a@-1", "a@inf", "a@x", "@1", "a,,b"):
         with pytest.raises(ValueError, match="--data"):
             parse_mixture(bad)

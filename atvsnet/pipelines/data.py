@@ -11,6 +11,7 @@ import hashlib
 import inspect
 import itertools
 import math
+import re
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -410,7 +411,7 @@ class PseudoLabelled(_Cycling, Dataset):
 
 
 def parse_mixture(text: str) -> list[tuple[str, float]]:
-    """A ``--data`` value -> ``[(spec, weight), ...]``: comma-separated ``SPEC[@WEIGHT]`` (weight
+    """A ``--data`` value -> ``[(spec, weight), ...]``: comma-separated ``SPEC[@WEIGHT]`` (a comma before a number stays in its SPEC; weight
     default 1; ValueError unless finite and > 0). One spec without a weight is a plain source.
 
     Example:
@@ -418,7 +419,8 @@ def parse_mixture(text: str) -> list[tuple[str, float]]:
         [('synthetic', 1.0), ('hololens:D?frames=0:260', 3.0)]
     """
     out = []
-    for part in (p.strip() for p in str(text).split(",")):
+    # a comma before a number belongs to a list of numbers (``?bounds=-0.02,-0.03,...``), not a new source
+    for part in (p.strip() for p in re.split(r",(?![-+]?\.?\d)", str(text))):
         spec, at, weight = part.rpartition("@") if "@" in part else (part, "", "1")
         try:
             w = float(weight)
