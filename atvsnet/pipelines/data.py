@@ -411,8 +411,9 @@ class PseudoLabelled(_Cycling, Dataset):
 
 
 def parse_mixture(text: str) -> list[tuple[str, float]]:
-    """A ``--data`` value -> ``[(spec, weight), ...]``: comma-separated ``SPEC[@WEIGHT]`` (a comma before a number stays in its SPEC; weight
-    default 1; ValueError unless finite and > 0). One spec without a weight is a plain source.
+    """A ``--data`` value -> ``[(spec, weight), ...]``: comma-separated ``SPEC[@WEIGHT]`` (weight
+    default 1; ValueError unless finite and > 0; a comma before a number stays in its SPEC, as in
+    ``?bounds=-0.02,-0.03,...``). One spec without a weight is a plain source.
 
     Example:
         >>> parse_mixture("synthetic@1,hololens:D?frames=0:260@3")
