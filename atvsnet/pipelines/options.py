@@ -454,7 +454,7 @@ class SampleOptions(Options):
 
 @dataclasses.dataclass
 class ReconstructOptions(_Compute, _Weights):
-    """From a folder of photos to a dense point cloud on the CPU. Cameras by structure from motion
+    """From a folder of photos to a dense point cloud (the CPU suffices). Cameras by structure from motion
     (pycolmap, pip install mvsgeom-atvsnet[sfm]; lens distortion estimated, focal prior from EXIF, one
     camera per physical camera) or --cameras; sources and depth ranges from the sparse points (MVSNet's
     view selection); depth maps by --method; fusion. Writes DIR/scene (MVSNet layout, for predict /
@@ -662,6 +662,7 @@ def check_source_options(data: str, synthetic: dict[str, Any], read: dict[str, A
         ValueError: --synthetic foo=1: unknown option; known: [...]
     """
     specs = [spec.partition("?")[0].removeprefix("pseudo:") for spec, _ in parse_mixture(data)]
+    specs = ["mvsnet:" + s[len("photos:") :] if s.startswith("photos:") else s for s in specs]
     fmts = {spec.partition(":")[0] if ":" in spec else "auto" for spec in specs}
     readers = (
         [FORMATS[f][1] for f in fmts if f in FORMATS]
