@@ -103,13 +103,6 @@ def _parametrized(metafunc, name: str) -> bool:
     return False
 
 
-def tolerance(dtype: torch.dtype) -> float:
-    """A relative tolerance for comparing an op in ``dtype`` with a float64 reference."""
-    return {torch.float64: 1e-9, torch.float32: 1e-4, torch.bfloat16: 3e-2, torch.float16: 3e-3}[
-        dtype
-    ]
-
-
 @pytest.fixture(autouse=True)
 def _float64_default_untouched():
     """Tests must not leak a changed default dtype into each other."""

@@ -48,10 +48,13 @@ def test_noisy_rotation_matches_scipy_kabsch():
     sim = similarity_align(torch.tensor(src), torch.tensor(dst))
     ref, _ = Rotation.align_vectors(dst - dst.mean(0), src - src.mean(0))
     np.testing.assert_allclose(sim.rotation.numpy(), ref.as_matrix(), atol=1e-9)
+
     # least squares: no nearby scale does better
-    res = lambda k: float(
-        ((k * (src - src.mean(0)) @ sim.rotation.numpy().T - (dst - dst.mean(0))) ** 2).sum()
-    )
+    def res(k):
+        return float(
+            ((k * (src - src.mean(0)) @ sim.rotation.numpy().T - (dst - dst.mean(0))) ** 2).sum()
+        )
+
     s = float(sim.scale)
     assert res(s) <= min(res(s * 1.01), res(s * 0.99))
 

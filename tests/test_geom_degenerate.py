@@ -50,17 +50,36 @@ def _ops(L):
     cams = (L["K_ref"], L["K_src"], L["src_T_ref"])
     return {
         "project_disparity": lambda: project_disparity(L["d_ref"].expand(-1, 2, -1, -1), *cams)[:2],
-        "project_disparity(planes)": lambda: project_disparity(L["planes"], *cams, size=tuple(L["d_ref"].shape[-2:]))[:2],
-        "plane_sweep": lambda: (plane_sweep(L["src"], L["planes"], *cams, ref_size=tuple(L["ref"].shape[-2:]))[0],),
-        "plane_sweep(nearest,chunk)": lambda: (plane_sweep(L["src"], L["planes"], *cams, ref_size=tuple(L["ref"].shape[-2:]), chunk=2, mode="nearest")[0],),
+        "project_disparity(planes)": lambda: project_disparity(
+            L["planes"], *cams, size=tuple(L["d_ref"].shape[-2:])
+        )[:2],
+        "plane_sweep": lambda: (
+            plane_sweep(L["src"], L["planes"], *cams, ref_size=tuple(L["ref"].shape[-2:]))[0],
+        ),
+        "plane_sweep(nearest,chunk)": lambda: (
+            plane_sweep(
+                L["src"],
+                L["planes"],
+                *cams,
+                ref_size=tuple(L["ref"].shape[-2:]),
+                chunk=2,
+                mode="nearest",
+            )[0],
+        ),
         "warp_by_disparity": lambda: (warp_by_disparity(L["src"], L["d_ref"], *cams)[0],),
         "rescale_disparity": lambda: (rescale_disparity(L["d_src"], *cams)[0],),
-        "geometric_cost_volume(estimate)": lambda: (geometric_cost_volume(L["d_ref"], L["d_src"], L["planes"], *cams, mode="bilinear")[0],),
-        "geometric_cost_volume(plane)": lambda: (geometric_cost_volume(L["d_ref"], L["d_src"], L["planes"], *cams, sample_at="plane")[0],),
+        "geometric_cost_volume(estimate)": lambda: (
+            geometric_cost_volume(L["d_ref"], L["d_src"], L["planes"], *cams, mode="bilinear")[0],
+        ),
+        "geometric_cost_volume(plane)": lambda: (
+            geometric_cost_volume(L["d_ref"], L["d_src"], L["planes"], *cams, sample_at="plane")[0],
+        ),
         "photometric_error": lambda: (photometric_error(L["ref"], L["src"], L["d_ref"], *cams)[0],),
         "geometric_error(nearest)": lambda: (geometric_error(L["d_ref"], L["d_src"], *cams)[0],),
-        "geometric_error(bilinear)": lambda: (geometric_error(L["d_ref"], L["d_src"], *cams, mode="bilinear")[0],),
-    }  # fmt: skip
+        "geometric_error(bilinear)": lambda: (
+            geometric_error(L["d_ref"], L["d_src"], *cams, mode="bilinear")[0],
+        ),
+    }
 
 
 def _assert_finite_everywhere(L):
@@ -221,24 +240,66 @@ def _calls(s):
     vol = torch.zeros(1, 2, 3, 5, 6, dtype=F64)
     cams = {"K_ref": s["K_ref"], "K_src": s["K_src"], "src_T_ref": s["src_T_ref"]}
     return {
-        "relative_pose": (g.relative_pose, {"ref_T_world": s["src_T_ref"], "src_T_world": s["src_T_ref"].clone()}),
-        "project_disparity": (g.project_disparity, {"disparity": s["planes"][:, :, None, None].expand(1, 3, 5, 6).contiguous(), **cams}),
+        "relative_pose": (
+            g.relative_pose,
+            {"ref_T_world": s["src_T_ref"], "src_T_world": s["src_T_ref"].clone()},
+        ),
+        "project_disparity": (
+            g.project_disparity,
+            {"disparity": s["planes"][:, :, None, None].expand(1, 3, 5, 6).contiguous(), **cams},
+        ),
         "plane_sweep": (g.plane_sweep, {"src": s["src"], "planes": s["planes"], **cams}),
-        "warp_by_disparity": (g.warp_by_disparity, {"src": s["src"], "disparity_ref": s["disparity_ref"], **cams}),
+        "warp_by_disparity": (
+            g.warp_by_disparity,
+            {"src": s["src"], "disparity_ref": s["disparity_ref"], **cams},
+        ),
         "rescale_disparity": (g.rescale_disparity, {"disparity_src": s["disparity_src"], **cams}),
-        "geometric_cost_volume": (g.geometric_cost_volume, {"disparity_ref": s["disparity_ref"], "disparity_src": s["disparity_src"], "planes": s["planes"], **cams}),
-        "photometric_error": (g.photometric_error, {"ref": s["ref"], "src": s["src"], "disparity_ref": s["disparity_ref"], **cams}),
-        "geometric_error": (g.geometric_error, {"disparity_ref": s["disparity_ref"], "disparity_src": s["disparity_src"], **cams}),
-        "visual_hull": (g.visual_hull, {"planes": s["planes"], "disparities": torch.stack([s["disparity_ref"]] * 2, 1),
-                                        "K": torch.stack([s["K_ref"]] * 2, 1), "cam_T_world": eye2}),
+        "geometric_cost_volume": (
+            g.geometric_cost_volume,
+            {
+                "disparity_ref": s["disparity_ref"],
+                "disparity_src": s["disparity_src"],
+                "planes": s["planes"],
+                **cams,
+            },
+        ),
+        "photometric_error": (
+            g.photometric_error,
+            {"ref": s["ref"], "src": s["src"], "disparity_ref": s["disparity_ref"], **cams},
+        ),
+        "geometric_error": (
+            g.geometric_error,
+            {"disparity_ref": s["disparity_ref"], "disparity_src": s["disparity_src"], **cams},
+        ),
+        "visual_hull": (
+            g.visual_hull,
+            {
+                "planes": s["planes"],
+                "disparities": torch.stack([s["disparity_ref"]] * 2, 1),
+                "K": torch.stack([s["K_ref"]] * 2, 1),
+                "cam_T_world": eye2,
+            },
+        ),
         "concat_volume": (g.concat_volume, {"ref": s["ref"], "warped": vol}),
         "variance_volume": (g.variance_volume, {"ref": s["ref"], "warped_views": vol[:, None]}),
-        "variance_volume(list)": (lambda ref, view: g.variance_volume(ref, [view]), {"ref": s["ref"], "view": vol}),
-        "groupwise_correlation": (lambda ref, warped: g.groupwise_correlation(ref, warped, 2), {"ref": s["ref"], "warped": vol}),
+        "variance_volume(list)": (
+            lambda ref, view: g.variance_volume(ref, [view]),
+            {"ref": s["ref"], "view": vol},
+        ),
+        "groupwise_correlation": (
+            lambda ref, warped: g.groupwise_correlation(ref, warped, 2),
+            {"ref": s["ref"], "warped": vol},
+        ),
         "expected_disparity": (g.expected_disparity, {"logits": vol[:, 0], "planes": s["planes"]}),
-        "confidence": (g.confidence, {"probability": vol[:, 0], "planes": s["planes"], "disparity": s["disparity_ref"]}),
-        "depth_metrics": (g.depth_metrics, {"pred_depth": s["disparity_ref"], "gt_depth": s["disparity_ref"].clone()}),
-    }  # fmt: skip
+        "confidence": (
+            g.confidence,
+            {"probability": vol[:, 0], "planes": s["planes"], "disparity": s["disparity_ref"]},
+        ),
+        "depth_metrics": (
+            g.depth_metrics,
+            {"pred_depth": s["disparity_ref"], "gt_depth": s["disparity_ref"].clone()},
+        ),
+    }
 
 
 @pytest.mark.parametrize("fname", list(_calls(__import__("conftest").make_two_view(0))))

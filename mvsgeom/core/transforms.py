@@ -88,17 +88,17 @@ def crop_scene(
     lefts = [int(left)] * V if isinstance(left, int) else [int(v) for v in left]
     if len(tops) != V or len(lefts) != V:
         raise ValueError(f"crop_scene: {len(tops)} tops / {len(lefts)} lefts for {V} views")
-    for t, l in zip(tops, lefts):
-        if not (0 <= t and t + height <= H and 0 <= l and l + width <= W):
+    for t, left_ in zip(tops, lefts):
+        if not (0 <= t and t + height <= H and 0 <= left_ and left_ + width <= W):
             raise ValueError(
-                f"crop_scene: window top={t} left={l} {height}x{width} outside the {H}x{W} image"
+                f"crop_scene: window top={t} left={left_} {height}x{width} outside the {H}x{W} image"
             )
 
     def cut(x: torch.Tensor | None) -> torch.Tensor | None:
         if x is None:
             return None
         return torch.stack(
-            [x[v, ..., t : t + height, l : l + width] for v, (t, l) in enumerate(zip(tops, lefts))]
+            [x[v, ..., t : t + height, c : c + width] for v, (t, c) in enumerate(zip(tops, lefts))]
         )
 
     K = scene.K.clone()
