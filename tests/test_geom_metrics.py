@@ -103,9 +103,9 @@ class TestDepthMetrics:
         x = torch.ones(1, 1, 2, 2)
         with pytest.raises(ValueError, match="gt_depth"):
             depth_metrics(x, x[..., :1])
-        with pytest.raises(ValueError, match="mask"):
+        with pytest.raises(mvsgeom.DTypeError, match="mask: expected a bool"):
             depth_metrics(x, x, torch.ones(1, 1, 2, 2))  # not bool
         with pytest.raises(ValueError, match="mask"):
             depth_metrics(x, x, torch.ones(1, 1, 2, 3, dtype=torch.bool))
-        with pytest.raises(ValueError, match="pred_depth"):
+        with pytest.raises(mvsgeom.DTypeError, match="pred_depth"):
             depth_metrics(x.long(), x)

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from mvsgeom import depth_ranges_from_points, view_selection_scores
-from mvsgeom.core.checks import ShapeError
+from mvsgeom.core.checks import DTypeError, ShapeError
 
 
 def _look_at(center, target):
@@ -78,7 +78,7 @@ def test_scores_zero_for_points_not_shared_and_bad_input():
     vis[1, 20:] = True
     s = view_selection_scores(torch.tensor(pts), torch.tensor(vis), torch.tensor(T))
     assert float(s[0, 1]) == 0.0
-    with pytest.raises(ShapeError, match="visibility"):
+    with pytest.raises(DTypeError, match="visibility"):
         view_selection_scores(torch.tensor(pts), torch.tensor(vis).float(), torch.tensor(T))
     with pytest.raises(ShapeError, match="visibility"):
         view_selection_scores(torch.tensor(pts), torch.tensor(vis)[:, :3], torch.tensor(T))

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-from .checks import ShapeError, check_floating, check_shapes
+from .checks import DTypeError, check_floating, check_shapes
 
 __all__ = ["depth_metrics", "METRIC_NAMES"]
 
@@ -58,7 +58,7 @@ def depth_metrics(
     specs = {"pred_depth": (pred_depth, pattern), "gt_depth": (gt_depth, pattern)}
     if mask is not None:
         if mask.dtype != torch.bool:
-            raise ShapeError(f"mask: expected a bool tensor, got dtype {mask.dtype}")
+            raise DTypeError(f"mask: expected a bool tensor, got dtype {mask.dtype}")
         specs["mask"] = (mask, pattern)
     check_shapes(specs)
     check_floating(pred_depth=pred_depth, gt_depth=gt_depth)

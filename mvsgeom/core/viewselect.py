@@ -29,7 +29,7 @@ import torch
 from kornia.geometry.linalg import inverse_transformation, transform_points
 
 from .camera import relative_pose
-from .checks import ShapeError, check_floating, check_shapes
+from .checks import DTypeError, check_floating, check_shapes
 
 __all__ = [
     "select_by_scores",
@@ -219,7 +219,7 @@ def view_selection_scores(
     )
     check_floating(points=points, cam_T_world=cam_T_world)
     if visibility.dtype != torch.bool:
-        raise ShapeError(f"visibility: expected a bool tensor, got {visibility.dtype}")
+        raise DTypeError(f"visibility: expected a bool tensor, got {visibility.dtype}")
     if not (sigma1 > 0 and sigma2 > 0 and math.isfinite(theta0)):
         raise ValueError(
             f"sigma1, sigma2 must be > 0 and theta0 finite, got {sigma1}, {sigma2}, {theta0}"
