@@ -31,7 +31,7 @@ def _maps(rig, data, holes=True):
 def _stack(s):
     """(B, V=2, ...) from a two_view() setup, view 0 at the identity."""
     B = s["K_ref"].shape[0]
-    eye = torch.eye(4, dtype=s["K_ref"].dtype).expand(B, 4, 4)
+    eye = torch.eye(4, dtype=s["K_ref"].dtype, device=s["K_ref"].device).expand(B, 4, 4)
     return (
         torch.stack([s["disparity_ref"], s["disparity_src"]], 1),
         torch.stack([s["K_ref"], s["K_src"]], 1),
@@ -40,11 +40,11 @@ def _stack(s):
 
 
 class TestVisualHull:
-    def test_smoke(self, two_view):
-        s = two_view(0)
+    def test_smoke(self, two_view, device, dtype):
+        s = two_view(0, dtype=dtype, device=device)
         maps, K, T = _stack(s)
         hull = visual_hull(s["planes"], maps, K, T)
-        assert hull.shape == (1, 1, 3, 5, 6) and hull.dtype == F64
+        assert hull.shape == (1, 1, 3, 5, 6) and hull.dtype == dtype and hull.device == K.device
         assert ((hull >= 0) & (hull <= 1)).all()
 
     @pytest.mark.parametrize(

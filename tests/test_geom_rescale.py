@@ -23,9 +23,10 @@ def _grid(H, W):
 
 
 class TestRescaleDisparity:
-    def test_smoke(self, two_view):
-        s = two_view(0, src_size=(4, 7))
+    def test_smoke(self, two_view, device, dtype):
+        s = two_view(0, src_size=(4, 7), dtype=dtype, device=device)
         d, m = rescale_disparity(s["disparity_src"], s["K_ref"], s["K_src"], s["src_T_ref"])
+        assert d.dtype == dtype and d.device == m.device == s["K_ref"].device
         assert (
             d.shape == (1, 1, 4, 7)
             and m.shape == (1, 1, 4, 7)
@@ -34,14 +35,13 @@ class TestRescaleDisparity:
         )
 
     @pytest.mark.parametrize("B,size", [(1, (1, 1)), (2, (3, 5)), (3, (6, 2))])
-    @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
-    def test_cardinality(self, two_view, B, size, dtype):
-        s = two_view(2, batch=B, src_size=size, dtype=dtype)
+    def test_cardinality(self, two_view, B, size, dtype, device):
+        s = two_view(2, batch=B, src_size=size, dtype=dtype, device=device)
         d, m = rescale_disparity(s["disparity_src"], s["K_ref"], s["K_src"], s["src_T_ref"])
         assert d.shape == (B, 1, *size) and m.shape == (B, 1, *size) and d.dtype == dtype
 
-    def test_exception(self, two_view):
-        s = two_view(0)
+    def test_exception(self, two_view, device):
+        s = two_view(0, device=device)
         d, K, Ks, T = s["disparity_src"], s["K_ref"], s["K_src"], s["src_T_ref"]
         for name, call in {
             "disparity_src": lambda: rescale_disparity(d[:, 0], K, Ks, T),
