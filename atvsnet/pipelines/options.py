@@ -30,6 +30,7 @@ from atvsnet.pipelines.precision import PRECISIONS
 from mvsgeom import FUSION_PRESETS, PLANE_PROTOCOLS, check_choice
 from mvsgeom.io import FORMATS
 from mvsgeom.synthetic import PhotoSceneOptions, synthetic_scene
+from atvsnet.pipelines import sample
 from atvsnet.pipelines.sample import check_sample
 from atvsnet.pipelines.sfm import CAMERA_MODELS, RECONSTRUCT_PLANES, check_lens_options
 
@@ -438,12 +439,14 @@ class SampleOptions(Options):
         required=True,
         kind="dir",
     )
-    views: int = _opt(12, "number of views", least=2)
+    views: int = _opt(sample.VIEWS, "number of views", least=2)
     height: int = _opt(
-        240, "image size HxW (at least 8x8; the render must fit in memory)", flag="--size"
+        sample.SIZE[0],
+        "image size HxW (at least 8x8; the render must fit in memory)",
+        flag="--size",
     )
-    width: int = _opt(320, "", flag=None)
-    seed: int = _opt(3, "scene seed", least=0)
+    width: int = _opt(sample.SIZE[1], "", flag=None)
+    seed: int = _opt(sample.SEED, "scene seed", least=0)
 
     def __post_init__(self) -> None:
         super().__post_init__()

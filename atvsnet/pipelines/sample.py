@@ -29,6 +29,7 @@ from mvsgeom.synthetic.scenes import render_memory
 __all__ = ["write_sample", "check_sample", "sample_memory", "SAMPLE_OPTIONS"]
 
 #: synthetic_scene options of the sample (photo-textured, SfM-friendly baselines).
+SEED, VIEWS, SIZE = 3, 12, (240, 320)  # the sample's defaults (``atvsnet sample``'s too)
 SAMPLE_OPTIONS = dict(natural_textures=1.0, baseline=(0.1, 0.3))
 
 
@@ -45,10 +46,10 @@ def sample_memory(*, views: int, height: int, width: int) -> int:
 def check_sample(
     out: str | Path,
     *,
-    seed: int = 3,
-    views: int = 12,
-    height: int = 240,
-    width: int = 320,
+    seed: int = SEED,
+    views: int = VIEWS,
+    height: int = SIZE[0],
+    width: int = SIZE[1],
     jpeg_quality: int = 95,
 ) -> Path:
     """Refuse what :func:`write_sample` cannot do well, naming the ``atvsnet sample`` flag: counts that
@@ -99,10 +100,10 @@ def check_sample(
 def write_sample(
     out: str | Path,
     *,
-    seed: int = 3,
-    views: int = 12,
-    height: int = 240,
-    width: int = 320,
+    seed: int = SEED,
+    views: int = VIEWS,
+    height: int = SIZE[0],
+    width: int = SIZE[1],
     jpeg_quality: int = 95,
 ) -> dict[str, Any]:
     """Render a sample scene and write ``scene/``, ``photos/`` and ``gt_points.ply`` under ``out``.
