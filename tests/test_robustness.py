@@ -376,10 +376,10 @@ ATVSNET_REFUSALS = {
     ),
     "int planes": (
         lambda x: _with(x, planes=x["planes"].long()),
-        mvsgeom.ShapeError,
+        mvsgeom.DTypeError,  # a dtype, not a shape (mvsgeom's DTypeError, a ValueError too)
         "^planes: expected a floating-point",
     ),
-    "float64 K": (lambda x: _with(x, K=x["K"].double()), mvsgeom.ShapeError, "^cam_T_world: dtype"),
+    "float64 K": (lambda x: _with(x, K=x["K"].double()), mvsgeom.DTypeError, "^cam_T_world: dtype"),
     "nan plane": (
         lambda x: _with(x, planes=x["planes"].index_fill(1, torch.tensor([3]), NAN)),
         ValueError,

@@ -59,10 +59,11 @@ class ATVSNet(nn.Module):
 
     ``forward(images (B, V, 3, H, W), K (B, V, 3, 3), cam_T_world (B, V, 4, 4), planes (B, D), *,
     intermediates=None)`` -> :class:`ATVSNetOutput`; ``intermediates`` (default ``self.training``)
-    adds the stacks' disparities. Unusable inputs raise ``ShapeError`` / ``ValueError`` naming the argument.
-    Inputs of another floating dtype than the parameters are cast to it (all of them alike). An image
-    pixel with a NaN/inf channel is masked: set to 0 (the standardised mean) before the features, and a
-    reference pixel that was non-finite gets no estimate (disparity, depth and confidence 0).
+    adds the stacks' disparities. Unusable inputs raise ``ShapeError`` / ``ValueError`` naming the
+    argument, checked once here (the inner mvsgeom ops run under ``mvsgeom.checks.disabled()``).
+    Inputs of another floating dtype than the parameters are cast to it (all alike). A pixel with a
+    NaN/inf channel is masked: set to 0 (the standardised mean) before the features; a reference
+    pixel that was non-finite gets no estimate (disparity, depth and confidence 0).
 
     Example:
         >>> model = ATVSNet(ATVSNetConfig.tiny())
@@ -102,8 +103,13 @@ class ATVSNet(nn.Module):
     def forward(
         self, images: Tensor, K: Tensor, cam_T_world: Tensor, planes: Tensor, *, intermediates=None
     ) -> ATVSNetOutput:
+        _check_inputs(images, K, cam_T_world, planes, self.config.norm)  # once, at the boundary
+        with mvsgeom.checks.disabled():  # the inner mvsgeom calls get what was checked here
+            return self._forward(images, K, cam_T_world, planes, intermediates=intermediates)
+
+    def _forward(self, images, K, cam_T_world, planes, *, intermediates=None) -> ATVSNetOutput:
         cfg = self.config
-        B, V, H, W = _check_inputs(images, K, cam_T_world, planes, cfg.norm)
+        B, V, _, H, W = images.shape
         param = next(self.parameters(), None)
         images, K, cam_T_world, planes = _to_dtype(param, images, K, cam_T_world, planes)
         images, seen = _mask_non_finite(images)  # (B, V, 3, H, W), (B, V, H, W): NaN/inf -> 0
@@ -280,12 +286,7 @@ def _check_inputs(images, K, cam_T_world, planes, norm: str) -> tuple[int, int, 
             f"planes: expected (B, D) with D a positive multiple of 8, got {tuple(planes.shape)}"
         )
     check_floating(K=K, cam_T_world=cam_T_world, planes=planes)
-    bad = ~(torch.isfinite(planes) & (planes >= 0))
-    if bool(bad.any()):
-        raise ValueError(
-            f"planes: expected finite disparities >= 0, got {int(bad.sum())} other entries "
-            f"(e.g. {float(planes[bad][0])})"
-        )
+    mvsgeom.check_planes(planes=planes)  # finite and >= 0 (mvsgeom.valid_planes)
     mvsgeom.check_intrinsics(K=K)
     mvsgeom.check_rigid(cam_T_world=cam_T_world)
     return B, V, H, W
