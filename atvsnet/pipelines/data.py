@@ -12,6 +12,7 @@ import inspect
 import itertools
 import math
 import re
+import shutil
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -496,6 +497,49 @@ def _split_query(spec: str) -> tuple[str, dict[str, Any]]:
     return base, options
 
 
+def photo_scene(folder: str | Path, work: str | Path, *, progress: bool = False) -> Path:
+    """The MVSNet scene behind ``--data photos:DIR``: ``DIR/scene`` where DIR is an
+    ``atvsnet reconstruct`` output or an ``atvsnet sample`` folder (it has ``scene/pair.txt``);
+    else the cameras of the photos in DIR by structure from motion
+    (``atvsnet.pipelines.sfm.photo_cameras``; a COLMAP model in ``DIR/sparse[/0]`` with the photos
+    in ``DIR/images`` is used instead of SfM), written once under ``work/<name>-<digest>/scene``
+    and reused while DIR's files (names, sizes, times) are the same.
+
+    Example:
+        >>> import tempfile
+        >>> d = Path(tempfile.mkdtemp())
+        >>> (d / "scene").mkdir(); _ = (d / "scene" / "pair.txt").write_text("0\\n")
+        >>> photo_scene(d, d / "work") == d / "scene"
+        True
+    """
+    folder = Path(folder)
+    if (folder / "scene" / "pair.txt").is_file():
+        return folder / "scene"
+    if not folder.is_dir():
+        raise ValueError(f"--data photos:{folder}: not a folder")
+    listing = sorted(
+        (str(f.relative_to(folder)), f.stat().st_size, f.stat().st_mtime_ns)
+        for f in folder.rglob("*")
+        if f.is_file()
+    )
+    key = hashlib.sha1(repr((str(folder.resolve()), listing)).encode()).hexdigest()[:10]
+    scene = Path(work) / f"{folder.name}-{key}" / "scene"
+    if (scene / "pair.txt").is_file():  # pair.txt is written last
+        return scene
+    from atvsnet.pipelines.sfm import photo_cameras, write_photo_scene
+
+    sparse = [folder / "sparse" / "0", folder / "sparse"]
+    model = next(
+        (m for m in sparse if any((m / f"cameras.{e}").is_file() for e in ("bin", "txt"))), None
+    )
+    photos = folder / "images" if model is not None else folder
+    cams = photo_cameras(photos, scene.parent / "sfm", cameras=model, progress=progress)
+    if scene.exists():
+        shutil.rmtree(scene)
+    write_photo_scene(cams, scene)
+    return scene
+
+
 def open_source(
     spec: str,
     *,
@@ -513,8 +557,16 @@ def open_source(
     or ``auto``) or ``PATH`` (a scene or a folder of scenes; ``seed`` / ``shuffle`` for the epoch
     orders); ``?key=value&...`` after the path adds reader options of this source only (e.g.
     ``hololens:DIR?frames=0:260``); ``pseudo:SPEC`` is SPEC with :class:`PseudoLabelled` depth
-    (cached under ``cache``, needed then). ValueError for an unknown format, a missing path or a
-    folder without scenes."""
+    (cached under ``cache``, needed then); ``photos:DIR`` is ``pseudo:`` of :func:`photo_scene`
+    (photos without depth: structure from motion once, cached under ``cache/photos``). ValueError
+    for an unknown format, a missing path or a folder without scenes."""
+    if spec.startswith("photos:"):
+        if cache is None:
+            raise ValueError(
+                f"--data {spec}: photos need a cache folder (for SfM and pseudo-labels)"
+            )
+        folder, q, query = spec[len("photos:") :].partition("?")
+        spec = f"pseudo:mvsnet:{photo_scene(folder, Path(cache) / 'photos')}{q}{query}"
     if spec.startswith("pseudo:"):
         if cache is None:
             raise ValueError(f"--data {spec}: pseudo-labels need a cache folder")
