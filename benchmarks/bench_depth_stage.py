@@ -21,6 +21,13 @@ Variants:
 
 Only ratios to ``before`` measured in the same run are printed (machines are shared and noisy;
 see ``_util.interleaved``), plus the thread count and the CPU model.
+
+``--reconstruct DIR``: the whole pipeline instead, ``atvsnet.pipelines.reconstruct`` with its
+defaults on a rendered sample (``write_sample``, 12 photos at 480x640 unless ``--sample-size``),
+once with ``before``'s ``classical_mvs`` and once with today's, alternating for ``--rounds``
+rounds (each variant in its own output folder; structure from motion runs in the first round and
+is kept after it, the depth maps are removed and recomputed every round): the per-stage seconds
+of each run, the depth-stage ratio per round, and how far today's maps are from ``before``'s.
 """
 
 from __future__ import annotations
@@ -76,6 +83,81 @@ def cpu_model() -> str:
     return f"{name}, {fields.get('CPU(s)', '?').strip()} CPUs, {' '.join(extra)}"
 
 
+def score_cloud(sample, out) -> dict[str, float]:
+    """Accuracy and completeness at 1 % of the extent of ``out/fused.ply`` against the sample's exact
+    points, after the similarity of the registered camera centres (as tests/test_reconstruct.py)."""
+    import json
+    from pathlib import Path
+
+    from kornia.geometry.linalg import inverse_transformation
+
+    import mvsgeom
+    from mvsgeom.io import read_mvsnet_cameras, read_ply
+
+    gt = torch.as_tensor(read_ply(Path(sample) / "gt_points.ply")[0], dtype=torch.float64)
+    extent = float((gt.max(0).values - gt.min(0).values).norm())
+    rec = read_mvsnet_cameras(Path(out) / "scene", dtype=torch.float64)
+    names = json.loads((Path(out) / "scene" / "names.json").read_text())
+    truth = read_mvsnet_cameras(Path(sample) / "scene", dtype=torch.float64)
+    idx = [int(Path(names[n]).stem.split("_")[1]) for n in rec.names]
+    centre = lambda T: inverse_transformation(T)[:, :3, 3]  # noqa: E731
+    sim = mvsgeom.similarity_align(centre(rec.cam_T_world), centre(truth.cam_T_world[idx]))
+    pts = sim.apply(torch.as_tensor(read_ply(Path(out) / "fused.ply")[0], dtype=torch.float64))
+    tau = 0.01 * extent
+    m = mvsgeom.pointcloud_metrics(pts, gt, (tau,))[tau]
+    return {"points": len(pts), "accuracy": m["accuracy"], "completeness": m["completeness"]}
+
+
+def reconstruct_side_by_side(root: str, before, rounds: int, size: tuple[int, int]) -> None:
+    from pathlib import Path
+
+    import mvsgeom
+    from atvsnet.pipelines.predictions import read_predictions
+    from atvsnet.pipelines.reconstruct import reconstruct
+    from atvsnet.pipelines.sample import write_sample
+    from mvsgeom.io import read_mvsnet_cameras
+
+    root = Path(root)
+    if not (root / "sample" / "photos").is_dir():
+        write_sample(root / "sample", views=12, height=size[0], width=size[1])
+    today = mvsgeom.classical_mvs
+    variants = {"before": before, "default": today}
+    seconds: dict[str, list[dict]] = {k: [] for k in variants}
+    for r in range(rounds):
+        for label, fn in variants.items():
+            out = root / label
+            for sub in ("depth", "confidence"):
+                shutil.rmtree(out / sub, ignore_errors=True)
+            mvsgeom.classical_mvs = fn  # reconstruct calls mvsgeom.classical_mvs
+            try:
+                summary = reconstruct(
+                    root / "sample" / "photos", out, progress=False, threads=torch.get_num_threads()
+                )
+            finally:
+                mvsgeom.classical_mvs = today
+            seconds[label].append(summary["seconds"])
+            print(f"  round {r} {label:8s} seconds {summary['seconds']}, {summary['fused']} ")
+        ratio = seconds["before"][-1]["depth"] / seconds["default"][-1]["depth"]
+        print(f"  round {r}: depth stage before / default = {ratio:.2f}x")
+    names = list(read_mvsnet_cameras(root / "default" / "scene").names)
+    a, _ = read_predictions(root / "before", names)
+    b, _ = read_predictions(root / "default", names)
+    both = (a > 0) & (b > 0)
+    rel = ((a - b).abs() / a.clamp_min(1e-12))[both]
+    print(
+        f"  maps: {int(both.sum())} pixels with an estimate in both ({int((a > 0).sum())} before, "
+        f"{int((b > 0).sum())} default); |depth - before| / depth: median {float(rel.median()):.1e}, "
+        f"share < 1e-4 {float((rel < 1e-4).double().mean()):.4f}, < 1e-3 "
+        f"{float((rel < 1e-3).double().mean()):.4f}"
+    )
+    for label in variants:
+        m = score_cloud(root / "sample", root / label)
+        print(
+            f"  {label:8s} fused cloud: {m['points']} points, accuracy {m['accuracy']:.4f}, "
+            f"completeness {m['completeness']:.4f} at 1 % of the extent"
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--rounds", type=int, default=3)
@@ -83,9 +165,21 @@ def main() -> None:
     ap.add_argument("--scales", type=float, nargs="+", default=[0.5, 1.0])
     ap.add_argument("--planes", type=int, default=96)
     ap.add_argument("--baseline", default=BASELINE, help="git commit of the code before")
+    ap.add_argument("--reconstruct", metavar="DIR", help="time the whole pipeline in DIR instead")
+    ap.add_argument("--sample-size", default="480x640", help="HxW of --reconstruct's sample")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     before = baseline_classical(args.baseline)
+    if args.reconstruct:
+        size = tuple(int(v) for v in args.sample_size.split("x"))
+        print(
+            f"machine: {cpu_model()}; torch {torch.__version__}, threads={torch.get_num_threads()}"
+        )
+        print(
+            f"reconstruct with its defaults, 12 photos {size[0]}x{size[1]}; baseline {args.baseline}"
+        )
+        reconstruct_side_by_side(args.reconstruct, before, args.rounds, size)
+        return
 
     V, H, W, D = 5, 480, 640, args.planes
     s = patches.default_scene(V, H, W, dtype=torch.float64)

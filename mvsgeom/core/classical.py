@@ -20,6 +20,13 @@ Pipeline for view 0 (the reference), at ``scale`` times the input resolution:
    (pixels outside view 1, occluded in it, or contradicted lose their estimate);
 7. bilinear upsampling back to the input grid.
 
+Steps 2-5 run in float32 by default (``dtype``; the cameras' ray terms are formed in their own
+dtype, the disparities are returned in the inputs'), with the planes swept in chunks of about
+``CHUNK_VOXELS`` voxels, each chunk visited by every source before the next: at reconstruct's
+call (float64 inputs, 4 sources, 96 planes, 640x480 at scale 0.5) 3.8x faster than the float64
+code with a separate pass per source it replaced (5.5x at scale 1.0), with the same maps to
+~4e-3 plane spacings (``benchmarks/bench_depth_stage.py``).
+
 The confidence is ``1 - c_1 / c_2`` of the aggregated cost (``c_1`` the minimum, ``c_2``
 the smallest cost more than one plane away; the "peak ratio"): near 0 where the match is
 ambiguous, near 1 where it is distinct; 0 where there is no estimate.
@@ -133,9 +140,10 @@ def classical_mvs(
         dtype: the working dtype of the sweep, the costs and the aggregation:
             ``torch.float32`` (default; the cameras and the returned disparities keep the
             inputs' dtype) or ``None`` for the inputs' own dtype (the behaviour before
-            ``dtype`` existed: float64 inputs ran in float64, 1.3-1.9x slower with the same
-            maps to ~1e-6 plane spacings). bfloat16 is refused: on a CPU without AMX it was
-            slower than float32 and put only half the pixels within one plane of the truth.
+            ``dtype`` existed: float64 inputs ran in float64, 1.5-2x slower, with maps that
+            differ by at most ~4e-3 plane spacings). bfloat16 is refused: on a CPU without
+            AMX it was slower than float32 and put only half the pixels within one plane of
+            the truth.
 
     Returns:
         ``disparity`` ``(1, 1, H, W)`` (0 = no estimate) and ``confidence`` ``(1, 1, H, W)``
