@@ -27,12 +27,15 @@ defaults on a rendered sample (``write_sample``, 12 photos at 480x640 unless ``-
 once with ``before``'s ``classical_mvs`` and once with today's, alternating for ``--rounds``
 rounds (each variant in its own output folder; structure from motion runs in the first round and
 is kept after it, the depth maps are removed and recomputed every round): the per-stage seconds
-of each run, the depth-stage ratio per round, and how far today's maps are from ``before``'s.
+of each run, the depth-stage ratio per round, how far today's maps are from ``before``'s, and
+both fused clouds scored against the sample's exact points (accuracy and completeness at 1 % of
+the extent, after the similarity of the camera centres, as ``tests/test_reconstruct.py``).
 """
 
 from __future__ import annotations
 
 import argparse
+import atexit
 import importlib
 import os
 import shutil
@@ -55,6 +58,7 @@ BASELINE = "a9fc4e8"  # the last commit before the depth-stage speed-up
 def baseline_classical(commit: str):
     """``classical_mvs`` of ``commit``: its classical.py and _costs.py in a copy of today's core."""
     tmp = tempfile.mkdtemp(prefix="bench_depth_stage_")
+    atexit.register(shutil.rmtree, tmp, True)
     pkg = os.path.join(tmp, "_baseline_core")
     shutil.copytree(os.path.join(ROOT, "mvsgeom", "core"), pkg)
     for name in ("classical.py", "_costs.py"):
