@@ -137,3 +137,18 @@ class TestConfidence:
             confidence(p, planes[:, :2], d)
         with pytest.raises(ValueError, match="disparity"):
             confidence(p, planes, d[..., :2])
+
+
+@pytest.mark.dtypes(torch.float32, torch.float64, torch.bfloat16)
+def test_smoke_on_every_device_and_dtype(device, dtype):
+    """Soft-argmax and confidence keep the inputs' device and dtype and stay within the planes."""
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(2, 8, 3, 5, generator=g).to(device, dtype)
+    planes = torch.linspace(0.1, 0.8, 8).expand(2, 8).to(device, dtype)
+    d = expected_disparity(logits, planes)
+    assert d.shape == (2, 1, 3, 5) and d.dtype == dtype and d.device == logits.device
+    slack = 1e-2 if dtype == torch.bfloat16 else 1e-6  # rounding of the weighted sum
+    lo, hi = planes[:, :1, None, None] - slack, planes[:, -1:, None, None] + slack
+    assert ((d >= lo) & (d <= hi)).all()
+    c = confidence(torch.softmax(logits.float(), 1).to(dtype), planes, d)
+    assert c.shape == (2, 1, 3, 5) and c.dtype == dtype and c.device == logits.device

@@ -133,3 +133,20 @@ class TestGroupwiseCorrelation:
                 groupwise_correlation(ref, warped, bad)
         with pytest.raises(ValueError, match="warped"):
             groupwise_correlation(ref, warped[:, :3], 3)
+
+
+@pytest.mark.dtypes(torch.float32, torch.float64, torch.bfloat16)
+def test_smoke_on_every_device_and_dtype(device, dtype):
+    """The three volumes keep the inputs' device and dtype (bfloat16 included: no geometry)."""
+    g = torch.Generator().manual_seed(0)
+    ref = torch.randn(2, 4, 3, 5, generator=g).to(device, dtype)
+    warped = torch.randn(2, 4, 6, 3, 5, generator=g).to(device, dtype)
+    outs = {
+        "concat": concat_volume(ref, warped),
+        "variance": variance_volume(ref, [warped, warped.flip(2)]),
+        "groupwise": groupwise_correlation(ref, warped, 2),
+    }
+    shapes = {"concat": (2, 8, 6, 3, 5), "variance": (2, 4, 6, 3, 5), "groupwise": (2, 2, 6, 3, 5)}
+    for name, out in outs.items():
+        assert out.shape == shapes[name] and out.dtype == dtype and out.device == ref.device, name
+        assert torch.isfinite(out).all(), name
