@@ -9,6 +9,11 @@ Rows (methods), each on exactly the same samples, planes and resolution:
 * ``shipped``: ``atvsnet.load_pretrained()`` (or ``--checkpoint``);
 * ``previous``: with ``--previous NAME``, a second checkpoint (the former default), run exactly as
   the shipped one (same size, D and planes);
+* ``adapted`` (only when named in ``--methods``): the shipped model adapted to each whole scene
+  first (``atvsnet.pipelines.adapt.adapt_scene``: self-supervised, plus the pseudo-label term with
+  ``--pseudo-weight``; the loss never sees the GT) within ``--adapt-seconds`` / ``--adapt-steps``
+  a scene, then run as ``shipped``. A scene: one DeMoN pair, the Motorcycle pair, all frames of a
+  HoloLens part. The peak resident memory of the process is printed with each adaptation;
 * ``untrained``: the same config with fresh weights (``torch.manual_seed(--seed)``);
 * ``median``: a constant depth equal to the median of the reference's valid GT (an oracle for
   the scale);
@@ -59,6 +64,7 @@ import json
 import dataclasses
 import os
 import sys
+import resource
 import time
 from pathlib import Path
 
@@ -66,6 +72,7 @@ import torch
 
 import mvsgeom
 from atvsnet import weights
+from atvsnet.pipelines.adapt import adapt_scene
 from atvsnet.pipelines.checkpoint import (
     load_checkpoint,
     load_model,
@@ -80,7 +87,7 @@ from mvsgeom import planes_from_range, select_nearest, with_plane_range
 from mvsgeom.io import read_hololens_cameras, read_middlebury_motorcycle, read_scene
 
 ROOT = Path(__file__).resolve().parents[1]
-METHODS = ("shipped", "previous", "untrained", "median", "classical", "classical+check")
+METHODS = ("shipped", "adapted", "previous", "untrained", "median", "classical", "classical+check")
 SYNTHETIC_SPLIT = {
     "natural_textures": 0.0
 }  # the synthetic test split's renderer options (default style)
@@ -102,8 +109,9 @@ def run_method(method: str, models: dict, scene, *, D: int, net_hw, protocol: st
     rng = ranged.disparity_range[0]
     if method == "median":
         return median_depth(gt), rng
-    if method in ("shipped", "previous", "untrained"):
-        p = predict_scene(models[method], scene, num_planes=D, size=net_hw, protocol=protocol)
+    if method in ("shipped", "adapted", "previous", "untrained"):
+        model = models[method][str(scene.source)] if method == "adapted" else models[method]
+        p = predict_scene(model, scene, num_planes=D, size=net_hw, protocol=protocol)
         return p.depth, rng
     H = scene.size[0]
     planes = planes_from_range(rng.double(), D)[0].to(scene.images.dtype)
@@ -138,13 +146,62 @@ def hololens_samples(path: Path, part: str, every: int):
         yield read_scene(path, format="hololens", frames=HOLOLENS_SPLITS[part], views=[ref, *src])
 
 
+def adapt_groups(
+    groups: dict, models: dict, adapt: dict, *, D: int, net_hw, planes: str
+) -> tuple[dict, dict]:
+    """The ``adapted`` row's models: ``adapt_scene`` of the shipped model on each whole scene of
+    ``groups`` (source -> Scene; the loss never sees the ground truth), at the network size of its
+    samples. Returns (source -> model, source -> record with seconds, steps and the process's peak
+    resident memory so far)."""
+    out, records = {}, {}
+    for source, scene in groups.items():
+        protocol = choose_protocol(scene, planes)
+        hw = net_hw or network_size(scene.size, max_side=models["shipped"].config.max_side)
+        t0 = time.perf_counter()
+        res = adapt_scene(
+            models["shipped"],
+            scene,
+            size=hw,
+            num_planes=D,
+            protocol=protocol,
+            progress=False,
+            **adapt,
+        )
+        out[source] = res.model.eval()
+        records[source] = {
+            "seconds": time.perf_counter() - t0,
+            "steps": len(res.history),
+            "peak_rss_gb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+            "loss_first": res.history[0]["loss"],
+            "loss_last": res.history[-1]["loss"],
+        }
+        print(f"  adapted on {Path(source).name}: {records[source]}", flush=True)
+    return out, records
+
+
 def evaluate_set(
-    name: str, samples, models, *, D: int, net_hw, planes: str, methods=METHODS
+    name: str,
+    samples,
+    models,
+    *,
+    D: int,
+    net_hw,
+    planes: str,
+    methods=METHODS,
+    groups: dict | None = None,
+    adapt: dict | None = None,
 ) -> dict:
-    """Mean metrics per method over ``samples`` (a list of 2-view scenes), plus density and time."""
+    """Mean metrics per method over ``samples`` (a list of 2-view scenes), plus density and time;
+    with ``adapted`` among ``methods``, first :func:`adapt_groups` on ``groups``."""
     rows = {m: [] for m in methods}
     seconds = {m: 0.0 for m in methods}
     protocols = set()
+    adapted = {}
+    if "adapted" in methods:
+        models = dict(models)
+        models["adapted"], adapted = adapt_groups(
+            groups, models, adapt, D=D, net_hw=net_hw, planes=planes
+        )
     for scene in samples:
         gt = scene.depth[:1].float()
         valid = torch.isfinite(gt) & (gt > 0) & (gt < 1e10)
@@ -175,10 +232,11 @@ def evaluate_set(
         "protocols": sorted(protocols),
         "images": len(samples),
         "per_image": rows,
+        "adaptation": adapted,
     }
 
 
-PER_IMAGE = ("shipped", "previous", "untrained", "median", "classical")
+PER_IMAGE = ("shipped", "adapted", "previous", "untrained", "median", "classical")
 
 
 def per_image_table(results: list[dict], labels: dict, methods=PER_IMAGE) -> str:
@@ -321,13 +379,43 @@ def main(argv=None) -> int:
         "--methods",
         default=None,
         help=f"comma list of rows to run (default all of {','.join(METHODS)}; "
-        "'previous' only with --previous); the ablation runs 'shipped'",
+        "'previous' only with --previous; 'adapted' only when named: test-time adaptation of the shipped model "
+        "on each whole scene, then evaluated as 'shipped'); the ablation runs 'shipped'",
+    )
+    ap.add_argument(
+        "--adapt-seconds",
+        type=float,
+        default=300.0,
+        help="row 'adapted': the time budget per scene "
+        "(atvsnet.pipelines.adapt.adapt_scene's max_seconds; default 300)",
+    )
+    ap.add_argument(
+        "--adapt-steps", type=int, default=10_000, help="row 'adapted': the step budget per scene"
+    )
+    ap.add_argument(
+        "--pseudo-weight",
+        type=float,
+        default=0.0,
+        help="row 'adapted': weight of the pseudo-label term",
+    )
+    ap.add_argument(
+        "--adapt-views", type=int, default=2, help="row 'adapted': views per adaptation sample"
+    )
+    ap.add_argument(
+        "--adapt-lr", type=float, default=3e-4, help="row 'adapted': Adam's learning rate"
     )
     args = ap.parse_args(argv)
+    adapt = {
+        "steps": args.adapt_steps,
+        "max_seconds": args.adapt_seconds,
+        "pseudo_weight": args.pseudo_weight,
+        "views": args.adapt_views,
+        "lr": args.adapt_lr,
+    }
     methods = tuple(
         args.methods.split(",")
         if args.methods
-        else [m for m in METHODS if m != "previous" or args.previous]
+        else [m for m in METHODS if (m != "previous" or args.previous) and m != "adapted"]
     )
     if "previous" in methods and not args.previous:
         ap.error("--methods previous needs --previous CHECKPOINT")
@@ -363,6 +451,8 @@ def main(argv=None) -> int:
         "shipped": f"shipped model ({ckpt_name})",
         "untrained": f"same network, untrained (seed {args.seed})",
         "previous": f"previous default ({args.previous})",
+        "adapted": f"shipped, adapted ({args.adapt_seconds:g} s / {args.adapt_steps} steps a scene, "
+        f"pseudo-weight {args.pseudo_weight:g}, V = {args.adapt_views})",
         "median": "constant depth = GT median",
         "classical": "classical_mvs",
         "classical+check": "classical_mvs + geometric check",
@@ -410,7 +500,8 @@ def main(argv=None) -> int:
         if not folders:
             print(f"DeMoN pairs: skipped (no scene folders in {args.demon_pairs})")
         else:
-            samples = [s for f in folders for s in samples_of_scene(read_scene(f))]
+            scenes = {str(f): read_scene(f) for f in folders}
+            samples = [s for sc in scenes.values() for s in samples_of_scene(sc)]
             results.append(
                 report(
                     evaluate_set(
@@ -421,6 +512,8 @@ def main(argv=None) -> int:
                         net_hw=size,
                         planes=args.planes,
                         methods=methods,
+                        groups=scenes,
+                        adapt=adapt,
                     ),
                     labels,
                 )
@@ -442,6 +535,8 @@ def main(argv=None) -> int:
                         net_hw=size,
                         planes=args.planes,
                         methods=methods,
+                        groups={str(scene.source): scene},
+                        adapt=adapt,
                     ),
                     labels,
                 )
@@ -453,6 +548,15 @@ def main(argv=None) -> int:
             print(f"HoloLens {part}: skipped (no folder {args.hololens})")
             continue
         samples = list(hololens_samples(args.hololens, part, args.every))
+        walk = (
+            {
+                str(samples[0].source): read_scene(
+                    args.hololens, format="hololens", frames=HOLOLENS_SPLITS[part]
+                )
+            }
+            if "adapted" in methods
+            else None
+        )
         results.append(
             report(
                 evaluate_set(
@@ -463,6 +567,8 @@ def main(argv=None) -> int:
                     net_hw=size,
                     planes=args.planes,
                     methods=methods,
+                    groups=walk,
+                    adapt=adapt,
                 ),
                 labels,
             )
@@ -486,6 +592,11 @@ def main(argv=None) -> int:
                 if {"shipped", "classical"} <= set(methods)
                 else ""
             )
+            + (
+                f" | adapted / classical L1_rel = {mean['adapted']['L1_rel'] / mean['classical']['L1_rel']:.2f}x"
+                if {"adapted", "classical"} <= set(methods)
+                else ""
+            )
         )
     print(f"\ntotal {time.perf_counter() - t0:.0f} s")
     if args.json is not None:
@@ -496,6 +607,7 @@ def main(argv=None) -> int:
                     "D": D,
                     "size": args.size,
                     "max_side": shipped.config.max_side,
+                    "adapt": adapt if "adapted" in methods else None,
                     "results": results,
                 },
                 indent=1,
