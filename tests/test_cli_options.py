@@ -126,3 +126,30 @@ def test_no_depth_is_computed_by_a_function_named_depth_to_disparity():
     is the one call of mvsgeom's self-inverse ``depth_to_disparity`` on a disparity."""
     source = "\n".join(p.read_text() for p in (ROOT / "atvsnet").rglob("*.py"))
     assert len(re.findall(r"depth_to_disparity\((disparity|view\.disparity)", source)) == 1
+
+
+def test_reconstruct_precision_reaches_the_network_and_the_maps_record(tmp_path, monkeypatch):
+    """``reconstruct --method atvsnet --precision fp32``: the network runs at fp32, and the maps'
+    record says so (maps made at another precision are not reused)."""
+    import torch
+
+    from atvsnet.pipelines import checkpoint
+    from atvsnet.pipelines.predict import Prediction
+    from atvsnet.pipelines.reconstruct import ReconstructOptions, _estimate, map_record
+    from mvsgeom.synthetic import synthetic_scene
+
+    seen = []
+
+    def spy(model, scene, **kw):
+        seen.append(kw["precision"])
+        z = torch.zeros(1, 1, *scene.size)
+        return Prediction(z, z, z, scene.size, (0.1, 1.0))
+
+    monkeypatch.setattr(atvsnet.pipelines.reconstruct, "predict_scene", spy)
+    opts = ReconstructOptions(method="atvsnet", precision="fp32", num_planes=16, device="cpu")
+    view = synthetic_scene(0, views=2, height=16, width=16, natural_textures=0)
+    _estimate(view, object(), opts)
+    assert seen == ["fp32"]
+    (tmp_path / "scene").mkdir()
+    ckpt = checkpoint.load_checkpoint("tiny-synthetic")
+    assert map_record(tmp_path / "scene", ckpt, opts)["precision"] == "fp32"

@@ -25,6 +25,7 @@ from atvsnet.pipelines import adapt
 from atvsnet.pipelines.checkpoint import checkpoint_name, load_checkpoint, model_from_checkpoint
 from atvsnet.pipelines.distributed import DistContext, setup, teardown
 from atvsnet.pipelines.options import ReconstructOptions
+from atvsnet.pipelines.precision import describe
 from atvsnet.pipelines.predict import predict_scene
 from atvsnet.pipelines.predictions import (
     fuse_predictions,
@@ -163,6 +164,7 @@ def map_record(
             checkpoint=str(checkpoint_name(opts.checkpoint)),
             checkpoint_sha256=file_digest(ckpt["path"]),
             adapt=opts.adapt,
+            precision=describe(opts.precision, opts.device),  # what auto ran as
         )
     return rec
 
