@@ -20,8 +20,12 @@ __all__ = [
     "read_image",
     "write_png",
     "read_depth_maps",
+    "read_images",
     "require_file",
+    "require_dir",
     "read_text_lines",
+    "read_pose_lines",
+    "load_npy",
     "parse_numbers",
     "check_matrix",
     "check_pose",
@@ -79,6 +83,14 @@ def require_file(path: PathLike, what: str = "file") -> Path:
     p = Path(path)
     if not p.is_file():
         raise SceneFormatError(p, f"missing {what}" if not p.exists() else f"{what} is not a file")
+    return p
+
+
+def require_dir(path: PathLike, what: str = "folder") -> Path:
+    """``path`` as a Path, or a SceneFormatError saying the folder is missing."""
+    p = Path(path)
+    if not p.is_dir():
+        raise SceneFormatError(p, f"missing {what}")
     return p
 
 
@@ -146,6 +158,36 @@ def check_intrinsics(K: np.ndarray, path: PathLike, what: str = "intrinsic") -> 
     if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0.0, 0.0, 1.0], atol=1e-9):
         raise SceneFormatError(path, f"{what}: not a pinhole matrix {K.tolist()}")
     return K
+
+
+def read_pose_lines(
+    path: PathLike, count: int, *, numbers: int, views: str = "images", kind: str | None = None
+) -> np.ndarray:
+    """``(count, 4, 4)`` float64 poses from a text file of one matrix per non-blank line, row-major:
+    12 numbers (a 3x4 ``[R | t]``) or 16 (a 4x4), each checked by :func:`check_pose` (``kind``,
+    e.g. ``"camera-to-world"``, is named in its errors); ``views`` names what the poses are of."""
+    lines = [ln for ln in read_text_lines(path, "poses file") if ln.strip()]
+    if len(lines) != count:
+        raise SceneFormatError(path, f"{len(lines)} poses for {count} {views}")
+    poses = []
+    for i, ln in enumerate(lines):
+        where = f"pose line {i + 1}"
+        T = np.eye(4)
+        T[: numbers // 4] = np.array(parse_numbers(ln.split(), path, where, count=numbers)).reshape(
+            -1, 4
+        )
+        poses.append(check_pose(T, path, where if kind is None else f"{where} ({kind})"))
+    return np.stack(poses)
+
+
+def load_npy(path: Path, what: str) -> np.ndarray:
+    """A ``.npy`` array (no pickles), or a SceneFormatError naming ``what`` is missing or broken."""
+    if not path.is_file():
+        raise SceneFormatError(path, f"missing {what}")
+    try:
+        return np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as exc:
+        raise SceneFormatError(path, f"unreadable or truncated .npy {what} ({exc})") from None
 
 
 def read_intrinsics_file(path: PathLike) -> np.ndarray:
@@ -244,6 +286,12 @@ def resolve_views(
     if not out:
         raise SceneFormatError(where, "no views selected")
     return out
+
+
+def read_images(folder: Path, names: Sequence[str], *, dtype: torch.dtype) -> torch.Tensor:
+    """``(V, 3, H, W)``: the images ``folder/<name>.<any image suffix>`` (:func:`find_image`),
+    stacked (:func:`stack_images`)."""
+    return stack_images([read_image(find_image(folder, n), dtype=dtype) for n in names], folder)
 
 
 def stack_images(images: Sequence[torch.Tensor], where: PathLike) -> torch.Tensor:

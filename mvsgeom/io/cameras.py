@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 
 import torch
 
 from ..core.camera import scale_intrinsics
+from ..core.scene import Scene
 
-__all__ = ["SceneCameras", "rescale_file_intrinsics"]
+__all__ = ["SceneCameras", "rescale_file_intrinsics", "select_scene"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -55,3 +57,28 @@ def rescale_file_intrinsics(K: torch.Tensor, scale: float, rule: str) -> torch.T
         flat = K.reshape(-1, 3, 3)
         return scale_intrinsics(flat, float(scale)).reshape(K.shape)
     raise ValueError(f"intrinsics rule must be 'naive' or 'area', got {rule!r}")
+
+
+def select_scene(
+    cams: SceneCameras,
+    idx: Sequence[int],
+    images: torch.Tensor,
+    *,
+    depth: torch.Tensor | None = None,
+    source: object = None,
+) -> Scene:
+    """The :class:`Scene` of the views ``idx`` of ``cams`` (file order positions), given their
+    ``images`` and optional ``depth``: cameras, ranges and names taken at ``idx``, pair scores
+    restricted to those rows and columns."""
+    sel = torch.tensor(list(idx))
+    rng, ps = cams.disparity_range, cams.pair_scores
+    return Scene(
+        images,
+        cams.K[sel],
+        cams.cam_T_world[sel],
+        depth=depth,
+        disparity_range=None if rng is None else rng[sel],
+        names=tuple(cams.names[i] for i in idx),
+        pair_scores=None if ps is None else ps[sel][:, sel],
+        source=None if source is None else str(source),
+    )

@@ -18,16 +18,10 @@ import numpy as np
 import torch
 
 from ..core.scene import Scene
-from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, find_image
-from ._common import (
-    read_depth_maps,
-    read_image,
-    require_extra,
-    require_file,
-    resolve_views,
-    stack_images,
-)
-from .cameras import SceneCameras
+from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose
+from ._common import read_depth_maps, read_images, require_dir, require_extra, require_file
+from ._common import resolve_views
+from .cameras import SceneCameras, select_scene
 
 __all__ = [
     "read_exr",
@@ -196,29 +190,13 @@ def read_deepmvs(
         >>> read_deepmvs(d).names
         ('0000', '0001')
     """
-    root = Path(path)
-    if not root.is_dir():
-        raise SceneFormatError(root, "missing DeepMVS sequence folder")
+    root = require_dir(path, "DeepMVS sequence folder")
     cams = read_deepmvs_cameras(root, dtype=dtype)
     idx = resolve_views(cams.names, views, root)
-    images = stack_images(
-        [read_image(find_image(root / "images", cams.names[i]), dtype=dtype) for i in idx],
-        root / "images",
-    )
-    H, W = images.shape[-2:]
+    names = [cams.names[i] for i in idx]
+    images = read_images(root / "images", names, dtype=dtype)
     depth = None
     if load_depth and (root / "depths").is_dir():
-        depth = read_depth_maps(
-            root / "depths", [cams.names[i] for i in idx], ".exr", read_exr, (H, W), dtype=dtype
-        )
-    sel = torch.tensor(idx)
-    ps = cams.pair_scores
-    return Scene(
-        images,
-        cams.K[sel],
-        cams.cam_T_world[sel],
-        depth=depth,
-        names=tuple(cams.names[i] for i in idx),
-        pair_scores=None if ps is None else ps[sel][:, sel],
-        source=str(root),
-    )
+        size = tuple(images.shape[-2:])
+        depth = read_depth_maps(root / "depths", names, ".exr", read_exr, size, dtype=dtype)
+    return select_scene(cams, idx, images, depth=depth, source=root)

@@ -10,23 +10,16 @@ from __future__ import annotations
 
 import re
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from ..core.scene import Scene
-from ._common import (
-    PathLike,
-    SceneFormatError,
-    as_tensor,
-    check_pose,
-    clean_depth,
-    find_image,
-    read_intrinsics_file,
-)
-from ._common import parse_numbers, read_image, read_text_lines, resolve_views, stack_images
-from .cameras import SceneCameras
+from ._common import PathLike, SceneFormatError, as_tensor, load_npy, read_depth_maps, read_images
+from ._common import read_intrinsics_file, read_pose_lines, require_dir, resolve_views
+from .cameras import SceneCameras, select_scene
 
 __all__ = ["read_demon_pairs_cameras", "read_demon_pairs", "is_demon_pairs"]
 
@@ -50,18 +43,9 @@ def read_demon_pairs_cameras(path: PathLike, *, dtype: torch.dtype = torch.float
     root = Path(path)
     names = _names(root)
     K = read_intrinsics_file(root / "cam.txt")
-    pf = root / "poses.txt"
-    lines = [ln for ln in read_text_lines(pf, "poses file") if ln.strip()]
-    if len(lines) != len(names):
-        raise SceneFormatError(pf, f"{len(lines)} poses for {len(names)} images")
-    poses = []
-    for i, ln in enumerate(lines):
-        v = parse_numbers(ln.split(), pf, f"pose line {i + 1}", count=12)
-        T = np.eye(4)
-        T[:3] = np.array(v).reshape(3, 4)
-        poses.append(check_pose(T, pf, f"pose line {i + 1}"))
+    poses = read_pose_lines(root / "poses.txt", len(names), numbers=12)
     Kt = as_tensor(np.repeat(K[None], len(names), axis=0), dtype)
-    return SceneCameras(tuple(names), Kt, as_tensor(np.stack(poses), dtype), None, None)
+    return SceneCameras(tuple(names), Kt, as_tensor(poses, dtype), None, None)
 
 
 def read_demon_pairs(
@@ -86,39 +70,24 @@ def read_demon_pairs(
         >>> s is None or tuple(s.images.shape) == (2, 3, 480, 640)
         True
     """
-    root = Path(path)
-    if not root.is_dir():
-        raise SceneFormatError(root, "missing demon-pairs folder")
+    root = require_dir(path, "demon-pairs folder")
     cams = read_demon_pairs_cameras(root, dtype=dtype)
     idx = resolve_views(cams.names, views, root)
-    images = [read_image(find_image(root, cams.names[i]), dtype=dtype) for i in idx]
-    images = stack_images(images, root)
-    H, W = images.shape[-2:]
+    names = [cams.names[i] for i in idx]
+    images = read_images(root, names, dtype=dtype)
+    size = tuple(images.shape[-2:])
     depth = None
     if load_depth:
-        maps = []
-        for i in idx:
-            f = root / f"{cams.names[i]}.npy"
-            if not f.exists():
-                maps.append(torch.zeros(1, H, W, dtype=dtype))
-                continue
-            try:
-                d = np.load(f, allow_pickle=False)
-            except (ValueError, OSError, EOFError) as exc:
-                raise SceneFormatError(f, f"unreadable or truncated depth .npy ({exc})") from None
-            if d.shape != (H, W) or not np.issubdtype(d.dtype, np.floating):
-                raise SceneFormatError(
-                    f, f"depth must be floating ({H}, {W}) like its image, got {d.dtype} {d.shape}"
-                )
-            dt = torch.from_numpy(d.astype(np.float64)).to(dtype)
-            maps.append(clean_depth(dt)[None])
-        depth = torch.stack(maps)
-    sel = torch.tensor(idx)
-    return Scene(
-        images,
-        cams.K[sel],
-        cams.cam_T_world[sel],
-        depth=depth,
-        names=tuple(cams.names[i] for i in idx),
-        source=str(root),
-    )
+        read = partial(_read_depth, size=size)
+        depth = read_depth_maps(root, names, ".npy", read, size, dtype=dtype)
+    return select_scene(cams, idx, images, depth=depth, source=root)
+
+
+def _read_depth(f: Path, size: tuple[int, int]) -> np.ndarray:
+    """``NNNN.npy``: floating ``(H, W)`` depth of its image's size, as float64."""
+    d = load_npy(f, "depth")
+    if d.shape != size or not np.issubdtype(d.dtype, np.floating):
+        raise SceneFormatError(
+            f, f"depth must be floating {size} like its image, got {d.dtype} {d.shape}"
+        )
+    return d.astype(np.float64)

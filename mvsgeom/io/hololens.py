@@ -25,8 +25,8 @@ import torch
 
 from ..core.scene import Scene
 from ..core.viewselect import view_selection_scores_from_depth
-from ._common import PathLike, SceneFormatError, as_tensor, check_pose, clean_depth, parse_numbers
-from ._common import read_image, read_intrinsics_file, read_text_lines, resolve_views, stack_images
+from ._common import PathLike, SceneFormatError, as_tensor, clean_depth, read_image
+from ._common import read_intrinsics_file, read_pose_lines, resolve_views, stack_images
 from .cameras import SceneCameras
 
 __all__ = ["is_hololens", "read_hololens", "read_hololens_cameras", "parse_frames", "DEPTH_SCALE"]
@@ -131,20 +131,11 @@ def _calibration(
         )
     names = _frame_names(root)
     K = read_intrinsics_file(root / "K.txt")
-    pf = root / "poses.txt"
-    lines = [ln for ln in read_text_lines(pf, "poses file") if ln.strip()]
-    if len(lines) != len(names):
-        raise SceneFormatError(pf, f"{len(lines)} poses for {len(names)} frames")
-    cam_T_world = []
-    for i, ln in enumerate(lines):
-        world_T_cam = np.array(
-            parse_numbers(ln.split(), pf, f"pose line {i + 1}", count=16)
-        ).reshape(4, 4)
-        cam_T_world.append(
-            np.linalg.inv(check_pose(world_T_cam, pf, f"pose line {i + 1} (camera-to-world)"))
-        )
+    world_T_cam = read_pose_lines(
+        root / "poses.txt", len(names), numbers=16, views="frames", kind="camera-to-world"
+    )
     part = parse_frames(frames, len(names), root)
-    return names[part], K, np.stack(cam_T_world)[part]
+    return names[part], K, np.linalg.inv(world_T_cam)[part]
 
 
 def read_hololens_cameras(

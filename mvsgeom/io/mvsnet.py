@@ -31,17 +31,10 @@ import numpy as np
 import torch
 
 from ..core.scene import Scene
-from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, find_image
-from ._common import (
-    parse_numbers,
-    read_depth_maps,
-    read_image,
-    read_text_lines,
-    resolve_views,
-    stack_images,
-)
-from ._common import write_png
-from .cameras import SceneCameras, rescale_file_intrinsics
+from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose
+from ._common import parse_numbers, read_depth_maps, read_images, read_text_lines, require_dir
+from ._common import resolve_views, write_png
+from .cameras import SceneCameras, rescale_file_intrinsics, select_scene
 from .pfm import read_pfm, write_pfm
 
 __all__ = [
@@ -446,9 +439,7 @@ def read_mvsnet(
         >>> read_mvsnet(d).num_views
         2
     """
-    root = Path(path)
-    if not root.is_dir():
-        raise SceneFormatError(root, "missing MVSNet scene folder")
+    root = require_dir(path, "MVSNet scene folder")
     cams = read_mvsnet_cameras(
         root,
         depth_line=depth_line,
@@ -458,34 +449,15 @@ def read_mvsnet(
         dtype=dtype,
     )
     idx = resolve_views(cams.names, views, root)
-    img_dir = _image_dir(root, image_dir)
-    images = stack_images(
-        [read_image(find_image(img_dir, cams.names[i]), dtype=dtype) for i in idx], img_dir
-    )
-    H, W = images.shape[-2:]
+    names = [cams.names[i] for i in idx]
+    images = read_images(_image_dir(root, image_dir), names, dtype=dtype)
     depth = None
     if load_depth and (root / "depths").is_dir():
+        size = tuple(images.shape[-2:])
         depth = read_depth_maps(
-            root / "depths",
-            [cams.names[i] for i in idx],
-            ".pfm",
-            read_pfm,
-            (H, W),
-            dtype=dtype,
-            resample=depth_resample,
+            root / "depths", names, ".pfm", read_pfm, size, dtype=dtype, resample=depth_resample
         )
-    sel = torch.tensor(idx)
-    ps = cams.pair_scores
-    return Scene(
-        images=images,
-        K=cams.K[sel],
-        cam_T_world=cams.cam_T_world[sel],
-        depth=depth,
-        disparity_range=None if cams.disparity_range is None else cams.disparity_range[sel],
-        names=tuple(cams.names[i] for i in idx),
-        pair_scores=None if ps is None else ps[sel][:, sel],
-        source=str(root),
-    )
+    return select_scene(cams, idx, images, depth=depth, source=root)
 
 
 def write_mvsnet(

@@ -15,23 +15,16 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Sequence
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from ..core.scene import Scene
-from ._common import (
-    PathLike,
-    SceneFormatError,
-    as_tensor,
-    check_intrinsics,
-    check_pose,
-    clean_depth,
-    find_image,
-)
-from ._common import read_image, resolve_views, stack_images
-from .cameras import SceneCameras, rescale_file_intrinsics
+from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, load_npy
+from ._common import read_depth_maps, read_images, require_dir, resolve_views
+from .cameras import SceneCameras, rescale_file_intrinsics, select_scene
 
 __all__ = [
     "read_release_cam",
@@ -49,21 +42,12 @@ def is_release(path: Path) -> bool:
     return path.is_dir() and any(re.fullmatch(r"\d+_cam\.npy", f.name) for f in path.iterdir())
 
 
-def _load_npy(path: Path, what: str) -> np.ndarray:
-    if not path.is_file():
-        raise SceneFormatError(path, f"missing {what}")
-    try:
-        return np.load(path, allow_pickle=False)
-    except (ValueError, OSError, EOFError) as exc:
-        raise SceneFormatError(path, f"unreadable or truncated .npy {what} ({exc})") from None
-
-
 def read_release_cam(
     path: PathLike, *, num_planes: int = RELEASE_NUM_PLANES
 ) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
     """``(cam_T_world (4, 4), K_quarter (3, 3), (d_min, d_max))`` from one ``i_cam.npy``."""
     p = Path(path)
-    cam = _load_npy(p, "camera array")
+    cam = load_npy(p, "camera array")
     if cam.shape != (2, 4, 4):
         raise SceneFormatError(p, f"camera array must have shape (2, 4, 4), got {cam.shape}")
     cam = cam.astype(np.float64)
@@ -143,9 +127,7 @@ def read_release(
         >>> s.K[0, 0, 0].item(), s.images.shape
         (80.0, torch.Size([2, 3, 24, 32]))
     """
-    root = Path(path)
-    if not root.is_dir():
-        raise SceneFormatError(root, "missing example folder")
+    root = require_dir(path, "example folder")
     cams = read_release_cameras(
         root,
         num_planes=num_planes,
@@ -154,40 +136,28 @@ def read_release(
         dtype=dtype,
     )
     idx = resolve_views(cams.names, views, root)
-    images = [read_image(find_image(root, cams.names[i]), dtype=dtype) for i in idx]
-    images = stack_images(images, root)
-    H, W = images.shape[-2:]
+    names = [cams.names[i] for i in idx]
+    images = read_images(root, names, dtype=dtype)
+    size = tuple(images.shape[-2:])
     depth = None
-    if load_depth and any((root / f"{cams.names[i]}_gt.npy").exists() for i in idx):
-        maps = []
-        for i in idx:
-            f = root / f"{cams.names[i]}_gt.npy"
-            if not f.exists():
-                maps.append(torch.zeros(1, H, W, dtype=dtype))
-                continue
-            d = _load_npy(f, "ground-truth depth")
-            if d.ndim == 3 and d.shape[2] == 1:
-                d = d[..., 0]
-            if d.ndim != 2 or d.shape != (H, W):
-                raise SceneFormatError(
-                    f, f"depth must be ({H}, {W}, 1) like its image, got {d.shape}"
-                )
-            if not np.issubdtype(d.dtype, np.floating):
-                raise SceneFormatError(f, f"depth must be floating, got {d.dtype}")
-            dt = torch.from_numpy(d.astype(np.float64)).to(dtype)
-            dt = clean_depth(dt)
-            maps.append(dt[None])
-        depth = torch.stack(maps)
-    sel = torch.tensor(idx)
-    return Scene(
-        images,
-        cams.K[sel],
-        cams.cam_T_world[sel],
-        depth=depth,
-        disparity_range=cams.disparity_range[sel],
-        names=tuple(cams.names[i] for i in idx),
-        source=str(root),
-    )
+    if load_depth and any((root / f"{n}_gt.npy").exists() for n in names):
+        read = partial(_read_depth, size=size)
+        depth = read_depth_maps(root, names, "_gt.npy", read, size, dtype=dtype)
+    return select_scene(cams, idx, images, depth=depth, source=root)
+
+
+def _read_depth(f: Path, size: tuple[int, int]) -> np.ndarray:
+    """``<i>_gt.npy``: floating ``(H, W, 1)`` or ``(H, W)`` depth of its image's size, as float64."""
+    d = load_npy(f, "ground-truth depth")
+    if d.ndim == 3 and d.shape[2] == 1:
+        d = d[..., 0]
+    if d.shape != size:
+        raise SceneFormatError(
+            f, f"depth must be ({size[0]}, {size[1]}, 1) like its image, got {d.shape}"
+        )
+    if not np.issubdtype(d.dtype, np.floating):
+        raise SceneFormatError(f, f"depth must be floating, got {d.dtype}")
+    return d.astype(np.float64)
 
 
 def write_release(
