@@ -10,7 +10,7 @@ import torch
 
 from .disparity import depth_to_disparity
 from .ranges import planes_from_range
-from .scene import Scene
+from .scene import Scene, _map_tensors
 
 __all__ = ["SceneBatch", "collate_scenes"]
 
@@ -68,24 +68,11 @@ class SceneBatch:
     ) -> SceneBatch:
         """Move tensors (and cast floating ones to ``dtype`` when given)."""
 
-        def mv(t: torch.Tensor | None) -> torch.Tensor | None:
-            if t is None:
-                return None
-            return t.to(
-                device=device,
-                dtype=dtype if t.is_floating_point() else None,
-                non_blocking=non_blocking,
-            )
+        def mv(t: torch.Tensor) -> torch.Tensor:
+            dt = dtype if t.is_floating_point() else None
+            return t.to(device=device, dtype=dt, non_blocking=non_blocking)
 
-        return dataclasses.replace(
-            self,
-            images=mv(self.images),
-            K=mv(self.K),
-            cam_T_world=mv(self.cam_T_world),
-            depth=mv(self.depth),
-            disparity_range=mv(self.disparity_range),
-            extras={k: mv(v) for k, v in self.extras.items()},
-        )
+        return _map_tensors(self, mv)
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict of the fields (tensors and metadata)."""
@@ -97,16 +84,7 @@ class SceneBatch:
 
     def pin_memory(self) -> SceneBatch:
         """For ``DataLoader(pin_memory=True)``."""
-        pin = lambda t: None if t is None else t.pin_memory()  # noqa: E731
-        return dataclasses.replace(
-            self,
-            images=pin(self.images),
-            K=pin(self.K),
-            cam_T_world=pin(self.cam_T_world),
-            depth=pin(self.depth),
-            disparity_range=pin(self.disparity_range),
-            extras={k: pin(v) for k, v in self.extras.items()},
-        )
+        return _map_tensors(self, torch.Tensor.pin_memory)
 
 
 def collate_scenes(scenes: Sequence[Scene]) -> SceneBatch:

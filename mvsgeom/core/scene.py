@@ -14,7 +14,7 @@ Convention:
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import torch
@@ -27,6 +27,24 @@ __all__ = ["Scene"]
 def _check(cond: bool, message: str) -> None:
     if not cond:
         raise ValueError(f"Scene: {message}")
+
+
+def _map_tensors(
+    obj: Any,
+    fn: Callable[[torch.Tensor], torch.Tensor],
+    *,
+    skip: tuple[str, ...] = (),
+    **changes: Any,
+) -> Any:
+    """A copy of the dataclass ``obj`` (a :class:`Scene` or a batch of them) with ``fn`` applied to
+    each of its tensor fields but those named in ``skip`` (None fields stay None) and to each
+    extra; ``changes`` replace fields as they are."""
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if f.name not in skip and f.name not in changes and torch.is_tensor(value):
+            changes[f.name] = fn(value)
+    changes.setdefault("extras", {k: fn(v) for k, v in obj.extras.items()})
+    return dataclasses.replace(obj, **changes)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -149,50 +167,27 @@ class Scene:
         _check(len(idx) >= 1, "select() needs at least one view")
         index = torch.tensor(idx, dtype=torch.long, device=self.images.device)
 
-        def take(t: torch.Tensor | None) -> torch.Tensor | None:
-            return None if t is None else t.index_select(0, index.to(t.device))
+        def take(t: torch.Tensor) -> torch.Tensor:
+            return t.index_select(0, index.to(t.device))
 
         ps = self.pair_scores
         if ps is not None:
             i = index.to(ps.device)
             ps = ps.index_select(0, i).index_select(1, i)
-        return dataclasses.replace(
-            self,
-            images=take(self.images),
-            K=take(self.K),
-            cam_T_world=take(self.cam_T_world),
-            depth=take(self.depth),
-            disparity_range=take(self.disparity_range),
-            names=tuple(self.names[i] for i in idx),
-            pair_scores=ps,
-            point_visibility=take(self.point_visibility),
-            extras={k: take(v) for k, v in self.extras.items()},
-        )
+        names = tuple(self.names[i] for i in idx)
+        return _map_tensors(self, take, skip=("points",), names=names, pair_scores=ps)
 
     def to(
         self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
     ) -> Scene:
         """Move every tensor to ``device``; cast floating tensors to ``dtype`` (if given)."""
 
-        def move(t: torch.Tensor | None) -> torch.Tensor | None:
-            if t is None:
-                return None
+        def move(t: torch.Tensor) -> torch.Tensor:
             if dtype is not None and t.is_floating_point():
                 return t.to(device=device, dtype=dtype)
             return t.to(device=device)
 
-        return dataclasses.replace(
-            self,
-            images=move(self.images),
-            K=move(self.K),
-            cam_T_world=move(self.cam_T_world),
-            depth=move(self.depth),
-            disparity_range=move(self.disparity_range),
-            pair_scores=move(self.pair_scores),
-            points=move(self.points),
-            point_visibility=move(self.point_visibility),
-            extras={k: move(v) for k, v in self.extras.items()},
-        )
+        return _map_tensors(self, move)
 
     @property
     def disparity(self) -> torch.Tensor | None:
