@@ -50,16 +50,8 @@ from .core.selfsup import (
 from .core.sweep import plane_sweep
 from .core.transforms import CenterCrop, Compose, RandomCrop, Resize, crop_scene, resize_scene
 from .core.volumes import concat_volume, groupwise_correlation, variance_volume
-from .core.viewselect import (
-    SOURCE_RULES,
-    depth_ranges_from_points,
-    select_by_baseline,
-    select_by_scores,
-    select_nearest,
-    select_sources,
-    view_selection_scores,
-    view_selection_scores_from_depth,
-)
+from .core.viewselect import *  # noqa: F403 - the view-selection names, listed once there
+from .core.viewselect import __all__ as _viewselect
 from .core.warp import rescale_disparity, warp_by_disparity
 
 __version__ = "0.1.0"
@@ -118,14 +110,7 @@ __all__ = [
     "RandomCrop",
     "CenterCrop",
     "Compose",
-    "select_by_scores",
-    "select_by_baseline",
-    "select_nearest",
-    "select_sources",
-    "SOURCE_RULES",
-    "view_selection_scores",
-    "view_selection_scores_from_depth",
-    "depth_ranges_from_points",
+    *_viewselect,
     "similarity_align",
     "Similarity",
     "splat_points",
