@@ -94,6 +94,22 @@ def _content(path: Path, what: str) -> list[tuple[int, str]]:
     ]
 
 
+def _layout_error(path: Path, no: int, layout: str, tok: list[str]) -> SceneFormatError:
+    """The error of a record line whose tokens do not fit its ``layout``."""
+    return SceneFormatError(path, f"line {no}: expected '{layout}', got {len(tok)} tokens")
+
+
+def _finite_numbers(
+    tokens: list[str], path: Path, no: int, field: str, what: str, *, count: int
+) -> list[float]:
+    """The ``count`` numbers of a record's ``field`` on line ``no``, all finite (else an error
+    saying the line has a non-finite ``what``)."""
+    v = parse_numbers(tokens, path, f"line {no} ({field})", count=count)
+    if not all(math.isfinite(x) for x in v):
+        raise SceneFormatError(path, f"line {no}: non-finite {what}")
+    return v
+
+
 def _read_cameras_txt(
     path: Path, ignore_distortion: bool, pixel_center: float
 ) -> dict[int, tuple[np.ndarray, int, int]]:
@@ -103,10 +119,7 @@ def _read_cameras_txt(
         if not tok:
             continue
         if len(tok) < 5:
-            raise SceneFormatError(
-                path,
-                f"line {no}: expected 'CAMERA_ID MODEL WIDTH HEIGHT PARAMS...', got {len(tok)} tokens",
-            )
+            raise _layout_error(path, no, "CAMERA_ID MODEL WIDTH HEIGHT PARAMS...", tok)
         model = tok[1]
         if model not in _MODELS:
             raise SceneFormatError(path, f"line {no}: unknown camera model {model!r}")
@@ -117,9 +130,7 @@ def _read_cameras_txt(
             raise SceneFormatError(
                 path, f"line {no}: CAMERA_ID, WIDTH and HEIGHT must be integers"
             ) from None
-        params = parse_numbers(tok[4:], path, f"line {no} ({model} params)", count=n)
-        if not all(math.isfinite(v) for v in params):
-            raise SceneFormatError(path, f"line {no}: non-finite camera parameter")
+        params = _finite_numbers(tok[4:], path, no, f"{model} params", "camera parameter", count=n)
         if model in _FISHEYE and not ignore_distortion:
             raise SceneFormatError(
                 path, f"line {no}: fisheye model {model} is not a pinhole camera (undistort first)"
@@ -159,14 +170,8 @@ def _read_images_txt(path: Path) -> list[tuple[int, str, np.ndarray, int, list[i
             i += 1
             continue
         if len(tok) < 10:
-            raise SceneFormatError(
-                path,
-                f"line {no}: expected 'IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME', "
-                f"got {len(tok)} tokens",
-            )
-        v = parse_numbers(tok[1:8], path, f"line {no} (pose)", count=7)
-        if not all(math.isfinite(x) for x in v):
-            raise SceneFormatError(path, f"line {no}: non-finite pose")
+            raise _layout_error(path, no, "IMAGE_ID QW QX QY QZ TX TY TZ CAMERA_ID NAME", tok)
+        v = _finite_numbers(tok[1:8], path, no, "pose", "pose", count=7)
         if math.sqrt(sum(x * x for x in v[:4])) < 1e-12:
             raise SceneFormatError(path, f"line {no}: zero quaternion")
         try:
@@ -204,14 +209,9 @@ def _read_points_txt(path: Path) -> tuple[np.ndarray, list[set[int]]]:
         if not tok:
             continue
         if len(tok) < 8 or (len(tok) - 8) % 2:
-            raise SceneFormatError(
-                path,
-                f"line {no}: expected 'POINT3D_ID X Y Z R G B ERROR (IMAGE_ID POINT2D_IDX)...', "
-                f"got {len(tok)} tokens",
-            )
-        p = parse_numbers(tok[1:4], path, f"line {no} (XYZ)", count=3)
-        if not all(math.isfinite(x) for x in p):
-            raise SceneFormatError(path, f"line {no}: non-finite point")
+            layout = "POINT3D_ID X Y Z R G B ERROR (IMAGE_ID POINT2D_IDX)..."
+            raise _layout_error(path, no, layout, tok)
+        p = _finite_numbers(tok[1:4], path, no, "XYZ", "point", count=3)
         try:
             tracks.append({int(t) for t in tok[8::2]})
         except ValueError:
