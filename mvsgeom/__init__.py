@@ -29,7 +29,7 @@ from .core.camera import look_at, pixel_rays, relative_pose, scale_intrinsics
 from .core.align import Similarity, similarity_align
 from .core.classical import NAIVE_ZNCC, classical_mvs
 from .core.consistency import geometric_cost_volume, geometric_error, photometric_error
-from .core.disparity import depth_to_disparity, usable, valid_planes
+from .core.disparity import depth_to_disparity, disparity_to_depth, usable, valid_planes
 from .core.fusion import FUSION_PRESETS, FusedCloud, fuse_depth_maps
 from .core.hull import visual_hull
 from .core.metrics import METRIC_NAMES, depth_metrics
@@ -69,6 +69,7 @@ __all__ = [
     "SceneBatch",
     "collate_scenes",
     "depth_to_disparity",
+    "disparity_to_depth",
     "usable",
     "valid_planes",
     "relative_pose",

@@ -11,7 +11,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 import mvsgeom
-from mvsgeom import check_choice
+from mvsgeom import check_choice, disparity_to_depth
 from mvsgeom.core.checks import check_floating
 from atvsnet.nn.aggregation import AttentionalAggregation
 from atvsnet.nn.config import MULTIPLE, STRIDE, ATVSNetConfig
@@ -232,12 +232,6 @@ class ATVSNet(nn.Module):
         the disparity ``(B, 1, H, W)`` and the probability ``(B, D, H, W)``."""
         logits = F.interpolate(logits.float(), size=size, mode="bilinear", align_corners=False)
         return mvsgeom.expected_disparity(logits, planes, return_probability=True)
-
-
-def disparity_to_depth(disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Depth ``1 / d`` where the disparity is usable (else 0) and the mask: mvsgeom's safe
-    inverse (``mvsgeom.depth_to_disparity``), which is its own inverse."""
-    return mvsgeom.depth_to_disparity(disparity)
 
 
 def _to_dtype(param, *tensors: torch.Tensor) -> tuple[torch.Tensor, ...]:

@@ -22,7 +22,7 @@ import torch
 from torch.utils.data import Dataset, IterableDataset, get_worker_info
 
 from atvsnet.nn.config import MULTIPLE
-from atvsnet.nn.model import disparity_to_depth
+from mvsgeom import disparity_to_depth
 from mvsgeom import (
     PLANE_PROTOCOLS,
     Scene,

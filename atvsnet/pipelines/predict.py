@@ -13,7 +13,8 @@ from tqdm.auto import tqdm
 
 from atvsnet.pipelines.data import SceneDataset, collate, network_size
 from atvsnet.nn.config import STRIDE, ATVSNetConfig
-from atvsnet.nn.model import ATVSNet, disparity_to_depth
+from atvsnet.nn.model import ATVSNet
+from mvsgeom import disparity_to_depth
 from atvsnet.pipelines.precision import autocast
 from atvsnet.pipelines.rundir import write_json
 from mvsgeom import Scene, resize_scene, with_plane_range

@@ -20,7 +20,7 @@ import torch
 from tqdm.auto import tqdm
 
 import mvsgeom
-from atvsnet.nn.model import disparity_to_depth
+from mvsgeom import disparity_to_depth
 from atvsnet.pipelines import adapt
 from atvsnet.pipelines.checkpoint import checkpoint_name, load_checkpoint, model_from_checkpoint
 from atvsnet.pipelines.distributed import DistContext, setup, teardown

@@ -62,3 +62,18 @@ def depth_to_disparity(values: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor
         torch.zeros_like(values),
     )
     return inverse, valid
+
+
+def disparity_to_depth(disparity: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Depth ``1 / disparity`` where usable, else 0, and the mask: :func:`depth_to_disparity`
+    (the inverse is its own inverse) under the name that says what comes out.
+
+    Shapes:
+        ``disparity (...)`` floating -> ``depth (...)``, ``valid (...)`` bool.
+
+    Example:
+        >>> depth, valid = disparity_to_depth(torch.tensor([0.5, 0.0, 4.0]))
+        >>> depth.tolist(), valid.tolist()
+        ([2.0, 0.0, 0.25], [True, False, True])
+    """
+    return depth_to_disparity(disparity)
