@@ -129,8 +129,10 @@ def speed(rounds: int) -> None:
     for label, kw in (("classical (default, 1/2 res)", {}), ("naive floor", NAIVE_ZNCC)):
         disp, _ = classical_mvs(*args, **kw)
         err = (disp - gt).abs() / step
+        within = float((err < 1).float().mean())
         print(
-            f"  {label:30s} {t[label]:6.2f} s   within 1 plane {float((err < 1).float().mean()):.4f}, mean error {float(err.mean()):.3f} planes"
+            f"  {label:30s} {t[label]:6.2f} s   within 1 plane {within:.4f}, "
+            f"mean error {float(err.mean()):.3f} planes"
         )
     print(f"  classical / naive time = {t['classical (default, 1/2 res)'] / t['naive floor']:.2f}")
 
