@@ -204,21 +204,11 @@ def test_distorted_photos_with_exif_focal_one_scene(tmp_path):
     _check(_case(tmp_path, seed=3, size=(240, 320), exif=True))
 
 
-# Measured (docs/reconstruct.md): seed 5 at 240x320 with a focal prior (EXIF, or --intrinsics held fixed)
-# registers every view with the focal within 0.22 % but camera rotations scattered by 0.12 degrees (0.01
-# without the prior), and the fused accuracy is 0.59 / 0.58; strict, so a fix shows up as XPASS.
-_PRIOR_SCATTER = pytest.mark.xfail(
-    strict=True,
-    reason="seed 5, 240x320, with a focal prior: rotations scattered "
-    "by SfM, accuracy 0.59 (measured)",
-)
+# Seed 5 at 240x320 with a focal prior had camera rotations scattered by 0.11 degrees and accuracy 0.59, and
+# seed 8 with --intrinsics F found k1 -0.1108, while SfM ran on the 320-px photos themselves; on copies
+# enlarged to >= 640 px (sfm.SFM_MIN_SIDE) every case passes (docs/reconstruct.md)
 _CASES = [
-    pytest.param(
-        seed,
-        size,
-        exif,
-        marks=[_PRIOR_SCATTER] if (seed, size, exif) == (5, (240, 320), True) else [],
-    )
+    (seed, size, exif)
     for seed in (3, 5, 8)
     for size in ((240, 320), (360, 480))
     for exif in (True, False)
@@ -234,11 +224,7 @@ def test_distorted_photos_recover_focal_and_cloud(tmp_path, seed, size, exif):
 @pytest.mark.slow
 @pytest.mark.parametrize(
     "seed",
-    [
-        3,
-        pytest.param(5, marks=_PRIOR_SCATTER),
-        pytest.param(8, marks=pytest.mark.xfail(strict=True, reason="k1 found -0.1108 (measured)")),
-    ],
+    [3, 5, 8],
 )
 def test_distorted_photos_with_known_focal_held_fixed(tmp_path, seed):
     """``--intrinsics F``: the focal given in pixels is held fixed (and reported so); k1 is still estimated."""

@@ -4,7 +4,8 @@ the ``scene/`` folder in MVSNet layout that ``atvsnet reconstruct`` builds from 
 * :func:`sfm_cameras`: pycolmap (the optional extra ``sfm``) on the readable photos
   (:func:`mvsgeom.io.photos.scan_photos`): SIFT features with one camera per physical camera
   (EXIF make, model and image size), a lens model with distortion (``camera_model``, default
-  ``SIMPLE_RADIAL``), the focal prior from EXIF where present (or ``intrinsics``), exhaustive
+  ``SIMPLE_RADIAL``), the focal prior from EXIF where present (or ``intrinsics``), photos smaller
+  than ``SFM_MIN_SIDE`` enlarged by a whole factor for SfM (the cameras scaled back), exhaustive
   matching for up to ``EXHAUSTIVE_MAX`` photos, sequential matching above, incremental mapping
   (the model with most registered images), undistortion to pinhole. COLMAP's log goes to
   ``work/colmap.log``; what was asked and what came out is in ``work/sfm.json``, and a rerun with
@@ -71,11 +72,15 @@ RECONSTRUCT_PLANES = 96  # D of a reconstruction (its scene's cams and depth map
 CAMERA_MODELS = ("auto", "SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "RADIAL", "OPENCV")
 _SINGLE_FOCAL = {"SIMPLE_PINHOLE", "SIMPLE_RADIAL", "RADIAL"}
 _EXTRA_PARAMS = {"SIMPLE_PINHOLE": 0, "PINHOLE": 0, "SIMPLE_RADIAL": 1, "RADIAL": 2, "OPENCV": 4}
-_RECORD_VERSION = 2  # bump when the SfM recipe changes, so older work folders are redone
+_RECORD_VERSION = 3  # bump when the SfM recipe changes, so older work folders are redone
 #: photos whose longer side is at most this many pixels get SIFT's peak threshold SMALL_PHOTO_PEAK_THRESHOLD
 #: instead of COLMAP's 0.0067: about twice the features, and with them the focal length (docs/reconstruct.md)
 SMALL_PHOTO_SIDE = 1600
 SMALL_PHOTO_PEAK_THRESHOLD = 0.002
+#: photos whose longer side is below this many pixels are matched and mapped on copies enlarged by the
+#: smallest whole factor that reaches it (``work/images``; the cameras are scaled back after mapping): on
+#: 320-px photos the rotations scattered (0.11 degrees with a focal prior), on 640-px copies not (docs/reconstruct.md)
+SFM_MIN_SIDE = 640
 #: a principal point further than this share of the size off a photo's centre, which a 90-degree turn of the
 #: photo would bring to within half of it, means photos turned from the ones the cameras were made for
 ROTATED_OFF_CENTRE = 0.1
@@ -295,7 +300,7 @@ def _database_summary(db: Path, names: list[str]) -> str:
 
 
 def _clear(work: Path) -> None:
-    for sub in ("database.db", "sparse", "best", "dense", "dense.tmp", "sfm.json"):
+    for sub in ("database.db", "images", "sparse", "best", "dense", "dense.tmp", "sfm.json"):
         p = work / sub
         if p.is_dir():
             shutil.rmtree(p)
@@ -318,9 +323,11 @@ def sfm_cameras(
 ) -> Path:
     """Structure from motion on a folder of photos; returns the undistorted model folder.
 
-    Writes ``work/database.db``, ``work/sparse/`` (every model), ``work/best/`` (binary, the
-    model with most registered images), ``work/dense/`` (``images/`` undistorted to pinhole,
-    ``sparse/`` binary), ``work/colmap.log`` (COLMAP's log; ``verbose=True`` prints it instead) and
+    Writes ``work/database.db``, ``work/images/`` (photos with a longer side under
+    :data:`SFM_MIN_SIDE`, enlarged for SfM), ``work/sparse/`` (every model, at the enlarged size),
+    ``work/best/`` (binary, the model with most registered images, at the photos' size),
+    ``work/dense/`` (``images/`` undistorted to pinhole, ``sparse/`` binary), ``work/colmap.log``
+    (COLMAP's log; ``verbose=True`` prints it instead) and
     ``work/sfm.json`` (``inputs``: the photos' SHA-256 and the settings; ``cameras``: each camera's
     model, parameters, focal prior and whether it was held fixed). A rerun with the same inputs
     reuses the model; with other photos or settings it starts again.
@@ -359,7 +366,13 @@ def sfm_cameras(
     model = _lens_model(camera_model, intr)
     fixed = intr["kind"] in ("focal", "K") if refine_intrinsics is None else not refine_intrinsics
     record = _inputs_record(
-        photos, names, camera_model=model, intrinsics=intr, fixed=fixed, seed=seed
+        photos,
+        names,
+        camera_model=model,
+        intrinsics=intr,
+        fixed=fixed,
+        seed=seed,
+        sfm_min_side=SFM_MIN_SIDE,
     )
     dense = work / "dense"
     done = work / "sfm.json"
@@ -378,13 +391,15 @@ def sfm_cameras(
     log = work / "colmap.log"
     db = work / "database.db"
     pycolmap.set_random_seed(seed)
+    factor = _sfm_factor(groups)
     steps = ["features", "matching", "mapping", "undistortion"]
     bar = tqdm(total=len(steps), desc="structure from motion", unit="step", disable=not progress)
     with bar:
         bar.set_postfix_str(steps[0])
+        sfm_photos = _enlarged_photos(photos, names, work / "images", factor)
         with colmap_log(log, verbose=verbose):
             for g in groups:
-                _extract(pycolmap, db, photos, g, model, intr, num_threads)
+                _extract(pycolmap, db, sfm_photos, g, model, intr, num_threads, factor)
         bar.update()
         bar.set_postfix_str(steps[1])
         with colmap_log(log, verbose=verbose):
@@ -395,7 +410,7 @@ def sfm_cameras(
             models = _map(
                 pycolmap,
                 db,
-                photos,
+                sfm_photos,
                 work / "sparse",
                 fixed=fixed,
                 num_threads=num_threads,
@@ -408,6 +423,7 @@ def sfm_cameras(
                 f"too little overlap or texture? COLMAP's log: {log}"
             )
         best = max(models.values(), key=lambda r: r.num_reg_images())
+        _shrink_model(best, factor)
         best_dir = work / "best"
         best_dir.mkdir(exist_ok=True)
         best.write(best_dir)
@@ -426,6 +442,49 @@ def sfm_cameras(
     return dense
 
 
+def _sfm_factor(groups: list[dict[str, Any]]) -> int:
+    """The whole factor by which SfM enlarges the photos: the smallest that brings the smallest
+    camera's longer side to :data:`SFM_MIN_SIDE` (1: photos that large already)."""
+    side = min(max(g["width"], g["height"]) for g in groups)
+    return max(1, -(-SFM_MIN_SIDE // side))
+
+
+def _enlarged_photos(photos: Path, names: list[str], out: Path, factor: int) -> Path:
+    """``out`` with each photo enlarged ``factor`` times (bicubic, JPEG quality 100 without chroma
+    subsampling, or PNG), under the same names; ``photos`` itself for ``factor`` 1."""
+    from PIL import Image
+
+    if factor == 1:
+        return photos
+    out.mkdir(parents=True, exist_ok=True)
+    for n in names:
+        with Image.open(photos / n) as im:
+            big = im.convert("RGB").resize(
+                (im.width * factor, im.height * factor), Image.Resampling.BICUBIC
+            )
+        kw = (
+            {"quality": 100, "subsampling": 0}
+            if Path(n).suffix.lower() in (".jpg", ".jpeg")
+            else {}
+        )
+        (out / n).parent.mkdir(parents=True, exist_ok=True)
+        big.save(out / n, **kw)
+    return out
+
+
+def _shrink_model(rec, factor: int) -> None:
+    """Cameras and 2-D points of a model mapped on photos enlarged ``factor`` times, brought back to the
+    photos' pixels (COLMAP's pixel corners scale exactly; the radial parameters are normalised, so only
+    the focal length and the principal point change)."""
+    if factor == 1:
+        return
+    for cam in rec.cameras.values():
+        cam.rescale(cam.width // factor, cam.height // factor)
+    for im in rec.images.values():
+        for p in im.points2D:
+            p.xy = p.xy / factor
+
+
 def _shorten(names: list[str]) -> str:
     return (
         ", ".join(names)
@@ -442,13 +501,22 @@ def _extract(
     model: str,
     intr: dict[str, Any],
     num_threads: int,
+    factor: int = 1,
 ) -> None:
-    """SIFT features of one physical camera's photos, as one COLMAP camera with its prior (small photos:
-    a lower peak threshold, :data:`SMALL_PHOTO_SIDE`)."""
+    """SIFT features of one physical camera's photos (in ``photos``, enlarged ``factor`` times), as one
+    COLMAP camera with its prior (small photos: a lower peak threshold, :data:`SMALL_PHOTO_SIDE`)."""
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = model
+    f, K = group["focal_prior"], intr["K"]
+    if (
+        factor != 1
+    ):  # COLMAP's pixel corners scale exactly: ours (centres) as (c + 0.5) factor - 0.5
+        f = None if f is None else f * factor
+        K = None if K is None else [[v * factor for v in K[0]], [v * factor for v in K[1]], K[2]]
+        if K is not None:
+            K[0][2], K[1][2] = K[0][2] + 0.5 * (factor - 1), K[1][2] + 0.5 * (factor - 1)
     reader.camera_params = _colmap_params(
-        model, group["width"], group["height"], group["focal_prior"], intr["K"]
+        model, group["width"] * factor, group["height"] * factor, f, K
     )
     extraction = pycolmap.FeatureExtractionOptions()
     extraction.num_threads = num_threads
