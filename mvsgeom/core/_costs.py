@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 
 from ._sampling import sample
+from .disparity import valid_planes
 from .projection import project_planes, ray_terms
 
 
@@ -76,7 +77,7 @@ class GreySweep:
         H, W = self.size
         d = planes.shape[0]
         planes = planes.to(self.Au.dtype)[None]
-        usable = torch.isfinite(planes) & (planes >= 0)
+        usable = valid_planes(planes)
         xy, front = project_planes(self.Au, self.b, planes, usable)
         out, valid = sample(
             self.src,

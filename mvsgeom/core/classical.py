@@ -57,6 +57,7 @@ from .checks import (
 )
 from .camera import relative_pose, scale_intrinsics
 from .consistency import geometric_error
+from .disparity import valid_planes
 
 __all__ = ["classical_mvs", "NAIVE_ZNCC"]
 
@@ -240,7 +241,7 @@ def classical_mvs(
 
 
 def _check_planes(planes: torch.Tensor) -> None:
-    if not torch.isfinite(planes).all() or (planes < 0).any():
+    if not bool(valid_planes(planes).all()):
         raise ValueError("planes: expected finite disparities >= 0")
     if planes.numel() > 1:
         step = planes[1:] - planes[:-1]
