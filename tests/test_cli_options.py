@@ -122,10 +122,13 @@ def test_a_refused_run_lock_still_tears_down_and_leaves_no_folder(tmp_path, monk
 
 
 def test_no_depth_is_computed_by_a_function_named_depth_to_disparity():
-    """Depth from a disparity goes through ``disparity_to_depth`` (the honest name), whose body
-    is the one call of mvsgeom's self-inverse ``depth_to_disparity`` on a disparity."""
+    """Depth from a disparity goes through ``mvsgeom.disparity_to_depth`` (the honest name), whose
+    body is the one call of the self-inverse ``depth_to_disparity`` on a disparity."""
+    calls = r"depth_to_disparity\((disparity|view\.disparity)"
     source = "\n".join(p.read_text() for p in (ROOT / "atvsnet").rglob("*.py"))
-    assert len(re.findall(r"depth_to_disparity\((disparity|view\.disparity)", source)) == 1
+    assert re.findall(calls, source) == []
+    library = "\n".join(p.read_text() for p in (ROOT / "mvsgeom").rglob("*.py"))
+    assert len(re.findall(calls, library)) == 1 and "def disparity_to_depth(" in library
 
 
 def test_reconstruct_precision_reaches_the_network_and_the_maps_record(tmp_path, monkeypatch):
