@@ -373,9 +373,9 @@ class AdaptOptions(PredictOptions):
         least=2,
     )
     pseudo_weight: float = _opt(
-        0.0,
+        1.0,
         "weight of the pseudo-label term (the scene's own classical_mvs depth where its "
-        "consistency check keeps it); 0: off",
+        "consistency check keeps it); 0: off (1 was the better on the dev split, docs/training.md)",
         least=0,
     )
 
