@@ -112,7 +112,7 @@ class Options:
 
 
 _PRECISION = (
-    "the network's precision: auto (bf16 autocast on CUDA and on CPUs with bf16 units, else fp32), "
+    "the network's precision: auto (bf16 autocast on CUDA and on CPUs with AMX-BF16 units, else fp32), "
     "fp32, bf16, fp16 (CUDA only); geometry, soft-argmax, losses and metrics stay float32"
 )
 _PLANES = (
