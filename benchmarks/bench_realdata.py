@@ -87,6 +87,8 @@ from mvsgeom import planes_from_range, select_nearest, with_plane_range
 from mvsgeom.io import read_hololens_cameras, read_middlebury_motorcycle, read_scene
 
 ROOT = Path(__file__).resolve().parents[1]
+# the shared real data (../shared/data beside the repository, or $MVSGEOM_SHARED/data)
+DATA = Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared")) / "data"
 METHODS = ("shipped", "adapted", "previous", "untrained", "median", "classical", "classical+check")
 SYNTHETIC_SPLIT = {
     "natural_textures": 0.0
@@ -346,16 +348,12 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--demon-pairs",
         type=Path,
-        default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared"))
-        / "data"
-        / "demon-pairs",
+        default=DATA / "demon-pairs",
     )
     ap.add_argument(
         "--hololens",
         type=Path,
-        default=Path(os.environ.get("MVSGEOM_SHARED", ROOT.parent / "shared"))
-        / "data"
-        / "hololens-000",
+        default=DATA / "hololens-000",
     )
     ap.add_argument(
         "--every",
