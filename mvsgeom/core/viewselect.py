@@ -177,10 +177,25 @@ def select_sources(
 # scores and depth ranges from sparse points
 
 
-def _angle_weight(theta: torch.Tensor, theta0: float, sigma1: float, sigma2: float) -> torch.Tensor:
-    """``G(theta)`` of the module docstring (degrees in, weights in (0, 1])."""
+def score_views(
+    cos: torch.Tensor, seen: torch.Tensor, theta0: float, sigma1: float, sigma2: float
+) -> torch.Tensor:
+    """The scores of the views of one reference: per view, the sum of ``G(theta)`` (module
+    docstring) over the points it sees.
+
+    Args:
+        cos: ``(V, P)`` cosine of the angle ``theta`` at each point between the rays to the
+            reference's and the view's centre.
+        seen: ``(V, P)`` bool, the points that count for each view.
+        theta0, sigma1, sigma2: ``G``'s best angle and its widths below / above, degrees.
+
+    Returns:
+        ``(V,)`` scores.
+    """
+    theta = torch.rad2deg(torch.arccos(cos))
     sigma = torch.where(theta <= theta0, theta.new_tensor(sigma1), theta.new_tensor(sigma2))
-    return torch.exp(-((theta - theta0) ** 2) / (2 * sigma**2))
+    g = torch.exp(-((theta - theta0) ** 2) / (2 * sigma**2))  # in (0, 1]
+    return torch.where(seen, g, torch.zeros_like(g)).sum(-1)
 
 
 def view_selection_scores(
@@ -237,9 +252,7 @@ def view_selection_scores(
     scores = points.new_zeros(V, V)
     for i in range(V):  # O(V^2 P) time, O(V P) memory
         cos = (unit[i : i + 1] * unit).sum(-1).clamp(-1, 1)  # (V, P)
-        g = _angle_weight(torch.rad2deg(torch.arccos(cos)), theta0, sigma1, sigma2)
-        both = ok[i : i + 1] & ok
-        scores[i] = torch.where(both, g, torch.zeros_like(g)).sum(-1)
+        scores[i] = score_views(cos, ok[i : i + 1] & ok, theta0, sigma1, sigma2)
     scores.fill_diagonal_(0)
     return scores
 
@@ -324,8 +337,7 @@ def view_selection_scores_from_depth(
         seen = inside & agree
         a, b = centers[:, None, :] - points[None], centers[i][None, None, :] - points[None]
         cos = ((a * b).sum(-1) / (a.norm(dim=-1) * b.norm(dim=-1)).clamp_min(1e-12)).clamp(-1, 1)
-        g = _angle_weight(torch.rad2deg(torch.arccos(cos)), theta0, sigma1, sigma2)
-        scores[i] = torch.where(seen, g, torch.zeros_like(g)).sum(-1)
+        scores[i] = score_views(cos, seen, theta0, sigma1, sigma2)
     scores.fill_diagonal_(0)
     return scores
 
