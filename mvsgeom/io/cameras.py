@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import torch
 
 from ..core.camera import scale_intrinsics
 from ..core.scene import Scene
+from ._common import read_images
 
 __all__ = ["SceneCameras", "rescale_file_intrinsics", "select_scene"]
 
@@ -82,3 +84,25 @@ def select_scene(
         pair_scores=None if ps is None else ps[sel][:, sel],
         source=None if source is None else str(source),
     )
+
+
+def read_scene_views(
+    cams: SceneCameras,
+    idx: Sequence[int],
+    image_folder: Path,
+    depth: Callable[[list[str], tuple[int, int]], torch.Tensor | None] | None = None,
+    *,
+    dtype: torch.dtype,
+    source: object = None,
+) -> Scene:
+    """The :class:`Scene` of the views ``idx`` of ``cams`` (file order positions, as
+    :func:`resolve_views` gives them): a reader's last step once it has the cameras.
+
+    The images are ``image_folder/<name>.*`` (:func:`read_images`), the depth maps
+    ``depth(names, size)`` (``size`` the images' ``(H, W)``; ``None``, or a ``depth`` that
+    returns ``None``: no depth), the cameras and ``source`` those of :func:`select_scene`.
+    """
+    names = [cams.names[i] for i in idx]
+    images = read_images(image_folder, names, dtype=dtype)
+    maps = None if depth is None else depth(names, tuple(images.shape[-2:]))
+    return select_scene(cams, idx, images, depth=maps, source=source)

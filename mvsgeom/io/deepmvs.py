@@ -19,9 +19,8 @@ import torch
 
 from ..core.scene import Scene
 from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose
-from ._common import read_depth_maps, read_images, require_dir, require_extra, require_file
-from ._common import resolve_views
-from .cameras import SceneCameras, select_scene
+from ._common import read_depth_maps, require_dir, require_extra, require_file, resolve_views
+from .cameras import SceneCameras, read_scene_views
 
 __all__ = [
     "read_exr",
@@ -193,10 +192,10 @@ def read_deepmvs(
     root = require_dir(path, "DeepMVS sequence folder")
     cams = read_deepmvs_cameras(root, dtype=dtype)
     idx = resolve_views(cams.names, views, root)
-    names = [cams.names[i] for i in idx]
-    images = read_images(root / "images", names, dtype=dtype)
-    depth = None
-    if load_depth and (root / "depths").is_dir():
-        size = tuple(images.shape[-2:])
-        depth = read_depth_maps(root / "depths", names, ".exr", read_exr, size, dtype=dtype)
-    return select_scene(cams, idx, images, depth=depth, source=root)
+
+    def depth(names: list[str], size: tuple[int, int]) -> torch.Tensor | None:
+        if not (load_depth and (root / "depths").is_dir()):
+            return None
+        return read_depth_maps(root / "depths", names, ".exr", read_exr, size, dtype=dtype)
+
+    return read_scene_views(cams, idx, root / "images", depth, dtype=dtype, source=root)

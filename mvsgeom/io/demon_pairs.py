@@ -17,9 +17,9 @@ import numpy as np
 import torch
 
 from ..core.scene import Scene
-from ._common import PathLike, SceneFormatError, as_tensor, load_npy, read_depth_maps, read_images
+from ._common import PathLike, SceneFormatError, as_tensor, load_npy, read_depth_maps
 from ._common import read_intrinsics_file, read_pose_lines, require_dir, resolve_views
-from .cameras import SceneCameras, select_scene
+from .cameras import SceneCameras, read_scene_views
 
 __all__ = ["read_demon_pairs_cameras", "read_demon_pairs", "is_demon_pairs"]
 
@@ -73,14 +73,15 @@ def read_demon_pairs(
     root = require_dir(path, "demon-pairs folder")
     cams = read_demon_pairs_cameras(root, dtype=dtype)
     idx = resolve_views(cams.names, views, root)
-    names = [cams.names[i] for i in idx]
-    images = read_images(root, names, dtype=dtype)
-    size = tuple(images.shape[-2:])
-    depth = None
-    if load_depth:
-        read = partial(_read_depth, size=size)
-        depth = read_depth_maps(root, names, ".npy", read, size, dtype=dtype)
-    return select_scene(cams, idx, images, depth=depth, source=root)
+
+    def depth(names: list[str], size: tuple[int, int]) -> torch.Tensor | None:
+        if not load_depth:
+            return None
+        return read_depth_maps(
+            root, names, ".npy", partial(_read_depth, size=size), size, dtype=dtype
+        )
+
+    return read_scene_views(cams, idx, root, depth, dtype=dtype, source=root)
 
 
 def _read_depth(f: Path, size: tuple[int, int]) -> np.ndarray:

@@ -32,9 +32,9 @@ import torch
 
 from ..core.scene import Scene
 from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose
-from ._common import parse_numbers, read_depth_maps, read_images, read_text_lines, require_dir
+from ._common import parse_numbers, read_depth_maps, read_text_lines, require_dir
 from ._common import resolve_views, write_png
-from .cameras import SceneCameras, rescale_file_intrinsics, select_scene
+from .cameras import SceneCameras, read_scene_views, rescale_file_intrinsics
 from .pfm import read_pfm, write_pfm
 
 __all__ = [
@@ -449,15 +449,15 @@ def read_mvsnet(
         dtype=dtype,
     )
     idx = resolve_views(cams.names, views, root)
-    names = [cams.names[i] for i in idx]
-    images = read_images(_image_dir(root, image_dir), names, dtype=dtype)
-    depth = None
-    if load_depth and (root / "depths").is_dir():
-        size = tuple(images.shape[-2:])
-        depth = read_depth_maps(
+
+    def depth(names: list[str], size: tuple[int, int]) -> torch.Tensor | None:
+        if not (load_depth and (root / "depths").is_dir()):
+            return None
+        return read_depth_maps(
             root / "depths", names, ".pfm", read_pfm, size, dtype=dtype, resample=depth_resample
         )
-    return select_scene(cams, idx, images, depth=depth, source=root)
+
+    return read_scene_views(cams, idx, _image_dir(root, image_dir), depth, dtype=dtype, source=root)
 
 
 def write_mvsnet(

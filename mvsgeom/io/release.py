@@ -23,8 +23,8 @@ import torch
 
 from ..core.scene import Scene
 from ._common import PathLike, SceneFormatError, as_tensor, check_intrinsics, check_pose, load_npy
-from ._common import read_depth_maps, read_images, require_dir, resolve_views
-from .cameras import SceneCameras, rescale_file_intrinsics, select_scene
+from ._common import read_depth_maps, require_dir, resolve_views
+from .cameras import SceneCameras, read_scene_views, rescale_file_intrinsics
 
 __all__ = [
     "read_release_cam",
@@ -136,14 +136,14 @@ def read_release(
         dtype=dtype,
     )
     idx = resolve_views(cams.names, views, root)
-    names = [cams.names[i] for i in idx]
-    images = read_images(root, names, dtype=dtype)
-    size = tuple(images.shape[-2:])
-    depth = None
-    if load_depth and any((root / f"{n}_gt.npy").exists() for n in names):
+
+    def depth(names: list[str], size: tuple[int, int]) -> torch.Tensor | None:
+        if not (load_depth and any((root / f"{n}_gt.npy").exists() for n in names)):
+            return None
         read = partial(_read_depth, size=size)
-        depth = read_depth_maps(root, names, "_gt.npy", read, size, dtype=dtype)
-    return select_scene(cams, idx, images, depth=depth, source=root)
+        return read_depth_maps(root, names, "_gt.npy", read, size, dtype=dtype)
+
+    return read_scene_views(cams, idx, root, depth, dtype=dtype, source=root)
 
 
 def _read_depth(f: Path, size: tuple[int, int]) -> np.ndarray:
