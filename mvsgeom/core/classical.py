@@ -185,20 +185,30 @@ def classical_mvs(
     if C not in (1, 3):
         raise ShapeError(f"images: expected 1 or 3 channels, got shape {tuple(images.shape)}")
     _check_planes(planes)
-    _check_options(
-        scale,
-        window,
-        best_k,
-        aggregation,
-        paths,
-        median,
-        chunk,
-        p1,
-        p2,
-        box_radius,
-        consistency_tol,
-        dtype,
-    )
+    if not isinstance(scale, (int, float)) or not 0 < scale <= 1:
+        raise ValueError(f"scale: expected a number in (0, 1], got {scale!r}")
+    if not isinstance(window, int) or window < 1 or window % 2 == 0:
+        raise ValueError(f"window: expected an odd int >= 1, got {window!r}")
+    if (
+        best_k is not None
+        and best_k != "all"
+        and (isinstance(best_k, bool) or not isinstance(best_k, int) or best_k < 1)
+    ):
+        raise ValueError(f"best_k: expected None, 'all' or an int >= 1, got {best_k!r}")
+    check_choice("aggregation", aggregation, ("sgm", "box", "none"))
+    check_choice("paths", paths, (4, 8))
+    if not isinstance(median, int) or median < 0 or (median > 1 and median % 2 == 0):
+        raise ValueError(f"median: expected 0, 1 or an odd int, got {median!r}")
+    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
+        raise ValueError(f"chunk: expected None or a positive int, got {chunk!r}")
+    if dtype not in (None, torch.float32, torch.float64):
+        raise ValueError(f"dtype: expected None, torch.float32 or torch.float64, got {dtype!r}")
+    if not (p1 >= 0 and p2 >= p1):
+        raise ValueError(f"p1, p2: expected 0 <= p1 <= p2, got {p1!r}, {p2!r}")
+    if not isinstance(box_radius, int) or box_radius < 0:
+        raise ValueError(f"box_radius: expected an int >= 0, got {box_radius!r}")
+    if not consistency_tol > 0:
+        raise ValueError(f"consistency_tol: expected a number > 0, got {consistency_tol!r}")
     S = V - 1
     k = math.ceil(S / 2) if best_k is None else (S if best_k == "all" else min(best_k, S))
 
@@ -249,46 +259,6 @@ def _check_planes(planes: torch.Tensor) -> None:
             raise ValueError(
                 "planes: expected strictly increasing or strictly decreasing disparities"
             )
-
-
-def _check_options(
-    scale,
-    window,
-    best_k,
-    aggregation,
-    paths,
-    median,
-    chunk,
-    p1,
-    p2,
-    box_radius,
-    consistency_tol,
-    dtype=None,
-) -> None:
-    if not isinstance(scale, (int, float)) or not 0 < scale <= 1:
-        raise ValueError(f"scale: expected a number in (0, 1], got {scale!r}")
-    if not isinstance(window, int) or window < 1 or window % 2 == 0:
-        raise ValueError(f"window: expected an odd int >= 1, got {window!r}")
-    if (
-        best_k is not None
-        and best_k != "all"
-        and (isinstance(best_k, bool) or not isinstance(best_k, int) or best_k < 1)
-    ):
-        raise ValueError(f"best_k: expected None, 'all' or an int >= 1, got {best_k!r}")
-    check_choice("aggregation", aggregation, ("sgm", "box", "none"))
-    check_choice("paths", paths, (4, 8))
-    if not isinstance(median, int) or median < 0 or (median > 1 and median % 2 == 0):
-        raise ValueError(f"median: expected 0, 1 or an odd int, got {median!r}")
-    if chunk is not None and (isinstance(chunk, bool) or not isinstance(chunk, int) or chunk < 1):
-        raise ValueError(f"chunk: expected None or a positive int, got {chunk!r}")
-    if dtype not in (None, torch.float32, torch.float64):
-        raise ValueError(f"dtype: expected None, torch.float32 or torch.float64, got {dtype!r}")
-    if not (p1 >= 0 and p2 >= p1):
-        raise ValueError(f"p1, p2: expected 0 <= p1 <= p2, got {p1!r}, {p2!r}")
-    if not isinstance(box_radius, int) or box_radius < 0:
-        raise ValueError(f"box_radius: expected an int >= 0, got {box_radius!r}")
-    if not consistency_tol > 0:
-        raise ValueError(f"consistency_tol: expected a number > 0, got {consistency_tol!r}")
 
 
 def _grey(images: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
