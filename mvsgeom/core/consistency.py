@@ -141,6 +141,7 @@ def photometric_error(
     Raises:
         ValueError: for NaN/inf, singular or non-pinhole ``K_ref``/``K_src`` and a
             non-rigid ``src_T_ref``, naming the argument.
+        DTypeError: for ``ref`` and ``src`` of different dtypes.
 
     Example:
         >>> K = torch.tensor([[[40.0, 0, 15.5], [0, 40.0, 11.5], [0, 0, 1]]])
