@@ -647,11 +647,7 @@ def _colmap_cameras(
         (im for im in rec.images.values() if im.has_pose and (image_dir / im.name).is_file()),
         key=lambda im: im.name,
     )
-    if len(images) < 2:
-        raise ValueError(
-            f"COLMAP model {model}: {len(images)} registered image(s) with a readable photo; "
-            f"need at least 2"
-        )
+    _need_two(len(images), f"COLMAP model {model}", "registered image(s) with a readable photo")
     Ks, Ts = [], []
     for im in images:
         cam = im.camera
@@ -695,6 +691,21 @@ def _photo_size(path: Path) -> tuple[int, int]:
 def _keep_readable(paths: list[Path]) -> dict[str, str]:
     """Name -> why, for the ``paths`` that are not usable photos."""
     return {str(p): why for p in paths if (why := check_photo(p)) is not None}
+
+
+def _listed(skipped: dict[str, str]) -> str:
+    """``path: why; ...`` of :func:`_keep_readable`'s result ("" for none)."""
+    return "; ".join(f"{p}: {w}" for p, w in skipped.items())
+
+
+def _need_two(
+    count: int, where: str, what: str = "view(s) with a readable photo", skipped: str | None = None
+) -> None:
+    """Refuse a camera set of ``count < 2`` ``what``, the message naming ``where`` (the model or the
+    ``--cameras`` folder) and, when given, the ``skipped`` photos."""
+    if count < 2:
+        tail = "" if skipped is None else f" (skipped: {skipped})"
+        raise ValueError(f"{where}: {count} {what}; need at least 2{tail}")
 
 
 def _matched_size(
@@ -750,11 +761,7 @@ def _mvsnet_cameras(root: Path, photos: Path) -> PhotoCameras:
         found[n] = cand[0]
     skipped = _keep_readable(list(found.values()))
     keep = [i for i, n in enumerate(cams.names) if str(found[n]) not in skipped]
-    if len(keep) < 2:
-        raise ValueError(
-            f"--cameras {root}: {len(keep)} view(s) with a readable photo; need at least 2 (skipped: "
-            f"{'; '.join(f'{p}: {w}' for p, w in skipped.items())})"
-        )
+    _need_two(len(keep), f"--cameras {root}", skipped=_listed(skipped))
     Ks, notes = [], []
     for i in keep:
         n = cams.names[i]
@@ -792,10 +799,7 @@ def _par_cameras(par: Path, photos: Path) -> PhotoCameras:
         paths.append(cand[0])
     skipped = _keep_readable(paths)
     keep = [i for i, p in enumerate(paths) if str(p) not in skipped]
-    if len(keep) < 2:
-        raise ValueError(
-            f"--cameras {par}: {len(keep)} view(s) with a readable photo; need at least 2"
-        )
+    _need_two(len(keep), f"--cameras {par}")
     for i in keep:
         _matched_size(cams.K[i], paths[i], None, f"--cameras {par}")
     return PhotoCameras(
@@ -835,11 +839,8 @@ def _checked_colmap_model(model: Path, photos: Path) -> tuple[list[str], dict[st
                 f"is {cam.width}x{cam.height}; give the photos the model was made from"
             )
         good.append(im.name)
-    if len(good) < 2:
-        raise ValueError(
-            f"--cameras {model}: {len(good)} registered image(s) with a readable photo in {photos}; "
-            f"need at least 2 (skipped: {'; '.join(f'{p}: {w}' for p, w in skipped.items()) or 'none'})"
-        )
+    what = f"registered image(s) with a readable photo in {photos}"
+    _need_two(len(good), f"--cameras {model}", what, skipped=_listed(skipped) or "none")
     return good, skipped
 
 
