@@ -18,7 +18,7 @@ from torch.utils.checkpoint import checkpoint
 from tqdm.auto import tqdm
 
 from atvsnet.pipelines.checkpoint import save_weights
-from atvsnet.pipelines.data import collate, network_size
+from atvsnet.pipelines.data import collate, network_size, pseudo_disparity
 from atvsnet.nn.freeze import train_only, unfreeze
 from atvsnet.nn.model import ATVSNet
 from atvsnet.pipelines.precision import autocast
@@ -26,8 +26,6 @@ from atvsnet.pipelines.predict import predict_folder
 from mvsgeom import (
     Scene,
     check_choice,
-    classical_mvs,
-    planes_from_range,
     resize_scene,
     select_nearest,
 )
@@ -43,9 +41,21 @@ __all__ = [
     "adapt_scene",
     "adapt_folder",
     "pseudo_disparity",
+    "STEPS",
+    "LR",
+    "ADAPT_VIEWS",
+    "PSEUDO_WEIGHT",
 ]
 
 TRAINABLE = ("all", "norm", "heads")
+# the defaults of adapt_scene, adapt_folder, `atvsnet adapt`, `predict --adapt` and
+# `reconstruct --adapt`, spelled here once: the step budget, Adam's rate, the views of an
+# adaptation sample (reference/source pairs: the memory grows with them) and the weight of the
+# pseudo-label term (1 beat 0 on the dev split, docs/training.md)
+STEPS = 50
+LR = 3e-4
+ADAPT_VIEWS = 2
+PSEUDO_WEIGHT = 1.0
 # the loss options adaptation starts from (``loss_options`` updates them): no geometric-consistency
 # term; with it, scenes the starting model gets right drift away (docs/training.md, "geometric term")
 ADAPT_LOSS = types.MappingProxyType({"geometric_weight": 0.0})
@@ -85,19 +95,6 @@ class AdaptDiverged(FloatingPointError):
     """Adaptation met a non-finite loss or weight; the model was restored to its last finite state."""
 
 
-def pseudo_disparity(sample: Scene, num_planes: int) -> torch.Tensor:
-    """``(1, 1, h, w)`` pseudo-label of ``sample``'s view 0: ``mvsgeom.classical_mvs`` with its
-    left-right consistency check against view 1, over the sample's plane range at the sample's
-    own size; 0 where the check rejects a pixel (no label there)."""
-    planes = planes_from_range(sample.disparity_range[0].double(), num_planes)[0].to(
-        sample.images.dtype
-    )
-    disparity, _ = classical_mvs(
-        sample.images, sample.K, sample.cam_T_world, planes, scale=1.0, consistency=True
-    )
-    return disparity.float()
-
-
 def _finite_state(model: nn.Module) -> bool:
     return bool(
         torch.stack(
@@ -134,19 +131,19 @@ def adapt_scene(
     model: ATVSNet,
     scene: Scene,
     *,
-    steps: int = 50,
+    steps: int = STEPS,
     max_seconds: float | None = None,
     views: int | None = None,
     size: tuple[int, int] | None = None,
     num_planes: int | None = None,
     protocol: str = "camera",
     trainable: str = "all",
-    lr: float = 3e-4,
+    lr: float = LR,
     loss_options: dict[str, Any] | None = None,
     outlier_percentile: float | None = None,
     prior_weight: float = 0.0,
-    pseudo_weight: float = 0.0,
-    precision: str = "fp32",
+    pseudo_weight: float = PSEUDO_WEIGHT,
+    precision: str = "auto",
     gradient_checkpointing: bool = True,
     device: torch.device | str = "cpu",
     progress: bool = True,
@@ -159,7 +156,7 @@ def adapt_scene(
 
     Args:
         steps, max_seconds: the budgets (None: no time budget; the step that crosses it finishes).
-        views, size, num_planes, protocol: V per sample (default ``min(V_scene, 3)``), the network size
+        views, size, num_planes, protocol: V per sample (default ``min(V_scene, ADAPT_VIEWS)``: pairs), the network size
             (default ``predict``'s), D (default the config's), the plane protocol.
         trainable, lr, loss_options: what adapts (:func:`adaptable_parameters`), Adam's rate, the loss's
             keywords (updating :data:`ADAPT_LOSS`: the geometric term off).
@@ -168,8 +165,8 @@ def adapt_scene(
         pseudo_weight: weight of the pseudo-label term: the L1 distance, relative to the label's
             mean, between the disparity and :func:`pseudo_disparity` (the scene's own
             ``classical_mvs`` depth where its consistency check keeps it; computed once per reference).
-        precision: the network's autocast (``atvsnet.pipelines.precision``; ``"auto"``: bf16 where the CPU has
-            bf16 units); geometry and losses stay float32.
+        precision: the network's autocast (``atvsnet.pipelines.precision``; ``"auto"``: bf16 on CUDA and
+            on CPUs with AMX-BF16 units, else fp32); geometry and losses stay float32.
         gradient_checkpointing: recompute each per-reference forward in the backward pass instead of
             keeping its activations (peak memory about one forward's, for ~1.3x the time).
         device, progress: where to run, a tqdm bar.
@@ -190,7 +187,7 @@ def adapt_scene(
         >>> r.steps, len(r.history), r.model is not model, all(math.isfinite(h["loss"]) for h in r.history)
         (2, 2, True, True)
     """
-    V = min(scene.num_views, 3) if views is None else int(views)
+    V = min(scene.num_views, ADAPT_VIEWS) if views is None else int(views)
     for bad, message in (
         (
             scene.num_views < 2,
@@ -295,7 +292,7 @@ def adapt_scene(
             ).mean() / d0.mean().clamp_min(1e-6)
         if pseudo_weight > 0:
             if ref not in pseudo:
-                pseudo[ref] = pseudo_disparity(samples[0], D).to(device)
+                pseudo[ref] = pseudo_disparity(samples[0], D).float().to(device)
             label = pseudo[ref]
             has = label > 0
             if bool(has.any()):
@@ -365,17 +362,17 @@ def adapt_folder(
     out: str | Path,
     *,
     views: int,
-    steps: int = 50,
+    steps: int = STEPS,
     max_seconds: float | None = None,
     size: tuple[int, int] | None = None,
     num_planes: int | None = None,
     protocol: str = "camera",
     format: str = "auto",
     trainable: str = "all",
-    lr: float = 3e-4,
-    pseudo_weight: float = 0.0,
-    adapt_views: int = 2,
-    precision: str = "fp32",
+    lr: float = LR,
+    pseudo_weight: float = PSEUDO_WEIGHT,
+    adapt_views: int = ADAPT_VIEWS,
+    precision: str = "auto",
     device: torch.device | str = "cpu",
     progress: bool = True,
     read_options: dict[str, Any] | None = None,

@@ -52,6 +52,7 @@ __all__ = [
     "SyntheticDataset",
     "SyntheticStream",
     "PseudoLabelled",
+    "pseudo_disparity",
     "open_source",
     "parse_mixture",
     "mixture_choice",
@@ -317,6 +318,31 @@ class SyntheticStream(IterableDataset):
         yield from map(self.scenes.__getitem__, itertools.count(self.start + worker, step))
 
 
+def pseudo_disparity(
+    sample: Scene, num_planes: int, *, scale: float = 1.0, min_confidence: float = 0.0
+) -> torch.Tensor:
+    """``(1, 1, h, w)`` pseudo-label of ``sample``'s view 0, the one rule of training's
+    :class:`PseudoLabelled` and of adaptation's pseudo-label term: ``mvsgeom.classical_mvs``
+    (processing ``scale``) over ``num_planes`` planes of the sample's plane range, with its
+    left-right consistency check against view 1; 0 where the check rejects a pixel or the
+    confidence is below ``min_confidence`` (no label there).
+
+    Example:
+        >>> from mvsgeom.synthetic import synthetic_scene
+        >>> s = with_plane_range(synthetic_scene(2, views=2, height=48, width=64), "camera")
+        >>> d = pseudo_disparity(s, 16)
+        >>> d.shape, bool((d >= 0).all()), bool((pseudo_disparity(s, 16, min_confidence=0.9) <= d).all())
+        (torch.Size([1, 1, 48, 64]), True, True)
+    """
+    planes = planes_from_range(sample.disparity_range[0].double(), num_planes)[0].to(
+        sample.images.dtype
+    )
+    disparity, conf = classical_mvs(
+        sample.images, sample.K, sample.cam_T_world, planes, scale=scale, consistency=True
+    )
+    return torch.where(conf.reshape(disparity.shape) >= min_confidence, disparity, 0)
+
+
 class PseudoLabelled(_Cycling, Dataset):
     """The samples of ``base`` with the reference's depth replaced by a pseudo-label: the depth of
     ``mvsgeom.classical_mvs`` on the sample itself (its ``protocol`` plane range, ``num_planes``
@@ -391,15 +417,11 @@ class PseudoLabelled(_Cycling, Dataset):
         if f.is_file():
             depth = torch.from_numpy(read_pfm(f).copy()).to(scene.images.dtype)
         else:
-            ranged = with_plane_range(scene, self.protocol)
-            planes = planes_from_range(ranged.disparity_range[0].double(), self.num_planes)[0].to(
-                scene.images.dtype
-            )
-            disparity, conf = classical_mvs(
-                scene.images, scene.K, scene.cam_T_world, planes, scale=self.scale, consistency=True
-            )
-            disparity = torch.where(
-                conf.reshape(disparity.shape) >= self.min_confidence, disparity, 0
+            disparity = pseudo_disparity(
+                with_plane_range(scene, self.protocol),
+                self.num_planes,
+                scale=self.scale,
+                min_confidence=self.min_confidence,
             )
             depth = disparity_to_depth(disparity[0, 0])[0]  # 0 where no label
             write_pfm(f, depth.float().numpy())  # atomic

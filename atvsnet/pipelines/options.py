@@ -21,7 +21,7 @@ from typing import Any
 import torch
 
 from atvsnet import weights
-from atvsnet.pipelines.adapt import TRAINABLE
+from atvsnet.pipelines.adapt import ADAPT_VIEWS, LR, PSEUDO_WEIGHT, STEPS, TRAINABLE
 from atvsnet.nn.config import ATVSNetConfig
 from atvsnet.pipelines.checkpoint import MAX_PLANES, plain
 from atvsnet.pipelines.data import network_size, parse_mixture, parse_size, parse_value
@@ -358,22 +358,23 @@ class PredictOptions(_Network):
 @dataclasses.dataclass
 class AdaptOptions(PredictOptions):
     """Test-time adaptation (atvsnet.pipelines.adapt): self-supervised fine-tuning on the scene itself (every view
-    in turn the reference; photometric + geometric + smoothness loss of mvsgeom), then predict's
+    in turn the reference; mvsgeom's photometric and smoothness loss plus the pseudo-label term from the
+    scene's own classical_mvs depth), then predict's
     outputs with the adapted weights, plus OUT/adapted.pt and OUT/adapt.json (loss per step, time)."""
 
     adapt: int = _opt(0, flag=None)
-    steps: int = _opt(50, "step budget", least=0)
+    steps: int = _opt(STEPS, "step budget", least=0)
     max_seconds: float | None = _opt(None, "time budget in seconds (default none)")
     trainable: str = _opt("all", "what adapts", choices=list(TRAINABLE))
-    lr: float = _opt(3e-4, "Adam learning rate (finite, > 0)", bound=MAX_LR)
+    lr: float = _opt(LR, "Adam learning rate (finite, > 0)", bound=MAX_LR)
     adapt_views: int = _opt(
-        2,
+        ADAPT_VIEWS,
         "views per adaptation sample (reference/source pairs by default; memory grows with "
         "it), at most --views",
         least=2,
     )
     pseudo_weight: float = _opt(
-        1.0,
+        PSEUDO_WEIGHT,
         "weight of the pseudo-label term (the scene's own classical_mvs depth where its "
         "consistency check keeps it); 0: off (1 was the better on the dev split, docs/training.md)",
         least=0,
@@ -502,8 +503,8 @@ class ReconstructOptions(_Compute, _Weights):
     )
     adapt: int = _opt(
         0,
-        "--method atvsnet: first adapt the network to the scene for STEPS steps (self-supervised, "
-        "atvsnet adapt)",
+        "--method atvsnet: first adapt the network to the scene for STEPS steps (atvsnet adapt's "
+        "defaults: reference/source pairs, the pseudo-label term on)",
         metavar="STEPS",
         least=0,
     )

@@ -1,0 +1,62 @@
+"""Adaptation's defaults are spelled once: the library functions, ``atvsnet adapt`` /
+``predict --adapt`` and ``reconstruct --adapt`` (which calls :func:`adapt_scene` with them) agree."""
+
+import inspect
+
+import pytest
+
+from atvsnet.pipelines import adapt
+from atvsnet.pipelines.options import AdaptOptions
+
+FIELDS = {  # library keyword -> AdaptOptions field
+    "steps": "steps",
+    "lr": "lr",
+    "pseudo_weight": "pseudo_weight",
+    "adapt_views": "adapt_views",
+    "precision": "precision",
+    "trainable": "trainable",
+    "max_seconds": "max_seconds",
+}
+
+
+def _cli_default(field: str):
+    return next(f.default for f in AdaptOptions.__dataclass_fields__.values() if f.name == field)
+
+
+@pytest.mark.parametrize("function", [adapt.adapt_scene, adapt.adapt_folder])
+def test_library_defaults_are_the_command_line_defaults(function):
+    params = inspect.signature(function).parameters
+    checked = 0
+    for keyword, field in FIELDS.items():
+        if keyword in params:
+            assert params[keyword].default == _cli_default(field), keyword
+            checked += 1
+    assert checked >= 5
+
+
+def test_adapt_scene_samples_pairs_by_default_as_the_command_line_does(monkeypatch):
+    """``views=None`` means ``min(V_scene, ADAPT_VIEWS)``, the ``--adapt-views`` default (pairs):
+    on a 3-view scene each step asks for one source, not two."""
+    from mvsgeom.synthetic import synthetic_scene
+
+    from atvsnet.nn.config import ATVSNetConfig
+    from atvsnet.nn.model import ATVSNet
+
+    asked = []
+    nearest = adapt.select_nearest
+
+    def spy(num_views, ref, count, *args, **kwargs):
+        asked.append(count)
+        return nearest(num_views, ref, count, *args, **kwargs)
+
+    monkeypatch.setattr(adapt, "select_nearest", spy)
+    scene = synthetic_scene(0, views=3, height=32, width=64)
+    model = ATVSNet(ATVSNetConfig.tiny())
+    adapt.adapt_scene(model, scene, steps=2, num_planes=8, pseudo_weight=0.0, progress=False)
+    assert _cli_default("adapt_views") == adapt.ADAPT_VIEWS == 2
+    assert asked == [1, 1]
+    asked.clear()
+    adapt.adapt_scene(
+        model, scene, steps=1, views=3, num_planes=8, pseudo_weight=0.0, progress=False
+    )
+    assert asked == [2]
