@@ -1,6 +1,6 @@
 """Before / after test-time adaptation of a checkpoint on the real scenes (docs/training.md).
 
-    OMP_NUM_THREADS=2 PYTHONPATH=. python benchmarks/bench_adapt.py --steps 40 --lr 3e-4 --bf16 \
+    OMP_NUM_THREADS=2 PYTHONPATH=. python benchmarks/bench_adapt.py --steps 40 --lr 3e-4 --precision bf16 \
         --demon-pairs ../shared/data/demon-pairs
 
 Per scene: the shipped model's metrics (``mvsgeom.depth_metrics`` at the input size, every view
@@ -18,7 +18,7 @@ that one scene's adaptation, the current model's metrics (the loss still never s
 writes the per-step records to ``--out``; ``--plot PNG`` draws them (matplotlib, the ``plot``
 extra); ``--replot JSON --plot PNG`` redraws a recorded curve.
 
-    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/bench_adapt.py --synthetic 20 --steps 6 --bf16
+    OMP_NUM_THREADS=1 PYTHONPATH=. python benchmarks/bench_adapt.py --synthetic 20 --steps 6 --precision bf16
 
 ``--size HxW`` sets the network size of the real scenes, ``--checkpoint`` the model to adapt.
 """
@@ -39,6 +39,7 @@ from atvsnet.pipelines.predict import predict_scene
 from mvsgeom import select_nearest
 from atvsnet.pipelines.checkpoint import load_model, load_pretrained
 from atvsnet.pipelines.data import open_source, parse_size
+from atvsnet.pipelines.precision import PRECISIONS
 
 ROOT = Path(__file__).resolve().parents[1]
 KEYS = ("L1_rel", "inlier_3", "inlier_10")
@@ -120,7 +121,12 @@ def main() -> None:
     ap.add_argument("--max-seconds", type=float, default=300.0)
     ap.add_argument("--lr", type=float, default=3e-4)
     ap.add_argument("--trainable", default="all")
-    ap.add_argument("--bf16", action="store_true", help="adapt under bfloat16 autocast")
+    ap.add_argument(
+        "--precision",
+        default="fp32",
+        choices=list(PRECISIONS),
+        help="the network's autocast while adapting (atvsnet.pipelines.precision; default fp32)",
+    )
     ap.add_argument("--scenes", default="mvs_test_00000,sun3d_train_00000,motorcycle")
     ap.add_argument(
         "--demon-pairs",
@@ -254,7 +260,7 @@ def main() -> None:
             protocol=protocol,
             trainable=args.trainable,
             lr=args.lr,
-            precision="bf16" if args.bf16 else "fp32",
+            precision=args.precision,
             loss_options=args.loss_options,
             **(args.adapt_options or {}),
             progress=False,
@@ -267,7 +273,7 @@ def main() -> None:
             "size": list(size),
             "lr": args.lr,
             "steps": r.steps,
-            "bf16": args.bf16,
+            "precision": args.precision,
             "seconds": round(seconds, 1),
             "loss_first": r.history[0]["loss"] if r.history else None,
             "loss_last": r.history[-1]["loss"] if r.history else None,
