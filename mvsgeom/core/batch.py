@@ -10,7 +10,7 @@ import torch
 
 from .disparity import depth_to_disparity
 from .ranges import planes_from_range
-from .scene import Scene, _map_tensors
+from .scene import Scene, map_tensors
 
 __all__ = ["SceneBatch", "collate_scenes"]
 
@@ -72,7 +72,7 @@ class SceneBatch:
             dt = dtype if t.is_floating_point() else None
             return t.to(device=device, dtype=dt, non_blocking=non_blocking)
 
-        return _map_tensors(self, mv)
+        return map_tensors(self, mv)
 
     def as_dict(self) -> dict[str, Any]:
         """Plain dict of the fields (tensors and metadata)."""
@@ -84,7 +84,7 @@ class SceneBatch:
 
     def pin_memory(self) -> SceneBatch:
         """For ``DataLoader(pin_memory=True)``."""
-        return _map_tensors(self, torch.Tensor.pin_memory)
+        return map_tensors(self, torch.Tensor.pin_memory)
 
 
 def collate_scenes(scenes: Sequence[Scene]) -> SceneBatch:

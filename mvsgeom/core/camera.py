@@ -47,10 +47,10 @@ def relative_pose(ref_T_world: torch.Tensor, src_T_world: torch.Tensor) -> torch
         raise _pose_error(ref_T_world, src_T_world)
     check_floating(ref_T_world=ref_T_world, src_T_world=src_T_world)
     check_rigid(ref_T_world=ref_T_world, src_T_world=src_T_world)
-    return _relative_pose(ref_T_world, src_T_world)
+    return relative_pose_unchecked(ref_T_world, src_T_world)
 
 
-def _relative_pose(ref_T_world: torch.Tensor, src_T_world: torch.Tensor) -> torch.Tensor:
+def relative_pose_unchecked(ref_T_world: torch.Tensor, src_T_world: torch.Tensor) -> torch.Tensor:
     """:func:`relative_pose` without validation (for poses a public caller checked)."""
     lead = ref_T_world.shape[:-2]
     ref_inv = inverse_transformation(ref_T_world.reshape(-1, 4, 4))

@@ -46,7 +46,7 @@ from kornia.geometry.linalg import inverse_transformation, transform_points
 
 from .checks import check_choice, check_floating, check_intrinsics, check_rigid, check_shapes
 from ._sampling import in_bounds, sample_map
-from .camera import _relative_pose
+from .camera import relative_pose_unchecked
 from .disparity import depth_to_disparity
 from .projection import pixel_grid, project, ray_terms
 
@@ -255,7 +255,7 @@ def _fuse_reference(r, disp, valid, K, cam_T_world, reproj_px, rel_depth, mode):
     S = len(src)
     K_ref = K[r : r + 1].expand(S, 3, 3)
     K_src = K[src]
-    src_T_ref = _relative_pose(
+    src_T_ref = relative_pose_unchecked(
         cam_T_world[r : r + 1].expand(S, 4, 4), cam_T_world[src]
     )  # (S, 4, 4)
     ref_T_src = inverse_transformation(src_T_ref)

@@ -8,7 +8,7 @@ from .checks import check_choice, check_floating, check_intrinsics, check_rigid,
 from .checks import full_precision
 from .disparity import usable as valid_disparity
 from .disparity import valid_planes
-from .camera import _relative_pose
+from .camera import relative_pose_unchecked
 from .projection import project, ray_terms
 from .warp import sample_rescaled
 
@@ -101,7 +101,7 @@ def visual_hull(
     total = torch.where(ok, step(d_clean - d_i), torch.zeros_like(d_clean))  # (B, D, H, W)
     count = ok.to(planes.dtype)
     for n in range(1, V):  # streams over views: one (B, D, H, W) sample alive at a time
-        n_T_ref = _relative_pose(cam_T_world[:, 0], cam_T_world[:, n])  # checked above
+        n_T_ref = relative_pose_unchecked(cam_T_world[:, 0], cam_T_world[:, n])  # checked above
         Au, b = ray_terms(K[:, 0], K[:, n], n_T_ref, H, W)
         xy, _, front = project(Au, b, planes[..., None], usable)  # (B, D, H*W, 2)
         s, seen = sample_rescaled(

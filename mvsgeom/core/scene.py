@@ -29,7 +29,7 @@ def _check(cond: bool, message: str) -> None:
         raise ValueError(f"Scene: {message}")
 
 
-def _map_tensors(
+def map_tensors(
     obj: Any,
     fn: Callable[[torch.Tensor], torch.Tensor],
     *,
@@ -175,7 +175,7 @@ class Scene:
             i = index.to(ps.device)
             ps = ps.index_select(0, i).index_select(1, i)
         names = tuple(self.names[i] for i in idx)
-        return _map_tensors(self, take, skip=("points",), names=names, pair_scores=ps)
+        return map_tensors(self, take, skip=("points",), names=names, pair_scores=ps)
 
     def to(
         self, device: torch.device | str | None = None, dtype: torch.dtype | None = None
@@ -187,7 +187,7 @@ class Scene:
                 return t.to(device=device, dtype=dtype)
             return t.to(device=device)
 
-        return _map_tensors(self, move)
+        return map_tensors(self, move)
 
     @property
     def disparity(self) -> torch.Tensor | None:

@@ -39,7 +39,7 @@ from .checks import (
     check_shapes,
     disabled,
 )
-from .camera import _relative_pose
+from .camera import relative_pose_unchecked
 from .consistency import geometric_error
 from .warp import warp_by_disparity
 
@@ -382,7 +382,7 @@ def _self_supervised_loss(
     for p in range(P):
         others = [n for n in range(V) if n != p]
         src_T_ref = torch.stack(
-            [_relative_pose(cam_T_world[:, p], cam_T_world[:, n]) for n in others], 1
+            [relative_pose_unchecked(cam_T_world[:, p], cam_T_world[:, n]) for n in others], 1
         )
         loss, mask = photometric_reconstruction(
             images[:, p], images[:, others], disparities[:, p], K[:, p], K[:, others], src_T_ref,
