@@ -59,3 +59,36 @@ def test_no_module_imports_its_own_package_init():
         if hits := _self_imports(path):
             bad[str(path.relative_to(ROOT.parent))] = hits
     assert not bad, bad
+
+
+def _private_imports(path: Path) -> list[str]:
+    """``from X import _name`` (a private function or class of another module); a private module
+    (``from . import _costs``) is a module's own implementation detail and fine."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.ImportFrom):
+            for a in node.names:
+                if not a.name.startswith("_") or a.name.startswith("__"):
+                    continue
+                base = (node.module or "").replace(".", "/")
+                here = path.parent if node.level else ROOT.parent
+                for _ in range(max(node.level - 1, 0)):
+                    here = here.parent
+                if (here / base / f"{a.name}.py").is_file():
+                    continue  # a private module
+                found.append(
+                    f"line {node.lineno}: from {'.' * node.level}{node.module or ''} import {a.name}"
+                )
+    return found
+
+
+def test_no_private_name_is_imported_across_modules():
+    """DESIGN.md: no private names imported across modules (mvsgeom and atvsnet)."""
+    import atvsnet
+
+    bad = {}
+    for root in (ROOT, Path(atvsnet.__file__).parent):
+        for path in sorted(root.rglob("*.py")):
+            if hits := _private_imports(path):
+                bad[str(path.relative_to(ROOT.parent))] = hits
+    assert not bad, bad
