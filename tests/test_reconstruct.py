@@ -109,15 +109,20 @@ def test_photos_to_dense_cloud_acceptance(sample, sfm_run):
 
 @needs_pycolmap
 @needs_textures
-def test_structure_from_motion_is_deterministic(sample, sfm_run, tmp_path):
-    """Same photos, default seed and one thread: a second run writes a byte-identical model."""
-    atvsnet.pipelines.sfm.sfm_cameras(sample[0] / "photos", tmp_path / "sfm", progress=False)
+def test_structure_from_motion_is_deterministic(small, tmp_path):
+    """Same photos, default seed and one thread: a second run writes a byte-identical model (on
+    the 6 photos of ``small``, every one registered)."""
+    for run in ("first", "second"):
+        atvsnet.pipelines.sfm.sfm_cameras(small / "photos", tmp_path / run, progress=False)
+    import pycolmap
+
+    assert len(pycolmap.Reconstruction(tmp_path / "first" / "best").images) == 6
     for f in ("cameras.bin", "images.bin", "points3D.bin"):
-        assert (tmp_path / "sfm" / "best" / f).read_bytes() == (
-            sfm_run / "sfm" / "best" / f
+        assert (tmp_path / "first" / "best" / f).read_bytes() == (
+            tmp_path / "second" / "best" / f
         ).read_bytes(), f
     with pytest.raises(ValueError, match="num_threads"):
-        atvsnet.pipelines.sfm.sfm_cameras(sample[0] / "photos", tmp_path / "other", num_threads=0)
+        atvsnet.pipelines.sfm.sfm_cameras(small / "photos", tmp_path / "other", num_threads=0)
 
 
 @needs_pycolmap
@@ -199,7 +204,7 @@ def test_method_atvsnet_writes_maps_in_the_scene_range(small, tmp_path):
                 "--checkpoint",
                 "tiny-synthetic",
                 "--num-planes",
-                "32",
+                "16",
                 "--no-progress",
             ]
         )
@@ -341,9 +346,11 @@ def test_adapt_fine_tunes_on_the_whole_scene_before_the_depth_maps(small, tmp_pa
         "--checkpoint",
         "tiny-synthetic",
         "--num-planes",
-        "32",
+        "16",
+        "--max-size",
+        "80",
         "--no-progress",
-    ]
+    ]  # at a quarter of the scene's pixels: what is checked does not depend on the size
     plain, adapted = tmp_path / "plain", tmp_path / "adapted"
     assert main(["reconstruct", str(small / "scene" / "images"), "--out", str(plain), *args]) == 0
     assert seen == []

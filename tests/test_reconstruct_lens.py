@@ -200,8 +200,10 @@ def _check(m: dict) -> None:
 
 
 def test_distorted_photos_with_exif_focal_one_scene(tmp_path):
-    """The default-suite variant: one seed, one size."""
-    _check(_case(tmp_path, seed=3, size=(240, 320), exif=True))
+    """The default-suite variant: one seed, one size, 32 planes (the slow cases: 48; the focal comes
+    from structure from motion, and at 32 planes the cloud still has accuracy 0.994, completeness
+    0.69)."""
+    _check(_case(tmp_path, seed=3, size=(240, 320), exif=True, num_planes=32))
 
 
 # Seed 5 at 240x320 with a focal prior had camera rotations scattered by 0.11 degrees and accuracy 0.59, and

@@ -35,6 +35,7 @@ needs_textures = pytest.mark.skipif(
     not TextureBank().available, reason="photo textures need scikit-image"
 )
 TINY = ["--max-size", "80", "--num-planes", "8", "--no-progress"]
+SFM_VIEWS = 6
 
 
 @pytest.fixture(scope="module")
@@ -51,9 +52,9 @@ def two_scenes(tmp_path_factory):
 def sfm_photos(tmp_path_factory):
     if not TextureBank().available:
         pytest.skip("photo textures need scikit-image")
-    root = tmp_path_factory.mktemp("sfm")
-    write_sample(root / "a", seed=3, views=12, height=180, width=240)
-    write_sample(root / "b", seed=4, views=12, height=180, width=240)
+    root = tmp_path_factory.mktemp("sfm")  # 6 views each: structure from motion registers all
+    write_sample(root / "a", seed=3, views=SFM_VIEWS, height=120, width=160)
+    write_sample(root / "b", seed=4, views=SFM_VIEWS, height=120, width=160)
     return root / "a", root / "b"
 
 
@@ -160,7 +161,7 @@ def test_same_names_other_photos_redo_structure_from_motion(sfm_photos, tmp_path
     shutil.copytree(b / "photos", photos)
     sb = _run(photos, out, *TINY)
     cams_b = read_mvsnet_cameras(out / "scene", dtype=torch.float64)
-    assert sa["registered"] >= 10 and sb["registered"] >= 10
+    assert sa["registered"] >= SFM_VIEWS - 1 and sb["registered"] >= SFM_VIEWS - 1
     assert sb["depth_maps"]["computed"] == sb["registered"] and sb["depth_maps"]["skipped"] == 0
     assert not torch.allclose(cams_a.K[0], cams_b.K[0]) or not torch.allclose(
         cams_a.cam_T_world, cams_b.cam_T_world
@@ -187,7 +188,7 @@ def test_photos_folder_as_out_twice_counts_only_the_photos_and_is_quiet(
         "feature_extraction" in log and len(log.splitlines()) > 30
     )  # COLMAP's lines went to the log
     s = _run(p, p, *TINY)
-    assert s["photos"] == 12 and s["skipped_files"] == {} and (p / "preview.png").is_file()
+    assert s["photos"] == SFM_VIEWS and s["skipped_files"] == {} and (p / "preview.png").is_file()
     assert s["depth_maps"]["computed"] == 0 and s["depth_maps"]["skipped"] == s["registered"]
     assert "preview.png" not in json.loads((p / "sfm" / "sfm.json").read_text())["report"]["tried"]
 

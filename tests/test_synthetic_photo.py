@@ -6,6 +6,7 @@ test-time protocols' (recomputed with ``mvsgeom.core.ranges``), rigs and thin st
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib.util
 
 import numpy as np
@@ -185,16 +186,20 @@ def test_depth_scales_and_thin_structures():
     assert thin >= 2
 
 
+@functools.cache
+def _small_images(seed: int, style: str | None = None) -> torch.Tensor:
+    """The images of a small scene, rendered once per seed and style for the tests below (which
+    only compare them)."""
+    kw = {} if style is None else {"style": style}
+    return synthetic_scene(seed, views=2, height=24, width=32, natural_textures=0, **kw).images
+
+
 def test_mixed_style_is_the_default_or_the_photo_scene_of_each_seed():
     picked = []
     for seed in range(16):
-        mixed = synthetic_scene(
-            seed, style="mixed", views=2, height=24, width=32, natural_textures=0
-        ).images
-        default = synthetic_scene(seed, views=2, height=24, width=32, natural_textures=0).images
-        photo = synthetic_scene(
-            seed, style="photo", views=2, height=24, width=32, natural_textures=0
-        ).images
+        mixed = _small_images(seed, "mixed")
+        default = _small_images(seed)
+        photo = _small_images(seed, "photo")
         assert torch.equal(mixed, default) != torch.equal(mixed, photo), (
             seed
         )  # exactly one of the two
@@ -216,19 +221,16 @@ def test_photo_mapping_is_the_options_it_names_and_mixed_uses_it_for_the_photo_s
     picked = []
     for seed in range(8):
         by_map = synthetic_scene(seed, photo=changes, **small)
-        assert torch.equal(by_map.images, synthetic_scene(seed, photo=explicit, **small).images), (
-            seed
-        )
-        assert torch.equal(
-            by_map.disparity_range, synthetic_scene(seed, photo=explicit, **small).disparity_range
-        )
+        by_class = synthetic_scene(seed, photo=explicit, **small)
+        assert torch.equal(by_map.images, by_class.images), seed
+        assert torch.equal(by_map.disparity_range, by_class.disparity_range)
         mixed = synthetic_scene(seed, style="mixed", photo=changes, **small).images
-        default = synthetic_scene(seed, **small).images
+        default = _small_images(seed)
         assert torch.equal(mixed, default) != torch.equal(mixed, by_map.images), (
             seed
         )  # exactly one of the two
         # the photo seeds are the ones plain style="mixed" picks
-        plain = synthetic_scene(seed, style="mixed", **small).images
+        plain = _small_images(seed, "mixed")
         picked.append(torch.equal(mixed, by_map.images))
         assert picked[-1] == (not torch.equal(plain, default)), seed
     assert any(picked) and not all(picked), picked
