@@ -289,7 +289,14 @@ def test_default_adaptation_keeps_a_synthetic_scene_the_model_gets_right():
     before = l1_rel(shipped)
     after = l1_rel(
         adapt_scene(
-            shipped, scene, steps=20, views=2, size=(64, 96), pseudo_weight=0.0, progress=False
+            shipped,
+            scene,
+            steps=20,
+            views=2,
+            size=(64, 96),
+            pseudo_weight=0.0,
+            gradient_checkpointing=False,  # the same weights to rounding, in half the time (next test)
+            progress=False,
         ).model
     )
     assert after <= 1.02 * before, (before, after)
