@@ -21,6 +21,11 @@ from mvsgeom.synthetic import synthetic_scene
 from atvsnet.nn.model import ATVSNet
 
 
+# the property tests below adapt without gradient checkpointing: the same losses and weights to
+# rounding (test_gradient_checkpointing_changes_nothing_but_memory), in 1/2 to 2/3 of the time
+NO_RECOMPUTE = dict(gradient_checkpointing=False)
+
+
 @pytest.fixture(scope="module")
 def model():
     torch.manual_seed(0)
@@ -90,7 +95,7 @@ def test_norm_selects_the_affine_norm_parameters_or_says_there_are_none(norm):
 
 def test_adaptation_lowers_the_self_supervised_loss(model, scene):
     start = _loss_of(model, scene)
-    r = adapt_scene(model, scene, steps=12, num_planes=8, lr=3e-3, progress=False)
+    r = adapt_scene(model, scene, steps=12, num_planes=8, lr=3e-3, progress=False, **NO_RECOMPUTE)
     end = _loss_of(r.model, scene)
     assert end < start, (start, end)
     assert [h["reference"] for h in r.history[:4]] == [
@@ -140,10 +145,9 @@ def _disparities(model, scene, D=8):
 
 def test_prior_keeps_the_disparity_near_the_start_and_robust_mask_runs(model, scene):
     start = _disparities(model, scene)
-    free = adapt_scene(model, scene, steps=6, num_planes=8, lr=1e-2, progress=False)
-    held = adapt_scene(
-        model, scene, steps=6, num_planes=8, lr=1e-2, prior_weight=100.0, progress=False
-    )
+    kw = dict(steps=6, num_planes=8, lr=1e-2, progress=False, **NO_RECOMPUTE)
+    free = adapt_scene(model, scene, **kw)
+    held = adapt_scene(model, scene, prior_weight=100.0, **kw)
 
     def move(r):
         return float((_disparities(r.model, scene) - start).abs().mean())
@@ -159,6 +163,7 @@ def test_prior_keeps_the_disparity_near_the_start_and_robust_mask_runs(model, sc
         outlier_percentile=80.0,
         loss_options={"outlier_prior_weight": 1.0},
         progress=False,
+        **NO_RECOMPUTE,
     )
     assert all(np.isfinite(h["loss"]) for h in robust.history) and move(robust) > 0
     assert all(torch.equal(before[k], v) for k, v in _params(model).items()) and not model.training
@@ -295,7 +300,7 @@ def test_default_adaptation_keeps_a_synthetic_scene_the_model_gets_right():
             views=2,
             size=(64, 96),
             pseudo_weight=0.0,
-            gradient_checkpointing=False,  # the same weights to rounding, in half the time (next test)
+            **NO_RECOMPUTE,
             progress=False,
         ).model
     )
@@ -354,10 +359,9 @@ def test_pseudo_label_term_pulls_towards_the_label(model, scene):
     def gap(r):
         return float((_disparities(r.model, scene)[0, 0] - label).abs()[kept].mean())
 
-    free = adapt_scene(model, scene, steps=6, num_planes=8, lr=1e-2, views=3, progress=False)
-    pulled = adapt_scene(
-        model, scene, steps=6, num_planes=8, lr=1e-2, views=3, pseudo_weight=10.0, progress=False
-    )
+    kw = dict(steps=6, num_planes=8, lr=1e-2, views=3, progress=False, **NO_RECOMPUTE)
+    free = adapt_scene(model, scene, **kw)
+    pulled = adapt_scene(model, scene, pseudo_weight=10.0, **kw)
     assert kept.any() and gap(pulled) < gap(free), (gap(pulled), gap(free))
 
 

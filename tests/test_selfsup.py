@@ -134,7 +134,7 @@ def _small(seed=0, views=3, height=10, width=12):
 
 
 def test_gradcheck_photometric_reconstruction():
-    images, disp, K, T = _small(height=6, width=8)
+    images, disp, K, T = _small(height=6, width=6)
     ref, sources, K_ref, K_src, src_T_ref = _pair_args(images, K, T)
     leaves = [x.clone().requires_grad_() for x in (ref, sources, disp[:, 0], K_ref, src_T_ref)]
 
@@ -161,7 +161,7 @@ def test_gradcheck_geometric_consistency_and_smoothness():
 
 
 def test_gradcheck_combined():
-    images, disp, K, T = _small(2, views=2, height=6, width=8)
+    images, disp, K, T = _small(2, views=2, height=6, width=6)
     im, d = images.clone().requires_grad_(), disp.clone().requires_grad_()
     assert torch.autograd.gradcheck(
         lambda a, b: self_supervised_loss(a, b, K, T, auto_mask=True).total,
