@@ -60,3 +60,34 @@ def test_adapt_scene_samples_pairs_by_default_as_the_command_line_does(monkeypat
         model, scene, steps=1, views=3, num_planes=8, pseudo_weight=0.0, progress=False
     )
     assert asked == [2]
+
+
+def test_reconstruct_map_record_names_the_adaptation_defaults(tmp_path, monkeypatch):
+    """Maps made by ``reconstruct --adapt`` under other adaptation defaults are not reused: the
+    record (each map's ``depth/NAME.json``) holds the pair size and the pseudo-label weight."""
+    import types
+
+    from atvsnet.pipelines.reconstruct import map_record
+
+    (tmp_path / "scene").mkdir()
+    (tmp_path / "scene" / "a.txt").write_text("x")
+    (tmp_path / "w.pt").write_bytes(b"weights")
+    ckpt = {"path": tmp_path / "w.pt"}
+    opts = types.SimpleNamespace(
+        method="atvsnet",
+        num_planes=64,
+        num_sources=2,
+        checkpoint=str(tmp_path / "w.pt"),
+        adapt=5,
+        precision="fp32",
+        device="cpu",
+    )
+    record = map_record(tmp_path / "scene", ckpt, opts)
+    assert record["pseudo_weight"] == adapt.PSEUDO_WEIGHT
+    assert record["adapt_views"] == adapt.ADAPT_VIEWS
+    monkeypatch.setattr(adapt, "PSEUDO_WEIGHT", 0.0)
+    assert map_record(tmp_path / "scene", ckpt, opts) != record
+    plain = map_record(
+        tmp_path / "scene", ckpt, types.SimpleNamespace(**{**vars(opts), "adapt": 0})
+    )
+    assert "pseudo_weight" not in plain

@@ -166,6 +166,8 @@ def map_record(
             adapt=opts.adapt,
             precision=describe(opts.precision, opts.device),  # what auto ran as
         )
+        if opts.adapt:  # the adaptation's own defaults change its maps too
+            rec.update(adapt_views=adapt.ADAPT_VIEWS, pseudo_weight=adapt.PSEUDO_WEIGHT)
     return rec
 
 
