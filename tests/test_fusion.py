@@ -327,6 +327,19 @@ def _on_a_plane(points, scene, rel):
     return bool((dist <= rel * (1 + points.norm(dim=1))).all())
 
 
+def _within_the_depth_test_of_a_plane(cloud, scene, T, rel_depth=0.01):
+    """Every fused point within the depth test of a plane point on its own pixel's ray: a mean of
+    depths each within ``rel_depth`` of the reference pixel's exact depth moves the point along
+    that ray by at most ``rel_depth`` of its distance from the reference camera, so it is that
+    close to the plane (2 % slack: the reach is measured from the shifted point, 1 / 0.99)."""
+    centers = inverse_transformation(T)[:, :3, 3]  # (V, 3) camera centres in the world
+    reach = (cloud.points - centers[cloud.view]).norm(dim=1)
+    dist = torch.stack(
+        [(cloud.points @ p.normal[0] - p.offset[0]).abs() for p in scene.planes]
+    ).amin(0)
+    return bool((dist <= 1.02 * rel_depth * reach + 1e-9).all())
+
+
 @settings(max_examples=15, deadline=None)
 @given(
     scene=mt.planar_scenes(
@@ -355,13 +368,15 @@ def test_property_piecewise_planar_scenes_fuse_onto_their_planes(scene):
     assert (cloud.num_consistent >= 1).all() and (cloud.pixel >= 0).all()
     # near a patch edge a source pixel may see another patch whose depth is within the 1 %
     # test (two patches that do not overlap may lie at almost the same depth): it is then
-    # averaged in, so points are on a plane only within the depth test's tolerance
-    assert _on_a_plane(cloud.points, scene, 0.02)
+    # averaged in, so points are on a plane only within the depth test's tolerance (1 % of the
+    # distance from the camera, not of the distance from the world origin: a scene near the
+    # origin seen from 5 units away once failed that bound)
+    assert _within_the_depth_test_of_a_plane(cloud, scene, T)
     everything = fuse_depth_maps(
         depth, K, T, min_consistent=0
     )  # every estimate, averaged where views agree
     assert len(everything) == int((depth > 0).sum()) >= len(cloud)
-    assert _on_a_plane(everything.points, scene, 0.02)
+    assert _within_the_depth_test_of_a_plane(everything, scene, T)
 
 
 @settings(max_examples=15, deadline=None)
@@ -372,7 +387,7 @@ def test_property_tilted_planes_stay_within_the_tolerance(scene):
     # bilinear sampling of an exact planar map is exact in disparity, and the fused depth is
     # a mean of depths each within rel_depth of the reference's
     assert torch.isfinite(cloud.points).all()
-    assert _on_a_plane(cloud.points, scene, 0.02)
+    assert _within_the_depth_test_of_a_plane(cloud, scene, T)
 
 
 @settings(max_examples=15, deadline=None)
