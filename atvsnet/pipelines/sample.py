@@ -13,7 +13,6 @@ features and parallax.
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from pathlib import Path
 from typing import Any
@@ -27,7 +26,7 @@ from mvsgeom.io import write_mvsnet, write_ply
 from mvsgeom.synthetic import synthetic_scene
 from mvsgeom.synthetic.scenes import render_memory
 
-__all__ = ["write_sample", "check_sample", "sample_memory", "SampleSpec", "SAMPLE_OPTIONS"]
+__all__ = ["write_sample", "check_sample", "sample_memory", "SAMPLE_OPTIONS"]
 
 #: synthetic_scene options of the sample (photo-textured, SfM-friendly baselines).
 SEED, VIEWS, SIZE = 3, 12, (240, 320)  # the sample's defaults (``atvsnet sample``'s too)
@@ -44,30 +43,25 @@ def sample_memory(*, views: int, height: int, width: int) -> int:
     return render_memory(views=views, height=height, width=width)
 
 
-@dataclasses.dataclass(frozen=True)
-class SampleSpec:
-    """The keywords of :func:`check_sample` and :func:`write_sample`: the scene ``seed``, the number
-    of ``views``, the image ``height`` and ``width``, the photos' ``jpeg_quality`` (1..100)."""
-
-    seed: int = SEED
-    views: int = VIEWS
-    height: int = SIZE[0]
-    width: int = SIZE[1]
-    jpeg_quality: int = 95
-
-
-def check_sample(out: str | Path, **spec: int) -> Path:
+def check_sample(
+    out: str | Path,
+    *,
+    seed: int = SEED,
+    views: int = VIEWS,
+    height: int = SIZE[0],
+    width: int = SIZE[1],
+    jpeg_quality: int = 95,
+) -> Path:
     """Refuse what :func:`write_sample` cannot do well, naming the ``atvsnet sample`` flag: counts that
     are no ints, ``views < 2``, a size below 8x8, a negative seed, a render that would not fit in
     the available memory (with the estimate), or an ``out`` that is a file or a non-empty folder.
-    ``spec``: :class:`SampleSpec`'s fields. Returns ``Path(out)``.
+    Returns ``Path(out)``.
 
     Example:
         >>> check_sample("new-folder", views=1)
         Traceback (most recent call last):
         ValueError: --views must be an int >= 2, got 1
     """
-    seed, views, height, width, jpeg_quality = dataclasses.astuple(SampleSpec(**spec))
     for flag, value, least in (
         ("--views", views, 2),
         ("--size", height, 8),
@@ -103,9 +97,16 @@ def check_sample(out: str | Path, **spec: int) -> Path:
     return out
 
 
-def write_sample(out: str | Path, **spec: int) -> dict[str, Any]:
-    """Render a sample scene (``spec``: :class:`SampleSpec`'s fields) and write ``scene/``,
-    ``photos/`` and ``gt_points.ply`` under ``out``.
+def write_sample(
+    out: str | Path,
+    *,
+    seed: int = SEED,
+    views: int = VIEWS,
+    height: int = SIZE[0],
+    width: int = SIZE[1],
+    jpeg_quality: int = 95,
+) -> dict[str, Any]:
+    """Render a sample scene and write ``scene/``, ``photos/`` and ``gt_points.ply`` under ``out``.
 
     ``out`` must be new or an empty folder (a sample is written whole, never mixed with an older
     one), and the render must fit in memory (:func:`check_sample`: errors name the flag of
@@ -122,8 +123,9 @@ def write_sample(out: str | Path, **spec: int) -> dict[str, Any]:
     """
     from PIL import Image
 
-    out = check_sample(out, **spec)
-    seed, views, height, width, jpeg_quality = dataclasses.astuple(SampleSpec(**spec))
+    out = check_sample(
+        out, seed=seed, views=views, height=height, width=width, jpeg_quality=jpeg_quality
+    )
     scene = synthetic_scene(
         seed, views=views, height=height, width=width, dtype=torch.float64, **SAMPLE_OPTIONS
     )
