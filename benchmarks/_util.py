@@ -15,10 +15,10 @@ import time
 from collections.abc import Callable
 
 
-def interleaved(
+def interleaved_times(
     fns: dict[str, Callable[[], object]], *, rounds: int = 7, warmup: int = 1
-) -> dict[str, float]:
-    """Median seconds per call of each function, timed round-robin."""
+) -> dict[str, list[float]]:
+    """Seconds of every call of each function, timed round-robin after ``warmup`` rounds."""
     for _ in range(warmup):
         for f in fns.values():
             f()
@@ -28,6 +28,14 @@ def interleaved(
             t0 = time.perf_counter()
             f()
             times[k].append(time.perf_counter() - t0)
+    return times
+
+
+def interleaved(
+    fns: dict[str, Callable[[], object]], *, rounds: int = 7, warmup: int = 1
+) -> dict[str, float]:
+    """Median seconds per call of each function, timed round-robin."""
+    times = interleaved_times(fns, rounds=rounds, warmup=warmup)
     return {k: statistics.median(v) for k, v in times.items()}
 
 

@@ -20,8 +20,8 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import sys
 import statistics
-import time
 
 import torch
 
@@ -29,6 +29,9 @@ import mvsgeom
 from mvsgeom.core import checks
 from atvsnet.nn.config import ATVSNetConfig
 from atvsnet.nn.model import ATVSNet
+
+sys.path.insert(0, os.path.dirname(__file__))
+from _util import interleaved_times  # noqa: E402
 
 
 def rig(V: int, H: int, W: int):
@@ -66,23 +69,8 @@ def off(fn):
     return call
 
 
-def interleaved(fns: dict, rounds: int) -> dict[str, list[float]]:
-    """Seconds of every call, the candidates alternating call by call (``_util.interleaved``'s
-    order, keeping every time: on a shared machine the minimum is the steadier estimate)."""
-    for f in fns.values():
-        f()
-        f()
-    times: dict[str, list[float]] = {k: [] for k in fns}
-    for _ in range(rounds):
-        for k, f in fns.items():
-            t0 = time.perf_counter()
-            f()
-            times[k].append(time.perf_counter() - t0)
-    return times
-
-
 def compare(name: str, fn, rounds: int) -> dict:
-    t = interleaved({"on": fn, "off": off(fn)}, rounds)
+    t = interleaved_times({"on": fn, "off": off(fn)}, rounds=rounds, warmup=2)
     a, b = fn(), off(fn)()
     same = all(
         torch.equal(x, y)
