@@ -156,8 +156,9 @@ def adapt_scene(
 
     Args:
         steps, max_seconds: the budgets (None: no time budget; the step that crosses it finishes).
-        views, size, num_planes, protocol: V per sample (default ``min(V_scene, ADAPT_VIEWS)``: pairs), the network size
-            (default ``predict``'s), D (default the config's), the plane protocol.
+        views, size, num_planes, protocol: V per sample (default ``min(V_scene, ADAPT_VIEWS)``:
+            pairs), the network size (default ``predict``'s), D (default the config's), the plane
+            protocol.
         trainable, lr, loss_options: what adapts (:func:`adaptable_parameters`), Adam's rate, the loss's
             keywords (updating :data:`ADAPT_LOSS`: the geometric term off).
         outlier_percentile, prior_weight: the mask and the prior from the starting prediction
