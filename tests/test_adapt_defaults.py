@@ -8,28 +8,21 @@ import pytest
 from atvsnet.pipelines import adapt
 from atvsnet.pipelines.options import AdaptOptions
 
-FIELDS = {  # library keyword -> AdaptOptions field
-    "steps": "steps",
-    "lr": "lr",
-    "pseudo_weight": "pseudo_weight",
-    "adapt_views": "adapt_views",
-    "precision": "precision",
-    "trainable": "trainable",
-    "max_seconds": "max_seconds",
-}
+# the library keywords that are also AdaptOptions fields of the same name
+FIELDS = ("steps", "lr", "pseudo_weight", "adapt_views", "precision", "trainable", "max_seconds")
 
 
 def _cli_default(field: str):
-    return next(f.default for f in AdaptOptions.__dataclass_fields__.values() if f.name == field)
+    return AdaptOptions.__dataclass_fields__[field].default
 
 
 @pytest.mark.parametrize("function", [adapt.adapt_scene, adapt.adapt_folder])
 def test_library_defaults_are_the_command_line_defaults(function):
     params = inspect.signature(function).parameters
     checked = 0
-    for keyword, field in FIELDS.items():
+    for keyword in FIELDS:
         if keyword in params:
-            assert params[keyword].default == _cli_default(field), keyword
+            assert params[keyword].default == _cli_default(keyword), keyword
             checked += 1
     assert checked >= 5
 
