@@ -4,8 +4,14 @@ from __future__ import annotations
 
 import torch
 
-from .checks import check_choice, check_floating, check_intrinsics, check_rigid, check_shapes
-from .checks import full_precision
+from .checks import (
+    check_choice,
+    check_floating,
+    check_intrinsics,
+    check_rigid,
+    check_shapes,
+    full_precision,
+)
 from .disparity import usable as valid_disparity
 from .disparity import valid_planes
 from .camera import relative_pose_unchecked
